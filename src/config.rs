@@ -1,0 +1,668 @@
+//! Typed configuration: parsing, layering over the built-in defaults, and validation.
+//!
+//! A [`Config`] only comes out of [`Config::from_toml_str`], [`Config::load`] or
+//! [`Config::default`], all of which validate; code that edits fields afterwards (CLI
+//! overrides) calls [`Config::validate`] again. The control core never sees an unchecked number.
+
+use std::fmt;
+use std::path::Path;
+
+use nalgebra::{DMatrix, SymmetricEigen};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// The built-in defaults, also shipped as `config/default.toml`.
+pub const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+
+/// Errors from reading or checking a configuration.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// The file that was asked for.
+        path: String,
+        /// The operating system's reason.
+        source: std::io::Error,
+    },
+    /// The text is not valid TOML.
+    #[error("config {origin} is not valid TOML: {message}")]
+    Syntax {
+        /// Where the text came from.
+        origin: String,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// A key is unknown, missing, or has the wrong type.
+    #[error("config {origin}: {message}")]
+    Schema {
+        /// Where the text came from.
+        origin: String,
+        /// The deserialiser's message, naming the key.
+        message: String,
+    },
+    /// A value has the right type but is out of range or inconsistent with another.
+    #[error("config key `{key}` = {value}: {reason}")]
+    Invalid {
+        /// Dotted path of the key, e.g. `safety.dl_m`.
+        key: String,
+        /// The offending value as written.
+        value: String,
+        /// What it must be instead.
+        reason: String,
+    },
+}
+
+/// Which landing algorithm runs (thesis chapter 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// Algorithm 1: the drone solves for both vehicles.
+    Centralised,
+    /// Algorithms 2 and 3: each vehicle solves its own problem, they exchange plans.
+    Distributed,
+    /// Algorithms 4 and 5: long-horizon MPC in parallel, inner feedback tracking its plan.
+    Cascading,
+}
+
+impl Algorithm {
+    /// All three, in thesis order.
+    pub const ALL: [Algorithm; 3] = [Self::Centralised, Self::Distributed, Self::Cascading];
+
+    /// The name used in config files, flags and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Centralised => "centralised",
+            Self::Distributed => "distributed",
+            Self::Cascading => "cascading",
+        }
+    }
+}
+
+impl fmt::Display for Algorithm {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Algorithm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "centralised" | "centralized" => Ok(Self::Centralised),
+            "distributed" => Ok(Self::Distributed),
+            "cascading" => Ok(Self::Cascading),
+            other => Err(format!(
+                "unknown algorithm `{other}` (expected centralised, distributed or cascading)"
+            )),
+        }
+    }
+}
+
+/// How a received plan is continued past its last state (SPEC §4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Extrapolation {
+    /// Positions advance with the last velocity; consistent with drag-free motion.
+    ConstantVelocity,
+    /// The thesis's choice: the last state is repeated.
+    Hold,
+}
+
+/// The whole configuration. Field units are in their names.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub timing: Timing,
+    pub uav: UavParams,
+    pub usv: UsvParams,
+    pub safety: Safety,
+    pub weights: Weights,
+    pub mpc: Mpc,
+    pub cascading: Cascading,
+    pub failsafe: Failsafe,
+    pub scenario: Scenario,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timing {
+    /// Sampling time [s], > 0.
+    pub ts_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UavParams {
+    pub g_mps2: f64,
+    pub kdx_per_s: f64,
+    pub kdy_per_s: f64,
+    pub kdz_per_s: f64,
+    pub tau_w_s: f64,
+    pub kw: f64,
+    pub vmax_mps: f64,
+    pub amax_mps2: f64,
+    pub wmin_mps: f64,
+    pub wmax_mps: f64,
+    pub wmin_land_mps: f64,
+    pub k1_per_s: f64,
+    pub tilt_limit_deg: f64,
+    pub attitude: AttitudeResponse,
+}
+
+/// Second-order attitude response of the simulated plant (SPEC §2.1); unused by the MPC.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeResponse {
+    pub k_roll: f64,
+    pub omega_roll_radps: f64,
+    pub xi_roll: f64,
+    pub k_pitch: f64,
+    pub omega_pitch_radps: f64,
+    pub xi_pitch: f64,
+    pub k_yaw: f64,
+    pub tau_yaw_s: f64,
+    pub omega_yaw_radps: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UsvParams {
+    pub kdb_per_s: f64,
+    pub vmax_mps: f64,
+    pub amax_mps2: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Safety {
+    pub hs_m: f64,
+    pub ds_m: f64,
+    pub dl_m: f64,
+    pub landed_height_m: f64,
+}
+
+/// Row-major weight matrices as written in the file.
+pub type Mat4 = [[f64; 4]; 4];
+/// Row-major 2×2 matrix.
+pub type Mat2 = [[f64; 2]; 2];
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Weights {
+    pub q: Mat4,
+    pub p: Mat4,
+    pub rh: Mat2,
+    pub rb: Mat2,
+    pub qv: Mat2,
+    pub pv: Mat2,
+    pub rv: f64,
+    pub distributed: DistributedWeights,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistributedWeights {
+    pub q_uav: Mat4,
+    pub p_uav: Mat4,
+    pub r_uav: Mat2,
+    pub q_usv: Mat4,
+    pub p_usv: Mat4,
+    pub r_usv: Mat2,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mpc {
+    pub algorithm: Algorithm,
+    pub extrapolation: Extrapolation,
+    pub soft_penalty: f64,
+    pub solver_max_iterations: u32,
+    pub solver_time_fraction: f64,
+    pub horizon: Horizons,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Horizons {
+    pub centralised: usize,
+    pub distributed: usize,
+    pub cascading: usize,
+}
+
+impl Horizons {
+    /// The horizon configured for `algorithm`.
+    pub fn of(&self, algorithm: Algorithm) -> usize {
+        match algorithm {
+            Algorithm::Centralised => self.centralised,
+            Algorithm::Distributed => self.distributed,
+            Algorithm::Cascading => self.cascading,
+        }
+    }
+
+    /// Sets the horizon of `algorithm`.
+    pub fn set(&mut self, algorithm: Algorithm, n: usize) {
+        match algorithm {
+            Algorithm::Centralised => self.centralised = n,
+            Algorithm::Distributed => self.distributed = n,
+            Algorithm::Cascading => self.cascading = n,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cascading {
+    pub c: usize,
+    pub inner_poles: [f64; 2],
+    pub feedforward: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Failsafe {
+    pub boat_input_hold_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub uav_position_m: [f64; 2],
+    pub uav_velocity_mps: [f64; 2],
+    pub uav_height_m: f64,
+    pub uav_climb_mps: f64,
+    pub usv_position_m: [f64; 2],
+    pub usv_velocity_mps: [f64; 2],
+    pub max_steps: usize,
+    pub delay_steps: usize,
+    pub loss: f64,
+    pub accel_noise_mps2: f64,
+    pub seed: u64,
+}
+
+impl Default for Config {
+    /// The built-in defaults (`config/default.toml`).
+    fn default() -> Self {
+        // Invariant: the embedded defaults parse and validate; `tests` in this module and
+        // every test run check it, so this cannot fail in a released binary.
+        Self::from_toml_str(DEFAULT_TOML, "built-in defaults")
+            .expect("built-in default configuration is valid")
+    }
+}
+
+impl Config {
+    /// Reads `path` and lays it over the built-in defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses `text`, lays it over the built-in defaults and validates the result.
+    /// `origin` names the text in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let syntax = |e: toml::de::Error, origin: &str| ConfigError::Syntax {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        };
+        let mut base: toml::Table =
+            toml::from_str(DEFAULT_TOML).map_err(|e| syntax(e, "built-in defaults"))?;
+        let overlay: toml::Table = toml::from_str(text).map_err(|e| syntax(e, origin))?;
+        merge(&mut base, overlay);
+        let config: Config =
+            toml::Value::Table(base)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Schema {
+                    origin: origin.to_string(),
+                    message: e.message().to_string(),
+                })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The sampling time [s].
+    pub fn ts(&self) -> f64 {
+        self.timing.ts_s
+    }
+
+    /// The prediction horizon of the configured algorithm.
+    pub fn horizon(&self) -> usize {
+        self.mpc.horizon.of(self.mpc.algorithm)
+    }
+
+    /// Checks every value; the error names the first bad key and its value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = self;
+        positive("timing.ts_s", c.timing.ts_s)?;
+
+        let u = &c.uav;
+        positive("uav.g_mps2", u.g_mps2)?;
+        non_negative("uav.kdx_per_s", u.kdx_per_s)?;
+        non_negative("uav.kdy_per_s", u.kdy_per_s)?;
+        non_negative("uav.kdz_per_s", u.kdz_per_s)?;
+        positive("uav.tau_w_s", u.tau_w_s)?;
+        positive("uav.kw", u.kw)?;
+        positive("uav.vmax_mps", u.vmax_mps)?;
+        positive("uav.amax_mps2", u.amax_mps2)?;
+        negative("uav.wmin_mps", u.wmin_mps)?;
+        positive("uav.wmax_mps", u.wmax_mps)?;
+        negative("uav.wmin_land_mps", u.wmin_land_mps)?;
+        if u.wmin_land_mps < u.wmin_mps {
+            return invalid(
+                "uav.wmin_land_mps",
+                u.wmin_land_mps,
+                format!(
+                    "must not be below uav.wmin_mps ({}): touchdown must be no faster than cruise descent",
+                    u.wmin_mps
+                ),
+            );
+        }
+        positive("uav.k1_per_s", u.k1_per_s)?;
+        positive("uav.tilt_limit_deg", u.tilt_limit_deg)?;
+        if u.tilt_limit_deg >= 90.0 {
+            return invalid("uav.tilt_limit_deg", u.tilt_limit_deg, "must be below 90");
+        }
+        let a = &u.attitude;
+        positive("uav.attitude.k_roll", a.k_roll)?;
+        positive("uav.attitude.omega_roll_radps", a.omega_roll_radps)?;
+        positive("uav.attitude.xi_roll", a.xi_roll)?;
+        positive("uav.attitude.k_pitch", a.k_pitch)?;
+        positive("uav.attitude.omega_pitch_radps", a.omega_pitch_radps)?;
+        positive("uav.attitude.xi_pitch", a.xi_pitch)?;
+        positive("uav.attitude.k_yaw", a.k_yaw)?;
+        positive("uav.attitude.tau_yaw_s", a.tau_yaw_s)?;
+        non_negative("uav.attitude.omega_yaw_radps", a.omega_yaw_radps)?;
+
+        non_negative("usv.kdb_per_s", c.usv.kdb_per_s)?;
+        positive("usv.vmax_mps", c.usv.vmax_mps)?;
+        positive("usv.amax_mps2", c.usv.amax_mps2)?;
+
+        let s = &c.safety;
+        positive("safety.hs_m", s.hs_m)?;
+        positive("safety.ds_m", s.ds_m)?;
+        positive("safety.dl_m", s.dl_m)?;
+        if s.dl_m >= s.ds_m {
+            return invalid(
+                "safety.dl_m",
+                s.dl_m,
+                format!("must be less than safety.ds_m ({})", s.ds_m),
+            );
+        }
+        positive("safety.landed_height_m", s.landed_height_m)?;
+        if s.landed_height_m >= s.hs_m {
+            return invalid(
+                "safety.landed_height_m",
+                s.landed_height_m,
+                format!("must be below safety.hs_m ({})", s.hs_m),
+            );
+        }
+
+        let w = &c.weights;
+        horizontal_weight("weights.q", &w.q, false)?;
+        horizontal_weight("weights.p", &w.p, false)?;
+        input_weight("weights.rh", &w.rh)?;
+        input_weight("weights.rb", &w.rb)?;
+        psd2("weights.qv", &w.qv, false)?;
+        psd2("weights.pv", &w.pv, false)?;
+        positive("weights.rv", w.rv)?;
+        let d = &w.distributed;
+        horizontal_weight("weights.distributed.q_uav", &d.q_uav, false)?;
+        horizontal_weight("weights.distributed.p_uav", &d.p_uav, false)?;
+        input_weight("weights.distributed.r_uav", &d.r_uav)?;
+        horizontal_weight("weights.distributed.q_usv", &d.q_usv, false)?;
+        horizontal_weight("weights.distributed.p_usv", &d.p_usv, false)?;
+        input_weight("weights.distributed.r_usv", &d.r_usv)?;
+
+        let m = &c.mpc;
+        positive("mpc.soft_penalty", m.soft_penalty)?;
+        if m.solver_max_iterations == 0 {
+            return invalid("mpc.solver_max_iterations", 0, "must be at least 1");
+        }
+        positive("mpc.solver_time_fraction", m.solver_time_fraction)?;
+        for (key, n) in [
+            ("mpc.horizon.centralised", m.horizon.centralised),
+            ("mpc.horizon.distributed", m.horizon.distributed),
+            ("mpc.horizon.cascading", m.horizon.cascading),
+        ] {
+            if n == 0 {
+                return invalid(key, n, "must be at least 1 step");
+            }
+            if n > MAX_HORIZON {
+                return invalid(key, n, format!("must be at most {MAX_HORIZON} steps"));
+            }
+        }
+
+        let k = &c.cascading;
+        if k.c == 0 {
+            return invalid("cascading.c", 0, "must be at least 1 step");
+        }
+        if k.c > m.horizon.cascading {
+            return invalid(
+                "cascading.c",
+                k.c,
+                format!(
+                    "must not exceed mpc.horizon.cascading ({}): a plan must outlast the next solve",
+                    m.horizon.cascading
+                ),
+            );
+        }
+        for (i, p) in k.inner_poles.iter().enumerate() {
+            if !p.is_finite() || p.abs() >= 1.0 {
+                return invalid(
+                    &format!("cascading.inner_poles[{i}]"),
+                    p,
+                    "must be a real number strictly inside the unit circle (|p| < 1)",
+                );
+            }
+        }
+
+        non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
+
+        let sc = &c.scenario;
+        for (key, v) in [
+            ("scenario.uav_position_m", &sc.uav_position_m),
+            ("scenario.uav_velocity_mps", &sc.uav_velocity_mps),
+            ("scenario.usv_position_m", &sc.usv_position_m),
+            ("scenario.usv_velocity_mps", &sc.usv_velocity_mps),
+        ] {
+            for (i, x) in v.iter().enumerate() {
+                finite(&format!("{key}[{i}]"), *x)?;
+            }
+        }
+        positive("scenario.uav_height_m", sc.uav_height_m)?;
+        finite("scenario.uav_climb_mps", sc.uav_climb_mps)?;
+        if sc.max_steps == 0 {
+            return invalid("scenario.max_steps", 0, "must be at least 1");
+        }
+        if !(0.0..1.0).contains(&sc.loss) {
+            return invalid("scenario.loss", sc.loss, "must be in [0, 1)");
+        }
+        non_negative("scenario.accel_noise_mps2", sc.accel_noise_mps2)?;
+        Ok(())
+    }
+}
+
+/// Largest horizon accepted; far beyond what any solver here runs at 20 Hz.
+pub const MAX_HORIZON: usize = 100_000;
+
+/// Deep-merges `overlay` into `base`: tables merge key by key, any other value replaces.
+fn merge(base: &mut toml::Table, overlay: toml::Table) {
+    for (key, value) in overlay {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+fn invalid<V: fmt::Display>(
+    key: &str,
+    value: V,
+    reason: impl Into<String>,
+) -> Result<(), ConfigError> {
+    Err(ConfigError::Invalid {
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    })
+}
+
+fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        invalid(key, v, "must be a finite number")
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
+    finite(key, v)?;
+    if v > 0.0 {
+        Ok(())
+    } else {
+        invalid(key, v, "must be greater than 0")
+    }
+}
+
+fn negative(key: &str, v: f64) -> Result<(), ConfigError> {
+    finite(key, v)?;
+    if v < 0.0 {
+        Ok(())
+    } else {
+        invalid(key, v, "must be less than 0")
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
+    finite(key, v)?;
+    if v >= 0.0 {
+        Ok(())
+    } else {
+        invalid(key, v, "must not be negative")
+    }
+}
+
+fn show_matrix<const R: usize, const C: usize>(m: &[[f64; C]; R]) -> String {
+    format!("{m:?}")
+}
+
+/// Checks a square row-major matrix: finite, symmetric, and PSD (or PD when `definite`).
+fn check_symmetric(
+    key: &str,
+    rows: &[&[f64]],
+    shown: &str,
+    definite: bool,
+) -> Result<(), ConfigError> {
+    let n = rows.len();
+    let mut m = DMatrix::<f64>::zeros(n, n);
+    for (i, row) in rows.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            if !v.is_finite() {
+                return invalid(
+                    &format!("{key}[{i}][{j}]"),
+                    v,
+                    "must be a finite number",
+                );
+            }
+            m[(i, j)] = *v;
+        }
+    }
+    let scale = m.amax().max(1.0);
+    for i in 0..n {
+        for j in 0..i {
+            if (m[(i, j)] - m[(j, i)]).abs() > 1e-12 * scale {
+                return invalid(key, shown, format!("must be symmetric ([{i}][{j}] ≠ [{j}][{i}])"));
+            }
+        }
+    }
+    let eig = SymmetricEigen::new(m).eigenvalues;
+    let min = eig.min();
+    if definite && min <= 1e-12 * scale {
+        return invalid(
+            key,
+            shown,
+            format!("must be positive definite (smallest eigenvalue {min:.3e})"),
+        );
+    }
+    if min < -1e-12 * scale {
+        return invalid(
+            key,
+            shown,
+            format!("must be positive semidefinite (smallest eigenvalue {min:.3e})"),
+        );
+    }
+    Ok(())
+}
+
+fn psd2(key: &str, m: &Mat2, definite: bool) -> Result<(), ConfigError> {
+    let rows: Vec<&[f64]> = m.iter().map(|r| r.as_slice()).collect();
+    check_symmetric(key, &rows, &show_matrix(m), definite)
+}
+
+fn input_weight(key: &str, m: &Mat2) -> Result<(), ConfigError> {
+    psd2(key, m, true)?;
+    if m[0][1] != 0.0 {
+        return invalid(
+            key,
+            show_matrix(m),
+            "must be diagonal: the horizontal problem is solved per axis, so x and y inputs cannot be coupled",
+        );
+    }
+    Ok(())
+}
+
+/// State order [px, py, u, v]: x-axis entries are 0 and 2, y-axis entries 1 and 3.
+fn horizontal_weight(key: &str, m: &Mat4, definite: bool) -> Result<(), ConfigError> {
+    let rows: Vec<&[f64]> = m.iter().map(|r| r.as_slice()).collect();
+    check_symmetric(key, &rows, &show_matrix(m), definite)?;
+    for (i, j) in [(0, 1), (0, 3), (2, 1), (2, 3)] {
+        if m[i][j] != 0.0 {
+            return invalid(
+                key,
+                show_matrix(m),
+                format!(
+                    "entry [{i}][{j}] couples the x and y axes; the horizontal problem is solved per axis and needs axis-separable weights"
+                ),
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Splits a horizontal weight into its x-axis and y-axis 2×2 blocks on [position, velocity].
+pub fn axis_blocks(m: &Mat4) -> [Mat2; 2] {
+    [
+        [[m[0][0], m[0][2]], [m[2][0], m[2][2]]],
+        [[m[1][1], m[1][3]], [m[3][1], m[3][3]]],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_defaults_validate() {
+        let c = Config::default();
+        assert_eq!(c.timing.ts_s, 0.05);
+        assert_eq!(c.mpc.horizon.of(Algorithm::Cascading), 260);
+    }
+
+    #[test]
+    fn axis_blocks_pick_position_and_velocity() {
+        let mut m = [[0.0; 4]; 4];
+        m[0][0] = 1.0;
+        m[2][2] = 2.0;
+        m[0][2] = 0.5;
+        m[2][0] = 0.5;
+        m[1][1] = 3.0;
+        m[3][3] = 4.0;
+        let [x, y] = axis_blocks(&m);
+        assert_eq!(x, [[1.0, 0.5], [0.5, 2.0]]);
+        assert_eq!(y, [[3.0, 0.0], [0.0, 4.0]]);
+    }
+}

@@ -1,0 +1,258 @@
+//! The landing algorithms of SPEC §6 as steppable, clock-free state machines.
+//!
+//! Each vehicle's controller ([`uav::UavController`], [`usv::UsvController`]) is its own
+//! value with its own inputs and outputs — exactly what runs in two processes on two
+//! machines. Call order, every control period Ts:
+//!
+//! 1. [`handle_peer`](uav::UavController::handle_peer) for each message that arrived,
+//! 2. [`handle_job_result`](uav::UavController::handle_job_result) for a finished outer solve
+//!    (cascading only),
+//! 3. [`step`](uav::UavController::step) with the time and measured state: returns the command,
+//! 4. drain [`poll_transmit`](uav::UavController::poll_transmit) (messages for the peer) and
+//!    [`poll_job`](uav::UavController::poll_job) (an outer solve to run off the loop).
+//!
+//! Time is an argument (`now_s`, seconds in the time base the two vehicles share); nothing
+//! here reads a clock, spawns a thread or touches a socket.
+
+pub mod planner;
+pub mod uav;
+pub mod usv;
+
+use nalgebra::RowVector2;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::config::{Algorithm, Config, Extrapolation, axis_blocks};
+use crate::feedback::{FeedbackError, place_poles};
+use crate::model::{AxisModel, Models};
+use crate::plan::{PlanarState, PlanarTrajectory, TimedPlan, state_at};
+use crate::qp::QpSettings;
+use crate::qp::horizontal::{AxisVehicle, AxisWeights, PlanarVehicle, StateConstraints};
+use crate::qp::vertical::VerticalWeights;
+use crate::safety::SafetyGeometry;
+
+/// What crosses the link between the two vehicles (the codec is the runtime's business).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PeerMessage {
+    /// Boat → drone, centralised: the boat's measured state at `t_s` and the input it applied.
+    UsvState {
+        t_s: f64,
+        state: PlanarState,
+        applied: [f64; 2],
+    },
+    /// Drone → boat, centralised: the boat's planned inputs, the first one for time `t0_s`.
+    UsvInputs { t0_s: f64, inputs: Vec<[f64; 2]> },
+    /// Either way, distributed and cascading: the sender's predicted trajectory.
+    Plan(TimedPlan),
+}
+
+/// Errors building a controller from a configuration.
+#[derive(Debug, Error)]
+pub enum ControlError {
+    /// A QP could not be set up.
+    #[error("cannot set up the {problem} problem: {source}")]
+    Setup {
+        problem: &'static str,
+        source: crate::qp::QpError,
+    },
+    /// The inner feedback gains could not be placed.
+    #[error("cannot place the inner feedback poles of the {subsystem}: {source}")]
+    Feedback {
+        subsystem: &'static str,
+        source: FeedbackError,
+    },
+}
+
+/// Everything the controllers derive from a [`Config`] once.
+#[derive(Clone, Debug)]
+pub struct ControlParams {
+    pub algorithm: Algorithm,
+    pub ts: f64,
+    pub horizon: usize,
+    pub models: Models,
+    pub geometry: SafetyGeometry,
+    pub uav: PlanarVehicle,
+    pub usv: PlanarVehicle,
+    /// Vertical command bounds [m/s].
+    pub wmin: f64,
+    pub wmax: f64,
+    pub centralised_weights: [AxisWeights; 2],
+    pub uav_weights: [AxisWeights; 2],
+    pub usv_weights: [AxisWeights; 2],
+    pub vertical_weights: VerticalWeights,
+    pub constraints: StateConstraints,
+    pub extrapolation: Extrapolation,
+    pub solver: QpSettings,
+    pub attitude: crate::attitude::AttitudeParams,
+    pub cascading: CascadingParams,
+    /// Centralised boat: how long [s] to keep the last received input past its plan.
+    pub boat_input_hold_s: f64,
+}
+
+/// Cascading-specific parameters and the placed inner gains.
+#[derive(Clone, Debug)]
+pub struct CascadingParams {
+    pub c: usize,
+    pub feedforward: bool,
+    pub uav_gains: [RowVector2<f64>; 2],
+    pub uav_vertical_gain: RowVector2<f64>,
+    pub usv_gains: [RowVector2<f64>; 2],
+}
+
+/// Options the driver chooses, not the vehicle's configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DriverOptions {
+    /// Give each QP a wall-time limit derived from the step budget. A driver on a simulated
+    /// clock turns this off so that results do not depend on the machine's load.
+    pub solver_time_limit: bool,
+}
+
+impl Default for DriverOptions {
+    fn default() -> Self {
+        Self {
+            solver_time_limit: true,
+        }
+    }
+}
+
+impl ControlParams {
+    /// Derives the controller parameters from a validated configuration.
+    pub fn new(config: &Config, options: DriverOptions) -> Result<Self, ControlError> {
+        let algorithm = config.mpc.algorithm;
+        let models = Models::new(config);
+        let ts = config.ts();
+        let sqrt2 = std::f64::consts::SQRT_2;
+        let w = &config.weights;
+        let vehicle = |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2]| {
+            PlanarVehicle {
+                axes: [0, 1].map(|a| AxisVehicle {
+                    model: *models[a],
+                    vmax: vmax / sqrt2,
+                    amax: amax / sqrt2,
+                    r: r[a][a],
+                }),
+            }
+        };
+        let uav = vehicle(
+            [&models.uav_x, &models.uav_y],
+            config.uav.vmax_mps,
+            config.uav.amax_mps2,
+            &w.rh,
+        );
+        let usv = vehicle(
+            [&models.usv, &models.usv],
+            config.usv.vmax_mps,
+            config.usv.amax_mps2,
+            &w.rb,
+        );
+        let weights = |q, p| {
+            let (qb, pb) = (axis_blocks(q), axis_blocks(p));
+            [0, 1].map(|a| AxisWeights { q: qb[a], p: pb[a] })
+        };
+        let d = &w.distributed;
+        // Distributed problems carry their own input weights.
+        let mut uav_d = uav;
+        let mut usv_d = usv;
+        for a in 0..2 {
+            uav_d.axes[a].r = d.r_uav[a][a];
+            usv_d.axes[a].r = d.r_usv[a][a];
+        }
+        let horizon = config.horizon();
+        let c = config.cascading.c;
+        let budget_s = match algorithm {
+            Algorithm::Cascading => ts * c as f64,
+            _ => ts,
+        };
+        // The drone solves up to three QPs per step (two axes and the vertical).
+        let time_limit_s = if options.solver_time_limit {
+            config.mpc.solver_time_fraction * budget_s / 3.0
+        } else {
+            f64::INFINITY
+        };
+        let poles = config.cascading.inner_poles;
+        let gain = |m: &AxisModel, subsystem: &'static str| {
+            place_poles(m, poles).map_err(|source| ControlError::Feedback { subsystem, source })
+        };
+        let cascading = CascadingParams {
+            c,
+            feedforward: config.cascading.feedforward,
+            uav_gains: [
+                gain(&models.uav_x, "drone east axis")?,
+                gain(&models.uav_y, "drone north axis")?,
+            ],
+            uav_vertical_gain: gain(&models.uav_v, "drone vertical axis")?,
+            usv_gains: [gain(&models.usv, "boat axes")?, gain(&models.usv, "boat axes")?],
+        };
+        Ok(Self {
+            algorithm,
+            ts,
+            horizon,
+            geometry: SafetyGeometry::new(config),
+            uav: if algorithm == Algorithm::Centralised { uav } else { uav_d },
+            usv: if algorithm == Algorithm::Centralised { usv } else { usv_d },
+            wmin: config.uav.wmin_mps,
+            wmax: config.uav.wmax_mps,
+            centralised_weights: weights(&w.q, &w.p),
+            uav_weights: weights(&d.q_uav, &d.p_uav),
+            usv_weights: weights(&d.q_usv, &d.p_usv),
+            vertical_weights: VerticalWeights {
+                qv: w.qv,
+                pv: w.pv,
+                rv: w.rv,
+            },
+            constraints: StateConstraints::Soft(config.mpc.soft_penalty),
+            extrapolation: config.mpc.extrapolation,
+            solver: QpSettings {
+                max_iterations: config.mpc.solver_max_iterations,
+                time_limit_s,
+            },
+            attitude: crate::attitude::AttitudeParams::new(config),
+            cascading,
+            boat_input_hold_s: config.failsafe.boat_input_hold_s,
+            models,
+        })
+    }
+}
+
+/// A braking "hover": decelerate to rest with time constant 1 s, within the input box.
+pub(crate) fn brake(state: &PlanarState, vehicle: &PlanarVehicle) -> [f64; 2] {
+    const BRAKE_TIME_S: f64 = 1.0;
+    let axis = |v: f64, a: usize| {
+        let lim = vehicle.axes[a].amax;
+        (-v / BRAKE_TIME_S).clamp(-lim, lim)
+    };
+    [axis(state.vx, 0), axis(state.vy, 1)]
+}
+
+/// The inner tracking law of the cascading algorithm, per axis, clamped to the input box:
+/// `u = u_ff + K (x_plan − x)`.
+pub(crate) fn track(
+    feedforward: [f64; 2],
+    planned: &PlanarState,
+    actual: &PlanarState,
+    gains: &[RowVector2<f64>; 2],
+    vehicle: &PlanarVehicle,
+) -> [f64; 2] {
+    let mut u = [0.0; 2];
+    for a in 0..2 {
+        let [pp, pv] = planned.axis(a);
+        let [xp, xv] = actual.axis(a);
+        let fb = gains[a][0] * (pp - xp) + gains[a][1] * (pv - xv);
+        let lim = vehicle.axes[a].amax;
+        u[a] = (feedforward[a] + fb).clamp(-lim, lim);
+    }
+    u
+}
+
+/// Planned state and feedforward input of `trajectory` at step `j` after its start; past
+/// the end the state is extrapolated and the feedforward is zero.
+pub(crate) fn planned_at(
+    trajectory: &PlanarTrajectory,
+    j: usize,
+    ts: f64,
+    extrapolation: Extrapolation,
+) -> Option<(PlanarState, [f64; 2])> {
+    let state = state_at(&trajectory.states, j, ts, extrapolation)?;
+    let ff = trajectory.inputs.get(j).copied().unwrap_or([0.0, 0.0]);
+    Some((state, ff))
+}

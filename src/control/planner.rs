@@ -1,0 +1,308 @@
+//! Planners: the QPs one vehicle solves per plan, bundled so that a cascading controller
+//! can lend them to a worker thread as one [`UavJob`] / [`UsvJob`] and get them back.
+
+use serde::Serialize;
+use thiserror::Error;
+
+use super::{ControlError, ControlParams};
+use crate::config::Algorithm;
+use crate::plan::{PlanarState, PlanarTrajectory, VerticalState, VerticalTrajectory};
+use crate::qp::horizontal::{CentralisedHorizontal, TrackingHorizontal};
+use crate::qp::vertical::VerticalQp;
+use crate::qp::{QpError, SolveInfo};
+
+/// Which problem of a plan failed.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum PlanError {
+    #[error("horizontal problem: {0}")]
+    Horizontal(QpError),
+    #[error("vertical problem: {0}")]
+    Vertical(QpError),
+    #[error("the other vehicle's trajectory is empty")]
+    NoReference,
+}
+
+/// What the drone knows of the boat when it plans.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BoatKnowledge {
+    /// Centralised: the boat's state now (estimated from its last report).
+    State(PlanarState),
+    /// Distributed: the boat's received plan shifted to now, N+1 states.
+    Plan(Vec<PlanarState>),
+}
+
+/// The inputs of one drone plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UavPlanInput {
+    /// Time [s] of the plan's first state.
+    pub t0_s: f64,
+    pub planar: PlanarState,
+    pub vertical: VerticalState,
+    pub boat: BoatKnowledge,
+}
+
+/// A solved drone plan.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct UavPlan {
+    pub t0_s: f64,
+    pub horizontal: PlanarTrajectory,
+    pub vertical: VerticalTrajectory,
+    /// The boat's predicted states used for d and b (its planned trajectory when centralised).
+    pub boat: Vec<PlanarState>,
+    /// Centralised: the boat's planned inputs.
+    pub boat_inputs: Option<Vec<[f64; 2]>>,
+    /// Predicted horizontal distances d_i, i = 0…N.
+    pub distances: Vec<f64>,
+    pub stages_in_zone: usize,
+    pub horizontal_info: SolveInfo,
+    pub vertical_info: SolveInfo,
+}
+
+#[derive(Debug)]
+enum UavHorizontal {
+    Centralised(CentralisedHorizontal),
+    Tracking(TrackingHorizontal),
+}
+
+/// The drone's problems: horizontal (4.3 or 4.7, per axis) and vertical (4.6).
+#[derive(Debug)]
+pub struct UavPlanner {
+    horizontal: UavHorizontal,
+    vertical: VerticalQp,
+}
+
+impl UavPlanner {
+    pub fn new(p: &ControlParams) -> Result<Self, ControlError> {
+        let setup = |problem| move |source| ControlError::Setup { problem, source };
+        let horizontal = match p.algorithm {
+            Algorithm::Centralised => UavHorizontal::Centralised(
+                CentralisedHorizontal::new(
+                    p.horizon,
+                    &p.uav,
+                    &p.usv,
+                    &p.centralised_weights,
+                    p.constraints,
+                    p.solver,
+                )
+                .map_err(setup("centralised horizontal"))?,
+            ),
+            Algorithm::Distributed | Algorithm::Cascading => UavHorizontal::Tracking(
+                TrackingHorizontal::new(p.horizon, &p.uav, &p.uav_weights, p.constraints, p.solver)
+                    .map_err(setup("drone horizontal"))?,
+            ),
+        };
+        let vertical = VerticalQp::new(
+            p.horizon,
+            &p.models.uav_v,
+            &p.geometry,
+            p.wmax,
+            &p.vertical_weights,
+            p.constraints,
+            p.solver,
+        )
+        .map_err(setup("vertical"))?;
+        Ok(Self {
+            horizontal,
+            vertical,
+        })
+    }
+
+    /// Solves the horizontal problem, then the vertical one on its predicted distances.
+    pub fn plan(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError> {
+        let (horizontal, boat, boat_inputs, horizontal_info) =
+            match (&mut self.horizontal, &input.boat) {
+                (UavHorizontal::Centralised(h), BoatKnowledge::State(b)) => {
+                    let (drone, boat, info) =
+                        h.solve(&input.planar, b).map_err(PlanError::Horizontal)?;
+                    (drone, boat.states, Some(boat.inputs), info)
+                }
+                (UavHorizontal::Tracking(h), BoatKnowledge::Plan(reference)) => {
+                    if reference.is_empty() {
+                        return Err(PlanError::NoReference);
+                    }
+                    let (drone, info) = h
+                        .solve(&input.planar, reference)
+                        .map_err(PlanError::Horizontal)?;
+                    (drone, reference.clone(), None, info)
+                }
+                // A centralised planner given a plan (or the reverse) plans against the
+                // boat's first state / a constant trajectory rather than failing.
+                (UavHorizontal::Centralised(h), BoatKnowledge::Plan(reference)) => {
+                    let b = reference.first().ok_or(PlanError::NoReference)?;
+                    let (drone, boat, info) =
+                        h.solve(&input.planar, b).map_err(PlanError::Horizontal)?;
+                    (drone, boat.states, Some(boat.inputs), info)
+                }
+                (UavHorizontal::Tracking(h), BoatKnowledge::State(b)) => {
+                    let reference = vec![*b; h.horizon() + 1];
+                    let (drone, info) = h
+                        .solve(&input.planar, &reference)
+                        .map_err(PlanError::Horizontal)?;
+                    (drone, reference, None, info)
+                }
+            };
+        let distances: Vec<f64> = horizontal
+            .states
+            .iter()
+            .zip(&boat)
+            .map(|(d, b)| d.distance(b))
+            .collect();
+        let v = self
+            .vertical
+            .solve(input.vertical, &distances)
+            .map_err(PlanError::Vertical)?;
+        Ok(UavPlan {
+            t0_s: input.t0_s,
+            horizontal,
+            vertical: v.trajectory,
+            boat,
+            boat_inputs,
+            distances,
+            stages_in_zone: v.stages_in_zone,
+            horizontal_info,
+            vertical_info: v.info,
+        })
+    }
+}
+
+/// The boat's problem 4.8, per axis.
+#[derive(Debug)]
+pub struct UsvPlanner {
+    horizontal: TrackingHorizontal,
+}
+
+/// A solved boat plan.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct UsvPlan {
+    pub t0_s: f64,
+    pub horizontal: PlanarTrajectory,
+    pub info: SolveInfo,
+}
+
+impl UsvPlanner {
+    pub fn new(p: &ControlParams) -> Result<Self, ControlError> {
+        Ok(Self {
+            horizontal: TrackingHorizontal::new(
+                p.horizon,
+                &p.usv,
+                &p.usv_weights,
+                p.constraints,
+                p.solver,
+            )
+            .map_err(|source| ControlError::Setup {
+                problem: "boat horizontal",
+                source,
+            })?,
+        })
+    }
+
+    /// Plans from `own` at `t0_s` toward the drone's shifted plan `reference` (N+1 states).
+    pub fn plan(
+        &mut self,
+        t0_s: f64,
+        own: &PlanarState,
+        reference: &[PlanarState],
+    ) -> Result<UsvPlan, PlanError> {
+        if reference.is_empty() {
+            return Err(PlanError::NoReference);
+        }
+        let (horizontal, info) = self
+            .horizontal
+            .solve(own, reference)
+            .map_err(PlanError::Horizontal)?;
+        Ok(UsvPlan {
+            t0_s,
+            horizontal,
+            info,
+        })
+    }
+}
+
+/// An outer drone solve to run off the control loop (cascading). Owns the planner while out.
+#[derive(Debug)]
+#[must_use = "a job holds the planner; run it and hand the result back"]
+pub struct UavJob {
+    planner: Box<UavPlanner>,
+    pub input: UavPlanInput,
+    /// The controller has no plan yet and hovers until this one is back: run it now.
+    pub blocking: bool,
+}
+
+/// A finished drone job: the planner comes back with the result.
+#[derive(Debug)]
+pub struct UavJobDone {
+    pub(crate) planner: Box<UavPlanner>,
+    pub result: Result<UavPlan, PlanError>,
+}
+
+impl UavJob {
+    pub(crate) fn new(planner: Box<UavPlanner>, input: UavPlanInput, blocking: bool) -> Self {
+        Self {
+            planner,
+            input,
+            blocking,
+        }
+    }
+
+    /// Solves; pure computation, safe to run on any thread.
+    pub fn run(mut self) -> UavJobDone {
+        let result = self.planner.plan(&self.input);
+        UavJobDone {
+            planner: self.planner,
+            result,
+        }
+    }
+}
+
+/// An outer boat solve to run off the control loop (cascading).
+#[derive(Debug)]
+#[must_use = "a job holds the planner; run it and hand the result back"]
+pub struct UsvJob {
+    planner: Box<UsvPlanner>,
+    pub t0_s: f64,
+    pub own: PlanarState,
+    pub reference: Vec<PlanarState>,
+    pub blocking: bool,
+}
+
+/// A finished boat job.
+#[derive(Debug)]
+pub struct UsvJobDone {
+    pub(crate) planner: Box<UsvPlanner>,
+    pub result: Result<UsvPlan, PlanError>,
+}
+
+impl UsvJob {
+    pub(crate) fn new(
+        planner: Box<UsvPlanner>,
+        t0_s: f64,
+        own: PlanarState,
+        reference: Vec<PlanarState>,
+        blocking: bool,
+    ) -> Self {
+        Self {
+            planner,
+            t0_s,
+            own,
+            reference,
+            blocking,
+        }
+    }
+
+    pub fn run(mut self) -> UsvJobDone {
+        let result = self.planner.plan(self.t0_s, &self.own, &self.reference);
+        UsvJobDone {
+            planner: self.planner,
+            result,
+        }
+    }
+}
+
+// Jobs cross threads: make that a compile-time fact.
+const _: () = {
+    const fn assert_send<T: Send>() {}
+    assert_send::<UavJob>();
+    assert_send::<UavJobDone>();
+    assert_send::<UsvJob>();
+    assert_send::<UsvJobDone>();
+};

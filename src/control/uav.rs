@@ -1,0 +1,429 @@
+//! The drone's controller: Algorithms 1 (centralised), 2 (distributed) and 4 (cascading).
+//!
+//! See the module docs of [`crate::control`] for the call order. Safe behaviours owned
+//! here: no boat data yet → brake and hold altitude; a failed solve → follow the previous
+//! plan, shifted to now; no plan left → brake and hold altitude. Every command is finite
+//! and inside the input limits.
+
+use std::collections::VecDeque;
+
+use serde::Serialize;
+
+use super::planner::{BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner};
+use super::{ControlError, ControlParams, PeerMessage, brake, planned_at, track};
+use crate::attitude::{AttitudeCommand, command_angles};
+use crate::config::Algorithm;
+use crate::plan::{PlanarState, TimedPlan, VerticalState, age_steps, state_at};
+use crate::qp::SolveInfo;
+
+/// What the drone measures of itself each step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct UavMeasurement {
+    pub planar: PlanarState,
+    pub vertical: VerticalState,
+    /// Heading held [rad], ENU (0 = east).
+    pub heading_enu_rad: f64,
+}
+
+/// The virtual inputs: horizontal accelerations [m/s², ENU] and climb command [m/s].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct UavCommand {
+    pub ax: f64,
+    pub ay: f64,
+    pub w_des: f64,
+}
+
+/// What the controller did this step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UavMode {
+    /// No boat data yet: braking, holding altitude.
+    WaitingForPeer,
+    /// A plan was solved this step and its first input applied.
+    Planned,
+    /// Cascading: the inner feedback tracked the newest plan.
+    Tracking,
+    /// The solve failed: the previous plan, shifted to now, supplied the input.
+    Fallback,
+    /// No usable plan: braking, holding altitude.
+    Hover,
+}
+
+/// The step's outcome, for logs and traces.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct UavReport {
+    pub k: u64,
+    pub mode: UavMode,
+    /// Age in steps of the boat data used (state or plan), if any.
+    pub peer_age_steps: Option<usize>,
+    /// Steps since the start of the plan being followed.
+    pub plan_index: Option<usize>,
+    pub horizontal: Option<SolveInfo>,
+    pub vertical: Option<SolveInfo>,
+    /// Why this step's solve failed, if it did.
+    pub failure: Option<String>,
+    /// Number of stages of the followed plan inside the landing zone (b = 1).
+    pub stages_in_zone: usize,
+}
+
+/// The result of [`UavController::step`].
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[must_use]
+pub struct UavStep {
+    pub command: UavCommand,
+    pub attitude: AttitudeCommand,
+    pub report: UavReport,
+}
+
+/// The drone side of the chosen algorithm.
+#[derive(Debug)]
+pub struct UavController {
+    p: ControlParams,
+    /// `None` while lent to a cascading job.
+    planner: Option<Box<UavPlanner>>,
+    plan: Option<UavPlan>,
+    boat_state: Option<BoatReport>,
+    boat_plan: Option<TimedPlan>,
+    k: u64,
+    outbox: VecDeque<PeerMessage>,
+    job: Option<UavJob>,
+    /// Solves that failed, counted over the controller's life.
+    failures: u64,
+    /// The solve outcome of a job delivered since the last step, to report once.
+    delivered: Option<(Option<SolveInfo>, Option<SolveInfo>, Option<String>)>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct BoatReport {
+    t_s: f64,
+    state: PlanarState,
+    applied: [f64; 2],
+}
+
+impl UavController {
+    pub fn new(params: ControlParams) -> Result<Self, ControlError> {
+        let planner = UavPlanner::new(&params)?;
+        Ok(Self {
+            p: params,
+            planner: Some(Box::new(planner)),
+            plan: None,
+            boat_state: None,
+            boat_plan: None,
+            k: 0,
+            outbox: VecDeque::new(),
+            job: None,
+            failures: 0,
+            delivered: None,
+        })
+    }
+
+    pub fn params(&self) -> &ControlParams {
+        &self.p
+    }
+
+    /// Solves that failed so far.
+    pub fn failures(&self) -> u64 {
+        self.failures
+    }
+
+    /// The plan being followed, if any.
+    pub fn plan(&self) -> Option<&UavPlan> {
+        self.plan.as_ref()
+    }
+
+    /// Takes a message from the boat. Older data than what is held is ignored (reordering).
+    pub fn handle_peer(&mut self, msg: PeerMessage) {
+        match msg {
+            PeerMessage::UsvState {
+                t_s,
+                state,
+                applied,
+            } => {
+                if state.is_finite()
+                    && applied.iter().all(|a| a.is_finite())
+                    && self.boat_state.is_none_or(|b| t_s > b.t_s)
+                {
+                    self.boat_state = Some(BoatReport {
+                        t_s,
+                        state,
+                        applied,
+                    });
+                }
+            }
+            PeerMessage::Plan(plan) => {
+                if !plan.states.is_empty()
+                    && plan.states.iter().all(PlanarState::is_finite)
+                    && self.boat_plan.as_ref().is_none_or(|b| plan.t0_s > b.t0_s)
+                {
+                    self.boat_plan = Some(plan);
+                }
+            }
+            // The drone never receives boat inputs; drop it.
+            PeerMessage::UsvInputs { .. } => {}
+        }
+    }
+
+    /// A message for the boat, if one is due.
+    pub fn poll_transmit(&mut self) -> Option<PeerMessage> {
+        self.outbox.pop_front()
+    }
+
+    /// An outer solve to run off the loop (cascading only).
+    pub fn poll_job(&mut self) -> Option<UavJob> {
+        self.job.take()
+    }
+
+    /// Takes back a finished outer solve (cascading).
+    pub fn handle_job_result(&mut self, done: UavJobDone) {
+        self.planner = Some(done.planner);
+        match done.result {
+            Ok(plan) => {
+                self.delivered = Some((Some(plan.horizontal_info), Some(plan.vertical_info), None));
+                self.outbox.push_back(PeerMessage::Plan(TimedPlan {
+                    t0_s: plan.t0_s,
+                    states: plan.horizontal.states.clone(),
+                }));
+                self.plan = Some(plan);
+            }
+            Err(e) => {
+                self.failures += 1;
+                self.delivered = Some((None, None, Some(e.to_string())));
+            }
+        }
+    }
+
+    /// One control period at time `now_s` with the drone's measured state.
+    pub fn step(&mut self, now_s: f64, m: &UavMeasurement) -> UavStep {
+        let k = self.k;
+        self.k += 1;
+        let mut report = UavReport {
+            k,
+            mode: UavMode::Hover,
+            peer_age_steps: None,
+            plan_index: None,
+            horizontal: None,
+            vertical: None,
+            failure: None,
+            stages_in_zone: 0,
+        };
+        let boat = self.boat_knowledge(now_s, &mut report);
+        let command = match self.p.algorithm {
+            Algorithm::Centralised | Algorithm::Distributed => {
+                self.receding_horizon(now_s, m, boat, &mut report)
+            }
+            Algorithm::Cascading => self.cascading(now_s, m, boat, &mut report),
+        };
+        let command = self.sanitise(command, m);
+        let attitude = command_angles(
+            command.ax,
+            command.ay,
+            command.w_des,
+            m.vertical.w,
+            m.heading_enu_rad,
+            &self.p.attitude,
+        );
+        UavStep {
+            command,
+            attitude,
+            report,
+        }
+    }
+
+    /// What the drone knows of the boat at `now_s`, or `None` before any data.
+    fn boat_knowledge(&self, now_s: f64, report: &mut UavReport) -> Option<BoatKnowledge> {
+        let ts = self.p.ts;
+        match self.p.algorithm {
+            Algorithm::Centralised => {
+                let b = self.boat_state?;
+                let age = age_steps(b.t_s, now_s, ts);
+                report.peer_age_steps = Some(age);
+                // Delay compensation: advance the reported state by its age, holding the
+                // input the boat said it applied.
+                let mut x = b.state.axis(0);
+                let mut y = b.state.axis(1);
+                for _ in 0..age {
+                    x = self.p.models.usv.step(x, b.applied[0]);
+                    y = self.p.models.usv.step(y, b.applied[1]);
+                }
+                Some(BoatKnowledge::State(PlanarState::from_axes(x, y)))
+            }
+            Algorithm::Distributed | Algorithm::Cascading => {
+                let plan = self.boat_plan.as_ref()?;
+                let l = plan.age_steps(now_s, ts);
+                report.peer_age_steps = Some(l);
+                plan.window(l, self.p.horizon + 1, ts, self.p.extrapolation)
+                    .map(BoatKnowledge::Plan)
+            }
+        }
+    }
+
+    /// Algorithms 1 and 2: solve every step, apply the first input.
+    fn receding_horizon(
+        &mut self,
+        now_s: f64,
+        m: &UavMeasurement,
+        boat: Option<BoatKnowledge>,
+        report: &mut UavReport,
+    ) -> UavCommand {
+        let Some(boat) = boat else {
+            report.mode = UavMode::WaitingForPeer;
+            return self.hover(m);
+        };
+        let input = UavPlanInput {
+            t0_s: now_s,
+            planar: m.planar,
+            vertical: m.vertical,
+            boat,
+        };
+        // Invariant: receding-horizon algorithms never lend the planner out.
+        let result = match self.planner.as_mut() {
+            Some(planner) => planner.plan(&input),
+            None => Err(PlanError::NoReference),
+        };
+        match result {
+            Ok(plan) => {
+                report.mode = UavMode::Planned;
+                report.plan_index = Some(0);
+                report.horizontal = Some(plan.horizontal_info);
+                report.vertical = Some(plan.vertical_info);
+                report.stages_in_zone = plan.stages_in_zone;
+                let message = match (&plan.boat_inputs, self.p.algorithm) {
+                    (Some(inputs), Algorithm::Centralised) => PeerMessage::UsvInputs {
+                        t0_s: plan.t0_s,
+                        inputs: inputs.clone(),
+                    },
+                    _ => PeerMessage::Plan(TimedPlan {
+                        t0_s: plan.t0_s,
+                        states: plan.horizontal.states.clone(),
+                    }),
+                };
+                self.outbox.push_back(message);
+                let command = command_from_plan(&plan, 0);
+                self.plan = Some(plan);
+                command.unwrap_or_else(|| self.hover(m))
+            }
+            Err(e) => {
+                self.failures += 1;
+                report.failure = Some(e.to_string());
+                self.follow_previous(now_s, m, report)
+            }
+        }
+    }
+
+    /// The previous plan's input for now, or hover when it has run out.
+    fn follow_previous(&self, now_s: f64, m: &UavMeasurement, report: &mut UavReport) -> UavCommand {
+        if let Some(plan) = &self.plan {
+            let j = age_steps(plan.t0_s, now_s, self.p.ts);
+            if let Some(c) = command_from_plan(plan, j) {
+                report.mode = UavMode::Fallback;
+                report.plan_index = Some(j);
+                report.stages_in_zone = plan.stages_in_zone;
+                return c;
+            }
+        }
+        report.mode = UavMode::Hover;
+        self.hover(m)
+    }
+
+    /// Algorithm 4: outer solve every c steps off the loop, inner feedback every step.
+    fn cascading(
+        &mut self,
+        now_s: f64,
+        m: &UavMeasurement,
+        boat: Option<BoatKnowledge>,
+        report: &mut UavReport,
+    ) -> UavCommand {
+        if let Some((h, v, failure)) = self.delivered.take() {
+            report.horizontal = h;
+            report.vertical = v;
+            report.failure = failure;
+        }
+        let c = self.p.cascading.c as u64;
+        if let Some(boat) = boat {
+            let due = self.plan.is_none() || report.k % c == 0;
+            if due && self.job.is_none() {
+                if let Some(planner) = self.planner.take() {
+                    let input = UavPlanInput {
+                        t0_s: now_s,
+                        planar: m.planar,
+                        vertical: m.vertical,
+                        boat,
+                    };
+                    self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
+                }
+            }
+        }
+        let Some(plan) = &self.plan else {
+            report.mode = if self.boat_plan.is_none() {
+                UavMode::WaitingForPeer
+            } else {
+                UavMode::Hover
+            };
+            return self.hover(m);
+        };
+        let ts = self.p.ts;
+        let j = age_steps(plan.t0_s, now_s, ts);
+        report.mode = UavMode::Tracking;
+        report.plan_index = Some(j);
+        report.stages_in_zone = plan.stages_in_zone;
+        let cp = &self.p.cascading;
+        let Some((x_plan, ff)) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation) else {
+            report.mode = UavMode::Hover;
+            return self.hover(m);
+        };
+        let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
+        let [ax, ay] = track(ff, &x_plan, &m.planar, &cp.uav_gains, &self.p.uav);
+        // Vertical: past the plan's end hold its last state with no feedforward.
+        let last = plan.vertical.states.len().saturating_sub(1);
+        let v_plan = plan.vertical.states.get(j.min(last)).copied().unwrap_or(m.vertical);
+        let w_ff = if cp.feedforward {
+            plan.vertical.inputs.get(j).copied().unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        let g = cp.uav_vertical_gain;
+        let w_des = w_ff + g[0] * (v_plan.h - m.vertical.h) + g[1] * (v_plan.w - m.vertical.w);
+        UavCommand {
+            ax,
+            ay,
+            w_des: w_des.clamp(self.p.wmin, self.p.wmax),
+        }
+    }
+
+    /// Brake horizontally, hold altitude.
+    fn hover(&self, m: &UavMeasurement) -> UavCommand {
+        let [ax, ay] = brake(&m.planar, &self.p.uav);
+        UavCommand { ax, ay, w_des: 0.0 }
+    }
+
+    /// Last line of defence: never a NaN or out-of-range command.
+    fn sanitise(&self, c: UavCommand, m: &UavMeasurement) -> UavCommand {
+        if ![c.ax, c.ay, c.w_des].iter().all(|v| v.is_finite()) {
+            let safe = PlanarState::default();
+            let [ax, ay] = if m.planar.is_finite() {
+                brake(&m.planar, &self.p.uav)
+            } else {
+                brake(&safe, &self.p.uav)
+            };
+            return UavCommand { ax, ay, w_des: 0.0 };
+        }
+        let [lx, ly] = [self.p.uav.axes[0].amax, self.p.uav.axes[1].amax];
+        UavCommand {
+            ax: c.ax.clamp(-lx, lx),
+            ay: c.ay.clamp(-ly, ly),
+            w_des: c.w_des.clamp(self.p.wmin, self.p.wmax),
+        }
+    }
+}
+
+/// The plan's inputs at step `j`, or `None` once it has run out.
+fn command_from_plan(plan: &UavPlan, j: usize) -> Option<UavCommand> {
+    let [ax, ay] = *plan.horizontal.inputs.get(j)?;
+    let w_des = *plan.vertical.inputs.get(j)?;
+    Some(UavCommand { ax, ay, w_des })
+}
+
+/// The drone's planned horizontal state `j` steps into `plan` (extrapolated past its end).
+pub fn planned_state(plan: &UavPlan, j: usize, params: &ControlParams) -> Option<PlanarState> {
+    state_at(&plan.horizontal.states, j, params.ts, params.extrapolation)
+}

@@ -1,0 +1,398 @@
+//! Horizontal problems 4.3 (centralised), 4.7 and 4.8 (distributed), one QP per axis.
+//!
+//! With axis-separable weights (checked by the config) and box constraints, the east and
+//! north axes share nothing, so each is its own QP of a quarter the size. Per axis and per
+//! vehicle the variables are the states `[p_i, v_i]` (i = 0…N), the inputs `a_i` (i < N) and
+//! one slack `s_i ≥ 0` per stage that softens the speed box `|v_i| ≤ vmax + s_i` with the
+//! exact penalty `ρ·s_i`. Input boxes stay hard. Dynamics are equality rows, the first
+//! state is pinned by two rows whose right-hand side is the only data updated per step
+//! (plus q, for the tracking problem's reference).
+
+use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus};
+use crate::config::Mat2;
+use crate::model::AxisModel;
+use crate::plan::{PlanarState, PlanarTrajectory};
+
+/// One vehicle along one axis: its model, box half-widths and input weight.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisVehicle {
+    pub model: AxisModel,
+    /// Speed box half-width [m/s] (vmax/√2).
+    pub vmax: f64,
+    /// Input box half-width [m/s²] (amax/√2).
+    pub amax: f64,
+    /// Input weight r in r·a².
+    pub r: f64,
+}
+
+/// Error weights on `[position, velocity]` of one axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisWeights {
+    pub q: Mat2,
+    pub p: Mat2,
+}
+
+/// How state constraints are imposed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StateConstraints {
+    /// Exact L1 penalty with this weight per unit of violation.
+    Soft(f64),
+    /// Hard (slacks pinned at zero); only for checking the soft form in tests.
+    Hard,
+}
+
+/// Variable indices of one vehicle's block.
+#[derive(Clone, Copy, Debug)]
+struct Block {
+    offset: usize,
+    n: usize,
+}
+
+impl Block {
+    fn len(n: usize) -> usize {
+        2 * (n + 1) + n + (n + 1)
+    }
+    fn x(&self, i: usize, c: usize) -> usize {
+        self.offset + 2 * i + c
+    }
+    fn u(&self, i: usize) -> usize {
+        self.offset + 2 * (self.n + 1) + i
+    }
+    fn s(&self, i: usize) -> usize {
+        self.offset + 2 * (self.n + 1) + self.n + i
+    }
+}
+
+/// Adds a vehicle's dynamics and constraints; returns the two rows pinning its first state.
+fn add_vehicle(
+    b: &mut QpBuilder,
+    blk: Block,
+    v: &AxisVehicle,
+    constraints: StateConstraints,
+) -> [Row; 2] {
+    let n = blk.n;
+    let x0 = [b.eq(&[(blk.x(0, 0), 1.0)], 0.0), b.eq(&[(blk.x(0, 1), 1.0)], 0.0)];
+    let a = &v.model.a;
+    let bb = &v.model.b;
+    for i in 0..n {
+        for r in 0..2 {
+            b.eq(
+                &[
+                    (blk.x(i + 1, r), 1.0),
+                    (blk.x(i, 0), -a[(r, 0)]),
+                    (blk.x(i, 1), -a[(r, 1)]),
+                    (blk.u(i), -bb[r]),
+                ],
+                0.0,
+            );
+        }
+    }
+    for i in 0..=n {
+        b.le(&[(blk.x(i, 1), 1.0), (blk.s(i), -1.0)], v.vmax);
+        b.le(&[(blk.x(i, 1), -1.0), (blk.s(i), -1.0)], v.vmax);
+        b.le(&[(blk.s(i), -1.0)], 0.0);
+        match constraints {
+            StateConstraints::Soft(rho) => b.add_q(blk.s(i), rho),
+            StateConstraints::Hard => {
+                b.le(&[(blk.s(i), 1.0)], 0.0);
+            }
+        }
+    }
+    for i in 0..n {
+        b.le(&[(blk.u(i), 1.0)], v.amax);
+        b.le(&[(blk.u(i), -1.0)], v.amax);
+        b.add_p(blk.u(i), blk.u(i), 2.0 * v.r);
+    }
+    x0
+}
+
+/// Adds `(x_i - y_i)ᵀ W (x_i - y_i)` for states of blocks `x` and (optionally) `y`.
+fn add_error_cost(b: &mut QpBuilder, x: Block, y: Option<Block>, w: &AxisWeights) {
+    for i in 0..=x.n {
+        let m = if i < x.n { &w.q } else { &w.p };
+        for r in 0..2 {
+            for c in r..2 {
+                // ½·zᵀPz convention: P = 2W. Off-diagonal entries appear once in the upper triangle.
+                let v = 2.0 * m[r][c];
+                b.add_p(x.x(i, r), x.x(i, c), v);
+                if let Some(y) = y {
+                    b.add_p(y.x(i, r), y.x(i, c), v);
+                }
+            }
+            if let Some(y) = y {
+                for c in 0..2 {
+                    b.add_p(x.x(i, r), y.x(i, c), -2.0 * m[r][c]);
+                }
+            }
+        }
+    }
+}
+
+fn states(x: &[f64], blk: Block) -> Vec<[f64; 2]> {
+    (0..=blk.n)
+        .map(|i| [x[blk.x(i, 0)], x[blk.x(i, 1)]])
+        .collect()
+}
+
+fn inputs(x: &[f64], blk: Block) -> Vec<f64> {
+    (0..blk.n).map(|i| x[blk.u(i)]).collect()
+}
+
+/// Centralised problem 4.3 along one axis: both vehicles free, cost on their difference.
+#[derive(Debug)]
+pub struct CentralisedAxisQp {
+    qp: Qp,
+    uav: Block,
+    usv: Block,
+    uav_x0: [Row; 2],
+    usv_x0: [Row; 2],
+}
+
+impl CentralisedAxisQp {
+    pub fn new(
+        n: usize,
+        uav: &AxisVehicle,
+        usv: &AxisVehicle,
+        weights: &AxisWeights,
+        constraints: StateConstraints,
+        settings: QpSettings,
+    ) -> Result<Self, QpError> {
+        let len = Block::len(n);
+        let ub = Block { offset: 0, n };
+        let bb = Block { offset: len, n };
+        let mut b = QpBuilder::new(2 * len);
+        let uav_x0 = add_vehicle(&mut b, ub, uav, constraints);
+        let usv_x0 = add_vehicle(&mut b, bb, usv, constraints);
+        add_error_cost(&mut b, ub, Some(bb), weights);
+        Ok(Self {
+            qp: b.build(settings)?,
+            uav: ub,
+            usv: bb,
+            uav_x0,
+            usv_x0,
+        })
+    }
+
+    /// Solves from the measured `[p, v]` of each vehicle.
+    pub fn solve(&mut self, uav: [f64; 2], usv: [f64; 2]) -> Result<SolveInfo, QpError> {
+        let b = self.qp.b_mut();
+        for c in 0..2 {
+            b[self.uav_x0[c]] = uav[c];
+            b[self.usv_x0[c]] = usv[c];
+        }
+        self.qp.push_b()?;
+        self.qp.solve()
+    }
+
+    pub fn uav_states(&self) -> Vec<[f64; 2]> {
+        states(self.qp.x(), self.uav)
+    }
+    pub fn usv_states(&self) -> Vec<[f64; 2]> {
+        states(self.qp.x(), self.usv)
+    }
+    pub fn uav_inputs(&self) -> Vec<f64> {
+        inputs(self.qp.x(), self.uav)
+    }
+    pub fn usv_inputs(&self) -> Vec<f64> {
+        inputs(self.qp.x(), self.usv)
+    }
+    /// The underlying QP, for KKT checks.
+    pub fn qp(&self) -> &Qp {
+        &self.qp
+    }
+}
+
+/// Distributed problem 4.7 / 4.8 along one axis: one vehicle free, tracking a fixed
+/// reference trajectory (the other vehicle's received plan, shifted by its age).
+#[derive(Debug)]
+pub struct TrackingAxisQp {
+    qp: Qp,
+    blk: Block,
+    x0: [Row; 2],
+    weights: AxisWeights,
+}
+
+impl TrackingAxisQp {
+    pub fn new(
+        n: usize,
+        vehicle: &AxisVehicle,
+        weights: &AxisWeights,
+        constraints: StateConstraints,
+        settings: QpSettings,
+    ) -> Result<Self, QpError> {
+        let blk = Block { offset: 0, n };
+        let mut b = QpBuilder::new(Block::len(n));
+        let x0 = add_vehicle(&mut b, blk, vehicle, constraints);
+        add_error_cost(&mut b, blk, None, weights);
+        Ok(Self {
+            qp: b.build(settings)?,
+            blk,
+            x0,
+            weights: *weights,
+        })
+    }
+
+    /// Horizon N.
+    pub fn horizon(&self) -> usize {
+        self.blk.n
+    }
+
+    /// Solves from `x0` toward `reference` (N+1 `[p, v]` pairs).
+    pub fn solve(&mut self, x0: [f64; 2], reference: &[[f64; 2]]) -> Result<SolveInfo, QpError> {
+        let n = self.blk.n;
+        if reference.len() != n + 1 {
+            return Err(QpError::Update(format!(
+                "reference has {} states, the horizon needs {}",
+                reference.len(),
+                n + 1
+            )));
+        }
+        let blk = self.blk;
+        let w = self.weights;
+        let q = self.qp.q_mut();
+        for (i, r) in reference.iter().enumerate() {
+            let m = if i < n { &w.q } else { &w.p };
+            for row in 0..2 {
+                // Linear term of (x - r)ᵀW(x - r): -2·W·r.
+                q[blk.x(i, row)] = -2.0 * (m[row][0] * r[0] + m[row][1] * r[1]);
+            }
+        }
+        self.qp.push_q()?;
+        let b = self.qp.b_mut();
+        b[self.x0[0]] = x0[0];
+        b[self.x0[1]] = x0[1];
+        self.qp.push_b()?;
+        self.qp.solve()
+    }
+
+    pub fn states(&self) -> Vec<[f64; 2]> {
+        states(self.qp.x(), self.blk)
+    }
+    pub fn inputs(&self) -> Vec<f64> {
+        inputs(self.qp.x(), self.blk)
+    }
+    pub fn qp(&self) -> &Qp {
+        &self.qp
+    }
+}
+
+/// Sums two per-axis reports into one: worst status, most iterations, total time and cost.
+pub fn combine(a: SolveInfo, b: SolveInfo) -> SolveInfo {
+    let status = if a.status == SolveStatus::Solved {
+        b.status
+    } else {
+        a.status
+    };
+    SolveInfo {
+        status,
+        iterations: a.iterations.max(b.iterations),
+        solve_time_s: a.solve_time_s + b.solve_time_s,
+        objective: a.objective + b.objective,
+    }
+}
+
+fn planar(x: &[Vec<[f64; 2]>; 2], u: &[Vec<f64>; 2]) -> PlanarTrajectory {
+    PlanarTrajectory {
+        states: x[0]
+            .iter()
+            .zip(&x[1])
+            .map(|(ex, ny)| PlanarState::from_axes(*ex, *ny))
+            .collect(),
+        inputs: u[0].iter().zip(&u[1]).map(|(a, b)| [*a, *b]).collect(),
+    }
+}
+
+/// Vehicle data for both axes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanarVehicle {
+    pub axes: [AxisVehicle; 2],
+}
+
+/// The centralised horizontal planner: both axes of problem 4.3.
+#[derive(Debug)]
+pub struct CentralisedHorizontal {
+    axes: [CentralisedAxisQp; 2],
+}
+
+impl CentralisedHorizontal {
+    pub fn new(
+        n: usize,
+        uav: &PlanarVehicle,
+        usv: &PlanarVehicle,
+        weights: &[AxisWeights; 2],
+        constraints: StateConstraints,
+        settings: QpSettings,
+    ) -> Result<Self, QpError> {
+        let axis = |a: usize| {
+            CentralisedAxisQp::new(n, &uav.axes[a], &usv.axes[a], &weights[a], constraints, settings)
+        };
+        Ok(Self {
+            axes: [axis(0)?, axis(1)?],
+        })
+    }
+
+    /// Plans both vehicles from their measured states; returns (drone, boat, report).
+    pub fn solve(
+        &mut self,
+        uav: &PlanarState,
+        usv: &PlanarState,
+    ) -> Result<(PlanarTrajectory, PlanarTrajectory, SolveInfo), QpError> {
+        let ix = self.axes[0].solve(uav.axis(0), usv.axis(0))?;
+        let iy = self.axes[1].solve(uav.axis(1), usv.axis(1))?;
+        let [ax, ay] = &self.axes;
+        let drone = planar(&[ax.uav_states(), ay.uav_states()], &[ax.uav_inputs(), ay.uav_inputs()]);
+        let boat = planar(&[ax.usv_states(), ay.usv_states()], &[ax.usv_inputs(), ay.usv_inputs()]);
+        Ok((drone, boat, combine(ix, iy)))
+    }
+
+    pub fn axis(&self, a: usize) -> &CentralisedAxisQp {
+        &self.axes[a]
+    }
+}
+
+/// The distributed horizontal planner of one vehicle: both axes of problem 4.7 or 4.8.
+#[derive(Debug)]
+pub struct TrackingHorizontal {
+    axes: [TrackingAxisQp; 2],
+}
+
+impl TrackingHorizontal {
+    pub fn new(
+        n: usize,
+        vehicle: &PlanarVehicle,
+        weights: &[AxisWeights; 2],
+        constraints: StateConstraints,
+        settings: QpSettings,
+    ) -> Result<Self, QpError> {
+        let axis =
+            |a: usize| TrackingAxisQp::new(n, &vehicle.axes[a], &weights[a], constraints, settings);
+        Ok(Self {
+            axes: [axis(0)?, axis(1)?],
+        })
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.axes[0].horizon()
+    }
+
+    /// Plans from `own` toward `reference` (N+1 states of the other vehicle).
+    pub fn solve(
+        &mut self,
+        own: &PlanarState,
+        reference: &[PlanarState],
+    ) -> Result<(PlanarTrajectory, SolveInfo), QpError> {
+        let rx: Vec<[f64; 2]> = reference.iter().map(|s| s.axis(0)).collect();
+        let ry: Vec<[f64; 2]> = reference.iter().map(|s| s.axis(1)).collect();
+        let ix = self.axes[0].solve(own.axis(0), &rx)?;
+        let iy = self.axes[1].solve(own.axis(1), &ry)?;
+        let [ax, ay] = &self.axes;
+        Ok((
+            planar(&[ax.states(), ay.states()], &[ax.inputs(), ay.inputs()]),
+            combine(ix, iy),
+        ))
+    }
+
+    pub fn axis(&self, a: usize) -> &TrackingAxisQp {
+        &self.axes[a]
+    }
+}

@@ -1,0 +1,108 @@
+//! The safe region and touchdown limits of SPEC §3, as plain functions of (d, h, w).
+//!
+//! The MPC uses [`SafetyGeometry::min_height`] as a per-stage lower bound on h; the
+//! simulators and log review use the same functions to score true trajectories.
+
+use crate::config::Config;
+
+/// The landing geometry and touchdown limits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SafetyGeometry {
+    /// Safe height away from the boat [m].
+    pub hs: f64,
+    /// Safe landing distance [m]: inside it (b = 1) the drone may descend.
+    pub ds: f64,
+    /// Landing-platform radius [m], `dl < ds`.
+    pub dl: f64,
+    /// Lowest vertical velocity [m/s], < 0.
+    pub wmin: f64,
+    /// Descent speed allowed at touchdown [m/s], < 0.
+    pub wmin_land: f64,
+    /// Touchdown cone slope [1/s].
+    pub k1: f64,
+}
+
+impl SafetyGeometry {
+    pub fn new(config: &Config) -> Self {
+        Self {
+            hs: config.safety.hs_m,
+            ds: config.safety.ds_m,
+            dl: config.safety.dl_m,
+            wmin: config.uav.wmin_mps,
+            wmin_land: config.uav.wmin_land_mps,
+            k1: config.uav.k1_per_s,
+        }
+    }
+
+    /// The binary b of (3.11): whether a horizontal distance `d` is inside the safe landing distance.
+    pub fn in_landing_zone(&self, d: f64) -> bool {
+        d < self.ds
+    }
+
+    /// The lowest safe height above the deck at horizontal distance `d` (constraint 3.11):
+    /// `hs` outside ds, the cone `hs (d - dl)/(ds - dl)` inside. Continuous at d = ds, and
+    /// negative (no bound above the deck) inside the platform radius dl.
+    pub fn min_height(&self, d: f64) -> f64 {
+        if self.in_landing_zone(d) {
+            self.hs * (d - self.dl) / (self.ds - self.dl)
+        } else {
+            self.hs
+        }
+    }
+
+    /// How far [m] below the lowest safe height the point (d, h) is; 0 when safe.
+    /// This is the vertical depth into the unsafe region, an upper bound on the distance
+    /// to the safe set.
+    pub fn violation(&self, d: f64, h: f64) -> f64 {
+        (self.min_height(d) - h).max(0.0)
+    }
+
+    /// The lowest vertical velocity allowed at height `h` (3.12, 3.13).
+    pub fn min_climb(&self, h: f64) -> f64 {
+        self.wmin.max(-self.k1 * h + self.wmin_land)
+    }
+
+    /// Margin [m/s] of the vertical velocity `w` over the touchdown limits at height `h`;
+    /// negative when the drone descends faster than allowed.
+    pub fn touchdown_margin(&self, h: f64, w: f64) -> f64 {
+        w - self.min_climb(h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn geometry() -> SafetyGeometry {
+        SafetyGeometry::new(&Config::default())
+    }
+
+    #[test]
+    fn safe_height_is_continuous_at_the_landing_distance() {
+        let g = geometry();
+        assert!((g.min_height(g.ds - 1e-9) - g.hs).abs() < 1e-6);
+        assert_eq!(g.min_height(g.ds), g.hs);
+        assert_eq!(g.min_height(g.dl), 0.0);
+        assert!(g.min_height(0.0) < 0.0);
+    }
+
+    #[test]
+    fn violation_is_depth_below_the_bound() {
+        let g = geometry();
+        assert_eq!(g.violation(10.0, 6.0), 0.0);
+        assert!((g.violation(10.0, 4.0) - 1.0).abs() < 1e-12);
+        // Halfway between dl and ds the cone is at hs/2.
+        let mid = 0.5 * (g.dl + g.ds);
+        assert!((g.violation(mid, 0.0) - g.hs / 2.0).abs() < 1e-12);
+        assert_eq!(g.violation(0.5 * g.dl, 0.0), 0.0);
+    }
+
+    #[test]
+    fn touchdown_limit_tightens_near_the_deck() {
+        let g = geometry();
+        assert_eq!(g.min_climb(100.0), g.wmin);
+        assert!((g.min_climb(0.0) - g.wmin_land).abs() < 1e-12);
+        assert!(g.touchdown_margin(0.0, -0.35) < 0.0);
+        assert!(g.touchdown_margin(0.0, -0.25) > 0.0);
+    }
+}
