@@ -63,7 +63,9 @@ impl AttitudeCommand {
     }
     /// Tilt of the body's up axis from vertical [rad].
     pub fn tilt_rad(&self) -> f64 {
-        (self.roll_rad.cos() * self.pitch_rad.cos()).clamp(-1.0, 1.0).acos()
+        (self.roll_rad.cos() * self.pitch_rad.cos())
+            .clamp(-1.0, 1.0)
+            .acos()
     }
 }
 
@@ -78,9 +80,16 @@ pub fn command_angles(
     heading_enu_rad: f64,
     p: &AttitudeParams,
 ) -> AttitudeCommand {
-    if ![ax, ay, w_des, w, heading_enu_rad].iter().all(|v| v.is_finite()) {
+    if ![ax, ay, w_des, w, heading_enu_rad]
+        .iter()
+        .all(|v| v.is_finite())
+    {
         return AttitudeCommand {
-            heading_enu_rad: if heading_enu_rad.is_finite() { heading_enu_rad } else { 0.0 },
+            heading_enu_rad: if heading_enu_rad.is_finite() {
+                heading_enu_rad
+            } else {
+                0.0
+            },
             specific_thrust_mps2: p.g,
             ..AttitudeCommand::default()
         };

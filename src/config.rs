@@ -562,11 +562,7 @@ fn check_symmetric(
     for (i, row) in rows.iter().enumerate() {
         for (j, v) in row.iter().enumerate() {
             if !v.is_finite() {
-                return invalid(
-                    &format!("{key}[{i}][{j}]"),
-                    v,
-                    "must be a finite number",
-                );
+                return invalid(&format!("{key}[{i}][{j}]"), v, "must be a finite number");
             }
             m[(i, j)] = *v;
         }
@@ -575,7 +571,11 @@ fn check_symmetric(
     for i in 0..n {
         for j in 0..i {
             if (m[(i, j)] - m[(j, i)]).abs() > 1e-12 * scale {
-                return invalid(key, shown, format!("must be symmetric ([{i}][{j}] ≠ [{j}][{i}])"));
+                return invalid(
+                    key,
+                    shown,
+                    format!("must be symmetric ([{i}][{j}] ≠ [{j}][{i}])"),
+                );
             }
         }
     }

@@ -29,7 +29,9 @@ pub fn place_poles(model: &AxisModel, poles: [f64; 2]) -> Result<RowVector2<f64>
         return Err(FeedbackError::Uncontrollable(det));
     }
     // Invariant: det checked non-zero just above.
-    let inv = ctrb.try_inverse().ok_or(FeedbackError::Uncontrollable(det))?;
+    let inv = ctrb
+        .try_inverse()
+        .ok_or(FeedbackError::Uncontrollable(det))?;
     let [p1, p2] = poles;
     let phi = a * a - a * (p1 + p2) + Matrix2::identity() * (p1 * p2);
     Ok(RowVector2::new(0.0, 1.0) * inv * phi)

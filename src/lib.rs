@@ -7,6 +7,9 @@
 //! local simulation (both vehicles in one process, simulated link), run by
 //! `rendezvous simulate`. See `docs/design.md` for frames, signs and the QP layouts.
 
+// Index loops over 2×2 blocks read like the math they implement.
+#![allow(clippy::needless_range_loop)]
+
 pub mod attitude;
 pub mod config;
 pub mod control;

@@ -52,7 +52,12 @@ impl PlanarState {
 
     /// This state advanced by `dt` [s] at constant velocity.
     pub fn coast(&self, dt: f64) -> Self {
-        Self::new(self.px + self.vx * dt, self.py + self.vy * dt, self.vx, self.vy)
+        Self::new(
+            self.px + self.vx * dt,
+            self.py + self.vy * dt,
+            self.vx,
+            self.vy,
+        )
     }
 }
 
@@ -175,7 +180,9 @@ mod tests {
     #[test]
     fn window_shifts_then_extrapolates() {
         let p = plan();
-        let w = p.window(1, 3, 0.1, Extrapolation::ConstantVelocity).unwrap();
+        let w = p
+            .window(1, 3, 0.1, Extrapolation::ConstantVelocity)
+            .unwrap();
         assert_eq!(w[0], p.states[1]);
         assert!((w[1].px - 0.2).abs() < 1e-12 && (w[1].py + 0.2).abs() < 1e-12);
         assert!((w[2].px - 0.3).abs() < 1e-12 && (w[2].py + 0.4).abs() < 1e-12);
@@ -185,7 +192,10 @@ mod tests {
 
     #[test]
     fn empty_plan_gives_nothing() {
-        let p = TimedPlan { t0_s: 0.0, states: vec![] };
+        let p = TimedPlan {
+            t0_s: 0.0,
+            states: vec![],
+        };
         assert!(p.window(0, 2, 0.1, Extrapolation::Hold).is_none());
     }
 }

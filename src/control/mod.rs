@@ -123,16 +123,15 @@ impl ControlParams {
         let ts = config.ts();
         let sqrt2 = std::f64::consts::SQRT_2;
         let w = &config.weights;
-        let vehicle = |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2]| {
-            PlanarVehicle {
+        let vehicle =
+            |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2]| PlanarVehicle {
                 axes: [0, 1].map(|a| AxisVehicle {
                     model: *models[a],
                     vmax: vmax / sqrt2,
                     amax: amax / sqrt2,
                     r: r[a][a],
                 }),
-            }
-        };
+            };
         let uav = vehicle(
             [&models.uav_x, &models.uav_y],
             config.uav.vmax_mps,
@@ -181,15 +180,26 @@ impl ControlParams {
                 gain(&models.uav_y, "drone north axis")?,
             ],
             uav_vertical_gain: gain(&models.uav_v, "drone vertical axis")?,
-            usv_gains: [gain(&models.usv, "boat axes")?, gain(&models.usv, "boat axes")?],
+            usv_gains: [
+                gain(&models.usv, "boat axes")?,
+                gain(&models.usv, "boat axes")?,
+            ],
         };
         Ok(Self {
             algorithm,
             ts,
             horizon,
             geometry: SafetyGeometry::new(config),
-            uav: if algorithm == Algorithm::Centralised { uav } else { uav_d },
-            usv: if algorithm == Algorithm::Centralised { usv } else { usv_d },
+            uav: if algorithm == Algorithm::Centralised {
+                uav
+            } else {
+                uav_d
+            },
+            usv: if algorithm == Algorithm::Centralised {
+                usv
+            } else {
+                usv_d
+            },
             wmin: config.uav.wmin_mps,
             wmax: config.uav.wmax_mps,
             centralised_weights: weights(&w.q, &w.p),

@@ -9,7 +9,9 @@ use std::collections::VecDeque;
 
 use serde::Serialize;
 
-use super::planner::{BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner};
+use super::planner::{
+    BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner,
+};
 use super::{ControlError, ControlParams, PeerMessage, brake, planned_at, track};
 use crate::attitude::{AttitudeCommand, command_angles};
 use crate::config::Algorithm;
@@ -47,6 +49,19 @@ pub enum UavMode {
     Fallback,
     /// No usable plan: braking, holding altitude.
     Hover,
+}
+
+impl UavMode {
+    /// The snake_case name, as in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::WaitingForPeer => "waiting_for_peer",
+            Self::Planned => "planned",
+            Self::Tracking => "tracking",
+            Self::Fallback => "fallback",
+            Self::Hover => "hover",
+        }
+    }
 }
 
 /// The step's outcome, for logs and traces.
@@ -311,7 +326,12 @@ impl UavController {
     }
 
     /// The previous plan's input for now, or hover when it has run out.
-    fn follow_previous(&self, now_s: f64, m: &UavMeasurement, report: &mut UavReport) -> UavCommand {
+    fn follow_previous(
+        &self,
+        now_s: f64,
+        m: &UavMeasurement,
+        report: &mut UavReport,
+    ) -> UavCommand {
         if let Some(plan) = &self.plan {
             let j = age_steps(plan.t0_s, now_s, self.p.ts);
             if let Some(c) = command_from_plan(plan, j) {
@@ -340,17 +360,18 @@ impl UavController {
         }
         let c = self.p.cascading.c as u64;
         if let Some(boat) = boat {
-            let due = self.plan.is_none() || report.k % c == 0;
-            if due && self.job.is_none() {
-                if let Some(planner) = self.planner.take() {
-                    let input = UavPlanInput {
-                        t0_s: now_s,
-                        planar: m.planar,
-                        vertical: m.vertical,
-                        boat,
-                    };
-                    self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
-                }
+            let due = self.plan.is_none() || report.k.is_multiple_of(c);
+            if due
+                && self.job.is_none()
+                && let Some(planner) = self.planner.take()
+            {
+                let input = UavPlanInput {
+                    t0_s: now_s,
+                    planar: m.planar,
+                    vertical: m.vertical,
+                    boat,
+                };
+                self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
             }
         }
         let Some(plan) = &self.plan else {
@@ -375,7 +396,12 @@ impl UavController {
         let [ax, ay] = track(ff, &x_plan, &m.planar, &cp.uav_gains, &self.p.uav);
         // Vertical: past the plan's end hold its last state with no feedforward.
         let last = plan.vertical.states.len().saturating_sub(1);
-        let v_plan = plan.vertical.states.get(j.min(last)).copied().unwrap_or(m.vertical);
+        let v_plan = plan
+            .vertical
+            .states
+            .get(j.min(last))
+            .copied()
+            .unwrap_or(m.vertical);
         let w_ff = if cp.feedforward {
             plan.vertical.inputs.get(j).copied().unwrap_or(0.0)
         } else {

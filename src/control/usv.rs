@@ -37,6 +37,21 @@ pub enum UsvMode {
     Idle,
 }
 
+impl UsvMode {
+    /// The snake_case name, as in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::WaitingForPeer => "waiting_for_peer",
+            Self::Following => "following",
+            Self::Holding => "holding",
+            Self::Planned => "planned",
+            Self::Tracking => "tracking",
+            Self::Fallback => "fallback",
+            Self::Idle => "idle",
+        }
+    }
+}
+
 /// The step's outcome, for logs and traces.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct UsvReport {
@@ -226,7 +241,12 @@ impl UsvController {
                     t0_s: now_s,
                     states: plan.horizontal.states.clone(),
                 }));
-                let u = plan.horizontal.inputs.first().copied().unwrap_or([0.0, 0.0]);
+                let u = plan
+                    .horizontal
+                    .inputs
+                    .first()
+                    .copied()
+                    .unwrap_or([0.0, 0.0]);
                 self.plan = Some(plan);
                 u
             }
@@ -255,17 +275,18 @@ impl UsvController {
         let c = self.p.cascading.c as u64;
         match reference {
             Some(reference) => {
-                let due = self.plan.is_none() || report.k % c == 0;
-                if due && self.job.is_none() {
-                    if let Some(planner) = self.planner.take() {
-                        self.job = Some(UsvJob::new(
-                            planner,
-                            now_s,
-                            *state,
-                            reference,
-                            self.plan.is_none(),
-                        ));
-                    }
+                let due = self.plan.is_none() || report.k.is_multiple_of(c);
+                if due
+                    && self.job.is_none()
+                    && let Some(planner) = self.planner.take()
+                {
+                    self.job = Some(UsvJob::new(
+                        planner,
+                        now_s,
+                        *state,
+                        reference,
+                        self.plan.is_none(),
+                    ));
                 }
             }
             None => {
@@ -296,7 +317,11 @@ impl UsvController {
         let mut out = [0.0; 2];
         for a in 0..2 {
             let lim = self.p.usv.axes[a].amax;
-            out[a] = if u[a].is_finite() { u[a].clamp(-lim, lim) } else { 0.0 };
+            out[a] = if u[a].is_finite() {
+                u[a].clamp(-lim, lim)
+            } else {
+                0.0
+            };
         }
         out
     }

@@ -71,7 +71,10 @@ fn add_vehicle(
     constraints: StateConstraints,
 ) -> [Row; 2] {
     let n = blk.n;
-    let x0 = [b.eq(&[(blk.x(0, 0), 1.0)], 0.0), b.eq(&[(blk.x(0, 1), 1.0)], 0.0)];
+    let x0 = [
+        b.eq(&[(blk.x(0, 0), 1.0)], 0.0),
+        b.eq(&[(blk.x(0, 1), 1.0)], 0.0),
+    ];
     let a = &v.model.a;
     let bb = &v.model.b;
     for i in 0..n {
@@ -324,7 +327,14 @@ impl CentralisedHorizontal {
         settings: QpSettings,
     ) -> Result<Self, QpError> {
         let axis = |a: usize| {
-            CentralisedAxisQp::new(n, &uav.axes[a], &usv.axes[a], &weights[a], constraints, settings)
+            CentralisedAxisQp::new(
+                n,
+                &uav.axes[a],
+                &usv.axes[a],
+                &weights[a],
+                constraints,
+                settings,
+            )
         };
         Ok(Self {
             axes: [axis(0)?, axis(1)?],
@@ -340,8 +350,14 @@ impl CentralisedHorizontal {
         let ix = self.axes[0].solve(uav.axis(0), usv.axis(0))?;
         let iy = self.axes[1].solve(uav.axis(1), usv.axis(1))?;
         let [ax, ay] = &self.axes;
-        let drone = planar(&[ax.uav_states(), ay.uav_states()], &[ax.uav_inputs(), ay.uav_inputs()]);
-        let boat = planar(&[ax.usv_states(), ay.usv_states()], &[ax.usv_inputs(), ay.usv_inputs()]);
+        let drone = planar(
+            &[ax.uav_states(), ay.uav_states()],
+            &[ax.uav_inputs(), ay.uav_inputs()],
+        );
+        let boat = planar(
+            &[ax.usv_states(), ay.usv_states()],
+            &[ax.usv_inputs(), ay.usv_inputs()],
+        );
         Ok((drone, boat, combine(ix, iy)))
     }
 

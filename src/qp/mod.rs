@@ -437,7 +437,9 @@ mod tests {
         b.le(&[(0, -1.0)], -1.0);
         let mut qp = b.build(QpSettings::default()).unwrap();
         match qp.solve() {
-            Err(QpError::Failed { status, .. }) => assert_eq!(status, SolveStatus::PrimalInfeasible),
+            Err(QpError::Failed { status, .. }) => {
+                assert_eq!(status, SolveStatus::PrimalInfeasible)
+            }
             other => panic!("expected infeasibility, got {other:?}"),
         }
     }

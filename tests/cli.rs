@@ -1,0 +1,131 @@
+//! The `simulate` command as users and scripts see it: flags, `--json`, `--trace`, exit codes.
+
+use std::process::Command;
+
+fn rendezvous() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("rendezvous-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn json_is_exactly_one_object_with_the_documented_fields() {
+    let out = rendezvous()
+        .args(["simulate", "--algorithm", "cascading", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(
+        stdout.trim().lines().count(),
+        1,
+        "one line of JSON: {stdout}"
+    );
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(v["landed"], true);
+    assert!(v["landing_time_s"].as_f64().unwrap() > 0.0);
+    assert!(v["steps"].as_u64().unwrap() > 0);
+    assert!(v["max_safety_violation_m"].as_f64().unwrap() <= 0.05);
+    for key in [
+        "min_touchdown_speed_margin_mps",
+        "median_step_ms",
+        "max_step_ms",
+    ] {
+        assert!(v[key].is_number(), "{key} missing in {v}");
+    }
+    assert_eq!(v["solver_failures"], 0);
+    assert_eq!(v["algorithm"], "cascading");
+    assert_eq!(v["horizon"], 260);
+}
+
+#[test]
+fn trace_has_a_header_and_one_row_per_step_and_exit_3_when_not_landed() {
+    let path = tmp("trace.csv");
+    let out = rendezvous()
+        .args([
+            "simulate",
+            "--algorithm",
+            "distributed",
+            "--horizon",
+            "20",
+            "--steps",
+            "40",
+            "--json",
+        ])
+        .arg("--trace")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "did not land in 40 steps: exit 3"
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["landed"], false);
+    assert!(v["landing_time_s"].is_null());
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    for col in [
+        "k",
+        "uav_px",
+        "usv_px",
+        "ax",
+        "w_des",
+        "axb",
+        "d_m",
+        "b_stages",
+        "plan_age_steps",
+        "uav_solve_ms",
+    ] {
+        assert!(header.contains(&col), "missing column {col}");
+    }
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 40);
+    assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
+}
+
+#[test]
+fn a_bad_config_value_exits_1_naming_the_key() {
+    let path = tmp("bad.toml");
+    std::fs::write(&path, "[safety]\ndl_m = 2.5\n").unwrap();
+    let out = rendezvous()
+        .arg("simulate")
+        .arg("--config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("safety.dl_m") && err.contains("2.5"),
+        "stderr: {err}"
+    );
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn a_bad_flag_value_is_a_usage_error() {
+    let out = rendezvous()
+        .args(["simulate", "--algorithm", "telepathic"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("telepathic"));
+    // A horizon of 0 passes clap but not validation: exit 1 naming the key.
+    let out = rendezvous()
+        .args(["simulate", "--horizon", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mpc.horizon.centralised"));
+}

@@ -1,0 +1,213 @@
+//! The thesis scenario in the local setup: each algorithm lands within the step limits,
+//! safely, with no solver failure; and the effect of link delay, loss and sampling time.
+
+use rendezvous::config::{Algorithm, Config};
+use rendezvous::sim::{self, SimOptions, SimSummary, TraceRow};
+
+/// The issue's acceptance bound on entering the unsafe region.
+const SAFE_M: f64 = 0.05;
+/// Touchdown limits are soft; allow solver-tolerance noise only.
+const TOUCHDOWN_TOL_MPS: f64 = 1e-3;
+
+fn fly(config: &Config, options: &SimOptions) -> (SimSummary, Vec<TraceRow>) {
+    let mut rows = Vec::new();
+    let s = sim::run(config, options, |r| rows.push(r.clone())).unwrap();
+    (s, rows)
+}
+
+fn thesis(algorithm: Algorithm, horizon: usize, max_steps: usize) -> (Config, SimOptions) {
+    let mut c = Config::default();
+    c.mpc.algorithm = algorithm;
+    c.mpc.horizon.set(algorithm, horizon);
+    c.validate().unwrap();
+    let mut o = SimOptions::from_config(&c);
+    o.max_steps = max_steps;
+    (c, o)
+}
+
+fn assert_safe_landing(s: &SimSummary, rows: &[TraceRow], what: &str) {
+    assert!(s.landed, "{what}: did not land in {} steps", s.steps);
+    assert!(
+        s.max_safety_violation_m <= SAFE_M,
+        "{what}: safety violation {}",
+        s.max_safety_violation_m
+    );
+    assert_eq!(s.solver_failures, 0, "{what}: solver failures");
+    assert!(
+        s.min_touchdown_speed_margin_mps >= -TOUCHDOWN_TOL_MPS,
+        "{what}: touchdown speed margin {}",
+        s.min_touchdown_speed_margin_mps
+    );
+    // On the deck, not beside it.
+    assert!(
+        s.touchdown_distance_m.unwrap() < 1.0,
+        "{what}: touchdown {} m off",
+        s.touchdown_distance_m.unwrap()
+    );
+    // The summary agrees with the trace it was computed beside.
+    assert_eq!(rows.len(), s.steps, "{what}: one trace row per step");
+    let worst = rows
+        .iter()
+        .map(|r| r.safety_violation_m)
+        .fold(0.0, f64::max);
+    assert!(worst <= s.max_safety_violation_m + 1e-12);
+    // Every command is finite and within the input boxes.
+    let amax = 5.0 / std::f64::consts::SQRT_2 + 1e-9;
+    for r in rows {
+        assert!(
+            r.ax.abs() <= amax && r.ay.abs() <= amax,
+            "{what}: input out of box at k={}",
+            r.k
+        );
+        assert!(
+            (-1.0 - 1e-9..=1.0 + 1e-9).contains(&r.w_des),
+            "{what}: w_des {} at k={}",
+            r.w_des,
+            r.k
+        );
+    }
+}
+
+#[test]
+fn centralised_lands_at_the_thesis_horizon() {
+    let (c, o) = thesis(Algorithm::Centralised, 68, 500);
+    let (s, rows) = fly(&c, &o);
+    assert_safe_landing(&s, &rows, "centralised N=68");
+    eprintln!(
+        "centralised N=68: landed in {:.2} s (thesis Table 5.2: 15.64 s)",
+        s.landing_time_s.unwrap()
+    );
+}
+
+#[test]
+fn distributed_lands_at_the_thesis_horizon() {
+    let (c, o) = thesis(Algorithm::Distributed, 79, 500);
+    let (s, rows) = fly(&c, &o);
+    assert_safe_landing(&s, &rows, "distributed N=79");
+    eprintln!(
+        "distributed N=79: landed in {:.2} s (thesis: 15.41 s)",
+        s.landing_time_s.unwrap()
+    );
+}
+
+#[test]
+fn cascading_lands_at_the_thesis_horizon_and_beats_the_thesis_inner_law() {
+    let (c, o) = thesis(Algorithm::Cascading, 260, 1000);
+    let (ours, rows) = fly(&c, &o);
+    assert_safe_landing(&ours, &rows, "cascading N=260 with feedforward");
+    assert!(ours.max_outer_solve_ms.is_some());
+    // Plans are exchanged only when new: about once every c steps each way.
+    assert!(
+        ours.datagrams_sent < 2 * ours.steps as u64 / 4,
+        "sent {}",
+        ours.datagrams_sent
+    );
+
+    let mut thesis_variant = c.clone();
+    thesis_variant.cascading.feedforward = false;
+    let (theirs, _) = fly(&thesis_variant, &o);
+    eprintln!(
+        "cascading N=260: ours (feedforward) landed={} in {:?} s, violation {:.3} m, touchdown margin {:.3} m/s; \
+         thesis inner law landed={} in {:?} s, violation {:.3} m, touchdown margin {:.3} m/s (thesis: 36.43 s, unsafe)",
+        ours.landed,
+        ours.landing_time_s,
+        ours.max_safety_violation_m,
+        ours.min_touchdown_speed_margin_mps,
+        theirs.landed,
+        theirs.landing_time_s,
+        theirs.max_safety_violation_m,
+        theirs.min_touchdown_speed_margin_mps,
+    );
+    // Without feedforward the inner law lags its plan: it breaks a constraint ours keeps.
+    assert!(
+        theirs.min_touchdown_speed_margin_mps < ours.min_touchdown_speed_margin_mps - 0.05
+            || theirs.max_safety_violation_m > ours.max_safety_violation_m + 0.05
+            || !theirs.landed,
+        "the thesis variant was expected to do worse"
+    );
+}
+
+#[test]
+fn distributed_with_a_five_step_delay_still_lands_safely() {
+    let (c, o) = thesis(Algorithm::Distributed, 79, 500);
+    let (base, _) = fly(&c, &o);
+    let mut delayed = o.clone();
+    delayed.delay_steps = 5;
+    let (s, rows) = fly(&c, &delayed);
+    assert_safe_landing(&s, &rows, "distributed N=79, delay 5 steps");
+    let later = s.landing_time_s.unwrap() - base.landing_time_s.unwrap();
+    eprintln!(
+        "distributed N=79: delay 5 steps (250 ms) lands {later:+.2} s later ({:.2} s vs {:.2} s)",
+        s.landing_time_s.unwrap(),
+        base.landing_time_s.unwrap()
+    );
+    assert!(
+        later >= 0.0,
+        "a delay should not speed the landing up ({later:+.2} s)"
+    );
+    assert!(later < 2.0, "the delay costs {later:.2} s");
+    // The drone sees the boat's plans at their true age.
+    assert!(rows.iter().skip(20).all(|r| r.plan_age_steps == Some(5)));
+}
+
+#[test]
+fn centralised_compensates_a_delay_and_survives_loss() {
+    let (c, o) = thesis(Algorithm::Centralised, 68, 500);
+    let mut delayed = o.clone();
+    delayed.delay_steps = 5;
+    let (s, rows) = fly(&c, &delayed);
+    assert_safe_landing(&s, &rows, "centralised, delay 5 steps");
+
+    let mut lossy = o.clone();
+    lossy.loss = 0.2;
+    lossy.seed = 7;
+    let (s, rows) = fly(&c, &lossy);
+    assert_safe_landing(&s, &rows, "centralised, 20 % loss");
+    assert!(s.datagrams_lost > 0);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_flight() {
+    let (c, mut o) = thesis(Algorithm::Distributed, 30, 500);
+    o.loss = 0.1;
+    o.accel_noise_mps2 = 0.2;
+    o.seed = 42;
+    let (a, ra) = fly(&c, &o);
+    let (b, rb) = fly(&c, &o);
+    assert_eq!(a.landing_time_s, b.landing_time_s);
+    assert_eq!(a.datagrams_lost, b.datagrams_lost);
+    let pos = |r: &[TraceRow]| {
+        r.iter()
+            .map(|r| (r.uav_px, r.uav_h, r.usv_px))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(pos(&ra), pos(&rb));
+    o.seed = 43;
+    let (_, rc) = fly(&c, &o);
+    assert_ne!(pos(&ra), pos(&rc), "the seed must matter");
+}
+
+#[test]
+fn another_sampling_time_lands_too() {
+    // 10 Hz with a horizon covering the same 3.4 s: the matrices are recomputed, not fixed.
+    let mut c = Config::default();
+    c.timing.ts_s = 0.1;
+    c.mpc.horizon.centralised = 34;
+    c.validate().unwrap();
+    let mut o = SimOptions::from_config(&c);
+    o.max_steps = 300;
+    let (s, rows) = fly(&c, &o);
+    assert_safe_landing(&s, &rows, "centralised at 10 Hz");
+    assert!((rows[1].t_s - 0.1).abs() < 1e-12);
+}
+
+#[test]
+fn a_moving_boat_is_caught() {
+    let mut c = Config::default();
+    c.mpc.algorithm = Algorithm::Distributed;
+    c.scenario.usv_velocity_mps = [1.0, 0.0];
+    let mut o = SimOptions::from_config(&c);
+    o.max_steps = 600;
+    let (s, rows) = fly(&c, &o);
+    assert_safe_landing(&s, &rows, "distributed, boat at 1 m/s");
+}
