@@ -1,0 +1,398 @@
+//! The MAVLink edge: frame conversion (NED/FRD ↔ ENU/FLU, the only place it happens),
+//! telemetry → measurement, attitude command → SET_ATTITUDE_TARGET per autopilot profile,
+//! and the modes and commands each profile understands.
+//!
+//! Pure: builds and reads `mavlink` message values, never a connection.
+
+use mavlink::dialects::ardupilotmega::{
+    ATTITUDE_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
+    SET_ATTITUDE_TARGET_DATA,
+};
+use nalgebra::UnitQuaternion;
+use serde::{Deserialize, Serialize};
+
+use crate::attitude::AttitudeCommand;
+use crate::control::uav::UavMeasurement;
+use crate::plan::{PlanarState, VerticalState};
+
+/// Our component id: MAV_COMP_ID_ONBOARD_COMPUTER.
+pub const ONBOARD_COMPUTER_COMPONENT: u8 = 191;
+/// The autopilot's component id: MAV_COMP_ID_AUTOPILOT1.
+pub const AUTOPILOT_COMPONENT: u8 = 1;
+
+/// Which autopilot the daemon talks to; decides thrust semantics and mode numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Autopilot {
+    /// ArduCopter: GUIDED_NOGPS, thrust read as a climb rate around 0.5.
+    Ardupilot,
+    /// PX4: OFFBOARD, thrust read as normalised collective thrust.
+    Px4,
+}
+
+impl std::str::FromStr for Autopilot {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "ardupilot" => Ok(Self::Ardupilot),
+            "px4" => Ok(Self::Px4),
+            other => Err(format!(
+                "unknown autopilot `{other}` (expected px4 or ardupilot)"
+            )),
+        }
+    }
+}
+
+/// Profile constants the thrust mapping needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ThrustProfile {
+    pub autopilot: Autopilot,
+    /// ArduPilot WPNAV_SPEED_UP and WPNAV_SPEED_DN [m/s]: thrust 1 and 0 mean these climb rates.
+    pub speed_up_mps: f64,
+    pub speed_dn_mps: f64,
+    /// PX4 MPC_THR_HOVER: normalised thrust that holds altitude level.
+    pub hover_thrust: f64,
+    pub g: f64,
+}
+
+impl ThrustProfile {
+    /// Defaults of each autopilot (ArduCopter 2.5 / 1.5 m/s; PX4 hover thrust 0.5).
+    pub fn new(autopilot: Autopilot, g: f64) -> Self {
+        Self {
+            autopilot,
+            speed_up_mps: 2.5,
+            speed_dn_mps: 1.5,
+            hover_thrust: 0.5,
+            g,
+        }
+    }
+
+    /// The SET_ATTITUDE_TARGET thrust field for a command.
+    pub fn thrust(&self, c: &AttitudeCommand) -> f32 {
+        let t = match self.autopilot {
+            Autopilot::Ardupilot => {
+                let w = c.climb_rate_mps;
+                let scale = if w >= 0.0 {
+                    self.speed_up_mps
+                } else {
+                    self.speed_dn_mps
+                };
+                0.5 + 0.5 * w / scale
+            }
+            Autopilot::Px4 => {
+                let tilt = (c.roll_rad.cos() * c.pitch_rad.cos()).max(0.5);
+                self.hover_thrust * c.specific_thrust_mps2 / (self.g * tilt)
+            }
+        };
+        if t.is_finite() {
+            t.clamp(0.0, 1.0) as f32
+        } else {
+            0.5
+        }
+    }
+
+    /// The climb rate [m/s] an ArduPilot-profile thrust value asks for (SITL side).
+    pub fn climb_rate_of(&self, thrust: f32) -> f64 {
+        let t = f64::from(thrust).clamp(0.0, 1.0);
+        if t >= 0.5 {
+            (t - 0.5) * 2.0 * self.speed_up_mps
+        } else {
+            (t - 0.5) * 2.0 * self.speed_dn_mps
+        }
+    }
+}
+
+/// NED vector → ENU.
+pub fn ned_to_enu(v: [f64; 3]) -> [f64; 3] {
+    [v[1], v[0], -v[2]]
+}
+
+/// ENU vector → NED (the same swap; it is its own inverse).
+pub fn enu_to_ned(v: [f64; 3]) -> [f64; 3] {
+    [v[1], v[0], -v[2]]
+}
+
+/// NED yaw (from north, clockwise) ↔ ENU yaw (from east, counter-clockwise), in (−π, π].
+pub fn yaw_ned_enu(yaw: f64) -> f64 {
+    wrap_pi(std::f64::consts::FRAC_PI_2 - yaw)
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
+}
+
+/// Unit quaternion `[w, x, y, z]` rotating body FRD into local NED, from aerospace angles.
+pub fn quaternion_ned_frd(roll: f64, pitch: f64, yaw_ned: f64) -> [f32; 4] {
+    let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw_ned);
+    [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
+}
+
+/// Aerospace angles (roll, pitch, yaw NED) of a `[w, x, y, z]` quaternion.
+pub fn euler_of(q: [f32; 4]) -> (f64, f64, f64) {
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        f64::from(q[0]),
+        f64::from(q[1]),
+        f64::from(q[2]),
+        f64::from(q[3]),
+    ));
+    q.euler_angles()
+}
+
+/// Where the drone's local NED origin sits in the shared frame, and the deck's height.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Frames {
+    /// The autopilot's EKF origin in the shared ENU frame [m].
+    pub origin_enu_m: [f64; 3],
+    /// Deck height above the shared frame's zero [m].
+    pub deck_height_m: f64,
+}
+
+/// Telemetry → the controller's measurement (ENU, height above the deck).
+pub fn measurement(
+    pos: &LOCAL_POSITION_NED_DATA,
+    att: Option<&ATTITUDE_DATA>,
+    frames: &Frames,
+) -> Option<UavMeasurement> {
+    let p = ned_to_enu([pos.x.into(), pos.y.into(), pos.z.into()]);
+    let v = ned_to_enu([pos.vx.into(), pos.vy.into(), pos.vz.into()]);
+    let heading = att.map_or(0.0, |a| yaw_ned_enu(a.yaw.into()));
+    let m = UavMeasurement {
+        planar: PlanarState::new(
+            p[0] + frames.origin_enu_m[0],
+            p[1] + frames.origin_enu_m[1],
+            v[0],
+            v[1],
+        ),
+        vertical: VerticalState {
+            h: p[2] + frames.origin_enu_m[2] - frames.deck_height_m,
+            w: v[2],
+        },
+        heading_enu_rad: heading,
+    };
+    (m.planar.is_finite() && m.vertical.is_finite() && heading.is_finite()).then_some(m)
+}
+
+/// SET_ATTITUDE_TARGET for a command: body rates ignored, attitude and thrust used.
+pub fn attitude_target(
+    c: &AttitudeCommand,
+    profile: &ThrustProfile,
+    target_system: u8,
+    time_boot_ms: u32,
+) -> MavMessage {
+    let yaw_ned = yaw_ned_enu(c.heading_enu_rad);
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q: quaternion_ned_frd(c.roll_rad, c.pitch_rad, yaw_ned),
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: profile.thrust(c),
+        target_system,
+        target_component: AUTOPILOT_COMPONENT,
+        type_mask: setpoint_type_mask(),
+        thrust_body: [0.0; 3],
+    })
+}
+
+/// The type_mask we send: ignore the three body rates.
+pub fn setpoint_type_mask() -> AttitudeTargetTypemask {
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+}
+
+/// Our 1 Hz heartbeat: an onboard controller, not an autopilot.
+pub fn onboard_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// MAV_CMD_SET_MESSAGE_INTERVAL for `message_id` at `rate_hz`.
+pub fn set_message_interval(target_system: u8, message_id: u32, rate_hz: f64) -> MavMessage {
+    command(
+        target_system,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [
+            message_id as f32,
+            (1e6 / rate_hz) as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    )
+}
+
+/// A COMMAND_LONG to the autopilot.
+pub fn command(target_system: u8, cmd: MavCmd, p: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command: cmd,
+        target_system,
+        target_component: AUTOPILOT_COMPONENT,
+        confirmation: 0,
+    })
+}
+
+/// Flight modes the daemon asks for or recognises, per profile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// The external-attitude mode: ArduCopter GUIDED_NOGPS (20), PX4 OFFBOARD.
+    External,
+    /// The autopilot's own landing: ArduCopter LAND (9), PX4 AUTO.LAND.
+    Land,
+    /// Position hold: ArduCopter LOITER (5), PX4 AUTO.LOITER.
+    Hold,
+    /// Anything else (the pilot's choice).
+    Other(u32),
+}
+
+const PX4_MAIN_OFFBOARD: u32 = 6;
+const PX4_MAIN_AUTO: u32 = 4;
+const PX4_SUB_AUTO_LOITER: u32 = 3;
+const PX4_SUB_AUTO_LAND: u32 = 6;
+
+impl Mode {
+    /// The HEARTBEAT custom_mode of this mode.
+    pub fn custom_mode(self, a: Autopilot) -> u32 {
+        match (a, self) {
+            (Autopilot::Ardupilot, Mode::External) => 20,
+            (Autopilot::Ardupilot, Mode::Land) => 9,
+            (Autopilot::Ardupilot, Mode::Hold) => 5,
+            (Autopilot::Px4, Mode::External) => PX4_MAIN_OFFBOARD << 16,
+            (Autopilot::Px4, Mode::Land) => (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LAND << 24),
+            (Autopilot::Px4, Mode::Hold) => (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LOITER << 24),
+            (_, Mode::Other(m)) => m,
+        }
+    }
+
+    /// Recognises a HEARTBEAT custom_mode.
+    pub fn of(a: Autopilot, custom_mode: u32) -> Mode {
+        [Mode::External, Mode::Land, Mode::Hold]
+            .into_iter()
+            .find(|m| m.custom_mode(a) == custom_mode)
+            .unwrap_or(Mode::Other(custom_mode))
+    }
+
+    /// MAV_CMD_DO_SET_MODE asking for this mode.
+    pub fn request(self, a: Autopilot, target_system: u8) -> MavMessage {
+        let custom = self.custom_mode(a);
+        let (p2, p3) = match a {
+            Autopilot::Ardupilot => (custom as f32, 0.0),
+            Autopilot::Px4 => (
+                ((custom >> 16) & 0xff) as f32,
+                ((custom >> 24) & 0xff) as f32,
+            ),
+        };
+        command(
+            target_system,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [
+                MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+                p2,
+                p3,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+        )
+    }
+}
+
+/// MAV_CMD_COMPONENT_ARM_DISARM.
+pub fn arm(target_system: u8, arm: bool) -> MavMessage {
+    command(
+        target_system,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ned_enu_round_trip_and_axes() {
+        let ned = [1.0, 2.0, -3.0]; // 1 m north, 2 m east, 3 m up
+        assert_eq!(ned_to_enu(ned), [2.0, 1.0, 3.0]);
+        assert_eq!(enu_to_ned(ned_to_enu(ned)), ned);
+    }
+
+    #[test]
+    fn yaw_conversion_both_ways() {
+        use std::f64::consts::FRAC_PI_2;
+        assert!(
+            (yaw_ned_enu(0.0) - FRAC_PI_2).abs() < 1e-12,
+            "facing north is ENU 90°"
+        );
+        assert!(
+            yaw_ned_enu(FRAC_PI_2).abs() < 1e-12,
+            "facing east is ENU 0°"
+        );
+        for y in [-3.0, -1.0, 0.3, 2.9] {
+            assert!((yaw_ned_enu(yaw_ned_enu(y)) - y).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn quaternion_round_trip() {
+        let q = quaternion_ned_frd(0.1, -0.2, 1.0);
+        let n: f32 = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((n - 1.0).abs() < 1e-6);
+        let (r, p, y) = euler_of(q);
+        assert!((r - 0.1).abs() < 1e-6 && (p + 0.2).abs() < 1e-6 && (y - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn modes_round_trip_per_profile() {
+        for a in [Autopilot::Ardupilot, Autopilot::Px4] {
+            for m in [Mode::External, Mode::Land, Mode::Hold] {
+                assert_eq!(Mode::of(a, m.custom_mode(a)), m);
+            }
+        }
+        assert_eq!(Mode::of(Autopilot::Ardupilot, 3), Mode::Other(3));
+    }
+
+    #[test]
+    fn ardupilot_thrust_is_a_climb_rate_around_half() {
+        let p = ThrustProfile::new(Autopilot::Ardupilot, 9.8);
+        let mut c = AttitudeCommand::default();
+        assert_eq!(p.thrust(&c), 0.5);
+        c.climb_rate_mps = -1.5;
+        assert_eq!(p.thrust(&c), 0.0);
+        c.climb_rate_mps = 1.0;
+        assert!((p.thrust(&c) - 0.7).abs() < 1e-6);
+        assert!((p.climb_rate_of(0.7) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn px4_thrust_is_hover_scaled_and_tilt_compensated() {
+        let p = ThrustProfile::new(Autopilot::Px4, 9.8);
+        let mut c = AttitudeCommand {
+            specific_thrust_mps2: 9.8,
+            ..Default::default()
+        };
+        assert!((p.thrust(&c) - 0.5).abs() < 1e-6);
+        c.roll_rad = 0.3;
+        assert!(p.thrust(&c) > 0.5);
+    }
+}

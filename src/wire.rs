@@ -1,0 +1,376 @@
+//! The drone–boat wire format: versioned, authenticated, sequence-numbered UDP datagrams.
+//!
+//! Layout (all integers little-endian; docs/wire.md has the rationale):
+//!
+//! ```text
+//! offset  size  field
+//! 0       2     magic "RZ"
+//! 2       1     version (1)
+//! 3       1     sender role (1 = drone, 2 = boat)
+//! 4       8     sequence number: sender's Unix time in µs at start-up, +1 per datagram
+//! 12      2     body length B
+//! 14      B     body: postcard encoding of [`Body`]
+//! 14+B    16    HMAC-SHA256 over bytes 0..14+B with the pre-shared key, first 16 bytes
+//! ```
+//!
+//! Pure: encoding, decoding and the replay window take bytes and numbers, never a socket or
+//! a clock. Every rejection is a typed [`WireError`] so the runtime can count it.
+
+use hmac::{Hmac, KeyInit, Mac};
+use serde::{Deserialize, Serialize};
+use sha2::Sha256;
+use thiserror::Error;
+
+use crate::config::Algorithm;
+use crate::plan::PlanarState;
+
+/// The two ends of the link.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Role {
+    Drone = 1,
+    Boat = 2,
+}
+
+/// Current wire version.
+pub const VERSION: u8 = 1;
+const MAGIC: [u8; 2] = *b"RZ";
+const HEADER_LEN: usize = 14;
+/// Bytes of the truncated HMAC tag.
+pub const TAG_LEN: usize = 16;
+/// Largest datagram sent or accepted; larger ones are dropped unread.
+pub const MAX_DATAGRAM: usize = 16 * 1024;
+/// Plans are cut to this many states on the wire (the receiver extrapolates the rest),
+/// which keeps every datagram under [`MAX_DATAGRAM`].
+pub const MAX_PLAN_STATES: usize = 400;
+/// Shortest acceptable pre-shared key.
+pub const MIN_KEY_LEN: usize = 16;
+
+/// What a datagram carries. Times are the sender's clock in µs; the receiver maps them to
+/// its own with the estimated offset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Body {
+    /// Handshake: what the sender runs. Repeated until answered.
+    Hello(Hello),
+    /// Handshake answer: whether the receiver agrees, and if not why.
+    HelloAck {
+        hello: Hello,
+        accepted: bool,
+        reason: String,
+    },
+    /// Clock probe: the sender's transmit time t1.
+    Ping { t1_us: i64 },
+    /// Clock probe answer: t1 echoed, receive time t2 and transmit time t3 at the responder.
+    Pong { t1_us: i64, t2_us: i64, t3_us: i64 },
+    /// Boat → drone, centralised: state at `t_us` and the input it applied.
+    BoatState {
+        t_us: i64,
+        state: WireState,
+        applied: [f32; 2],
+    },
+    /// Drone → boat, centralised: the boat's planned inputs from `t0_us`, one per step.
+    BoatInputs { t0_us: i64, inputs: Vec<[f32; 2]> },
+    /// Either way: the sender's predicted trajectory, first state at `t0_us`.
+    Plan { t0_us: i64, states: Vec<WireState> },
+    /// The drone has landed (or aborted): the boat may stop.
+    Finished { landed: bool },
+}
+
+/// What the two daemons must agree on before exchanging plans.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Hello {
+    pub algorithm: Algorithm,
+    pub horizon: u32,
+    /// Sampling time [µs].
+    pub ts_us: u32,
+    /// Hash of the model and constraint parameters both sides must share.
+    pub model_hash: u64,
+}
+
+/// A planar state on the wire, as f32: millimetre resolution within kilometres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WireState(pub [f32; 4]);
+
+impl From<PlanarState> for WireState {
+    fn from(s: PlanarState) -> Self {
+        Self([s.px as f32, s.py as f32, s.vx as f32, s.vy as f32])
+    }
+}
+
+impl From<WireState> for PlanarState {
+    fn from(w: WireState) -> Self {
+        let [a, b, c, d] = w.0;
+        PlanarState::new(a.into(), b.into(), c.into(), d.into())
+    }
+}
+
+/// A decoded, authenticated datagram.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Datagram {
+    pub role: Role,
+    pub seq: u64,
+    pub body: Body,
+}
+
+/// Why a datagram was rejected.
+#[derive(Clone, Debug, Error, PartialEq, Eq)]
+pub enum WireError {
+    #[error("datagram of {0} bytes exceeds the {MAX_DATAGRAM}-byte limit")]
+    Oversized(usize),
+    #[error("datagram of {0} bytes is shorter than header and tag")]
+    Truncated(usize),
+    #[error("bad magic {0:02x?}")]
+    BadMagic([u8; 2]),
+    #[error("unsupported wire version {0} (this build speaks {VERSION})")]
+    Version(u8),
+    #[error("unknown sender role {0}")]
+    Role(u8),
+    #[error("body length {declared} does not match the {actual} bytes present")]
+    Length { declared: usize, actual: usize },
+    #[error("authentication failed (wrong key or tampered datagram)")]
+    BadMac,
+    #[error("replayed or too old sequence number {0}")]
+    Replay(u64),
+    #[error("malformed body: {0}")]
+    Body(String),
+    #[error("pre-shared key is {0} bytes; at least {MIN_KEY_LEN} are required")]
+    ShortKey(usize),
+    #[error("non-finite number in {0}")]
+    NonFinite(&'static str),
+}
+
+/// A pre-shared key, never printed.
+#[derive(Clone)]
+pub struct Key(Vec<u8>);
+
+impl std::fmt::Debug for Key {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Key(<{} bytes>)", self.0.len())
+    }
+}
+
+impl Key {
+    pub fn new(bytes: &[u8]) -> Result<Self, WireError> {
+        if bytes.len() < MIN_KEY_LEN {
+            return Err(WireError::ShortKey(bytes.len()));
+        }
+        Ok(Self(bytes.to_vec()))
+    }
+
+    fn mac(&self) -> Hmac<Sha256> {
+        // Invariant: HMAC accepts keys of any length.
+        <Hmac<Sha256> as KeyInit>::new_from_slice(&self.0).expect("HMAC takes any key length")
+    }
+}
+
+/// Encodes and signs a datagram.
+pub fn encode(key: &Key, role: Role, seq: u64, body: &Body) -> Result<Vec<u8>, WireError> {
+    let payload = postcard::to_stdvec(body).map_err(|e| WireError::Body(e.to_string()))?;
+    let total = HEADER_LEN + payload.len() + TAG_LEN;
+    if total > MAX_DATAGRAM {
+        return Err(WireError::Oversized(total));
+    }
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(&MAGIC);
+    out.push(VERSION);
+    out.push(role as u8);
+    out.extend_from_slice(&seq.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+    out.extend_from_slice(&payload);
+    let mut mac = key.mac();
+    mac.update(&out);
+    let tag = mac.finalize().into_bytes();
+    out.extend_from_slice(&tag[..TAG_LEN]);
+    Ok(out)
+}
+
+/// Checks and decodes a datagram. Does not check replay: see [`ReplayWindow`].
+pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
+    if bytes.len() > MAX_DATAGRAM {
+        return Err(WireError::Oversized(bytes.len()));
+    }
+    if bytes.len() < HEADER_LEN + TAG_LEN {
+        return Err(WireError::Truncated(bytes.len()));
+    }
+    let magic = [bytes[0], bytes[1]];
+    if magic != MAGIC {
+        return Err(WireError::BadMagic(magic));
+    }
+    if bytes[2] != VERSION {
+        return Err(WireError::Version(bytes[2]));
+    }
+    let role = match bytes[3] {
+        1 => Role::Drone,
+        2 => Role::Boat,
+        r => return Err(WireError::Role(r)),
+    };
+    let mut seq = [0u8; 8];
+    seq.copy_from_slice(&bytes[4..12]);
+    let seq = u64::from_le_bytes(seq);
+    let declared = u16::from_le_bytes([bytes[12], bytes[13]]) as usize;
+    let actual = bytes.len() - HEADER_LEN - TAG_LEN;
+    if declared != actual {
+        return Err(WireError::Length { declared, actual });
+    }
+    let signed = &bytes[..HEADER_LEN + declared];
+    let mut mac = key.mac();
+    mac.update(signed);
+    mac.verify_truncated_left(&bytes[HEADER_LEN + declared..])
+        .map_err(|_| WireError::BadMac)?;
+    let (body, rest): (Body, &[u8]) =
+        postcard::take_from_bytes(&bytes[HEADER_LEN..HEADER_LEN + declared])
+            .map_err(|e| WireError::Body(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(WireError::Body(format!("{} trailing bytes", rest.len())));
+    }
+    check_finite(&body)?;
+    Ok(Datagram { role, seq, body })
+}
+
+fn check_finite(body: &Body) -> Result<(), WireError> {
+    let ok = |v: &[f32]| v.iter().all(|x| x.is_finite());
+    match body {
+        Body::BoatState { state, applied, .. } => {
+            if !ok(&state.0) || !ok(applied) {
+                return Err(WireError::NonFinite("boat state"));
+            }
+        }
+        Body::BoatInputs { inputs, .. } => {
+            if !inputs.iter().all(|u| ok(u)) {
+                return Err(WireError::NonFinite("boat inputs"));
+            }
+        }
+        Body::Plan { states, .. } => {
+            if !states.iter().all(|s| ok(&s.0)) {
+                return Err(WireError::NonFinite("plan"));
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Anti-replay: accepts each sequence number once, and none more than 64 behind the newest.
+#[derive(Clone, Debug, Default)]
+pub struct ReplayWindow {
+    highest: Option<u64>,
+    /// Bit i set: `highest - i` was seen.
+    seen: u64,
+}
+
+impl ReplayWindow {
+    /// Width of the window [datagrams].
+    pub const WIDTH: u64 = 64;
+
+    /// Records `seq` if it is new; an error if it was seen or is too old.
+    pub fn accept(&mut self, seq: u64) -> Result<(), WireError> {
+        let Some(high) = self.highest else {
+            self.highest = Some(seq);
+            self.seen = 1;
+            return Ok(());
+        };
+        if seq > high {
+            let shift = seq - high;
+            self.seen = if shift >= Self::WIDTH {
+                0
+            } else {
+                self.seen << shift
+            };
+            self.seen |= 1;
+            self.highest = Some(seq);
+            return Ok(());
+        }
+        let back = high - seq;
+        if back >= Self::WIDTH || self.seen & (1 << back) != 0 {
+            return Err(WireError::Replay(seq));
+        }
+        self.seen |= 1 << back;
+        Ok(())
+    }
+}
+
+/// NTP-style estimate of the peer's clock offset from ping exchanges: keeps the sample with
+/// the smallest round-trip delay among the last few, whose offset error is at most half its delay.
+#[derive(Clone, Debug, Default)]
+pub struct ClockOffset {
+    samples: std::collections::VecDeque<(i64, i64)>,
+}
+
+impl ClockOffset {
+    const KEEP: usize = 8;
+
+    /// Adds one exchange: t1 local send, t2 peer receive, t3 peer send, t4 local receive [µs].
+    /// Returns the sample's (offset, delay). Samples with a negative delay are discarded.
+    pub fn add(&mut self, t1: i64, t2: i64, t3: i64, t4: i64) -> Option<(i64, i64)> {
+        let delay = (t4 - t1) - (t3 - t2);
+        if delay < 0 {
+            return None;
+        }
+        let offset = ((t2 - t1) + (t3 - t4)) / 2;
+        if self.samples.len() == Self::KEEP {
+            self.samples.pop_front();
+        }
+        self.samples.push_back((offset, delay));
+        Some((offset, delay))
+    }
+
+    /// Peer clock minus local clock [µs], from the best sample, if any.
+    pub fn offset_us(&self) -> Option<i64> {
+        self.samples.iter().min_by_key(|s| s.1).map(|s| s.0)
+    }
+
+    /// The one-way delay estimate [µs]: half the best round trip.
+    pub fn one_way_delay_us(&self) -> Option<i64> {
+        self.samples.iter().map(|s| s.1).min().map(|d| d / 2)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key() -> Key {
+        Key::new(b"0123456789abcdef0123").unwrap()
+    }
+
+    #[test]
+    fn round_trip() {
+        let body = Body::Plan {
+            t0_us: 123,
+            states: vec![WireState([1.0, 2.0, 3.0, 4.0]); 3],
+        };
+        let bytes = encode(&key(), Role::Boat, 77, &body).unwrap();
+        let d = decode(&key(), &bytes).unwrap();
+        assert_eq!(
+            d,
+            Datagram {
+                role: Role::Boat,
+                seq: 77,
+                body
+            }
+        );
+    }
+
+    #[test]
+    fn replay_window_accepts_each_number_once() {
+        let mut w = ReplayWindow::default();
+        assert!(w.accept(100).is_ok());
+        assert!(w.accept(100).is_err());
+        assert!(w.accept(99).is_ok());
+        assert!(w.accept(99).is_err());
+        assert!(w.accept(200).is_ok());
+        assert!(w.accept(137).is_ok(), "inside the window, unseen");
+        assert!(w.accept(136).is_err(), "64 behind the newest is outside");
+    }
+
+    #[test]
+    fn offset_from_a_symmetric_exchange() {
+        let mut c = ClockOffset::default();
+        // Peer clock is 1000 µs ahead, 50 µs each way, 10 µs turnaround.
+        let (o, d) = c.add(0, 1050, 1060, 110).unwrap();
+        assert_eq!((o, d), (1000, 100));
+        // A slower, asymmetric sample does not displace the better one.
+        c.add(200, 1300, 1310, 500).unwrap();
+        assert_eq!(c.offset_us(), Some(1000));
+        assert_eq!(c.one_way_delay_us(), Some(50));
+    }
+}
