@@ -18,6 +18,8 @@ pub mod mav;
 pub mod model;
 pub mod plan;
 pub mod qp;
+pub mod runtime;
 pub mod safety;
 pub mod sim;
+pub mod sitl;
 pub mod wire;

@@ -28,6 +28,35 @@ enum Command {
     /// solver failure, 3 when the run finished otherwise, 1 on an error (bad config, trace
     /// file), 2 on a usage error.
     Simulate(SimulateArgs),
+    /// Fly one landing in the built-in SITL: a simulated autopilot (MAVLink over UDP), the
+    /// boat daemon and the drone daemon, talking over real loopback sockets in real time.
+    ///
+    /// Exit status: 0 when the drone landed on the deck with no safety violation over
+    /// 0.05 m, a setpoint stream of 20 ± 1 Hz without a gap over 100 ms and no solver
+    /// failure; 3 otherwise; 1 on an error.
+    Sitl(SitlArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SitlArgs {
+    /// Scenario file: initial states, wind, noise, autopilot profile [default: sitl/thesis.toml, built in].
+    #[arg(long, value_name = "F")]
+    scenario: Option<PathBuf>,
+    /// Configuration file laid over the built-in defaults.
+    #[arg(long, value_name = "F")]
+    config: Option<PathBuf>,
+    /// Landing algorithm [default: from the config, centralised].
+    #[arg(long, value_name = "A", value_parser = parse_algorithm)]
+    algorithm: Option<Algorithm>,
+    /// Prediction horizon [steps] of the chosen algorithm.
+    #[arg(long, value_name = "N")]
+    horizon: Option<usize>,
+    /// Autopilot profile, overriding the scenario's: px4 or ardupilot.
+    #[arg(long, value_name = "P")]
+    autopilot: Option<rendezvous::mav::Autopilot>,
+    /// Print exactly one JSON object on stdout instead of the summary.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -85,6 +114,7 @@ fn main() -> ExitCode {
         .init();
     let result = match cli.command {
         Command::Simulate(args) => simulate(args),
+        Command::Sitl(args) => sitl(args),
     };
     match result {
         Ok(code) => code,
@@ -169,6 +199,85 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
         && summary.max_safety_violation_m <= SAFE_VIOLATION_M
         && summary.solver_failures == 0;
     Ok(if safe {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn sitl(args: SitlArgs) -> Result<ExitCode> {
+    use rendezvous::runtime::sitl::{self as sitl_run, Scenario};
+    let mut config = match &args.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default(),
+    };
+    if let Some(a) = args.algorithm {
+        config.mpc.algorithm = a;
+    }
+    if let Some(n) = args.horizon {
+        config.mpc.horizon.set(config.mpc.algorithm, n);
+    }
+    config.validate().context("invalid command-line override")?;
+    let mut scenario = match &args.scenario {
+        Some(path) => Scenario::load(path)?,
+        None => Scenario::thesis(),
+    };
+    if let Some(a) = args.autopilot {
+        scenario.autopilot = a;
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let summary = runtime.block_on(async {
+        tokio::select! {
+            r = sitl_run::run(config, scenario) => r,
+            _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
+        }
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "SITL ({:?} profile), algorithm {}, horizon N = {}",
+            summary.autopilot, summary.algorithm, summary.horizon
+        );
+        match summary.landing_time_s {
+            Some(t) if summary.landed => println!(
+                "landed on the deck {t:.2} s after taking control: touchdown at {:.2} m/s, {:.2} m from the deck centre",
+                summary.touchdown_speed_mps.unwrap_or(f64::NAN),
+                summary.touchdown_distance_m.unwrap_or(f64::NAN)
+            ),
+            _ => println!(
+                "did not land on the deck (final phase {:?})",
+                summary.final_phase
+            ),
+        }
+        println!(
+            "safety: deepest entry into the unsafe region {:.3} m",
+            summary.max_safety_violation_m
+        );
+        println!(
+            "setpoints: {} sent, {:.2} Hz at the autopilot, longest gap {:.1} ms, quaternion norm error {:.1e}, thrust {:.3}..{:.3}",
+            summary.setpoints_sent,
+            summary.setpoint_rate_hz,
+            summary.max_setpoint_gap_ms,
+            summary.max_quaternion_norm_error,
+            summary.min_thrust,
+            summary.max_thrust
+        );
+        println!(
+            "solver failures {}, peer datagrams rejected {} (drone) / {} (boat)",
+            summary.solver_failures,
+            summary.drone.link.rejected(),
+            summary.boat.link.rejected()
+        );
+    }
+    let ok = summary.landed
+        && summary.max_safety_violation_m <= SAFE_VIOLATION_M
+        && (summary.setpoint_rate_hz - 20.0).abs() <= 1.0
+        && summary.max_setpoint_gap_ms <= 100.0
+        && summary.solver_failures == 0;
+    Ok(if ok {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)

@@ -279,7 +279,8 @@ pub enum SimError {
     Worker,
 }
 
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+/// A standard normal draw.
+pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
     // Box–Muller; 1 − u keeps the logarithm finite.
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();

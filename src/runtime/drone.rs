@@ -1,0 +1,371 @@
+//! The drone's companion daemon: MAVLink to the autopilot, UDP to the boat, the landing
+//! controller at Ts between them.
+//!
+//! Phases (logged on every change):
+//! `WaitingTelemetry` → `Streaming` (setpoints flow, the external mode is requested once the
+//! stream is established — PX4 refuses OFFBOARD without one) → `Active` (the autopilot is in
+//! the external mode: the MPC flies) → `Handover` (landed: the autopilot's LAND takes the last
+//! centimetres) → `Done`. The pilot leaving the external mode while `Active` → `Released`: the
+//! daemon stops commanding at once and for good. Stale telemetry → no setpoints until it is
+//! fresh again (the autopilot's own loss-of-offboard failsafe holds the vehicle).
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::{MavLandedState, MavMessage, MavModeFlag};
+use mavlink::{AsyncMavConnection, MavHeader};
+use serde::Serialize;
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tracing::{debug, info, warn};
+
+use super::peer::{Incoming, LinkStats, PeerSession};
+use crate::config::Config;
+use crate::control::uav::{UavController, UavMode};
+use crate::control::{ControlParams, DriverOptions};
+use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
+use crate::wire::{Key, Role};
+
+/// Telemetry older than this stops the setpoint stream [s].
+pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
+/// Setpoints streamed before the external mode is requested.
+pub const SETPOINTS_BEFORE_MODE_REQUEST: u64 = 10;
+/// Telemetry rate asked of the autopilot [Hz].
+pub const TELEMETRY_RATE_HZ: f64 = 50.0;
+
+/// How the daemon is run.
+#[derive(Clone, Debug)]
+pub struct DroneOptions {
+    /// MAVLink connection string (`udpout:…`, `udpin:…`, `tcpout:…`, `serial:…`).
+    pub mavlink: String,
+    pub peer: SocketAddr,
+    pub autopilot: Autopilot,
+    pub config: Config,
+    pub key: Key,
+    /// Arm and take control without a pilot (SITL, or a field test that says so).
+    pub allow_arm: bool,
+    pub frames: Frames,
+    /// Stop after this long even if not landed [s].
+    pub timeout_s: f64,
+}
+
+/// The mission phase.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    WaitingTelemetry,
+    Streaming,
+    Active,
+    Handover,
+    Released,
+    Done,
+}
+
+/// What the daemon did.
+#[derive(Clone, Debug, Serialize)]
+pub struct DroneReport {
+    pub phase: Phase,
+    pub landed: bool,
+    /// Time [s] since start at which the controller saw the drone at the landed height.
+    pub landing_time_s: Option<f64>,
+    /// Time [s] since start at which the autopilot accepted the external mode.
+    pub active_since_s: Option<f64>,
+    pub setpoints_sent: u64,
+    pub steps: u64,
+    pub solver_failures: u64,
+    pub fallback_steps: u64,
+    pub stale_telemetry_steps: u64,
+    pub mavlink_parse_errors: u64,
+    pub link: LinkStats,
+}
+
+struct Telemetry {
+    position: Option<(
+        f64,
+        mavlink::dialects::ardupilotmega::LOCAL_POSITION_NED_DATA,
+    )>,
+    attitude: Option<mavlink::dialects::ardupilotmega::ATTITUDE_DATA>,
+    mode: Option<Mode>,
+    armed: bool,
+    on_ground: bool,
+    system_id: Option<u8>,
+}
+
+/// Runs the drone daemon until landed, released, timed out or `shutdown`.
+pub async fn run(
+    opts: DroneOptions,
+    peer_socket: UdpSocket,
+    shutdown: CancellationToken,
+) -> anyhow::Result<DroneReport> {
+    let config = &opts.config;
+    let params = ControlParams::new(config, DriverOptions::default())?;
+    let ts = params.ts;
+    let mut uav = UavController::new(params)?;
+    let thrust = ThrustProfile::new(opts.autopilot, config.uav.g_mps2);
+    let conn = Arc::new(mavlink::connect_async::<MavMessage>(&opts.mavlink).await?);
+    let start = tokio::time::Instant::now();
+    let now_s = move || start.elapsed().as_secs_f64();
+    let now_us = move || start.elapsed().as_micros() as i64;
+
+    // A reader task: a cancelled `recv` inside `select!` could lose a partial frame.
+    let (tx, mut rx) = mpsc::channel::<Result<(u32, MavMessage), String>>(256);
+    let reader_conn = conn.clone();
+    let reader_stop = shutdown.child_token();
+    let reader = tokio::spawn({
+        let stop = reader_stop.clone();
+        async move {
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    r = reader_conn.recv() => {
+                        let item = r.map(|(h, m)| (h.system_id, m)).map_err(|e| e.to_string());
+                        if tx.send(item).await.is_err() { break; }
+                    }
+                }
+            }
+        }
+    });
+
+    let unix_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    let mut link = PeerSession::new(opts.key.clone(), Role::Drone, config, unix_us);
+    let mut tel = Telemetry {
+        position: None,
+        attitude: None,
+        mode: None,
+        armed: false,
+        on_ground: false,
+        system_id: None,
+    };
+    let mut phase = Phase::WaitingTelemetry;
+    let mut report = DroneReport {
+        phase,
+        landed: false,
+        landing_time_s: None,
+        active_since_s: None,
+        setpoints_sent: 0,
+        steps: 0,
+        solver_failures: 0,
+        fallback_steps: 0,
+        stale_telemetry_steps: 0,
+        mavlink_parse_errors: 0,
+        link: LinkStats::default(),
+    };
+    let mut seq: u8 = 0;
+    let mut control = tokio::time::interval(Duration::from_secs_f64(ts));
+    control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut slow = tokio::time::interval(Duration::from_millis(500));
+    let mut last_heartbeat = -1.0;
+    let mut last_mode_request = -1.0;
+    let mut buf = vec![0u8; 65_536];
+    let landed_height = config.safety.landed_height_m;
+
+    macro_rules! send_mav {
+        ($msg:expr) => {{
+            let header = MavHeader {
+                system_id: tel.system_id.unwrap_or(1).into(),
+                component_id: mav::ONBOARD_COMPUTER_COMPONENT,
+                sequence: seq,
+            };
+            seq = seq.wrapping_add(1);
+            if let Err(e) = conn.send(&header, &$msg).await {
+                warn!(error = %e, "MAVLink send failed");
+            }
+        }};
+    }
+
+    let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UavJobDone>> = None;
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            // Cascading: an outer solve finished on the blocking pool.
+            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
+                job = None;
+                uav.handle_job_result(done?);
+                for msg in std::iter::from_fn(|| uav.poll_transmit()) {
+                    link.send(&msg);
+                }
+                for d in link.drain() {
+                    let _ = peer_socket.send_to(&d, opts.peer).await;
+                }
+            }
+            item = rx.recv() => {
+                match item {
+                    Some(Ok((sys, msg))) => on_mavlink(sys, msg, now_s(), &mut tel, opts.autopilot),
+                    Some(Err(e)) => {
+                        report.mavlink_parse_errors += 1;
+                        debug!(error = %e, "MAVLink read error");
+                    }
+                    None => anyhow::bail!("MAVLink connection closed"),
+                }
+            }
+            r = peer_socket.recv_from(&mut buf) => {
+                let (n, _) = r?;
+                match link.handle_datagram(now_us(), &buf[..n]) {
+                    Ok(Incoming::Control(m)) => uav.handle_peer(m),
+                    Ok(_) => {}
+                    Err(e) => debug!(error = %e, "peer datagram rejected"),
+                }
+                for d in link.drain() {
+                    let _ = peer_socket.send_to(&d, opts.peer).await;
+                }
+            }
+            _ = slow.tick() => {
+                link.handle_timer(now_us());
+                for d in link.drain() {
+                    let _ = peer_socket.send_to(&d, opts.peer).await;
+                }
+                let t = now_s();
+                if t - last_heartbeat >= 1.0 {
+                    last_heartbeat = t;
+                    send_mav!(mav::onboard_heartbeat());
+                    if let Some(sys) = tel.system_id {
+                        // Ask again each second until the rates are right: the request can be lost.
+                        if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
+                            send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
+                            send_mav!(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
+                        }
+                    }
+                }
+                if t > opts.timeout_s {
+                    warn!("mission timeout after {t:.1} s");
+                    break;
+                }
+            }
+            _ = control.tick() => {
+                let t = now_s();
+                report.steps += 1;
+                let Some(sys) = tel.system_id else { continue };
+                let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+                let Some((_, pos)) = fresh else {
+                    if phase != Phase::WaitingTelemetry {
+                        report.stale_telemetry_steps += 1;
+                        if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps % 20 == 0 {
+                            warn!("telemetry stale: not commanding");
+                        }
+                    }
+                    continue;
+                };
+                let Some(m) = mav::measurement(pos, tel.attitude.as_ref(), &opts.frames) else {
+                    warn!("non-finite telemetry: not commanding");
+                    continue;
+                };
+                if phase == Phase::WaitingTelemetry {
+                    set_phase(&mut phase, Phase::Streaming, t);
+                }
+                // The pilot took over: stop at once.
+                if phase == Phase::Active && tel.mode != Some(Mode::External) {
+                    warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
+                    set_phase(&mut phase, Phase::Released, t);
+                }
+                match phase {
+                    Phase::Released | Phase::Done => break,
+                    Phase::Handover => {
+                        if tel.mode != Some(Mode::Land) && t - last_mode_request > 1.0 {
+                            last_mode_request = t;
+                            send_mav!(Mode::Land.request(opts.autopilot, sys));
+                        }
+                        if tel.on_ground || !tel.armed {
+                            info!("autopilot reports the vehicle on the deck");
+                            if tel.armed && opts.allow_arm {
+                                send_mav!(mav::arm(sys, false));
+                            }
+                            set_phase(&mut phase, Phase::Done, t);
+                        }
+                        continue;
+                    }
+                    _ => {}
+                }
+                let step = uav.step(t, &m);
+                for msg in std::iter::from_fn(|| uav.poll_transmit()) {
+                    link.send(&msg);
+                }
+                if let Some(j) = uav.poll_job() {
+                    job = Some(tokio::task::spawn_blocking(move || j.run()));
+                }
+                for d in link.drain() {
+                    let _ = peer_socket.send_to(&d, opts.peer).await;
+                }
+                if matches!(step.report.mode, UavMode::Fallback) {
+                    report.fallback_steps += 1;
+                }
+                send_mav!(mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32));
+                report.setpoints_sent += 1;
+
+                if phase == Phase::Streaming {
+                    if tel.mode == Some(Mode::External) {
+                        report.active_since_s = Some(t);
+                        set_phase(&mut phase, Phase::Active, t);
+                    } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST && t - last_mode_request > 1.0 {
+                        if !tel.armed {
+                            if opts.allow_arm {
+                                send_mav!(mav::arm(sys, true));
+                            } else if t - last_mode_request > 5.0 {
+                                info!("waiting for the pilot to arm");
+                            }
+                        }
+                        last_mode_request = t;
+                        send_mav!(Mode::External.request(opts.autopilot, sys));
+                    }
+                }
+                if phase == Phase::Active && m.vertical.h <= landed_height {
+                    report.landed = true;
+                    report.landing_time_s = Some(t);
+                    link.send_finished(true);
+                    for d in link.drain() {
+                        let _ = peer_socket.send_to(&d, opts.peer).await;
+                    }
+                    last_mode_request = t;
+                    send_mav!(Mode::Land.request(opts.autopilot, sys));
+                    set_phase(&mut phase, Phase::Handover, t);
+                }
+            }
+        }
+    }
+    reader_stop.cancel();
+    let _ = reader.await;
+    report.phase = phase;
+    report.solver_failures = uav.failures();
+    report.link = link.stats.clone();
+    Ok(report)
+}
+
+fn set_phase(phase: &mut Phase, next: Phase, t: f64) {
+    if *phase != next {
+        info!(from = ?*phase, to = ?next, t_s = t, "phase");
+        *phase = next;
+    }
+}
+
+fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot: Autopilot) {
+    match msg {
+        MavMessage::HEARTBEAT(h) => {
+            // Only autopilots: our own kind (onboard controllers, GCS) carry no vehicle state.
+            if h.autopilot == mavlink::dialects::ardupilotmega::MavAutopilot::MAV_AUTOPILOT_INVALID
+            {
+                return;
+            }
+            if tel.system_id.is_none() {
+                info!("autopilot heartbeat received");
+            }
+            match u8::try_from(sys) {
+                Ok(id) => tel.system_id = Some(id),
+                Err(_) => return,
+            }
+            tel.mode = Some(Mode::of(autopilot, h.custom_mode));
+            tel.armed = h
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        }
+        MavMessage::LOCAL_POSITION_NED(p) => tel.position = Some((t, p)),
+        MavMessage::ATTITUDE(a) => tel.attitude = Some(a),
+        MavMessage::EXTENDED_SYS_STATE(e) => {
+            tel.on_ground = e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+        }
+        _ => {}
+    }
+}

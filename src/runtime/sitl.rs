@@ -1,0 +1,306 @@
+//! `rendezvous sitl`: the simulated autopilot, the boat daemon and the drone daemon as tasks
+//! talking over real loopback sockets, scored from the simulator's truth.
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+
+use super::boat::{self, BoatOptions, BoatReport};
+use super::drone::{self, DroneOptions, DroneReport, Phase};
+use crate::config::{Algorithm, Config, ConfigError};
+use crate::mav::{Autopilot, Frames, Mode, ThrustProfile, enu_to_ned, yaw_ned_enu};
+use crate::safety::SafetyGeometry;
+use crate::sitl::autopilot::{self, AutopilotSetup, StreamStats, Truth};
+use crate::sitl::plant::{DroneParams, DroneState, Surface};
+use crate::wire::Key;
+
+/// The built-in scenario, also shipped as `sitl/thesis.toml`.
+pub const THESIS_SCENARIO: &str = include_str!("../../sitl/thesis.toml");
+
+/// A SITL scenario file. Frames: ENU, heights above the deck.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub autopilot: Autopilot,
+    pub timeout_s: f64,
+    pub deck_height_m: f64,
+    pub deck_radius_m: f64,
+    pub seed: u64,
+    pub drone: DroneStart,
+    pub boat: BoatStart,
+    pub wind: Wind,
+    pub noise: Noise,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DroneStart {
+    pub position_m: [f64; 2],
+    pub height_m: f64,
+    pub heading_deg: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoatStart {
+    pub position_m: [f64; 2],
+    pub velocity_mps: [f64; 2],
+    pub heading_deg: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wind {
+    /// Steady wind, the direction the air moves toward, ENU [m/s].
+    pub steady_mps: [f64; 2],
+    pub gust_std_mps: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Noise {
+    pub position_m: f64,
+    pub velocity_mps: f64,
+}
+
+impl Scenario {
+    /// Parses a scenario file's text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Schema {
+            origin: origin.to_string(),
+            message: e.message().to_string(),
+        })?;
+        let bad = |key: &str, v: f64, reason: &str| ConfigError::Invalid {
+            key: key.into(),
+            value: v.to_string(),
+            reason: reason.into(),
+        };
+        if !(s.timeout_s.is_finite() && s.timeout_s > 0.0) {
+            return Err(bad("timeout_s", s.timeout_s, "must be greater than 0"));
+        }
+        if !(s.deck_radius_m.is_finite() && s.deck_radius_m > 0.0) {
+            return Err(bad(
+                "deck_radius_m",
+                s.deck_radius_m,
+                "must be greater than 0",
+            ));
+        }
+        if !(s.drone.height_m.is_finite() && s.drone.height_m > 0.0) {
+            return Err(bad(
+                "drone.height_m",
+                s.drone.height_m,
+                "must be greater than 0",
+            ));
+        }
+        for (k, v) in [
+            ("deck_height_m", s.deck_height_m),
+            ("wind.gust_std_mps", s.wind.gust_std_mps),
+            ("noise.position_m", s.noise.position_m),
+            ("noise.velocity_mps", s.noise.velocity_mps),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(k, v, "must be a finite number, not negative"));
+            }
+        }
+        Ok(s)
+    }
+
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    pub fn thesis() -> Self {
+        // Invariant: the shipped scenario parses (checked by the tests).
+        Self::from_toml_str(THESIS_SCENARIO, "built-in scenario")
+            .expect("built-in scenario is valid")
+    }
+}
+
+/// The outcome of one SITL landing. Field names are a stable interface (`--json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct SitlSummary {
+    pub algorithm: Algorithm,
+    pub autopilot: Autopilot,
+    pub horizon: usize,
+    pub landed: bool,
+    /// From the autopilot accepting the external mode to the drone at the landed height [s].
+    pub landing_time_s: Option<f64>,
+    /// Deepest entry of the true trajectory into the unsafe region [m], while under control.
+    pub max_safety_violation_m: f64,
+    pub touchdown_speed_mps: Option<f64>,
+    pub touchdown_distance_m: Option<f64>,
+    pub setpoints_sent: u64,
+    /// Rate [Hz] and largest gap [ms] of the stream as the autopilot received it.
+    pub setpoint_rate_hz: f64,
+    pub max_setpoint_gap_ms: f64,
+    pub max_quaternion_norm_error: f64,
+    pub min_thrust: f32,
+    pub max_thrust: f32,
+    pub wrong_type_mask: u64,
+    pub solver_failures: u64,
+    pub final_phase: Phase,
+    pub drone: DroneReport,
+    pub boat: BoatReport,
+}
+
+/// Flies one landing.
+pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSummary> {
+    let shutdown = CancellationToken::new();
+    let ap_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let ap_addr = ap_socket.local_addr()?;
+    let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let (drone_addr, boat_addr): (SocketAddr, SocketAddr) =
+        (drone_socket.local_addr()?, boat_socket.local_addr()?);
+    let mut key_bytes = [0u8; 32];
+    rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
+    let key = Key::new(&key_bytes)?;
+
+    let heading = scenario.drone.heading_deg.to_radians();
+    let start_ned = enu_to_ned([
+        scenario.drone.position_m[0],
+        scenario.drone.position_m[1],
+        scenario.drone.height_m + scenario.deck_height_m,
+    ]);
+    let wind = enu_to_ned([
+        scenario.wind.steady_mps[0],
+        scenario.wind.steady_mps[1],
+        0.0,
+    ]);
+    let setup = AutopilotSetup {
+        autopilot: scenario.autopilot,
+        system_id: 1,
+        params: DroneParams::new(&config),
+        start: DroneState::at_rest(Vector3::from(start_ned), yaw_ned_enu(heading)),
+        start_mode: Mode::Hold,
+        armed: true,
+        thrust: ThrustProfile::new(scenario.autopilot, config.uav.g_mps2),
+        wind_ned: Vector3::from(wind),
+        gust_std_mps: scenario.wind.gust_std_mps,
+        position_noise_m: scenario.noise.position_m,
+        velocity_noise_mps: scenario.noise.velocity_mps,
+        seed: scenario.seed,
+    };
+    let (deck_tx, deck_rx) = watch::channel(Surface {
+        deck_ned: Vector3::new(0.0, 0.0, -scenario.deck_height_m),
+        deck_vel: Vector3::zeros(),
+        radius_m: scenario.deck_radius_m,
+    });
+    let (truth_tx, mut truth_rx) = watch::channel(Truth {
+        t_s: 0.0,
+        drone: setup.start,
+        mode: Mode::Hold,
+        armed: true,
+    });
+    let ap = tokio::spawn(autopilot::run(
+        ap_socket,
+        setup,
+        deck_rx.clone(),
+        truth_tx,
+        shutdown.clone(),
+    ));
+
+    let boat_opts = BoatOptions {
+        peer: drone_addr,
+        config: config.clone(),
+        key: key.clone(),
+        position_m: scenario.boat.position_m,
+        velocity_mps: scenario.boat.velocity_mps,
+        heading_enu_rad: scenario.boat.heading_deg.to_radians(),
+        deck_height_m: scenario.deck_height_m,
+        deck_radius_m: scenario.deck_radius_m,
+        timeout_s: scenario.timeout_s + 5.0,
+    };
+    let boat = tokio::spawn(boat::run(
+        boat_opts,
+        boat_socket,
+        Some(deck_tx),
+        shutdown.clone(),
+    ));
+    let drone_opts = DroneOptions {
+        mavlink: format!("udpout:{ap_addr}"),
+        peer: boat_addr,
+        autopilot: scenario.autopilot,
+        config: config.clone(),
+        key,
+        allow_arm: true,
+        frames: Frames {
+            origin_enu_m: [0.0; 3],
+            deck_height_m: scenario.deck_height_m,
+        },
+        timeout_s: scenario.timeout_s,
+    };
+    let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
+
+    // Score from the truth while the drone daemon flies.
+    let geometry = SafetyGeometry::new(&config);
+    let mut max_violation: f64 = 0.0;
+    let mut touchdown: Option<(f64, f64, f64)> = None;
+    let mut active_since: Option<f64> = None;
+    let landed_height = config.safety.landed_height_m;
+    let score = async {
+        while truth_rx.changed().await.is_ok() {
+            let t = *truth_rx.borrow_and_update();
+            let deck = *deck_rx.borrow();
+            if t.mode == Mode::External && active_since.is_none() {
+                active_since = Some(t.t_s);
+            }
+            if active_since.is_none() || touchdown.is_some() {
+                continue;
+            }
+            let h = -t.drone.pos.z - scenario.deck_height_m;
+            let d = (t.drone.pos.xy() - deck.deck_ned.xy()).norm();
+            max_violation = max_violation.max(geometry.violation(d, h));
+            if h <= landed_height {
+                touchdown = Some((t.t_s, -t.drone.vel.z, d));
+            }
+        }
+    };
+    let drone_result = tokio::select! {
+        r = drone => r,
+        _ = score => unreachable_score(),
+    };
+    let drone_report = drone_result??;
+    shutdown.cancel();
+    let stats: StreamStats = ap.await??;
+    let boat_report = boat.await??;
+    let (rate, gap) = stats.rate_and_gap();
+    let landed = touchdown.is_some_and(|(_, _, d)| d <= config.safety.dl_m);
+    Ok(SitlSummary {
+        algorithm: config.mpc.algorithm,
+        autopilot: scenario.autopilot,
+        horizon: config.horizon(),
+        landed,
+        landing_time_s: touchdown.zip(active_since).map(|((t, _, _), a)| t - a),
+        max_safety_violation_m: max_violation,
+        touchdown_speed_mps: touchdown.map(|t| t.1),
+        touchdown_distance_m: touchdown.map(|t| t.2),
+        setpoints_sent: drone_report.setpoints_sent,
+        setpoint_rate_hz: rate,
+        max_setpoint_gap_ms: gap,
+        max_quaternion_norm_error: stats.max_quaternion_norm_error,
+        min_thrust: stats.min_thrust,
+        max_thrust: stats.max_thrust,
+        wrong_type_mask: stats.wrong_type_mask,
+        solver_failures: drone_report.solver_failures + boat_report.solver_failures,
+        final_phase: drone_report.phase,
+        drone: drone_report,
+        boat: boat_report,
+    })
+}
+
+fn unreachable_score() -> Result<anyhow::Result<DroneReport>, tokio::task::JoinError> {
+    // The truth channel only closes when the autopilot task ends, which needs `shutdown`.
+    Ok(Err(anyhow::anyhow!(
+        "the simulated autopilot stopped before the drone daemon"
+    )))
+}

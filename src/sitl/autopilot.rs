@@ -1,0 +1,475 @@
+//! A simulated autopilot on a real UDP socket: it flies [`plant::DroneState`] and behaves
+//! toward the companion daemon like ArduCopter or PX4 do — HEARTBEAT with mode and armed
+//! flag, LOCAL_POSITION_NED, ATTITUDE and EXTENDED_SYS_STATE at the rates asked for by
+//! MAV_CMD_SET_MESSAGE_INTERVAL, mode changes, arming, COMMAND_ACK, SET_ATTITUDE_TARGET with
+//! the profile's thrust semantics, and the profile's loss-of-setpoint behaviour.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::{
+    ATTITUDE_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavLandedState, MavMessage, MavModeFlag,
+    MavResult, MavState, MavType, MavVtolState,
+};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+use tracing::{debug, info, warn};
+
+use super::plant::{DroneCommand, DroneParams, DroneState, Surface, ThrustCommand};
+use crate::mav::{Autopilot, Mode, ThrustProfile, euler_of};
+
+/// How the simulated autopilot is set up.
+#[derive(Clone, Debug)]
+pub struct AutopilotSetup {
+    pub autopilot: Autopilot,
+    pub system_id: u8,
+    pub params: DroneParams,
+    pub start: DroneState,
+    pub start_mode: Mode,
+    pub armed: bool,
+    pub thrust: ThrustProfile,
+    /// Steady wind NED [m/s] and the std of its gusts [m/s].
+    pub wind_ned: Vector3<f64>,
+    pub gust_std_mps: f64,
+    /// Measurement noise std: position [m], velocity [m/s].
+    pub position_noise_m: f64,
+    pub velocity_noise_mps: f64,
+    pub seed: u64,
+}
+
+impl AutopilotSetup {
+    /// ArduPilot GUID_TIMEOUT 3 s; PX4 COM_OF_LOSS_T 1 s.
+    pub fn setpoint_timeout_s(&self) -> f64 {
+        match self.autopilot {
+            Autopilot::Ardupilot => 3.0,
+            Autopilot::Px4 => 1.0,
+        }
+    }
+}
+
+/// What the autopilot knows, shared with the orchestrator for scoring.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Truth {
+    pub t_s: f64,
+    pub drone: DroneState,
+    pub mode: Mode,
+    pub armed: bool,
+}
+
+/// The setpoint stream as the autopilot received it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct StreamStats {
+    pub setpoints: u64,
+    /// Arrival times [s] since start of every SET_ATTITUDE_TARGET.
+    #[serde(skip)]
+    pub arrivals: Vec<f64>,
+    pub max_quaternion_norm_error: f64,
+    pub min_thrust: f32,
+    pub max_thrust: f32,
+    pub wrong_type_mask: u64,
+    pub parse_errors: u64,
+}
+
+impl StreamStats {
+    /// Mean rate [Hz] and largest gap [ms] between setpoints.
+    pub fn rate_and_gap(&self) -> (f64, f64) {
+        let a = &self.arrivals;
+        if a.len() < 2 {
+            return (0.0, 0.0);
+        }
+        let span = a[a.len() - 1] - a[0];
+        let gap = a.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+        ((a.len() - 1) as f64 / span, gap * 1e3)
+    }
+}
+
+struct Rates {
+    position_interval_s: f64,
+    attitude_interval_s: f64,
+    next_position: f64,
+    next_attitude: f64,
+    next_heartbeat: f64,
+    next_ext: f64,
+}
+
+/// Runs the autopilot until `shutdown`. `deck` gives the boat deck's state for contact.
+pub async fn run(
+    socket: UdpSocket,
+    setup: AutopilotSetup,
+    deck: watch::Receiver<Surface>,
+    truth: watch::Sender<Truth>,
+    shutdown: CancellationToken,
+) -> std::io::Result<StreamStats> {
+    let socket = Arc::new(socket);
+    let start = tokio::time::Instant::now();
+    let now_s = || start.elapsed().as_secs_f64();
+    let mut state = setup.start;
+    let mut mode = setup.start_mode;
+    let mut armed = setup.armed;
+    let mut peer: Option<SocketAddr> = None;
+    let mut last_setpoint: Option<(f64, DroneCommand)> = None;
+    let mut stats = StreamStats {
+        min_thrust: f32::MAX,
+        max_thrust: f32::MIN,
+        ..Default::default()
+    };
+    let mut seq: u8 = 0;
+    let mut rng = ChaCha8Rng::seed_from_u64(setup.seed);
+    let mut gust = Vector3::zeros();
+    let mut on_surface_since: Option<f64> = None;
+    let mut rates = Rates {
+        position_interval_s: 0.25,
+        attitude_interval_s: 0.25,
+        next_position: 0.0,
+        next_attitude: 0.0,
+        next_heartbeat: 0.0,
+        next_ext: 0.0,
+    };
+    let mut buf = vec![0u8; 2048];
+    let mut tick = tokio::time::interval(Duration::from_millis(2));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut sim_t = 0.0;
+    let timeout = setup.setpoint_timeout_s();
+    let home_yaw = setup.start.angles.z;
+
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            r = socket.recv_from(&mut buf) => {
+                let (n, from) = r?;
+                peer = Some(from);
+                let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                loop {
+                    match reader.read_message::<MavMessage>(MavlinkVersion::V2) {
+                        Ok((_h, msg)) => {
+                            let reply = handle(
+                                msg,
+                                &setup,
+                                now_s(),
+                                &mut mode,
+                                &mut armed,
+                                &mut last_setpoint,
+                                &mut rates,
+                                &mut stats,
+                            );
+                            if let Some(reply) = reply {
+                                send(&socket, from, &setup, &mut seq, &reply).await;
+                            }
+                        }
+                        Err(mavlink::error::MessageReadError::Io(_)) => break,
+                        Err(e) => {
+                            stats.parse_errors += 1;
+                            debug!(error = %e, "unparsable MAVLink input");
+                            break;
+                        }
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                let t = now_s();
+                // Loss of setpoints while in the external mode: the profile's failsafe.
+                let fresh = last_setpoint.filter(|(ts, _)| t - ts <= timeout);
+                if mode == Mode::External && fresh.is_none() && last_setpoint.is_some() {
+                    match setup.autopilot {
+                        Autopilot::Px4 => {
+                            warn!("SITL(PX4): offboard setpoints lost for {timeout} s, switching to Hold");
+                            mode = Mode::Hold;
+                        }
+                        Autopilot::Ardupilot => {}
+                    }
+                }
+                let deck_now = *deck.borrow();
+                while sim_t + 1e-3 <= t {
+                    let cmd = command_for(mode, armed, fresh.map(|f| f.1), &state, home_yaw, &setup);
+                    let w = wind(&setup, &mut gust, &mut rng);
+                    state.step(&setup.params, &cmd, w, &deck_now, 1e-3);
+                    sim_t += 1e-3;
+                }
+                if state.on_surface {
+                    let since = *on_surface_since.get_or_insert(t);
+                    if armed && mode == Mode::Land && t - since > 1.0 {
+                        info!("SITL: landed, disarming");
+                        armed = false;
+                    }
+                } else {
+                    on_surface_since = None;
+                }
+                truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
+                if let Some(to) = peer {
+                    for msg in telemetry(t, &mut rates, &state, mode, armed, &setup, &mut rng) {
+                        send(&socket, to, &setup, &mut seq, &msg).await;
+                    }
+                }
+            }
+        }
+    }
+    Ok(stats)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn handle(
+    msg: MavMessage,
+    setup: &AutopilotSetup,
+    t: f64,
+    mode: &mut Mode,
+    armed: &mut bool,
+    last_setpoint: &mut Option<(f64, DroneCommand)>,
+    rates: &mut Rates,
+    stats: &mut StreamStats,
+) -> Option<MavMessage> {
+    match msg {
+        MavMessage::SET_ATTITUDE_TARGET(sp) => {
+            if sp.target_system != setup.system_id {
+                return None;
+            }
+            stats.setpoints += 1;
+            stats.arrivals.push(t);
+            let norm =
+                sp.q.iter()
+                    .map(|v| f64::from(*v).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+            stats.max_quaternion_norm_error =
+                stats.max_quaternion_norm_error.max((norm - 1.0).abs());
+            stats.min_thrust = stats.min_thrust.min(sp.thrust);
+            stats.max_thrust = stats.max_thrust.max(sp.thrust);
+            if sp.type_mask != crate::mav::setpoint_type_mask() {
+                stats.wrong_type_mask += 1;
+            }
+            if !sp.q.iter().all(|v| v.is_finite()) || !sp.thrust.is_finite() || norm < 0.5 {
+                return None;
+            }
+            let (roll, pitch, yaw) = euler_of(sp.q);
+            let thrust = match setup.autopilot {
+                Autopilot::Ardupilot => {
+                    ThrustCommand::ClimbRate(setup.thrust.climb_rate_of(sp.thrust))
+                }
+                Autopilot::Px4 => ThrustCommand::Normalised {
+                    thrust: f64::from(sp.thrust),
+                    hover: setup.thrust.hover_thrust,
+                },
+            };
+            *last_setpoint = Some((
+                t,
+                DroneCommand {
+                    roll,
+                    pitch,
+                    yaw,
+                    thrust,
+                },
+            ));
+            None
+        }
+        MavMessage::COMMAND_LONG(c) => {
+            if c.target_system != setup.system_id {
+                return None;
+            }
+            let result = match c.command {
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                    let interval_s = f64::from(c.param2) * 1e-6;
+                    let id = c.param1 as u32;
+                    if interval_s > 0.0 {
+                        match id {
+                            32 => rates.position_interval_s = interval_s,
+                            30 => rates.attitude_interval_s = interval_s,
+                            _ => {}
+                        }
+                    }
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
+                MavCmd::MAV_CMD_DO_SET_MODE => {
+                    let custom = match setup.autopilot {
+                        Autopilot::Ardupilot => c.param2 as u32,
+                        Autopilot::Px4 => ((c.param2 as u32) << 16) | ((c.param3 as u32) << 24),
+                    };
+                    let requested = Mode::of(setup.autopilot, custom);
+                    // PX4 refuses OFFBOARD without a setpoint stream.
+                    let streaming = last_setpoint.is_some_and(|(ts, _)| t - ts < 0.5);
+                    if requested == Mode::External
+                        && setup.autopilot == Autopilot::Px4
+                        && !streaming
+                    {
+                        MavResult::MAV_RESULT_DENIED
+                    } else {
+                        info!(?requested, "SITL: mode change");
+                        *mode = requested;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                }
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                    *armed = c.param1 > 0.5;
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
+                _ => MavResult::MAV_RESULT_UNSUPPORTED,
+            };
+            Some(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: c.command,
+                result,
+                ..Default::default()
+            }))
+        }
+        _ => None,
+    }
+}
+
+/// The autopilot's own flying for each mode.
+fn command_for(
+    mode: Mode,
+    armed: bool,
+    setpoint: Option<DroneCommand>,
+    s: &DroneState,
+    home_yaw: f64,
+    setup: &AutopilotSetup,
+) -> DroneCommand {
+    let g = setup.params.g;
+    if !armed {
+        return DroneCommand {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: s.angles.z,
+            thrust: ThrustCommand::Normalised {
+                thrust: 0.0,
+                hover: 0.5,
+            },
+        };
+    }
+    let brake = |climb: f64| {
+        // Brake horizontal velocity with a 1 s time constant, level otherwise.
+        let a_n = -s.vel.x;
+        let a_e = -s.vel.y;
+        let (sy, cy) = home_yaw.sin_cos();
+        let fwd = cy * a_n + sy * a_e;
+        let right = -sy * a_n + cy * a_e;
+        DroneCommand {
+            roll: (right / g).atan().clamp(-0.3, 0.3),
+            pitch: (-fwd / g).atan().clamp(-0.3, 0.3),
+            yaw: home_yaw,
+            thrust: ThrustCommand::ClimbRate(climb),
+        }
+    };
+    match (mode, setpoint) {
+        (Mode::External, Some(c)) => c,
+        // ArduPilot GUIDED_NOGPS after GUID_TIMEOUT: level, hold altitude.
+        (Mode::External, None) => DroneCommand {
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: s.angles.z,
+            thrust: ThrustCommand::ClimbRate(0.0),
+        },
+        (Mode::Land, _) => brake(-0.5),
+        _ => brake(0.0),
+    }
+}
+
+fn wind(setup: &AutopilotSetup, gust: &mut Vector3<f64>, rng: &mut ChaCha8Rng) -> Vector3<f64> {
+    if setup.gust_std_mps > 0.0 {
+        // First-order Gauss–Markov gusts, 2 s correlation, at the 1 ms physics step.
+        let (tau, dt): (f64, f64) = (2.0, 1e-3);
+        let k = (2.0 * dt / tau).sqrt() * setup.gust_std_mps;
+        for i in 0..2 {
+            gust[i] += -gust[i] * dt / tau + k * crate::sim::gaussian(rng);
+        }
+    }
+    setup.wind_ned + *gust
+}
+
+fn telemetry(
+    t: f64,
+    r: &mut Rates,
+    s: &DroneState,
+    mode: Mode,
+    armed: bool,
+    setup: &AutopilotSetup,
+    rng: &mut ChaCha8Rng,
+) -> Vec<MavMessage> {
+    let mut out = Vec::new();
+    let ms = (t * 1e3) as u32;
+    if t >= r.next_heartbeat {
+        r.next_heartbeat = t + 1.0;
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: mode.custom_mode(setup.autopilot),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: match setup.autopilot {
+                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+            },
+            base_mode: base,
+            system_status: if armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        }));
+    }
+    if t >= r.next_ext {
+        r.next_ext = t + 1.0;
+        out.push(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+            landed_state: if s.on_surface {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND
+            } else {
+                MavLandedState::MAV_LANDED_STATE_IN_AIR
+            },
+        }));
+    }
+    if t >= r.next_position {
+        r.next_position = (r.next_position + r.position_interval_s).max(t);
+        let pn = |rng: &mut ChaCha8Rng| setup.position_noise_m * crate::sim::gaussian(rng);
+        let vn = |rng: &mut ChaCha8Rng| setup.velocity_noise_mps * crate::sim::gaussian(rng);
+        out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: ms,
+            x: (s.pos.x + pn(rng)) as f32,
+            y: (s.pos.y + pn(rng)) as f32,
+            z: (s.pos.z + pn(rng)) as f32,
+            vx: (s.vel.x + vn(rng)) as f32,
+            vy: (s.vel.y + vn(rng)) as f32,
+            vz: (s.vel.z + vn(rng)) as f32,
+        }));
+    }
+    if t >= r.next_attitude {
+        r.next_attitude = (r.next_attitude + r.attitude_interval_s).max(t);
+        out.push(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: ms,
+            roll: s.angles.x as f32,
+            pitch: s.angles.y as f32,
+            yaw: s.angles.z as f32,
+            rollspeed: s.rates.x as f32,
+            pitchspeed: s.rates.y as f32,
+            yawspeed: s.rates.z as f32,
+        }));
+    }
+    out
+}
+
+async fn send(
+    socket: &UdpSocket,
+    to: SocketAddr,
+    setup: &AutopilotSetup,
+    seq: &mut u8,
+    msg: &MavMessage,
+) {
+    let header = MavHeader {
+        system_id: setup.system_id.into(),
+        component_id: 1,
+        sequence: *seq,
+    };
+    *seq = seq.wrapping_add(1);
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(header, msg);
+    if let Err(e) = socket.send_to(raw.raw_bytes(), to).await {
+        debug!(error = %e, "SITL: send failed");
+    }
+}

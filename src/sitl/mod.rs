@@ -1,0 +1,6 @@
+//! The built-in SITL: simulated vehicles that speak MAVLink like an autopilot does.
+//!
+//! [`plant`] is the physics (pure). [`autopilot`] is the MAVLink endpoint around it.
+
+pub mod autopilot;
+pub mod plant;

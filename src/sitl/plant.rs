@@ -1,0 +1,398 @@
+//! Physics of the simulated vehicles, written in the autopilot's own conventions (NED world,
+//! FRD body) and independently of the controller's linear models, so that a sign or frame
+//! error in the controller shows up as a failed landing instead of cancelling out.
+//!
+//! Drone: rigid-body attitude as a rotation matrix from aerospace angles, each angle a
+//! second-order response to its command (SPEC §2.1), thrust along body −z, drag on the air
+//! velocity (wind), ground/deck contact. Boat: thrust along its heading with second-order
+//! heading dynamics (thesis §3.3) and drag. Pure: `step(dt, …)` advances the state.
+
+use nalgebra::{Rotation3, Vector3};
+
+use crate::config::{AttitudeResponse, Config};
+
+/// How the autopilot turns a SET_ATTITUDE_TARGET thrust field into specific thrust.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ThrustCommand {
+    /// ArduPilot: a climb-rate target [m/s, up]; the autopilot's vertical loop tracks it.
+    ClimbRate(f64),
+    /// PX4: normalised collective thrust; `hover` of it holds a level vehicle.
+    Normalised { thrust: f64, hover: f64 },
+}
+
+/// The drone's attitude command [rad] (aerospace, NED yaw) and thrust.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DroneCommand {
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+    pub thrust: ThrustCommand,
+}
+
+/// Parameters of the drone plant.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DroneParams {
+    pub g: f64,
+    /// Drag [1/s] on the air-relative velocity, north, east, down.
+    pub drag: [f64; 3],
+    pub tau_w_s: f64,
+    pub kw: f64,
+    pub attitude: AttitudeResponse,
+}
+
+impl DroneParams {
+    pub fn new(config: &Config) -> Self {
+        let u = &config.uav;
+        Self {
+            g: u.g_mps2,
+            // NED: north gets the controller's y drag, east its x drag.
+            drag: [u.kdy_per_s, u.kdx_per_s, u.kdz_per_s],
+            tau_w_s: u.tau_w_s,
+            kw: u.kw,
+            attitude: u.attitude.clone(),
+        }
+    }
+}
+
+/// The drone's true state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DroneState {
+    /// Position NED [m].
+    pub pos: Vector3<f64>,
+    /// Velocity NED [m/s].
+    pub vel: Vector3<f64>,
+    /// Roll, pitch, yaw [rad] and their rates [rad/s].
+    pub angles: Vector3<f64>,
+    pub rates: Vector3<f64>,
+    /// Resting on the deck (or the water): moves with the surface under it.
+    pub on_surface: bool,
+}
+
+/// What the drone touches when it comes down.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Surface {
+    /// The deck's centre, NED [m] (its down coordinate is minus the deck height).
+    pub deck_ned: Vector3<f64>,
+    /// The deck's velocity NED [m/s].
+    pub deck_vel: Vector3<f64>,
+    /// Deck radius [m].
+    pub radius_m: f64,
+}
+
+impl DroneState {
+    pub fn at_rest(pos: Vector3<f64>, yaw: f64) -> Self {
+        Self {
+            pos,
+            vel: Vector3::zeros(),
+            angles: Vector3::new(0.0, 0.0, yaw),
+            rates: Vector3::zeros(),
+            on_surface: false,
+        }
+    }
+
+    /// Body-to-NED rotation.
+    pub fn rotation(&self) -> Rotation3<f64> {
+        Rotation3::from_euler_angles(self.angles.x, self.angles.y, self.angles.z)
+    }
+
+    /// Advances by `dt` [s] under `cmd`, air moving at `wind` (NED [m/s]), above `surface`.
+    pub fn step(
+        &mut self,
+        p: &DroneParams,
+        cmd: &DroneCommand,
+        wind: Vector3<f64>,
+        surface: &Surface,
+        dt: f64,
+    ) {
+        let a = &p.attitude;
+        let second_order = |x: f64, xd: f64, k: f64, w: f64, xi: f64, target: f64| {
+            -w * w * x - 2.0 * w * xi * xd + k * w * w * target
+        };
+        let acc_ang = Vector3::new(
+            second_order(
+                self.angles.x,
+                self.rates.x,
+                a.k_roll,
+                a.omega_roll_radps,
+                a.xi_roll,
+                cmd.roll,
+            ),
+            second_order(
+                self.angles.y,
+                self.rates.y,
+                a.k_pitch,
+                a.omega_pitch_radps,
+                a.xi_pitch,
+                cmd.pitch,
+            ),
+            {
+                // Yaw holds the commanded heading: a rate target k·err/τψ reached four times
+                // faster than τψ. (SPEC §2.1's form with ωψ = 0 would integrate a constant
+                // command into a turn; an autopilot in attitude mode holds heading.)
+                let err = wrap(cmd.yaw - self.angles.z);
+                let rate_target = a.k_yaw * err / a.tau_yaw_s;
+                (rate_target - self.rates.z) / (a.tau_yaw_s / 4.0)
+            },
+        );
+        self.rates += acc_ang * dt;
+        self.angles += self.rates * dt;
+        self.angles.z = wrap(self.angles.z);
+
+        let r = self.rotation();
+        let up_body = r * Vector3::new(0.0, 0.0, -1.0); // thrust direction in NED
+        let climb = -self.vel.z;
+        let specific_thrust = match cmd.thrust {
+            ThrustCommand::ClimbRate(w_des) => {
+                // The autopilot's own climb-rate loop: the vertical response of SPEC §2.1,
+                // tilt-compensated like a real vertical controller.
+                let a_up = (p.kw * w_des - climb) / p.tau_w_s;
+                let cos_tilt = -up_body.z;
+                (p.g + a_up) / cos_tilt.max(0.5)
+            }
+            ThrustCommand::Normalised { thrust, hover } => p.g * thrust / hover.max(1e-3),
+        }
+        .clamp(0.0, 3.0 * p.g);
+        let air = self.vel - wind;
+        let drag = Vector3::new(p.drag[0] * air.x, p.drag[1] * air.y, p.drag[2] * air.z);
+        let acc = up_body * specific_thrust + Vector3::new(0.0, 0.0, p.g) - drag;
+
+        if self.on_surface {
+            // Stays down unless thrust lifts it off.
+            if acc.z < -0.5 {
+                self.on_surface = false;
+            } else {
+                self.vel = surface.deck_vel;
+                self.pos += self.vel * dt;
+                return;
+            }
+        }
+        self.vel += acc * dt;
+        self.pos += self.vel * dt;
+        let over_deck = (self.pos.xy() - surface.deck_ned.xy()).norm() <= surface.radius_m;
+        let floor = if over_deck { surface.deck_ned.z } else { 0.0 };
+        if self.pos.z >= floor {
+            self.pos.z = floor;
+            self.vel = if over_deck {
+                surface.deck_vel
+            } else {
+                Vector3::zeros()
+            };
+            self.on_surface = true;
+        }
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
+}
+
+/// Parameters of the boat hull.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HullParams {
+    /// Drag [1/s].
+    pub drag: f64,
+    /// Largest forward thrust acceleration [m/s²].
+    pub max_accel: f64,
+    /// Heading response: natural frequency [rad/s] and damping.
+    pub omega: f64,
+    pub xi: f64,
+}
+
+impl HullParams {
+    pub fn new(config: &Config) -> Self {
+        Self {
+            drag: config.usv.kdb_per_s,
+            max_accel: config.usv.amax_mps2,
+            omega: 2.0,
+            xi: 0.8,
+        }
+    }
+}
+
+/// The boat's true state: NED position and velocity, heading (NED yaw) and its rate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HullState {
+    pub pos: Vector3<f64>,
+    pub vel: Vector3<f64>,
+    pub heading: f64,
+    pub heading_rate: f64,
+}
+
+impl HullState {
+    /// Advances by `dt` toward a commanded horizontal acceleration (NED north, east).
+    /// The hull turns toward the command and thrusts along its heading only.
+    pub fn step(&mut self, p: &HullParams, accel_ne: [f64; 2], dt: f64) {
+        let mag = accel_ne[0].hypot(accel_ne[1]);
+        let target = if mag > 1e-3 {
+            // A demand to slow down points astern; a boat cannot reverse fast, so it turns.
+            accel_ne[1].atan2(accel_ne[0])
+        } else {
+            self.heading
+        };
+        let err = wrap(target - self.heading);
+        let acc = p.omega * p.omega * err - 2.0 * p.xi * p.omega * self.heading_rate;
+        self.heading_rate += acc * dt;
+        self.heading = wrap(self.heading + self.heading_rate * dt);
+        let (s, c) = self.heading.sin_cos();
+        let thrust = (mag * err.cos()).clamp(0.0, p.max_accel);
+        let a = Vector3::new(c * thrust, s * thrust, 0.0) - self.vel * p.drag;
+        self.vel += a * dt;
+        self.pos += self.vel * dt;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> DroneParams {
+        DroneParams::new(&Config::default())
+    }
+
+    fn high_surface() -> Surface {
+        Surface {
+            deck_ned: Vector3::new(1000.0, 1000.0, 0.0),
+            deck_vel: Vector3::zeros(),
+            radius_m: 1.0,
+        }
+    }
+
+    fn fly(cmd: DroneCommand, seconds: f64) -> DroneState {
+        let p = params();
+        let mut s = DroneState::at_rest(Vector3::new(0.0, 0.0, -10.0), 0.0);
+        let dt = 0.001;
+        for _ in 0..(seconds / dt) as usize {
+            s.step(&p, &cmd, Vector3::zeros(), &high_surface(), dt);
+        }
+        s
+    }
+
+    #[test]
+    fn hover_holds_altitude() {
+        let s = fly(
+            DroneCommand {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: 0.0,
+                thrust: ThrustCommand::ClimbRate(0.0),
+            },
+            3.0,
+        );
+        assert!((s.pos.z + 10.0).abs() < 1e-6 && s.vel.norm() < 1e-6);
+    }
+
+    #[test]
+    fn nose_down_pitch_accelerates_forward() {
+        // Facing north (yaw 0): negative pitch moves the drone north.
+        let s = fly(
+            DroneCommand {
+                roll: 0.0,
+                pitch: -0.1,
+                yaw: 0.0,
+                thrust: ThrustCommand::ClimbRate(0.0),
+            },
+            2.0,
+        );
+        assert!(s.vel.x > 0.5 && s.vel.y.abs() < 1e-6, "{:?}", s.vel);
+    }
+
+    #[test]
+    fn right_roll_accelerates_to_the_right() {
+        // Facing east (yaw π/2): right is south.
+        let yaw = std::f64::consts::FRAC_PI_2;
+        let p = params();
+        let mut s = DroneState::at_rest(Vector3::new(0.0, 0.0, -10.0), yaw);
+        for _ in 0..2000 {
+            s.step(
+                &p,
+                &DroneCommand {
+                    roll: 0.1,
+                    pitch: 0.0,
+                    yaw,
+                    thrust: ThrustCommand::ClimbRate(0.0),
+                },
+                Vector3::zeros(),
+                &high_surface(),
+                0.001,
+            );
+        }
+        assert!(s.vel.x < -0.5 && s.vel.y.abs() < 0.05, "{:?}", s.vel);
+    }
+
+    #[test]
+    fn climb_rate_command_is_followed_with_the_vertical_time_constant() {
+        let s = fly(
+            DroneCommand {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: 0.0,
+                thrust: ThrustCommand::ClimbRate(1.0),
+            },
+            2.0,
+        );
+        assert!((-s.vel.z - 1.0).abs() < 0.01, "climb {}", -s.vel.z);
+    }
+
+    #[test]
+    fn px4_hover_thrust_holds_altitude() {
+        let s = fly(
+            DroneCommand {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: 0.0,
+                thrust: ThrustCommand::Normalised {
+                    thrust: 0.5,
+                    hover: 0.5,
+                },
+            },
+            2.0,
+        );
+        assert!(s.vel.norm() < 1e-9);
+    }
+
+    #[test]
+    fn lands_on_the_deck_and_rides_with_it() {
+        let p = params();
+        let mut s = DroneState::at_rest(Vector3::new(0.0, 0.0, -2.0), 0.0);
+        let deck = Surface {
+            deck_ned: Vector3::new(0.0, 0.0, -0.5),
+            deck_vel: Vector3::new(1.0, 0.0, 0.0),
+            radius_m: 1.0,
+        };
+        for _ in 0..5000 {
+            s.step(
+                &p,
+                &DroneCommand {
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: 0.0,
+                    thrust: ThrustCommand::ClimbRate(-0.5),
+                },
+                Vector3::zeros(),
+                &deck,
+                0.001,
+            );
+        }
+        assert!(s.on_surface);
+        assert!((s.pos.z + 0.5).abs() < 1e-9);
+        assert_eq!(s.vel, deck.deck_vel);
+    }
+
+    #[test]
+    fn hull_turns_then_thrusts_toward_the_command() {
+        let p = HullParams::new(&Config::default());
+        let mut h = HullState {
+            pos: Vector3::zeros(),
+            vel: Vector3::zeros(),
+            heading: 0.0,
+            heading_rate: 0.0,
+        };
+        for _ in 0..10_000 {
+            h.step(&p, [0.0, 1.0], 0.001); // east
+        }
+        assert!((h.heading - std::f64::consts::FRAC_PI_2).abs() < 0.05);
+        assert!(h.vel.y > 0.5 && h.pos.y > 0.0);
+    }
+}
