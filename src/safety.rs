@@ -57,6 +57,27 @@ impl SafetyGeometry {
         (self.min_height(d) - h).max(0.0)
     }
 
+    /// How far [m] the point (d, h) lies inside the unsafe region: its Euclidean distance
+    /// to the safe set in the (distance, height) half-plane; 0 when safe. Inside the cone
+    /// this is the vertical depth shrunk by the cone's steepness (slope hs/(ds − dl) = 5 with
+    /// the defaults), since moving toward the deck is as good a way out as climbing.
+    pub fn penetration(&self, d: f64, h: f64) -> f64 {
+        if self.violation(d, h) == 0.0 {
+            return 0.0;
+        }
+        // The boundary is the polyline (dl', …) → (ds, hs) → (∞, hs), with the cone
+        // continued below the deck down to d = 0. Distance to each piece; take the nearest.
+        let seg = |a: (f64, f64), b: (f64, f64)| {
+            let (vx, vy) = (b.0 - a.0, b.1 - a.1);
+            let t = (((d - a.0) * vx + (h - a.1) * vy) / (vx * vx + vy * vy)).clamp(0.0, 1.0);
+            (d - a.0 - t * vx).hypot(h - a.1 - t * vy)
+        };
+        let cone_start = (0.0, self.min_height(0.0));
+        let corner = (self.ds, self.hs);
+        let far = (d.max(self.ds) + 1.0, self.hs);
+        seg(cone_start, corner).min(seg(corner, far))
+    }
+
     /// The lowest vertical velocity allowed at height `h` (3.12, 3.13).
     pub fn min_climb(&self, h: f64) -> f64 {
         self.wmin.max(-self.k1 * h + self.wmin_land)
@@ -95,6 +116,24 @@ mod tests {
         let mid = 0.5 * (g.dl + g.ds);
         assert!((g.violation(mid, 0.0) - g.hs / 2.0).abs() < 1e-12);
         assert_eq!(g.violation(0.5 * g.dl, 0.0), 0.0);
+    }
+
+    #[test]
+    fn penetration_is_the_distance_to_the_safe_set() {
+        let g = geometry();
+        assert_eq!(g.penetration(10.0, 6.0), 0.0);
+        // Far out, below hs: straight up is nearest.
+        assert!((g.penetration(10.0, 4.0) - 1.0).abs() < 1e-12);
+        // Inside the cone: the nearest boundary point is on the cone, not above.
+        let mid = 0.5 * (g.dl + g.ds);
+        let slope = g.hs / (g.ds - g.dl);
+        let vertical = g.violation(mid, 0.0);
+        let p = g.penetration(mid, 0.0);
+        assert!(
+            (p - vertical / (1.0 + slope * slope).sqrt()).abs() < 1e-9,
+            "{p} vs {vertical}"
+        );
+        assert!(p < vertical);
     }
 
     #[test]

@@ -68,8 +68,11 @@ pub struct SimSummary {
     /// Time [s] at which the drone first came within the landed height of the deck.
     pub landing_time_s: Option<f64>,
     pub steps: usize,
-    /// Deepest entry [m] of the true trajectory into the unsafe region (0 if never).
+    /// Deepest entry [m] of the true trajectory into the unsafe region (0 if never): the
+    /// largest Euclidean distance, in the (distance, height) plane, to the safe set.
     pub max_safety_violation_m: f64,
+    /// The same measured straight down: how far below the lowest safe height (≥ the above).
+    pub max_vertical_violation_m: f64,
     /// Smallest margin [m/s] of the climb rate over the touchdown limits (negative = violated).
     pub min_touchdown_speed_margin_mps: f64,
     /// Climb rate [m/s] and horizontal distance [m] to the boat at landing.
@@ -118,6 +121,7 @@ pub struct TraceRow {
     /// True horizontal distance [m] and the safe-height bound there [m].
     pub d_m: f64,
     pub min_safe_height_m: f64,
+    /// Distance [m] inside the unsafe region (0 when safe), as `max_safety_violation_m`.
     pub safety_violation_m: f64,
     /// Stages of the drone's plan inside the landing zone (b = 1).
     pub b_stages: usize,
@@ -345,7 +349,8 @@ pub fn run(
     let mut uav_times = Vec::with_capacity(options.max_steps);
     let mut usv_times = Vec::with_capacity(options.max_steps);
     let mut outer_max: Option<f64> = None;
-    let mut max_violation = geometry.violation(drone.distance(&boat), vertical.h);
+    let mut max_violation = geometry.penetration(drone.distance(&boat), vertical.h);
+    let mut max_vertical = geometry.violation(drone.distance(&boat), vertical.h);
     let mut min_margin = geometry.touchdown_margin(vertical.h, vertical.w);
     let mut fallback_steps = 0u64;
     let mut landing: Option<(f64, f64, f64)> = None;
@@ -452,7 +457,7 @@ pub fn run(
             pitch_deg: attitude.pitch_rad.to_degrees(),
             d_m: drone.distance(&boat),
             min_safe_height_m: geometry.min_height(drone.distance(&boat)),
-            safety_violation_m: geometry.violation(drone.distance(&boat), vertical.h),
+            safety_violation_m: geometry.penetration(drone.distance(&boat), vertical.h),
             b_stages: report.stages_in_zone,
             plan_age_steps: report.peer_age_steps,
             uav_mode: report.mode,
@@ -488,7 +493,8 @@ pub fn run(
 
         steps = k + 1;
         let d = drone.distance(&boat);
-        max_violation = max_violation.max(geometry.violation(d, vertical.h));
+        max_violation = max_violation.max(geometry.penetration(d, vertical.h));
+        max_vertical = max_vertical.max(geometry.violation(d, vertical.h));
         min_margin = min_margin.min(geometry.touchdown_margin(vertical.h, vertical.w));
         if vertical.h <= config.safety.landed_height_m {
             landing = Some((steps as f64 * ts, vertical.w, d));
@@ -513,6 +519,7 @@ pub fn run(
         landing_time_s: landing.map(|l| l.0),
         steps,
         max_safety_violation_m: max_violation,
+        max_vertical_violation_m: max_vertical,
         min_touchdown_speed_margin_mps: min_margin,
         touchdown_speed_mps: landing.map(|l| l.1),
         touchdown_distance_m: landing.map(|l| l.2),

@@ -105,6 +105,7 @@ fn cascading_lands_at_the_thesis_horizon_and_beats_the_thesis_inner_law() {
 
     let mut thesis_variant = c.clone();
     thesis_variant.cascading.feedforward = false;
+    thesis_variant.cascading.inner_poles = [0.5, -0.5];
     let (theirs, _) = fly(&thesis_variant, &o);
     eprintln!(
         "cascading N=260: ours (feedforward) landed={} in {:?} s, violation {:.3} m, touchdown margin {:.3} m/s; \

@@ -79,7 +79,13 @@ pub struct UavReport {
     pub failure: Option<String>,
     /// Number of stages of the followed plan inside the landing zone (b = 1).
     pub stages_in_zone: usize,
+    /// Cascading: the descent guard raised the climb command (see `guard_descent`).
+    pub guarded: bool,
 }
+
+/// Time [s] over which the descent guard lets the drone close its margin to the unsafe
+/// region, on top of the vertical time constant.
+pub const DESCENT_GUARD_HORIZON_S: f64 = 1.0;
 
 /// The result of [`UavController::step`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -220,14 +226,24 @@ impl UavController {
             vertical: None,
             failure: None,
             stages_in_zone: 0,
+            guarded: false,
         };
         let boat = self.boat_knowledge(now_s, &mut report);
-        let command = match self.p.algorithm {
+        let boat_now = boat.as_ref().and_then(|b| match b {
+            BoatKnowledge::State(s) => Some(*s),
+            BoatKnowledge::Plan(p) => p.first().copied(),
+        });
+        let mut command = match self.p.algorithm {
             Algorithm::Centralised | Algorithm::Distributed => {
                 self.receding_horizon(now_s, m, boat, &mut report)
             }
             Algorithm::Cascading => self.cascading(now_s, m, boat, &mut report),
         };
+        if self.p.algorithm == Algorithm::Cascading {
+            if let Some(b) = boat_now {
+                report.guarded = self.guard_descent(&mut command, m, &b);
+            }
+        }
         let command = self.sanitise(command, m);
         let attitude = command_angles(
             command.ax,
@@ -413,6 +429,28 @@ impl UavController {
             ax,
             ay,
             w_des: w_des.clamp(self.p.wmin, self.p.wmax),
+        }
+    }
+
+    /// Cascading's inner loop follows a plan made up to c steps ago; when the drone lags its
+    /// plan horizontally, the planned descent no longer matches the true distance. The guard
+    /// bounds the climb command from below by the measured margin to the unsafe region,
+    /// `w_des ≥ −(h − h_min(d)) / (τw + DESCENT_GUARD_HORIZON_S)`, so the drone never
+    /// descends faster than it can stop before the boundary. Returns whether it acted.
+    fn guard_descent(&self, c: &mut UavCommand, m: &UavMeasurement, boat: &PlanarState) -> bool {
+        let tau_w = self.p.attitude.tau_w;
+        let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
+        // The tighter of the bounds now and where both are heading within the horizon.
+        let g = &self.p.geometry;
+        let bound_now = g.min_height(m.planar.distance(boat));
+        let bound_ahead = g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)));
+        let margin = m.vertical.h - bound_now.max(bound_ahead);
+        let floor = (-margin / horizon).clamp(self.p.wmin, self.p.wmax);
+        if c.w_des < floor {
+            c.w_des = floor;
+            true
+        } else {
+            false
         }
     }
 

@@ -159,6 +159,10 @@ pub async fn run(
                 let v = ned_to_enu([hull.vel.x, hull.vel.y, 0.0]);
                 let step = usv.step(t, &PlanarState::new(p[0], p[1], v[0], v[1]));
                 command = step.command;
+                if report.steps % 20 == 0 {
+                    debug!(t_s = t, px = p[0], py = p[1], vx = v[0], vy = v[1], heading = hull.heading,
+                        ax = command[0], ay = command[1], mode = ?step.report.mode, "boat control");
+                }
                 for msg in std::iter::from_fn(|| usv.poll_transmit()) {
                     link.send(&msg);
                 }

@@ -290,6 +290,20 @@ pub async fn run(
                 for d in link.drain() {
                     let _ = peer_socket.send_to(&d, opts.peer).await;
                 }
+                if report.steps % 20 == 0 {
+                    debug!(
+                        t_s = t,
+                        h = m.vertical.h,
+                        w = m.vertical.w,
+                        px = m.planar.px,
+                        py = m.planar.py,
+                        mode = ?step.report.mode,
+                        plan_index = ?step.report.plan_index,
+                        peer_age = ?step.report.peer_age_steps,
+                        in_zone = step.report.stages_in_zone,
+                        "control"
+                    );
+                }
                 if matches!(step.report.mode, UavMode::Fallback) {
                     report.fallback_steps += 1;
                 }

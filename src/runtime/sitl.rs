@@ -134,8 +134,11 @@ pub struct SitlSummary {
     pub landed: bool,
     /// From the autopilot accepting the external mode to the drone at the landed height [s].
     pub landing_time_s: Option<f64>,
-    /// Deepest entry of the true trajectory into the unsafe region [m], while under control.
+    /// Deepest entry of the true trajectory into the unsafe region [m], while under control:
+    /// the Euclidean distance to the safe set in the (distance, height) plane.
     pub max_safety_violation_m: f64,
+    /// The same measured straight down (≥ the above).
+    pub max_vertical_violation_m: f64,
     pub touchdown_speed_mps: Option<f64>,
     pub touchdown_distance_m: Option<f64>,
     pub setpoints_sent: u64,
@@ -244,6 +247,7 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
     // Score from the truth while the drone daemon flies.
     let geometry = SafetyGeometry::new(&config);
     let mut max_violation: f64 = 0.0;
+    let mut max_vertical: f64 = 0.0;
     let mut touchdown: Option<(f64, f64, f64)> = None;
     let mut active_since: Option<f64> = None;
     let landed_height = config.safety.landed_height_m;
@@ -259,7 +263,8 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
             }
             let h = -t.drone.pos.z - scenario.deck_height_m;
             let d = (t.drone.pos.xy() - deck.deck_ned.xy()).norm();
-            max_violation = max_violation.max(geometry.violation(d, h));
+            max_violation = max_violation.max(geometry.penetration(d, h));
+            max_vertical = max_vertical.max(geometry.violation(d, h));
             if h <= landed_height {
                 touchdown = Some((t.t_s, -t.drone.vel.z, d));
             }
@@ -282,6 +287,7 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
         landed,
         landing_time_s: touchdown.zip(active_since).map(|((t, _, _), a)| t - a),
         max_safety_violation_m: max_violation,
+        max_vertical_violation_m: max_vertical,
         touchdown_speed_mps: touchdown.map(|t| t.1),
         touchdown_distance_m: touchdown.map(|t| t.2),
         setpoints_sent: drone_report.setpoints_sent,

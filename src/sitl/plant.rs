@@ -222,12 +222,18 @@ pub struct HullState {
 
 impl HullState {
     /// Advances by `dt` toward a commanded horizontal acceleration (NED north, east).
-    /// The hull turns toward the command and thrusts along its heading only.
+    /// The hull steers toward the velocity the command leads to (its velocity plus one
+    /// second of the command) and thrusts along its heading: ahead up to `max_accel`,
+    /// astern up to half of it, so slowing down does not mean turning round.
     pub fn step(&mut self, p: &HullParams, accel_ne: [f64; 2], dt: f64) {
-        let mag = accel_ne[0].hypot(accel_ne[1]);
-        let target = if mag > 1e-3 {
-            // A demand to slow down points astern; a boat cannot reverse fast, so it turns.
-            accel_ne[1].atan2(accel_ne[0])
+        const LOOKAHEAD_S: f64 = 1.0;
+        const STEER_MIN_SPEED_MPS: f64 = 0.2;
+        let target_vel = [
+            self.vel.x + accel_ne[0] * LOOKAHEAD_S,
+            self.vel.y + accel_ne[1] * LOOKAHEAD_S,
+        ];
+        let target = if target_vel[0].hypot(target_vel[1]) > STEER_MIN_SPEED_MPS {
+            target_vel[1].atan2(target_vel[0])
         } else {
             self.heading
         };
@@ -236,7 +242,7 @@ impl HullState {
         self.heading_rate += acc * dt;
         self.heading = wrap(self.heading + self.heading_rate * dt);
         let (s, c) = self.heading.sin_cos();
-        let thrust = (mag * err.cos()).clamp(0.0, p.max_accel);
+        let thrust = (accel_ne[0] * c + accel_ne[1] * s).clamp(-0.5 * p.max_accel, p.max_accel);
         let a = Vector3::new(c * thrust, s * thrust, 0.0) - self.vel * p.drag;
         self.vel += a * dt;
         self.pos += self.vel * dt;
@@ -392,7 +398,25 @@ mod tests {
         for _ in 0..10_000 {
             h.step(&p, [0.0, 1.0], 0.001); // east
         }
-        assert!((h.heading - std::f64::consts::FRAC_PI_2).abs() < 0.05);
-        assert!(h.vel.y > 0.5 && h.pos.y > 0.0);
+        // Heading east, give or take the north drift that drag is still removing.
+        assert!(
+            (h.heading - std::f64::consts::FRAC_PI_2).abs() < 0.1,
+            "{h:?}"
+        );
+        assert!(
+            h.vel.y > 1.5 && h.vel.x.abs() < 0.3 && h.pos.y > 0.0,
+            "{h:?}"
+        );
+        // Braking keeps the heading and reverses thrust.
+        let heading = h.heading;
+        let v0 = h.vel.y;
+        for _ in 0..500 {
+            h.step(&p, [0.0, -1.0], 0.001);
+        }
+        assert!(
+            (h.heading - heading).abs() < 0.5,
+            "it did not turn round: {h:?}"
+        );
+        assert!(h.vel.y < v0);
     }
 }
