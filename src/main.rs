@@ -35,6 +35,276 @@ enum Command {
     /// 0.05 m, a setpoint stream of 20 ± 1 Hz without a gap over 100 ms and no solver
     /// failure; 3 otherwise; 1 on an error.
     Sitl(SitlArgs),
+    /// The drone's companion daemon: MAVLink to the autopilot, UDP to the boat daemon.
+    ///
+    /// It never arms by itself unless --allow-arm is given; it streams setpoints before it
+    /// asks for the external mode (GUIDED_NOGPS / OFFBOARD) and stops commanding the moment
+    /// the pilot leaves that mode. Exit status: 0 landed, 3 finished without landing, 1 error.
+    Uav(UavArgs),
+    /// The boat daemon: the boat's half of the landing control over UDP, on a simulated hull.
+    Usv(UsvArgs),
+    /// Only the built-in simulated autopilot, on a UDP address, for other MAVLink peers
+    /// (a ground station, pymavlink, a daemon started by hand). Runs until the timeout.
+    Autopilot(AutopilotArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct AutopilotArgs {
+    /// UDP address to listen on; replies go to whoever spoke last.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14550")]
+    listen: std::net::SocketAddr,
+    /// Scenario file for the drone's start, wind and noise [default: built-in thesis scenario].
+    #[arg(long, value_name = "F")]
+    scenario: Option<PathBuf>,
+    /// Autopilot profile, overriding the scenario's.
+    #[arg(long, value_name = "P")]
+    autopilot: Option<rendezvous::mav::Autopilot>,
+    /// Stop after this long [s].
+    #[arg(long, value_name = "S", default_value_t = 600.0)]
+    timeout: f64,
+}
+
+#[derive(clap::Args, Debug)]
+struct UavArgs {
+    /// MAVLink connection: serial:/dev/ttyACM0:921600, udpin:0.0.0.0:14540, udpout:HOST:PORT, tcpout:HOST:PORT.
+    #[arg(long, value_name = "ADDR")]
+    mavlink: String,
+    /// The boat daemon's UDP address.
+    #[arg(long, value_name = "ADDR")]
+    peer: std::net::SocketAddr,
+    /// Our UDP address for the boat link.
+    #[arg(long, value_name = "ADDR")]
+    listen: std::net::SocketAddr,
+    /// Autopilot profile: px4 or ardupilot [default: ardupilot].
+    #[arg(long, value_name = "P", default_value = "ardupilot")]
+    autopilot: rendezvous::mav::Autopilot,
+    /// Configuration file laid over the built-in defaults.
+    #[arg(long, value_name = "F")]
+    config: Option<PathBuf>,
+    /// File holding the link's pre-shared key (at least 16 bytes; must not be readable by others).
+    #[arg(long, value_name = "F")]
+    key_file: PathBuf,
+    /// Allow the daemon to arm the vehicle and take control without a pilot.
+    #[arg(long)]
+    allow_arm: bool,
+    /// Deck height above the shared frame's zero [m].
+    #[arg(long, value_name = "M", default_value_t = 0.0)]
+    deck_height: f64,
+    /// Give up after this long [s].
+    #[arg(long, value_name = "S", default_value_t = 300.0)]
+    timeout: f64,
+    /// Print the final report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct UsvArgs {
+    /// The drone daemon's UDP address.
+    #[arg(long, value_name = "ADDR")]
+    peer: std::net::SocketAddr,
+    /// Our UDP address.
+    #[arg(long, value_name = "ADDR")]
+    listen: std::net::SocketAddr,
+    /// Configuration file laid over the built-in defaults.
+    #[arg(long, value_name = "F")]
+    config: Option<PathBuf>,
+    /// File holding the link's pre-shared key.
+    #[arg(long, value_name = "F")]
+    key_file: PathBuf,
+    /// Simulated hull's start: east,north [m].
+    #[arg(long, value_name = "E,N", value_delimiter = ',', num_args = 2, default_values_t = [30.0, 15.0])]
+    position: Vec<f64>,
+    /// Give up after this long [s].
+    #[arg(long, value_name = "S", default_value_t = 300.0)]
+    timeout: f64,
+    /// Print the final report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Reads the pre-shared key, refusing files others can read.
+fn read_key(path: &std::path::Path) -> Result<rendezvous::wire::Key> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(path)
+            .with_context(|| format!("cannot read key file {}", path.display()))?
+            .permissions()
+            .mode();
+        if mode & 0o077 != 0 {
+            anyhow::bail!(
+                "key file {} is readable by others (mode {:o}); chmod 600 it",
+                path.display(),
+                mode & 0o777
+            );
+        }
+    }
+    let bytes =
+        std::fs::read(path).with_context(|| format!("cannot read key file {}", path.display()))?;
+    let trimmed = bytes.strip_suffix(b"\n").unwrap_or(&bytes);
+    Ok(rendezvous::wire::Key::new(trimmed)
+        .with_context(|| format!("key file {}", path.display()))?)
+}
+
+fn load_config(path: &Option<PathBuf>) -> Result<Config> {
+    Ok(match path {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    })
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?)
+}
+
+/// Runs `work` until it ends or Ctrl-C/SIGTERM cancels `shutdown` (it then winds down).
+async fn until_signal<T>(
+    shutdown: tokio_util::sync::CancellationToken,
+    work: impl std::future::Future<Output = T>,
+) -> T {
+    let stop = shutdown.clone();
+    tokio::spawn(async move {
+        let ctrl_c = tokio::signal::ctrl_c();
+        #[cfg(unix)]
+        {
+            let mut term =
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(t) => t,
+                    Err(_) => {
+                        let _ = ctrl_c.await;
+                        stop.cancel();
+                        return;
+                    }
+                };
+            tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
+        }
+        #[cfg(not(unix))]
+        let _ = ctrl_c.await;
+        tracing::info!("signal received: shutting down");
+        stop.cancel();
+    });
+    work.await
+}
+
+fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
+    use rendezvous::runtime::sitl::Scenario;
+    let mut scenario = match &args.scenario {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::thesis(),
+    };
+    if let Some(a) = args.autopilot {
+        scenario.autopilot = a;
+    }
+    let config = Config::default();
+    let rt = runtime()?;
+    rt.block_on(async {
+        let socket = tokio::net::UdpSocket::bind(args.listen).await?;
+        eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        let stop = shutdown.clone();
+        let timeout = args.timeout;
+        tokio::spawn(async move {
+            tokio::time::sleep(std::time::Duration::from_secs_f64(timeout)).await;
+            stop.cancel();
+        });
+        let (setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
+        let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
+        let (truth_tx, _truth_rx) =
+            tokio::sync::watch::channel(rendezvous::sitl::autopilot::Truth {
+                t_s: 0.0,
+                drone: setup.start,
+                mode: setup.start_mode,
+                armed: setup.armed,
+            });
+        until_signal(
+            shutdown.clone(),
+            rendezvous::sitl::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
+        )
+        .await?;
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn uav(args: UavArgs) -> Result<ExitCode> {
+    use rendezvous::runtime::drone;
+    let config = load_config(&args.config)?;
+    let key = read_key(&args.key_file)?;
+    let opts = drone::DroneOptions {
+        mavlink: args.mavlink,
+        peer: args.peer,
+        autopilot: args.autopilot,
+        config,
+        key,
+        allow_arm: args.allow_arm,
+        frames: rendezvous::mav::Frames {
+            origin_enu_m: [0.0; 3],
+            deck_height_m: args.deck_height,
+        },
+        timeout_s: args.timeout,
+    };
+    let rt = runtime()?;
+    let report = rt.block_on(async {
+        let socket = tokio::net::UdpSocket::bind(args.listen).await?;
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        until_signal(shutdown.clone(), drone::run(opts, socket, shutdown)).await
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "phase {:?}, landed {}, {} setpoints sent, {} solver failures, {} stale-telemetry steps",
+            report.phase,
+            report.landed,
+            report.setpoints_sent,
+            report.solver_failures,
+            report.stale_telemetry_steps
+        );
+    }
+    Ok(if report.landed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn usv(args: UsvArgs) -> Result<ExitCode> {
+    use rendezvous::runtime::boat;
+    let config = load_config(&args.config)?;
+    let key = read_key(&args.key_file)?;
+    let opts = boat::BoatOptions {
+        peer: args.peer,
+        config,
+        key,
+        position_m: [args.position[0], args.position[1]],
+        velocity_mps: [0.0, 0.0],
+        heading_enu_rad: 0.0,
+        deck_height_m: 0.0,
+        deck_radius_m: 1.0,
+        timeout_s: args.timeout,
+    };
+    let rt = runtime()?;
+    let report = rt.block_on(async {
+        let socket = tokio::net::UdpSocket::bind(args.listen).await?;
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        until_signal(shutdown.clone(), boat::run(opts, socket, None, shutdown)).await
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "finished {}, {} steps, {} solver failures",
+            report.finished, report.steps, report.solver_failures
+        );
+    }
+    Ok(if report.finished {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
 }
 
 #[derive(clap::Args, Debug)]
@@ -115,6 +385,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Simulate(args) => simulate(args),
         Command::Sitl(args) => sitl(args),
+        Command::Uav(args) => uav(args),
+        Command::Usv(args) => usv(args),
+        Command::Autopilot(args) => autopilot(args),
     };
     match result {
         Ok(code) => code,

@@ -138,6 +138,25 @@ impl UavController {
         })
     }
 
+    /// Solves one representative problem and forgets it, so that the first real step does
+    /// not pay for first-touch memory and caches (it can otherwise exceed its time limit).
+    pub fn warm_up(&mut self) {
+        if let Some(planner) = self.planner.as_mut() {
+            let n = self.p.horizon;
+            let boat = PlanarState::new(10.0, 5.0, 0.0, 0.0);
+            let knowledge = match self.p.algorithm {
+                Algorithm::Centralised => BoatKnowledge::State(boat),
+                _ => BoatKnowledge::Plan(vec![boat; n + 1]),
+            };
+            let _ = planner.plan(&UavPlanInput {
+                t0_s: 0.0,
+                planar: PlanarState::default(),
+                vertical: VerticalState { h: 5.0, w: 0.0 },
+                boat: knowledge,
+            });
+        }
+    }
+
     pub fn params(&self) -> &ControlParams {
         &self.p
     }

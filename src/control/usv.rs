@@ -106,6 +106,14 @@ impl UsvController {
         })
     }
 
+    /// Solves one representative problem and forgets it (see `UavController::warm_up`).
+    pub fn warm_up(&mut self) {
+        if let Some(planner) = self.planner.as_mut() {
+            let reference = vec![PlanarState::default(); self.p.horizon + 1];
+            let _ = planner.plan(0.0, &PlanarState::new(10.0, 5.0, 0.0, 0.0), &reference);
+        }
+    }
+
     pub fn failures(&self) -> u64 {
         self.failures
     }

@@ -59,6 +59,7 @@ pub async fn run(
     let params = ControlParams::new(config, DriverOptions::default())?;
     let ts = params.ts;
     let mut usv = UsvController::new(params)?;
+    usv.warm_up();
     let hull_params = HullParams::new(config);
     let pos = enu_to_ned([opts.position_m[0], opts.position_m[1], 0.0]);
     let vel = enu_to_ned([opts.velocity_mps[0], opts.velocity_mps[1], 0.0]);
@@ -159,6 +160,9 @@ pub async fn run(
                 let v = ned_to_enu([hull.vel.x, hull.vel.y, 0.0]);
                 let step = usv.step(t, &PlanarState::new(p[0], p[1], v[0], v[1]));
                 command = step.command;
+                if let Some(why) = &step.report.failure {
+                    tracing::warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
+                }
                 if report.steps % 20 == 0 {
                     debug!(t_s = t, px = p[0], py = p[1], vx = v[0], vy = v[1], heading = hull.heading,
                         ax = command[0], ay = command[1], mode = ?step.report.mode, "boat control");

@@ -103,6 +103,7 @@ pub async fn run(
     let params = ControlParams::new(config, DriverOptions::default())?;
     let ts = params.ts;
     let mut uav = UavController::new(params)?;
+    uav.warm_up();
     let thrust = ThrustProfile::new(opts.autopilot, config.uav.g_mps2);
     let conn = Arc::new(mavlink::connect_async::<MavMessage>(&opts.mavlink).await?);
     let start = tokio::time::Instant::now();
@@ -303,6 +304,9 @@ pub async fn run(
                         in_zone = step.report.stages_in_zone,
                         "control"
                     );
+                }
+                if let Some(why) = &step.report.failure {
+                    warn!(t_s = t, mode = ?step.report.mode, reason = %why, "solve failed");
                 }
                 if matches!(step.report.mode, UavMode::Fallback) {
                     report.fallback_steps += 1;

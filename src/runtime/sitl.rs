@@ -168,36 +168,8 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
     rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
     let key = Key::new(&key_bytes)?;
 
-    let heading = scenario.drone.heading_deg.to_radians();
-    let start_ned = enu_to_ned([
-        scenario.drone.position_m[0],
-        scenario.drone.position_m[1],
-        scenario.drone.height_m + scenario.deck_height_m,
-    ]);
-    let wind = enu_to_ned([
-        scenario.wind.steady_mps[0],
-        scenario.wind.steady_mps[1],
-        0.0,
-    ]);
-    let setup = AutopilotSetup {
-        autopilot: scenario.autopilot,
-        system_id: 1,
-        params: DroneParams::new(&config),
-        start: DroneState::at_rest(Vector3::from(start_ned), yaw_ned_enu(heading)),
-        start_mode: Mode::Hold,
-        armed: true,
-        thrust: ThrustProfile::new(scenario.autopilot, config.uav.g_mps2),
-        wind_ned: Vector3::from(wind),
-        gust_std_mps: scenario.wind.gust_std_mps,
-        position_noise_m: scenario.noise.position_m,
-        velocity_noise_mps: scenario.noise.velocity_mps,
-        seed: scenario.seed,
-    };
-    let (deck_tx, deck_rx) = watch::channel(Surface {
-        deck_ned: Vector3::new(0.0, 0.0, -scenario.deck_height_m),
-        deck_vel: Vector3::zeros(),
-        radius_m: scenario.deck_radius_m,
-    });
+    let (setup, deck) = autopilot_setup(&config, &scenario);
+    let (deck_tx, deck_rx) = watch::channel(deck);
     let (truth_tx, mut truth_rx) = watch::channel(Truth {
         t_s: 0.0,
         drone: setup.start,
@@ -302,6 +274,46 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
         drone: drone_report,
         boat: boat_report,
     })
+}
+
+/// The simulated autopilot's set-up and the initial deck for a scenario.
+pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup, Surface) {
+    let heading = scenario.drone.heading_deg.to_radians();
+    let start_ned = enu_to_ned([
+        scenario.drone.position_m[0],
+        scenario.drone.position_m[1],
+        scenario.drone.height_m + scenario.deck_height_m,
+    ]);
+    let wind = enu_to_ned([
+        scenario.wind.steady_mps[0],
+        scenario.wind.steady_mps[1],
+        0.0,
+    ]);
+    let setup = AutopilotSetup {
+        autopilot: scenario.autopilot,
+        system_id: 1,
+        params: DroneParams::new(config),
+        start: DroneState::at_rest(Vector3::from(start_ned), yaw_ned_enu(heading)),
+        start_mode: Mode::Hold,
+        armed: true,
+        thrust: ThrustProfile::new(scenario.autopilot, config.uav.g_mps2),
+        wind_ned: Vector3::from(wind),
+        gust_std_mps: scenario.wind.gust_std_mps,
+        position_noise_m: scenario.noise.position_m,
+        velocity_noise_mps: scenario.noise.velocity_mps,
+        seed: scenario.seed,
+    };
+    let boat = enu_to_ned([
+        scenario.boat.position_m[0],
+        scenario.boat.position_m[1],
+        0.0,
+    ]);
+    let deck = Surface {
+        deck_ned: Vector3::new(boat[0], boat[1], -scenario.deck_height_m),
+        deck_vel: Vector3::zeros(),
+        radius_m: scenario.deck_radius_m,
+    };
+    (setup, deck)
 }
 
 fn unreachable_score() -> Result<anyhow::Result<DroneReport>, tokio::task::JoinError> {
