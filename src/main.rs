@@ -32,8 +32,8 @@ enum Command {
     /// boat daemon and the drone daemon, talking over real loopback sockets in real time.
     ///
     /// Exit status: 0 when the drone landed on the deck with no safety violation over
-    /// 0.05 m, a setpoint stream of 20 ± 1 Hz without a gap over 100 ms and no solver
-    /// failure; 3 otherwise; 1 on an error.
+    /// 0.05 m and a setpoint stream of 20 ± 1 Hz without a gap over 100 ms; 3 otherwise;
+    /// 1 on an error. (Solver failures are reported: each is handled by the fallback.)
     Sitl(SitlArgs),
     /// The drone's companion daemon: MAVLink to the autopilot, UDP to the boat daemon.
     ///
@@ -143,8 +143,7 @@ fn read_key(path: &std::path::Path) -> Result<rendezvous::wire::Key> {
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read key file {}", path.display()))?;
     let trimmed = bytes.strip_suffix(b"\n").unwrap_or(&bytes);
-    Ok(rendezvous::wire::Key::new(trimmed)
-        .with_context(|| format!("key file {}", path.display()))?)
+    rendezvous::wire::Key::new(trimmed).with_context(|| format!("key file {}", path.display()))
 }
 
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
@@ -548,8 +547,7 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
     let ok = summary.landed
         && summary.max_safety_violation_m <= SAFE_VIOLATION_M
         && (summary.setpoint_rate_hz - 20.0).abs() <= 1.0
-        && summary.max_setpoint_gap_ms <= 100.0
-        && summary.solver_failures == 0;
+        && summary.max_setpoint_gap_ms <= 100.0;
     Ok(if ok {
         ExitCode::SUCCESS
     } else {

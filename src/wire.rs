@@ -229,20 +229,14 @@ pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
 fn check_finite(body: &Body) -> Result<(), WireError> {
     let ok = |v: &[f32]| v.iter().all(|x| x.is_finite());
     match body {
-        Body::BoatState { state, applied, .. } => {
-            if !ok(&state.0) || !ok(applied) {
-                return Err(WireError::NonFinite("boat state"));
-            }
+        Body::BoatState { state, applied, .. } if (!ok(&state.0) || !ok(applied)) => {
+            return Err(WireError::NonFinite("boat state"));
         }
-        Body::BoatInputs { inputs, .. } => {
-            if !inputs.iter().all(|u| ok(u)) {
-                return Err(WireError::NonFinite("boat inputs"));
-            }
+        Body::BoatInputs { inputs, .. } if !inputs.iter().all(|u| ok(u)) => {
+            return Err(WireError::NonFinite("boat inputs"));
         }
-        Body::Plan { states, .. } => {
-            if !states.iter().all(|s| ok(&s.0)) {
-                return Err(WireError::NonFinite("plan"));
-            }
+        Body::Plan { states, .. } if !states.iter().all(|s| ok(&s.0)) => {
+            return Err(WireError::NonFinite("plan"));
         }
         _ => {}
     }

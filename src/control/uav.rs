@@ -258,10 +258,10 @@ impl UavController {
             }
             Algorithm::Cascading => self.cascading(now_s, m, boat, &mut report),
         };
-        if self.p.algorithm == Algorithm::Cascading {
-            if let Some(b) = boat_now {
-                report.guarded = self.guard_descent(&mut command, m, &b);
-            }
+        if self.p.algorithm == Algorithm::Cascading
+            && let Some(b) = boat_now
+        {
+            report.guarded = self.guard_descent(&mut command, m, &b);
         }
         let command = self.sanitise(command, m);
         let attitude = command_angles(

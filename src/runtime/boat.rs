@@ -163,7 +163,7 @@ pub async fn run(
                 if let Some(why) = &step.report.failure {
                     tracing::warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
                 }
-                if report.steps % 20 == 0 {
+                if report.steps.is_multiple_of(20) {
                     debug!(t_s = t, px = p[0], py = p[1], vx = v[0], vy = v[1], heading = hull.heading,
                         ax = command[0], ay = command[1], mode = ?step.report.mode, "boat control");
                 }

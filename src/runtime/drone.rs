@@ -245,7 +245,7 @@ pub async fn run(
                 let Some((_, pos)) = fresh else {
                     if phase != Phase::WaitingTelemetry {
                         report.stale_telemetry_steps += 1;
-                        if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps % 20 == 0 {
+                        if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps.is_multiple_of(20) {
                             warn!("telemetry stale: not commanding");
                         }
                     }
@@ -291,7 +291,7 @@ pub async fn run(
                 for d in link.drain() {
                     let _ = peer_socket.send_to(&d, opts.peer).await;
                 }
-                if report.steps % 20 == 0 {
+                if report.steps.is_multiple_of(20) {
                     debug!(
                         t_s = t,
                         h = m.vertical.h,

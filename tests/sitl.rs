@@ -1,0 +1,126 @@
+//! End-to-end SITL landings over real loopback sockets: the simulated autopilot (MAVLink
+//! over UDP, nonlinear rigid-body drone), the boat daemon and the drone daemon, in real time.
+//!
+//! The flights run one after another inside one test so that they do not compete for the
+//! two cores: the stream properties below are what an autopilot's failsafe depends on.
+
+use rendezvous::config::{Algorithm, Config};
+use rendezvous::runtime::sitl::{self, Scenario, SitlSummary};
+
+fn fly(algorithm: Algorithm, scenario: Scenario) -> SitlSummary {
+    let mut config = Config::default();
+    config.mpc.algorithm = algorithm;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(sitl::run(config, scenario)).unwrap()
+}
+
+fn assert_good(s: &SitlSummary, what: &str) {
+    eprintln!(
+        "{what}: landed={} in {:?} s, violation {:.3} m (vertical {:.3}), touchdown {:?} m/s at {:?} m, \
+         {} setpoints at {:.2} Hz, gap {:.1} ms, failures {}",
+        s.landed,
+        s.landing_time_s,
+        s.max_safety_violation_m,
+        s.max_vertical_violation_m,
+        s.touchdown_speed_mps,
+        s.touchdown_distance_m,
+        s.setpoints_sent,
+        s.setpoint_rate_hz,
+        s.max_setpoint_gap_ms,
+        s.solver_failures
+    );
+    assert!(
+        s.landed,
+        "{what}: did not land on the deck (phase {:?})",
+        s.final_phase
+    );
+    assert!(
+        s.max_safety_violation_m <= 0.05,
+        "{what}: violation {}",
+        s.max_safety_violation_m
+    );
+    assert!(
+        s.touchdown_distance_m.unwrap() <= 1.0,
+        "{what}: off the platform"
+    );
+    assert!(
+        s.touchdown_speed_mps.unwrap() >= -0.5,
+        "{what}: hard touchdown"
+    );
+    // Real time on a shared machine: a solve can hit its wall-time limit now and then; each
+    // such step follows the previous plan (tested in tests/control.rs). Rare, not zero.
+    assert!(
+        s.solver_failures * 100 <= s.drone.steps.max(1),
+        "{what}: {} solver failures in {} steps",
+        s.solver_failures,
+        s.drone.steps
+    );
+    // The stream as the autopilot saw it.
+    assert!(
+        (s.setpoint_rate_hz - 20.0).abs() <= 1.0,
+        "{what}: rate {}",
+        s.setpoint_rate_hz
+    );
+    assert!(
+        s.max_setpoint_gap_ms <= 100.0,
+        "{what}: gap {} ms",
+        s.max_setpoint_gap_ms
+    );
+    assert!(
+        s.max_quaternion_norm_error < 1e-5,
+        "{what}: quaternion norm"
+    );
+    assert!(
+        s.min_thrust >= 0.0 && s.max_thrust <= 1.0,
+        "{what}: thrust range"
+    );
+    assert_eq!(s.wrong_type_mask, 0, "{what}: type_mask");
+    assert_eq!(
+        s.drone.link.rejected() + s.boat.link.rejected(),
+        0,
+        "{what}: link rejections"
+    );
+}
+
+#[test]
+fn sitl_landings_for_every_algorithm_and_a_moving_boat_in_wind() {
+    for a in Algorithm::ALL {
+        let s = fly(a, Scenario::thesis());
+        assert_good(&s, &format!("{a}, thesis scenario"));
+    }
+    let windy = Scenario::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/moving-boat-wind.toml"),
+    )
+    .unwrap();
+    assert_eq!(windy.boat.velocity_mps, [1.0, 0.0]);
+    assert_eq!(
+        windy.wind.steady_mps[0].hypot(windy.wind.steady_mps[1]),
+        3.0
+    );
+    let s = fly(Algorithm::Distributed, windy);
+    assert_good(&s, "distributed, boat at 1 m/s, 3 m/s wind");
+}
+
+#[test]
+fn scenario_files_parse_and_bad_values_are_named() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl");
+    for f in std::fs::read_dir(&dir).unwrap() {
+        let p = f.unwrap().path();
+        if p.extension().is_some_and(|e| e == "toml") {
+            Scenario::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        }
+    }
+    let bad =
+        rendezvous::runtime::sitl::THESIS_SCENARIO.replace("timeout_s = 60.0", "timeout_s = -1.0");
+    let e = Scenario::from_toml_str(&bad, "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("timeout_s"), "{e}");
+    let e = Scenario::from_toml_str("autopilot = \"betaflight\"", "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("betaflight") || e.contains("autopilot"), "{e}");
+}

@@ -1,0 +1,207 @@
+//! The drone–boat link: every spoofed, tampered, replayed, truncated, oversized or
+//! wrong-version datagram is rejected and counted, and the handshake refuses a peer with
+//! another configuration. Pure: sessions are driven with byte slices and given times.
+
+use rendezvous::config::{Algorithm, Config};
+use rendezvous::control::PeerMessage;
+use rendezvous::plan::{PlanarState, TimedPlan};
+use rendezvous::runtime::peer::{Incoming, PeerSession};
+use rendezvous::wire::{self, Body, Key, MAX_DATAGRAM, Role, WireError};
+
+fn key() -> Key {
+    Key::new(b"a pre-shared key of 32 bytes....").unwrap()
+}
+
+/// Two sessions that have completed the handshake and one clock exchange.
+fn pair(config: &Config) -> (PeerSession, PeerSession) {
+    let mut drone = PeerSession::new(key(), Role::Drone, config, 1_000);
+    let mut boat = PeerSession::new(key(), Role::Boat, config, 5_000);
+    for round in 0..3 {
+        let t = 10_000 * round;
+        drone.handle_timer(t);
+        boat.handle_timer(t);
+        let to_boat: Vec<_> = drone.drain().collect();
+        for d in &to_boat {
+            let _ = boat.handle_datagram(t + 100, d);
+        }
+        let to_drone: Vec<_> = boat.drain().collect();
+        for d in &to_drone {
+            let _ = drone.handle_datagram(t + 200, d);
+        }
+        let back: Vec<_> = drone.drain().collect();
+        for d in &back {
+            let _ = boat.handle_datagram(t + 300, d);
+        }
+    }
+    assert!(
+        drone.ready() && boat.ready(),
+        "handshake and clock offset in place"
+    );
+    (drone, boat)
+}
+
+fn one_plan(drone: &mut PeerSession) -> Vec<u8> {
+    drone.send(&PeerMessage::Plan(TimedPlan {
+        t0_s: 1.0,
+        states: vec![PlanarState::new(1.0, 2.0, 0.5, -0.5); 5],
+    }));
+    let mut out: Vec<_> = drone.drain().collect();
+    assert_eq!(out.len(), 1);
+    out.remove(0)
+}
+
+#[test]
+fn a_valid_plan_arrives_in_local_time() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let d = one_plan(&mut drone);
+    match boat.handle_datagram(2_000_000, &d) {
+        Ok(Incoming::Control(PeerMessage::Plan(p))) => {
+            assert_eq!(p.states.len(), 5);
+            assert!((p.states[0].px - 1.0).abs() < 1e-6);
+            // Both clocks started together here, so the offset is small.
+            assert!((p.t0_s - 1.0).abs() < 0.01, "t0 {}", p.t0_s);
+        }
+        other => panic!("expected a plan, got {other:?}"),
+    }
+}
+
+#[test]
+fn tampered_or_wrong_key_datagrams_are_rejected() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let d = one_plan(&mut drone);
+    for i in [0usize, 3, 5, 13, 20, d.len() - 1] {
+        let mut bad = d.clone();
+        bad[i] ^= 0x40;
+        assert!(
+            boat.handle_datagram(0, &bad).is_err(),
+            "flipped byte {i} accepted"
+        );
+    }
+    let other = Key::new(b"another key, also 32 bytes long.").unwrap();
+    let spoofed = wire::encode(
+        &other,
+        Role::Drone,
+        u64::MAX / 2,
+        &Body::Finished { landed: true },
+    )
+    .unwrap();
+    assert_eq!(boat.handle_datagram(0, &spoofed), Err(WireError::BadMac));
+    assert!(boat.stats.rejected_mac >= 1);
+    // The genuine one still goes through afterwards.
+    assert!(matches!(
+        boat.handle_datagram(0, &d),
+        Ok(Incoming::Control(_))
+    ));
+}
+
+#[test]
+fn replays_are_rejected() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let d = one_plan(&mut drone);
+    assert!(boat.handle_datagram(0, &d).is_ok());
+    assert!(matches!(
+        boat.handle_datagram(0, &d),
+        Err(WireError::Replay(_))
+    ));
+    assert_eq!(boat.stats.rejected_replay, 1);
+}
+
+#[test]
+fn own_role_datagrams_are_rejected() {
+    // A boat's datagram reflected back at the boat.
+    let (_drone, mut boat) = pair(&Config::default());
+    let mirrored = wire::encode(
+        &key(),
+        Role::Boat,
+        u64::MAX / 2,
+        &Body::Finished { landed: true },
+    )
+    .unwrap();
+    assert!(matches!(
+        boat.handle_datagram(0, &mirrored),
+        Err(WireError::Role(2))
+    ));
+}
+
+#[test]
+fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let d = one_plan(&mut drone);
+    for n in [0, 1, 13, 14, 29, d.len() - 1] {
+        assert!(
+            boat.handle_datagram(0, &d[..n]).is_err(),
+            "truncated to {n} accepted"
+        );
+    }
+    assert!(matches!(
+        boat.handle_datagram(0, &vec![0u8; MAX_DATAGRAM + 1]),
+        Err(WireError::Oversized(_))
+    ));
+    assert!(matches!(
+        boat.handle_datagram(0, b"RZ\x07\x01garbage-garbage-garbage-garbage"),
+        Err(WireError::Version(7))
+    ));
+    let mut v2 = d.clone();
+    v2[2] = 2;
+    assert!(matches!(
+        boat.handle_datagram(0, &v2),
+        Err(WireError::Version(2))
+    ));
+    assert!(boat.stats.rejected() >= 8);
+}
+
+#[test]
+fn non_finite_payloads_are_rejected_even_when_signed() {
+    let (_drone, mut boat) = pair(&Config::default());
+    let body = Body::Plan {
+        t0_us: 0,
+        states: vec![wire::WireState([f32::NAN, 0.0, 0.0, 0.0])],
+    };
+    let d = wire::encode(&key(), Role::Drone, u64::MAX / 2, &body).unwrap();
+    assert_eq!(
+        boat.handle_datagram(0, &d),
+        Err(WireError::NonFinite("plan"))
+    );
+}
+
+#[test]
+fn a_peer_with_another_configuration_is_refused() {
+    let a = Config::default();
+    let mut b = Config::default();
+    b.mpc.algorithm = Algorithm::Distributed;
+    let mut drone = PeerSession::new(key(), Role::Drone, &a, 1);
+    let mut boat = PeerSession::new(key(), Role::Boat, &b, 1);
+    for t in 0..3 {
+        drone.handle_timer(t);
+        for d in drone.drain().collect::<Vec<_>>() {
+            let _ = boat.handle_datagram(t, &d);
+        }
+        for d in boat.drain().collect::<Vec<_>>() {
+            let _ = drone.handle_datagram(t, &d);
+        }
+    }
+    assert!(!drone.agreed() && !boat.agreed());
+    assert!(drone.stats.rejected_handshake > 0);
+    // Control data before agreement is dropped.
+    drone.send(&PeerMessage::UsvInputs {
+        t0_s: 0.0,
+        inputs: vec![[0.0, 0.0]],
+    });
+    assert_eq!(drone.drain().count(), 0);
+}
+
+#[test]
+fn a_different_model_parameter_changes_the_hash() {
+    let a = Config::default();
+    let mut b = Config::default();
+    b.safety.hs_m = 4.0;
+    assert_ne!(
+        rendezvous::runtime::peer::model_hash(&a),
+        rendezvous::runtime::peer::model_hash(&b)
+    );
+}
+
+#[test]
+fn short_keys_are_refused() {
+    assert_eq!(Key::new(b"short").unwrap_err(), WireError::ShortKey(5));
+}
