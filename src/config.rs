@@ -262,6 +262,7 @@ pub struct Cascading {
 #[serde(deny_unknown_fields)]
 pub struct Failsafe {
     pub boat_input_hold_s: f64,
+    pub peer_lost_after_s: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -459,6 +460,7 @@ impl Config {
         }
 
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
+        positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
 
         let sc = &c.scenario;
         for (key, v) in [

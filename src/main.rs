@@ -354,6 +354,9 @@ struct SimulateArgs {
     /// Seed of every random draw (loss, disturbance) [default: 0].
     #[arg(long, value_name = "X")]
     seed: Option<u64>,
+    /// A link outage: every datagram sent in steps [FROM, TO) is lost (the thesis author's test: 80,130).
+    #[arg(long, value_name = "FROM,TO", value_delimiter = ',', num_args = 2)]
+    dropout: Option<Vec<usize>>,
     /// Cascading: the thesis's inner law u = C(x_plan − x), without plan feedforward.
     #[arg(long)]
     no_feedforward: bool,
@@ -436,6 +439,12 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 
     let mut options = SimOptions::from_config(&config);
     options.solver_time_limit = args.solver_time_limit;
+    if let Some(d) = &args.dropout {
+        if d[0] >= d[1] {
+            anyhow::bail!("--dropout {},{}: FROM must be less than TO", d[0], d[1]);
+        }
+        options.dropout_steps = Some((d[0], d[1]));
+    }
 
     let mut trace = match &args.trace {
         Some(path) => {
@@ -585,7 +594,7 @@ fn print_summary(s: &SimSummary, feedforward: bool) {
         println!("outer solve: max {outer:.2} ms of a {budget:.0} ms budget");
     }
     println!(
-        "solver failures {}, fallback steps {}, datagrams {} sent / {} lost",
-        s.solver_failures, s.fallback_steps, s.datagrams_sent, s.datagrams_lost
+        "solver failures {}, fallback steps {}, lost-link steps {}, datagrams {} sent / {} lost",
+        s.solver_failures, s.fallback_steps, s.peer_lost_steps, s.datagrams_sent, s.datagrams_lost
     );
 }

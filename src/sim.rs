@@ -39,6 +39,8 @@ pub struct SimOptions {
     /// Standard deviation of a white acceleration disturbance on both plants [m/s²].
     pub accel_noise_mps2: f64,
     pub seed: u64,
+    /// Steps [from, to) during which every datagram, both ways, is lost (a link outage).
+    pub dropout_steps: Option<(usize, usize)>,
     /// Apply the solvers' wall-time limits (off by default: results then depend on load).
     pub solver_time_limit: bool,
 }
@@ -53,6 +55,7 @@ impl SimOptions {
             loss: s.loss,
             accel_noise_mps2: s.accel_noise_mps2,
             seed: s.seed,
+            dropout_steps: None,
             solver_time_limit: false,
         }
     }
@@ -91,6 +94,8 @@ pub struct SimSummary {
     pub solver_failures: u64,
     /// Drone steps that followed a previous plan or hovered after having had a plan.
     pub fallback_steps: u64,
+    /// Drone steps in the lost-link failsafe (boat data older than `peer_lost_after_s`).
+    pub peer_lost_steps: u64,
     pub datagrams_sent: u64,
     pub datagrams_lost: u64,
     pub seed: u64,
@@ -222,16 +227,18 @@ struct Link {
     queue: VecDeque<InFlight>,
     delay: usize,
     loss: f64,
+    dropout: Option<(usize, usize)>,
     sent: u64,
     lost: u64,
 }
 
 impl Link {
-    fn new(delay: usize, loss: f64) -> Self {
+    fn new(delay: usize, loss: f64, dropout: Option<(usize, usize)>) -> Self {
         Self {
             queue: VecDeque::new(),
             delay,
             loss,
+            dropout,
             sent: 0,
             lost: 0,
         }
@@ -239,7 +246,8 @@ impl Link {
 
     fn send(&mut self, k: usize, msg: PeerMessage, rng: &mut ChaCha8Rng) {
         self.sent += 1;
-        if self.loss > 0.0 && rng.random::<f64>() < self.loss {
+        let out = self.dropout.is_some_and(|(a, b)| (a..b).contains(&k));
+        if out || (self.loss > 0.0 && rng.random::<f64>() < self.loss) {
             self.lost += 1;
             return;
         }
@@ -341,8 +349,8 @@ pub fn run(
     );
 
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut to_usv = Link::new(options.delay_steps, options.loss);
-    let mut to_uav = Link::new(options.delay_steps, options.loss);
+    let mut to_usv = Link::new(options.delay_steps, options.loss, options.dropout_steps);
+    let mut to_uav = Link::new(options.delay_steps, options.loss, options.dropout_steps);
     let mut uav_job: Option<Running<UavJobDone>> = None;
     let mut usv_job: Option<Running<UsvJobDone>> = None;
 
@@ -353,6 +361,7 @@ pub fn run(
     let mut max_vertical = geometry.violation(drone.distance(&boat), vertical.h);
     let mut min_margin = geometry.touchdown_margin(vertical.h, vertical.w);
     let mut fallback_steps = 0u64;
+    let mut peer_lost_steps = 0u64;
     let mut landing: Option<(f64, f64, f64)> = None;
     let mut steps = 0;
 
@@ -417,6 +426,7 @@ pub fn run(
         {
             fallback_steps += 1;
         }
+        peer_lost_steps += u64::from(report.peer_lost);
         while let Some(msg) = uav.poll_transmit() {
             to_usv.send(k, msg, &mut rng);
         }
@@ -531,6 +541,7 @@ pub fn run(
         outer_budget_ms: (algorithm == Algorithm::Cascading).then_some(c as f64 * ts * 1e3),
         solver_failures: uav.failures() + usv.failures(),
         fallback_steps,
+        peer_lost_steps,
         datagrams_sent: to_usv.sent + to_uav.sent,
         datagrams_lost: to_usv.lost + to_uav.lost,
         seed: options.seed,

@@ -210,6 +210,8 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
     let mut bad = start_measurement();
     bad.vertical.h = f64::NAN;
     for j in 1..=n + 2 {
+        // The boat keeps reporting: only the solver path is under test here.
+        uav.handle_peer(PeerMessage::UsvState { t_s: j as f64 * ts, state: boat, applied: [0.0, 0.0] });
         let s = uav.step(j as f64 * ts, &bad);
         assert!(s.report.failure.is_some());
         assert!(
@@ -440,4 +442,56 @@ fn cascading_inner_law_tracks_with_and_without_feedforward() {
         };
         assert!(s2.command.ax > ff2.min(p.uav.axes[0].amax - 1e-9) - 1e-9);
     }
+}
+
+#[test]
+fn lost_boat_link_stops_the_descent_and_climbs_to_the_safe_height() {
+    let c = config(Algorithm::Distributed);
+    let p = params(&c);
+    let (ts, hs, lost_after) = (p.ts, p.geometry.hs, p.peer_lost_after_s);
+    let mut uav = UavController::new(p).unwrap();
+    let boat = |t0: f64| {
+        PeerMessage::Plan(TimedPlan {
+            t0_s: t0,
+            states: vec![PlanarState::new(0.5, 0.0, 0.0, 0.0)],
+        })
+    };
+    uav.handle_peer(boat(0.0));
+    // Low over the boat with a fresh plan: the MPC descends.
+    let low = UavMeasurement {
+        planar: PlanarState::default(),
+        vertical: VerticalState { h: 3.0, w: 0.0 },
+        heading_enu_rad: 0.0,
+    };
+    let s = uav.step(0.0, &low);
+    assert!(!s.report.peer_lost);
+    assert!(
+        s.command.w_des < 0.0,
+        "descending over the deck: {}",
+        s.command.w_des
+    );
+    // Just inside the limit nothing changes; past it the drone climbs back toward hs.
+    let t_ok = (lost_after / ts).floor() * ts;
+    assert!(!uav.step(t_ok, &low).report.peer_lost);
+    let s = uav.step(lost_after + 2.0 * ts, &low);
+    assert!(s.report.peer_lost);
+    assert!(s.command.w_des > 0.0, "climbs: {}", s.command.w_des);
+    let high = UavMeasurement {
+        vertical: VerticalState {
+            h: hs + 1.0,
+            w: 0.0,
+        },
+        ..low
+    };
+    let s = uav.step(lost_after + 3.0 * ts, &high);
+    assert!(
+        s.report.peer_lost && s.command.w_des == 0.0,
+        "holds above hs, never descends"
+    );
+    // Horizontal control continues on the extrapolated plan.
+    assert!(s.command.ax.is_finite() && s.report.mode == UavMode::Planned);
+    // The link returns: back to normal.
+    let t = lost_after + 4.0 * ts;
+    uav.handle_peer(boat(t));
+    assert!(!uav.step(t, &low).report.peer_lost);
 }

@@ -212,3 +212,26 @@ fn a_moving_boat_is_caught() {
     let (s, rows) = fly(&c, &o);
     assert_safe_landing(&s, &rows, "distributed, boat at 1 m/s");
 }
+
+#[test]
+fn every_algorithm_rides_out_the_authors_dropout_from_step_80_to_130() {
+    for (a, n, max_steps) in [
+        (Algorithm::Centralised, 68, 500),
+        (Algorithm::Distributed, 79, 500),
+        (Algorithm::Cascading, 260, 1000),
+    ] {
+        let (c, o) = thesis(a, n, max_steps);
+        let (base, _) = fly(&c, &o);
+        let mut out = o.clone();
+        out.dropout_steps = Some((80, 130));
+        let (s, rows) = fly(&c, &out);
+        assert_safe_landing(&s, &rows, &format!("{a}, dropout 80-130"));
+        assert!(s.datagrams_lost > 0);
+        eprintln!(
+            "{a}: dropout 80-130 lands in {:.2} s ({:+.2} s), {} lost-link steps",
+            s.landing_time_s.unwrap(),
+            s.landing_time_s.unwrap() - base.landing_time_s.unwrap(),
+            s.peer_lost_steps
+        );
+    }
+}

@@ -87,6 +87,8 @@ pub struct ControlParams {
     pub cascading: CascadingParams,
     /// Centralised boat: how long [s] to keep the last received input past its plan.
     pub boat_input_hold_s: f64,
+    /// Drone: boat data older than this [s] counts as a lost link.
+    pub peer_lost_after_s: f64,
 }
 
 /// Cascading-specific parameters and the placed inner gains.
@@ -219,6 +221,7 @@ impl ControlParams {
             attitude: crate::attitude::AttitudeParams::new(config),
             cascading,
             boat_input_hold_s: config.failsafe.boat_input_hold_s,
+            peer_lost_after_s: config.failsafe.peer_lost_after_s,
             models,
         })
     }

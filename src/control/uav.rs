@@ -81,6 +81,9 @@ pub struct UavReport {
     pub stages_in_zone: usize,
     /// Cascading: the descent guard raised the climb command (see `guard_descent`).
     pub guarded: bool,
+    /// The boat's data is older than `peer_lost_after_s`: the drone climbs to hs and holds
+    /// there, following the boat's last plan (extrapolated), until fresh data arrive.
+    pub peer_lost: bool,
 }
 
 /// Time [s] over which the descent guard lets the drone close its margin to the unsafe
@@ -246,6 +249,7 @@ impl UavController {
             failure: None,
             stages_in_zone: 0,
             guarded: false,
+            peer_lost: false,
         };
         let boat = self.boat_knowledge(now_s, &mut report);
         let boat_now = boat.as_ref().and_then(|b| match b {
@@ -262,6 +266,11 @@ impl UavController {
             && let Some(b) = boat_now
         {
             report.guarded = self.guard_descent(&mut command, m, &b);
+        }
+        let age_s = report.peer_age_steps.map(|l| l as f64 * self.p.ts);
+        if age_s.is_some_and(|a| a > self.p.peer_lost_after_s) {
+            report.peer_lost = true;
+            command.w_des = self.climb_to_safe_height(m);
         }
         let command = self.sanitise(command, m);
         let attitude = command_angles(
@@ -471,6 +480,15 @@ impl UavController {
         } else {
             false
         }
+    }
+
+    /// Lost link: never descend; climb to the safe height hs with a 1 s time constant.
+    fn climb_to_safe_height(&self, m: &UavMeasurement) -> f64 {
+        const CLIMB_TIME_S: f64 = 1.0;
+        if !m.vertical.h.is_finite() {
+            return 0.0;
+        }
+        ((self.p.geometry.hs - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
     }
 
     /// Brake horizontally, hold altitude.
