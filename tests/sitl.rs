@@ -86,11 +86,15 @@ fn assert_good(s: &SitlSummary, what: &str) {
 }
 
 #[test]
-fn sitl_landings_for_every_algorithm_and_a_moving_boat_in_wind() {
+fn sitl_landings_for_every_algorithm_both_autopilots_and_a_moving_boat_in_wind() {
     for a in Algorithm::ALL {
         let s = fly(a, Scenario::thesis());
         assert_good(&s, &format!("{a}, thesis scenario"));
     }
+    let mut px4 = Scenario::thesis();
+    px4.autopilot = rendezvous::mav::Autopilot::Px4;
+    let s = fly(Algorithm::Centralised, px4);
+    assert_good(&s, "centralised, PX4 profile (normalised thrust, OFFBOARD)");
     let windy = Scenario::load(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/moving-boat-wind.toml"),
     )
