@@ -198,8 +198,7 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         scenario.autopilot = a;
     }
     let config = Config::default();
-    let rt = runtime()?;
-    rt.block_on(async {
+    runtime()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
         let shutdown = tokio_util::sync::CancellationToken::new();
@@ -306,20 +305,41 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
     })
 }
 
+/// The configuration flags `simulate` and `sitl` share.
 #[derive(clap::Args, Debug)]
-struct SitlArgs {
-    /// Scenario file: initial states, wind, noise, autopilot profile [default: sitl/thesis.toml, built in].
-    #[arg(long, value_name = "F")]
-    scenario: Option<PathBuf>,
-    /// Configuration file laid over the built-in defaults.
+struct ControlArgs {
+    /// Configuration file laid over the built-in defaults (see config/default.toml).
     #[arg(long, value_name = "F")]
     config: Option<PathBuf>,
     /// Landing algorithm [default: from the config, centralised].
     #[arg(long, value_name = "A", value_parser = parse_algorithm)]
     algorithm: Option<Algorithm>,
-    /// Prediction horizon [steps] of the chosen algorithm.
+    /// Prediction horizon in steps [default: the algorithm's horizon in the config: 68, 79, 260].
     #[arg(long, value_name = "N")]
     horizon: Option<usize>,
+}
+
+impl ControlArgs {
+    /// The configuration with these flags applied (not yet validated).
+    fn config(&self) -> Result<Config> {
+        let mut config = load_config(&self.config)?;
+        if let Some(a) = self.algorithm {
+            config.mpc.algorithm = a;
+        }
+        if let Some(n) = self.horizon {
+            config.mpc.horizon.set(config.mpc.algorithm, n);
+        }
+        Ok(config)
+    }
+}
+
+#[derive(clap::Args, Debug)]
+struct SitlArgs {
+    /// Scenario file: initial states, wind, noise, autopilot profile [default: sitl/thesis.toml, built in].
+    #[arg(long, value_name = "F")]
+    scenario: Option<PathBuf>,
+    #[command(flatten)]
+    control: ControlArgs,
     /// Autopilot profile, overriding the scenario's: px4 or ardupilot.
     #[arg(long, value_name = "P")]
     autopilot: Option<rendezvous::mav::Autopilot>,
@@ -330,15 +350,8 @@ struct SitlArgs {
 
 #[derive(clap::Args, Debug)]
 struct SimulateArgs {
-    /// Configuration file laid over the built-in defaults (see config/default.toml).
-    #[arg(long, value_name = "F")]
-    config: Option<PathBuf>,
-    /// Landing algorithm [default: from the config, centralised].
-    #[arg(long, value_name = "A", value_parser = parse_algorithm)]
-    algorithm: Option<Algorithm>,
-    /// Prediction horizon in steps [default: the algorithm's horizon in the config: 68, 79, 260].
-    #[arg(long, value_name = "N")]
-    horizon: Option<usize>,
+    #[command(flatten)]
+    control: ControlArgs,
     /// Give up after S steps [default: scenario.max_steps, 1000].
     #[arg(long, value_name = "S")]
     steps: Option<usize>,
@@ -404,17 +417,7 @@ fn main() -> ExitCode {
 const SAFE_VIOLATION_M: f64 = 0.05;
 
 fn simulate(args: SimulateArgs) -> Result<ExitCode> {
-    let mut config = match &args.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default(),
-    };
-    if let Some(a) = args.algorithm {
-        config.mpc.algorithm = a;
-    }
-    let algorithm = config.mpc.algorithm;
-    if let Some(n) = args.horizon {
-        config.mpc.horizon.set(algorithm, n);
-    }
+    let mut config = args.control.config()?;
     let s = &mut config.scenario;
     if let Some(v) = args.steps {
         s.max_steps = v;
@@ -488,16 +491,7 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 
 fn sitl(args: SitlArgs) -> Result<ExitCode> {
     use rendezvous::runtime::sitl::{self as sitl_run, Scenario};
-    let mut config = match &args.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default(),
-    };
-    if let Some(a) = args.algorithm {
-        config.mpc.algorithm = a;
-    }
-    if let Some(n) = args.horizon {
-        config.mpc.horizon.set(config.mpc.algorithm, n);
-    }
+    let config = args.control.config()?;
     config.validate().context("invalid command-line override")?;
     let mut scenario = match &args.scenario {
         Some(path) => Scenario::load(path)?,

@@ -211,7 +211,11 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
     bad.vertical.h = f64::NAN;
     for j in 1..=n + 2 {
         // The boat keeps reporting: only the solver path is under test here.
-        uav.handle_peer(PeerMessage::UsvState { t_s: j as f64 * ts, state: boat, applied: [0.0, 0.0] });
+        uav.handle_peer(PeerMessage::UsvState {
+            t_s: j as f64 * ts,
+            state: boat,
+            applied: [0.0, 0.0],
+        });
         let s = uav.step(j as f64 * ts, &bad);
         assert!(s.report.failure.is_some());
         assert!(

@@ -111,9 +111,7 @@ pub async fn run(
                 for msg in std::iter::from_fn(|| usv.poll_transmit()) {
                     link.send(&msg);
                 }
-                for d in link.drain() {
-                    let _ = socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&socket, opts.peer).await;
             }
             r = socket.recv_from(&mut buf) => {
                 let (n, _) = r?;
@@ -127,15 +125,11 @@ pub async fn run(
                     Ok(Incoming::Internal) => {}
                     Err(e) => debug!(error = %e, "peer datagram rejected"),
                 }
-                for d in link.drain() {
-                    let _ = socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&socket, opts.peer).await;
             }
             _ = slow.tick() => {
                 link.handle_timer(now_us());
-                for d in link.drain() {
-                    let _ = socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&socket, opts.peer).await;
                 if now_s() > opts.timeout_s {
                     break;
                 }
@@ -173,9 +167,7 @@ pub async fn run(
                 if let Some(j) = usv.poll_job() {
                     job = Some(tokio::task::spawn_blocking(move || j.run()));
                 }
-                for d in link.drain() {
-                    let _ = socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&socket, opts.peer).await;
             }
         }
     }

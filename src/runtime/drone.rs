@@ -190,9 +190,7 @@ pub async fn run(
                 for msg in std::iter::from_fn(|| uav.poll_transmit()) {
                     link.send(&msg);
                 }
-                for d in link.drain() {
-                    let _ = peer_socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&peer_socket, opts.peer).await;
             }
             item = rx.recv() => {
                 match item {
@@ -211,15 +209,11 @@ pub async fn run(
                     Ok(_) => {}
                     Err(e) => debug!(error = %e, "peer datagram rejected"),
                 }
-                for d in link.drain() {
-                    let _ = peer_socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&peer_socket, opts.peer).await;
             }
             _ = slow.tick() => {
                 link.handle_timer(now_us());
-                for d in link.drain() {
-                    let _ = peer_socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&peer_socket, opts.peer).await;
                 let t = now_s();
                 if t - last_heartbeat >= 1.0 {
                     last_heartbeat = t;
@@ -288,9 +282,7 @@ pub async fn run(
                 if let Some(j) = uav.poll_job() {
                     job = Some(tokio::task::spawn_blocking(move || j.run()));
                 }
-                for d in link.drain() {
-                    let _ = peer_socket.send_to(&d, opts.peer).await;
-                }
+                link.flush(&peer_socket, opts.peer).await;
                 if report.steps.is_multiple_of(20) {
                     debug!(
                         t_s = t,
@@ -334,9 +326,7 @@ pub async fn run(
                     report.landed = true;
                     report.landing_time_s = Some(t);
                     link.send_finished(true);
-                    for d in link.drain() {
-                        let _ = peer_socket.send_to(&d, opts.peer).await;
-                    }
+                    link.flush(&peer_socket, opts.peer).await;
                     last_mode_request = t;
                     send_mav!(Mode::Land.request(opts.autopilot, sys));
                     set_phase(&mut phase, Phase::Handover, t);

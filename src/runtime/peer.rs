@@ -191,6 +191,16 @@ impl PeerSession {
         self.outbox.drain(..)
     }
 
+    /// Sends every queued datagram to `peer`. A failed send (no route, buffer full) is
+    /// logged and dropped like a lost datagram: the link tolerates loss, the loop must not stop.
+    pub async fn flush(&mut self, socket: &tokio::net::UdpSocket, peer: std::net::SocketAddr) {
+        for d in self.outbox.drain(..) {
+            if let Err(e) = socket.send_to(&d, peer).await {
+                tracing::debug!(error = %e, %peer, "peer datagram not sent");
+            }
+        }
+    }
+
     /// Takes one received datagram at local time `now_us`. Rejections are counted, logged at
     /// debug level by the caller if wanted, and never stop the session.
     pub fn handle_datagram(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
