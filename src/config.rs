@@ -180,6 +180,7 @@ pub struct Safety {
     pub ds_m: f64,
     pub dl_m: f64,
     pub landed_height_m: f64,
+    pub plan_margin_m: f64,
 }
 
 /// Row-major weight matrices as written in the file.
@@ -392,6 +393,14 @@ impl Config {
             );
         }
         positive("safety.landed_height_m", s.landed_height_m)?;
+        non_negative("safety.plan_margin_m", s.plan_margin_m)?;
+        if s.plan_margin_m >= s.hs_m {
+            return invalid(
+                "safety.plan_margin_m",
+                s.plan_margin_m,
+                format!("must be below safety.hs_m ({})", s.hs_m),
+            );
+        }
         if s.landed_height_m >= s.hs_m {
             return invalid(
                 "safety.landed_height_m",

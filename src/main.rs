@@ -113,8 +113,8 @@ struct UsvArgs {
     #[arg(long, value_name = "F")]
     key_file: PathBuf,
     /// Simulated hull's start: east,north [m].
-    #[arg(long, value_name = "E,N", value_delimiter = ',', num_args = 2, default_values_t = [30.0, 15.0])]
-    position: Vec<f64>,
+    #[arg(long, value_name = "E,N", value_parser = parse_pair::<f64>, default_value = "30,15")]
+    position: (f64, f64),
     /// Give up after this long [s].
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
@@ -277,7 +277,7 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
         peer: args.peer,
         config,
         key,
-        position_m: [args.position[0], args.position[1]],
+        position_m: [args.position.0, args.position.1],
         velocity_mps: [0.0, 0.0],
         heading_enu_rad: 0.0,
         deck_height_m: 0.0,
@@ -368,8 +368,8 @@ struct SimulateArgs {
     #[arg(long, value_name = "X")]
     seed: Option<u64>,
     /// A link outage: every datagram sent in steps [FROM, TO) is lost (the thesis author's test: 80,130).
-    #[arg(long, value_name = "FROM,TO", value_delimiter = ',', num_args = 2)]
-    dropout: Option<Vec<usize>>,
+    #[arg(long, value_name = "FROM,TO", value_parser = parse_pair::<usize>)]
+    dropout: Option<(usize, usize)>,
     /// Cascading: the thesis's inner law u = C(x_plan − x), without plan feedforward.
     #[arg(long)]
     no_feedforward: bool,
@@ -386,6 +386,18 @@ struct SimulateArgs {
 
 fn parse_algorithm(s: &str) -> Result<Algorithm, String> {
     s.parse()
+}
+
+/// Parses "A,B" into a pair.
+fn parse_pair<T: std::str::FromStr>(s: &str) -> Result<(T, T), String>
+where
+    T::Err: std::fmt::Display,
+{
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("expected two values as A,B, got `{s}`"))?;
+    let one = |v: &str| v.trim().parse::<T>().map_err(|e| format!("`{v}`: {e}"));
+    Ok((one(a)?, one(b)?))
 }
 
 fn main() -> ExitCode {
@@ -442,11 +454,11 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 
     let mut options = SimOptions::from_config(&config);
     options.solver_time_limit = args.solver_time_limit;
-    if let Some(d) = &args.dropout {
-        if d[0] >= d[1] {
-            anyhow::bail!("--dropout {},{}: FROM must be less than TO", d[0], d[1]);
+    if let Some((from, to)) = args.dropout {
+        if from >= to {
+            anyhow::bail!("--dropout {from},{to}: FROM must be less than TO");
         }
-        options.dropout_steps = Some((d[0], d[1]));
+        options.dropout_steps = Some((from, to));
     }
 
     let mut trace = match &args.trace {

@@ -20,6 +20,8 @@ pub struct SafetyGeometry {
     pub wmin_land: f64,
     /// Touchdown cone slope [1/s].
     pub k1: f64,
+    /// How far above the lowest safe height the vertical plan keeps [m] (constraint back-off).
+    pub plan_margin: f64,
 }
 
 impl SafetyGeometry {
@@ -31,6 +33,7 @@ impl SafetyGeometry {
             wmin: config.uav.wmin_mps,
             wmin_land: config.uav.wmin_land_mps,
             k1: config.uav.k1_per_s,
+            plan_margin: config.safety.plan_margin_m,
         }
     }
 

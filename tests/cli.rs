@@ -129,3 +129,33 @@ fn a_bad_flag_value_is_a_usage_error() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("mpc.horizon.centralised"));
 }
+
+#[test]
+fn dropout_flag_takes_a_step_range() {
+    let out = rendezvous()
+        .args([
+            "simulate",
+            "--algorithm",
+            "distributed",
+            "--horizon",
+            "20",
+            "--steps",
+            "150",
+        ])
+        .args(["--dropout", "80,130", "--json"])
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
+    assert!(v["datagrams_lost"].as_u64().unwrap() > 0);
+    let out = rendezvous()
+        .args(["simulate", "--dropout", "130,80"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let out = rendezvous()
+        .args(["simulate", "--dropout", "80"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}

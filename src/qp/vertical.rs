@@ -1,7 +1,7 @@
 //! Vertical problem 4.6: descend only where the horizontal plans say the vehicles meet.
 //!
 //! Variables: states `[h_i, w_i]` (i = 0…N), commands `w_des_i` (i < N), and three slacks
-//! per stage i = 1…N softening the safety bound `h_i ≥ h_min(d_i)` and the two touchdown
+//! per stage i = 1…N softening the safety bound `h_i ≥ h_min(d_i) + margin` and the two touchdown
 //! bounds `w_i ≥ wmin`, `w_i ≥ -k1·h_i + wmin_land` with the exact penalty `ρ·slack`. The
 //! command bounds `wmin ≤ w_des ≤ wmax` are hard. Each step updates the first state, the
 //! safety right-hand sides from the predicted distances d_i, and the stage weights
@@ -159,7 +159,8 @@ impl VerticalQp {
         b[self.x0[0]] = x0.h;
         b[self.x0[1]] = x0.w;
         for (i, &row) in self.safety.iter().enumerate() {
-            b[row] = -g.min_height(d[i + 1]);
+            // Backed off by the plan margin, so that model mismatch eats the margin, not safety.
+            b[row] = -(g.min_height(d[i + 1]) + g.plan_margin);
         }
         self.qp.push_b()?;
         let info = self.qp.solve()?;

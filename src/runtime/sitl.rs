@@ -35,6 +35,19 @@ pub struct Scenario {
     pub boat: BoatStart,
     pub wind: Wind,
     pub noise: Noise,
+    /// The drone–boat link between the daemons (a relay in the middle).
+    #[serde(default)]
+    pub link: LinkImpairment,
+}
+
+/// Delay and loss applied to every datagram between the two daemons, both ways.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkImpairment {
+    /// One-way delay [ms].
+    pub delay_ms: f64,
+    /// Probability that a datagram is lost.
+    pub loss: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -96,6 +109,16 @@ impl Scenario {
                 s.drone.height_m,
                 "must be greater than 0",
             ));
+        }
+        if !(s.link.delay_ms.is_finite() && (0.0..=10_000.0).contains(&s.link.delay_ms)) {
+            return Err(bad(
+                "link.delay_ms",
+                s.link.delay_ms,
+                "must be in [0, 10000]",
+            ));
+        }
+        if !(0.0..1.0).contains(&s.link.loss) {
+            return Err(bad("link.loss", s.link.loss, "must be in [0, 1)"));
         }
         for (k, v) in [
             ("deck_height_m", s.deck_height_m),
@@ -162,8 +185,22 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
     let ap_addr = ap_socket.local_addr()?;
     let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
     let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let (drone_addr, boat_addr): (SocketAddr, SocketAddr) =
+    let (drone_real, boat_real): (SocketAddr, SocketAddr) =
         (drone_socket.local_addr()?, boat_socket.local_addr()?);
+    // Each daemon talks to the relay, which forwards to the other with the scenario's
+    // impairment; with none it forwards at once.
+    let relay_for_boat = UdpSocket::bind("127.0.0.1:0").await?; // the boat sends here
+    let relay_for_drone = UdpSocket::bind("127.0.0.1:0").await?; // the drone sends here
+    let (drone_addr, boat_addr) = (relay_for_boat.local_addr()?, relay_for_drone.local_addr()?);
+    let relay = tokio::spawn(relay(
+        relay_for_boat,
+        relay_for_drone,
+        drone_real,
+        boat_real,
+        scenario.link.clone(),
+        scenario.seed,
+        shutdown.clone(),
+    ));
     let mut key_bytes = [0u8; 32];
     rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
     let key = Key::new(&key_bytes)?;
@@ -250,6 +287,7 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
     let boat_report = boat.await??;
+    relay.await?;
     let (rate, gap) = stats.rate_and_gap();
     let landed = touchdown.is_some_and(|(_, _, d)| d <= config.safety.dl_m);
     Ok(SitlSummary {
@@ -274,6 +312,50 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
         drone: drone_report,
         boat: boat_report,
     })
+}
+
+/// Forwards boat → drone (arriving on `from_boat`) and drone → boat (on `from_drone`), each
+/// datagram delayed and possibly dropped.
+async fn relay(
+    from_boat: UdpSocket,
+    from_drone: UdpSocket,
+    drone: SocketAddr,
+    boat: SocketAddr,
+    link: LinkImpairment,
+    seed: u64,
+    shutdown: CancellationToken,
+) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let delay = std::time::Duration::from_secs_f64(link.delay_ms / 1e3);
+    let (mut a, mut b) = (vec![0u8; 65_536], vec![0u8; 65_536]);
+    let from_drone = std::sync::Arc::new(from_drone);
+    let from_boat = std::sync::Arc::new(from_boat);
+    loop {
+        let (bytes, out, to) = tokio::select! {
+            _ = shutdown.cancelled() => return,
+            r = from_boat.recv_from(&mut a) => match r {
+                Ok((n, _)) => (a[..n].to_vec(), from_drone.clone(), drone),
+                Err(_) => continue,
+            },
+            r = from_drone.recv_from(&mut b) => match r {
+                Ok((n, _)) => (b[..n].to_vec(), from_boat.clone(), boat),
+                Err(_) => continue,
+            },
+        };
+        if link.loss > 0.0 && rng.random::<f64>() < link.loss {
+            continue;
+        }
+        // Sent from the socket the receiver knows as its peer, so replies come back here.
+        if delay.is_zero() {
+            let _ = out.send_to(&bytes, to).await;
+        } else {
+            tokio::spawn(async move {
+                tokio::time::sleep(delay).await;
+                let _ = out.send_to(&bytes, to).await;
+            });
+        }
+    }
 }
 
 /// The simulated autopilot's set-up and the initial deck for a scenario.
