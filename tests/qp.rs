@@ -28,6 +28,19 @@ fn soft(p: &ControlParams) -> StateConstraints {
     p.constraints
 }
 
+fn vertical(p: &ControlParams, n: usize, constraints: StateConstraints) -> VerticalQp {
+    VerticalQp::new(
+        n,
+        &p.models.uav_v,
+        &p.geometry,
+        p.wmax,
+        &p.vertical_weights,
+        constraints,
+        p.solver,
+    )
+    .unwrap()
+}
+
 fn assert_kkt(qp: &Qp, what: &str) {
     let r = qp.kkt_residuals();
     // Scale-aware: the problem data reach the soft penalty (1e5).
@@ -315,27 +328,8 @@ fn soft_constraints_reproduce_the_hard_solution_when_it_exists() {
         assert!((s - h).abs() < 2e-3, "soft {s} vs hard {h}");
     }
 
-    let g = p.geometry;
-    let mut soft_v = VerticalQp::new(
-        n,
-        &p.models.uav_v,
-        &g,
-        p.wmax,
-        &p.vertical_weights,
-        soft(&p),
-        p.solver,
-    )
-    .unwrap();
-    let mut hard_v = VerticalQp::new(
-        n,
-        &p.models.uav_v,
-        &g,
-        p.wmax,
-        &p.vertical_weights,
-        StateConstraints::Hard,
-        p.solver,
-    )
-    .unwrap();
+    let mut soft_v = vertical(&p, n, soft(&p));
+    let mut hard_v = vertical(&p, n, StateConstraints::Hard);
     let d: Vec<f64> = (0..=n).map(|i| (4.0 - 0.06 * i as f64).max(0.0)).collect();
     let x0 = VerticalState { h: 6.0, w: 0.0 };
     let s = soft_v.solve(x0, &d).unwrap();
@@ -357,16 +351,7 @@ fn vertical_plan_respects_safety_and_touchdown_and_has_small_kkt_residuals() {
     let p = params();
     let n = 68;
     let g = p.geometry;
-    let mut qp = VerticalQp::new(
-        n,
-        &p.models.uav_v,
-        &g,
-        p.wmax,
-        &p.vertical_weights,
-        soft(&p),
-        p.solver,
-    )
-    .unwrap();
+    let mut qp = vertical(&p, n, soft(&p));
     // Approaching: outside ds for a while, then inside, ending over the deck centre.
     let d: Vec<f64> = (0..=n).map(|i| (6.0 - 0.1 * i as f64).max(0.0)).collect();
     let sol = qp.solve(VerticalState { h: 7.0, w: 0.0 }, &d).unwrap();
@@ -403,30 +388,12 @@ fn a_disturbed_state_stays_solvable_where_hard_constraints_are_infeasible() {
     let far = vec![20.0; n + 1];
     // 3 m up, far from the boat and sinking: h ≥ hs cannot hold at the next step.
     let x0 = VerticalState { h: 3.0, w: -1.0 };
-    let mut hard = VerticalQp::new(
-        n,
-        &p.models.uav_v,
-        &g,
-        p.wmax,
-        &p.vertical_weights,
-        StateConstraints::Hard,
-        p.solver,
-    )
-    .unwrap();
+    let mut hard = vertical(&p, n, StateConstraints::Hard);
     match hard.solve(x0, &far) {
         Err(QpError::Failed { status, .. }) => assert_eq!(status, SolveStatus::PrimalInfeasible),
         other => panic!("hard problem should be infeasible, got {other:?}"),
     }
-    let mut softq = VerticalQp::new(
-        n,
-        &p.models.uav_v,
-        &g,
-        p.wmax,
-        &p.vertical_weights,
-        soft(&p),
-        p.solver,
-    )
-    .unwrap();
+    let mut softq = vertical(&p, n, soft(&p));
     let sol = softq.solve(x0, &far).unwrap();
     // The soft plan climbs back as hard as it may.
     assert!(
