@@ -86,7 +86,7 @@ fn assert_good(s: &SitlSummary, what: &str) {
 }
 
 #[test]
-fn sitl_landings_for_every_algorithm_both_autopilots_and_a_moving_boat_in_wind() {
+fn sitl_landings_for_every_algorithm_both_autopilots_a_moving_boat_in_wind_and_a_bad_link() {
     for a in Algorithm::ALL {
         let s = fly(a, Scenario::thesis());
         assert_good(&s, &format!("{a}, thesis scenario"));
@@ -106,9 +106,15 @@ fn sitl_landings_for_every_algorithm_both_autopilots_and_a_moving_boat_in_wind()
     );
     let s = fly(Algorithm::Distributed, windy);
     assert_good(&s, "distributed, boat at 1 m/s, 3 m/s wind");
-    // sitl/link-delay-loss.toml (200 ms each way, 10 % loss) is not asserted here: in 1 of 3
-    // runs the distributed landing entered the unsafe region by 0.19 m. That is issue 6's
-    // fault work; the scenario file stays for reproducing it.
+    // 200 ms each way and 10 % loss: before the descent guard covered stale boat data, this
+    // flight entered the unsafe region by up to 0.19 m.
+    let troubled = Scenario::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/link-delay-loss.toml"),
+    )
+    .unwrap();
+    assert_eq!((troubled.link.delay_ms, troubled.link.loss), (200.0, 0.1));
+    let s = fly(Algorithm::Distributed, troubled);
+    assert_good(&s, "distributed, link 200 ms each way and 10 % loss");
 }
 
 #[test]

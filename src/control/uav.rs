@@ -90,6 +90,9 @@ pub struct UavReport {
 /// region, on top of the vertical time constant.
 pub const DESCENT_GUARD_HORIZON_S: f64 = 1.0;
 
+/// Boat data at least this old [steps] turn the descent guard on for every algorithm.
+pub const GUARD_PEER_AGE_STEPS: usize = 3;
+
 /// The result of [`UavController::step`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[must_use]
@@ -262,7 +265,13 @@ impl UavController {
             }
             Algorithm::Cascading => self.cascading(now_s, m, boat, &mut report),
         };
-        if self.p.algorithm == Algorithm::Cascading
+        // The guard protects against a wrong belief about the boat, which grows with the age
+        // of what the plan was made from: always for cascading (plans up to c steps old),
+        // and for the others once the boat's data are old.
+        let stale = report
+            .peer_age_steps
+            .is_some_and(|l| l >= GUARD_PEER_AGE_STEPS);
+        if (self.p.algorithm == Algorithm::Cascading || stale)
             && let Some(b) = boat_now
         {
             report.guarded = self.guard_descent(&mut command, m, &b);
