@@ -22,4 +22,5 @@ pub mod runtime;
 pub mod safety;
 pub mod sim;
 pub mod sitl;
+pub mod tlog;
 pub mod wire;

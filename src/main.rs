@@ -93,6 +93,8 @@ struct UavArgs {
     /// Give up after this long [s].
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
+    #[command(flatten)]
+    log: LogArgs,
     /// Print the final report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -118,9 +120,41 @@ struct UsvArgs {
     /// Give up after this long [s].
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
+    #[command(flatten)]
+    log: LogArgs,
     /// Print the final report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// Where flight logs go; shared by `uav`, `usv` and `sitl`.
+#[derive(clap::Args, Debug)]
+struct LogArgs {
+    /// Folder under which each flight gets its own folder (YYYYMMDD-HHMMSS-ROLE, UTC) with
+    /// the .tlog, the decision log(s) and, for sitl, summary.json.
+    #[arg(long, value_name = "DIR", default_value = "logs")]
+    log_dir: PathBuf,
+    /// Write no logs.
+    #[arg(long)]
+    no_log: bool,
+}
+
+impl LogArgs {
+    /// The log root, unless logging is off.
+    fn root(&self) -> Option<PathBuf> {
+        (!self.no_log).then(|| self.log_dir.clone())
+    }
+
+    /// A fresh flight folder for `role`, announced on stderr.
+    fn flight_dir(&self, role: &str) -> Result<Option<PathBuf>> {
+        let Some(root) = self.root() else {
+            return Ok(None);
+        };
+        let dir = rendezvous::runtime::flightlog::create_flight_dir(&root, role)
+            .with_context(|| format!("cannot create a flight folder under {}", root.display()))?;
+        eprintln!("logging to {}", dir.display());
+        Ok(Some(dir))
+    }
 }
 
 /// Reads the pre-shared key, refusing files others can read.
@@ -243,6 +277,8 @@ fn uav(args: UavArgs) -> Result<ExitCode> {
             deck_height_m: args.deck_height,
         },
         timeout_s: args.timeout,
+        solver_time_limit: true,
+        log_dir: args.log.flight_dir("drone")?,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {
@@ -283,6 +319,8 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
         deck_height_m: 0.0,
         deck_radius_m: 1.0,
         timeout_s: args.timeout,
+        solver_time_limit: true,
+        log_dir: args.log.flight_dir("boat")?,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {
@@ -343,6 +381,12 @@ struct SitlArgs {
     /// Autopilot profile, overriding the scenario's: px4 or ardupilot.
     #[arg(long, value_name = "P")]
     autopilot: Option<rendezvous::mav::Autopilot>,
+    /// wall: real time. sim: one simulated clock for every task, as fast as the CPU allows
+    /// (solves then take no simulated time and have no wall-time limit).
+    #[arg(long, value_name = "C", value_enum, default_value_t = rendezvous::runtime::sitl::Clock::Wall)]
+    clock: rendezvous::runtime::sitl::Clock,
+    #[command(flatten)]
+    log: LogArgs,
     /// Print exactly one JSON object on stdout instead of the summary.
     #[arg(long)]
     json: bool,
@@ -512,12 +556,13 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
     if let Some(a) = args.autopilot {
         scenario.autopilot = a;
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    let summary = runtime.block_on(async {
+    let options = sitl_run::SitlOptions {
+        clock: args.clock,
+        log_dir: args.log.root(),
+    };
+    let summary = sitl_run::runtime(args.clock)?.block_on(async {
         tokio::select! {
-            r = sitl_run::run(config, scenario) => r,
+            r = sitl_run::run(config, scenario, options) => r,
             _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
         }
     })?;
@@ -558,6 +603,14 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
             summary.drone.link.rejected(),
             summary.boat.link.rejected()
         );
+        if let Some(dir) = &summary.flight_dir {
+            println!(
+                "logs: {} (rendezvous review {} --plot {})",
+                dir.display(),
+                dir.display(),
+                dir.join("plots").display()
+            );
+        }
     }
     let ok = summary.landed
         && summary.max_safety_violation_m <= SAFE_VIOLATION_M

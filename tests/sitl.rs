@@ -1,20 +1,23 @@
 //! End-to-end SITL landings over real loopback sockets: the simulated autopilot (MAVLink
-//! over UDP, nonlinear rigid-body drone), the boat daemon and the drone daemon, in real time.
-//!
-//! The flights run one after another inside one test so that they do not compete for the
-//! two cores: the stream properties below are what an autopilot's failsafe depends on.
+//! over UDP, nonlinear rigid-body drone), the boat daemon and the drone daemon, on the
+//! shared simulated clock (`Clock::Sim`): results do not depend on the machine's load, so
+//! these tests run in parallel. The stream's timing in real time is `tests/sitl_realtime.rs`.
 
 use rendezvous::config::{Algorithm, Config};
-use rendezvous::runtime::sitl::{self, Scenario, SitlSummary};
+use rendezvous::runtime::sitl::{self, Clock, Scenario, SitlSummary};
 
-fn fly(algorithm: Algorithm, scenario: Scenario) -> SitlSummary {
+fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSummary {
     let mut config = Config::default();
     config.mpc.algorithm = algorithm;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(sitl::run(config, scenario)).unwrap()
+    sitl::fly(
+        config,
+        scenario,
+        sitl::SitlOptions {
+            clock,
+            log_dir: None,
+        },
+    )
+    .unwrap()
 }
 
 fn assert_good(s: &SitlSummary, what: &str) {
@@ -85,36 +88,77 @@ fn assert_good(s: &SitlSummary, what: &str) {
     );
 }
 
+fn scenario(name: &str) -> Scenario {
+    Scenario::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("sitl")
+            .join(name),
+    )
+    .unwrap()
+}
+
 #[test]
-fn sitl_landings_for_every_algorithm_both_autopilots_a_moving_boat_in_wind_and_a_bad_link() {
-    for a in Algorithm::ALL {
-        let s = fly(a, Scenario::thesis());
-        assert_good(&s, &format!("{a}, thesis scenario"));
-    }
+fn sitl_centralised_lands() {
+    let s = fly(Algorithm::Centralised, Scenario::thesis(), Clock::Sim);
+    assert_good(&s, "centralised, thesis scenario");
+}
+
+#[test]
+fn sitl_distributed_lands() {
+    let s = fly(Algorithm::Distributed, Scenario::thesis(), Clock::Sim);
+    assert_good(&s, "distributed, thesis scenario");
+}
+
+#[test]
+fn sitl_cascading_lands() {
+    let s = fly(Algorithm::Cascading, Scenario::thesis(), Clock::Sim);
+    assert_good(&s, "cascading, thesis scenario");
+}
+
+#[test]
+fn sitl_px4_profile_lands() {
     let mut px4 = Scenario::thesis();
     px4.autopilot = rendezvous::mav::Autopilot::Px4;
-    let s = fly(Algorithm::Centralised, px4);
+    let s = fly(Algorithm::Centralised, px4, Clock::Sim);
     assert_good(&s, "centralised, PX4 profile (normalised thrust, OFFBOARD)");
-    let windy = Scenario::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/moving-boat-wind.toml"),
-    )
-    .unwrap();
+}
+
+#[test]
+fn sitl_moving_boat_in_wind_lands() {
+    let windy = scenario("moving-boat-wind.toml");
     assert_eq!(windy.boat.velocity_mps, [1.0, 0.0]);
     assert_eq!(
         windy.wind.steady_mps[0].hypot(windy.wind.steady_mps[1]),
         3.0
     );
-    let s = fly(Algorithm::Distributed, windy);
-    assert_good(&s, "distributed, boat at 1 m/s, 3 m/s wind");
+    assert!(windy.wind.gust_std_mps > 0.0 && windy.noise.position_m > 0.0);
+    for a in Algorithm::ALL {
+        let s = fly(a, windy.clone(), Clock::Sim);
+        assert_good(&s, &format!("{a}, boat at 1 m/s, 3 m/s wind"));
+    }
+}
+
+#[test]
+fn sitl_bad_link_lands_safely() {
     // 200 ms each way and 10 % loss: before the descent guard covered stale boat data, this
     // flight entered the unsafe region by up to 0.19 m.
-    let troubled = Scenario::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/link-delay-loss.toml"),
-    )
-    .unwrap();
+    let troubled = scenario("link-delay-loss.toml");
     assert_eq!((troubled.link.delay_ms, troubled.link.loss), (200.0, 0.1));
-    let s = fly(Algorithm::Distributed, troubled);
-    assert_good(&s, "distributed, link 200 ms each way and 10 % loss");
+    for a in Algorithm::ALL {
+        let s = fly(a, troubled.clone(), Clock::Sim);
+        assert_good(&s, &format!("{a}, link 200 ms each way and 10 % loss"));
+    }
+}
+
+#[test]
+fn sitl_on_the_simulated_clock_is_deterministic() {
+    let windy = scenario("moving-boat-wind.toml");
+    let a = fly(Algorithm::Distributed, windy.clone(), Clock::Sim);
+    let b = fly(Algorithm::Distributed, windy, Clock::Sim);
+    assert_eq!(a.landing_time_s, b.landing_time_s);
+    assert_eq!(a.touchdown_distance_m, b.touchdown_distance_m);
+    assert_eq!(a.max_safety_violation_m, b.max_safety_violation_m);
+    assert_eq!(a.setpoints_sent, b.setpoints_sent);
 }
 
 #[test]

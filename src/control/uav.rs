@@ -84,6 +84,8 @@ pub struct UavReport {
     /// The boat's data is older than `peer_lost_after_s`: the drone climbs to hs and holds
     /// there, following the boat's last plan (extrapolated), until fresh data arrive.
     pub peer_lost: bool,
+    /// The boat's state now as the drone believes it (from its report or plan).
+    pub boat_estimate: Option<PlanarState>,
 }
 
 /// Time [s] over which the descent guard lets the drone close its margin to the unsafe
@@ -253,12 +255,14 @@ impl UavController {
             stages_in_zone: 0,
             guarded: false,
             peer_lost: false,
+            boat_estimate: None,
         };
         let boat = self.boat_knowledge(now_s, &mut report);
         let boat_now = boat.as_ref().and_then(|b| match b {
             BoatKnowledge::State(s) => Some(*s),
             BoatKnowledge::Plan(p) => p.first().copied(),
         });
+        report.boat_estimate = boat_now;
         let mut command = match self.p.algorithm {
             Algorithm::Centralised | Algorithm::Distributed => {
                 self.receding_horizon(now_s, m, boat, &mut report)

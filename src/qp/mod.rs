@@ -15,7 +15,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// Why a QP produced no usable solution.
@@ -42,7 +42,7 @@ pub enum QpError {
 }
 
 /// Our mirror of clarabel's status, so that callers and logs do not depend on its enum.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SolveStatus {
     Solved,
@@ -77,7 +77,7 @@ impl From<SolverStatus> for SolveStatus {
 }
 
 /// What one successful solve reports.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SolveInfo {
     pub status: SolveStatus,
     pub iterations: u32,

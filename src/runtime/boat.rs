@@ -14,6 +14,7 @@ use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, info};
 
+use super::flightlog::{self, BoatDecision, JsonLog};
 use super::peer::{Incoming, LinkStats, PeerSession};
 use crate::config::Config;
 use crate::control::usv::UsvController;
@@ -36,6 +37,10 @@ pub struct BoatOptions {
     pub deck_height_m: f64,
     pub deck_radius_m: f64,
     pub timeout_s: f64,
+    /// Give each QP a wall-time limit (off on a simulated clock, where solves take no time).
+    pub solver_time_limit: bool,
+    /// Flight folder for `boat.decisions.jsonl`; `None`: no logs.
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// What the daemon did.
@@ -56,7 +61,12 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> anyhow::Result<BoatReport> {
     let config = &opts.config;
-    let params = ControlParams::new(config, DriverOptions::default())?;
+    let params = ControlParams::new(
+        config,
+        DriverOptions {
+            solver_time_limit: opts.solver_time_limit,
+        },
+    )?;
     let ts = params.ts;
     let mut usv = UsvController::new(params)?;
     usv.warm_up();
@@ -69,6 +79,7 @@ pub async fn run(
         heading: crate::mav::yaw_ned_enu(opts.heading_enu_rad),
         heading_rate: 0.0,
     };
+    let mut decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::BOAT_DECISIONS)?;
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;
@@ -128,6 +139,9 @@ pub async fn run(
                 link.flush(&socket, opts.peer).await;
             }
             _ = slow.tick() => {
+                if let Some(d) = decisions.as_mut() {
+                    d.flush();
+                }
                 link.handle_timer(now_us());
                 link.flush(&socket, opts.peer).await;
                 if now_s() > opts.timeout_s {
@@ -152,8 +166,13 @@ pub async fn run(
                 }
                 let p = ned_to_enu([hull.pos.x, hull.pos.y, 0.0]);
                 let v = ned_to_enu([hull.vel.x, hull.vel.y, 0.0]);
-                let step = usv.step(t, &PlanarState::new(p[0], p[1], v[0], v[1]));
+                let own = PlanarState::new(p[0], p[1], v[0], v[1]);
+                let step_started = std::time::Instant::now();
+                let step = usv.step(t, &own);
                 command = step.command;
+                if let Some(d) = decisions.as_mut() {
+                    d.write(&BoatDecision::of(t, own, &step, step_started.elapsed().as_secs_f64() * 1e3));
+                }
                 if let Some(why) = &step.report.failure {
                     tracing::warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
                 }
@@ -170,6 +189,9 @@ pub async fn run(
                 link.flush(&socket, opts.peer).await;
             }
         }
+    }
+    if let Some(d) = decisions.as_mut() {
+        d.flush();
     }
     report.solver_failures = usv.failures();
     report.link = link.stats.clone();

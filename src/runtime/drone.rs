@@ -10,17 +10,16 @@
 //! fresh again (the autopilot's own loss-of-offboard failsafe holds the vehicle).
 
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::{MavLandedState, MavMessage, MavModeFlag};
-use mavlink::{AsyncMavConnection, MavHeader};
 use serde::Serialize;
 use tokio::net::UdpSocket;
-use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, info, warn};
 
+use super::flightlog::{self, DroneDecision, JsonLog};
+use super::mavio::{Inbound, MavIo, UnixClock};
 use super::peer::{Incoming, LinkStats, PeerSession};
 use crate::config::Config;
 use crate::control::uav::{UavController, UavMode};
@@ -49,6 +48,10 @@ pub struct DroneOptions {
     pub frames: Frames,
     /// Stop after this long even if not landed [s].
     pub timeout_s: f64,
+    /// Give each QP a wall-time limit (off on a simulated clock, where solves take no time).
+    pub solver_time_limit: bool,
+    /// Flight folder for `drone.tlog` and `drone.decisions.jsonl`; `None`: no logs.
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// The mission phase.
@@ -78,6 +81,8 @@ pub struct DroneReport {
     pub fallback_steps: u64,
     pub stale_telemetry_steps: u64,
     pub mavlink_parse_errors: u64,
+    /// MAVLink frames written to the `.tlog` (0 without logs).
+    pub tlog_frames: u64,
     pub link: LinkStats,
 }
 
@@ -100,34 +105,31 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> anyhow::Result<DroneReport> {
     let config = &opts.config;
-    let params = ControlParams::new(config, DriverOptions::default())?;
+    let params = ControlParams::new(
+        config,
+        DriverOptions {
+            solver_time_limit: opts.solver_time_limit,
+        },
+    )?;
     let ts = params.ts;
     let mut uav = UavController::new(params)?;
     uav.warm_up();
     let thrust = ThrustProfile::new(opts.autopilot, config.uav.g_mps2);
-    let conn = Arc::new(mavlink::connect_async::<MavMessage>(&opts.mavlink).await?);
+    let clock = UnixClock::new();
+    let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::DRONE_TLOG)?;
+    let mut decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::DRONE_DECISIONS)?;
+    let mut mav = MavIo::connect(
+        &opts.mavlink,
+        1,
+        mav::ONBOARD_COMPUTER_COMPONENT,
+        tlog,
+        clock,
+    )
+    .await?;
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;
-
-    // A reader task: a cancelled `recv` inside `select!` could lose a partial frame.
-    let (tx, mut rx) = mpsc::channel::<Result<(u32, MavMessage), String>>(256);
-    let reader_conn = conn.clone();
-    let reader_stop = shutdown.child_token();
-    let reader = tokio::spawn({
-        let stop = reader_stop.clone();
-        async move {
-            loop {
-                tokio::select! {
-                    _ = stop.cancelled() => break,
-                    r = reader_conn.recv() => {
-                        let item = r.map(|(h, m)| (h.system_id, m)).map_err(|e| e.to_string());
-                        if tx.send(item).await.is_err() { break; }
-                    }
-                }
-            }
-        }
-    });
+    let geometry = crate::safety::SafetyGeometry::new(config);
 
     let unix_us = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -154,9 +156,9 @@ pub async fn run(
         fallback_steps: 0,
         stale_telemetry_steps: 0,
         mavlink_parse_errors: 0,
+        tlog_frames: 0,
         link: LinkStats::default(),
     };
-    let mut seq: u8 = 0;
     let mut control = tokio::time::interval(Duration::from_secs_f64(ts));
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut slow = tokio::time::interval(Duration::from_millis(500));
@@ -167,15 +169,7 @@ pub async fn run(
 
     macro_rules! send_mav {
         ($msg:expr) => {{
-            let header = MavHeader {
-                system_id: tel.system_id.unwrap_or(1).into(),
-                component_id: mav::ONBOARD_COMPUTER_COMPONENT,
-                sequence: seq,
-            };
-            seq = seq.wrapping_add(1);
-            if let Err(e) = conn.send(&header, &$msg).await {
-                warn!(error = %e, "MAVLink send failed");
-            }
+            mav.send(&$msg).await;
         }};
     }
 
@@ -192,10 +186,15 @@ pub async fn run(
                 }
                 link.flush(&peer_socket, opts.peer).await;
             }
-            item = rx.recv() => {
+            item = mav.recv() => {
                 match item {
-                    Some(Ok((sys, msg))) => on_mavlink(sys, msg, now_s(), &mut tel, opts.autopilot),
-                    Some(Err(e)) => {
+                    Some(Inbound::Message { system_id, message, .. }) => {
+                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
+                        if let Some(id) = tel.system_id {
+                            mav.set_system_id(id);
+                        }
+                    }
+                    Some(Inbound::Error(e)) => {
                         report.mavlink_parse_errors += 1;
                         debug!(error = %e, "MAVLink read error");
                     }
@@ -212,6 +211,9 @@ pub async fn run(
                 link.flush(&peer_socket, opts.peer).await;
             }
             _ = slow.tick() => {
+                if let Some(d) = decisions.as_mut() {
+                    d.flush();
+                }
                 link.handle_timer(now_us());
                 link.flush(&peer_socket, opts.peer).await;
                 let t = now_s();
@@ -238,6 +240,15 @@ pub async fn run(
                 let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
                 let Some((_, pos)) = fresh else {
                     if phase != Phase::WaitingTelemetry {
+                        if let Some(d) = decisions.as_mut() {
+                            d.write(&DroneDecision {
+                                k: report.steps,
+                                t_s: t,
+                                phase: phase.name().into(),
+                                mode: "telemetry_stale".into(),
+                                ..DroneDecision::default()
+                            });
+                        }
                         report.stale_telemetry_steps += 1;
                         if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps.is_multiple_of(20) {
                             warn!("telemetry stale: not commanding");
@@ -275,6 +286,7 @@ pub async fn run(
                     }
                     _ => {}
                 }
+                let step_started = std::time::Instant::now();
                 let step = uav.step(t, &m);
                 for msg in std::iter::from_fn(|| uav.poll_transmit()) {
                     link.send(&msg);
@@ -303,8 +315,39 @@ pub async fn run(
                 if matches!(step.report.mode, UavMode::Fallback) {
                     report.fallback_steps += 1;
                 }
-                send_mav!(mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32));
+                let setpoint = mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32);
+                send_mav!(setpoint);
                 report.setpoints_sent += 1;
+                if let Some(d) = decisions.as_mut() {
+                    let own = flightlog::DroneState {
+                        px: m.planar.px,
+                        py: m.planar.py,
+                        vx: m.planar.vx,
+                        vy: m.planar.vy,
+                        h: m.vertical.h,
+                        w: m.vertical.w,
+                    };
+                    let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
+                    let a = &step.attitude;
+                    d.write(&DroneDecision {
+                        k: report.steps,
+                        t_s: t,
+                        phase: phase.name().into(),
+                        own: Some(own),
+                        setpoint: Some(flightlog::Setpoint {
+                            roll_rad: a.roll_rad,
+                            pitch_rad: a.pitch_rad,
+                            heading_enu_rad: a.heading_enu_rad,
+                            thrust: thrust.thrust(a),
+                            tilt_limited: a.tilt_limited,
+                        }),
+                        distance_m: distance,
+                        safety_margin_m: distance.map(|d| m.vertical.h - geometry.min_height(d)),
+                        step_ms: step_started.elapsed().as_secs_f64() * 1e3,
+                        ..DroneDecision::default()
+                    }
+                    .with_step(&step));
+                }
 
                 if phase == Phase::Streaming {
                     if tel.mode == Some(Mode::External) {
@@ -334,12 +377,29 @@ pub async fn run(
             }
         }
     }
-    reader_stop.cancel();
-    let _ = reader.await;
+    report.tlog_frames = mav.logged_frames();
+    mav.close().await;
+    if let Some(d) = decisions.as_mut() {
+        d.flush();
+    }
     report.phase = phase;
     report.solver_failures = uav.failures();
     report.link = link.stats.clone();
     Ok(report)
+}
+
+impl Phase {
+    /// The snake_case name, as in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::WaitingTelemetry => "waiting_telemetry",
+            Self::Streaming => "streaming",
+            Self::Active => "active",
+            Self::Handover => "handover",
+            Self::Released => "released",
+            Self::Done => "done",
+        }
+    }
 }
 
 fn set_phase(phase: &mut Phase, next: Phase, t: f64) {

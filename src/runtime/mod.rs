@@ -3,5 +3,7 @@
 
 pub mod boat;
 pub mod drone;
+pub mod flightlog;
+pub mod mavio;
 pub mod peer;
 pub mod sitl;

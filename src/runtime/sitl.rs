@@ -174,13 +174,79 @@ pub struct SitlSummary {
     pub wrong_type_mask: u64,
     pub solver_failures: u64,
     pub final_phase: Phase,
+    /// The flight folder with the logs, if logging.
+    pub flight_dir: Option<std::path::PathBuf>,
     pub drone: DroneReport,
     pub boat: BoatReport,
 }
 
-/// Flies one landing.
-pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSummary> {
+/// Which clock the SITL's tasks run on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Clock {
+    /// Real time: a landing takes as long as it would in flight, and solve times count.
+    #[default]
+    Wall,
+    /// One simulated clock shared by the autopilot, both daemons and the link relay: it jumps
+    /// to the next timer whenever every task is idle, so a landing runs as fast as the CPU
+    /// allows. Solves take no simulated time, and their wall-time limits are off.
+    Sim,
+}
+
+/// How a SITL flight is run (not what is flown: that is the [`Scenario`]).
+#[derive(Clone, Debug, Default)]
+pub struct SitlOptions {
+    pub clock: Clock,
+    /// Where the flight folder goes (`DIR/YYYYMMDD-HHMMSS-sitl/`); `None`: no logs.
+    pub log_dir: Option<std::path::PathBuf>,
+}
+
+/// Builds the runtime `clock` needs and flies one landing on it.
+///
+/// [`Clock::Sim`] uses tokio's paused clock on a single-threaded runtime: time advances
+/// only when every task waits, straight to the next timer. Loopback datagrams are in the
+/// receiver's queue as soon as `send` returns, so no message is overtaken by the clock;
+/// a cascading outer solve on the blocking pool holds the clock until it returns.
+pub fn fly(
+    config: Config,
+    scenario: Scenario,
+    options: SitlOptions,
+) -> anyhow::Result<SitlSummary> {
+    runtime(options.clock)?.block_on(run(config, scenario, options))
+}
+
+/// The tokio runtime for `clock`: multi-threaded on the wall clock, single-threaded and
+/// paused on the simulated one.
+pub fn runtime(clock: Clock) -> std::io::Result<tokio::runtime::Runtime> {
+    match clock {
+        Clock::Wall => tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build(),
+        Clock::Sim => tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .start_paused(true)
+            .build(),
+    }
+}
+
+/// Flies one landing on the current runtime (see [`fly`] for the clock).
+pub async fn run(
+    config: Config,
+    scenario: Scenario,
+    options: SitlOptions,
+) -> anyhow::Result<SitlSummary> {
     let shutdown = CancellationToken::new();
+    let flight_dir = match &options.log_dir {
+        Some(root) => Some(
+            super::flightlog::create_flight_dir(root, "sitl").map_err(|e| {
+                anyhow::anyhow!(
+                    "cannot create a flight folder under {}: {e}",
+                    root.display()
+                )
+            })?,
+        ),
+        None => None,
+    };
     let ap_socket = UdpSocket::bind("127.0.0.1:0").await?;
     let ap_addr = ap_socket.local_addr()?;
     let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
@@ -231,6 +297,8 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
         deck_height_m: scenario.deck_height_m,
         deck_radius_m: scenario.deck_radius_m,
         timeout_s: scenario.timeout_s + 5.0,
+        solver_time_limit: options.clock == Clock::Wall,
+        log_dir: flight_dir.clone(),
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,
@@ -250,6 +318,8 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
             deck_height_m: scenario.deck_height_m,
         },
         timeout_s: scenario.timeout_s,
+        solver_time_limit: options.clock == Clock::Wall,
+        log_dir: flight_dir.clone(),
     };
     let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
 
@@ -290,7 +360,7 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
     relay.await?;
     let (rate, gap) = stats.rate_and_gap();
     let landed = touchdown.is_some_and(|(_, _, d)| d <= config.safety.dl_m);
-    Ok(SitlSummary {
+    let summary = SitlSummary {
         algorithm: config.mpc.algorithm,
         autopilot: scenario.autopilot,
         horizon: config.horizon(),
@@ -309,9 +379,16 @@ pub async fn run(config: Config, scenario: Scenario) -> anyhow::Result<SitlSumma
         wrong_type_mask: stats.wrong_type_mask,
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         final_phase: drone_report.phase,
+        flight_dir: flight_dir.clone(),
         drone: drone_report,
         boat: boat_report,
-    })
+    };
+    if let Some(dir) = &flight_dir {
+        let path = dir.join(super::flightlog::SUMMARY);
+        std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(summary)
 }
 
 /// Forwards boat → drone (arriving on `from_boat`) and drone → boat (on `from_drone`), each

@@ -1,0 +1,215 @@
+//! The MAVLink side of a daemon: one connection (serial, UDP or TCP, by connection string),
+//! a reader task, and the `.tlog` of every frame received and sent.
+//!
+//! The reader runs as its own task because a `recv` cancelled inside `select!` could lose a
+//! partly read frame; it hands messages to the driver loop through a channel. Frames are
+//! logged as they arrived (raw bytes, signature included if any); sent messages are logged
+//! as the MAVLink 2 frame they serialise to. Timestamps come from the daemon's clock
+//! (`unix_at`), so a flight on the simulated clock has a `.tlog` in simulated time.
+
+use std::sync::{Arc, Mutex};
+
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavHeader, Message};
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tracing::warn;
+
+use crate::tlog::TlogWriter;
+
+/// What the reader delivers.
+#[derive(Debug)]
+pub enum Inbound {
+    Message {
+        system_id: u32,
+        component_id: u8,
+        message: MavMessage,
+    },
+    /// A frame or read that failed (counted, logged at debug).
+    Error(String),
+}
+
+/// Unix time [µs] of "now" on the daemon's clock.
+#[derive(Clone, Copy, Debug)]
+pub struct UnixClock {
+    start: tokio::time::Instant,
+    start_unix_us: u64,
+}
+
+impl UnixClock {
+    pub fn new() -> Self {
+        Self {
+            start: tokio::time::Instant::now(),
+            start_unix_us: crate::tlog::unix_now_us(),
+        }
+    }
+
+    pub fn now_us(&self) -> u64 {
+        self.start_unix_us + self.start.elapsed().as_micros() as u64
+    }
+}
+
+impl Default for UnixClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+type Connection = mavlink::AsyncConnection<MavMessage>;
+
+/// A MAVLink connection with its reader task and optional `.tlog`.
+pub struct MavIo {
+    conn: Arc<Connection>,
+    rx: mpsc::Receiver<Inbound>,
+    stop: CancellationToken,
+    reader: tokio::task::JoinHandle<()>,
+    tlog: Option<Arc<Mutex<TlogWriter>>>,
+    clock: UnixClock,
+    system_id: u8,
+    component_id: u8,
+    seq: u8,
+    send_errors: u64,
+}
+
+impl MavIo {
+    /// Opens `address` (a connection string) as `system_id`/`component_id`.
+    pub async fn connect(
+        address: &str,
+        system_id: u8,
+        component_id: u8,
+        tlog: Option<TlogWriter>,
+        clock: UnixClock,
+    ) -> anyhow::Result<Self> {
+        let conn: Arc<Connection> = Arc::new(
+            mavlink::connect_async::<MavMessage>(address)
+                .await
+                .map_err(|e| anyhow::anyhow!("cannot open MAVLink connection {address}: {e}"))?,
+        );
+        let tlog = tlog.map(|t| Arc::new(Mutex::new(t)));
+        let (tx, rx) = mpsc::channel(256);
+        let stop = CancellationToken::new();
+        let reader = tokio::spawn(read_loop(
+            conn.clone(),
+            tx,
+            tlog.clone(),
+            clock,
+            stop.clone(),
+        ));
+        Ok(Self {
+            conn,
+            rx,
+            stop,
+            reader,
+            tlog,
+            clock,
+            system_id,
+            component_id,
+            seq: 0,
+            send_errors: 0,
+        })
+    }
+
+    /// The next message or read error; `None` once the connection has closed.
+    pub async fn recv(&mut self) -> Option<Inbound> {
+        self.rx.recv().await
+    }
+
+    /// Sends `message` from us, logging it; a failed send is logged and counted.
+    pub async fn send(&mut self, message: &MavMessage) {
+        let header = MavHeader {
+            system_id: self.system_id.into(),
+            component_id: self.component_id,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        if let Some(t) = &self.tlog
+            && let Ok(mut t) = t.lock()
+        {
+            t.record_message(self.clock.now_us(), header, message);
+        }
+        if let Err(e) = self.conn.send(&header, message).await {
+            self.send_errors += 1;
+            warn!(error = %e, message = message.message_name(), "MAVLink send failed");
+        }
+    }
+
+    /// Our system id (the vehicle's, once known).
+    pub fn set_system_id(&mut self, id: u8) {
+        self.system_id = id;
+    }
+
+    pub fn send_errors(&self) -> u64 {
+        self.send_errors
+    }
+
+    /// Frames logged so far (0 without a `.tlog`).
+    pub fn logged_frames(&self) -> u64 {
+        self.tlog
+            .as_ref()
+            .and_then(|t| t.lock().ok().map(|t| t.frames()))
+            .unwrap_or(0)
+    }
+
+    /// Stops the reader and flushes the `.tlog`.
+    pub async fn close(self) {
+        self.stop.cancel();
+        let _ = self.reader.await;
+        if let Some(t) = &self.tlog
+            && let Ok(mut t) = t.lock()
+        {
+            t.flush();
+        }
+    }
+}
+
+async fn read_loop(
+    conn: Arc<Connection>,
+    tx: mpsc::Sender<Inbound>,
+    tlog: Option<Arc<Mutex<TlogWriter>>>,
+    clock: UnixClock,
+    stop: CancellationToken,
+) {
+    loop {
+        let item = tokio::select! {
+            _ = stop.cancelled() => break,
+            r = conn.recv_raw() => match r {
+                Ok(raw) => {
+                    if let Some(t) = &tlog
+                        && let Ok(mut t) = t.lock()
+                    {
+                        let bytes = match &raw {
+                            MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+                            MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+                        };
+                        t.record_frame(clock.now_us(), bytes);
+                    }
+                    match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+                        Ok(message) => Inbound::Message {
+                            system_id: raw.system_id(),
+                            component_id: raw.component_id(),
+                            message,
+                        },
+                        Err(e) => Inbound::Error(format!(
+                            "message id {} from system {}: {e}",
+                            raw.message_id(),
+                            raw.system_id()
+                        )),
+                    }
+                }
+                Err(mavlink::error::MessageReadError::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::UnexpectedEof | std::io::ErrorKind::ConnectionReset
+                    ) =>
+                {
+                    warn!(error = %e, "MAVLink connection closed");
+                    break;
+                }
+                Err(e) => Inbound::Error(e.to_string()),
+            }
+        };
+        if tx.send(item).await.is_err() {
+            break;
+        }
+    }
+}

@@ -1,0 +1,56 @@
+//! One SITL landing in real time (`Clock::Wall`): the setpoint stream as the simulated
+//! autopilot receives it — 20 ± 1 Hz, no gap over 100 ms — with solve times counting.
+//!
+//! A test binary of its own, so that cargo runs it alone, not beside the simulated-clock
+//! flights of `tests/sitl.rs` that keep both cores busy.
+
+use rendezvous::config::{Algorithm, Config};
+use rendezvous::runtime::sitl::{self, Clock, Scenario, SitlOptions};
+
+#[test]
+fn real_time_stream_is_20_hz_without_gaps() {
+    let mut config = Config::default();
+    config.mpc.algorithm = Algorithm::Centralised;
+    let s = sitl::fly(
+        config,
+        Scenario::thesis(),
+        SitlOptions {
+            clock: Clock::Wall,
+            log_dir: None,
+        },
+    )
+    .unwrap();
+    eprintln!(
+        "real time: landed={} in {:?} s, violation {:.3} m, {} setpoints at {:.2} Hz, gap {:.1} ms, failures {}",
+        s.landed,
+        s.landing_time_s,
+        s.max_safety_violation_m,
+        s.setpoints_sent,
+        s.setpoint_rate_hz,
+        s.max_setpoint_gap_ms,
+        s.solver_failures
+    );
+    assert!(s.landed, "did not land (phase {:?})", s.final_phase);
+    assert!(
+        s.max_safety_violation_m <= 0.05,
+        "violation {}",
+        s.max_safety_violation_m
+    );
+    assert!(
+        (s.setpoint_rate_hz - 20.0).abs() <= 1.0,
+        "rate {}",
+        s.setpoint_rate_hz
+    );
+    assert!(
+        s.max_setpoint_gap_ms <= 100.0,
+        "gap {} ms",
+        s.max_setpoint_gap_ms
+    );
+    // A solve can hit its wall-time limit on a loaded machine; each such step takes the
+    // fallback. Rare, not zero.
+    assert!(
+        s.solver_failures * 100 <= s.drone.steps.max(1),
+        "{} failures",
+        s.solver_failures
+    );
+}
