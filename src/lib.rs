@@ -18,6 +18,7 @@ pub mod mav;
 pub mod model;
 pub mod plan;
 pub mod qp;
+pub mod review;
 pub mod runtime;
 pub mod safety;
 pub mod sim;

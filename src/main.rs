@@ -43,9 +43,33 @@ enum Command {
     Uav(UavArgs),
     /// The boat daemon: the boat's half of the landing control over UDP, on a simulated hull.
     Usv(UsvArgs),
+    /// Review a flight's logs: a .tlog (ours, pymavlink's, MAVProxy's, an autopilot's) or a
+    /// flight folder (.tlog, decision logs, summary.json). Prints the setpoint stream,
+    /// telemetry, landing and failsafe figures and ends with a verdict line.
+    ///
+    /// Exit status: 0 when the verdict is "landed safely", 3 for "landed with violations"
+    /// or "did not land", 1 when nothing could be read.
+    Review(ReviewArgs),
     /// Only the built-in simulated autopilot, on a UDP address, for other MAVLink peers
     /// (a ground station, pymavlink, a daemon started by hand). Runs until the timeout.
     Autopilot(AutopilotArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ReviewArgs {
+    /// A .tlog file or a flight folder.
+    #[arg(value_name = "PATH")]
+    path: PathBuf,
+    /// Write the figures (PNG and SVG) into this folder.
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
+    /// Configuration the flight used, for its limits (tilt, touchdown, safety geometry)
+    /// [default: built-in defaults].
+    #[arg(long, value_name = "F")]
+    config: Option<PathBuf>,
+    /// Print exactly one JSON object on stdout instead of the report.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -459,6 +483,7 @@ fn main() -> ExitCode {
         Command::Uav(args) => uav(args),
         Command::Usv(args) => usv(args),
         Command::Autopilot(args) => autopilot(args),
+        Command::Review(args) => review(args),
     };
     match result {
         Ok(code) => code,
@@ -617,6 +642,36 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
         && (summary.setpoint_rate_hz - 20.0).abs() <= 1.0
         && summary.max_setpoint_gap_ms <= 100.0;
     Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
+}
+
+fn review(args: ReviewArgs) -> Result<ExitCode> {
+    use rendezvous::review;
+    let config = load_config(&args.config)?;
+    let logs = review::load(&args.path)?;
+    let mut report = review::review(&args.path, &logs, &config);
+    let mut plots = Vec::new();
+    if let Some(dir) = &args.plot {
+        let (written, failed) = review::plots::write_plots(&logs, &config, dir);
+        plots = written;
+        for f in failed {
+            report.problems.push(format!("plot not written: {f}"));
+        }
+    }
+    if args.json {
+        let mut v = serde_json::to_value(&report)?;
+        v["plots"] = serde_json::to_value(&plots)?;
+        println!("{v}");
+    } else {
+        for p in &plots {
+            eprintln!("wrote {}", p.display());
+        }
+        print!("{}", review::render_text(&report));
+    }
+    Ok(if report.verdict == review::Verdict::LandedSafely {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(3)

@@ -57,3 +57,112 @@ fn pymavlink_peer_checks_the_daemon_and_reads_the_sitl() {
     assert_eq!(v["failures"].as_array().map(Vec::len), Some(0));
     assert!(v["part1"]["setpoints"].as_u64().unwrap() > 100);
 }
+
+/// Runs tests/interop/pymavlink_tlog.py with `args`; `None` when pymavlink is absent and
+/// skipping is allowed.
+fn tlog_script(args: &[&str]) -> Option<serde_json::Value> {
+    let py = python();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/pymavlink_tlog.py");
+    let out = Command::new(&py).arg(&script).args(args).output().unwrap();
+    if !out.status.success() && std::env::var_os("RENDEZVOUS_SKIP_INTEROP").is_some() {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    assert!(
+        out.status.success(),
+        "pymavlink_tlog.py {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).unwrap())
+}
+
+fn scratch_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rendezvous-interop-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn pymavlink_reads_our_tlog_and_counts_the_same_setpoints() {
+    let logs = scratch_dir("flight");
+    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .args(["sitl", "--clock", "sim", "--json", "--log-dir"])
+        .arg(&logs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let dir = PathBuf::from(summary["flight_dir"].as_str().unwrap());
+    let tlog = dir.join("drone.tlog");
+    let review = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .arg("review")
+        .arg(&dir)
+        .arg("--json")
+        .output()
+        .unwrap();
+    let ours: serde_json::Value = serde_json::from_slice(&review.stdout).unwrap();
+    let Some(theirs) = tlog_script(&["count", tlog.to_str().unwrap()]) else {
+        return;
+    };
+    eprintln!("pymavlink: {theirs}");
+    assert_eq!(
+        theirs["counts"].get("BAD_DATA"),
+        None,
+        "pymavlink found bad data"
+    );
+    assert_eq!(
+        theirs["counts"]["SET_ATTITUDE_TARGET"].as_u64(),
+        ours["setpoint_count"].as_u64()
+    );
+    assert_eq!(
+        theirs["counts"]["SET_ATTITUDE_TARGET"].as_u64(),
+        summary["setpoints_sent"].as_u64()
+    );
+    let total: u64 = theirs["counts"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(total), ours["tlog_records"].as_u64());
+}
+
+#[test]
+fn we_read_a_tlog_written_by_pymavlink() {
+    let path = scratch_dir("theirs").join("pymavlink.tlog");
+    if tlog_script(&["write", path.to_str().unwrap()]).is_none() {
+        return;
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .arg("review")
+        .arg(&path)
+        .arg("--json")
+        .output()
+        .unwrap();
+    // No landing in that log: exit 3, verdict not_landed, the stream reported.
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["setpoint_count"], 100);
+    assert_eq!(r["verdict"], "not_landed");
+    assert!((r["max_setpoint_gap_ms"].as_f64().unwrap() - 300.0).abs() < 1e-6);
+    assert!((r["setpoint_interval_p50_ms"].as_f64().unwrap() - 50.0).abs() < 1e-6);
+    // 99 intervals over 4.95 s + 0.25 s extra.
+    assert!((r["setpoint_rate_hz"].as_f64().unwrap() - 99.0 / 5.2).abs() < 1e-6);
+    assert_eq!(r["type_mask"], 7);
+    assert_eq!(
+        r["problems"].as_array().unwrap().len(),
+        0,
+        "{}",
+        r["problems"]
+    );
+    assert_eq!(r["mode_changes"][0]["value"], "external");
+}

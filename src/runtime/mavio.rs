@@ -18,6 +18,9 @@ use tracing::warn;
 use crate::tlog::TlogWriter;
 
 /// What the reader delivers.
+// Messages are the common case; boxing them to shrink the rare error variant would cost an
+// allocation per message.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Inbound {
     Message {
