@@ -121,6 +121,7 @@ pub struct Config {
     pub mpc: Mpc,
     pub cascading: Cascading,
     pub failsafe: Failsafe,
+    pub boat_autopilot: BoatAutopilot,
     pub scenario: Scenario,
 }
 
@@ -264,6 +265,15 @@ pub struct Cascading {
 pub struct Failsafe {
     pub boat_input_hold_s: f64,
     pub peer_lost_after_s: f64,
+}
+
+/// How the boat daemon commands a boat autopilot (`usv --mavlink`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoatAutopilot {
+    /// Time constant of the autopilot's velocity loop [s]: an acceleration command a is sent
+    /// as the velocity setpoint v + a·τ.
+    pub velocity_tau_s: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -470,6 +480,10 @@ impl Config {
 
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
+        positive(
+            "boat_autopilot.velocity_tau_s",
+            c.boat_autopilot.velocity_tau_s,
+        )?;
 
         let sc = &c.scenario;
         for (key, v) in [

@@ -41,7 +41,9 @@ enum Command {
     /// asks for the external mode (GUIDED_NOGPS / OFFBOARD) and stops commanding the moment
     /// the pilot leaves that mode. Exit status: 0 landed, 3 finished without landing, 1 error.
     Uav(UavArgs),
-    /// The boat daemon: the boat's half of the landing control over UDP, on a simulated hull.
+    /// The boat daemon: the boat's half of the landing control over UDP, on a simulated hull
+    /// or (--mavlink) a boat autopilot in GUIDED. Exit status: 0 when the drone reported
+    /// its landing, 3 otherwise, 1 on an error.
     Usv(UsvArgs),
     /// Review a flight's logs: a .tlog (ours, pymavlink's, MAVProxy's, an autopilot's) or a
     /// flight folder (.tlog, decision logs, summary.json). Prints the setpoint stream,
@@ -138,9 +140,16 @@ struct UsvArgs {
     /// File holding the link's pre-shared key.
     #[arg(long, value_name = "F")]
     key_file: PathBuf,
-    /// Simulated hull's start: east,north [m].
+    /// Simulated hull's start: east,north [m] (ignored with --mavlink).
     #[arg(long, value_name = "E,N", value_parser = parse_pair::<f64>, default_value = "30,15")]
     position: (f64, f64),
+    /// Command a boat autopilot (ArduRover GUIDED, velocity targets) over this MAVLink
+    /// connection instead of simulating the hull: serial:…, udpin:…, udpout:…, tcpout:….
+    #[arg(long, value_name = "ADDR")]
+    mavlink: Option<String>,
+    /// With --mavlink: arm the boat and switch it to GUIDED without a pilot.
+    #[arg(long)]
+    allow_arm: bool,
     /// Give up after this long [s].
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
@@ -345,6 +354,8 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
         timeout_s: args.timeout,
         solver_time_limit: true,
         log_dir: args.log.flight_dir("boat")?,
+        mavlink: args.mavlink,
+        allow_arm: args.allow_arm,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {

@@ -6,8 +6,8 @@
 
 use mavlink::dialects::ardupilotmega::{
     ATTITUDE_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavState, MavType,
-    SET_ATTITUDE_TARGET_DATA,
+    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState,
+    MavType, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
@@ -317,6 +317,121 @@ impl Mode {
     }
 }
 
+/// ArduRover GUIDED (custom_mode 15): the mode that takes SET_POSITION_TARGET_LOCAL_NED.
+pub const ROVER_GUIDED: u32 = 15;
+/// ArduRover HOLD (custom_mode 4): stop and hold.
+pub const ROVER_HOLD: u32 = 4;
+
+/// MAV_CMD_DO_SET_MODE asking an ArduPilot vehicle for `custom_mode`.
+pub fn ardupilot_mode_request(target_system: u8, custom_mode: u32) -> MavMessage {
+    command(
+        target_system,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+            custom_mode as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    )
+}
+
+/// MAV_CMD_REQUEST_MESSAGE: ask for one `message_id` now.
+pub fn request_message(target_system: u8, message_id: u32) -> MavMessage {
+    command(
+        target_system,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [message_id as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// GPS_GLOBAL_ORIGIN's message id.
+pub const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
+
+/// The type_mask of a velocity-only SET_POSITION_TARGET_LOCAL_NED: position, acceleration
+/// (ArduRover refuses a target that sets it), yaw and yaw rate ignored.
+pub fn velocity_type_mask() -> PositionTargetTypemask {
+    PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+}
+
+/// A horizontal velocity setpoint [m/s, ENU] for a boat autopilot in GUIDED, in its local
+/// NED frame (vertical velocity 0).
+pub fn velocity_target(velocity_enu: [f64; 2], target_system: u8, time_boot_ms: u32) -> MavMessage {
+    let v = enu_to_ned([velocity_enu[0], velocity_enu[1], 0.0]);
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms,
+        target_system,
+        target_component: AUTOPILOT_COMPONENT,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        type_mask: velocity_type_mask(),
+        vx: v[0] as f32,
+        vy: v[1] as f32,
+        vz: 0.0,
+        ..Default::default()
+    })
+}
+
+/// A vehicle's local-frame origin (its EKF origin, GPS_GLOBAL_ORIGIN).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GeoOrigin {
+    /// Latitude and longitude [degE7], altitude [mm], as in GPS_GLOBAL_ORIGIN.
+    pub lat_e7: i32,
+    pub lon_e7: i32,
+    pub alt_mm: i32,
+}
+
+/// Mean Earth radius [m] (the local tangent plane approximation needs no more).
+const EARTH_RADIUS_M: f64 = 6_371_000.0;
+
+impl GeoOrigin {
+    /// Where `other` lies from `self`: ENU [m] on the tangent plane at `self` (equirectangular;
+    /// under 1 cm error per km of separation at mid latitudes).
+    pub fn enu_of(&self, other: &GeoOrigin) -> [f64; 3] {
+        let lat0 = f64::from(self.lat_e7) * 1e-7;
+        let dlat = f64::from(other.lat_e7 - self.lat_e7) * 1e-7;
+        let mut dlon = f64::from(other.lon_e7) * 1e-7 - f64::from(self.lon_e7) * 1e-7;
+        if dlon > 180.0 {
+            dlon -= 360.0;
+        } else if dlon < -180.0 {
+            dlon += 360.0;
+        }
+        let mid = (lat0 + 0.5 * dlat).to_radians();
+        [
+            dlon.to_radians() * EARTH_RADIUS_M * mid.cos(),
+            dlat.to_radians() * EARTH_RADIUS_M,
+            f64::from(other.alt_mm - self.alt_mm) * 1e-3,
+        ]
+    }
+
+    /// The origin `enu` metres from `self` (inverse of [`Self::enu_of`]).
+    pub fn offset_by(&self, enu: [f64; 3]) -> GeoOrigin {
+        let lat0 = f64::from(self.lat_e7) * 1e-7;
+        let dlat = (enu[1] / EARTH_RADIUS_M).to_degrees();
+        let mid = (lat0 + 0.5 * dlat).to_radians();
+        let dlon = (enu[0] / (EARTH_RADIUS_M * mid.cos())).to_degrees();
+        GeoOrigin {
+            lat_e7: self.lat_e7 + (dlat * 1e7).round() as i32,
+            lon_e7: self.lon_e7 + (dlon * 1e7).round() as i32,
+            alt_mm: self.alt_mm + (enu[2] * 1e3).round() as i32,
+        }
+    }
+
+    /// Whether this is a plausible position on Earth.
+    pub fn is_valid(&self) -> bool {
+        self.lat_e7.abs() <= 900_000_000 && self.lon_e7.abs() <= 1_800_000_000
+    }
+}
+
 /// MAV_CMD_COMPONENT_ARM_DISARM.
 pub fn arm(target_system: u8, arm: bool) -> MavMessage {
     command(
@@ -370,6 +485,44 @@ mod tests {
             }
         }
         assert_eq!(Mode::of(Autopilot::Ardupilot, 3), Mode::Other(3));
+    }
+
+    #[test]
+    fn geodetic_offsets_round_trip() {
+        let a = GeoOrigin {
+            lat_e7: 593_293_000,
+            lon_e7: 180_686_000,
+            alt_mm: 10_000,
+        };
+        let b = a.offset_by([120.0, -45.0, 2.0]);
+        let e = a.enu_of(&b);
+        assert!(
+            (e[0] - 120.0).abs() < 0.02 && (e[1] + 45.0).abs() < 0.02,
+            "{e:?}"
+        );
+        assert!((e[2] - 2.0).abs() < 1e-9);
+        let back = b.enu_of(&a);
+        assert!(
+            (back[0] + 120.0).abs() < 0.05 && (back[1] - 45.0).abs() < 0.02,
+            "{back:?}"
+        );
+    }
+
+    #[test]
+    fn velocity_target_is_ned_with_acceleration_masked() {
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(t) = velocity_target([1.0, 2.0], 2, 0) else {
+            panic!("wrong message");
+        };
+        assert_eq!((t.vx, t.vy, t.vz), (2.0, 1.0, 0.0), "north 2, east 1");
+        assert!(
+            t.type_mask
+                .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE)
+        );
+        assert!(
+            !t.type_mask
+                .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE)
+        );
+        assert_eq!(t.type_mask.bits(), 3527);
     }
 
     #[test]

@@ -73,6 +73,13 @@ pub enum Body {
     Plan { t0_us: i64, states: Vec<WireState> },
     /// The drone has landed (or aborted): the boat may stop.
     Finished { landed: bool },
+    /// Drone → boat: the geodetic origin of the drone's local frame, which is the shared
+    /// frame (GPS_GLOBAL_ORIGIN units: degE7, degE7, mm). Repeated every 0.5 s once known.
+    Origin {
+        lat_e7: i32,
+        lon_e7: i32,
+        alt_mm: i32,
+    },
 }
 
 /// What the two daemons must agree on before exchanging plans.

@@ -166,3 +166,37 @@ fn we_read_a_tlog_written_by_pymavlink() {
     );
     assert_eq!(r["mode_changes"][0]["value"], "external");
 }
+
+#[test]
+fn pymavlink_checks_the_boat_daemons_velocity_targets() {
+    let logs = scratch_dir("boat");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/boat-autopilot.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .args(["sitl", "--clock", "sim", "--json", "--scenario"])
+        .arg(&scenario)
+        .arg("--log-dir")
+        .arg(&logs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let tlog = PathBuf::from(summary["flight_dir"].as_str().unwrap()).join("boat.tlog");
+    let Some(v) = tlog_script(&["count", tlog.to_str().unwrap()]) else {
+        return;
+    };
+    eprintln!("pymavlink on boat.tlog: {v}");
+    // Velocity only: position, acceleration, yaw and yaw rate ignored (ArduRover refuses
+    // targets that set acceleration), in MAV_FRAME_LOCAL_NED, from the onboard computer.
+    assert_eq!(v["position_target_masks"], serde_json::json!([3527]));
+    assert_eq!(v["position_target_frames"], serde_json::json!([1]));
+    assert_eq!(v["position_target_sources"], serde_json::json!([[2, 191]]));
+    assert_eq!(
+        v["counts"]["SET_POSITION_TARGET_LOCAL_NED"].as_u64(),
+        summary["boat"]["targets_sent"].as_u64()
+    );
+    assert!(v["counts"]["GPS_GLOBAL_ORIGIN"].as_u64().unwrap() >= 1);
+}

@@ -151,6 +151,52 @@ fn sitl_bad_link_lands_safely() {
 }
 
 #[test]
+fn sitl_boat_on_a_simulated_ardurover_lands() {
+    // The boat daemon commands a simulated ArduRover in GUIDED (velocity targets) whose
+    // frame origin is 47 m from the drone autopilot's: only the GPS_GLOBAL_ORIGIN exchange
+    // puts the two in one frame.
+    let rover = scenario("boat-autopilot.toml");
+    assert!(rover.boat.autopilot);
+    assert!(rover.boat.origin_offset_m[0].hypot(rover.boat.origin_offset_m[1]) > 40.0);
+    for a in Algorithm::ALL {
+        let s = fly(a, rover.clone(), Clock::Sim);
+        assert_good(&s, &format!("{a}, boat on a simulated ArduRover"));
+        let r = s.boat_autopilot.as_ref().expect("rover stats");
+        assert_eq!(
+            r.refused_targets, 0,
+            "{a}: targets refused (acceleration not masked?)"
+        );
+        assert!(
+            r.targets * 2 > s.drone.steps,
+            "{a}: {} targets in {} steps",
+            r.targets,
+            s.drone.steps
+        );
+        assert!(
+            r.max_target_gap_ms <= 100.0,
+            "{a}: target gap {} ms",
+            r.max_target_gap_ms
+        );
+        assert_eq!(r.targets, s.boat.targets_sent, "{a}: every target arrived");
+        assert!(!s.boat.released);
+    }
+}
+
+#[test]
+fn sitl_boat_pilot_taking_over_releases_the_boat_and_the_drone_still_lands() {
+    let mut rover = scenario("boat-autopilot.toml");
+    rover.boat.pilot_hold_after_s = Some(6.0);
+    let s = fly(Algorithm::Centralised, rover, Clock::Sim);
+    assert_good(&s, "centralised, boat pilot switches to HOLD after 6 s");
+    assert!(s.boat.released, "the boat daemon did not let go");
+    let r = s.boat_autopilot.as_ref().unwrap();
+    // Targets stop within about a heartbeat of the takeover: at most ~1 s of them (20) are
+    // sent into HOLD and ignored.
+    assert!(s.boat.targets_sent >= r.targets && s.boat.targets_sent - r.targets <= 25);
+    assert!(r.targets < 6 * 20 + 5, "{} targets accepted", r.targets);
+}
+
+#[test]
 fn sitl_on_the_simulated_clock_is_deterministic() {
     let windy = scenario("moving-boat-wind.toml");
     let a = fly(Algorithm::Distributed, windy.clone(), Clock::Sim);

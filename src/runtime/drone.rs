@@ -96,6 +96,8 @@ struct Telemetry {
     armed: bool,
     on_ground: bool,
     system_id: Option<u8>,
+    /// The autopilot's local-frame origin, sent to the boat as the shared frame's.
+    origin: Option<crate::mav::GeoOrigin>,
 }
 
 /// Runs the drone daemon until landed, released, timed out or `shutdown`.
@@ -143,6 +145,7 @@ pub async fn run(
         armed: false,
         on_ground: false,
         system_id: None,
+        origin: None,
     };
     let mut phase = Phase::WaitingTelemetry;
     let mut report = DroneReport {
@@ -215,12 +218,18 @@ pub async fn run(
                     d.flush();
                 }
                 link.handle_timer(now_us());
+                if let Some(o) = tel.origin {
+                    link.send_origin(o);
+                }
                 link.flush(&peer_socket, opts.peer).await;
                 let t = now_s();
                 if t - last_heartbeat >= 1.0 {
                     last_heartbeat = t;
                     send_mav!(mav::onboard_heartbeat());
                     if let Some(sys) = tel.system_id {
+                        if tel.origin.is_none() {
+                            send_mav!(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
+                        }
                         // Ask again each second until the rates are right: the request can be lost.
                         if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
                             send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
@@ -431,6 +440,17 @@ fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot:
         }
         MavMessage::LOCAL_POSITION_NED(p) => tel.position = Some((t, p)),
         MavMessage::ATTITUDE(a) => tel.attitude = Some(a),
+        MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+            let origin = crate::mav::GeoOrigin {
+                lat_e7: o.latitude,
+                lon_e7: o.longitude,
+                alt_mm: o.altitude,
+            };
+            if origin.is_valid() && tel.origin != Some(origin) {
+                info!(?origin, "autopilot frame origin");
+                tel.origin = Some(origin);
+            }
+        }
         MavMessage::EXTENDED_SYS_STATE(e) => {
             tel.on_ground = e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
         }

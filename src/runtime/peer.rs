@@ -48,6 +48,8 @@ pub enum Incoming {
     Control(PeerMessage),
     /// The drone says it is done.
     Finished { landed: bool },
+    /// The drone's frame origin (the shared frame), checked for plausibility.
+    Origin(crate::mav::GeoOrigin),
     /// Handshake or clock traffic, handled inside the session.
     Internal,
 }
@@ -181,6 +183,15 @@ impl PeerSession {
         self.push(&body);
     }
 
+    /// Queues the shared frame's origin (the drone's local-frame origin).
+    pub fn send_origin(&mut self, o: crate::mav::GeoOrigin) {
+        self.push(&Body::Origin {
+            lat_e7: o.lat_e7,
+            lon_e7: o.lon_e7,
+            alt_mm: o.alt_mm,
+        });
+    }
+
     /// Queues the end-of-mission notice.
     pub fn send_finished(&mut self, landed: bool) {
         self.push(&Body::Finished { landed });
@@ -274,6 +285,23 @@ impl PeerSession {
                 Ok(Incoming::Internal)
             }
             Body::Finished { landed } => Ok(Incoming::Finished { landed }),
+            Body::Origin {
+                lat_e7,
+                lon_e7,
+                alt_mm,
+            } => {
+                let o = crate::mav::GeoOrigin {
+                    lat_e7,
+                    lon_e7,
+                    alt_mm,
+                };
+                if o.is_valid() {
+                    Ok(Incoming::Origin(o))
+                } else {
+                    self.stats.rejected_malformed += 1;
+                    Err(WireError::Body(format!("implausible origin {o:?}")))
+                }
+            }
             body => {
                 if !self.agreed {
                     self.stats.rejected_handshake += 1;

@@ -64,7 +64,26 @@ pub struct BoatStart {
     pub position_m: [f64; 2],
     pub velocity_mps: [f64; 2],
     pub heading_deg: f64,
+    /// Fly the boat as a simulated ArduRover over MAVLink (`usv --mavlink`) instead of the
+    /// boat daemon's built-in hull.
+    #[serde(default)]
+    pub autopilot: bool,
+    /// With `autopilot`: where the rover's frame origin lies from the drone autopilot's,
+    /// east and north [m] (each autopilot has its own EKF origin).
+    #[serde(default)]
+    pub origin_offset_m: [f64; 2],
+    /// With `autopilot`, fault injection: the boat's pilot switches to HOLD this long [s]
+    /// after GUIDED was entered (the boat daemon must let go).
+    #[serde(default)]
+    pub pilot_hold_after_s: Option<f64>,
 }
+
+/// The drone autopilot's frame origin in every SITL flight (a lake near KTH, Stockholm).
+pub const SITL_ORIGIN: crate::mav::GeoOrigin = crate::mav::GeoOrigin {
+    lat_e7: 593_497_000,
+    lon_e7: 180_788_000,
+    alt_mm: 0,
+};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -174,6 +193,8 @@ pub struct SitlSummary {
     pub wrong_type_mask: u64,
     pub solver_failures: u64,
     pub final_phase: Phase,
+    /// The simulated boat autopilot's view of the velocity targets (boat.autopilot = true).
+    pub boat_autopilot: Option<crate::sitl::rover::RoverStats>,
     /// The flight folder with the logs, if logging.
     pub flight_dir: Option<std::path::PathBuf>,
     pub drone: DroneReport,
@@ -287,6 +308,21 @@ pub async fn run(
         shutdown.clone(),
     ));
 
+    // A simulated boat autopilot, if the scenario asks: it owns the deck then.
+    let (rover, boat_mavlink, hull_deck) = if scenario.boat.autopilot {
+        let socket = UdpSocket::bind("127.0.0.1:0").await?;
+        let addr = socket.local_addr()?;
+        let setup = rover_setup(&config, &scenario);
+        let task = tokio::spawn(crate::sitl::rover::run(
+            socket,
+            setup,
+            deck_tx,
+            shutdown.clone(),
+        ));
+        (Some(task), Some(format!("udpout:{addr}")), None)
+    } else {
+        (None, None, Some(deck_tx))
+    };
     let boat_opts = BoatOptions {
         peer: drone_addr,
         config: config.clone(),
@@ -299,11 +335,13 @@ pub async fn run(
         timeout_s: scenario.timeout_s + 5.0,
         solver_time_limit: options.clock == Clock::Wall,
         log_dir: flight_dir.clone(),
+        mavlink: boat_mavlink,
+        allow_arm: true,
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,
         boat_socket,
-        Some(deck_tx),
+        hull_deck,
         shutdown.clone(),
     ));
     let drone_opts = DroneOptions {
@@ -357,6 +395,10 @@ pub async fn run(
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
     let boat_report = boat.await??;
+    let boat_autopilot = match rover {
+        Some(task) => Some(task.await??),
+        None => None,
+    };
     relay.await?;
     let (rate, gap) = stats.rate_and_gap();
     let landed = touchdown.is_some_and(|(_, _, d)| d <= config.safety.dl_m);
@@ -379,6 +421,7 @@ pub async fn run(
         wrong_type_mask: stats.wrong_type_mask,
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         final_phase: drone_report.phase,
+        boat_autopilot,
         flight_dir: flight_dir.clone(),
         drone: drone_report,
         boat: boat_report,
@@ -461,6 +504,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         position_noise_m: scenario.noise.position_m,
         velocity_noise_mps: scenario.noise.velocity_mps,
         seed: scenario.seed,
+        origin: SITL_ORIGIN,
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],
@@ -473,6 +517,40 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         radius_m: scenario.deck_radius_m,
     };
     (setup, deck)
+}
+
+/// The simulated boat autopilot for a scenario with `boat.autopilot`: it starts where the
+/// scenario puts the boat (shared frame), in its own frame whose origin is
+/// `boat.origin_offset_m` from the drone autopilot's.
+pub fn rover_setup(config: &Config, scenario: &Scenario) -> crate::sitl::rover::RoverSetup {
+    let [oe, on] = scenario.boat.origin_offset_m;
+    let local = enu_to_ned([
+        scenario.boat.position_m[0] - oe,
+        scenario.boat.position_m[1] - on,
+        0.0,
+    ]);
+    let vel = enu_to_ned([
+        scenario.boat.velocity_mps[0],
+        scenario.boat.velocity_mps[1],
+        0.0,
+    ]);
+    crate::sitl::rover::RoverSetup {
+        system_id: 2,
+        hull: crate::sitl::plant::HullParams::new(config),
+        start: crate::sitl::plant::HullState {
+            pos: Vector3::from(local),
+            vel: Vector3::from(vel),
+            heading: yaw_ned_enu(scenario.boat.heading_deg.to_radians()),
+            heading_rate: 0.0,
+        },
+        armed: false,
+        origin: SITL_ORIGIN.offset_by([oe, on, 0.0]),
+        origin_in_drone_ned: Vector3::from(enu_to_ned([oe, on, 0.0])),
+        deck_height_m: scenario.deck_height_m,
+        deck_radius_m: scenario.deck_radius_m,
+        velocity_tau_s: config.boat_autopilot.velocity_tau_s,
+        pilot_hold_after_s: scenario.boat.pilot_hold_after_s,
+    }
 }
 
 fn unreachable_score() -> Result<anyhow::Result<DroneReport>, tokio::task::JoinError> {

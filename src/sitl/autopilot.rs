@@ -43,6 +43,8 @@ pub struct AutopilotSetup {
     pub position_noise_m: f64,
     pub velocity_noise_mps: f64,
     pub seed: u64,
+    /// The local frame's geodetic origin (GPS_GLOBAL_ORIGIN, on MAV_CMD_REQUEST_MESSAGE).
+    pub origin: crate::mav::GeoOrigin,
 }
 
 impl AutopilotSetup {
@@ -161,7 +163,7 @@ pub async fn run(
                                 &mut stats,
                             );
                             if let Some(reply) = reply {
-                                send(&socket, from, &setup, &mut seq, &reply).await;
+                                send(&socket, from, setup.system_id, &mut seq, &reply).await;
                             }
                         }
                         Err(mavlink::error::MessageReadError::Io(_)) => break,
@@ -205,7 +207,7 @@ pub async fn run(
                 truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
                 if let Some(to) = peer {
                     for msg in telemetry(t, &mut rates, &state, mode, armed, &setup, &mut rng) {
-                        send(&socket, to, &setup, &mut seq, &msg).await;
+                        send(&socket, to, setup.system_id, &mut seq, &msg).await;
                     }
                 }
             }
@@ -308,6 +310,11 @@ fn handle(
                     *armed = c.param1 > 0.5;
                     MavResult::MAV_RESULT_ACCEPTED
                 }
+                MavCmd::MAV_CMD_REQUEST_MESSAGE
+                    if c.param1 as u32 == crate::mav::GPS_GLOBAL_ORIGIN_ID =>
+                {
+                    return Some(origin_message(&setup.origin, t));
+                }
                 _ => MavResult::MAV_RESULT_UNSUPPORTED,
             };
             Some(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -318,6 +325,16 @@ fn handle(
         }
         _ => None,
     }
+}
+
+/// GPS_GLOBAL_ORIGIN for `origin`.
+pub(crate) fn origin_message(origin: &crate::mav::GeoOrigin, t: f64) -> MavMessage {
+    MavMessage::GPS_GLOBAL_ORIGIN(mavlink::dialects::ardupilotmega::GPS_GLOBAL_ORIGIN_DATA {
+        latitude: origin.lat_e7,
+        longitude: origin.lon_e7,
+        altitude: origin.alt_mm,
+        time_usec: (t * 1e6) as u64,
+    })
 }
 
 /// The autopilot's own flying for each mode.
@@ -454,15 +471,16 @@ fn telemetry(
     out
 }
 
-async fn send(
+/// Sends `msg` from the autopilot component of `system_id` to `to`.
+pub(crate) async fn send(
     socket: &UdpSocket,
     to: SocketAddr,
-    setup: &AutopilotSetup,
+    system_id: u8,
     seq: &mut u8,
     msg: &MavMessage,
 ) {
     let header = MavHeader {
-        system_id: setup.system_id.into(),
+        system_id: system_id.into(),
         component_id: 1,
         sequence: *seq,
     };

@@ -4,3 +4,4 @@
 
 pub mod autopilot;
 pub mod plant;
+pub mod rover;

@@ -2,8 +2,9 @@
 """pymavlink and rendezvous's .tlog files, both ways.
 
   pymavlink_tlog.py count TLOG   reads TLOG with pymavlink's own reader and prints one JSON
-                                 object: the count of every message type, the number of
-                                 records and the first/last timestamps.
+                                 object: the count of every message type, the first/last
+                                 timestamps, and the type_masks, frames and sources of
+                                 SET_POSITION_TARGET_LOCAL_NED (the boat's velocity targets).
   pymavlink_tlog.py write TLOG   writes a .tlog the way MAVProxy does (8-byte big-endian
                                  microsecond timestamp + the frame pymavlink packs): a 20 Hz
                                  SET_ATTITUDE_TARGET stream of 100 setpoints from component
@@ -21,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 def count(path):
     log = mavutil.mavlink_connection(path)
     counts = {}
+    masks, frames, sources = set(), set(), set()
     first = last = None
     while True:
         m = log.recv_match()
@@ -30,9 +32,18 @@ def count(path):
             counts["BAD_DATA"] = counts.get("BAD_DATA", 0) + 1
             continue
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            masks.add(m.type_mask)
+            frames.add(m.coordinate_frame)
+            sources.add((m.get_srcSystem(), m.get_srcComponent()))
         first = m._timestamp if first is None else first
         last = m._timestamp
-    print(json.dumps({"counts": counts, "first": first, "last": last}))
+    print(json.dumps({
+        "counts": counts, "first": first, "last": last,
+        "position_target_masks": sorted(masks),
+        "position_target_frames": sorted(frames),
+        "position_target_sources": sorted(sources),
+    }))
 
 
 class Sink:
