@@ -205,3 +205,29 @@ fn a_different_model_parameter_changes_the_hash() {
 fn short_keys_are_refused() {
     assert_eq!(Key::new(b"short").unwrap_err(), WireError::ShortKey(5));
 }
+
+#[test]
+fn the_shared_origin_arrives_and_an_implausible_one_is_rejected() {
+    use rendezvous::mav::GeoOrigin;
+    let (mut drone, mut boat) = pair(&Config::default());
+    let o = GeoOrigin {
+        lat_e7: 593_497_000,
+        lon_e7: 180_788_000,
+        alt_mm: 1_500,
+    };
+    drone.send_origin(o);
+    let d: Vec<_> = drone.drain().collect();
+    assert_eq!(boat.handle_datagram(3_000_000, &d[0]).unwrap(), Incoming::Origin(o));
+    // Latitude 95°: refused and counted, the session goes on.
+    drone.send_origin(GeoOrigin {
+        lat_e7: 950_000_000,
+        ..o
+    });
+    let d: Vec<_> = drone.drain().collect();
+    let before = boat.stats.rejected_malformed;
+    assert!(boat.handle_datagram(3_100_000, &d[0]).is_err());
+    assert_eq!(boat.stats.rejected_malformed, before + 1);
+    drone.send_origin(o);
+    let d: Vec<_> = drone.drain().collect();
+    assert!(boat.handle_datagram(3_200_000, &d[0]).is_ok());
+}
