@@ -159,3 +159,46 @@ fn dropout_flag_takes_a_step_range() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn the_documented_flags_are_in_help() {
+    for (cmd, flags) in [
+        ("sitl", &["--clock", "--log-dir", "--no-log", "--scenario", "--json"][..]),
+        ("usv", &["--mavlink", "--allow-arm", "--log-dir", "--peer", "--listen"][..]),
+        ("uav", &["--mavlink", "--allow-arm", "--log-dir", "--autopilot"][..]),
+        ("review", &["--plot", "--json", "--config"][..]),
+    ] {
+        let out = rendezvous().args([cmd, "--help"]).output().unwrap();
+        assert!(out.status.success());
+        let help = String::from_utf8(out.stdout).unwrap();
+        for f in flags {
+            assert!(help.contains(f), "{cmd} --help lacks {f}");
+        }
+    }
+}
+
+#[test]
+fn sitl_json_on_the_simulated_clock_without_logs() {
+    let out = rendezvous()
+        .args(["sitl", "--clock", "sim", "--no-log", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.trim().lines().count(), 1);
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    for k in [
+        "landed",
+        "landing_time_s",
+        "max_safety_violation_m",
+        "setpoints_sent",
+        "setpoint_rate_hz",
+        "max_setpoint_gap_ms",
+        "flight_dir",
+        "boat_autopilot",
+    ] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+    assert_eq!(v["landed"], true);
+    assert!(v["flight_dir"].is_null());
+}
