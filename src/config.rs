@@ -217,6 +217,8 @@ pub struct DistributedWeights {
 #[serde(deny_unknown_fields)]
 pub struct Mpc {
     pub algorithm: Algorithm,
+    /// QP solver: the structured interior-point solver or clarabel.
+    pub solver: crate::qp::SolverKind,
     pub extrapolation: Extrapolation,
     pub soft_penalty: f64,
     pub solver_max_iterations: u32,

@@ -163,9 +163,24 @@ fn dropout_flag_takes_a_step_range() {
 #[test]
 fn the_documented_flags_are_in_help() {
     for (cmd, flags) in [
-        ("sitl", &["--clock", "--log-dir", "--no-log", "--scenario", "--json"][..]),
-        ("usv", &["--mavlink", "--allow-arm", "--log-dir", "--peer", "--listen"][..]),
-        ("uav", &["--mavlink", "--allow-arm", "--log-dir", "--autopilot"][..]),
+        (
+            "sitl",
+            &["--clock", "--log-dir", "--no-log", "--scenario", "--json"][..],
+        ),
+        (
+            "usv",
+            &[
+                "--mavlink",
+                "--allow-arm",
+                "--log-dir",
+                "--peer",
+                "--listen",
+            ][..],
+        ),
+        (
+            "uav",
+            &["--mavlink", "--allow-arm", "--log-dir", "--autopilot"][..],
+        ),
         ("review", &["--plot", "--json", "--config"][..]),
     ] {
         let out = rendezvous().args([cmd, "--help"]).output().unwrap();
@@ -183,7 +198,12 @@ fn sitl_json_on_the_simulated_clock_without_logs() {
         .args(["sitl", "--clock", "sim", "--no-log", "--json"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).unwrap();
     assert_eq!(stdout.trim().lines().count(), 1);
     let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();

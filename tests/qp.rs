@@ -14,9 +14,13 @@ use rendezvous::qp::horizontal::{
 use rendezvous::qp::vertical::VerticalQp;
 use rendezvous::qp::{Qp, QpError, QpSettings, SolveStatus};
 
+/// These tests check the sparse formulation itself, so they run it on clarabel
+/// (`tests/riccati.rs` checks the structured solver against it).
 fn params() -> ControlParams {
+    let mut config = Config::default();
+    config.mpc.solver = rendezvous::qp::SolverKind::Clarabel;
     ControlParams::new(
-        &Config::default(),
+        &config,
         DriverOptions {
             solver_time_limit: false,
         },
@@ -71,7 +75,7 @@ fn centralised_horizontal_kkt_at_the_thesis_start() {
         let boat = [[30.0, 0.0], [15.0, 0.0]][axis];
         let info = qp.solve([0.0, 0.0], boat).unwrap();
         assert_eq!(info.status, SolveStatus::Solved);
-        assert_kkt(qp.qp(), "centralised horizontal");
+        assert_kkt(qp.qp().unwrap(), "centralised horizontal");
         // The plan satisfies its own constraints (inputs hard, speeds within tolerance).
         let lim = &p.uav.axes[axis];
         assert!(qp.uav_inputs().iter().all(|a| a.abs() <= lim.amax + 1e-6));
@@ -265,7 +269,7 @@ fn tracking_problem_equals_brute_force_enumeration_at_small_n() {
     let reference: Vec<[f64; 2]> = (0..=n).map(|i| [100.0 - 0.05 * i as f64, -1.0]).collect();
     let x0 = [0.0, 0.3];
     let info = qp.solve(x0, &reference).unwrap();
-    assert_kkt(qp.qp(), "tracking");
+    assert_kkt(qp.qp().unwrap(), "tracking");
     let (u_bf, cost_bf) = brute_force_tracking(v, w, n, x0, &reference);
     let u_qp = qp.inputs();
     for i in 0..n {
@@ -355,7 +359,7 @@ fn vertical_plan_respects_safety_and_touchdown_and_has_small_kkt_residuals() {
     // Approaching: outside ds for a while, then inside, ending over the deck centre.
     let d: Vec<f64> = (0..=n).map(|i| (6.0 - 0.1 * i as f64).max(0.0)).collect();
     let sol = qp.solve(VerticalState { h: 7.0, w: 0.0 }, &d).unwrap();
-    assert_kkt(qp.qp(), "vertical");
+    assert_kkt(qp.qp().unwrap(), "vertical");
     let t = &sol.trajectory;
     for i in 1..=n {
         let s = t.states[i];
@@ -410,6 +414,7 @@ fn iteration_limit_is_reported_as_a_failure() {
     let settings = QpSettings {
         max_iterations: 1,
         time_limit_s: f64::INFINITY,
+        ..p.solver
     };
     let mut qp = CentralisedAxisQp::new(
         68,

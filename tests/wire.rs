@@ -217,7 +217,10 @@ fn the_shared_origin_arrives_and_an_implausible_one_is_rejected() {
     };
     drone.send_origin(o);
     let d: Vec<_> = drone.drain().collect();
-    assert_eq!(boat.handle_datagram(3_000_000, &d[0]).unwrap(), Incoming::Origin(o));
+    assert_eq!(
+        boat.handle_datagram(3_000_000, &d[0]).unwrap(),
+        Incoming::Origin(o)
+    );
     // Latitude 95°: refused and counted, the session goes on.
     drone.send_origin(GeoOrigin {
         lat_e7: 950_000_000,

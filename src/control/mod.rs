@@ -217,6 +217,8 @@ impl ControlParams {
             solver: QpSettings {
                 max_iterations: config.mpc.solver_max_iterations,
                 time_limit_s,
+                kind: config.mpc.solver,
+                tolerance: None,
             },
             attitude: crate::attitude::AttitudeParams::new(config),
             cascading,

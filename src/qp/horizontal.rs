@@ -8,7 +8,10 @@
 //! state is pinned by two rows whose right-hand side is the only data updated per step
 //! (plus q, for the tracking problem's reference).
 
-use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus};
+use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
+
+use super::riccati::{OcpData, OcpSolver};
+use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{PlanarState, PlanarTrajectory};
@@ -144,11 +147,23 @@ fn inputs(x: &[f64], blk: Block) -> Vec<f64> {
 /// Centralised problem 4.3 along one axis: both vehicles free, cost on their difference.
 #[derive(Debug)]
 pub struct CentralisedAxisQp {
-    qp: Qp,
-    uav: Block,
-    usv: Block,
-    uav_x0: [Row; 2],
-    usv_x0: [Row; 2],
+    backend: CentralisedBackend,
+}
+
+#[derive(Debug)]
+enum CentralisedBackend {
+    Clarabel {
+        qp: Box<Qp>,
+        uav: Block,
+        usv: Block,
+        uav_x0: [Row; 2],
+        usv_x0: [Row; 2],
+    },
+    /// Stage state `[p_uav, v_uav, p_usv, v_usv]`, input `[a_uav, a_usv]`.
+    Riccati {
+        solver: Box<OcpSolver<4, 2, 4>>,
+        data: Box<OcpData<4, 2, 4>>,
+    },
 }
 
 impl CentralisedAxisQp {
@@ -160,6 +175,41 @@ impl CentralisedAxisQp {
         constraints: StateConstraints,
         settings: QpSettings,
     ) -> Result<Self, QpError> {
+        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+            let mut a = Matrix4::zeros();
+            a.fixed_view_mut::<2, 2>(0, 0).copy_from(&uav.model.a);
+            a.fixed_view_mut::<2, 2>(2, 2).copy_from(&usv.model.a);
+            let mut b = Matrix4x2::zeros();
+            b.fixed_view_mut::<2, 1>(0, 0).copy_from(&uav.model.b);
+            b.fixed_view_mut::<2, 1>(2, 1).copy_from(&usv.model.b);
+            let mut data = OcpData::new(n, a, b);
+            for i in 0..=n {
+                let w = mat2(if i < n { &weights.q } else { &weights.p }) * 2.0;
+                let mut q = Matrix4::zeros();
+                q.fixed_view_mut::<2, 2>(0, 0).copy_from(&w);
+                q.fixed_view_mut::<2, 2>(2, 2).copy_from(&w);
+                q.fixed_view_mut::<2, 2>(0, 2).copy_from(&(-w));
+                q.fixed_view_mut::<2, 2>(2, 0).copy_from(&(-w));
+                data.q[i] = q;
+                data.d[i] = Vector4::new(uav.vmax, uav.vmax, usv.vmax, usv.vmax);
+            }
+            data.r = Matrix2::new(2.0 * uav.r, 0.0, 0.0, 2.0 * usv.r);
+            data.u_lo = Vector2::new(-uav.amax, -usv.amax);
+            data.u_hi = Vector2::new(uav.amax, usv.amax);
+            data.c = [
+                Vector4::new(0.0, 1.0, 0.0, 0.0),
+                Vector4::new(0.0, -1.0, 0.0, 0.0),
+                Vector4::new(0.0, 0.0, 0.0, 1.0),
+                Vector4::new(0.0, 0.0, 0.0, -1.0),
+            ];
+            data.rho = rho;
+            return Ok(Self {
+                backend: CentralisedBackend::Riccati {
+                    solver: Box::new(OcpSolver::new(n, settings)),
+                    data: Box::new(data),
+                },
+            });
+        }
         let len = Block::len(n);
         let ub = Block { offset: 0, n };
         let bb = Block { offset: len, n };
@@ -168,40 +218,80 @@ impl CentralisedAxisQp {
         let usv_x0 = add_vehicle(&mut b, bb, usv, constraints);
         add_error_cost(&mut b, ub, Some(bb), weights);
         Ok(Self {
-            qp: b.build(settings)?,
-            uav: ub,
-            usv: bb,
-            uav_x0,
-            usv_x0,
+            backend: CentralisedBackend::Clarabel {
+                qp: Box::new(b.build(settings)?),
+                uav: ub,
+                usv: bb,
+                uav_x0,
+                usv_x0,
+            },
         })
     }
 
     /// Solves from the measured `[p, v]` of each vehicle.
     pub fn solve(&mut self, uav: [f64; 2], usv: [f64; 2]) -> Result<SolveInfo, QpError> {
-        let b = self.qp.b_mut();
-        for c in 0..2 {
-            b[self.uav_x0[c]] = uav[c];
-            b[self.usv_x0[c]] = usv[c];
+        match &mut self.backend {
+            CentralisedBackend::Clarabel {
+                qp, uav_x0, usv_x0, ..
+            } => {
+                let b = qp.b_mut();
+                for c in 0..2 {
+                    b[uav_x0[c]] = uav[c];
+                    b[usv_x0[c]] = usv[c];
+                }
+                qp.push_b()?;
+                qp.solve()
+            }
+            CentralisedBackend::Riccati { solver, data } => {
+                data.x0 = Vector4::new(uav[0], uav[1], usv[0], usv[1]);
+                solver.solve(data)
+            }
         }
-        self.qp.push_b()?;
-        self.qp.solve()
+    }
+
+    fn vehicle_states(&self, second: bool) -> Vec<[f64; 2]> {
+        match &self.backend {
+            CentralisedBackend::Clarabel { qp, uav, usv, .. } => {
+                states(qp.x(), if second { *usv } else { *uav })
+            }
+            CentralisedBackend::Riccati { solver, .. } => {
+                let o = if second { 2 } else { 0 };
+                solver.states().iter().map(|x| [x[o], x[o + 1]]).collect()
+            }
+        }
+    }
+
+    fn vehicle_inputs(&self, second: bool) -> Vec<f64> {
+        match &self.backend {
+            CentralisedBackend::Clarabel { qp, uav, usv, .. } => {
+                inputs(qp.x(), if second { *usv } else { *uav })
+            }
+            CentralisedBackend::Riccati { solver, .. } => solver
+                .inputs()
+                .iter()
+                .map(|u| u[usize::from(second)])
+                .collect(),
+        }
     }
 
     pub fn uav_states(&self) -> Vec<[f64; 2]> {
-        states(self.qp.x(), self.uav)
+        self.vehicle_states(false)
     }
     pub fn usv_states(&self) -> Vec<[f64; 2]> {
-        states(self.qp.x(), self.usv)
+        self.vehicle_states(true)
     }
     pub fn uav_inputs(&self) -> Vec<f64> {
-        inputs(self.qp.x(), self.uav)
+        self.vehicle_inputs(false)
     }
     pub fn usv_inputs(&self) -> Vec<f64> {
-        inputs(self.qp.x(), self.usv)
+        self.vehicle_inputs(true)
     }
-    /// The underlying QP, for KKT checks.
-    pub fn qp(&self) -> &Qp {
-        &self.qp
+    /// The underlying sparse QP (clarabel backend only), for KKT checks.
+    pub fn qp(&self) -> Option<&Qp> {
+        match &self.backend {
+            CentralisedBackend::Clarabel { qp, .. } => Some(qp),
+            CentralisedBackend::Riccati { .. } => None,
+        }
     }
 }
 
@@ -209,10 +299,22 @@ impl CentralisedAxisQp {
 /// reference trajectory (the other vehicle's received plan, shifted by its age).
 #[derive(Debug)]
 pub struct TrackingAxisQp {
-    qp: Qp,
-    blk: Block,
-    x0: [Row; 2],
+    backend: TrackingBackend,
+    n: usize,
     weights: AxisWeights,
+}
+
+#[derive(Debug)]
+enum TrackingBackend {
+    Clarabel {
+        qp: Box<Qp>,
+        blk: Block,
+        x0: [Row; 2],
+    },
+    Riccati {
+        solver: Box<OcpSolver<2, 1, 2>>,
+        data: Box<OcpData<2, 1, 2>>,
+    },
 }
 
 impl TrackingAxisQp {
@@ -223,26 +325,49 @@ impl TrackingAxisQp {
         constraints: StateConstraints,
         settings: QpSettings,
     ) -> Result<Self, QpError> {
+        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+            let mut data = OcpData::new(n, vehicle.model.a, vehicle.model.b);
+            for i in 0..=n {
+                data.q[i] = mat2(if i < n { &weights.q } else { &weights.p }) * 2.0;
+                data.d[i] = Vector2::new(vehicle.vmax, vehicle.vmax);
+            }
+            data.r = nalgebra::Matrix1::new(2.0 * vehicle.r);
+            data.u_lo = nalgebra::Vector1::new(-vehicle.amax);
+            data.u_hi = nalgebra::Vector1::new(vehicle.amax);
+            data.c = [Vector2::new(0.0, 1.0), Vector2::new(0.0, -1.0)];
+            data.rho = rho;
+            return Ok(Self {
+                backend: TrackingBackend::Riccati {
+                    solver: Box::new(OcpSolver::new(n, settings)),
+                    data: Box::new(data),
+                },
+                n,
+                weights: *weights,
+            });
+        }
         let blk = Block { offset: 0, n };
         let mut b = QpBuilder::new(Block::len(n));
         let x0 = add_vehicle(&mut b, blk, vehicle, constraints);
         add_error_cost(&mut b, blk, None, weights);
         Ok(Self {
-            qp: b.build(settings)?,
-            blk,
-            x0,
+            backend: TrackingBackend::Clarabel {
+                qp: Box::new(b.build(settings)?),
+                blk,
+                x0,
+            },
+            n,
             weights: *weights,
         })
     }
 
     /// Horizon N.
     pub fn horizon(&self) -> usize {
-        self.blk.n
+        self.n
     }
 
     /// Solves from `x0` toward `reference` (N+1 `[p, v]` pairs).
     pub fn solve(&mut self, x0: [f64; 2], reference: &[[f64; 2]]) -> Result<SolveInfo, QpError> {
-        let n = self.blk.n;
+        let n = self.n;
         if reference.len() != n + 1 {
             return Err(QpError::Update(format!(
                 "reference has {} states, the horizon needs {}",
@@ -250,33 +375,62 @@ impl TrackingAxisQp {
                 n + 1
             )));
         }
-        let blk = self.blk;
         let w = self.weights;
-        let q = self.qp.q_mut();
-        for (i, r) in reference.iter().enumerate() {
-            let m = if i < n { &w.q } else { &w.p };
-            for row in 0..2 {
-                // Linear term of (x - r)ᵀW(x - r): -2·W·r.
-                q[blk.x(i, row)] = -2.0 * (m[row][0] * r[0] + m[row][1] * r[1]);
+        match &mut self.backend {
+            TrackingBackend::Clarabel { qp, blk, x0: rows } => {
+                let q = qp.q_mut();
+                for (i, r) in reference.iter().enumerate() {
+                    let m = if i < n { &w.q } else { &w.p };
+                    for row in 0..2 {
+                        // Linear term of (x - r)ᵀW(x - r): -2·W·r.
+                        q[blk.x(i, row)] = -2.0 * (m[row][0] * r[0] + m[row][1] * r[1]);
+                    }
+                }
+                qp.push_q()?;
+                let b = qp.b_mut();
+                b[rows[0]] = x0[0];
+                b[rows[1]] = x0[1];
+                qp.push_b()?;
+                qp.solve()
+            }
+            TrackingBackend::Riccati { solver, data } => {
+                for (i, r) in reference.iter().enumerate() {
+                    let m = mat2(if i < n { &w.q } else { &w.p });
+                    data.ql[i] = -2.0 * (m * Vector2::new(r[0], r[1]));
+                }
+                data.x0 = Vector2::new(x0[0], x0[1]);
+                solver.solve(data)
             }
         }
-        self.qp.push_q()?;
-        let b = self.qp.b_mut();
-        b[self.x0[0]] = x0[0];
-        b[self.x0[1]] = x0[1];
-        self.qp.push_b()?;
-        self.qp.solve()
     }
 
     pub fn states(&self) -> Vec<[f64; 2]> {
-        states(self.qp.x(), self.blk)
+        match &self.backend {
+            TrackingBackend::Clarabel { qp, blk, .. } => states(qp.x(), *blk),
+            TrackingBackend::Riccati { solver, .. } => {
+                solver.states().iter().map(|x| [x[0], x[1]]).collect()
+            }
+        }
     }
     pub fn inputs(&self) -> Vec<f64> {
-        inputs(self.qp.x(), self.blk)
+        match &self.backend {
+            TrackingBackend::Clarabel { qp, blk, .. } => inputs(qp.x(), *blk),
+            TrackingBackend::Riccati { solver, .. } => {
+                solver.inputs().iter().map(|u| u[0]).collect()
+            }
+        }
     }
-    pub fn qp(&self) -> &Qp {
-        &self.qp
+    /// The underlying sparse QP (clarabel backend only), for KKT checks.
+    pub fn qp(&self) -> Option<&Qp> {
+        match &self.backend {
+            TrackingBackend::Clarabel { qp, .. } => Some(qp),
+            TrackingBackend::Riccati { .. } => None,
+        }
     }
+}
+
+fn mat2(m: &Mat2) -> Matrix2<f64> {
+    Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1])
 }
 
 /// Sums two per-axis reports into one: worst status, most iterations, total time and cost.

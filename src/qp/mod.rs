@@ -7,6 +7,7 @@
 //! explains them.
 
 pub mod horizontal;
+pub mod riccati;
 pub mod vertical;
 
 use std::collections::BTreeMap;
@@ -87,12 +88,41 @@ pub struct SolveInfo {
     pub objective: f64,
 }
 
-/// Limits applied to every solve.
+/// Which solver the landing problems use (`mpc.solver`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolverKind {
+    /// The structure-exploiting interior-point solver ([`riccati`]): O(N) per iteration.
+    #[default]
+    Riccati,
+    /// clarabel on the sparse problem: the reference. Also used for hard state constraints.
+    Clarabel,
+}
+
+impl std::str::FromStr for SolverKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "riccati" => Ok(Self::Riccati),
+            "clarabel" => Ok(Self::Clarabel),
+            other => Err(format!(
+                "unknown solver `{other}` (expected riccati or clarabel)"
+            )),
+        }
+    }
+}
+
+/// Limits applied to every solve, and the solver.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QpSettings {
     pub max_iterations: u32,
     /// Wall-time limit [s]; `f64::INFINITY` for none.
     pub time_limit_s: f64,
+    pub kind: SolverKind,
+    /// clarabel's gap and feasibility tolerances (`None`: its defaults, 1e-8); tests
+    /// tighten them to make clarabel an exact reference. The Riccati solver uses
+    /// [`riccati::TOLERANCE`].
+    pub tolerance: Option<f64>,
 }
 
 impl Default for QpSettings {
@@ -100,6 +130,8 @@ impl Default for QpSettings {
         Self {
             max_iterations: 100,
             time_limit_s: f64::INFINITY,
+            kind: SolverKind::default(),
+            tolerance: None,
         }
     }
 }
@@ -181,6 +213,12 @@ impl QpBuilder {
             .input_sparse_dropzeros(false)
             .max_iter(settings.max_iterations)
             .time_limit(settings.time_limit_s);
+        if let Some(tol) = settings.tolerance {
+            s.tol_gap_abs(tol)
+                .tol_gap_rel(tol)
+                .tol_feas(tol)
+                .tol_ktratio(tol);
+        }
         let s = s.build().map_err(|e| QpError::Setup(e.to_string()))?;
         let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &self.cones, s)
             .map_err(|e| QpError::Setup(e.to_string()))?;

@@ -7,8 +7,11 @@
 //! safety right-hand sides from the predicted distances d_i, and the stage weights
 //! `b_i·Qv` in P (their sparsity is fixed, so zero weights stay stored entries).
 
+use nalgebra::{Vector2, Vector3};
+
 use super::horizontal::StateConstraints;
-use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo};
+use super::riccati::{OcpData, OcpSolver};
+use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{VerticalState, VerticalTrajectory};
@@ -25,15 +28,28 @@ pub struct VerticalWeights {
 /// The vertical problem with its solver.
 #[derive(Debug)]
 pub struct VerticalQp {
-    qp: Qp,
+    backend: Backend,
     n: usize,
     geometry: SafetyGeometry,
     weights: VerticalWeights,
-    x0: [Row; 2],
-    /// Row of `-h_i - σ_i ≤ -h_min(d_i)` for i = 1…N (index i-1).
-    safety: Vec<Row>,
-    /// Stored P indices of (h,h), (h,w), (w,w) at each stage i = 0…N.
-    weight_entries: Vec<[usize; 3]>,
+}
+
+#[derive(Debug)]
+enum Backend {
+    Clarabel {
+        qp: Box<Qp>,
+        x0: [Row; 2],
+        /// Row of `-h_i - σ_i ≤ -h_min(d_i)` for i = 1…N (index i-1).
+        safety: Vec<Row>,
+        /// Stored P indices of (h,h), (h,w), (w,w) at each stage i = 0…N.
+        weight_entries: Vec<[usize; 3]>,
+    },
+    /// Soft rows per stage i ≥ 1: `−h ≤ −(h_min(d_i) + margin)`, `−w ≤ −wmin`,
+    /// `−k1·h − w ≤ −wmin_land`.
+    Riccati {
+        solver: Box<OcpSolver<2, 1, 3>>,
+        data: Box<OcpData<2, 1, 3>>,
+    },
 }
 
 /// The solved vertical plan and how many of its stages were inside the landing zone.
@@ -55,6 +71,32 @@ impl VerticalQp {
         constraints: StateConstraints,
         settings: QpSettings,
     ) -> Result<Self, QpError> {
+        let g = geometry;
+        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+            let mut data = OcpData::new(n, model.a, model.b);
+            for i in 0..=n {
+                data.d[i] = Vector3::new(-g.hs, -g.wmin, -g.wmin_land);
+            }
+            data.r = nalgebra::Matrix1::new(2.0 * weights.rv);
+            data.u_lo = nalgebra::Vector1::new(g.wmin);
+            data.u_hi = nalgebra::Vector1::new(wmax);
+            data.c = [
+                Vector2::new(-1.0, 0.0),
+                Vector2::new(0.0, -1.0),
+                Vector2::new(-g.k1, -1.0),
+            ];
+            data.first_soft_stage = 1;
+            data.rho = rho;
+            return Ok(Self {
+                backend: Backend::Riccati {
+                    solver: Box::new(OcpSolver::new(n, settings)),
+                    data: Box::new(data),
+                },
+                n,
+                geometry: *geometry,
+                weights: *weights,
+            });
+        }
         let x = |i: usize, c: usize| 2 * i + c;
         let u = |i: usize| 2 * (n + 1) + i;
         let sl = |i: usize, k: usize| 2 * (n + 1) + n + 3 * (i - 1) + k;
@@ -74,7 +116,6 @@ impl VerticalQp {
                 );
             }
         }
-        let g = geometry;
         let mut safety = Vec::with_capacity(n);
         for i in 1..=n {
             safety.push(b.le(&[(x(i, 0), -1.0), (sl(i, 0), -1.0)], -g.hs));
@@ -113,13 +154,15 @@ impl VerticalQp {
             weight_entries.push([idx(0, 0)?, idx(0, 1)?, idx(1, 1)?]);
         }
         Ok(Self {
-            qp,
+            backend: Backend::Clarabel {
+                qp: Box::new(qp),
+                x0,
+                safety,
+                weight_entries,
+            },
             n,
             geometry: *geometry,
             weights: *weights,
-            x0,
-            safety,
-            weight_entries,
         })
     }
 
@@ -141,47 +184,82 @@ impl VerticalQp {
             return Err(QpError::NonFiniteInput("predicted distances"));
         }
         let g = self.geometry;
-        let mut in_zone = 0;
         let w = self.weights;
-        let entries = self.weight_entries.clone();
-        let p = self.qp.p_values_mut();
-        for (i, (&di, idx)) in d.iter().zip(&entries).enumerate() {
-            let bi = g.in_landing_zone(di);
-            in_zone += usize::from(bi);
+        let in_zone = d.iter().filter(|&&di| g.in_landing_zone(di)).count();
+        // Stage weight b_i·Q (P = 2·that) and the safety bound backed off by the plan
+        // margin, so that model mismatch eats the margin, not safety.
+        let stage_weight = |i: usize| {
             let m = if i < n { &w.qv } else { &w.pv };
-            let s = if bi { 2.0 } else { 0.0 };
-            p[idx[0]] = s * m[0][0];
-            p[idx[1]] = s * m[0][1];
-            p[idx[2]] = s * m[1][1];
-        }
-        self.qp.push_p()?;
-        let b = self.qp.b_mut();
-        b[self.x0[0]] = x0.h;
-        b[self.x0[1]] = x0.w;
-        for (i, &row) in self.safety.iter().enumerate() {
-            // Backed off by the plan margin, so that model mismatch eats the margin, not safety.
-            b[row] = -(g.min_height(d[i + 1]) + g.plan_margin);
-        }
-        self.qp.push_b()?;
-        let info = self.qp.solve()?;
-        let x = self.qp.x();
-        let trajectory = VerticalTrajectory {
-            states: (0..=n)
-                .map(|i| VerticalState {
-                    h: x[2 * i],
-                    w: x[2 * i + 1],
-                })
-                .collect(),
-            inputs: (0..n).map(|i| x[2 * (n + 1) + i]).collect(),
+            let s = if g.in_landing_zone(d[i]) { 2.0 } else { 0.0 };
+            [s * m[0][0], s * m[0][1], s * m[1][1]]
+        };
+        let bound = |i: usize| -(g.min_height(d[i]) + g.plan_margin);
+        let (info, states, inputs) = match &mut self.backend {
+            Backend::Clarabel {
+                qp,
+                x0: rows,
+                safety,
+                weight_entries,
+            } => {
+                let p = qp.p_values_mut();
+                for (i, idx) in weight_entries.iter().enumerate() {
+                    let [a, b, c] = stage_weight(i);
+                    p[idx[0]] = a;
+                    p[idx[1]] = b;
+                    p[idx[2]] = c;
+                }
+                qp.push_p()?;
+                let b = qp.b_mut();
+                b[rows[0]] = x0.h;
+                b[rows[1]] = x0.w;
+                for (i, &row) in safety.iter().enumerate() {
+                    b[row] = bound(i + 1);
+                }
+                qp.push_b()?;
+                let info = qp.solve()?;
+                let x = qp.x();
+                (
+                    info,
+                    (0..=n)
+                        .map(|i| VerticalState {
+                            h: x[2 * i],
+                            w: x[2 * i + 1],
+                        })
+                        .collect(),
+                    (0..n).map(|i| x[2 * (n + 1) + i]).collect(),
+                )
+            }
+            Backend::Riccati { solver, data } => {
+                for i in 0..=n {
+                    let [a, b, c] = stage_weight(i);
+                    data.q[i] = nalgebra::Matrix2::new(a, b, b, c);
+                    data.d[i][0] = bound(i);
+                }
+                data.x0 = Vector2::new(x0.h, x0.w);
+                let info = solver.solve(data)?;
+                (
+                    info,
+                    solver
+                        .states()
+                        .iter()
+                        .map(|x| VerticalState { h: x[0], w: x[1] })
+                        .collect(),
+                    solver.inputs().iter().map(|u| u[0]).collect(),
+                )
+            }
         };
         Ok(VerticalSolution {
-            trajectory,
+            trajectory: VerticalTrajectory { states, inputs },
             info,
             stages_in_zone: in_zone,
         })
     }
 
-    pub fn qp(&self) -> &Qp {
-        &self.qp
+    /// The underlying sparse QP (clarabel backend only), for KKT checks.
+    pub fn qp(&self) -> Option<&Qp> {
+        match &self.backend {
+            Backend::Clarabel { qp, .. } => Some(qp),
+            Backend::Riccati { .. } => None,
+        }
     }
 }

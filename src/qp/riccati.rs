@@ -1,0 +1,601 @@
+//! A structure-exploiting primal-dual interior-point solver for the landing problems'
+//! optimal-control form (like HPIPM's OCP QP, for our small fixed sizes):
+//!
+//! ```text
+//! min  Σ_{i=0..N} ½ x_iᵀ Q_i x_i + q_iᵀ x_i  +  Σ_{i<N} ½ u_iᵀ R u_i  +  ρ Σ_{i,j} σ_ij
+//! s.t. x_{i+1} = A x_i + B u_i,   x_0 = x̄,
+//!      u_lo ≤ u_i ≤ u_hi                      (hard, i < N)
+//!      c_jᵀ x_i ≤ d_ij + σ_ij,  σ_ij ≥ 0       (soft state rows, i ≥ first_soft_stage)
+//! ```
+//!
+//! with `NX` states, `NU` inputs and `NC` soft rows per stage as const generics (nalgebra
+//! fixed-size matrices, no allocation per iteration). Mehrotra predictor–corrector on the
+//! inequalities; the iterates satisfy the dynamics exactly (inputs are the free variables,
+//! states are rolled out), so each Newton system is an unconstrained LQ problem in the
+//! input steps, solved by one Riccati recursion backward and a roll-out forward. The soft
+//! slacks σ are eliminated stage by stage: a soft row with barrier weights D₁ (its own row)
+//! and D₂ (σ ≥ 0) adds `D₁D₂/(D₁+D₂)·c cᵀ` to the stage Hessian. One factorisation serves
+//! both the predictor and the corrector. Cost per iteration: O(N·NX³).
+//!
+//! Termination is honest: `Solved` only when the primal residual, the complementarity gap
+//! and the reduced dual residual (the input-space gradient of the Lagrangian, by an adjoint
+//! sweep) are all below tolerance; otherwise `MaxIterations`, `MaxTime` or
+//! `NumericalError`. Inconsistent input bounds (`u_lo > u_hi`) are `PrimalInfeasible`; with
+//! every state constraint soft, nothing else can be infeasible.
+
+use nalgebra::{SMatrix, SVector};
+
+use super::{QpError, QpSettings, SolveInfo, SolveStatus};
+
+/// Relative tolerance on the residuals and the gap.
+pub const TOLERANCE: f64 = 1e-9;
+
+/// Problem data. `q`, `ql` and `d` have N+1 entries (stage N is terminal: no input).
+#[derive(Clone, Debug)]
+pub struct OcpData<const NX: usize, const NU: usize, const NC: usize> {
+    pub n: usize,
+    pub a: SMatrix<f64, NX, NX>,
+    pub b: SMatrix<f64, NX, NU>,
+    pub q: Vec<SMatrix<f64, NX, NX>>,
+    pub ql: Vec<SVector<f64, NX>>,
+    pub r: SMatrix<f64, NU, NU>,
+    pub u_lo: SVector<f64, NU>,
+    pub u_hi: SVector<f64, NU>,
+    pub c: [SVector<f64, NX>; NC],
+    pub d: Vec<SVector<f64, NC>>,
+    pub first_soft_stage: usize,
+    pub rho: f64,
+    pub x0: SVector<f64, NX>,
+}
+
+impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
+    /// Zero costs and wide-open rows for horizon `n`; the caller fills in the rest.
+    pub fn new(n: usize, a: SMatrix<f64, NX, NX>, b: SMatrix<f64, NX, NU>) -> Self {
+        Self {
+            n,
+            a,
+            b,
+            q: vec![SMatrix::zeros(); n + 1],
+            ql: vec![SVector::zeros(); n + 1],
+            r: SMatrix::identity(),
+            u_lo: SVector::from_element(-1.0),
+            u_hi: SVector::from_element(1.0),
+            c: [SVector::zeros(); NC],
+            d: vec![SVector::from_element(1.0); n + 1],
+            first_soft_stage: 0,
+            rho: 1.0,
+            x0: SVector::zeros(),
+        }
+    }
+
+    fn check(&self) -> Result<(), QpError> {
+        let n = self.n;
+        if self.q.len() != n + 1 || self.ql.len() != n + 1 || self.d.len() != n + 1 {
+            return Err(QpError::Update(format!(
+                "stage data lengths {}, {}, {} do not match the horizon {n} + 1",
+                self.q.len(),
+                self.ql.len(),
+                self.d.len()
+            )));
+        }
+        if !self.x0.iter().all(|v| v.is_finite()) {
+            return Err(QpError::NonFiniteInput("initial state"));
+        }
+        if !self.ql.iter().flat_map(|v| v.iter()).all(|v| v.is_finite())
+            || !self.q.iter().flat_map(|m| m.iter()).all(|v| v.is_finite())
+        {
+            return Err(QpError::NonFiniteInput("stage costs"));
+        }
+        if !self.d.iter().flat_map(|v| v.iter()).all(|v| v.is_finite()) {
+            return Err(QpError::NonFiniteInput("state bounds"));
+        }
+        if !(self.rho.is_finite() && self.rho > 0.0) {
+            return Err(QpError::Setup(format!(
+                "soft penalty {} must be > 0",
+                self.rho
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The solver with its workspace, reused from solve to solve.
+#[derive(Clone, Debug)]
+pub struct OcpSolver<const NX: usize, const NU: usize, const NC: usize> {
+    settings: QpSettings,
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    sig: Vec<SVector<f64, NC>>,
+    // Inequality slacks t and multipliers λ: box upper/lower (i < N), soft row / σ ≥ 0.
+    t_hi: Vec<SVector<f64, NU>>,
+    t_lo: Vec<SVector<f64, NU>>,
+    t_s: Vec<SVector<f64, NC>>,
+    t_p: Vec<SVector<f64, NC>>,
+    l_hi: Vec<SVector<f64, NU>>,
+    l_lo: Vec<SVector<f64, NU>>,
+    l_s: Vec<SVector<f64, NC>>,
+    l_p: Vec<SVector<f64, NC>>,
+    // Riccati factors and the step.
+    p: Vec<SMatrix<f64, NX, NX>>,
+    k: Vec<SMatrix<f64, NU, NX>>,
+    s_chol: Vec<SMatrix<f64, NU, NU>>,
+    hxx: Vec<SMatrix<f64, NX, NX>>,
+    dx: Vec<SVector<f64, NX>>,
+    du: Vec<SVector<f64, NU>>,
+    dsig: Vec<SVector<f64, NC>>,
+    iterations: u32,
+    objective: f64,
+}
+
+impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
+    pub fn new(n: usize, settings: QpSettings) -> Self {
+        Self {
+            settings,
+            x: vec![SVector::zeros(); n + 1],
+            u: vec![SVector::zeros(); n],
+            sig: vec![SVector::zeros(); n + 1],
+            t_hi: vec![SVector::zeros(); n],
+            t_lo: vec![SVector::zeros(); n],
+            t_s: vec![SVector::zeros(); n + 1],
+            t_p: vec![SVector::zeros(); n + 1],
+            l_hi: vec![SVector::zeros(); n],
+            l_lo: vec![SVector::zeros(); n],
+            l_s: vec![SVector::zeros(); n + 1],
+            l_p: vec![SVector::zeros(); n + 1],
+            p: vec![SMatrix::zeros(); n + 1],
+            k: vec![SMatrix::zeros(); n],
+            s_chol: vec![SMatrix::zeros(); n],
+            hxx: vec![SMatrix::zeros(); n + 1],
+            dx: vec![SVector::zeros(); n + 1],
+            du: vec![SVector::zeros(); n],
+            dsig: vec![SVector::zeros(); n + 1],
+            iterations: 0,
+            objective: 0.0,
+        }
+    }
+
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.x
+    }
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.u
+    }
+    pub fn slacks(&self) -> &[SVector<f64, NC>] {
+        &self.sig
+    }
+
+    /// Solves `data` from a cold start.
+    pub fn solve(&mut self, data: &OcpData<NX, NU, NC>) -> Result<SolveInfo, QpError> {
+        let started = std::time::Instant::now();
+        data.check()?;
+        let n = data.n;
+        if self.x.len() != n + 1 {
+            *self = Self::new(n, self.settings);
+        }
+        if (0..NU).any(|m| data.u_lo[m] > data.u_hi[m]) {
+            return Err(QpError::Failed {
+                status: SolveStatus::PrimalInfeasible,
+                iterations: 0,
+            });
+        }
+        self.initialise(data);
+        let scale = 1.0
+            + data.u_hi.abs().max().max(data.u_lo.abs().max())
+            + data.d.iter().map(|v| v.abs().max()).fold(0.0, f64::max);
+        let rows = self.row_count(data) as f64;
+        self.iterations = 0;
+        loop {
+            let (rp, mu, rd) = self.residuals(data);
+            self.objective = self.cost(data);
+            let tol = TOLERANCE * (1.0 + self.objective.abs());
+            if rp <= TOLERANCE * scale && mu * rows <= tol && rd <= TOLERANCE * (1.0 + data.rho) {
+                if self.x.iter().any(|v| !v.iter().all(|e| e.is_finite())) {
+                    return Err(QpError::NonFiniteSolution);
+                }
+                return Ok(SolveInfo {
+                    status: SolveStatus::Solved,
+                    iterations: self.iterations,
+                    solve_time_s: started.elapsed().as_secs_f64(),
+                    objective: self.objective,
+                });
+            }
+            if self.iterations >= self.settings.max_iterations {
+                return Err(QpError::Failed {
+                    status: SolveStatus::MaxIterations,
+                    iterations: self.iterations,
+                });
+            }
+            if started.elapsed().as_secs_f64() > self.settings.time_limit_s {
+                return Err(QpError::Failed {
+                    status: SolveStatus::MaxTime,
+                    iterations: self.iterations,
+                });
+            }
+            if !mu.is_finite() || !rp.is_finite() || !rd.is_finite() {
+                return Err(QpError::Failed {
+                    status: SolveStatus::NumericalError,
+                    iterations: self.iterations,
+                });
+            }
+            self.iterations += 1;
+            if !self.factor(data) {
+                return Err(QpError::Failed {
+                    status: SolveStatus::NumericalError,
+                    iterations: self.iterations,
+                });
+            }
+            // Predictor: pure Newton on the complementarity t∘λ = 0.
+            let affine = self.direction(data, 0.0, None);
+            let mu_aff = self.complementarity_after(data, &affine) / rows;
+            let centring = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
+            // Corrector: aim at σμ with the predictor's second-order term.
+            let step = self.direction(data, centring * mu, Some(&affine));
+            let alpha = (0.99 * step.alpha).min(1.0);
+            self.take_step(data, alpha, &step);
+        }
+    }
+
+    fn row_count(&self, data: &OcpData<NX, NU, NC>) -> usize {
+        2 * NU * data.n + 2 * NC * (data.n + 1 - data.first_soft_stage.min(data.n + 1))
+    }
+
+    fn soft_active(data: &OcpData<NX, NU, NC>, i: usize) -> bool {
+        i >= data.first_soft_stage
+    }
+
+    fn initialise(&mut self, data: &OcpData<NX, NU, NC>) {
+        let n = data.n;
+        for i in 0..n {
+            let mid = (data.u_lo + data.u_hi) * 0.5;
+            // Start at 0 where the box allows, else its middle.
+            self.u[i] = SVector::from_fn(|m, _| {
+                if data.u_lo[m] < 0.0 && data.u_hi[m] > 0.0 {
+                    0.0
+                } else {
+                    mid[m]
+                }
+            });
+        }
+        self.x[0] = data.x0;
+        for i in 0..n {
+            self.x[i + 1] = data.a * self.x[i] + data.b * self.u[i];
+        }
+        for i in 0..n {
+            self.t_hi[i] = (data.u_hi - self.u[i]).map(|v| v.max(1.0));
+            self.t_lo[i] = (self.u[i] - data.u_lo).map(|v| v.max(1.0));
+            self.l_hi[i] = SVector::from_element(1.0);
+            self.l_lo[i] = SVector::from_element(1.0);
+        }
+        for i in 0..=n {
+            if !Self::soft_active(data, i) {
+                self.sig[i] = SVector::zeros();
+                self.t_s[i] = SVector::from_element(1.0);
+                self.t_p[i] = SVector::from_element(1.0);
+                self.l_s[i] = SVector::zeros();
+                self.l_p[i] = SVector::zeros();
+                continue;
+            }
+            for j in 0..NC {
+                let g = data.c[j].dot(&self.x[i]) - data.d[i][j];
+                self.sig[i][j] = g.max(0.0) + 1.0;
+                self.t_s[i][j] = (self.sig[i][j] - g).max(1.0);
+                self.t_p[i][j] = self.sig[i][j];
+                // σ ≥ 0 is the row that holds at the optimum of an inactive soft row: its
+                // multiplier there is ρ.
+                self.l_s[i][j] = 1.0;
+                self.l_p[i][j] = data.rho;
+            }
+        }
+    }
+
+    /// Primal residual (∞), mean complementarity, reduced dual residual (∞).
+    fn residuals(&self, data: &OcpData<NX, NU, NC>) -> (f64, f64, f64) {
+        let n = data.n;
+        let mut rp = 0.0f64;
+        let mut gap = 0.0;
+        for i in 0..n {
+            for m in 0..NU {
+                rp = rp.max((self.u[i][m] - data.u_hi[m] + self.t_hi[i][m]).abs());
+                rp = rp.max((data.u_lo[m] - self.u[i][m] + self.t_lo[i][m]).abs());
+            }
+            gap += self.t_hi[i].dot(&self.l_hi[i]) + self.t_lo[i].dot(&self.l_lo[i]);
+        }
+        for i in (0..=n).filter(|&i| Self::soft_active(data, i)) {
+            for j in 0..NC {
+                let g = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j];
+                rp = rp.max((g + self.t_s[i][j]).abs());
+                rp = rp.max((-self.sig[i][j] + self.t_p[i][j]).abs());
+            }
+            gap += self.t_s[i].dot(&self.l_s[i]) + self.t_p[i].dot(&self.l_p[i]);
+        }
+        // Adjoint sweep: ν_i = ∇x L at stage i plus Aᵀν_{i+1}; the input gradient is
+        // R u_i + box multipliers + Bᵀν_{i+1}; the slack gradient ρ − λ_s − λ_p.
+        let mut rd = 0.0f64;
+        let mut nu = SVector::<f64, NX>::zeros();
+        for i in (0..=n).rev() {
+            let mut gx = data.q[i] * self.x[i] + data.ql[i];
+            if Self::soft_active(data, i) {
+                for j in 0..NC {
+                    gx += data.c[j] * self.l_s[i][j];
+                    rd = rd.max((data.rho - self.l_s[i][j] - self.l_p[i][j]).abs());
+                }
+            }
+            if i < n {
+                let gu = data.r * self.u[i] + self.l_hi[i] - self.l_lo[i] + data.b.transpose() * nu;
+                rd = rd.max(gu.abs().max());
+                nu = gx + data.a.transpose() * nu;
+            } else {
+                nu = gx;
+            }
+        }
+        let rows = self.row_count(data).max(1) as f64;
+        (rp, gap / rows, rd)
+    }
+
+    fn cost(&self, data: &OcpData<NX, NU, NC>) -> f64 {
+        let mut f = 0.0;
+        for i in 0..=data.n {
+            f += 0.5 * self.x[i].dot(&(data.q[i] * self.x[i])) + data.ql[i].dot(&self.x[i]);
+            if Self::soft_active(data, i) {
+                f += data.rho * self.sig[i].sum();
+            }
+        }
+        for u in &self.u {
+            f += 0.5 * u.dot(&(data.r * u));
+        }
+        f
+    }
+
+    /// Factorises the Newton system's Hessian (barrier weights D = λ/t); false if it is not
+    /// positive definite.
+    fn factor(&mut self, data: &OcpData<NX, NU, NC>) -> bool {
+        let n = data.n;
+        for i in 0..=n {
+            let mut h = data.q[i];
+            if Self::soft_active(data, i) {
+                for j in 0..NC {
+                    let d1 = self.l_s[i][j] / self.t_s[i][j];
+                    let d2 = self.l_p[i][j] / self.t_p[i][j];
+                    let w = d1 * d2 / (d1 + d2);
+                    h += data.c[j] * data.c[j].transpose() * w;
+                }
+            }
+            self.hxx[i] = h;
+        }
+        self.p[n] = self.hxx[n];
+        let bt = data.b.transpose();
+        let at = data.a.transpose();
+        for i in (0..n).rev() {
+            let mut ruu = data.r;
+            for m in 0..NU {
+                ruu[(m, m)] +=
+                    self.l_hi[i][m] / self.t_hi[i][m] + self.l_lo[i][m] / self.t_lo[i][m];
+            }
+            let pb = self.p[i + 1] * data.b;
+            let s = ruu + bt * pb;
+            let Some(chol) = s.cholesky() else {
+                return false;
+            };
+            let k = -chol.solve(&(pb.transpose() * data.a));
+            let pn = self.hxx[i] + at * self.p[i + 1] * (data.a + data.b * k);
+            self.p[i] = (pn + pn.transpose()) * 0.5;
+            self.k[i] = k;
+            self.s_chol[i] = chol.inverse();
+            if !self.p[i].iter().all(|v| v.is_finite()) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Solves the Newton system for the complementarity target `target` (0: predictor), with
+    /// the predictor's second-order term if `corrector`; leaves the step in dx/du/dσ and
+    /// returns the largest feasible step length.
+    fn direction(
+        &mut self,
+        data: &OcpData<NX, NU, NC>,
+        target: f64,
+        aff: Option<&RowSteps<NU, NC>>,
+    ) -> RowSteps<NU, NC> {
+        let n = data.n;
+        // Per-row Newton weight w = λ + (λ r_p − r_c)/t with r_c = tλ − target + Δt_aff Δλ_aff.
+        let w = |t: f64, l: f64, rp: f64, dta: f64, dla: f64| {
+            let rc = t * l - target + dta * dla;
+            l + (l * rp - rc) / t
+        };
+        // Gradients per stage, reduced over σ.
+        let mut gx: Vec<SVector<f64, NX>> = Vec::with_capacity(n + 1);
+        let mut gs: Vec<SVector<f64, NC>> = Vec::with_capacity(n + 1);
+        for i in 0..=n {
+            let mut g = data.q[i] * self.x[i] + data.ql[i];
+            let mut gsig = SVector::<f64, NC>::zeros();
+            if Self::soft_active(data, i) {
+                for j in 0..NC {
+                    let (ts, ls, tp, lp) = (
+                        self.t_s[i][j],
+                        self.l_s[i][j],
+                        self.t_p[i][j],
+                        self.l_p[i][j],
+                    );
+                    let rps = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j] + ts;
+                    let rpp = -self.sig[i][j] + tp;
+                    let (a_s, a_p) = match aff {
+                        Some(a) => (a.soft[i][j], a.pos[i][j]),
+                        None => ((0.0, 0.0), (0.0, 0.0)),
+                    };
+                    let w1 = w(ts, ls, rps, a_s.0, a_s.1);
+                    let w2 = w(tp, lp, rpp, a_p.0, a_p.1);
+                    let g_sig = data.rho - w1 - w2;
+                    let (d1, d2) = (ls / ts, lp / tp);
+                    g += data.c[j] * (w1 + d1 * g_sig / (d1 + d2));
+                    gsig[j] = g_sig;
+                }
+            }
+            gx.push(g);
+            gs.push(gsig);
+        }
+        // Backward: p_i = g_x,i + Aᵀ(p_{i+1} + P_{i+1} B k_i), k_i = −S⁻¹(g_u + Bᵀp_{i+1}).
+        let mut kff: Vec<SVector<f64, NU>> = vec![SVector::zeros(); n];
+        let mut pv = gx[n];
+        for i in (0..n).rev() {
+            let mut gu = data.r * self.u[i];
+            for m in 0..NU {
+                let rph = self.u[i][m] - data.u_hi[m] + self.t_hi[i][m];
+                let rpl = data.u_lo[m] - self.u[i][m] + self.t_lo[i][m];
+                let (ah, al) = match aff {
+                    Some(a) => (a.hi[i][m], a.lo[i][m]),
+                    None => ((0.0, 0.0), (0.0, 0.0)),
+                };
+                gu[m] += w(self.t_hi[i][m], self.l_hi[i][m], rph, ah.0, ah.1)
+                    - w(self.t_lo[i][m], self.l_lo[i][m], rpl, al.0, al.1);
+            }
+            let kf = -(self.s_chol[i] * (gu + data.b.transpose() * pv));
+            pv = gx[i] + data.a.transpose() * (pv + self.p[i + 1] * data.b * kf);
+            kff[i] = kf;
+        }
+        // Forward roll-out of the step.
+        self.dx[0] = SVector::zeros();
+        for i in 0..n {
+            self.du[i] = self.k[i] * self.dx[i] + kff[i];
+            self.dx[i + 1] = data.a * self.dx[i] + data.b * self.du[i];
+        }
+        for i in 0..=n {
+            if !Self::soft_active(data, i) {
+                self.dsig[i] = SVector::zeros();
+                continue;
+            }
+            for j in 0..NC {
+                let d1 = self.l_s[i][j] / self.t_s[i][j];
+                let d2 = self.l_p[i][j] / self.t_p[i][j];
+                self.dsig[i][j] = (d1 * data.c[j].dot(&self.dx[i]) - gs[i][j]) / (d1 + d2);
+            }
+        }
+        // The rows' steps for this direction, and the largest step keeping t, λ ≥ 0.
+        self.row_steps_for(data, target, aff)
+    }
+
+    fn row_steps_for(
+        &self,
+        data: &OcpData<NX, NU, NC>,
+        target: f64,
+        aff: Option<&RowSteps<NU, NC>>,
+    ) -> RowSteps<NU, NC> {
+        let n = data.n;
+        let mut alpha = 1.0f64 / 0.99;
+        let mut limit = |t: f64, dt: f64, l: f64, dl: f64| {
+            if dt < 0.0 {
+                alpha = alpha.min(-t / dt);
+            }
+            if dl < 0.0 {
+                alpha = alpha.min(-l / dl);
+            }
+        };
+        // Δt = −r_p − aᵀΔz; Δλ = (target − tλ − Δt_aff Δλ_aff − λ Δt)/t.
+        let row = |t: f64, l: f64, rp: f64, adz: f64, a: (f64, f64)| {
+            let dt = -rp - adz;
+            let dl = (target - t * l - a.0 * a.1 - l * dt) / t;
+            (dt, dl)
+        };
+        let mut out = RowSteps {
+            hi: vec![[(0.0, 0.0); NU]; n],
+            lo: vec![[(0.0, 0.0); NU]; n],
+            soft: vec![[(0.0, 0.0); NC]; n + 1],
+            pos: vec![[(0.0, 0.0); NC]; n + 1],
+            alpha: 1.0,
+        };
+        for i in 0..n {
+            for m in 0..NU {
+                let rph = self.u[i][m] - data.u_hi[m] + self.t_hi[i][m];
+                let rpl = data.u_lo[m] - self.u[i][m] + self.t_lo[i][m];
+                let ah = aff.map_or((0.0, 0.0), |a| a.hi[i][m]);
+                let al = aff.map_or((0.0, 0.0), |a| a.lo[i][m]);
+                let h = row(self.t_hi[i][m], self.l_hi[i][m], rph, self.du[i][m], ah);
+                let lo = row(self.t_lo[i][m], self.l_lo[i][m], rpl, -self.du[i][m], al);
+                limit(self.t_hi[i][m], h.0, self.l_hi[i][m], h.1);
+                limit(self.t_lo[i][m], lo.0, self.l_lo[i][m], lo.1);
+                out.hi[i][m] = h;
+                out.lo[i][m] = lo;
+            }
+        }
+        for i in (0..=n).filter(|&i| Self::soft_active(data, i)) {
+            for j in 0..NC {
+                let rps =
+                    data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j] + self.t_s[i][j];
+                let rpp = -self.sig[i][j] + self.t_p[i][j];
+                let a_s = aff.map_or((0.0, 0.0), |a| a.soft[i][j]);
+                let a_p = aff.map_or((0.0, 0.0), |a| a.pos[i][j]);
+                let s = row(
+                    self.t_s[i][j],
+                    self.l_s[i][j],
+                    rps,
+                    data.c[j].dot(&self.dx[i]) - self.dsig[i][j],
+                    a_s,
+                );
+                let p = row(self.t_p[i][j], self.l_p[i][j], rpp, -self.dsig[i][j], a_p);
+                limit(self.t_s[i][j], s.0, self.l_s[i][j], s.1);
+                limit(self.t_p[i][j], p.0, self.l_p[i][j], p.1);
+                out.soft[i][j] = s;
+                out.pos[i][j] = p;
+            }
+        }
+        out.alpha = alpha;
+        out
+    }
+
+    fn complementarity_after(&self, data: &OcpData<NX, NU, NC>, rs: &RowSteps<NU, NC>) -> f64 {
+        let a = rs.alpha.min(1.0);
+        let mut gap = 0.0;
+        for i in 0..data.n {
+            for m in 0..NU {
+                let (dt, dl) = rs.hi[i][m];
+                gap += (self.t_hi[i][m] + a * dt) * (self.l_hi[i][m] + a * dl);
+                let (dt, dl) = rs.lo[i][m];
+                gap += (self.t_lo[i][m] + a * dt) * (self.l_lo[i][m] + a * dl);
+            }
+        }
+        for i in (0..=data.n).filter(|&i| Self::soft_active(data, i)) {
+            for j in 0..NC {
+                let (dt, dl) = rs.soft[i][j];
+                gap += (self.t_s[i][j] + a * dt) * (self.l_s[i][j] + a * dl);
+                let (dt, dl) = rs.pos[i][j];
+                gap += (self.t_p[i][j] + a * dt) * (self.l_p[i][j] + a * dl);
+            }
+        }
+        gap
+    }
+
+    fn take_step(&mut self, data: &OcpData<NX, NU, NC>, alpha: f64, rs: &RowSteps<NU, NC>) {
+        let n = data.n;
+        for i in 0..n {
+            self.u[i] += self.du[i] * alpha;
+            for m in 0..NU {
+                self.t_hi[i][m] += alpha * rs.hi[i][m].0;
+                self.l_hi[i][m] += alpha * rs.hi[i][m].1;
+                self.t_lo[i][m] += alpha * rs.lo[i][m].0;
+                self.l_lo[i][m] += alpha * rs.lo[i][m].1;
+            }
+        }
+        for i in 0..=n {
+            self.x[i] += self.dx[i] * alpha;
+            if Self::soft_active(data, i) {
+                self.sig[i] += self.dsig[i] * alpha;
+                for j in 0..NC {
+                    self.t_s[i][j] += alpha * rs.soft[i][j].0;
+                    self.l_s[i][j] += alpha * rs.soft[i][j].1;
+                    self.t_p[i][j] += alpha * rs.pos[i][j].0;
+                    self.l_p[i][j] += alpha * rs.pos[i][j].1;
+                }
+            }
+        }
+    }
+}
+
+/// (Δt, Δλ) of every row, and the largest feasible step.
+#[derive(Clone, Debug)]
+struct RowSteps<const NU: usize, const NC: usize> {
+    hi: Vec<[(f64, f64); NU]>,
+    lo: Vec<[(f64, f64); NU]>,
+    soft: Vec<[(f64, f64); NC]>,
+    pos: Vec<[(f64, f64); NC]>,
+    alpha: f64,
+}

@@ -1,0 +1,329 @@
+//! The structure-exploiting solver (`qp::riccati`) against clarabel, the reference, on the
+//! same problems: random and scenario instances of all three problem shapes agree to 1e-6
+//! in objective (relative) and 1e-4 in the first input; iteration limits, inconsistent
+//! bounds and non-finite data are reported as such, never as a solution.
+
+#![allow(clippy::needless_range_loop)]
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rendezvous::config::Config;
+use rendezvous::control::{ControlParams, DriverOptions};
+use rendezvous::plan::VerticalState;
+use rendezvous::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
+use rendezvous::qp::riccati::{OcpData, OcpSolver};
+use rendezvous::qp::vertical::VerticalQp;
+use rendezvous::qp::{QpError, QpSettings, SolveInfo, SolveStatus, SolverKind};
+
+fn params() -> ControlParams {
+    ControlParams::new(
+        &Config::default(),
+        DriverOptions {
+            solver_time_limit: false,
+        },
+    )
+    .unwrap()
+}
+
+/// The reference runs with tightened tolerances: at clarabel's defaults (gap 1e-8
+/// relative) its first input can be 3e-4 off on flat problems, where ours is closer.
+fn settings(p: &ControlParams, kind: SolverKind) -> QpSettings {
+    QpSettings {
+        kind,
+        tolerance: (kind == SolverKind::Clarabel).then_some(1e-12),
+        max_iterations: 200,
+        ..p.solver
+    }
+}
+
+fn agree(what: &str, a: &SolveInfo, b: &SolveInfo, ua: f64, ub: f64) {
+    assert_eq!(a.status, SolveStatus::Solved, "{what}: riccati {a:?}");
+    let rel = (a.objective - b.objective).abs() / (1.0 + b.objective.abs());
+    assert!(
+        rel <= 1e-6,
+        "{what}: objectives {} (riccati) vs {} (clarabel), rel {rel:.2e}",
+        a.objective,
+        b.objective
+    );
+    assert!((ua - ub).abs() <= 1e-4, "{what}: first inputs {ua} vs {ub}");
+}
+
+#[test]
+fn centralised_problems_agree_with_clarabel() {
+    let p = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for n in [10, 68, 150] {
+        for trial in 0..8 {
+            let axis = trial % 2;
+            let make = |kind| {
+                CentralisedAxisQp::new(
+                    n,
+                    &p.uav.axes[axis],
+                    &p.usv.axes[axis],
+                    &p.centralised_weights[axis],
+                    p.constraints,
+                    settings(&p, kind),
+                )
+                .unwrap()
+            };
+            let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+            // Some start beyond the speed box, so that soft constraints are active.
+            let uav = [rng.random_range(-40.0..40.0), rng.random_range(-4.0..4.0)];
+            let usv = [rng.random_range(-40.0..40.0), rng.random_range(-3.0..3.0)];
+            let a = fast.solve(uav, usv).unwrap();
+            let b = reference.solve(uav, usv).unwrap();
+            let what = format!("centralised N={n} trial {trial} from {uav:?} {usv:?}");
+            agree(
+                &what,
+                &a,
+                &b,
+                fast.uav_inputs()[0],
+                reference.uav_inputs()[0],
+            );
+            assert!(
+                (fast.usv_inputs()[0] - reference.usv_inputs()[0]).abs() <= 1e-4,
+                "{what}: boat input"
+            );
+        }
+    }
+}
+
+#[test]
+fn tracking_problems_agree_with_clarabel() {
+    let p = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for n in [10, 79, 260] {
+        for trial in 0..8 {
+            let v = &p.uav.axes[trial % 2];
+            let w = &p.uav_weights[trial % 2];
+            let make =
+                |kind| TrackingAxisQp::new(n, v, w, p.constraints, settings(&p, kind)).unwrap();
+            let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+            // A boat plan: start, speed and a turn in its acceleration.
+            let (mut pos, mut vel) = (rng.random_range(-30.0..30.0), rng.random_range(-2.5..2.5));
+            let acc = rng.random_range(-0.5..0.5);
+            let reference_plan: Vec<[f64; 2]> = (0..=n)
+                .map(|i| {
+                    let s = [pos, vel];
+                    let a = if i > n / 2 { -acc } else { acc };
+                    pos += vel * p.ts;
+                    vel += a * p.ts;
+                    s
+                })
+                .collect();
+            let x0 = [rng.random_range(-30.0..30.0), rng.random_range(-4.0..4.0)];
+            let a = fast.solve(x0, &reference_plan).unwrap();
+            let b = reference.solve(x0, &reference_plan).unwrap();
+            agree(
+                &format!("tracking N={n} trial {trial}"),
+                &a,
+                &b,
+                fast.inputs()[0],
+                reference.inputs()[0],
+            );
+        }
+    }
+}
+
+#[test]
+fn vertical_problems_agree_with_clarabel() {
+    let p = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for n in [10, 68, 260] {
+        for trial in 0..8 {
+            let make = |kind| {
+                VerticalQp::new(
+                    n,
+                    &p.models.uav_v,
+                    &p.geometry,
+                    p.wmax,
+                    &p.vertical_weights,
+                    p.constraints,
+                    settings(&p, kind),
+                )
+                .unwrap()
+            };
+            let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+            // Distance closing from d0 at a random rate, sometimes reaching the zone.
+            let d0 = rng.random_range(0.0..12.0);
+            let rate = rng.random_range(0.0..3.0);
+            let d: Vec<f64> = (0..=n)
+                .map(|i| (d0 - rate * i as f64 * p.ts).abs())
+                .collect();
+            // Sometimes inside the cone already (soft safety rows active).
+            let x0 = VerticalState {
+                h: rng.random_range(0.2..8.0),
+                w: rng.random_range(-1.0..1.0),
+            };
+            let a = fast.solve(x0, &d).unwrap();
+            let b = reference.solve(x0, &d).unwrap();
+            agree(
+                &format!("vertical N={n} trial {trial} from {x0:?}, d0 {d0:.2}, rate {rate:.2}"),
+                &a.info,
+                &b.info,
+                a.trajectory.inputs[0],
+                b.trajectory.inputs[0],
+            );
+            assert_eq!(a.stages_in_zone, b.stages_in_zone);
+        }
+    }
+}
+
+#[test]
+fn the_thesis_start_agrees_at_long_horizons() {
+    let p = params();
+    for n in [300, 1000] {
+        let make = |kind| {
+            CentralisedAxisQp::new(
+                n,
+                &p.uav.axes[0],
+                &p.usv.axes[0],
+                &p.centralised_weights[0],
+                p.constraints,
+                settings(&p, kind),
+            )
+            .unwrap()
+        };
+        let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+        let a = fast.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
+        let b = reference.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
+        agree(
+            &format!("thesis start N={n}"),
+            &a,
+            &b,
+            fast.uav_inputs()[0],
+            reference.uav_inputs()[0],
+        );
+        // The whole plan, not just its first input.
+        for (x, y) in fast.uav_states().iter().zip(reference.uav_states()) {
+            assert!((x[0] - y[0]).abs() < 1e-3 && (x[1] - y[1]).abs() < 1e-3);
+        }
+    }
+}
+
+#[test]
+fn iteration_limits_are_reported_not_hidden() {
+    let p = params();
+    let tight = QpSettings {
+        max_iterations: 2,
+        ..settings(&p, SolverKind::Riccati)
+    };
+    let mut qp = CentralisedAxisQp::new(
+        68,
+        &p.uav.axes[0],
+        &p.usv.axes[0],
+        &p.centralised_weights[0],
+        p.constraints,
+        tight,
+    )
+    .unwrap();
+    match qp.solve([0.0, 0.0], [30.0, 0.0]) {
+        Err(QpError::Failed {
+            status: SolveStatus::MaxIterations,
+            iterations: 2,
+        }) => {}
+        other => panic!("expected an iteration-limit failure, got {other:?}"),
+    }
+    let mut timed = CentralisedAxisQp::new(
+        2000,
+        &p.uav.axes[0],
+        &p.usv.axes[0],
+        &p.centralised_weights[0],
+        p.constraints,
+        QpSettings {
+            time_limit_s: 1e-9,
+            ..settings(&p, SolverKind::Riccati)
+        },
+    )
+    .unwrap();
+    assert!(matches!(
+        timed.solve([0.0, 0.0], [30.0, 0.0]),
+        Err(QpError::Failed {
+            status: SolveStatus::MaxTime,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn inconsistent_bounds_and_bad_data_are_refused() {
+    let mut data = OcpData::<2, 1, 2>::new(
+        5,
+        nalgebra::Matrix2::new(1.0, 0.05, 0.0, 1.0),
+        nalgebra::Vector2::new(0.0, 0.05),
+    );
+    data.rho = 10.0;
+    data.u_lo[0] = 1.0;
+    data.u_hi[0] = -1.0;
+    let mut solver = OcpSolver::new(5, QpSettings::default());
+    assert!(matches!(
+        solver.solve(&data),
+        Err(QpError::Failed {
+            status: SolveStatus::PrimalInfeasible,
+            ..
+        })
+    ));
+    data.u_lo[0] = -1.0;
+    data.u_hi[0] = 1.0;
+    data.x0[0] = f64::NAN;
+    assert_eq!(
+        solver.solve(&data),
+        Err(QpError::NonFiniteInput("initial state"))
+    );
+    data.x0[0] = 0.0;
+    data.d.pop();
+    assert!(matches!(solver.solve(&data), Err(QpError::Update(_))));
+}
+
+#[test]
+fn a_solution_satisfies_its_constraints_and_optimality() {
+    // A small problem checked from first principles: bounds hold, and no feasible
+    // perturbation of one input lowers the cost.
+    let n = 20;
+    let mut data = OcpData::<2, 1, 2>::new(
+        n,
+        nalgebra::Matrix2::new(1.0, 0.05, 0.0, 0.975),
+        nalgebra::Vector2::new(0.00125, 0.05),
+    );
+    for i in 0..=n {
+        data.q[i] = nalgebra::Matrix2::new(2.0, 0.0, 0.0, 0.2);
+        data.d[i] = nalgebra::Vector2::new(1.0, 1.0);
+    }
+    data.c = [
+        nalgebra::Vector2::new(0.0, 1.0),
+        nalgebra::Vector2::new(0.0, -1.0),
+    ];
+    data.r = nalgebra::Matrix1::new(0.1);
+    data.u_lo[0] = -2.0;
+    data.u_hi[0] = 2.0;
+    data.rho = 100.0;
+    data.x0 = nalgebra::Vector2::new(5.0, 0.0);
+    let mut solver = OcpSolver::new(n, QpSettings::default());
+    let info = solver.solve(&data).unwrap();
+    let u: Vec<f64> = solver.inputs().iter().map(|u| u[0]).collect();
+    assert!(u.iter().all(|u| (-2.0 - 1e-9..=2.0 + 1e-9).contains(u)));
+    let cost = |u: &[f64]| {
+        let mut x = data.x0;
+        let mut f = 0.0;
+        for i in 0..=n {
+            f += 0.5 * x.dot(&(data.q[i] * x));
+            f += data.rho * ((x[1] - 1.0).max(0.0) + (-x[1] - 1.0).max(0.0));
+            if i < n {
+                f += 0.5 * 0.1 * u[i] * u[i];
+                x = data.a * x + data.b * u[i];
+            }
+        }
+        f
+    };
+    assert!((cost(&u) - info.objective).abs() < 1e-6 * (1.0 + info.objective.abs()));
+    for i in 0..n {
+        for h in [1e-3, -1e-3] {
+            let mut v = u.clone();
+            v[i] = (v[i] + h).clamp(-2.0, 2.0);
+            assert!(
+                cost(&v) >= cost(&u) - 1e-7,
+                "input {i} moved by {h} lowers the cost"
+            );
+        }
+    }
+}
