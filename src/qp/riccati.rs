@@ -123,6 +123,19 @@ pub struct OcpSolver<const NX: usize, const NU: usize, const NC: usize> {
     dx: Vec<SVector<f64, NX>>,
     du: Vec<SVector<f64, NU>>,
     dsig: Vec<SVector<f64, NC>>,
+    // Per-iteration caches: stage gradient Qx + q, primal residuals of every row, P_{i+1}B.
+    gf: Vec<SVector<f64, NX>>,
+    rp_hi: Vec<SVector<f64, NU>>,
+    rp_lo: Vec<SVector<f64, NU>>,
+    rp_s: Vec<SVector<f64, NC>>,
+    rp_p: Vec<SVector<f64, NC>>,
+    pb: Vec<SMatrix<f64, NX, NU>>,
+    // Per-direction scratch, kept to avoid allocating in the iterations.
+    gx: Vec<SVector<f64, NX>>,
+    gs: Vec<SVector<f64, NC>>,
+    kff: Vec<SVector<f64, NU>>,
+    aff: RowSteps<NU, NC>,
+    cor: RowSteps<NU, NC>,
     iterations: u32,
     objective: f64,
 }
@@ -149,6 +162,17 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             dx: vec![SVector::zeros(); n + 1],
             du: vec![SVector::zeros(); n],
             dsig: vec![SVector::zeros(); n + 1],
+            gf: vec![SVector::zeros(); n + 1],
+            rp_hi: vec![SVector::zeros(); n],
+            rp_lo: vec![SVector::zeros(); n],
+            rp_s: vec![SVector::zeros(); n + 1],
+            rp_p: vec![SVector::zeros(); n + 1],
+            pb: vec![SMatrix::zeros(); n],
+            gx: vec![SVector::zeros(); n + 1],
+            gs: vec![SVector::zeros(); n + 1],
+            kff: vec![SVector::zeros(); n],
+            aff: RowSteps::new(n),
+            cor: RowSteps::new(n),
             iterations: 0,
             objective: 0.0,
         }
@@ -218,20 +242,23 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 });
             }
             self.iterations += 1;
+            self.prepare(data);
             if !self.factor(data) {
                 return Err(QpError::Failed {
                     status: SolveStatus::NumericalError,
                     iterations: self.iterations,
                 });
             }
+            let (mut affine, mut step) = (std::mem::take(&mut self.aff), std::mem::take(&mut self.cor));
             // Predictor: pure Newton on the complementarity t∘λ = 0.
-            let affine = self.direction(data, 0.0, None);
+            self.direction(data, 0.0, None, &mut affine);
             let mu_aff = self.complementarity_after(data, &affine) / rows;
             let centring = (mu_aff / mu).powi(3).clamp(0.0, 1.0);
             // Corrector: aim at σμ with the predictor's second-order term.
-            let step = self.direction(data, centring * mu, Some(&affine));
+            self.direction(data, centring * mu, Some(&affine), &mut step);
             let alpha = (0.99 * step.alpha).min(1.0);
             self.take_step(data, alpha, &step);
+            (self.aff, self.cor) = (affine, step);
         }
     }
 
@@ -346,6 +373,25 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         f
     }
 
+    /// Caches what both Newton solves of an iteration share.
+    fn prepare(&mut self, data: &OcpData<NX, NU, NC>) {
+        let n = data.n;
+        for i in 0..=n {
+            self.gf[i] = data.q[i] * self.x[i] + data.ql[i];
+            if Self::soft_active(data, i) {
+                for j in 0..NC {
+                    self.rp_s[i][j] = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j]
+                        + self.t_s[i][j];
+                    self.rp_p[i][j] = -self.sig[i][j] + self.t_p[i][j];
+                }
+            }
+        }
+        for i in 0..n {
+            self.rp_hi[i] = self.u[i] - data.u_hi + self.t_hi[i];
+            self.rp_lo[i] = data.u_lo - self.u[i] + self.t_lo[i];
+        }
+    }
+
     /// Factorises the Newton system's Hessian (barrier weights D = λ/t); false if it is not
     /// positive definite.
     fn factor(&mut self, data: &OcpData<NX, NU, NC>) -> bool {
@@ -376,11 +422,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             let Some(chol) = s.cholesky() else {
                 return false;
             };
-            let k = -chol.solve(&(pb.transpose() * data.a));
-            let pn = self.hxx[i] + at * self.p[i + 1] * (data.a + data.b * k);
+            let s_inv = chol.inverse();
+            let pbt_a = pb.transpose() * data.a;
+            let k = -(s_inv * pbt_a);
+            // P_i = H_i + AᵀP A − Kᵀ S K, with S K = −BᵀP A.
+            let pn = self.hxx[i] + at * (self.p[i + 1] * data.a) + k.transpose() * pbt_a;
             self.p[i] = (pn + pn.transpose()) * 0.5;
             self.k[i] = k;
-            self.s_chol[i] = chol.inverse();
+            self.s_chol[i] = s_inv;
+            self.pb[i] = pb;
             if !self.p[i].iter().all(|v| v.is_finite()) {
                 return false;
             }
@@ -396,7 +446,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         data: &OcpData<NX, NU, NC>,
         target: f64,
         aff: Option<&RowSteps<NU, NC>>,
-    ) -> RowSteps<NU, NC> {
+        out: &mut RowSteps<NU, NC>,
+    ) {
         let n = data.n;
         // Per-row Newton weight w = λ + (λ r_p − r_c)/t with r_c = tλ − target + Δt_aff Δλ_aff.
         let w = |t: f64, l: f64, rp: f64, dta: f64, dla: f64| {
@@ -404,10 +455,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             l + (l * rp - rc) / t
         };
         // Gradients per stage, reduced over σ.
-        let mut gx: Vec<SVector<f64, NX>> = Vec::with_capacity(n + 1);
-        let mut gs: Vec<SVector<f64, NC>> = Vec::with_capacity(n + 1);
         for i in 0..=n {
-            let mut g = data.q[i] * self.x[i] + data.ql[i];
+            let mut g = self.gf[i];
             let mut gsig = SVector::<f64, NC>::zeros();
             if Self::soft_active(data, i) {
                 for j in 0..NC {
@@ -417,8 +466,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                         self.t_p[i][j],
                         self.l_p[i][j],
                     );
-                    let rps = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j] + ts;
-                    let rpp = -self.sig[i][j] + tp;
+                    let (rps, rpp) = (self.rp_s[i][j], self.rp_p[i][j]);
                     let (a_s, a_p) = match aff {
                         Some(a) => (a.soft[i][j], a.pos[i][j]),
                         None => ((0.0, 0.0), (0.0, 0.0)),
@@ -431,17 +479,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     gsig[j] = g_sig;
                 }
             }
-            gx.push(g);
-            gs.push(gsig);
+            self.gx[i] = g;
+            self.gs[i] = gsig;
         }
         // Backward: p_i = g_x,i + Aᵀ(p_{i+1} + P_{i+1} B k_i), k_i = −S⁻¹(g_u + Bᵀp_{i+1}).
-        let mut kff: Vec<SVector<f64, NU>> = vec![SVector::zeros(); n];
-        let mut pv = gx[n];
+        let mut pv = self.gx[n];
         for i in (0..n).rev() {
             let mut gu = data.r * self.u[i];
             for m in 0..NU {
-                let rph = self.u[i][m] - data.u_hi[m] + self.t_hi[i][m];
-                let rpl = data.u_lo[m] - self.u[i][m] + self.t_lo[i][m];
+                let (rph, rpl) = (self.rp_hi[i][m], self.rp_lo[i][m]);
                 let (ah, al) = match aff {
                     Some(a) => (a.hi[i][m], a.lo[i][m]),
                     None => ((0.0, 0.0), (0.0, 0.0)),
@@ -450,13 +496,13 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     - w(self.t_lo[i][m], self.l_lo[i][m], rpl, al.0, al.1);
             }
             let kf = -(self.s_chol[i] * (gu + data.b.transpose() * pv));
-            pv = gx[i] + data.a.transpose() * (pv + self.p[i + 1] * data.b * kf);
-            kff[i] = kf;
+            pv = self.gx[i] + data.a.transpose() * (pv + self.pb[i] * kf);
+            self.kff[i] = kf;
         }
         // Forward roll-out of the step.
         self.dx[0] = SVector::zeros();
         for i in 0..n {
-            self.du[i] = self.k[i] * self.dx[i] + kff[i];
+            self.du[i] = self.k[i] * self.dx[i] + self.kff[i];
             self.dx[i + 1] = data.a * self.dx[i] + data.b * self.du[i];
         }
         for i in 0..=n {
@@ -467,11 +513,11 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             for j in 0..NC {
                 let d1 = self.l_s[i][j] / self.t_s[i][j];
                 let d2 = self.l_p[i][j] / self.t_p[i][j];
-                self.dsig[i][j] = (d1 * data.c[j].dot(&self.dx[i]) - gs[i][j]) / (d1 + d2);
+                self.dsig[i][j] = (d1 * data.c[j].dot(&self.dx[i]) - self.gs[i][j]) / (d1 + d2);
             }
         }
         // The rows' steps for this direction, and the largest step keeping t, λ ≥ 0.
-        self.row_steps_for(data, target, aff)
+        self.row_steps_for(data, target, aff, out);
     }
 
     fn row_steps_for(
@@ -479,8 +525,10 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         data: &OcpData<NX, NU, NC>,
         target: f64,
         aff: Option<&RowSteps<NU, NC>>,
-    ) -> RowSteps<NU, NC> {
+        out: &mut RowSteps<NU, NC>,
+    ) {
         let n = data.n;
+        out.resize(n);
         let mut alpha = 1.0f64 / 0.99;
         let mut limit = |t: f64, dt: f64, l: f64, dl: f64| {
             if dt < 0.0 {
@@ -496,17 +544,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             let dl = (target - t * l - a.0 * a.1 - l * dt) / t;
             (dt, dl)
         };
-        let mut out = RowSteps {
-            hi: vec![[(0.0, 0.0); NU]; n],
-            lo: vec![[(0.0, 0.0); NU]; n],
-            soft: vec![[(0.0, 0.0); NC]; n + 1],
-            pos: vec![[(0.0, 0.0); NC]; n + 1],
-            alpha: 1.0,
-        };
         for i in 0..n {
             for m in 0..NU {
-                let rph = self.u[i][m] - data.u_hi[m] + self.t_hi[i][m];
-                let rpl = data.u_lo[m] - self.u[i][m] + self.t_lo[i][m];
+                let (rph, rpl) = (self.rp_hi[i][m], self.rp_lo[i][m]);
                 let ah = aff.map_or((0.0, 0.0), |a| a.hi[i][m]);
                 let al = aff.map_or((0.0, 0.0), |a| a.lo[i][m]);
                 let h = row(self.t_hi[i][m], self.l_hi[i][m], rph, self.du[i][m], ah);
@@ -519,9 +559,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
         for i in (0..=n).filter(|&i| Self::soft_active(data, i)) {
             for j in 0..NC {
-                let rps =
-                    data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j] + self.t_s[i][j];
-                let rpp = -self.sig[i][j] + self.t_p[i][j];
+                let (rps, rpp) = (self.rp_s[i][j], self.rp_p[i][j]);
                 let a_s = aff.map_or((0.0, 0.0), |a| a.soft[i][j]);
                 let a_p = aff.map_or((0.0, 0.0), |a| a.pos[i][j]);
                 let s = row(
@@ -539,7 +577,6 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             }
         }
         out.alpha = alpha;
-        out
     }
 
     fn complementarity_after(&self, data: &OcpData<NX, NU, NC>, rs: &RowSteps<NU, NC>) -> f64 {
@@ -591,11 +628,26 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
 }
 
 /// (Δt, Δλ) of every row, and the largest feasible step.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 struct RowSteps<const NU: usize, const NC: usize> {
     hi: Vec<[(f64, f64); NU]>,
     lo: Vec<[(f64, f64); NU]>,
     soft: Vec<[(f64, f64); NC]>,
     pos: Vec<[(f64, f64); NC]>,
     alpha: f64,
+}
+
+impl<const NU: usize, const NC: usize> RowSteps<NU, NC> {
+    fn new(n: usize) -> Self {
+        let mut r = Self::default();
+        r.resize(n);
+        r
+    }
+
+    fn resize(&mut self, n: usize) {
+        self.hi.resize(n, [(0.0, 0.0); NU]);
+        self.lo.resize(n, [(0.0, 0.0); NU]);
+        self.soft.resize(n + 1, [(0.0, 0.0); NC]);
+        self.pos.resize(n + 1, [(0.0, 0.0); NC]);
+    }
 }
