@@ -83,7 +83,9 @@ fn vertical(c: &mut Criterion) {
     g.sample_size(10);
     for n in HORIZONS {
         // Closing from 33.5 m at 3 m/s: the zone is reached about half way at N = 260.
-        let d: Vec<f64> = (0..=n).map(|i| (33.5 - 3.0 * p.ts * i as f64).max(0.0)).collect();
+        let d: Vec<f64> = (0..=n)
+            .map(|i| (33.5 - 3.0 * p.ts * i as f64).max(0.0))
+            .collect();
         for kind in kinds(n) {
             let mut qp = VerticalQp::new(
                 n,

@@ -130,6 +130,16 @@ pub struct OcpSolver<const NX: usize, const NU: usize, const NC: usize> {
     rp_s: Vec<SVector<f64, NC>>,
     rp_p: Vec<SVector<f64, NC>>,
     pb: Vec<SMatrix<f64, NX, NU>>,
+    // 1/t and 1/λ of every row, and 1/(D₁+D₂) of every soft row (divisions are slow).
+    it_hi: Vec<SVector<f64, NU>>,
+    it_lo: Vec<SVector<f64, NU>>,
+    it_s: Vec<SVector<f64, NC>>,
+    it_p: Vec<SVector<f64, NC>>,
+    il_hi: Vec<SVector<f64, NU>>,
+    il_lo: Vec<SVector<f64, NU>>,
+    il_s: Vec<SVector<f64, NC>>,
+    il_p: Vec<SVector<f64, NC>>,
+    id12: Vec<SVector<f64, NC>>,
     // Per-direction scratch, kept to avoid allocating in the iterations.
     gx: Vec<SVector<f64, NX>>,
     gs: Vec<SVector<f64, NC>>,
@@ -168,6 +178,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             rp_s: vec![SVector::zeros(); n + 1],
             rp_p: vec![SVector::zeros(); n + 1],
             pb: vec![SMatrix::zeros(); n],
+            it_hi: vec![SVector::zeros(); n],
+            it_lo: vec![SVector::zeros(); n],
+            it_s: vec![SVector::zeros(); n + 1],
+            it_p: vec![SVector::zeros(); n + 1],
+            il_hi: vec![SVector::zeros(); n],
+            il_lo: vec![SVector::zeros(); n],
+            il_s: vec![SVector::zeros(); n + 1],
+            il_p: vec![SVector::zeros(); n + 1],
+            id12: vec![SVector::zeros(); n + 1],
             gx: vec![SVector::zeros(); n + 1],
             gs: vec![SVector::zeros(); n + 1],
             kff: vec![SVector::zeros(); n],
@@ -249,7 +268,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     iterations: self.iterations,
                 });
             }
-            let (mut affine, mut step) = (std::mem::take(&mut self.aff), std::mem::take(&mut self.cor));
+            let (mut affine, mut step) =
+                (std::mem::take(&mut self.aff), std::mem::take(&mut self.cor));
             // Predictor: pure Newton on the complementarity t∘λ = 0.
             self.direction(data, 0.0, None, &mut affine);
             let mu_aff = self.complementarity_after(data, &affine) / rows;
@@ -380,15 +400,26 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             self.gf[i] = data.q[i] * self.x[i] + data.ql[i];
             if Self::soft_active(data, i) {
                 for j in 0..NC {
-                    self.rp_s[i][j] = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j]
-                        + self.t_s[i][j];
+                    self.rp_s[i][j] =
+                        data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j] + self.t_s[i][j];
                     self.rp_p[i][j] = -self.sig[i][j] + self.t_p[i][j];
                 }
+                self.it_s[i] = self.t_s[i].map(|t| 1.0 / t);
+                self.it_p[i] = self.t_p[i].map(|t| 1.0 / t);
+                self.il_s[i] = self.l_s[i].map(|l| 1.0 / l);
+                self.il_p[i] = self.l_p[i].map(|l| 1.0 / l);
+                let d1 = self.l_s[i].component_mul(&self.it_s[i]);
+                let d2 = self.l_p[i].component_mul(&self.it_p[i]);
+                self.id12[i] = (d1 + d2).map(|v| 1.0 / v);
             }
         }
         for i in 0..n {
             self.rp_hi[i] = self.u[i] - data.u_hi + self.t_hi[i];
             self.rp_lo[i] = data.u_lo - self.u[i] + self.t_lo[i];
+            self.it_hi[i] = self.t_hi[i].map(|t| 1.0 / t);
+            self.it_lo[i] = self.t_lo[i].map(|t| 1.0 / t);
+            self.il_hi[i] = self.l_hi[i].map(|l| 1.0 / l);
+            self.il_lo[i] = self.l_lo[i].map(|l| 1.0 / l);
         }
     }
 
@@ -400,9 +431,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             let mut h = data.q[i];
             if Self::soft_active(data, i) {
                 for j in 0..NC {
-                    let d1 = self.l_s[i][j] / self.t_s[i][j];
-                    let d2 = self.l_p[i][j] / self.t_p[i][j];
-                    let w = d1 * d2 / (d1 + d2);
+                    let d1 = self.l_s[i][j] * self.it_s[i][j];
+                    let d2 = self.l_p[i][j] * self.it_p[i][j];
+                    let w = d1 * d2 * self.id12[i][j];
                     h += data.c[j] * data.c[j].transpose() * w;
                 }
             }
@@ -415,7 +446,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             let mut ruu = data.r;
             for m in 0..NU {
                 ruu[(m, m)] +=
-                    self.l_hi[i][m] / self.t_hi[i][m] + self.l_lo[i][m] / self.t_lo[i][m];
+                    self.l_hi[i][m] * self.it_hi[i][m] + self.l_lo[i][m] * self.it_lo[i][m];
             }
             let pb = self.p[i + 1] * data.b;
             let s = ruu + bt * pb;
@@ -450,9 +481,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
     ) {
         let n = data.n;
         // Per-row Newton weight w = λ + (λ r_p − r_c)/t with r_c = tλ − target + Δt_aff Δλ_aff.
-        let w = |t: f64, l: f64, rp: f64, dta: f64, dla: f64| {
+        let w = |t: f64, l: f64, inv_t: f64, rp: f64, dta: f64, dla: f64| {
             let rc = t * l - target + dta * dla;
-            l + (l * rp - rc) / t
+            l + (l * rp - rc) * inv_t
         };
         // Gradients per stage, reduced over σ.
         for i in 0..=n {
@@ -471,11 +502,11 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                         Some(a) => (a.soft[i][j], a.pos[i][j]),
                         None => ((0.0, 0.0), (0.0, 0.0)),
                     };
-                    let w1 = w(ts, ls, rps, a_s.0, a_s.1);
-                    let w2 = w(tp, lp, rpp, a_p.0, a_p.1);
+                    let (its, itp) = (self.it_s[i][j], self.it_p[i][j]);
+                    let w1 = w(ts, ls, its, rps, a_s.0, a_s.1);
+                    let w2 = w(tp, lp, itp, rpp, a_p.0, a_p.1);
                     let g_sig = data.rho - w1 - w2;
-                    let (d1, d2) = (ls / ts, lp / tp);
-                    g += data.c[j] * (w1 + d1 * g_sig / (d1 + d2));
+                    g += data.c[j] * (w1 + ls * its * g_sig * self.id12[i][j]);
                     gsig[j] = g_sig;
                 }
             }
@@ -492,8 +523,21 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     Some(a) => (a.hi[i][m], a.lo[i][m]),
                     None => ((0.0, 0.0), (0.0, 0.0)),
                 };
-                gu[m] += w(self.t_hi[i][m], self.l_hi[i][m], rph, ah.0, ah.1)
-                    - w(self.t_lo[i][m], self.l_lo[i][m], rpl, al.0, al.1);
+                gu[m] += w(
+                    self.t_hi[i][m],
+                    self.l_hi[i][m],
+                    self.it_hi[i][m],
+                    rph,
+                    ah.0,
+                    ah.1,
+                ) - w(
+                    self.t_lo[i][m],
+                    self.l_lo[i][m],
+                    self.it_lo[i][m],
+                    rpl,
+                    al.0,
+                    al.1,
+                );
             }
             let kf = -(self.s_chol[i] * (gu + data.b.transpose() * pv));
             pv = self.gx[i] + data.a.transpose() * (pv + self.pb[i] * kf);
@@ -511,9 +555,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 continue;
             }
             for j in 0..NC {
-                let d1 = self.l_s[i][j] / self.t_s[i][j];
-                let d2 = self.l_p[i][j] / self.t_p[i][j];
-                self.dsig[i][j] = (d1 * data.c[j].dot(&self.dx[i]) - self.gs[i][j]) / (d1 + d2);
+                let d1 = self.l_s[i][j] * self.it_s[i][j];
+                self.dsig[i][j] =
+                    (d1 * data.c[j].dot(&self.dx[i]) - self.gs[i][j]) * self.id12[i][j];
             }
         }
         // The rows' steps for this direction, and the largest step keeping t, λ ≥ 0.
@@ -529,19 +573,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
     ) {
         let n = data.n;
         out.resize(n);
-        let mut alpha = 1.0f64 / 0.99;
-        let mut limit = |t: f64, dt: f64, l: f64, dl: f64| {
-            if dt < 0.0 {
-                alpha = alpha.min(-t / dt);
-            }
-            if dl < 0.0 {
-                alpha = alpha.min(-l / dl);
-            }
+        // The largest step is 1/max(−Δt/t, −Δλ/λ): track the ratio, divide once.
+        let mut ratio = 0.99f64;
+        let mut limit = |inv_t: f64, dt: f64, inv_l: f64, dl: f64| {
+            ratio = ratio.max(-dt * inv_t).max(-dl * inv_l);
         };
         // Δt = −r_p − aᵀΔz; Δλ = (target − tλ − Δt_aff Δλ_aff − λ Δt)/t.
-        let row = |t: f64, l: f64, rp: f64, adz: f64, a: (f64, f64)| {
+        let row = |t: f64, l: f64, inv_t: f64, rp: f64, adz: f64, a: (f64, f64)| {
             let dt = -rp - adz;
-            let dl = (target - t * l - a.0 * a.1 - l * dt) / t;
+            let dl = (target - t * l - a.0 * a.1 - l * dt) * inv_t;
             (dt, dl)
         };
         for i in 0..n {
@@ -549,10 +589,24 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 let (rph, rpl) = (self.rp_hi[i][m], self.rp_lo[i][m]);
                 let ah = aff.map_or((0.0, 0.0), |a| a.hi[i][m]);
                 let al = aff.map_or((0.0, 0.0), |a| a.lo[i][m]);
-                let h = row(self.t_hi[i][m], self.l_hi[i][m], rph, self.du[i][m], ah);
-                let lo = row(self.t_lo[i][m], self.l_lo[i][m], rpl, -self.du[i][m], al);
-                limit(self.t_hi[i][m], h.0, self.l_hi[i][m], h.1);
-                limit(self.t_lo[i][m], lo.0, self.l_lo[i][m], lo.1);
+                let h = row(
+                    self.t_hi[i][m],
+                    self.l_hi[i][m],
+                    self.it_hi[i][m],
+                    rph,
+                    self.du[i][m],
+                    ah,
+                );
+                let lo = row(
+                    self.t_lo[i][m],
+                    self.l_lo[i][m],
+                    self.it_lo[i][m],
+                    rpl,
+                    -self.du[i][m],
+                    al,
+                );
+                limit(self.it_hi[i][m], h.0, self.il_hi[i][m], h.1);
+                limit(self.it_lo[i][m], lo.0, self.il_lo[i][m], lo.1);
                 out.hi[i][m] = h;
                 out.lo[i][m] = lo;
             }
@@ -565,18 +619,27 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 let s = row(
                     self.t_s[i][j],
                     self.l_s[i][j],
+                    self.it_s[i][j],
                     rps,
                     data.c[j].dot(&self.dx[i]) - self.dsig[i][j],
                     a_s,
                 );
-                let p = row(self.t_p[i][j], self.l_p[i][j], rpp, -self.dsig[i][j], a_p);
-                limit(self.t_s[i][j], s.0, self.l_s[i][j], s.1);
-                limit(self.t_p[i][j], p.0, self.l_p[i][j], p.1);
+                let p = row(
+                    self.t_p[i][j],
+                    self.l_p[i][j],
+                    self.it_p[i][j],
+                    rpp,
+                    -self.dsig[i][j],
+                    a_p,
+                );
+                limit(self.it_s[i][j], s.0, self.il_s[i][j], s.1);
+                limit(self.it_p[i][j], p.0, self.il_p[i][j], p.1);
                 out.soft[i][j] = s;
                 out.pos[i][j] = p;
             }
         }
-        out.alpha = alpha;
+        // α·0.99 is the step taken; the ratio floor 0.99 caps α at 1/0.99.
+        out.alpha = 1.0 / ratio;
     }
 
     fn complementarity_after(&self, data: &OcpData<NX, NU, NC>, rs: &RowSteps<NU, NC>) -> f64 {
