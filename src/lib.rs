@@ -11,6 +11,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod attitude;
+pub mod bench;
 pub mod config;
 pub mod control;
 pub mod feedback;

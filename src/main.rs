@@ -45,6 +45,10 @@ enum Command {
     /// or (--mavlink) a boat autopilot in GUIDED. Exit status: 0 when the drone reported
     /// its landing, 3 otherwise, 1 on an error.
     Usv(UsvArgs),
+    /// Measure the thesis's experiments on this machine (local simulation): the longest
+    /// horizon at 20 Hz, step times at one horizon, landing campaigns, link delay and loss.
+    /// A progress bar on stderr when it is a terminal; `--json` prints one object.
+    Bench(BenchArgs),
     /// Review a flight's logs: a .tlog (ours, pymavlink's, MAVProxy's, an autopilot's) or a
     /// flight folder (.tlog, decision logs, summary.json). Prints the setpoint stream,
     /// telemetry, landing and failsafe figures and ends with a verdict line.
@@ -55,6 +59,59 @@ enum Command {
     /// Only the built-in simulated autopilot, on a UDP address, for other MAVLink peers
     /// (a ground station, pymavlink, a daemon started by hand). Runs until the timeout.
     Autopilot(AutopilotArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchWhat,
+    /// Configuration file laid over the built-in defaults.
+    #[arg(long, value_name = "F", global = true)]
+    config: Option<PathBuf>,
+    /// Only this algorithm [default: all three; `step`: centralised].
+    #[arg(long, value_name = "A", value_parser = parse_algorithm, global = true)]
+    algorithm: Option<Algorithm>,
+    /// Print exactly one JSON object on stdout instead of the table.
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchWhat {
+    /// The longest N whose mean and median step time stay under Ts (cascading: the outer
+    /// solve under c·Ts), by doubling then bisection (to 2 %), as in thesis Table 5.1.
+    Horizon {
+        /// Landings timed at each N.
+        #[arg(long, value_name = "R", default_value_t = 2)]
+        runs: usize,
+        /// Steps timed per landing (from the thesis start, the costliest part).
+        #[arg(long, value_name = "S", default_value_t = 60)]
+        steps: usize,
+        /// Stop searching at this N.
+        #[arg(long, value_name = "N", default_value_t = 65_536)]
+        max: usize,
+    },
+    /// Median, p99 and max of the drone's whole control step at one N (and the boat's,
+    /// and cascading's outer solve).
+    Step {
+        #[arg(long, value_name = "N")]
+        horizon: usize,
+        #[arg(long, value_name = "R", default_value_t = 3)]
+        runs: usize,
+        #[arg(long, value_name = "S", default_value_t = 1000)]
+        steps: usize,
+    },
+    /// Landing time, success rate and worst violation per algorithm: the thesis scenario
+    /// and R seeded randomised scenarios around it (thesis Table 5.2), over the cores.
+    Landing {
+        #[arg(long, value_name = "R", default_value_t = 100)]
+        runs: usize,
+        #[arg(long, value_name = "X", default_value_t = 0)]
+        seed: u64,
+    },
+    /// Landing and safety against link delay (0–1 s), loss (0–50 %) and a dropout from
+    /// step 80 to 130, for each algorithm.
+    Delay,
 }
 
 #[derive(clap::Args, Debug)]
@@ -495,6 +552,7 @@ fn main() -> ExitCode {
         Command::Usv(args) => usv(args),
         Command::Autopilot(args) => autopilot(args),
         Command::Review(args) => review(args),
+        Command::Bench(args) => bench(args),
     };
     match result {
         Ok(code) => code,
@@ -657,6 +715,153 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
     } else {
         ExitCode::from(3)
     })
+}
+
+fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn bench(args: BenchArgs) -> Result<ExitCode> {
+    use rendezvous::bench;
+    let config = load_config(&args.config)?;
+    let all = match args.algorithm {
+        Some(a) => vec![a],
+        None => Algorithm::ALL.to_vec(),
+    };
+    match args.what {
+        BenchWhat::Horizon { runs, steps, max } => {
+            let mut results = Vec::new();
+            for &a in &all {
+                let bar = indicatif::ProgressBar::new_spinner();
+                bar.set_message(format!("{a}: searching"));
+                let r = bench::horizon(&config, a, runs, steps, max, |n, ok| {
+                    bar.set_message(format!(
+                        "{a}: N = {n} {}",
+                        if ok { "fits" } else { "too slow" }
+                    ));
+                    bar.tick();
+                })?;
+                bar.finish_and_clear();
+                results.push(r);
+            }
+            if args.json {
+                let v = if results.len() == 1 {
+                    serde_json::to_value(&results[0])?
+                } else {
+                    serde_json::json!({ "results": results })
+                };
+                println!("{v}");
+            } else {
+                println!(
+                    "algorithm    longest N  thesis N  budget   mean     median   (runs x steps)"
+                );
+                for r in &results {
+                    println!(
+                        "{:<12} {:>9}{} {:>8}  {:>5.0} ms {:>6.2} ms {:>6.2} ms ({} x {})",
+                        r.algorithm.to_string(),
+                        r.max_horizon,
+                        if r.capped { "+" } else { " " },
+                        r.thesis_max_horizon,
+                        r.budget_ms,
+                        r.mean_ms,
+                        r.median_ms,
+                        r.runs,
+                        r.steps
+                    );
+                }
+            }
+        }
+        BenchWhat::Step {
+            horizon,
+            runs,
+            steps,
+        } => {
+            let a = args.algorithm.unwrap_or(Algorithm::Centralised);
+            let r = bench::step(&config, a, horizon, runs, steps)?;
+            if args.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{a}, N = {horizon}, {} runs, {} steps timed",
+                    r.runs, r.drone.samples
+                );
+                println!(
+                    "drone step: median {:.3} ms, p99 {:.3} ms, max {:.3} ms (mean {:.3})",
+                    r.median_ms, r.p99_ms, r.max_ms, r.mean_ms
+                );
+                println!(
+                    "boat step:  median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+                    r.boat.median_ms, r.boat.p99_ms, r.boat.max_ms
+                );
+                if let Some(o) = &r.outer {
+                    println!(
+                        "outer solve: median {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} solves)",
+                        o.median_ms, o.p99_ms, o.max_ms, o.samples
+                    );
+                }
+            }
+        }
+        BenchWhat::Landing { runs, seed } => {
+            let bar = progress_bar((all.len() * (runs + 1)) as u64, "landings");
+            let rows = bench::landing(&config, &all, runs, seed, &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            if args.json {
+                println!("{}", serde_json::json!({ "rows": rows }));
+            } else {
+                println!(
+                    "algorithm    scenario    runs  success  mean     median   max      worst violation  thesis mean"
+                );
+                let t = |v: Option<f64>| v.map_or("    -  ".into(), |v| format!("{v:6.2} s"));
+                for r in &rows {
+                    println!(
+                        "{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:.2} s",
+                        r.algorithm.to_string(),
+                        r.scenario,
+                        r.runs,
+                        100.0 * r.success_rate,
+                        t(r.mean_landing_time_s),
+                        t(r.median_landing_time_s),
+                        t(r.max_landing_time_s),
+                        r.max_safety_violation_m,
+                        r.thesis_mean_landing_time_s
+                    );
+                }
+            }
+        }
+        BenchWhat::Delay => {
+            let n = all.len() * bench::delay_conditions().len();
+            let bar = progress_bar(n as u64, "link conditions");
+            let rows = bench::delay(&config, &all, &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            if args.json {
+                println!("{}", serde_json::json!({ "rows": rows }));
+            } else {
+                println!(
+                    "algorithm    delay   loss   dropout   landed  time      violation  lost-link steps"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<12} {:>4.2} s {:>4.0} %  {:<9} {:<7} {:<9} {:>7.3} m  {}",
+                        r.algorithm.to_string(),
+                        r.delay_s,
+                        100.0 * r.loss,
+                        r.dropout.map_or("-".into(), |(a, b)| format!("{a}-{b}")),
+                        r.landed,
+                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
+                        r.max_safety_violation_m,
+                        r.peer_lost_steps
+                    );
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn review(args: ReviewArgs) -> Result<ExitCode> {

@@ -222,3 +222,116 @@ fn sitl_json_on_the_simulated_clock_without_logs() {
     assert_eq!(v["landed"], true);
     assert!(v["flight_dir"].is_null());
 }
+
+fn json_of(args: &[&str]) -> serde_json::Value {
+    let out = rendezvous().args(args).output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.trim().lines().count(), 1, "one JSON line: {stdout}");
+    serde_json::from_str(stdout.trim()).unwrap()
+}
+
+#[test]
+fn bench_step_reports_ordered_percentiles_of_the_whole_step() {
+    let v = json_of(&[
+        "bench",
+        "step",
+        "--horizon",
+        "40",
+        "--runs",
+        "1",
+        "--steps",
+        "30",
+        "--json",
+    ]);
+    assert_eq!(v["algorithm"], "centralised");
+    assert_eq!(v["horizon"], 40);
+    let (m, p, x) = (
+        v["median_ms"].as_f64().unwrap(),
+        v["p99_ms"].as_f64().unwrap(),
+        v["max_ms"].as_f64().unwrap(),
+    );
+    assert!(m > 0.0 && m <= p && p <= x, "{v}");
+    assert_eq!(v["drone"]["samples"], 30);
+    let v = json_of(&[
+        "bench",
+        "step",
+        "--algorithm",
+        "cascading",
+        "--horizon",
+        "60",
+        "--runs",
+        "1",
+        "--steps",
+        "30",
+        "--json",
+    ]);
+    assert!(v["outer"]["samples"].as_u64().unwrap() > 0, "{v}");
+}
+
+#[test]
+fn bench_horizon_json_names_the_longest_horizon_that_fitted() {
+    let v = json_of(&[
+        "bench",
+        "horizon",
+        "--algorithm",
+        "distributed",
+        "--runs",
+        "1",
+        "--steps",
+        "3",
+        "--max",
+        "100",
+        "--json",
+    ]);
+    assert_eq!(v["algorithm"], "distributed");
+    assert_eq!(v["runs"], 1);
+    assert_eq!(v["thesis_max_horizon"], 79);
+    let n = v["max_horizon"].as_u64().unwrap();
+    let tried = v["tried"].as_array().unwrap();
+    assert!(!tried.is_empty());
+    // The answer is a horizon that was tried and fitted (or 0 when none did).
+    assert!(
+        n == 0 || tried.iter().any(|t| t[0] == n && t[1] == true),
+        "{v}"
+    );
+    assert!(n <= 100);
+}
+
+#[test]
+fn bench_landing_and_delay_rows() {
+    let v = json_of(&[
+        "bench",
+        "landing",
+        "--algorithm",
+        "distributed",
+        "--runs",
+        "3",
+        "--json",
+    ]);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["scenario"], "thesis");
+    assert_eq!(rows[1]["scenario"], "randomised");
+    assert_eq!(rows[1]["runs"], 3);
+    for r in rows {
+        assert_eq!(r["success_rate"], 1.0, "{r}");
+        assert!(r["max_safety_violation_m"].as_f64().unwrap() <= 0.05);
+        assert_eq!(r["thesis_mean_landing_time_s"], 15.41);
+    }
+    let v = json_of(&["bench", "delay", "--algorithm", "distributed", "--json"]);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 11);
+    assert!(
+        rows.iter()
+            .any(|r| r["dropout"] == serde_json::json!([80, 130]))
+    );
+    let clean = &rows[0];
+    assert_eq!(clean["delay_s"], 0.0);
+    assert_eq!(clean["landed"], true);
+}

@@ -1,0 +1,489 @@
+//! `rendezvous bench`: the thesis's experiments, measured on this machine, in the local
+//! simulation ([`crate::sim`]: both vehicles on their linear models, a simulated link).
+//!
+//! - [`horizon`]: the thesis's §5.2 method — the longest N at which both the mean and the
+//!   median control-step time stay under the step budget (Ts; cascading: the outer solve
+//!   under c·Ts) — found by doubling then bisection instead of counting down.
+//! - [`step`]: median, p99 and max of the drone's whole control step at one N (and the
+//!   boat's, and the cascading outer solve's).
+//! - [`landing`]: landing time, success and worst violation per algorithm, in the thesis
+//!   scenario and in seeded randomised scenarios around it (Table 5.2's setting).
+//! - [`delay`]: landing and safety against link delay, loss and a dropout.
+//!
+//! Timing is wall time of the real code on this machine; runs of a campaign are spread over
+//! the cores with rayon, except where timing is measured (one run at a time there, so that
+//! runs do not compete for a core).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::config::{Algorithm, Config};
+use crate::sim::{self, SimError, SimOptions, SimSummary};
+
+/// Table 5.1: the longest horizon at 20 Hz (thesis, Python + CVXPY + OSQP on an Intel NUC).
+pub fn thesis_max_horizon(a: Algorithm) -> usize {
+    match a {
+        Algorithm::Centralised => 68,
+        Algorithm::Distributed => 79,
+        Algorithm::Cascading => 260,
+    }
+}
+
+/// Table 5.2: mean landing time [s], local setup, 100 runs.
+pub fn thesis_landing_time_s(a: Algorithm) -> f64 {
+    match a {
+        Algorithm::Centralised => 15.64,
+        Algorithm::Distributed => 15.41,
+        Algorithm::Cascading => 36.43,
+    }
+}
+
+/// Percentile summary [ms].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Timing {
+    pub mean_ms: f64,
+    pub median_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub samples: usize,
+}
+
+impl Timing {
+    pub fn of(v: &[f64]) -> Self {
+        let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        if s.is_empty() {
+            return Self::default();
+        }
+        s.sort_by(f64::total_cmp);
+        let rank = |q: f64| s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
+        Self {
+            mean_ms: s.iter().sum::<f64>() / s.len() as f64,
+            median_ms: rank(0.5),
+            p99_ms: rank(0.99),
+            max_ms: s[s.len() - 1],
+            samples: s.len(),
+        }
+    }
+}
+
+/// What one algorithm's steps cost at one horizon.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepResult {
+    pub algorithm: Algorithm,
+    pub horizon: usize,
+    pub runs: usize,
+    pub steps: usize,
+    /// The drone's whole control step (for cascading: the inner step; see `outer`).
+    pub median_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub mean_ms: f64,
+    pub drone: Timing,
+    /// The boat's step (distributed and cascading solve there too).
+    pub boat: Timing,
+    /// Cascading: the outer solves (drone and boat), each due within c·Ts.
+    pub outer: Option<Timing>,
+}
+
+/// Times `runs` landings of at most `steps` steps each at horizon `n`, one after another.
+pub fn step(
+    config: &Config,
+    algorithm: Algorithm,
+    n: usize,
+    runs: usize,
+    steps: usize,
+) -> Result<StepResult, SimError> {
+    let mut config = config.clone();
+    config.mpc.algorithm = algorithm;
+    config.mpc.horizon.set(algorithm, n);
+    config.scenario.max_steps = steps;
+    let options = SimOptions::from_config(&config);
+    let (mut drone, mut boat, mut outer) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..runs.max(1) {
+        sim::run(&config, &options, |row| {
+            drone.push(row.uav_step_ms);
+            boat.push(row.usv_step_ms);
+            if algorithm == Algorithm::Cascading {
+                for v in [row.uav_solve_ms, row.usv_solve_ms] {
+                    if v > 0.0 {
+                        outer.push(v);
+                    }
+                }
+            }
+        })?;
+    }
+    let d = Timing::of(&drone);
+    Ok(StepResult {
+        algorithm,
+        horizon: n,
+        runs: runs.max(1),
+        steps,
+        median_ms: d.median_ms,
+        p99_ms: d.p99_ms,
+        max_ms: d.max_ms,
+        mean_ms: d.mean_ms,
+        drone: d,
+        boat: Timing::of(&boat),
+        outer: (algorithm == Algorithm::Cascading).then(|| Timing::of(&outer)),
+    })
+}
+
+/// The longest horizon at the configured rate.
+#[derive(Clone, Debug, Serialize)]
+pub struct HorizonResult {
+    pub algorithm: Algorithm,
+    pub max_horizon: usize,
+    pub runs: usize,
+    pub steps: usize,
+    /// The budget the mean and median had to stay under [ms]: Ts, or c·Ts for cascading.
+    pub budget_ms: f64,
+    /// The measured figure at `max_horizon` (mean and median of what is judged).
+    pub mean_ms: f64,
+    pub median_ms: f64,
+    /// Every horizon tried, in order, with whether it passed.
+    pub tried: Vec<(usize, bool)>,
+    /// Table 5.1's value, for comparison.
+    pub thesis_max_horizon: usize,
+    /// The search stopped at the cap without failing.
+    pub capped: bool,
+}
+
+/// What the thesis judged: the drone's and the boat's steps (both must pass); for
+/// cascading, the outer solves against c·Ts.
+fn passes(r: &StepResult, budget_ms: f64) -> (bool, f64, f64) {
+    match &r.outer {
+        Some(o) => (
+            o.mean_ms < budget_ms && o.median_ms < budget_ms,
+            o.mean_ms,
+            o.median_ms,
+        ),
+        None => {
+            let worst_mean = r.drone.mean_ms.max(r.boat.mean_ms);
+            let worst_median = r.drone.median_ms.max(r.boat.median_ms);
+            (
+                worst_mean < budget_ms && worst_median < budget_ms,
+                worst_mean,
+                worst_median,
+            )
+        }
+    }
+}
+
+/// The largest N ≤ `cap` for which `fits` holds, assuming it holds below some threshold
+/// and not above: doubling from 64, then bisection to within 2 % (or one step). Returns
+/// (N, capped) where `capped` says that `cap` itself fitted. 0 when even N = 1 does not fit.
+pub fn search(cap: usize, mut fits: impl FnMut(usize) -> bool) -> (usize, bool) {
+    let cap = cap.max(1);
+    let mut lo = 0usize;
+    let mut n = 64usize.min(cap);
+    let mut hi = loop {
+        if !fits(n) {
+            break n;
+        }
+        lo = n;
+        if n >= cap {
+            return (lo, true);
+        }
+        n = (n * 2).min(cap);
+    };
+    // Invariant: lo fits (or is 0), hi does not.
+    while hi - lo > 1 && (hi - lo) as f64 > 0.02 * lo as f64 {
+        let mid = lo + (hi - lo) / 2;
+        if fits(mid.max(1)) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    (lo, false)
+}
+
+/// [`search`] over measured step times. `progress` is told each horizon tried.
+pub fn horizon(
+    config: &Config,
+    algorithm: Algorithm,
+    runs: usize,
+    steps: usize,
+    cap: usize,
+    mut progress: impl FnMut(usize, bool),
+) -> Result<HorizonResult, SimError> {
+    let ts_ms = config.ts() * 1e3;
+    let budget_ms = match algorithm {
+        Algorithm::Cascading => ts_ms * config.cascading.c as f64,
+        _ => ts_ms,
+    };
+    let mut tried = Vec::new();
+    let mut at = |n: usize, tried: &mut Vec<(usize, bool)>| -> Result<(bool, f64, f64), SimError> {
+        let r = step(config, algorithm, n, runs, steps)?;
+        let out = passes(&r, budget_ms);
+        tried.push((n, out.0));
+        progress(n, out.0);
+        Ok(out)
+    };
+    let mut last = (0.0, 0.0);
+    let mut err = None;
+    let (max_horizon, capped) = search(cap, |n| {
+        if err.is_some() {
+            return false;
+        }
+        match at(n, &mut tried) {
+            Ok((ok, mean, median)) => {
+                if ok {
+                    last = (mean, median);
+                }
+                ok
+            }
+            Err(e) => {
+                err = Some(e);
+                false
+            }
+        }
+    });
+    if let Some(e) = err {
+        return Err(e);
+    }
+    let lo = (max_horizon, last.0, last.1);
+    Ok(HorizonResult {
+        algorithm,
+        max_horizon: lo.0,
+        runs,
+        steps,
+        budget_ms,
+        mean_ms: lo.1,
+        median_ms: lo.2,
+        tried,
+        thesis_max_horizon: thesis_max_horizon(algorithm),
+        capped,
+    })
+}
+
+/// One algorithm's landings in one kind of scenario.
+#[derive(Clone, Debug, Serialize)]
+pub struct LandingRow {
+    pub algorithm: Algorithm,
+    /// `thesis` (the scenario of PARAMETERS.md) or `randomised` (seeded, around it).
+    pub scenario: String,
+    pub runs: usize,
+    pub success_rate: f64,
+    pub mean_landing_time_s: Option<f64>,
+    pub median_landing_time_s: Option<f64>,
+    pub max_landing_time_s: Option<f64>,
+    pub max_safety_violation_m: f64,
+    /// Table 5.2's mean, for comparison.
+    pub thesis_mean_landing_time_s: f64,
+}
+
+/// A landing counts as a success when it lands with no violation over 0.05 m.
+pub const SAFE_VIOLATION_M: f64 = 0.05;
+
+fn landing_row(algorithm: Algorithm, scenario: &str, results: &[SimSummary]) -> LandingRow {
+    let ok: Vec<&SimSummary> = results
+        .iter()
+        .filter(|s| s.landed && s.max_safety_violation_m <= SAFE_VIOLATION_M)
+        .collect();
+    let mut times: Vec<f64> = results.iter().filter_map(|s| s.landing_time_s).collect();
+    times.sort_by(f64::total_cmp);
+    LandingRow {
+        algorithm,
+        scenario: scenario.into(),
+        runs: results.len(),
+        success_rate: ok.len() as f64 / results.len().max(1) as f64,
+        mean_landing_time_s: (!times.is_empty())
+            .then(|| times.iter().sum::<f64>() / times.len() as f64),
+        median_landing_time_s: times.get(times.len() / 2).copied(),
+        max_landing_time_s: times.last().copied(),
+        max_safety_violation_m: results
+            .iter()
+            .map(|s| s.max_safety_violation_m)
+            .fold(0.0, f64::max),
+        thesis_mean_landing_time_s: thesis_landing_time_s(algorithm),
+    }
+}
+
+/// The randomised scenario `k` around the thesis one: drone and boat start up to 5 m away
+/// from their thesis positions, the drone 6–8 m up, the boat drifting at up to 0.5 m/s,
+/// an acceleration disturbance of 0.05 m/s² on both.
+pub fn randomised(config: &Config, seed: u64, k: usize) -> Config {
+    let mut c = config.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let s = &mut c.scenario;
+    for v in s
+        .uav_position_m
+        .iter_mut()
+        .chain(s.usv_position_m.iter_mut())
+    {
+        *v += rng.random_range(-5.0..5.0);
+    }
+    s.uav_height_m = rng.random_range(6.0..8.0);
+    s.usv_velocity_mps = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)];
+    s.accel_noise_mps2 = 0.05;
+    s.seed = seed.wrapping_add(k as u64);
+    c
+}
+
+/// `runs` randomised landings and the thesis one, per algorithm, over the cores.
+/// `progress` is told each finished landing.
+pub fn landing(
+    config: &Config,
+    algorithms: &[Algorithm],
+    runs: usize,
+    seed: u64,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<LandingRow>, SimError> {
+    let mut rows = Vec::new();
+    for &a in algorithms {
+        let mut base = config.clone();
+        base.mpc.algorithm = a;
+        let fly = |c: &Config| {
+            let mut o = SimOptions::from_config(c);
+            o.solver_time_limit = false;
+            let r = sim::run(c, &o, |_| {});
+            progress();
+            r
+        };
+        let thesis = fly(&base)?;
+        let random: Result<Vec<SimSummary>, SimError> = (0..runs)
+            .into_par_iter()
+            .map(|k| fly(&randomised(&base, seed, k)))
+            .collect();
+        rows.push(landing_row(a, "thesis", &[thesis]));
+        rows.push(landing_row(a, "randomised", &random?));
+    }
+    Ok(rows)
+}
+
+/// One link condition's landing.
+#[derive(Clone, Debug, Serialize)]
+pub struct DelayRow {
+    pub algorithm: Algorithm,
+    pub delay_s: f64,
+    pub loss: f64,
+    /// Steps [from, to) of a total outage, if any.
+    pub dropout: Option<(usize, usize)>,
+    pub landed: bool,
+    pub landing_time_s: Option<f64>,
+    pub max_safety_violation_m: f64,
+    pub peer_lost_steps: u64,
+    pub fallback_steps: u64,
+}
+
+/// The link conditions of `rendezvous bench delay`.
+pub fn delay_conditions() -> Vec<(f64, f64, Option<(usize, usize)>)> {
+    let mut v: Vec<_> = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0]
+        .into_iter()
+        .map(|d| (d, 0.0, None))
+        .collect();
+    v.extend([0.1, 0.25, 0.5].into_iter().map(|l| (0.0, l, None)));
+    v.push((0.2, 0.1, None));
+    v.push((0.0, 0.0, Some((80, 130))));
+    v
+}
+
+/// Every algorithm under every condition, over the cores (3 seeds where loss is random:
+/// the worst is kept).
+pub fn delay(
+    config: &Config,
+    algorithms: &[Algorithm],
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<DelayRow>, SimError> {
+    let ts = config.ts();
+    let cases: Vec<(Algorithm, (f64, f64, Option<(usize, usize)>))> = algorithms
+        .iter()
+        .flat_map(|&a| delay_conditions().into_iter().map(move |c| (a, c)))
+        .collect();
+    cases
+        .into_par_iter()
+        .map(|(a, (delay_s, loss, dropout))| {
+            let seeds: &[u64] = if loss > 0.0 { &[0, 1, 2] } else { &[0] };
+            let mut worst: Option<SimSummary> = None;
+            for &seed in seeds {
+                let mut c = config.clone();
+                c.mpc.algorithm = a;
+                c.scenario.delay_steps = (delay_s / ts).round() as usize;
+                c.scenario.loss = loss;
+                c.scenario.seed = seed;
+                let mut o = SimOptions::from_config(&c);
+                o.dropout_steps = dropout;
+                o.solver_time_limit = false;
+                let s = sim::run(&c, &o, |_| {})?;
+                let worse = worst.as_ref().is_none_or(|w| {
+                    (!s.landed && w.landed)
+                        || s.max_safety_violation_m > w.max_safety_violation_m
+                        || s.landing_time_s.unwrap_or(f64::INFINITY)
+                            > w.landing_time_s.unwrap_or(f64::INFINITY)
+                });
+                if worse {
+                    worst = Some(s);
+                }
+            }
+            progress();
+            let s = worst.expect("at least one seed");
+            Ok(DelayRow {
+                algorithm: a,
+                delay_s,
+                loss,
+                dropout,
+                landed: s.landed,
+                landing_time_s: s.landing_time_s,
+                max_safety_violation_m: s.max_safety_violation_m,
+                peer_lost_steps: s.peer_lost_steps,
+                fallback_steps: s.fallback_steps,
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn search_finds_the_threshold_within_two_percent_and_few_tries() {
+        for threshold in [1usize, 5, 63, 64, 65, 100, 1000, 5003, 20_000, 65_535] {
+            let mut tries = 0;
+            let (n, capped) = search(65_536, |n| {
+                tries += 1;
+                n <= threshold
+            });
+            assert!(!capped);
+            assert!(n <= threshold, "{n} > {threshold}");
+            assert!(
+                (threshold - n) as f64 <= 0.02 * threshold as f64 + 1.0,
+                "{n} too far below {threshold}"
+            );
+            assert!(tries <= 20, "{tries} tries for {threshold}");
+        }
+        assert_eq!(search(65_536, |_| true), (65_536, true));
+        assert_eq!(search(100, |_| true), (100, true));
+        assert_eq!(search(65_536, |_| false), (0, false));
+    }
+
+    #[test]
+    fn percentiles_are_ranks_of_the_finite_samples() {
+        let v: Vec<f64> = (1..=100).map(f64::from).chain([f64::NAN]).collect();
+        let t = Timing::of(&v);
+        assert_eq!(t.samples, 100);
+        assert_eq!(t.median_ms, 50.0);
+        assert_eq!(t.p99_ms, 99.0);
+        assert_eq!(t.max_ms, 100.0);
+        assert!((t.mean_ms - 50.5).abs() < 1e-12);
+        assert_eq!(Timing::of(&[]), Timing::default());
+    }
+
+    #[test]
+    fn randomised_scenarios_are_seeded_and_differ() {
+        let c = Config::default();
+        let a = randomised(&c, 7, 3);
+        assert_eq!(
+            a.scenario.uav_position_m,
+            randomised(&c, 7, 3).scenario.uav_position_m
+        );
+        assert_ne!(
+            a.scenario.uav_position_m,
+            randomised(&c, 7, 4).scenario.uav_position_m
+        );
+        assert!((6.0..8.0).contains(&a.scenario.uav_height_m));
+    }
+}
