@@ -369,8 +369,11 @@ pub struct DelayRow {
     pub fallback_steps: u64,
 }
 
+/// One link condition: one-way delay [s], loss probability, outage steps [from, to).
+pub type LinkCondition = (f64, f64, Option<(usize, usize)>);
+
 /// The link conditions of `rendezvous bench delay`.
-pub fn delay_conditions() -> Vec<(f64, f64, Option<(usize, usize)>)> {
+pub fn delay_conditions() -> Vec<LinkCondition> {
     let mut v: Vec<_> = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0]
         .into_iter()
         .map(|d| (d, 0.0, None))
@@ -389,7 +392,7 @@ pub fn delay(
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<DelayRow>, SimError> {
     let ts = config.ts();
-    let cases: Vec<(Algorithm, (f64, f64, Option<(usize, usize)>))> = algorithms
+    let cases: Vec<(Algorithm, LinkCondition)> = algorithms
         .iter()
         .flat_map(|&a| delay_conditions().into_iter().map(move |c| (a, c)))
         .collect();
