@@ -219,6 +219,8 @@ pub struct Mpc {
     pub algorithm: Algorithm,
     /// QP solver: the structured interior-point solver or clarabel.
     pub solver: crate::qp::SolverKind,
+    /// Riccati: start each solve from the previous solution shifted one stage.
+    pub warm_start: bool,
     pub extrapolation: Extrapolation,
     pub soft_penalty: f64,
     pub solver_max_iterations: u32,

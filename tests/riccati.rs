@@ -327,3 +327,88 @@ fn a_solution_satisfies_its_constraints_and_optimality() {
         }
     }
 }
+
+/// Receding horizon: each solve starts one step on from the last one's prediction (plus a
+/// velocity disturbance of up to 0.01 m/s per step). The warm-started solver gives the cold
+/// solver's answers, in fewer iterations overall — the reason it is on by default
+/// (measured here: 709 against 1052 iterations over 60 steps).
+#[test]
+fn warm_starts_agree_with_cold_starts_and_save_iterations() {
+    let p = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let make = |warm_start| {
+        CentralisedAxisQp::new(
+            150,
+            &p.uav.axes[0],
+            &p.usv.axes[0],
+            &p.centralised_weights[0],
+            p.constraints,
+            QpSettings {
+                warm_start,
+                ..settings(&p, SolverKind::Riccati)
+            },
+        )
+        .unwrap()
+    };
+    let (mut warm, mut cold) = (make(true), make(false));
+    let (mut uav, mut usv) = ([0.0, 0.0], [30.0, 1.0]);
+    let (mut warm_iterations, mut cold_iterations) = (0, 0);
+    for step in 0..60 {
+        let a = warm.solve(uav, usv).unwrap();
+        let b = cold.solve(uav, usv).unwrap();
+        warm_iterations += a.iterations;
+        cold_iterations += b.iterations;
+        agree(
+            &format!("step {step}"),
+            &a,
+            &b,
+            warm.uav_inputs()[0],
+            cold.uav_inputs()[0],
+        );
+        let (x, y) = (cold.uav_states()[1], cold.usv_states()[1]);
+        uav = [x[0], x[1] + rng.random_range(-0.01..0.01)];
+        usv = [y[0], y[1] + rng.random_range(-0.01..0.01)];
+    }
+    assert!(
+        (warm_iterations as f64) < 0.8 * cold_iterations as f64,
+        "warm {warm_iterations} vs cold {cold_iterations} iterations"
+    );
+}
+
+/// A warm start from a very different problem (a jump in the state and the distance
+/// profile) still converges to the cold answer: the shifted iterate is only a start.
+#[test]
+fn a_warm_start_after_a_jump_still_finds_the_optimum() {
+    let p = params();
+    let n = 100;
+    let make = |warm_start| {
+        VerticalQp::new(
+            n,
+            &p.models.uav_v,
+            &p.geometry,
+            p.wmax,
+            &p.vertical_weights,
+            p.constraints,
+            QpSettings {
+                warm_start,
+                ..settings(&p, SolverKind::Riccati)
+            },
+        )
+        .unwrap()
+    };
+    let (mut warm, mut cold) = (make(true), make(false));
+    let far: Vec<f64> = (0..=n).map(|i| (12.0 - 0.1 * i as f64).abs()).collect();
+    let near: Vec<f64> = (0..=n).map(|i| 0.5 + 0.01 * i as f64).collect();
+    let x_far = VerticalState { h: 8.0, w: 0.0 };
+    let x_near = VerticalState { h: 0.4, w: -0.8 };
+    warm.solve(x_far, &far).unwrap();
+    let a = warm.solve(x_near, &near).unwrap();
+    let b = cold.solve(x_near, &near).unwrap();
+    agree(
+        "after a jump",
+        &a.info,
+        &b.info,
+        a.trajectory.inputs[0],
+        b.trajectory.inputs[0],
+    );
+}

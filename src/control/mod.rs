@@ -219,6 +219,7 @@ impl ControlParams {
                 time_limit_s,
                 kind: config.mpc.solver,
                 tolerance: None,
+                warm_start: config.mpc.warm_start,
             },
             attitude: crate::attitude::AttitudeParams::new(config),
             cascading,

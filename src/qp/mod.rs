@@ -123,6 +123,8 @@ pub struct QpSettings {
     /// tighten them to make clarabel an exact reference. The Riccati solver uses
     /// [`riccati::TOLERANCE`].
     pub tolerance: Option<f64>,
+    /// Riccati: start each solve from the previous solution, shifted one stage.
+    pub warm_start: bool,
 }
 
 impl Default for QpSettings {
@@ -132,6 +134,7 @@ impl Default for QpSettings {
             time_limit_s: f64::INFINITY,
             kind: SolverKind::default(),
             tolerance: None,
+            warm_start: false,
         }
     }
 }

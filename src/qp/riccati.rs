@@ -27,6 +27,17 @@ use nalgebra::{SMatrix, SVector};
 
 use super::{QpError, QpSettings, SolveInfo, SolveStatus};
 
+/// `max` without NaN handling: a NaN `b` is ignored. `f64::max` is NaN-aware, which costs
+/// a compare/and/or chain in the hot loops; non-finite iterates are caught elsewhere (the
+/// objective and the gap are sums, so a NaN shows there).
+#[inline(always)]
+fn fmax(a: f64, b: f64) -> f64 {
+    if b > a { b } else { a }
+}
+
+/// The smallest slack or multiplier of a warm start.
+const WARM_FLOOR: f64 = 1e-3;
+
 /// Relative tolerance on the residuals and the gap.
 pub const TOLERANCE: f64 = 1e-9;
 
@@ -148,6 +159,8 @@ pub struct OcpSolver<const NX: usize, const NU: usize, const NC: usize> {
     cor: RowSteps<NU, NC>,
     iterations: u32,
     objective: f64,
+    /// The last solve succeeded: its iterate, shifted one stage, starts the next solve.
+    solved: bool,
 }
 
 impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
@@ -194,6 +207,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             cor: RowSteps::new(n),
             iterations: 0,
             objective: 0.0,
+            solved: false,
         }
     }
 
@@ -207,9 +221,42 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         &self.sig
     }
 
-    /// Solves `data` from a cold start.
+    /// Solves `data`. After a successful solve at the same horizon, the next one starts
+    /// from its solution shifted one stage (the receding horizon's step) with the slacks
+    /// and multipliers pushed away from zero; if that start fails to converge, it retries
+    /// once from the cold start, so a warm start can cost iterations but never a result.
     pub fn solve(&mut self, data: &OcpData<NX, NU, NC>) -> Result<SolveInfo, QpError> {
         let started = std::time::Instant::now();
+        if self.solved && self.settings.warm_start && self.x.len() == data.n + 1 {
+            self.solved = false;
+            let warm = self.solve_from(data, started, true);
+            let warm_iterations = self.iterations;
+            match warm {
+                Ok(info) => return Ok(info),
+                Err(QpError::Failed { status, .. })
+                    if status != SolveStatus::PrimalInfeasible
+                        && status != SolveStatus::MaxTime =>
+                {
+                    let cold = self.solve_from(data, started, false);
+                    self.iterations += warm_iterations;
+                    return cold.map(|mut info| {
+                        info.iterations = self.iterations;
+                        info
+                    });
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        self.solved = false;
+        self.solve_from(data, started, false)
+    }
+
+    fn solve_from(
+        &mut self,
+        data: &OcpData<NX, NU, NC>,
+        started: std::time::Instant,
+        warm: bool,
+    ) -> Result<SolveInfo, QpError> {
         data.check()?;
         let n = data.n;
         if self.x.len() != n + 1 {
@@ -221,7 +268,11 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 iterations: 0,
             });
         }
-        self.initialise(data);
+        if warm {
+            self.initialise_warm(data);
+        } else {
+            self.initialise(data);
+        }
         let scale = 1.0
             + data.u_hi.abs().max().max(data.u_lo.abs().max())
             + data.d.iter().map(|v| v.abs().max()).fold(0.0, f64::max);
@@ -235,6 +286,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 if self.x.iter().any(|v| !v.iter().all(|e| e.is_finite())) {
                     return Err(QpError::NonFiniteSolution);
                 }
+                self.solved = true;
                 return Ok(SolveInfo {
                     status: SolveStatus::Solved,
                     iterations: self.iterations,
@@ -254,7 +306,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     iterations: self.iterations,
                 });
             }
-            if !mu.is_finite() || !rp.is_finite() || !rd.is_finite() {
+            if !mu.is_finite() || !rp.is_finite() || !rd.is_finite() || !self.objective.is_finite()
+            {
                 return Err(QpError::Failed {
                     status: SolveStatus::NumericalError,
                     iterations: self.iterations,
@@ -335,6 +388,57 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
     }
 
+    /// The previous solution shifted one stage: inputs (last one repeated), states rolled
+    /// out from the new x̄, slacks recomputed from the rows so that only the complementarity
+    /// is off, every slack and multiplier at least `WARM_FLOOR`.
+    fn initialise_warm(&mut self, data: &OcpData<NX, NU, NC>) {
+        let n = data.n;
+        let floor = WARM_FLOOR;
+        if n > 1 {
+            self.u.copy_within(1.., 0);
+            self.l_hi.copy_within(1.., 0);
+            self.l_lo.copy_within(1.., 0);
+            self.sig.copy_within(1.., 0);
+            self.l_s.copy_within(1.., 0);
+            self.l_p.copy_within(1.., 0);
+        }
+        self.x[0] = data.x0;
+        for i in 0..n {
+            // Keep the inputs strictly inside their box.
+            let width = data.u_hi - data.u_lo;
+            self.u[i] = SVector::from_fn(|m, _| {
+                let margin = (0.01 * width[m]).min(floor);
+                self.u[i][m].clamp(data.u_lo[m] + margin, data.u_hi[m] - margin)
+            });
+            self.x[i + 1] = data.a * self.x[i] + data.b * self.u[i];
+            self.t_hi[i] = (data.u_hi - self.u[i]).map(|v| fmax(v, floor));
+            self.t_lo[i] = (self.u[i] - data.u_lo).map(|v| fmax(v, floor));
+            self.l_hi[i] = self.l_hi[i].map(|v| fmax(v, floor));
+            self.l_lo[i] = self.l_lo[i].map(|v| fmax(v, floor));
+        }
+        for i in 0..=n {
+            if !Self::soft_active(data, i) {
+                self.sig[i] = SVector::zeros();
+                self.t_s[i] = SVector::from_element(1.0);
+                self.t_p[i] = SVector::from_element(1.0);
+                self.l_s[i] = SVector::zeros();
+                self.l_p[i] = SVector::zeros();
+                continue;
+            }
+            for j in 0..NC {
+                let g = data.c[j].dot(&self.x[i]) - data.d[i][j];
+                // σ at least what makes the row hold with room `floor`.
+                let sig = fmax(self.sig[i][j], fmax(g + floor, 0.0) + floor);
+                self.sig[i][j] = sig;
+                self.t_s[i][j] = sig - g;
+                self.t_p[i][j] = sig;
+                let (ls, lp) = (fmax(self.l_s[i][j], floor), fmax(self.l_p[i][j], floor));
+                self.l_s[i][j] = ls;
+                self.l_p[i][j] = lp;
+            }
+        }
+    }
+
     /// Primal residual (∞), mean complementarity, reduced dual residual (∞).
     fn residuals(&self, data: &OcpData<NX, NU, NC>) -> (f64, f64, f64) {
         let n = data.n;
@@ -342,16 +446,16 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         let mut gap = 0.0;
         for i in 0..n {
             for m in 0..NU {
-                rp = rp.max((self.u[i][m] - data.u_hi[m] + self.t_hi[i][m]).abs());
-                rp = rp.max((data.u_lo[m] - self.u[i][m] + self.t_lo[i][m]).abs());
+                rp = fmax(rp, (self.u[i][m] - data.u_hi[m] + self.t_hi[i][m]).abs());
+                rp = fmax(rp, (data.u_lo[m] - self.u[i][m] + self.t_lo[i][m]).abs());
             }
             gap += self.t_hi[i].dot(&self.l_hi[i]) + self.t_lo[i].dot(&self.l_lo[i]);
         }
         for i in (0..=n).filter(|&i| Self::soft_active(data, i)) {
             for j in 0..NC {
                 let g = data.c[j].dot(&self.x[i]) - self.sig[i][j] - data.d[i][j];
-                rp = rp.max((g + self.t_s[i][j]).abs());
-                rp = rp.max((-self.sig[i][j] + self.t_p[i][j]).abs());
+                rp = fmax(rp, (g + self.t_s[i][j]).abs());
+                rp = fmax(rp, (-self.sig[i][j] + self.t_p[i][j]).abs());
             }
             gap += self.t_s[i].dot(&self.l_s[i]) + self.t_p[i].dot(&self.l_p[i]);
         }
@@ -364,12 +468,14 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             if Self::soft_active(data, i) {
                 for j in 0..NC {
                     gx += data.c[j] * self.l_s[i][j];
-                    rd = rd.max((data.rho - self.l_s[i][j] - self.l_p[i][j]).abs());
+                    rd = fmax(rd, (data.rho - self.l_s[i][j] - self.l_p[i][j]).abs());
                 }
             }
             if i < n {
                 let gu = data.r * self.u[i] + self.l_hi[i] - self.l_lo[i] + data.b.transpose() * nu;
-                rd = rd.max(gu.abs().max());
+                for m in 0..NU {
+                    rd = fmax(rd, gu[m].abs());
+                }
                 nu = gx + data.a.transpose() * nu;
             } else {
                 nu = gx;
@@ -574,9 +680,10 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         let n = data.n;
         out.resize(n);
         // The largest step is 1/max(−Δt/t, −Δλ/λ): track the ratio, divide once.
-        let mut ratio = 0.99f64;
-        let mut limit = |inv_t: f64, dt: f64, inv_l: f64, dl: f64| {
-            ratio = ratio.max(-dt * inv_t).max(-dl * inv_l);
+        // Four accumulators (one per kind of row) so that the maxima do not form one chain.
+        let mut ratio = [0.99f64; 4];
+        let mut limit = |kind: usize, inv_t: f64, dt: f64, inv_l: f64, dl: f64| {
+            ratio[kind] = fmax(fmax(ratio[kind], -dt * inv_t), -dl * inv_l);
         };
         // Δt = −r_p − aᵀΔz; Δλ = (target − tλ − Δt_aff Δλ_aff − λ Δt)/t.
         let row = |t: f64, l: f64, inv_t: f64, rp: f64, adz: f64, a: (f64, f64)| {
@@ -605,8 +712,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     -self.du[i][m],
                     al,
                 );
-                limit(self.it_hi[i][m], h.0, self.il_hi[i][m], h.1);
-                limit(self.it_lo[i][m], lo.0, self.il_lo[i][m], lo.1);
+                limit(0, self.it_hi[i][m], h.0, self.il_hi[i][m], h.1);
+                limit(1, self.it_lo[i][m], lo.0, self.il_lo[i][m], lo.1);
                 out.hi[i][m] = h;
                 out.lo[i][m] = lo;
             }
@@ -632,14 +739,14 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     -self.dsig[i][j],
                     a_p,
                 );
-                limit(self.it_s[i][j], s.0, self.il_s[i][j], s.1);
-                limit(self.it_p[i][j], p.0, self.il_p[i][j], p.1);
+                limit(2, self.it_s[i][j], s.0, self.il_s[i][j], s.1);
+                limit(3, self.it_p[i][j], p.0, self.il_p[i][j], p.1);
                 out.soft[i][j] = s;
                 out.pos[i][j] = p;
             }
         }
         // α·0.99 is the step taken; the ratio floor 0.99 caps α at 1/0.99.
-        out.alpha = 1.0 / ratio;
+        out.alpha = 1.0 / fmax(fmax(ratio[0], ratio[1]), fmax(ratio[2], ratio[3]));
     }
 
     fn complementarity_after(&self, data: &OcpData<NX, NU, NC>, rs: &RowSteps<NU, NC>) -> f64 {
