@@ -556,10 +556,14 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             }
             let pb = self.p[i + 1] * data.b;
             let s = ruu + bt * pb;
-            let Some(chol) = s.cholesky() else {
+            // Positive definite (Cholesky exists); the inverse itself in closed form, which
+            // nalgebra has for the small sizes here (Cholesky::inverse is a general solve).
+            if s.cholesky().is_none() {
+                return false;
+            }
+            let Some(s_inv) = s.try_inverse() else {
                 return false;
             };
-            let s_inv = chol.inverse();
             let pbt_a = pb.transpose() * data.a;
             let k = -(s_inv * pbt_a);
             // P_i = H_i + AᵀP A − Kᵀ S K, with S K = −BᵀP A.
