@@ -1,6 +1,7 @@
 //! Criterion micro-benchmarks of one solve of each landing QP, for both solvers, at the
 //! thesis's horizons and beyond: `cargo bench --bench qp`. The problems start from the
-//! thesis scenario (drone at the origin, boat 30 m east / 15 m north, 7 m up).
+//! thesis scenario (drone at the origin, boat 30 m east / 15 m north, 7 m up). Every solve
+//! is a cold start (warm starts need a receding horizon: `rendezvous bench step` times them).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rendezvous::config::Config;
@@ -43,7 +44,11 @@ fn centralised(c: &mut Criterion) {
                 &p.usv.axes[0],
                 &p.centralised_weights[0],
                 p.constraints,
-                QpSettings { kind, ..p.solver },
+                QpSettings {
+                    kind,
+                    warm_start: false,
+                    ..p.solver
+                },
             )
             .expect("builds");
             g.bench_with_input(BenchmarkId::new(format!("{kind:?}"), n), &n, |b, _| {
@@ -66,7 +71,11 @@ fn tracking(c: &mut Criterion) {
                 &p.uav.axes[0],
                 &p.uav_weights[0],
                 p.constraints,
-                QpSettings { kind, ..p.solver },
+                QpSettings {
+                    kind,
+                    warm_start: false,
+                    ..p.solver
+                },
             )
             .expect("builds");
             g.bench_with_input(BenchmarkId::new(format!("{kind:?}"), n), &n, |b, _| {
@@ -94,7 +103,11 @@ fn vertical(c: &mut Criterion) {
                 p.wmax,
                 &p.vertical_weights,
                 p.constraints,
-                QpSettings { kind, ..p.solver },
+                QpSettings {
+                    kind,
+                    warm_start: false,
+                    ..p.solver
+                },
             )
             .expect("builds");
             let x0 = VerticalState { h: 7.0, w: 0.0 };

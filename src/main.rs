@@ -94,18 +94,23 @@ enum BenchWhat {
     /// Median, p99 and max of the drone's whole control step at one N (and the boat's,
     /// and cascading's outer solve).
     Step {
+        /// Prediction horizon [steps] of the chosen algorithm.
         #[arg(long, value_name = "N")]
         horizon: usize,
+        /// Landings timed, one after another on one core.
         #[arg(long, value_name = "R", default_value_t = 3)]
         runs: usize,
+        /// At most this many steps per landing (a landing ends when the drone is down).
         #[arg(long, value_name = "S", default_value_t = 1000)]
         steps: usize,
     },
     /// Landing time, success rate and worst violation per algorithm: the thesis scenario
     /// and R seeded randomised scenarios around it (thesis Table 5.2), over the cores.
     Landing {
+        /// Randomised scenarios per algorithm (the thesis scenario is flown besides).
         #[arg(long, value_name = "R", default_value_t = 100)]
         runs: usize,
+        /// Seed of the randomised scenarios.
         #[arg(long, value_name = "X", default_value_t = 0)]
         seed: u64,
     },

@@ -182,6 +182,17 @@ fn the_documented_flags_are_in_help() {
             &["--mavlink", "--allow-arm", "--log-dir", "--autopilot"][..],
         ),
         ("review", &["--plot", "--json", "--config"][..]),
+        (
+            "bench",
+            &[
+                "horizon",
+                "step",
+                "landing",
+                "delay",
+                "--json",
+                "--algorithm",
+            ][..],
+        ),
     ] {
         let out = rendezvous().args([cmd, "--help"]).output().unwrap();
         assert!(out.status.success());
