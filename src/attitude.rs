@@ -53,6 +53,19 @@ pub struct AttitudeCommand {
 }
 
 impl AttitudeCommand {
+    /// Level, holding `heading_enu_rad`, zero climb rate, hover thrust (`g_mps2`): what the
+    /// drone is told while its telemetry cannot be trusted.
+    pub fn level_hover(heading_enu_rad: f64, g_mps2: f64) -> Self {
+        Self {
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            heading_enu_rad,
+            climb_rate_mps: 0.0,
+            specific_thrust_mps2: g_mps2,
+            tilt_limited: false,
+        }
+    }
+
     /// The thesis's φ_des [rad].
     pub fn phi(&self) -> f64 {
         self.roll_rad

@@ -438,6 +438,129 @@ pub fn delay(
         .collect()
 }
 
+/// How a fault scenario ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultOutcome {
+    /// Down on the deck, safely.
+    Landed,
+    /// Not landed, and never unsafe: held, climbed or handed back to the pilot.
+    AbortedSafely,
+    /// Into the unsafe region beyond [`SAFE_VIOLATION_M`], touched down faster than the
+    /// touchdown limit allows, or touched down off the deck.
+    Unsafe,
+}
+
+/// One fault scenario flown with one algorithm.
+#[derive(Clone, Debug, Serialize)]
+pub struct FaultRow {
+    /// The scenario file's name without `.toml`.
+    pub scenario: String,
+    pub algorithm: Algorithm,
+    pub outcome: FaultOutcome,
+    pub landing_time_s: Option<f64>,
+    pub max_safety_violation_m: f64,
+    /// Climb rate at the first contact with the deck [m/s] (negative: descending).
+    pub touchdown_speed_mps: Option<f64>,
+    /// Margin of that climb rate over the touchdown limit [m/s] (negative: too fast).
+    pub touchdown_margin_mps: Option<f64>,
+    pub touchdown_distance_m: Option<f64>,
+    pub max_setpoint_gap_ms: f64,
+    pub solver_failures: u64,
+    /// Where the drone daemon's phase machine ended.
+    pub final_phase: String,
+}
+
+/// Scores one SITL flight.
+pub fn fault_outcome(config: &Config, s: &crate::runtime::sitl::SitlSummary) -> FaultOutcome {
+    let geometry = crate::safety::SafetyGeometry::new(config);
+    let too_fast = s
+        .contact_speed_mps
+        .is_some_and(|w| geometry.touchdown_margin(0.0, w) < 0.0);
+    let off_deck = s.touchdown_speed_mps.is_some() && !s.landed;
+    if s.max_safety_violation_m > SAFE_VIOLATION_M || too_fast || off_deck {
+        FaultOutcome::Unsafe
+    } else if s.landed {
+        FaultOutcome::Landed
+    } else {
+        FaultOutcome::AbortedSafely
+    }
+}
+
+/// The scenario files of a fault campaign: every `*.toml` in `dir`, by name.
+pub fn fault_scenarios(
+    dir: &std::path::Path,
+) -> Result<Vec<(String, crate::runtime::sitl::Scenario)>, crate::config::ConfigError> {
+    let io = |source| crate::config::ConfigError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    let mut paths: Vec<std::path::PathBuf> = std::fs::read_dir(dir)
+        .map_err(io)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .map(|p| {
+            let name = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            crate::runtime::sitl::Scenario::load(&p).map(|s| (name, s))
+        })
+        .collect()
+}
+
+/// Flies every scenario with every algorithm in the SITL on the simulated clock (real
+/// sockets, both daemons, the simulated autopilot), over the cores.
+pub fn faults(
+    config: &Config,
+    scenarios: &[(String, crate::runtime::sitl::Scenario)],
+    algorithms: &[Algorithm],
+    progress: &(dyn Fn() + Sync),
+) -> anyhow::Result<Vec<FaultRow>> {
+    use crate::runtime::sitl::{Clock, SitlOptions, fly};
+    let cases: Vec<(&(String, crate::runtime::sitl::Scenario), Algorithm)> = scenarios
+        .iter()
+        .flat_map(|s| algorithms.iter().map(move |&a| (s, a)))
+        .collect();
+    cases
+        .into_par_iter()
+        .map(|((name, scenario), a)| {
+            let mut c = config.clone();
+            c.mpc.algorithm = a;
+            let options = SitlOptions {
+                clock: Clock::Sim,
+                log_dir: None,
+            };
+            let s = fly(c.clone(), scenario.clone(), options)
+                .map_err(|e| anyhow::anyhow!("{name} ({a}): {e}"))?;
+            progress();
+            let geometry = crate::safety::SafetyGeometry::new(&c);
+            Ok(FaultRow {
+                scenario: name.clone(),
+                algorithm: a,
+                outcome: fault_outcome(&c, &s),
+                landing_time_s: s.landing_time_s.filter(|_| s.landed),
+                max_safety_violation_m: s.max_safety_violation_m,
+                touchdown_speed_mps: s.contact_speed_mps,
+                touchdown_margin_mps: s
+                    .contact_speed_mps
+                    .map(|w| geometry.touchdown_margin(0.0, w)),
+                touchdown_distance_m: s.touchdown_distance_m,
+                max_setpoint_gap_ms: s.max_setpoint_gap_ms,
+                solver_failures: s.solver_failures,
+                final_phase: serde_json::to_value(s.final_phase)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_else(|| format!("{:?}", s.final_phase)),
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -117,6 +117,14 @@ enum BenchWhat {
     /// Landing and safety against link delay (0–1 s), loss (0–50 %) and a dropout from
     /// step 80 to 130, for each algorithm.
     Delay,
+    /// Every fault scenario (link, autopilot, environment) flown in the SITL on the
+    /// simulated clock with each algorithm: landed / aborted_safely / unsafe per row.
+    /// Exit status 0 when no row is unsafe, 3 otherwise.
+    Faults {
+        /// Folder of scenario files (every *.toml in it).
+        #[arg(long, value_name = "DIR", default_value = "sitl/faults")]
+        dir: PathBuf,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -863,6 +871,43 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                         r.peer_lost_steps
                     );
                 }
+            }
+        }
+        BenchWhat::Faults { dir } => {
+            let scenarios = bench::fault_scenarios(&dir)?;
+            if scenarios.is_empty() {
+                anyhow::bail!("no scenario files (*.toml) in {}", dir.display());
+            }
+            let bar = progress_bar((scenarios.len() * all.len()) as u64, "fault scenarios");
+            let rows = bench::faults(&config, &scenarios, &all, &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            let unsafe_rows = rows
+                .iter()
+                .filter(|r| r.outcome == bench::FaultOutcome::Unsafe)
+                .count();
+            if args.json {
+                println!("{}", serde_json::json!({ "rows": rows }));
+            } else {
+                println!(
+                    "scenario              algorithm    outcome          time      violation  touchdown      final phase"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<21} {:<12} {:<16} {:<9} {:>7.3} m  {:<14} {}",
+                        r.scenario,
+                        r.algorithm.to_string(),
+                        serde_json::to_value(r.outcome)?.as_str().unwrap_or("?"),
+                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
+                        r.max_safety_violation_m,
+                        r.touchdown_speed_mps
+                            .map_or("-".into(), |w| format!("{w:+.2} m/s")),
+                        r.final_phase
+                    );
+                }
+                println!("{} rows, {unsafe_rows} unsafe", rows.len());
+            }
+            if unsafe_rows > 0 {
+                return Ok(ExitCode::from(3));
             }
         }
     }

@@ -29,6 +29,14 @@ use crate::wire::{Key, Role};
 
 /// Telemetry older than this stops the setpoint stream [s].
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
+/// Below this height above the deck [m], and no longer descending, the drone is on it.
+pub const CONTACT_HEIGHT_M: f64 = 0.03;
+/// The touchdown phase lasts at most this long [s] (from the landed height at ≥ 0.3 m/s
+/// the deck is a third of a second away).
+pub const TOUCHDOWN_TIMEOUT_S: f64 = 2.0;
+/// Telemetry stale (or unusable) this long while commanding: ask the autopilot for its own
+/// position hold and let go [s].
+pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
 /// Setpoints streamed before the external mode is requested.
 pub const SETPOINTS_BEFORE_MODE_REQUEST: u64 = 10;
 /// Telemetry rate asked of the autopilot [Hz].
@@ -61,6 +69,10 @@ pub enum Phase {
     WaitingTelemetry,
     Streaming,
     Active,
+    /// At the landed height (the landing counts from here), still commanding until the deck
+    /// is touched, so that the touchdown speed is the controller's (within the touchdown
+    /// limit) and not the autopilot's landing speed.
+    Touchdown,
     Handover,
     Released,
     Done,
@@ -80,6 +92,8 @@ pub struct DroneReport {
     pub solver_failures: u64,
     pub fallback_steps: u64,
     pub stale_telemetry_steps: u64,
+    /// Level hover setpoints sent while telemetry was stale or unusable.
+    pub hover_setpoints: u64,
     pub mavlink_parse_errors: u64,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
@@ -158,6 +172,7 @@ pub async fn run(
         solver_failures: 0,
         fallback_steps: 0,
         stale_telemetry_steps: 0,
+        hover_setpoints: 0,
         mavlink_parse_errors: 0,
         tlog_frames: 0,
         link: LinkStats::default(),
@@ -167,6 +182,10 @@ pub async fn run(
     let mut slow = tokio::time::interval(Duration::from_millis(500));
     let mut last_heartbeat = -1.0;
     let mut last_mode_request = -1.0;
+    // The heading last commanded, held by the hover setpoints of a telemetry fault.
+    let mut last_heading_enu_rad: Option<f64> = None;
+    // Since when telemetry has been stale or unusable while commanding.
+    let mut telemetry_bad_since: Option<f64> = None;
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
 
@@ -247,6 +266,31 @@ pub async fn run(
                 report.steps += 1;
                 let Some(sys) = tel.system_id else { continue };
                 let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+                let usable = fresh.and_then(|(_, pos)| mav::measurement(pos, tel.attitude.as_ref(), &opts.frames));
+                // Telemetry fault while commanding: the autopilot would fly on with the last
+                // setpoint (ArduPilot for GUID_TIMEOUT, 3 s; PX4 for COM_OF_LOSS_T), which may
+                // be a descent. Hold instead: level, zero climb rate, the last heading; after
+                // TELEMETRY_LOST_HANDOVER_S ask for the autopilot's own position hold.
+                if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming) {
+                    let since = *telemetry_bad_since.get_or_insert(t);
+                    if phase != Phase::Streaming && t - since >= TELEMETRY_LOST_HANDOVER_S {
+                        warn!(
+                            stale_s = t - since,
+                            "telemetry lost: handing over to the autopilot's position hold"
+                        );
+                        send_mav!(Mode::Hold.request(opts.autopilot, sys));
+                        set_phase(&mut phase, Phase::Released, t);
+                        break;
+                    }
+                    if let Some(heading) = last_heading_enu_rad {
+                        let hover = crate::attitude::AttitudeCommand::level_hover(heading, config.uav.g_mps2);
+                        send_mav!(mav::attitude_target(&hover, &thrust, sys, (t * 1e3) as u32));
+                        report.setpoints_sent += 1;
+                        report.hover_setpoints += 1;
+                    }
+                } else if usable.is_some() {
+                    telemetry_bad_since = None;
+                }
                 let Some((_, pos)) = fresh else {
                     if phase != Phase::WaitingTelemetry {
                         if let Some(d) = decisions.as_mut() {
@@ -260,20 +304,22 @@ pub async fn run(
                         }
                         report.stale_telemetry_steps += 1;
                         if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps.is_multiple_of(20) {
-                            warn!("telemetry stale: not commanding");
+                            warn!("telemetry stale: holding (level, zero climb rate)");
                         }
                     }
                     continue;
                 };
-                let Some(m) = mav::measurement(pos, tel.attitude.as_ref(), &opts.frames) else {
-                    warn!("non-finite telemetry: not commanding");
+                let _ = pos;
+                let Some(m) = usable else {
+                    report.stale_telemetry_steps += 1;
+                    warn!("non-finite telemetry: holding (level, zero climb rate)");
                     continue;
                 };
                 if phase == Phase::WaitingTelemetry {
                     set_phase(&mut phase, Phase::Streaming, t);
                 }
                 // The pilot took over: stop at once.
-                if phase == Phase::Active && tel.mode != Some(Mode::External) {
+                if matches!(phase, Phase::Active | Phase::Touchdown) && tel.mode != Some(Mode::External) {
                     warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
                     set_phase(&mut phase, Phase::Released, t);
                 }
@@ -324,6 +370,7 @@ pub async fn run(
                 if matches!(step.report.mode, UavMode::Fallback) {
                     report.fallback_steps += 1;
                 }
+                last_heading_enu_rad = Some(step.attitude.heading_enu_rad);
                 let setpoint = mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32);
                 send_mav!(setpoint);
                 report.setpoints_sent += 1;
@@ -379,9 +426,21 @@ pub async fn run(
                     report.landing_time_s = Some(t);
                     link.send_finished(true);
                     link.flush(&peer_socket, opts.peer).await;
-                    last_mode_request = t;
-                    send_mav!(Mode::Land.request(opts.autopilot, sys));
-                    set_phase(&mut phase, Phase::Handover, t);
+                    set_phase(&mut phase, Phase::Touchdown, t);
+                }
+                // Contact: the autopilot says so, or the drone is at the deck and no longer
+                // descending; or the touchdown takes too long. Then the autopilot's own
+                // landing finishes (disarm).
+                if phase == Phase::Touchdown {
+                    let since = report.landing_time_s.unwrap_or(t);
+                    let contact = tel.on_ground
+                        || (m.vertical.h <= CONTACT_HEIGHT_M && m.vertical.w > -0.05)
+                        || t - since > TOUCHDOWN_TIMEOUT_S;
+                    if contact {
+                        last_mode_request = t;
+                        send_mav!(Mode::Land.request(opts.autopilot, sys));
+                        set_phase(&mut phase, Phase::Handover, t);
+                    }
                 }
             }
         }
@@ -404,6 +463,7 @@ impl Phase {
             Self::WaitingTelemetry => "waiting_telemetry",
             Self::Streaming => "streaming",
             Self::Active => "active",
+            Self::Touchdown => "touchdown",
             Self::Handover => "handover",
             Self::Released => "released",
             Self::Done => "done",

@@ -38,16 +38,27 @@ pub struct Scenario {
     /// The drone–boat link between the daemons (a relay in the middle).
     #[serde(default)]
     pub link: LinkImpairment,
+    /// Faults the simulated drone autopilot injects.
+    #[serde(default)]
+    pub faults: crate::sitl::autopilot::AutopilotFaults,
 }
 
-/// Delay and loss applied to every datagram between the two daemons, both ways.
+/// Impairments applied to every datagram between the two daemons, both ways.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LinkImpairment {
     /// One-way delay [ms].
     pub delay_ms: f64,
+    /// Extra delay drawn uniformly from [0, jitter_ms] per datagram [ms]; datagrams overtake
+    /// each other when it exceeds their spacing (reordering).
+    pub jitter_ms: f64,
     /// Probability that a datagram is lost.
     pub loss: f64,
+    /// Probability that a datagram is delivered twice.
+    pub duplicate: f64,
+    /// Windows [from, to) [s after the start] in which every datagram is lost; a `to` of
+    /// 1e9 is a permanent loss.
+    pub outages_s: Vec<[f64; 2]>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -139,6 +150,56 @@ impl Scenario {
         if !(0.0..1.0).contains(&s.link.loss) {
             return Err(bad("link.loss", s.link.loss, "must be in [0, 1)"));
         }
+        if !(0.0..1.0).contains(&s.link.duplicate) {
+            return Err(bad("link.duplicate", s.link.duplicate, "must be in [0, 1)"));
+        }
+        if !(s.link.jitter_ms.is_finite() && (0.0..=10_000.0).contains(&s.link.jitter_ms)) {
+            return Err(bad(
+                "link.jitter_ms",
+                s.link.jitter_ms,
+                "must be in [0, 10000]",
+            ));
+        }
+        for &[from, to] in &s.link.outages_s {
+            if !(from.is_finite() && from >= 0.0 && to > from) {
+                return Err(bad(
+                    "link.outages_s",
+                    from,
+                    "each window must be [from, to) with 0 <= from < to",
+                ));
+            }
+        }
+        let f = &s.faults;
+        for (k, w) in [
+            ("faults.telemetry_stall_s", f.telemetry_stall_s),
+            ("faults.nan_telemetry_s", f.nan_telemetry_s),
+            ("faults.absurd_telemetry_s", f.absurd_telemetry_s),
+        ] {
+            if let Some([from, to]) = w {
+                if !(from.is_finite() && from >= 0.0 && to > from) {
+                    return Err(bad(k, from, "must be [from, to) with 0 <= from < to"));
+                }
+            }
+        }
+        for (k, v) in [
+            ("faults.pilot_hold_at_s", f.pilot_hold_at_s),
+            ("faults.reboot_at_s", f.reboot_at_s),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(bad(k, v, "must be a time >= 0"));
+                }
+            }
+        }
+        if let Some(hz) = f.telemetry_rate_hz {
+            if !(hz.is_finite() && hz > 0.0) {
+                return Err(bad(
+                    "faults.telemetry_rate_hz",
+                    hz,
+                    "must be greater than 0",
+                ));
+            }
+        }
         for (k, v) in [
             ("deck_height_m", s.deck_height_m),
             ("wind.gust_std_mps", s.wind.gust_std_mps),
@@ -181,8 +242,12 @@ pub struct SitlSummary {
     pub max_safety_violation_m: f64,
     /// The same measured straight down (≥ the above).
     pub max_vertical_violation_m: f64,
+    /// Climb rate [m/s] when the drone came within the landed height of the deck.
     pub touchdown_speed_mps: Option<f64>,
     pub touchdown_distance_m: Option<f64>,
+    /// Climb rate [m/s] at the first contact with the deck (or the water), the instant before
+    /// the contact stopped it: what the touchdown limit (`uav.wmin_land_mps`) is about.
+    pub contact_speed_mps: Option<f64>,
     pub setpoints_sent: u64,
     /// Rate [Hz] and largest gap [ms] of the stream as the autopilot received it.
     pub setpoint_rate_hz: f64,
@@ -366,6 +431,8 @@ pub async fn run(
     let mut max_violation: f64 = 0.0;
     let mut max_vertical: f64 = 0.0;
     let mut touchdown: Option<(f64, f64, f64)> = None;
+    let mut contact: Option<f64> = None;
+    let mut last_airborne_w: Option<f64> = None;
     let mut active_since: Option<f64> = None;
     let landed_height = config.safety.landed_height_m;
     let score = async {
@@ -375,7 +442,17 @@ pub async fn run(
             if t.mode == Mode::External && active_since.is_none() {
                 active_since = Some(t.t_s);
             }
-            if active_since.is_none() || touchdown.is_some() {
+            if active_since.is_none() {
+                continue;
+            }
+            if contact.is_none() {
+                if t.drone.on_surface {
+                    contact = last_airborne_w;
+                } else {
+                    last_airborne_w = Some(-t.drone.vel.z);
+                }
+            }
+            if touchdown.is_some() {
                 continue;
             }
             let h = -t.drone.pos.z - scenario.deck_height_m;
@@ -412,6 +489,7 @@ pub async fn run(
         max_vertical_violation_m: max_vertical,
         touchdown_speed_mps: touchdown.map(|t| t.1),
         touchdown_distance_m: touchdown.map(|t| t.2),
+        contact_speed_mps: contact,
         setpoints_sent: drone_report.setpoints_sent,
         setpoint_rate_hz: rate,
         max_setpoint_gap_ms: gap,
@@ -447,7 +525,7 @@ async fn relay(
 ) {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-    let delay = std::time::Duration::from_secs_f64(link.delay_ms / 1e3);
+    let start = tokio::time::Instant::now();
     let (mut a, mut b) = (vec![0u8; 65_536], vec![0u8; 65_536]);
     let from_drone = std::sync::Arc::new(from_drone);
     let from_boat = std::sync::Arc::new(from_boat);
@@ -463,17 +541,35 @@ async fn relay(
                 Err(_) => continue,
             },
         };
+        let t = start.elapsed().as_secs_f64();
+        if link.outages_s.iter().any(|&[a, b]| t >= a && t < b) {
+            continue;
+        }
         if link.loss > 0.0 && rng.random::<f64>() < link.loss {
             continue;
         }
-        // Sent from the socket the receiver knows as its peer, so replies come back here.
-        if delay.is_zero() {
-            let _ = out.send_to(&bytes, to).await;
+        let copies = if link.duplicate > 0.0 && rng.random::<f64>() < link.duplicate {
+            2
         } else {
-            tokio::spawn(async move {
-                tokio::time::sleep(delay).await;
+            1
+        };
+        for _ in 0..copies {
+            let jitter = if link.jitter_ms > 0.0 {
+                rng.random_range(0.0..link.jitter_ms)
+            } else {
+                0.0
+            };
+            let delay = std::time::Duration::from_secs_f64((link.delay_ms + jitter) / 1e3);
+            // Sent from the socket the receiver knows as its peer, so replies come back here.
+            if delay.is_zero() {
                 let _ = out.send_to(&bytes, to).await;
-            });
+            } else {
+                let (out, bytes) = (out.clone(), bytes.clone());
+                tokio::spawn(async move {
+                    tokio::time::sleep(delay).await;
+                    let _ = out.send_to(&bytes, to).await;
+                });
+            }
         }
     }
 }
@@ -505,6 +601,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         velocity_noise_mps: scenario.noise.velocity_mps,
         seed: scenario.seed,
         origin: SITL_ORIGIN,
+        faults: scenario.faults.clone(),
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],

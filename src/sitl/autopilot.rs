@@ -45,6 +45,33 @@ pub struct AutopilotSetup {
     pub seed: u64,
     /// The local frame's geodetic origin (GPS_GLOBAL_ORIGIN, on MAV_CMD_REQUEST_MESSAGE).
     pub origin: crate::mav::GeoOrigin,
+    /// Injected faults (none by default).
+    pub faults: AutopilotFaults,
+}
+
+/// Faults the simulated autopilot can inject, each at a time [s] since it started (scenario
+/// table `[faults]`). Every field is optional.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotFaults {
+    /// No LOCAL_POSITION_NED or ATTITUDE in [from, to) (heartbeats go on).
+    pub telemetry_stall_s: Option<[f64; 2]>,
+    /// Telemetry no faster than this, whatever SET_MESSAGE_INTERVAL asked [Hz].
+    pub telemetry_rate_hz: Option<f64>,
+    /// The pilot switches to position hold at this time.
+    pub pilot_hold_at_s: Option<f64>,
+    /// LOCAL_POSITION_NED and ATTITUDE carry NaN in [from, to).
+    pub nan_telemetry_s: Option<[f64; 2]>,
+    /// LOCAL_POSITION_NED claims a position 10 km away in [from, to).
+    pub absurd_telemetry_s: Option<[f64; 2]>,
+    /// The autopilot's MAVLink side restarts at this time: sequence numbers and
+    /// time_boot_ms start again from 0 and the message intervals fall back to their
+    /// defaults (the vehicle flies on in its mode).
+    pub reboot_at_s: Option<f64>,
+}
+
+fn within(window: Option<[f64; 2]>, t: f64) -> bool {
+    window.is_some_and(|[a, b]| t >= a && t < b)
 }
 
 impl AutopilotSetup {
@@ -141,6 +168,10 @@ pub async fn run(
     let mut sim_t = 0.0;
     let timeout = setup.setpoint_timeout_s();
     let home_yaw = setup.start.angles.z;
+    let faults = setup.faults.clone();
+    let (mut pilot_done, mut reboot_done) = (false, false);
+    // time_boot_ms counts from here (moves on a reboot).
+    let mut boot_t = 0.0;
 
     loop {
         tokio::select! {
@@ -177,6 +208,25 @@ pub async fn run(
             }
             _ = tick.tick() => {
                 let t = now_s();
+                if let Some(at) = faults.pilot_hold_at_s.filter(|at| !pilot_done && t >= *at) {
+                    warn!(at, "SITL fault: the pilot switches to position hold");
+                    mode = Mode::Hold;
+                    pilot_done = true;
+                }
+                if let Some(at) = faults.reboot_at_s.filter(|at| !reboot_done && t >= *at) {
+                    warn!(at, "SITL fault: autopilot MAVLink restart");
+                    seq = 0;
+                    boot_t = t;
+                    rates = Rates {
+                        position_interval_s: 0.25,
+                        attitude_interval_s: 0.25,
+                        next_position: t,
+                        next_attitude: t,
+                        next_heartbeat: t,
+                        next_ext: t,
+                    };
+                    reboot_done = true;
+                }
                 // Loss of setpoints while in the external mode: the profile's failsafe.
                 let fresh = last_setpoint.filter(|(ts, _)| t - ts <= timeout);
                 if mode == Mode::External && fresh.is_none() && last_setpoint.is_some() {
@@ -206,7 +256,7 @@ pub async fn run(
                 }
                 truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
                 if let Some(to) = peer {
-                    for msg in telemetry(t, &mut rates, &state, mode, armed, &setup, &mut rng) {
+                    for msg in telemetry(t, boot_t, &mut rates, &state, mode, armed, &setup, &mut rng) {
                         send(&socket, to, setup.system_id, &mut seq, &msg).await;
                     }
                 }
@@ -398,8 +448,10 @@ fn wind(setup: &AutopilotSetup, gust: &mut Vector3<f64>, rng: &mut ChaCha8Rng) -
     setup.wind_ned + *gust
 }
 
+#[allow(clippy::too_many_arguments)]
 fn telemetry(
     t: f64,
+    boot_t: f64,
     r: &mut Rates,
     s: &DroneState,
     mode: Mode,
@@ -408,7 +460,12 @@ fn telemetry(
     rng: &mut ChaCha8Rng,
 ) -> Vec<MavMessage> {
     let mut out = Vec::new();
-    let ms = (t * 1e3) as u32;
+    let ms = ((t - boot_t).max(0.0) * 1e3) as u32;
+    let f = &setup.faults;
+    let stalled = within(f.telemetry_stall_s, t);
+    let nan = within(f.nan_telemetry_s, t);
+    let absurd = within(f.absurd_telemetry_s, t);
+    let min_interval = f.telemetry_rate_hz.map_or(0.0, |hz| 1.0 / hz);
     if t >= r.next_heartbeat {
         r.next_heartbeat = t + 1.0;
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
@@ -442,13 +499,19 @@ fn telemetry(
             },
         }));
     }
-    if t >= r.next_position {
-        r.next_position = (r.next_position + r.position_interval_s).max(t);
+    if t >= r.next_position && !stalled {
+        r.next_position = (r.next_position + r.position_interval_s.max(min_interval)).max(t);
         let pn = |rng: &mut ChaCha8Rng| setup.position_noise_m * crate::sim::gaussian(rng);
         let vn = |rng: &mut ChaCha8Rng| setup.velocity_noise_mps * crate::sim::gaussian(rng);
         out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
             time_boot_ms: ms,
-            x: (s.pos.x + pn(rng)) as f32,
+            x: if nan {
+                f32::NAN
+            } else if absurd {
+                (s.pos.x + 10_000.0) as f32
+            } else {
+                (s.pos.x + pn(rng)) as f32
+            },
             y: (s.pos.y + pn(rng)) as f32,
             z: (s.pos.z + pn(rng)) as f32,
             vx: (s.vel.x + vn(rng)) as f32,
@@ -456,11 +519,11 @@ fn telemetry(
             vz: (s.vel.z + vn(rng)) as f32,
         }));
     }
-    if t >= r.next_attitude {
-        r.next_attitude = (r.next_attitude + r.attitude_interval_s).max(t);
+    if t >= r.next_attitude && !stalled {
+        r.next_attitude = (r.next_attitude + r.attitude_interval_s.max(min_interval)).max(t);
         out.push(MavMessage::ATTITUDE(ATTITUDE_DATA {
             time_boot_ms: ms,
-            roll: s.angles.x as f32,
+            roll: if nan { f32::NAN } else { s.angles.x as f32 },
             pitch: s.angles.y as f32,
             yaw: s.angles.z as f32,
             rollspeed: s.rates.x as f32,
