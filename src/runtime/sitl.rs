@@ -175,20 +175,20 @@ impl Scenario {
             ("faults.nan_telemetry_s", f.nan_telemetry_s),
             ("faults.absurd_telemetry_s", f.absurd_telemetry_s),
         ] {
-            if let Some([from, to]) = w {
-                if !(from.is_finite() && from >= 0.0 && to > from) {
-                    return Err(bad(k, from, "must be [from, to) with 0 <= from < to"));
-                }
+            if let Some([from, to]) = w
+                && !(from.is_finite() && from >= 0.0 && to > from)
+            {
+                return Err(bad(k, from, "must be [from, to) with 0 <= from < to"));
             }
         }
         for (k, v) in [
             ("faults.pilot_hold_at_s", f.pilot_hold_at_s),
             ("faults.reboot_at_s", f.reboot_at_s),
         ] {
-            if let Some(v) = v {
-                if !(v.is_finite() && v >= 0.0) {
-                    return Err(bad(k, v, "must be a time >= 0"));
-                }
+            if let Some(v) = v
+                && !(v.is_finite() && v >= 0.0)
+            {
+                return Err(bad(k, v, "must be a time >= 0"));
             }
         }
         if let Some(hz) = f.telemetry_rate_hz {
