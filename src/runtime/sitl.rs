@@ -191,14 +191,14 @@ impl Scenario {
                 return Err(bad(k, v, "must be a time >= 0"));
             }
         }
-        if let Some(hz) = f.telemetry_rate_hz {
-            if !(hz.is_finite() && hz > 0.0) {
-                return Err(bad(
-                    "faults.telemetry_rate_hz",
-                    hz,
-                    "must be greater than 0",
-                ));
-            }
+        if let Some(hz) = f.telemetry_rate_hz
+            && !(hz.is_finite() && hz > 0.0)
+        {
+            return Err(bad(
+                "faults.telemetry_rate_hz",
+                hz,
+                "must be greater than 0",
+            ));
         }
         for (k, v) in [
             ("deck_height_m", s.deck_height_m),
