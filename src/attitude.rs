@@ -53,14 +53,15 @@ pub struct AttitudeCommand {
 }
 
 impl AttitudeCommand {
-    /// Level, holding `heading_enu_rad`, zero climb rate, hover thrust (`g_mps2`): what the
-    /// drone is told while its telemetry cannot be trusted.
-    pub fn level_hover(heading_enu_rad: f64, g_mps2: f64) -> Self {
+    /// Level, holding `heading_enu_rad`, climbing at `climb_mps` (0: hover) with hover
+    /// thrust (`g_mps2`): what the drone is told while its telemetry cannot be trusted —
+    /// higher is never less safe over the deck.
+    pub fn level_climb(heading_enu_rad: f64, climb_mps: f64, g_mps2: f64) -> Self {
         Self {
             roll_rad: 0.0,
             pitch_rad: 0.0,
             heading_enu_rad,
-            climb_rate_mps: 0.0,
+            climb_rate_mps: climb_mps,
             specific_thrust_mps2: g_mps2,
             tilt_limited: false,
         }

@@ -269,6 +269,8 @@ pub struct Cascading {
 pub struct Failsafe {
     pub boat_input_hold_s: f64,
     pub peer_lost_after_s: f64,
+    /// Drone: climb rate [m/s] commanded (level) while its telemetry is stale or unusable.
+    pub telemetry_lost_climb_mps: f64,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).
@@ -484,6 +486,17 @@ impl Config {
 
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
+        non_negative(
+            "failsafe.telemetry_lost_climb_mps",
+            c.failsafe.telemetry_lost_climb_mps,
+        )?;
+        if c.failsafe.telemetry_lost_climb_mps > c.uav.wmax_mps {
+            return invalid(
+                "failsafe.telemetry_lost_climb_mps",
+                c.failsafe.telemetry_lost_climb_mps,
+                "must not exceed uav.wmax_mps",
+            );
+        }
         positive(
             "boat_autopilot.velocity_tau_s",
             c.boat_autopilot.velocity_tau_s,

@@ -22,7 +22,7 @@ use super::flightlog::{self, DroneDecision, JsonLog};
 use super::mavio::{Inbound, MavIo, UnixClock};
 use super::peer::{Incoming, LinkStats, PeerSession};
 use crate::config::Config;
-use crate::control::uav::{UavController, UavMode};
+use crate::control::uav::{UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::wire::{Key, Role};
@@ -94,6 +94,8 @@ pub struct DroneReport {
     pub stale_telemetry_steps: u64,
     /// Level hover setpoints sent while telemetry was stale or unusable.
     pub hover_setpoints: u64,
+    /// Telemetry samples refused as implausible (a jump no vehicle can make).
+    pub implausible_telemetry: u64,
     pub mavlink_parse_errors: u64,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
@@ -173,6 +175,7 @@ pub async fn run(
         fallback_steps: 0,
         stale_telemetry_steps: 0,
         hover_setpoints: 0,
+        implausible_telemetry: 0,
         mavlink_parse_errors: 0,
         tlog_frames: 0,
         link: LinkStats::default(),
@@ -186,6 +189,8 @@ pub async fn run(
     let mut last_heading_enu_rad: Option<f64> = None;
     // Since when telemetry has been stale or unusable while commanding.
     let mut telemetry_bad_since: Option<f64> = None;
+    let mut gate = TelemetryGate::default();
+    let mut rate_requests = 0u32;
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
 
@@ -249,8 +254,11 @@ pub async fn run(
                         if tel.origin.is_none() {
                             send_mav!(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
                         }
-                        // Ask again each second until the rates are right: the request can be lost.
-                        if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
+                        // Ask in the first seconds whatever comes (a stream at the right rate
+                        // may be someone else's request), then again each second while the
+                        // rates are wrong: a request can be lost, an autopilot can restart.
+                        rate_requests += 1;
+                        if rate_requests <= 3 || tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
                             send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
                             send_mav!(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
                         }
@@ -266,7 +274,25 @@ pub async fn run(
                 report.steps += 1;
                 let Some(sys) = tel.system_id else { continue };
                 let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
-                let usable = fresh.and_then(|(_, pos)| mav::measurement(pos, tel.attitude.as_ref(), &opts.frames));
+                let usable = fresh
+                    .and_then(|(at, pos)| {
+                        mav::measurement(pos, tel.attitude.as_ref(), &opts.frames)
+                            .map(|m| dead_reckoned(m, t - at))
+                    })
+                    .and_then(|m| match gate.check(t, m) {
+                        Verdict::Plausible => Some(m),
+                        Verdict::Reset => {
+                            warn!(h = m.vertical.h, px = m.planar.px, py = m.planar.py, "telemetry jumped and stayed there: accepting it as a position reset");
+                            Some(m)
+                        }
+                        Verdict::Implausible => {
+                            report.implausible_telemetry += 1;
+                            if report.implausible_telemetry == 1 || report.implausible_telemetry.is_multiple_of(20) {
+                                warn!(h = m.vertical.h, px = m.planar.px, py = m.planar.py, "implausible telemetry (a jump no vehicle can make): holding");
+                            }
+                            None
+                        }
+                    });
                 // Telemetry fault while commanding: the autopilot would fly on with the last
                 // setpoint (ArduPilot for GUID_TIMEOUT, 3 s; PX4 for COM_OF_LOSS_T), which may
                 // be a descent. Hold instead: level, zero climb rate, the last heading; after
@@ -283,7 +309,11 @@ pub async fn run(
                         break;
                     }
                     if let Some(heading) = last_heading_enu_rad {
-                        let hover = crate::attitude::AttitudeCommand::level_hover(heading, config.uav.g_mps2);
+                        let hover = crate::attitude::AttitudeCommand::level_climb(
+                            heading,
+                            config.failsafe.telemetry_lost_climb_mps,
+                            config.uav.g_mps2,
+                        );
                         send_mav!(mav::attitude_target(&hover, &thrust, sys, (t * 1e3) as u32));
                         report.setpoints_sent += 1;
                         report.hover_setpoints += 1;
@@ -304,7 +334,7 @@ pub async fn run(
                         }
                         report.stale_telemetry_steps += 1;
                         if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps.is_multiple_of(20) {
-                            warn!("telemetry stale: holding (level, zero climb rate)");
+                            warn!("telemetry stale: holding level, climbing slowly");
                         }
                     }
                     continue;
@@ -312,7 +342,6 @@ pub async fn run(
                 let _ = pos;
                 let Some(m) = usable else {
                     report.stale_telemetry_steps += 1;
-                    warn!("non-finite telemetry: holding (level, zero climb rate)");
                     continue;
                 };
                 if phase == Phase::WaitingTelemetry {
@@ -456,6 +485,89 @@ pub async fn run(
     Ok(report)
 }
 
+/// `m` moved on by `age_s` with its own velocity: telemetry is a sample from the past, and
+/// at 5 Hz (or during a short stall) the difference matters.
+fn dead_reckoned(mut m: UavMeasurement, age_s: f64) -> UavMeasurement {
+    let age = age_s.clamp(0.0, TELEMETRY_STALE_AFTER_S);
+    m.planar.px += m.planar.vx * age;
+    m.planar.py += m.planar.vy * age;
+    m.vertical.h += m.vertical.w * age;
+    m
+}
+
+/// What the telemetry gate makes of a sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Verdict {
+    Plausible,
+    /// Implausible at first, but consistent with itself for [`RESET_AFTER_S`]: the
+    /// estimator's origin moved (an EKF reset), and the controller must follow.
+    Reset,
+    Implausible,
+}
+
+/// Rejects telemetry that jumps further from the last accepted sample than the vehicle could
+/// have flown (its velocity plus 10 m/s² either way, and 2 m of noise).
+#[derive(Default)]
+struct TelemetryGate {
+    last: Option<(f64, UavMeasurement)>,
+    /// Since when samples have been refused, and the first refused one.
+    refusing: Option<(f64, UavMeasurement)>,
+}
+
+/// Refused samples that agree with one another this long are a reset [s].
+const RESET_AFTER_S: f64 = 1.0;
+
+impl TelemetryGate {
+    fn consistent(a: (f64, UavMeasurement), t: f64, m: &UavMeasurement) -> bool {
+        let (t0, p) = a;
+        let dt = (t - t0).max(0.0);
+        let predicted = dead_reckoned_any(p, dt);
+        let dp = ((m.planar.px - predicted.planar.px).powi(2)
+            + (m.planar.py - predicted.planar.py).powi(2)
+            + (m.vertical.h - predicted.vertical.h).powi(2))
+        .sqrt();
+        let dv = ((m.planar.vx - p.planar.vx).powi(2)
+            + (m.planar.vy - p.planar.vy).powi(2)
+            + (m.vertical.w - p.vertical.w).powi(2))
+        .sqrt();
+        dp <= 2.0 + 5.0 * dt * dt + 2.0 * dt && dv <= 2.0 + 10.0 * dt
+    }
+
+    fn check(&mut self, t: f64, m: UavMeasurement) -> Verdict {
+        let Some(last) = self.last else {
+            self.last = Some((t, m));
+            return Verdict::Plausible;
+        };
+        if Self::consistent(last, t, &m) {
+            self.last = Some((t, m));
+            self.refusing = None;
+            return Verdict::Plausible;
+        }
+        match self.refusing {
+            Some(first) if Self::consistent(first, t, &m) => {
+                if t - first.0 >= RESET_AFTER_S {
+                    self.last = Some((t, m));
+                    self.refusing = None;
+                    Verdict::Reset
+                } else {
+                    Verdict::Implausible
+                }
+            }
+            _ => {
+                self.refusing = Some((t, m));
+                Verdict::Implausible
+            }
+        }
+    }
+}
+
+fn dead_reckoned_any(mut m: UavMeasurement, dt: f64) -> UavMeasurement {
+    m.planar.px += m.planar.vx * dt;
+    m.planar.py += m.planar.vy * dt;
+    m.vertical.h += m.vertical.w * dt;
+    m
+}
+
 impl Phase {
     /// The snake_case name, as in JSON.
     pub fn name(self) -> &'static str {
@@ -515,5 +627,77 @@ fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot:
             tel.on_ground = e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
         }
         _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::{PlanarState, VerticalState};
+
+    fn at(px: f64, vx: f64, h: f64, w: f64) -> UavMeasurement {
+        UavMeasurement {
+            planar: PlanarState::new(px, 0.0, vx, 0.0),
+            vertical: VerticalState { h, w },
+            heading_enu_rad: 0.0,
+        }
+    }
+
+    #[test]
+    fn telemetry_is_moved_on_by_its_age_but_no_further_than_the_stale_limit() {
+        let m = dead_reckoned(at(10.0, 2.0, 5.0, -0.5), 0.1);
+        assert!((m.planar.px - 10.2).abs() < 1e-12);
+        assert!((m.vertical.h - 4.95).abs() < 1e-12);
+        let far = dead_reckoned(at(10.0, 2.0, 5.0, -0.5), 60.0);
+        assert!((far.planar.px - (10.0 + 2.0 * TELEMETRY_STALE_AFTER_S)).abs() < 1e-12);
+        assert_eq!(
+            dead_reckoned(at(1.0, 1.0, 1.0, 1.0), -1.0),
+            at(1.0, 1.0, 1.0, 1.0)
+        );
+    }
+
+    #[test]
+    fn the_gate_passes_flight_refuses_jumps_and_follows_a_lasting_reset() {
+        let mut g = TelemetryGate::default();
+        // Flying east at 5 m/s, sampled at 20 Hz.
+        for k in 0..40 {
+            let t = k as f64 * 0.05;
+            assert_eq!(
+                g.check(t, at(5.0 * t, 5.0, 5.0, 0.0)),
+                Verdict::Plausible,
+                "k {k}"
+            );
+        }
+        // A 10 km jump for half a second: refused, then the old track is accepted again.
+        for k in 40..50 {
+            let t = k as f64 * 0.05;
+            assert_eq!(
+                g.check(t, at(10_000.0, 5.0, 5.0, 0.0)),
+                Verdict::Implausible
+            );
+        }
+        assert_eq!(g.check(2.5, at(12.5, 5.0, 5.0, 0.0)), Verdict::Plausible);
+        // A 30 m jump that stays (an estimator reset): refused for a second, then followed.
+        let mut verdicts = Vec::new();
+        for k in 51..90 {
+            let t = k as f64 * 0.05;
+            verdicts.push(g.check(t, at(30.0 + 5.0 * t, 5.0, 5.0, 0.0)));
+        }
+        assert_eq!(verdicts[0], Verdict::Implausible);
+        assert_eq!(verdicts.iter().filter(|v| **v == Verdict::Reset).count(), 1);
+        assert_eq!(*verdicts.last().unwrap(), Verdict::Plausible);
+        let first_accepted = verdicts
+            .iter()
+            .position(|v| *v != Verdict::Implausible)
+            .unwrap();
+        assert_eq!(
+            first_accepted, 20,
+            "accepted after {first_accepted} samples"
+        );
+        // Velocity that jumps by 50 m/s is refused too.
+        assert_eq!(
+            g.check(4.55, at(30.0 + 5.0 * 4.55, 55.0, 5.0, 0.0)),
+            Verdict::Implausible
+        );
     }
 }

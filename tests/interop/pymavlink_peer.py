@@ -4,7 +4,8 @@
 Part 1 plays a minimal ArduCopter to the drone daemon (`rendezvous uav`) and checks its
 setpoint stream: identity (component 191, MAV_TYPE_ONBOARD_CONTROLLER), telemetry-rate
 requests, the GUIDED_NOGPS mode request, rate, unit quaternions, thrust range, type_mask; then
-the failsafes: telemetry stall -> setpoints stop, telemetry back -> they resume, the pilot
+the failsafes: telemetry stall -> level, slowly climbing hold setpoints, telemetry back -> the
+controller's setpoints resume, the pilot
 switching to LOITER -> the daemon stops commanding and exits.
 
 Part 2 reads the built-in simulated autopilot (`rendezvous autopilot`) with pymavlink: its
@@ -14,6 +15,7 @@ Usage: pymavlink_peer.py PATH_TO_RENDEZVOUS_BINARY. Prints one JSON object; exit
 """
 
 import json
+import math
 import os
 import socket
 import subprocess
@@ -138,7 +140,16 @@ def part1(binary, result):
     check(all(0.3 <= s[1].thrust <= 0.7 for s in steady), "hover thrust far from 0.5")
     during_stall = [s for s in setpoints if stall[0] + 0.6 <= s[0] < stall[1]]
     after_stall = [s for s in setpoints if stall[1] + 0.3 <= s[0] < loiter_at]
-    check(not during_stall, f"{len(during_stall)} setpoints sent on stale telemetry")
+    # Stale telemetry: the daemon holds the drone level and climbing slowly (ArduPilot thrust
+    # above 0.5 is a climb) instead of leaving it on its last, possibly descending, setpoint.
+    def tilt(q):
+        w, x, y, z = q
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        return max(abs(roll), abs(pitch))
+    check(len(during_stall) >= 10, f"only {len(during_stall)} hold setpoints on stale telemetry")
+    check(all(tilt(s[1].q) < 1e-3 for s in during_stall), "hold setpoints on stale telemetry not level")
+    check(all(s[1].thrust > 0.5 for s in during_stall), "hold setpoints on stale telemetry do not climb")
     check(len(after_stall) > 20, "setpoints did not resume after telemetry returned")
     after_loiter = [s for s in setpoints if s[0] >= loiter_at + 1.2]
     check(not after_loiter, f"{len(after_loiter)} setpoints after the pilot switched to LOITER")
