@@ -381,6 +381,7 @@ fn uav(args: UavArgs) -> Result<ExitCode> {
         },
         timeout_s: args.timeout,
         solver_time_limit: true,
+        inline_solves: false,
         log_dir: args.log.flight_dir("drone")?,
     };
     let rt = runtime()?;
@@ -423,6 +424,7 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
         deck_radius_m: 1.0,
         timeout_s: args.timeout,
         solver_time_limit: true,
+        inline_solves: false,
         log_dir: args.log.flight_dir("boat")?,
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,

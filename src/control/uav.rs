@@ -278,7 +278,8 @@ impl UavController {
         if (self.p.algorithm == Algorithm::Cascading || stale)
             && let Some(b) = boat_now
         {
-            report.guarded = self.guard_descent(&mut command, m, &b);
+            let age_s = report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts);
+            report.guarded = self.guard_descent(&mut command, m, &b, age_s);
         }
         let age_s = report.peer_age_steps.map(|l| l as f64 * self.p.ts);
         if age_s.is_some_and(|a| a > self.p.peer_lost_after_s) {
@@ -477,14 +478,27 @@ impl UavController {
     /// plan horizontally, the planned descent no longer matches the true distance. The guard
     /// bounds the climb command from below by the measured margin to the unsafe region,
     /// `w_des ≥ −(h − h_min(d)) / (τw + DESCENT_GUARD_HORIZON_S)`, so the drone never
-    /// descends faster than it can stop before the boundary. Returns whether it acted.
-    fn guard_descent(&self, c: &mut UavCommand, m: &UavMeasurement, boat: &PlanarState) -> bool {
+    /// descends faster than it can stop before the boundary. The boat is taken to be
+    /// farther than its estimate by how far it can have strayed from it since the data were
+    /// fresh, `½·a_max·age²` (at most ds): an estimate extrapolated over a lossy link can be
+    /// a metre off after a second. Returns whether it acted.
+    fn guard_descent(
+        &self,
+        c: &mut UavCommand,
+        m: &UavMeasurement,
+        boat: &PlanarState,
+        age_s: f64,
+    ) -> bool {
         let tau_w = self.p.attitude.tau_w;
         let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
         // The tighter of the bounds now and where both are heading within the horizon.
         let g = &self.p.geometry;
-        let bound_now = g.min_height(m.planar.distance(boat));
-        let bound_ahead = g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)));
+        let boat_amax = self.p.usv.axes[0].amax * std::f64::consts::SQRT_2;
+        let stray = (0.5 * boat_amax * age_s * age_s).min(g.ds);
+        let margin_d = stray;
+        let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
+        let bound_ahead =
+            g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
         let margin = m.vertical.h - bound_now.max(bound_ahead);
         let floor = (-margin / horizon).clamp(self.p.wmin, self.p.wmax);
         if c.w_des < floor {

@@ -63,6 +63,10 @@ pub struct BoatOptions {
     pub timeout_s: f64,
     /// Give each QP a wall-time limit (off on a simulated clock, where solves take no time).
     pub solver_time_limit: bool,
+    /// Run cascading outer solves in the driver loop instead of the blocking pool: on a
+    /// simulated clock, where a solve takes no time, this keeps flights deterministic
+    /// (tokio's paused clock does not wait for blocking tasks).
+    pub inline_solves: bool,
     /// Flight folder for `boat.decisions.jsonl` (and `boat.tlog`); `None`: no logs.
     pub log_dir: Option<std::path::PathBuf>,
     /// A boat autopilot's MAVLink connection string instead of the simulated hull.
@@ -185,82 +189,8 @@ pub async fn run(
     let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UsvJobDone>> = None;
     loop {
         tokio::select! {
+            biased;
             _ = shutdown.cancelled() => break,
-            // Cascading: an outer solve finished on the blocking pool.
-            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
-                job = None;
-                usv.handle_job_result(done?);
-                for msg in std::iter::from_fn(|| usv.poll_transmit()) {
-                    link.send(&msg);
-                }
-                link.flush(&socket, opts.peer).await;
-            }
-            item = async {
-                match &mut plant {
-                    Plant::Autopilot { mav, .. } => mav.recv().await,
-                    Plant::Hull { .. } => std::future::pending().await,
-                }
-            } => {
-                let Plant::Autopilot { tel, mav, .. } = &mut plant else { continue };
-                match item {
-                    Some(Inbound::Message { system_id, message, .. }) => {
-                        on_mavlink(system_id, message, now_s(), tel);
-                        if let Some(id) = tel.system_id {
-                            mav.set_system_id(id);
-                        }
-                    }
-                    Some(Inbound::Error(e)) => {
-                        report.mavlink_parse_errors += 1;
-                        debug!(error = %e, "boat MAVLink read error");
-                    }
-                    None => anyhow::bail!("boat MAVLink connection closed"),
-                }
-            }
-            r = socket.recv_from(&mut buf) => {
-                let (n, _) = r?;
-                match link.handle_datagram(now_us(), &buf[..n]) {
-                    Ok(Incoming::Control(m)) => usv.handle_peer(m),
-                    Ok(Incoming::Finished { landed }) => {
-                        info!(landed, "drone finished");
-                        report.finished = true;
-                        break;
-                    }
-                    Ok(Incoming::Origin(o)) => {
-                        if shared_origin != Some(o) {
-                            info!(?o, "shared frame origin (the drone's)");
-                        }
-                        shared_origin = Some(o);
-                    }
-                    Ok(Incoming::Internal) => {}
-                    Err(e) => debug!(error = %e, "peer datagram rejected"),
-                }
-                link.flush(&socket, opts.peer).await;
-            }
-            _ = slow.tick() => {
-                if let Some(d) = decisions.as_mut() {
-                    d.flush();
-                }
-                link.handle_timer(now_us());
-                link.flush(&socket, opts.peer).await;
-                let t = now_s();
-                if let Plant::Autopilot { mav, tel, .. } = &mut plant
-                    && t - last_heartbeat >= 1.0
-                {
-                    last_heartbeat = t;
-                    mav.send(&mav::onboard_heartbeat()).await;
-                    if let Some(sys) = tel.system_id {
-                        if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
-                            mav.send(&mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ)).await;
-                        }
-                        if tel.origin.is_none() {
-                            mav.send(&mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID)).await;
-                        }
-                    }
-                }
-                if t > opts.timeout_s {
-                    break;
-                }
-            }
             _ = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
@@ -350,7 +280,89 @@ pub async fn run(
                     link.send(&msg);
                 }
                 if let Some(j) = usv.poll_job() {
-                    job = Some(tokio::task::spawn_blocking(move || j.run()));
+                    if opts.inline_solves {
+                        usv.handle_job_result(j.run());
+                        for msg in std::iter::from_fn(|| usv.poll_transmit()) {
+                            link.send(&msg);
+                        }
+                    } else {
+                        job = Some(tokio::task::spawn_blocking(move || j.run()));
+                    }
+                }
+                link.flush(&socket, opts.peer).await;
+            }
+            _ = slow.tick() => {
+                if let Some(d) = decisions.as_mut() {
+                    d.flush();
+                }
+                link.handle_timer(now_us());
+                link.flush(&socket, opts.peer).await;
+                let t = now_s();
+                if let Plant::Autopilot { mav, tel, .. } = &mut plant
+                    && t - last_heartbeat >= 1.0
+                {
+                    last_heartbeat = t;
+                    mav.send(&mav::onboard_heartbeat()).await;
+                    if let Some(sys) = tel.system_id {
+                        if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
+                            mav.send(&mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ)).await;
+                        }
+                        if tel.origin.is_none() {
+                            mav.send(&mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID)).await;
+                        }
+                    }
+                }
+                if t > opts.timeout_s {
+                    break;
+                }
+            }
+            // Cascading: an outer solve finished on the blocking pool.
+            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
+                job = None;
+                usv.handle_job_result(done?);
+                for msg in std::iter::from_fn(|| usv.poll_transmit()) {
+                    link.send(&msg);
+                }
+                link.flush(&socket, opts.peer).await;
+            }
+            item = async {
+                match &mut plant {
+                    Plant::Autopilot { mav, .. } => mav.recv().await,
+                    Plant::Hull { .. } => std::future::pending().await,
+                }
+            } => {
+                let Plant::Autopilot { tel, mav, .. } = &mut plant else { continue };
+                match item {
+                    Some(Inbound::Message { system_id, message, .. }) => {
+                        on_mavlink(system_id, message, now_s(), tel);
+                        if let Some(id) = tel.system_id {
+                            mav.set_system_id(id);
+                        }
+                    }
+                    Some(Inbound::Error(e)) => {
+                        report.mavlink_parse_errors += 1;
+                        debug!(error = %e, "boat MAVLink read error");
+                    }
+                    None => anyhow::bail!("boat MAVLink connection closed"),
+                }
+            }
+            r = socket.recv_from(&mut buf) => {
+                let (n, _) = r?;
+                match link.handle_datagram(now_us(), &buf[..n]) {
+                    Ok(Incoming::Control(m)) => usv.handle_peer(m),
+                    Ok(Incoming::Finished { landed }) => {
+                        info!(landed, "drone finished");
+                        report.finished = true;
+                        break;
+                    }
+                    Ok(Incoming::Origin(o)) => {
+                        if shared_origin != Some(o) {
+                            info!(?o, "shared frame origin (the drone's)");
+                        }
+                        shared_origin = Some(o);
+                    }
+                    Ok(Incoming::Internal) => {}
+                    Err(e) => debug!(error = %e, "peer datagram rejected"),
                 }
                 link.flush(&socket, opts.peer).await;
             }

@@ -31,9 +31,9 @@ use crate::wire::{Key, Role};
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
 /// Below this height above the deck [m], and no longer descending, the drone is on it.
 pub const CONTACT_HEIGHT_M: f64 = 0.03;
-/// The touchdown phase lasts at most this long [s] (from the landed height at ≥ 0.3 m/s
-/// the deck is a third of a second away).
-pub const TOUCHDOWN_TIMEOUT_S: f64 = 2.0;
+/// The touchdown phase lasts at most this long [s] (from the landed height at 0.15 m/s the
+/// deck is two thirds of a second away).
+pub const TOUCHDOWN_TIMEOUT_S: f64 = 3.0;
 /// Telemetry stale (or unusable) this long while commanding: ask the autopilot for its own
 /// position hold and let go [s].
 pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
@@ -58,6 +58,10 @@ pub struct DroneOptions {
     pub timeout_s: f64,
     /// Give each QP a wall-time limit (off on a simulated clock, where solves take no time).
     pub solver_time_limit: bool,
+    /// Run cascading outer solves in the driver loop instead of the blocking pool: on a
+    /// simulated clock, where a solve takes no time, this keeps flights deterministic
+    /// (tokio's paused clock does not wait for blocking tasks).
+    pub inline_solves: bool,
     /// Flight folder for `drone.tlog` and `drone.decisions.jsonl`; `None`: no logs.
     pub log_dir: Option<std::path::PathBuf>,
 }
@@ -191,6 +195,7 @@ pub async fn run(
     let mut telemetry_bad_since: Option<f64> = None;
     let mut gate = TelemetryGate::default();
     let mut rate_requests = 0u32;
+    let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
 
@@ -203,72 +208,8 @@ pub async fn run(
     let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UavJobDone>> = None;
     loop {
         tokio::select! {
+            biased;
             _ = shutdown.cancelled() => break,
-            // Cascading: an outer solve finished on the blocking pool.
-            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
-                job = None;
-                uav.handle_job_result(done?);
-                for msg in std::iter::from_fn(|| uav.poll_transmit()) {
-                    link.send(&msg);
-                }
-                link.flush(&peer_socket, opts.peer).await;
-            }
-            item = mav.recv() => {
-                match item {
-                    Some(Inbound::Message { system_id, message, .. }) => {
-                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
-                        if let Some(id) = tel.system_id {
-                            mav.set_system_id(id);
-                        }
-                    }
-                    Some(Inbound::Error(e)) => {
-                        report.mavlink_parse_errors += 1;
-                        debug!(error = %e, "MAVLink read error");
-                    }
-                    None => anyhow::bail!("MAVLink connection closed"),
-                }
-            }
-            r = peer_socket.recv_from(&mut buf) => {
-                let (n, _) = r?;
-                match link.handle_datagram(now_us(), &buf[..n]) {
-                    Ok(Incoming::Control(m)) => uav.handle_peer(m),
-                    Ok(_) => {}
-                    Err(e) => debug!(error = %e, "peer datagram rejected"),
-                }
-                link.flush(&peer_socket, opts.peer).await;
-            }
-            _ = slow.tick() => {
-                if let Some(d) = decisions.as_mut() {
-                    d.flush();
-                }
-                link.handle_timer(now_us());
-                if let Some(o) = tel.origin {
-                    link.send_origin(o);
-                }
-                link.flush(&peer_socket, opts.peer).await;
-                let t = now_s();
-                if t - last_heartbeat >= 1.0 {
-                    last_heartbeat = t;
-                    send_mav!(mav::onboard_heartbeat());
-                    if let Some(sys) = tel.system_id {
-                        if tel.origin.is_none() {
-                            send_mav!(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
-                        }
-                        // Ask in the first seconds whatever comes (a stream at the right rate
-                        // may be someone else's request), then again each second while the
-                        // rates are wrong: a request can be lost, an autopilot can restart.
-                        rate_requests += 1;
-                        if rate_requests <= 3 || tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
-                            send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
-                            send_mav!(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
-                        }
-                    }
-                }
-                if t > opts.timeout_s {
-                    warn!("mission timeout after {t:.1} s");
-                    break;
-                }
-            }
             _ = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
@@ -371,12 +312,34 @@ pub async fn run(
                     _ => {}
                 }
                 let step_started = std::time::Instant::now();
-                let step = uav.step(t, &m);
+                let mut step = uav.step(t, &m);
+                // The last decimetre: the controller's horizontal commands, and a constant
+                // gentle descent (half the touchdown limit) that no guard holds up, so the
+                // deck is met well within the touchdown limit.
+                if phase == Phase::Touchdown {
+                    let w_final = 0.5 * config.uav.wmin_land_mps;
+                    step.command.w_des = w_final;
+                    step.attitude = crate::attitude::command_angles(
+                        step.command.ax,
+                        step.command.ay,
+                        w_final,
+                        m.vertical.w,
+                        step.attitude.heading_enu_rad,
+                        &touchdown_attitude,
+                    );
+                }
                 for msg in std::iter::from_fn(|| uav.poll_transmit()) {
                     link.send(&msg);
                 }
                 if let Some(j) = uav.poll_job() {
-                    job = Some(tokio::task::spawn_blocking(move || j.run()));
+                    if opts.inline_solves {
+                        uav.handle_job_result(j.run());
+                        for msg in std::iter::from_fn(|| uav.poll_transmit()) {
+                            link.send(&msg);
+                        }
+                    } else {
+                        job = Some(tokio::task::spawn_blocking(move || j.run()));
+                    }
                 }
                 link.flush(&peer_socket, opts.peer).await;
                 if report.steps.is_multiple_of(20) {
@@ -471,6 +434,71 @@ pub async fn run(
                         set_phase(&mut phase, Phase::Handover, t);
                     }
                 }
+            }
+            _ = slow.tick() => {
+                if let Some(d) = decisions.as_mut() {
+                    d.flush();
+                }
+                link.handle_timer(now_us());
+                if let Some(o) = tel.origin {
+                    link.send_origin(o);
+                }
+                link.flush(&peer_socket, opts.peer).await;
+                let t = now_s();
+                if t - last_heartbeat >= 1.0 {
+                    last_heartbeat = t;
+                    send_mav!(mav::onboard_heartbeat());
+                    if let Some(sys) = tel.system_id {
+                        if tel.origin.is_none() {
+                            send_mav!(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
+                        }
+                        // Ask in the first seconds whatever comes (a stream at the right rate
+                        // may be someone else's request), then again each second while the
+                        // rates are wrong: a request can be lost, an autopilot can restart.
+                        rate_requests += 1;
+                        if rate_requests <= 3 || tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
+                            send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
+                            send_mav!(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
+                        }
+                    }
+                }
+                if t > opts.timeout_s {
+                    warn!("mission timeout after {t:.1} s");
+                    break;
+                }
+            }
+            // Cascading: an outer solve finished on the blocking pool.
+            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
+                job = None;
+                uav.handle_job_result(done?);
+                for msg in std::iter::from_fn(|| uav.poll_transmit()) {
+                    link.send(&msg);
+                }
+                link.flush(&peer_socket, opts.peer).await;
+            }
+            item = mav.recv() => {
+                match item {
+                    Some(Inbound::Message { system_id, message, .. }) => {
+                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
+                        if let Some(id) = tel.system_id {
+                            mav.set_system_id(id);
+                        }
+                    }
+                    Some(Inbound::Error(e)) => {
+                        report.mavlink_parse_errors += 1;
+                        debug!(error = %e, "MAVLink read error");
+                    }
+                    None => anyhow::bail!("MAVLink connection closed"),
+                }
+            }
+            r = peer_socket.recv_from(&mut buf) => {
+                let (n, _) = r?;
+                match link.handle_datagram(now_us(), &buf[..n]) {
+                    Ok(Incoming::Control(m)) => uav.handle_peer(m),
+                    Ok(_) => {}
+                    Err(e) => debug!(error = %e, "peer datagram rejected"),
+                }
+                link.flush(&peer_socket, opts.peer).await;
             }
         }
     }

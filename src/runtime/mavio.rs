@@ -174,6 +174,7 @@ async fn read_loop(
 ) {
     loop {
         let item = tokio::select! {
+            biased;
             _ = stop.cancelled() => break,
             r = conn.recv_raw() => match r {
                 Ok(raw) => {

@@ -399,6 +399,7 @@ pub async fn run(
         deck_radius_m: scenario.deck_radius_m,
         timeout_s: scenario.timeout_s + 5.0,
         solver_time_limit: options.clock == Clock::Wall,
+        inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
         mavlink: boat_mavlink,
         allow_arm: true,
@@ -422,6 +423,7 @@ pub async fn run(
         },
         timeout_s: scenario.timeout_s,
         solver_time_limit: options.clock == Clock::Wall,
+        inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
     };
     let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
@@ -530,7 +532,10 @@ async fn relay(
     let from_drone = std::sync::Arc::new(from_drone);
     let from_boat = std::sync::Arc::new(from_boat);
     loop {
+        // Biased: on the simulated clock both sides can be ready at one instant, and the
+        // order (hence each datagram's random draws) must not change from run to run.
         let (bytes, out, to) = tokio::select! {
+            biased;
             _ = shutdown.cancelled() => return,
             r = from_boat.recv_from(&mut a) => match r {
                 Ok((n, _)) => (a[..n].to_vec(), from_drone.clone(), drone),

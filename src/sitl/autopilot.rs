@@ -175,37 +175,8 @@ pub async fn run(
 
     loop {
         tokio::select! {
+            biased;
             _ = shutdown.cancelled() => break,
-            r = socket.recv_from(&mut buf) => {
-                let (n, from) = r?;
-                peer = Some(from);
-                let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
-                loop {
-                    match reader.read_message::<MavMessage>(MavlinkVersion::V2) {
-                        Ok((_h, msg)) => {
-                            let reply = handle(
-                                msg,
-                                &setup,
-                                now_s(),
-                                &mut mode,
-                                &mut armed,
-                                &mut last_setpoint,
-                                &mut rates,
-                                &mut stats,
-                            );
-                            if let Some(reply) = reply {
-                                send(&socket, from, setup.system_id, &mut seq, &reply).await;
-                            }
-                        }
-                        Err(mavlink::error::MessageReadError::Io(_)) => break,
-                        Err(e) => {
-                            stats.parse_errors += 1;
-                            debug!(error = %e, "unparsable MAVLink input");
-                            break;
-                        }
-                    }
-                }
-            }
             _ = tick.tick() => {
                 let t = now_s();
                 if let Some(at) = faults.pilot_hold_at_s.filter(|at| !pilot_done && t >= *at) {
@@ -258,6 +229,36 @@ pub async fn run(
                 if let Some(to) = peer {
                     for msg in telemetry(t, boot_t, &mut rates, &state, mode, armed, &setup, &mut rng) {
                         send(&socket, to, setup.system_id, &mut seq, &msg).await;
+                    }
+                }
+            }
+            r = socket.recv_from(&mut buf) => {
+                let (n, from) = r?;
+                peer = Some(from);
+                let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                loop {
+                    match reader.read_message::<MavMessage>(MavlinkVersion::V2) {
+                        Ok((_h, msg)) => {
+                            let reply = handle(
+                                msg,
+                                &setup,
+                                now_s(),
+                                &mut mode,
+                                &mut armed,
+                                &mut last_setpoint,
+                                &mut rates,
+                                &mut stats,
+                            );
+                            if let Some(reply) = reply {
+                                send(&socket, from, setup.system_id, &mut seq, &reply).await;
+                            }
+                        }
+                        Err(mavlink::error::MessageReadError::Io(_)) => break,
+                        Err(e) => {
+                            stats.parse_errors += 1;
+                            debug!(error = %e, "unparsable MAVLink input");
+                            break;
+                        }
                     }
                 }
             }

@@ -98,7 +98,67 @@ pub async fn run(
     publish(&hull);
     loop {
         tokio::select! {
+            biased;
             _ = shutdown.cancelled() => break,
+            _ = tick.tick() => {
+                let t = now_s();
+                if mode == ROVER_GUIDED {
+                    let since = *guided_since.get_or_insert(t);
+                    if setup.pilot_hold_after_s.is_some_and(|after| t - since >= after) {
+                        info!("SITL rover: the pilot switches to HOLD");
+                        mode = ROVER_HOLD;
+                    }
+                }
+                let velocity = target
+                    .filter(|(at, _)| armed && mode == ROVER_GUIDED && t - at <= GUIDED_TIMEOUT_S)
+                    .map_or([0.0, 0.0], |(_, v)| v);
+                while sim_t + 1e-3 <= t {
+                    let mut a = [
+                        (velocity[0] - hull.vel.x) / setup.velocity_tau_s,
+                        (velocity[1] - hull.vel.y) / setup.velocity_tau_s,
+                    ];
+                    let norm = a[0].hypot(a[1]);
+                    if norm > setup.hull.max_accel {
+                        a = a.map(|x| x * setup.hull.max_accel / norm);
+                    }
+                    if !armed {
+                        a = [0.0, 0.0];
+                    }
+                    hull.step(&setup.hull, a, 1e-3);
+                    sim_t += 1e-3;
+                }
+                publish(&hull);
+                let Some(to) = peer else { continue };
+                if t >= next_heartbeat {
+                    next_heartbeat = t + 1.0;
+                    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                    if armed {
+                        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                    }
+                    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                        custom_mode: mode,
+                        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+                        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        base_mode: base,
+                        system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
+                        mavlink_version: 3,
+                    });
+                    send(&socket, to, setup.system_id, &mut seq, &hb).await;
+                }
+                if t >= next_position {
+                    next_position = (next_position + position_interval_s).max(t);
+                    let p = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                        time_boot_ms: (t * 1e3) as u32,
+                        x: hull.pos.x as f32,
+                        y: hull.pos.y as f32,
+                        z: 0.0,
+                        vx: hull.vel.x as f32,
+                        vy: hull.vel.y as f32,
+                        vz: 0.0,
+                    });
+                    send(&socket, to, setup.system_id, &mut seq, &p).await;
+                }
+            }
             r = socket.recv_from(&mut buf) => {
                 let (n, from) = r?;
                 peer = Some(from);
@@ -180,65 +240,6 @@ pub async fn run(
                     if let Some(reply) = reply {
                         send(&socket, from, setup.system_id, &mut seq, &reply).await;
                     }
-                }
-            }
-            _ = tick.tick() => {
-                let t = now_s();
-                if mode == ROVER_GUIDED {
-                    let since = *guided_since.get_or_insert(t);
-                    if setup.pilot_hold_after_s.is_some_and(|after| t - since >= after) {
-                        info!("SITL rover: the pilot switches to HOLD");
-                        mode = ROVER_HOLD;
-                    }
-                }
-                let velocity = target
-                    .filter(|(at, _)| armed && mode == ROVER_GUIDED && t - at <= GUIDED_TIMEOUT_S)
-                    .map_or([0.0, 0.0], |(_, v)| v);
-                while sim_t + 1e-3 <= t {
-                    let mut a = [
-                        (velocity[0] - hull.vel.x) / setup.velocity_tau_s,
-                        (velocity[1] - hull.vel.y) / setup.velocity_tau_s,
-                    ];
-                    let norm = a[0].hypot(a[1]);
-                    if norm > setup.hull.max_accel {
-                        a = a.map(|x| x * setup.hull.max_accel / norm);
-                    }
-                    if !armed {
-                        a = [0.0, 0.0];
-                    }
-                    hull.step(&setup.hull, a, 1e-3);
-                    sim_t += 1e-3;
-                }
-                publish(&hull);
-                let Some(to) = peer else { continue };
-                if t >= next_heartbeat {
-                    next_heartbeat = t + 1.0;
-                    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                    if armed {
-                        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                    }
-                    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                        custom_mode: mode,
-                        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
-                        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                        base_mode: base,
-                        system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
-                        mavlink_version: 3,
-                    });
-                    send(&socket, to, setup.system_id, &mut seq, &hb).await;
-                }
-                if t >= next_position {
-                    next_position = (next_position + position_interval_s).max(t);
-                    let p = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                        time_boot_ms: (t * 1e3) as u32,
-                        x: hull.pos.x as f32,
-                        y: hull.pos.y as f32,
-                        z: 0.0,
-                        vx: hull.vel.x as f32,
-                        vy: hull.vel.y as f32,
-                        vz: 0.0,
-                    });
-                    send(&socket, to, setup.system_id, &mut seq, &p).await;
                 }
             }
         }
