@@ -271,6 +271,8 @@ pub struct Failsafe {
     pub peer_lost_after_s: f64,
     /// Drone: climb rate [m/s] commanded (level) while its telemetry is stale or unusable.
     pub telemetry_lost_climb_mps: f64,
+    /// Drone: the boat's assumed deviation from its last plan, as an acceleration [m/s²].
+    pub boat_stray_accel_mps2: f64,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).
@@ -486,6 +488,10 @@ impl Config {
 
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
+        non_negative(
+            "failsafe.boat_stray_accel_mps2",
+            c.failsafe.boat_stray_accel_mps2,
+        )?;
         non_negative(
             "failsafe.telemetry_lost_climb_mps",
             c.failsafe.telemetry_lost_climb_mps,

@@ -189,6 +189,7 @@ fn the_documented_flags_are_in_help() {
                 "step",
                 "landing",
                 "delay",
+                "faults",
                 "--json",
                 "--algorithm",
             ][..],

@@ -493,8 +493,7 @@ impl UavController {
         let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
         // The tighter of the bounds now and where both are heading within the horizon.
         let g = &self.p.geometry;
-        let boat_amax = self.p.usv.axes[0].amax * std::f64::consts::SQRT_2;
-        let stray = (0.5 * boat_amax * age_s * age_s).min(g.ds);
+        let stray = (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds);
         let margin_d = stray;
         let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
         let bound_ahead =
