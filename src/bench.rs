@@ -552,10 +552,7 @@ pub fn faults(
                 touchdown_distance_m: s.touchdown_distance_m,
                 max_setpoint_gap_ms: s.max_setpoint_gap_ms,
                 solver_failures: s.solver_failures,
-                final_phase: serde_json::to_value(s.final_phase)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_string))
-                    .unwrap_or_else(|| format!("{:?}", s.final_phase)),
+                final_phase: s.final_phase.name().to_string(),
             })
         })
         .collect()

@@ -262,7 +262,7 @@ pub async fn run(
                 } else if usable.is_some() {
                     telemetry_bad_since = None;
                 }
-                let Some((_, pos)) = fresh else {
+                if fresh.is_none() {
                     if phase != Phase::WaitingTelemetry {
                         if let Some(d) = decisions.as_mut() {
                             d.write(&DroneDecision {
@@ -279,8 +279,7 @@ pub async fn run(
                         }
                     }
                     continue;
-                };
-                let _ = pos;
+                }
                 let Some(m) = usable else {
                     report.stale_telemetry_steps += 1;
                     continue;
@@ -513,13 +512,17 @@ pub async fn run(
     Ok(report)
 }
 
-/// `m` moved on by `age_s` with its own velocity: telemetry is a sample from the past, and
-/// at 5 Hz (or during a short stall) the difference matters.
-fn dead_reckoned(mut m: UavMeasurement, age_s: f64) -> UavMeasurement {
-    let age = age_s.clamp(0.0, TELEMETRY_STALE_AFTER_S);
-    m.planar.px += m.planar.vx * age;
-    m.planar.py += m.planar.vy * age;
-    m.vertical.h += m.vertical.w * age;
+/// `m` moved on by `age_s` (at most the stale limit) with its own velocity: telemetry is a
+/// sample from the past, and at 5 Hz (or during a short stall) the difference matters.
+fn dead_reckoned(m: UavMeasurement, age_s: f64) -> UavMeasurement {
+    moved_on(m, age_s.clamp(0.0, TELEMETRY_STALE_AFTER_S))
+}
+
+/// `m` moved on by `dt` with its own velocity.
+fn moved_on(mut m: UavMeasurement, dt: f64) -> UavMeasurement {
+    m.planar.px += m.planar.vx * dt;
+    m.planar.py += m.planar.vy * dt;
+    m.vertical.h += m.vertical.w * dt;
     m
 }
 
@@ -549,7 +552,7 @@ impl TelemetryGate {
     fn consistent(a: (f64, UavMeasurement), t: f64, m: &UavMeasurement) -> bool {
         let (t0, p) = a;
         let dt = (t - t0).max(0.0);
-        let predicted = dead_reckoned_any(p, dt);
+        let predicted = moved_on(p, dt);
         let dp = ((m.planar.px - predicted.planar.px).powi(2)
             + (m.planar.py - predicted.planar.py).powi(2)
             + (m.vertical.h - predicted.vertical.h).powi(2))
@@ -587,13 +590,6 @@ impl TelemetryGate {
             }
         }
     }
-}
-
-fn dead_reckoned_any(mut m: UavMeasurement, dt: f64) -> UavMeasurement {
-    m.planar.px += m.planar.vx * dt;
-    m.planar.py += m.planar.vy * dt;
-    m.vertical.h += m.vertical.w * dt;
-    m
 }
 
 impl Phase {
