@@ -190,6 +190,24 @@ pub fn encode(key: &Key, role: Role, seq: u64, body: &Body) -> Result<Vec<u8>, W
     Ok(out)
 }
 
+/// Signs arbitrary payload bytes as a datagram of `role_byte` — for fuzzing what lies behind
+/// the MAC (the body decoder and everything after it); real senders use [`encode`].
+#[doc(hidden)]
+pub fn seal_raw(key: &Key, role_byte: u8, seq: u64, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + TAG_LEN);
+    out.extend_from_slice(&MAGIC);
+    out.push(VERSION);
+    out.push(role_byte);
+    out.extend_from_slice(&seq.to_le_bytes());
+    out.extend_from_slice(&(payload.len().min(u16::MAX as usize) as u16).to_le_bytes());
+    out.extend_from_slice(payload);
+    let mut mac = key.mac();
+    mac.update(&out);
+    let tag = mac.finalize().into_bytes();
+    out.extend_from_slice(&tag[..TAG_LEN]);
+    out
+}
+
 /// Checks and decodes a datagram. Does not check replay: see [`ReplayWindow`].
 pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
     if bytes.len() > MAX_DATAGRAM {

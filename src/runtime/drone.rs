@@ -512,6 +512,47 @@ pub async fn run(
     Ok(report)
 }
 
+/// Fuzzing entry for the MAVLink input path: frames parsed from `bytes` as the reader task
+/// does (MAVLink 1 and 2, CRC-checked), each message folded into the daemon's telemetry, and
+/// the telemetry turned into a measurement and passed through the gate, as a control step
+/// would. Must never panic, whatever the bytes.
+#[doc(hidden)]
+pub fn fuzz_mavlink_input(bytes: &[u8]) {
+    use mavlink::Message;
+    let mut tel = Telemetry {
+        position: None,
+        attitude: None,
+        mode: None,
+        armed: false,
+        on_ground: false,
+        system_id: None,
+        origin: None,
+    };
+    let mut gate = TelemetryGate::default();
+    let frames = Frames {
+        origin_enu_m: [0.0; 3],
+        deck_height_m: 0.0,
+    };
+    let mut reader = mavlink::MavlinkReader::new(bytes);
+    let mut t = 0.0;
+    for _ in 0..1000 {
+        let raw = match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => raw,
+            Err(mavlink::error::MessageReadError::Io(_)) => break,
+            Err(_) => continue,
+        };
+        if let Ok(msg) = MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+            on_mavlink(raw.system_id(), msg, t, &mut tel, Autopilot::Ardupilot);
+        }
+        t += 0.05;
+        if let Some((_, pos)) = &tel.position
+            && let Some(m) = mav::measurement(pos, tel.attitude.as_ref(), &frames)
+        {
+            let _ = gate.check(t, dead_reckoned(m, 0.01));
+        }
+    }
+}
+
 /// `m` moved on by `age_s` (at most the stale limit) with its own velocity: telemetry is a
 /// sample from the past, and at 5 Hz (or during a short stall) the difference matters.
 fn dead_reckoned(m: UavMeasurement, age_s: f64) -> UavMeasurement {
