@@ -669,6 +669,7 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
         clock: args.clock,
         log_dir: args.log.root(),
     };
+    let touchdown_limit_mps = config.uav.wmin_land_mps;
     let summary = sitl_run::runtime(args.clock)?.block_on(async {
         tokio::select! {
             r = sitl_run::run(config, scenario, options) => r,
@@ -684,9 +685,11 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
         );
         match summary.landing_time_s {
             Some(t) if summary.landed => println!(
-                "landed on the deck {t:.2} s after taking control: touchdown at {:.2} m/s, {:.2} m from the deck centre",
+                "landed on the deck {t:.2} s after taking control: {:.2} m/s at the landed height, {:.2} m from the deck centre; deck contact at {:.2} m/s (limit {:.2})",
                 summary.touchdown_speed_mps.unwrap_or(f64::NAN),
-                summary.touchdown_distance_m.unwrap_or(f64::NAN)
+                summary.touchdown_distance_m.unwrap_or(f64::NAN),
+                summary.contact_speed_mps.unwrap_or(f64::NAN),
+                touchdown_limit_mps
             ),
             _ => println!(
                 "did not land on the deck (final phase {:?})",

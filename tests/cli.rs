@@ -228,6 +228,7 @@ fn sitl_json_on_the_simulated_clock_without_logs() {
         "max_setpoint_gap_ms",
         "flight_dir",
         "boat_autopilot",
+        "contact_speed_mps",
     ] {
         assert!(v.get(k).is_some(), "missing {k}");
     }

@@ -53,6 +53,13 @@ fn assert_good(s: &SitlSummary, what: &str) {
         s.touchdown_speed_mps.unwrap() >= -0.5,
         "{what}: hard touchdown"
     );
+    // The deck is met within the touchdown limit (uav.wmin_land_mps), measured at contact.
+    let limit = rendezvous::config::Config::default().uav.wmin_land_mps;
+    let contact = s.contact_speed_mps.expect("a contact speed when landed");
+    assert!(
+        contact >= limit,
+        "{what}: deck contact at {contact:.3} m/s, limit {limit}"
+    );
     // Real time on a shared machine: a solve can hit its wall-time limit now and then; each
     // such step follows the previous plan (tested in tests/control.rs). Rare, not zero.
     assert!(

@@ -558,7 +558,7 @@ fn controlled_gap(arrivals: &[f64], drone: &[DroneDecision]) -> bool {
     // active phase is what matters, and the decision log's step times give the same rate.
     let active: Vec<f64> = drone
         .iter()
-        .filter(|d| d.phase == "active" && d.setpoint.is_some())
+        .filter(|d| (d.phase == "active" || d.phase == "touchdown") && d.setpoint.is_some())
         .map(|d| d.t_s)
         .collect();
     let gap = active.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
@@ -584,8 +584,11 @@ fn decision_figures(
                 .then(|| active.last())
                 .flatten()
         });
-    let min_margin = active
+    // The safety margin counts down to the deck: the touchdown phase (landed height to
+    // contact) is still under the drone's control.
+    let min_margin = drone
         .iter()
+        .filter(|d| d.phase == "active" || d.phase == "touchdown")
         .filter_map(|d| d.safety_margin_m)
         .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.min(v))));
     let mut episodes: Vec<Episode> = Vec::new();
