@@ -51,19 +51,20 @@ pub struct Timing {
 }
 
 impl Timing {
+    /// Nearest-rank percentiles (as `review` computes them) and the mean of the finite
+    /// samples.
     pub fn of(v: &[f64]) -> Self {
-        let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        if s.is_empty() {
+        let finite: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        if finite.is_empty() {
             return Self::default();
         }
-        s.sort_by(f64::total_cmp);
-        let rank = |q: f64| s[((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1];
+        let p = crate::review::Percentiles::of(&finite);
         Self {
-            mean_ms: s.iter().sum::<f64>() / s.len() as f64,
-            median_ms: rank(0.5),
-            p99_ms: rank(0.99),
-            max_ms: s[s.len() - 1],
-            samples: s.len(),
+            mean_ms: finite.iter().sum::<f64>() / finite.len() as f64,
+            median_ms: p.p50,
+            p99_ms: p.p99,
+            max_ms: p.max,
+            samples: finite.len(),
         }
     }
 }

@@ -368,11 +368,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
         for i in 0..=n {
             if !Self::soft_active(data, i) {
-                self.sig[i] = SVector::zeros();
-                self.t_s[i] = SVector::from_element(1.0);
-                self.t_p[i] = SVector::from_element(1.0);
-                self.l_s[i] = SVector::zeros();
-                self.l_p[i] = SVector::zeros();
+                self.clear_soft_stage(i);
                 continue;
             }
             for j in 0..NC {
@@ -386,6 +382,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 self.l_p[i][j] = data.rho;
             }
         }
+    }
+
+    /// A stage without soft rows: slacks and multipliers at neutral values that no sum sees.
+    fn clear_soft_stage(&mut self, i: usize) {
+        self.sig[i] = SVector::zeros();
+        self.t_s[i] = SVector::from_element(1.0);
+        self.t_p[i] = SVector::from_element(1.0);
+        self.l_s[i] = SVector::zeros();
+        self.l_p[i] = SVector::zeros();
     }
 
     /// The previous solution shifted one stage: inputs (last one repeated), states rolled
@@ -418,11 +423,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
         for i in 0..=n {
             if !Self::soft_active(data, i) {
-                self.sig[i] = SVector::zeros();
-                self.t_s[i] = SVector::from_element(1.0);
-                self.t_p[i] = SVector::from_element(1.0);
-                self.l_s[i] = SVector::zeros();
-                self.l_p[i] = SVector::zeros();
+                self.clear_soft_stage(i);
                 continue;
             }
             for j in 0..NC {

@@ -106,6 +106,7 @@ pub struct DroneReport {
     pub link: LinkStats,
 }
 
+#[derive(Default)]
 struct Telemetry {
     position: Option<(
         f64,
@@ -158,15 +159,7 @@ pub async fn run(
         .map(|d| d.as_micros() as u64)
         .unwrap_or(0);
     let mut link = PeerSession::new(opts.key.clone(), Role::Drone, config, unix_us);
-    let mut tel = Telemetry {
-        position: None,
-        attitude: None,
-        mode: None,
-        armed: false,
-        on_ground: false,
-        system_id: None,
-        origin: None,
-    };
+    let mut tel = Telemetry::default();
     let mut phase = Phase::WaitingTelemetry;
     let mut report = DroneReport {
         phase,
@@ -519,15 +512,7 @@ pub async fn run(
 #[doc(hidden)]
 pub fn fuzz_mavlink_input(bytes: &[u8]) {
     use mavlink::Message;
-    let mut tel = Telemetry {
-        position: None,
-        attitude: None,
-        mode: None,
-        armed: false,
-        on_ground: false,
-        system_id: None,
-        origin: None,
-    };
+    let mut tel = Telemetry::default();
     let mut gate = TelemetryGate::default();
     let frames = Frames {
         origin_enu_m: [0.0; 3],
