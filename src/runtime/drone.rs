@@ -229,8 +229,9 @@ pub async fn run(
                     });
                 // Telemetry fault while commanding: the autopilot would fly on with the last
                 // setpoint (ArduPilot for GUID_TIMEOUT, 3 s; PX4 for COM_OF_LOSS_T), which may
-                // be a descent. Hold instead: level, zero climb rate, the last heading; after
-                // TELEMETRY_LOST_HANDOVER_S ask for the autopilot's own position hold.
+                // be a descent. Hold instead: level, the last heading, climbing at
+                // failsafe.telemetry_lost_climb_mps; after TELEMETRY_LOST_HANDOVER_S ask for the
+                // autopilot's own position hold.
                 if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming) {
                     let since = *telemetry_bad_since.get_or_insert(t);
                     if phase != Phase::Streaming && t - since >= TELEMETRY_LOST_HANDOVER_S {
