@@ -125,6 +125,29 @@ enum BenchWhat {
         #[arg(long, value_name = "DIR", default_value = "sitl/faults")]
         dir: PathBuf,
     },
+    /// Real-time SITL landings one after another in this process for an hour, with its
+    /// resident memory and open descriptors sampled: passes (exit 0) when every landing
+    /// landed, no setpoint was missed, memory grew at most 1 MB and no descriptor leaked
+    /// after the warm-up; exit 3 otherwise. Algorithms take turns unless --algorithm.
+    Soak {
+        /// How long to keep flying [s].
+        #[arg(long, value_name = "S", default_value_t = 3600.0)]
+        duration_s: f64,
+        /// Growth is measured from the first landing that ends after this [s].
+        #[arg(long, value_name = "S", default_value_t = 300.0)]
+        warmup_s: f64,
+        /// Period of the background memory sampler [s].
+        #[arg(long, value_name = "S", default_value_t = 5.0)]
+        sample_s: f64,
+        /// Scenario flown [default: the built-in thesis scenario]; its seed moves by one
+        /// per landing.
+        #[arg(long, value_name = "F")]
+        scenario: Option<PathBuf>,
+        /// Keep every landing's flight folder under DIR (default: a scratch folder, emptied
+        /// after each landing).
+        #[arg(long, value_name = "DIR")]
+        keep_logs: Option<PathBuf>,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -753,6 +776,71 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
         None => Algorithm::ALL.to_vec(),
     };
     match args.what {
+        BenchWhat::Soak {
+            duration_s,
+            warmup_s,
+            sample_s,
+            scenario,
+            keep_logs,
+        } => {
+            use rendezvous::runtime::sitl::Scenario;
+            let scenario = match &scenario {
+                Some(path) => Scenario::load(path)?,
+                None => Scenario::thesis(),
+            };
+            let options = bench::soak::SoakOptions {
+                duration_s,
+                warmup_s,
+                sample_s,
+                algorithms: all.clone(),
+                keep_logs,
+            };
+            let bar = indicatif::ProgressBar::new_spinner();
+            let r = bench::soak::soak(&config, &scenario, &options, &|l| {
+                bar.set_message(format!(
+                    "landing {} ({}) {:?} at {:.0} s: RSS {} KiB, {} fds",
+                    l.index + 1,
+                    l.algorithm,
+                    l.outcome,
+                    l.end_t_s,
+                    l.rss_kb,
+                    l.fds
+                ));
+                bar.tick();
+            })?;
+            bar.finish_and_clear();
+            if args.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{:.0} s, {} landings: {} landed, {} unsafe, {} missed setpoints, largest gap {:.1} ms, {} solver failures",
+                    r.duration_s,
+                    r.landings,
+                    r.landed,
+                    r.unsafe_landings,
+                    r.missed_setpoints,
+                    r.max_setpoint_gap_ms,
+                    r.solver_failures
+                );
+                println!(
+                    "memory after warm-up ({:.0} s): {} KiB, growth {} KiB (limit {}), end {} KiB, peak {} KiB",
+                    r.warmup_s,
+                    r.rss_warm_kb,
+                    r.rss_growth_kb,
+                    bench::soak::MAX_RSS_GROWTH_KB,
+                    r.rss_end_kb,
+                    r.rss_peak_kb
+                );
+                println!(
+                    "descriptors after warm-up: {}, max {}, growth {}",
+                    r.fds_warm, r.fds_max, r.fds_growth
+                );
+                println!("{}", if r.passed { "passed" } else { "FAILED" });
+            }
+            if !r.passed {
+                return Ok(ExitCode::from(3));
+            }
+        }
         BenchWhat::Horizon { runs, steps, max } => {
             let mut results = Vec::new();
             for &a in &all {

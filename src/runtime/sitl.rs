@@ -252,6 +252,9 @@ pub struct SitlSummary {
     /// Rate [Hz] and largest gap [ms] of the stream as the autopilot received it.
     pub setpoint_rate_hz: f64,
     pub max_setpoint_gap_ms: f64,
+    /// Control steps without a setpoint at the autopilot (a gap over 1.5 Ts counts
+    /// `round(gap / Ts) − 1`), from the first setpoint to the last.
+    pub missed_setpoints: u64,
     pub max_quaternion_norm_error: f64,
     pub min_thrust: f32,
     pub max_thrust: f32,
@@ -495,6 +498,7 @@ pub async fn run(
         setpoints_sent: drone_report.setpoints_sent,
         setpoint_rate_hz: rate,
         max_setpoint_gap_ms: gap,
+        missed_setpoints: stats.missed_setpoints(config.ts()),
         max_quaternion_norm_error: stats.max_quaternion_norm_error,
         min_thrust: stats.min_thrust,
         max_thrust: stats.max_thrust,

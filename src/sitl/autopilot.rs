@@ -118,6 +118,17 @@ impl StreamStats {
         let gap = a.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
         ((a.len() - 1) as f64 / span, gap * 1e3)
     }
+
+    /// Control steps whose setpoint never arrived, from the first setpoint to the last: a
+    /// gap of more than 1.5 periods counts as `round(gap / period) − 1` missed steps.
+    pub fn missed_setpoints(&self, period_s: f64) -> u64 {
+        self.arrivals
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .filter(|gap| *gap > 1.5 * period_s)
+            .map(|gap| ((gap / period_s).round() as u64).saturating_sub(1))
+            .sum()
+    }
 }
 
 struct Rates {

@@ -9,6 +9,8 @@
 //! - [`landing`]: landing time, success and worst violation per algorithm, in the thesis
 //!   scenario and in seeded randomised scenarios around it (Table 5.2's setting).
 //! - [`delay`]: landing and safety against link delay, loss and a dropout.
+//! - [`faults`]: every fault scenario in the SITL, each algorithm, scored safe or not.
+//! - [`soak::soak`]: an hour of real-time SITL landings with memory and descriptors sampled.
 //!
 //! Timing is wall time of the real code on this machine; runs of a campaign are spread over
 //! the cores with rayon, except where timing is measured (one run at a time there, so that
@@ -18,6 +20,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
+
+pub mod soak;
 
 use crate::config::{Algorithm, Config};
 use crate::sim::{self, SimError, SimOptions, SimSummary};
