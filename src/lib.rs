@@ -22,6 +22,7 @@ pub mod qp;
 pub mod review;
 pub mod runtime;
 pub mod safety;
+pub mod signing;
 pub mod sim;
 pub mod sitl;
 pub mod tlog;

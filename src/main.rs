@@ -125,6 +125,18 @@ enum BenchWhat {
         #[arg(long, value_name = "DIR", default_value = "sitl/faults")]
         dir: PathBuf,
     },
+    /// Two real-time SITL landings, quiet and with junk datagrams flooding the drone
+    /// daemon's peer port: the setpoint latency (tick to socket) of each and the difference.
+    /// Exit 0 when both land, nothing is missed and the flood adds at most 5 ms (p99 and
+    /// max); 3 otherwise.
+    Flood {
+        /// Junk datagrams per second.
+        #[arg(long, value_name = "HZ", default_value_t = 100_000.0)]
+        rate: f64,
+        /// Scenario flown [default: the built-in thesis scenario].
+        #[arg(long, value_name = "F")]
+        scenario: Option<PathBuf>,
+    },
     /// Real-time SITL landings one after another in this process for an hour, with its
     /// resident memory and open descriptors sampled: passes (exit 0) when every landing
     /// landed, no setpoint was missed, memory grew at most 1 MB and no descriptor leaked
@@ -181,6 +193,8 @@ struct AutopilotArgs {
     /// Stop after this long [s].
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     timeout: f64,
+    #[command(flatten)]
+    signing: SigningArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -212,6 +226,8 @@ struct UavArgs {
     /// Give up after this long [s].
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
+    #[command(flatten)]
+    signing: SigningArgs,
     #[command(flatten)]
     log: LogArgs,
     /// Print the final report as one JSON object on stdout.
@@ -247,10 +263,39 @@ struct UsvArgs {
     #[arg(long, value_name = "S", default_value_t = 300.0)]
     timeout: f64,
     #[command(flatten)]
+    signing: SigningArgs,
+    #[command(flatten)]
     log: LogArgs,
     /// Print the final report as one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// MAVLink 2 signing of the autopilot link; shared by `uav`, `usv` and `autopilot`.
+#[derive(clap::Args, Debug)]
+struct SigningArgs {
+    /// Sign the MAVLink link with this key (64 hex digits or 32 raw bytes; the file must
+    /// not be readable by others) and refuse unsigned input. The key the autopilot holds
+    /// (e.g. MAVProxy `signing setup PASS`: the key is sha256 of PASS). Never logged.
+    #[arg(long, value_name = "F")]
+    mavlink_key: Option<PathBuf>,
+    /// With --mavlink-key: still accept unsigned input (counted), e.g. while an autopilot
+    /// is being moved to signing. Frames with a wrong signature are refused regardless.
+    #[arg(long, requires = "mavlink_key")]
+    mavlink_accept_unsigned: bool,
+}
+
+impl SigningArgs {
+    fn load(&self) -> Result<Option<rendezvous::signing::LinkSigning>> {
+        let Some(path) = &self.mavlink_key else {
+            return Ok(None);
+        };
+        Ok(Some(rendezvous::signing::LinkSigning {
+            key: rendezvous::signing::SigningKey::load(path)?,
+            link_id: 0,
+            require: !self.mavlink_accept_unsigned,
+        }))
+    }
 }
 
 /// Where flight logs go; shared by `uav`, `usv` and `sitl`.
@@ -285,23 +330,7 @@ impl LogArgs {
 
 /// Reads the pre-shared key, refusing files others can read.
 fn read_key(path: &std::path::Path) -> Result<rendezvous::wire::Key> {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(path)
-            .with_context(|| format!("cannot read key file {}", path.display()))?
-            .permissions()
-            .mode();
-        if mode & 0o077 != 0 {
-            anyhow::bail!(
-                "key file {} is readable by others (mode {:o}); chmod 600 it",
-                path.display(),
-                mode & 0o777
-            );
-        }
-    }
-    let bytes =
-        std::fs::read(path).with_context(|| format!("cannot read key file {}", path.display()))?;
+    let bytes = rendezvous::signing::read_secret_file(path)?;
     let trimmed = bytes.strip_suffix(b"\n").unwrap_or(&bytes);
     rendezvous::wire::Key::new(trimmed).with_context(|| format!("key file {}", path.display()))
 }
@@ -358,6 +387,7 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         scenario.autopilot = a;
     }
     let config = Config::default();
+    let signing = args.signing.load()?;
     runtime()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
@@ -368,7 +398,8 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
             tokio::time::sleep(std::time::Duration::from_secs_f64(timeout)).await;
             stop.cancel();
         });
-        let (setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
+        let (mut setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
+        setup.signing = signing;
         let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
         let (truth_tx, _truth_rx) =
             tokio::sync::watch::channel(rendezvous::sitl::autopilot::Truth {
@@ -377,11 +408,19 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
                 mode: setup.start_mode,
                 armed: setup.armed,
             });
-        until_signal(
+        let stats = until_signal(
             shutdown.clone(),
             rendezvous::sitl::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
         )
         .await?;
+        eprintln!(
+            "{} setpoints received{}",
+            stats.setpoints,
+            stats.signing.map_or(String::new(), |s| format!(
+                "; signing: {} signed sent, {} accepted, {} refused unsigned, {} refused bad signature, {} refused replayed",
+                s.signed_sent, s.accepted_signed, s.rejected_unsigned, s.rejected_bad_signature, s.rejected_replay
+            ))
+        );
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
@@ -406,6 +445,7 @@ fn uav(args: UavArgs) -> Result<ExitCode> {
         solver_time_limit: true,
         inline_solves: false,
         log_dir: args.log.flight_dir("drone")?,
+        signing: args.signing.load()?,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {
@@ -449,6 +489,13 @@ fn usv(args: UsvArgs) -> Result<ExitCode> {
         solver_time_limit: true,
         inline_solves: false,
         log_dir: args.log.flight_dir("boat")?,
+        signing: match (&args.mavlink, &args.signing.mavlink_key) {
+            (Some(_), _) => args.signing.load()?,
+            (None, Some(_)) => anyhow::bail!(
+                "--mavlink-key signs the boat autopilot link: it needs --mavlink (the simulated hull has no MAVLink link)"
+            ),
+            (None, None) => None,
+        },
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,
     };
@@ -691,6 +738,7 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
     let options = sitl_run::SitlOptions {
         clock: args.clock,
         log_dir: args.log.root(),
+        peer_flood_hz: None,
     };
     let touchdown_limit_mps = config.uav.wmin_land_mps;
     let summary = sitl_run::runtime(args.clock)?.block_on(async {
@@ -776,6 +824,45 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
         None => Algorithm::ALL.to_vec(),
     };
     match args.what {
+        BenchWhat::Flood { rate, scenario } => {
+            use rendezvous::runtime::sitl::Scenario;
+            let scenario = match &scenario {
+                Some(path) => Scenario::load(path)?,
+                None => Scenario::thesis(),
+            };
+            let a = args.algorithm.unwrap_or(Algorithm::Centralised);
+            let r = bench::flood::flood(&config, &scenario, a, rate)?;
+            if args.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{a}: setpoint latency, control tick to MAVLink socket");
+                for (name, run) in [("quiet", &r.quiet), ("flooded", &r.flooded)] {
+                    let l = &run.setpoint_latency_ms;
+                    println!(
+                        "{name:<8} {:>8.0} junk/s  p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms  gap {:.1} ms  missed {}  landed {}  peer ok {} / rejected {}",
+                        run.achieved_hz,
+                        l.p50,
+                        l.p99,
+                        l.max,
+                        run.max_setpoint_gap_ms,
+                        run.missed_setpoints,
+                        run.landed,
+                        run.peer_received,
+                        run.peer_rejected
+                    );
+                }
+                println!(
+                    "flood adds {:+.3} ms at p99, {:+.3} ms at max (limit {} ms): {}",
+                    r.delay_p99_ms,
+                    r.delay_max_ms,
+                    bench::flood::MAX_DELAY_MS,
+                    if r.passed { "passed" } else { "FAILED" }
+                );
+            }
+            if !r.passed {
+                return Ok(ExitCode::from(3));
+            }
+        }
         BenchWhat::Soak {
             duration_s,
             warmup_s,

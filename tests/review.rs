@@ -33,6 +33,7 @@ fn flight() -> &'static (SitlSummary, PathBuf) {
         let options = SitlOptions {
             clock: Clock::Sim,
             log_dir: Some(scratch("flights")),
+            peer_flood_hz: None,
         };
         let s = sitl::fly(config, Scenario::thesis(), options).unwrap();
         let dir = s.flight_dir.clone().expect("logging was on");

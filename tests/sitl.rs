@@ -15,6 +15,7 @@ fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSumm
         sitl::SitlOptions {
             clock,
             log_dir: None,
+            peer_flood_hz: None,
         },
     )
     .unwrap()

@@ -17,6 +17,7 @@ fn real_time_stream_is_20_hz_without_gaps() {
         SitlOptions {
             clock: Clock::Wall,
             log_dir: None,
+            peer_flood_hz: None,
         },
     )
     .unwrap();

@@ -10,6 +10,7 @@
 //!   scenario and in seeded randomised scenarios around it (Table 5.2's setting).
 //! - [`delay`]: landing and safety against link delay, loss and a dropout.
 //! - [`faults`]: every fault scenario in the SITL, each algorithm, scored safe or not.
+//! - [`flood::flood`]: the setpoint stream's latency with junk flooding the peer port.
 //! - [`soak::soak`]: an hour of real-time SITL landings with memory and descriptors sampled.
 //!
 //! Timing is wall time of the real code on this machine; runs of a campaign are spread over
@@ -21,6 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
+pub mod flood;
 pub mod soak;
 
 use crate::config::{Algorithm, Config};
@@ -539,6 +541,7 @@ pub fn faults(
             let options = SitlOptions {
                 clock: Clock::Sim,
                 log_dir: None,
+                peer_flood_hz: None,
             };
             let s = fly(c.clone(), scenario.clone(), options)
                 .map_err(|e| anyhow::anyhow!("{name} ({a}): {e}"))?;

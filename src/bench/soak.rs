@@ -169,6 +169,7 @@ pub fn soak(
                 SitlOptions {
                     clock: Clock::Wall,
                     log_dir: Some(log_root.clone()),
+                    peer_flood_hz: None,
                 },
             ))?;
             if options.keep_logs.is_none()

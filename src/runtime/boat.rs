@@ -73,6 +73,8 @@ pub struct BoatOptions {
     pub mavlink: Option<String>,
     /// With `mavlink`: arm and switch to GUIDED without a pilot.
     pub allow_arm: bool,
+    /// With `mavlink`: MAVLink 2 signing on the boat autopilot link; `None`: unsigned.
+    pub signing: Option<crate::signing::LinkSigning>,
 }
 
 /// What the daemon did. Field names are a stable interface (`usv --json`).
@@ -87,6 +89,8 @@ pub struct BoatReport {
     pub stale_telemetry_steps: u64,
     pub released: bool,
     pub mavlink_parse_errors: u64,
+    /// With `--mavlink` and signing: what it signed, accepted and refused.
+    pub mavlink_signing: Option<crate::signing::SigningStats>,
     pub link: LinkStats,
 }
 
@@ -157,8 +161,16 @@ pub async fn run(
         }
         Some(address) => {
             let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::BOAT_TLOG)?;
-            let mav =
-                MavIo::connect(address, 1, mav::ONBOARD_COMPUTER_COMPONENT, tlog, clock).await?;
+            let signer = opts.signing.as_ref().map(|s| s.signer());
+            let mav = MavIo::connect(
+                address,
+                1,
+                mav::ONBOARD_COMPUTER_COMPONENT,
+                tlog,
+                clock,
+                signer,
+            )
+            .await?;
             Plant::Autopilot {
                 mav: Box::new(mav),
                 tel: BoatTelemetry::default(),
@@ -343,6 +355,12 @@ pub async fn run(
                         report.mavlink_parse_errors += 1;
                         debug!(error = %e, "boat MAVLink read error");
                     }
+                    Some(Inbound::Rejected { system_id, message_id, reason }) => {
+                        let n = mav.signing_stats().map_or(0, |s| s.rejected());
+                        if n.is_power_of_two() {
+                            warn!(system_id, message_id, %reason, count = n, "boat MAVLink frame refused by signing");
+                        }
+                    }
                     None => anyhow::bail!("boat MAVLink connection closed"),
                 }
             }
@@ -376,6 +394,7 @@ pub async fn run(
         ..
     } = plant
     {
+        report.mavlink_signing = mav.signing_stats();
         // Done: stop the boat where it is, if we were the ones driving it.
         if let Some(sys) = tel.system_id
             && commanding

@@ -64,6 +64,8 @@ pub struct DroneOptions {
     pub inline_solves: bool,
     /// Flight folder for `drone.tlog` and `drone.decisions.jsonl`; `None`: no logs.
     pub log_dir: Option<std::path::PathBuf>,
+    /// MAVLink 2 signing on the autopilot link; `None`: unsigned.
+    pub signing: Option<crate::signing::LinkSigning>,
 }
 
 /// The mission phase.
@@ -92,6 +94,9 @@ pub struct DroneReport {
     /// Time [s] since start at which the autopilot accepted the external mode.
     pub active_since_s: Option<f64>,
     pub setpoints_sent: u64,
+    /// From each control tick's scheduled instant to its setpoint handed to the MAVLink
+    /// socket [ms] (wake-up, solves and all the step does): p50, p99, max.
+    pub setpoint_latency_ms: crate::review::Percentiles,
     pub steps: u64,
     pub solver_failures: u64,
     pub fallback_steps: u64,
@@ -101,6 +106,8 @@ pub struct DroneReport {
     /// Telemetry samples refused as implausible (a jump no vehicle can make).
     pub implausible_telemetry: u64,
     pub mavlink_parse_errors: u64,
+    /// What MAVLink signing signed, accepted and refused (`null` without signing).
+    pub mavlink_signing: Option<crate::signing::SigningStats>,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: LinkStats,
@@ -147,6 +154,7 @@ pub async fn run(
         mav::ONBOARD_COMPUTER_COMPONENT,
         tlog,
         clock,
+        opts.signing.as_ref().map(|s| s.signer()),
     )
     .await?;
     let start = tokio::time::Instant::now();
@@ -161,12 +169,15 @@ pub async fn run(
     let mut link = PeerSession::new(opts.key.clone(), Role::Drone, config, unix_us);
     let mut tel = Telemetry::default();
     let mut phase = Phase::WaitingTelemetry;
+    // Frames refused by signing so far (the first, second, fourth… are logged).
+    let mut rejected: u64 = 0;
     let mut report = DroneReport {
         phase,
         landed: false,
         landing_time_s: None,
         active_since_s: None,
         setpoints_sent: 0,
+        setpoint_latency_ms: Default::default(),
         steps: 0,
         solver_failures: 0,
         fallback_steps: 0,
@@ -174,6 +185,7 @@ pub async fn run(
         hover_setpoints: 0,
         implausible_telemetry: 0,
         mavlink_parse_errors: 0,
+        mavlink_signing: None,
         tlog_frames: 0,
         link: LinkStats::default(),
     };
@@ -191,6 +203,7 @@ pub async fn run(
     let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
+    let mut latencies_ms: Vec<f64> = Vec::new();
 
     macro_rules! send_mav {
         ($msg:expr) => {{
@@ -203,7 +216,7 @@ pub async fn run(
         tokio::select! {
             biased;
             _ = shutdown.cancelled() => break,
-            _ = control.tick() => {
+            tick_at = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
                 let Some(sys) = tel.system_id else { continue };
@@ -250,6 +263,7 @@ pub async fn run(
                             config.uav.g_mps2,
                         );
                         send_mav!(mav::attitude_target(&hover, &thrust, sys, (t * 1e3) as u32));
+                        latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
                         report.setpoints_sent += 1;
                         report.hover_setpoints += 1;
                     }
@@ -358,6 +372,7 @@ pub async fn run(
                 last_heading_enu_rad = Some(step.attitude.heading_enu_rad);
                 let setpoint = mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32);
                 send_mav!(setpoint);
+                latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
                 report.setpoints_sent += 1;
                 if let Some(d) = decisions.as_mut() {
                     let own = flightlog::DroneState {
@@ -481,6 +496,12 @@ pub async fn run(
                         report.mavlink_parse_errors += 1;
                         debug!(error = %e, "MAVLink read error");
                     }
+                    Some(Inbound::Rejected { system_id, message_id, reason }) => {
+                        rejected += 1;
+                        if rejected.is_power_of_two() {
+                            warn!(system_id, message_id, %reason, count = rejected, "MAVLink frame refused by signing");
+                        }
+                    }
                     None => anyhow::bail!("MAVLink connection closed"),
                 }
             }
@@ -495,7 +516,9 @@ pub async fn run(
             }
         }
     }
+    report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
+    report.mavlink_signing = mav.signing_stats();
     mav.close().await;
     if let Some(d) = decisions.as_mut() {
         d.flush();
@@ -520,6 +543,10 @@ pub fn fuzz_mavlink_input(bytes: &[u8]) {
         deck_height_m: 0.0,
     };
     let mut reader = mavlink::MavlinkReader::new(bytes);
+    // Signed frames go through the signature and replay checks (unsigned ones are let
+    // through, as with --mavlink-accept-unsigned, so that parsing is reached too).
+    let mut signer =
+        crate::signing::Signer::new(crate::signing::SigningKey::from_bytes([0x5a; 32]), 0, false);
     let mut t = 0.0;
     for _ in 0..1000 {
         let raw = match reader.read_any_raw_message::<MavMessage>() {
@@ -527,6 +554,9 @@ pub fn fuzz_mavlink_input(bytes: &[u8]) {
             Err(mavlink::error::MessageReadError::Io(_)) => break,
             Err(_) => continue,
         };
+        if signer.check(&raw).is_err() {
+            continue;
+        }
         if let Ok(msg) = MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
             on_mavlink(raw.system_id(), msg, t, &mut tel, Autopilot::Ardupilot);
         }

@@ -6,6 +6,11 @@
 //! logged as they arrived (raw bytes, signature included if any); sent messages are logged
 //! as the MAVLink 2 frame they serialise to. Timestamps come from the daemon's clock
 //! (`unix_at`), so a flight on the simulated clock has a `.tlog` in simulated time.
+//!
+//! With a [`Signer`] (MAVLink 2 signing, [`crate::signing`]) every frame sent is signed and
+//! every frame received is checked before it is parsed; a refused frame reaches the driver
+//! as [`Inbound::Rejected`] and is not written to the `.tlog` (a reviewer of the log sees
+//! what the daemon acted on, not what an attacker sent).
 
 use std::sync::{Arc, Mutex};
 
@@ -15,6 +20,7 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::warn;
 
+use crate::signing::{Rejection, Signer, SigningStats};
 use crate::tlog::TlogWriter;
 
 /// What the reader delivers.
@@ -30,6 +36,12 @@ pub enum Inbound {
     },
     /// A frame or read that failed (counted, logged at debug).
     Error(String),
+    /// A frame the signing layer refused (counted, the first ones logged).
+    Rejected {
+        system_id: u32,
+        message_id: u32,
+        reason: Rejection,
+    },
 }
 
 /// Unix time [µs] of "now" on the daemon's clock.
@@ -67,6 +79,7 @@ pub struct MavIo {
     stop: CancellationToken,
     reader: tokio::task::JoinHandle<()>,
     tlog: Option<Arc<Mutex<TlogWriter>>>,
+    signer: Option<Arc<Mutex<Signer>>>,
     clock: UnixClock,
     system_id: u8,
     component_id: u8,
@@ -75,13 +88,15 @@ pub struct MavIo {
 }
 
 impl MavIo {
-    /// Opens `address` (a connection string) as `system_id`/`component_id`.
+    /// Opens `address` (a connection string) as `system_id`/`component_id`, signing and
+    /// checking frames with `signer` if given.
     pub async fn connect(
         address: &str,
         system_id: u8,
         component_id: u8,
         tlog: Option<TlogWriter>,
         clock: UnixClock,
+        signer: Option<Signer>,
     ) -> anyhow::Result<Self> {
         let conn: Arc<Connection> = Arc::new(
             mavlink::connect_async::<MavMessage>(address)
@@ -89,12 +104,14 @@ impl MavIo {
                 .map_err(|e| anyhow::anyhow!("cannot open MAVLink connection {address}: {e}"))?,
         );
         let tlog = tlog.map(|t| Arc::new(Mutex::new(t)));
+        let signer = signer.map(|s| Arc::new(Mutex::new(s)));
         let (tx, rx) = mpsc::channel(256);
         let stop = CancellationToken::new();
         let reader = tokio::spawn(read_loop(
             conn.clone(),
             tx,
             tlog.clone(),
+            signer.clone(),
             clock,
             stop.clone(),
         ));
@@ -104,6 +121,7 @@ impl MavIo {
             stop,
             reader,
             tlog,
+            signer,
             clock,
             system_id,
             component_id,
@@ -125,12 +143,23 @@ impl MavIo {
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
+        let signed = self
+            .signer
+            .as_ref()
+            .and_then(|s| s.lock().ok().map(|mut s| s.sign(header, message)));
         if let Some(t) = &self.tlog
             && let Ok(mut t) = t.lock()
         {
-            t.record_message(self.clock.now_us(), header, message);
+            match &signed {
+                Some(raw) => t.record_frame(self.clock.now_us(), raw.raw_bytes()),
+                None => t.record_message(self.clock.now_us(), header, message),
+            }
         }
-        if let Err(e) = self.conn.send(&header, message).await {
+        let sent = match signed {
+            Some(raw) => self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).await,
+            None => self.conn.send(&header, message).await,
+        };
+        if let Err(e) = sent {
             self.send_errors += 1;
             warn!(error = %e, message = message.message_name(), "MAVLink send failed");
         }
@@ -143,6 +172,13 @@ impl MavIo {
 
     pub fn send_errors(&self) -> u64 {
         self.send_errors
+    }
+
+    /// What the signing layer signed, accepted and refused (`None` without signing).
+    pub fn signing_stats(&self) -> Option<SigningStats> {
+        self.signer
+            .as_ref()
+            .and_then(|s| s.lock().ok().map(|s| s.stats()))
     }
 
     /// Frames logged so far (0 without a `.tlog`).
@@ -169,6 +205,7 @@ async fn read_loop(
     conn: Arc<Connection>,
     tx: mpsc::Sender<Inbound>,
     tlog: Option<Arc<Mutex<TlogWriter>>>,
+    signer: Option<Arc<Mutex<Signer>>>,
     clock: UnixClock,
     stop: CancellationToken,
 ) {
@@ -178,6 +215,24 @@ async fn read_loop(
             _ = stop.cancelled() => break,
             r = conn.recv_raw() => match r {
                 Ok(raw) => {
+                    let verdict = signer
+                        .as_ref()
+                        .and_then(|s| s.lock().ok().map(|mut s| s.check(&raw)))
+                        .unwrap_or(Ok(()));
+                    if let Err(reason) = verdict {
+                        if tx
+                            .send(Inbound::Rejected {
+                                system_id: raw.system_id(),
+                                message_id: raw.message_id(),
+                                reason,
+                            })
+                            .await
+                            .is_err()
+                        {
+                            break;
+                        }
+                        continue;
+                    }
                     if let Some(t) = &tlog
                         && let Ok(mut t) = t.lock()
                     {

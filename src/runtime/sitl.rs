@@ -41,6 +41,10 @@ pub struct Scenario {
     /// Faults the simulated drone autopilot injects.
     #[serde(default)]
     pub faults: crate::sitl::autopilot::AutopilotFaults,
+    /// Sign the drone's autopilot link (MAVLink 2 signing with a random key for the flight,
+    /// unsigned frames refused at both ends).
+    #[serde(default)]
+    pub mavlink_signing: bool,
 }
 
 /// Impairments applied to every datagram between the two daemons, both ways.
@@ -174,6 +178,7 @@ impl Scenario {
             ("faults.telemetry_stall_s", f.telemetry_stall_s),
             ("faults.nan_telemetry_s", f.nan_telemetry_s),
             ("faults.absurd_telemetry_s", f.absurd_telemetry_s),
+            ("faults.spoofed_position_s", f.spoofed_position_s),
         ] {
             if let Some([from, to]) = w
                 && !(from.is_finite() && from >= 0.0 && to > from)
@@ -259,7 +264,14 @@ pub struct SitlSummary {
     pub min_thrust: f32,
     pub max_thrust: f32,
     pub wrong_type_mask: u64,
+    /// The autopilot's signing counts (scenario `mavlink_signing`); the drone daemon's are
+    /// in `drone.mavlink_signing`.
+    pub autopilot_signing: Option<crate::signing::SigningStats>,
+    /// Unsigned position frames an intruder sent (fault `spoofed_position_s`).
+    pub spoofed_frames: u64,
     pub solver_failures: u64,
+    /// Junk datagrams the flood (`SitlOptions::peer_flood_hz`) sent to the drone's peer port.
+    pub flood_datagrams_sent: u64,
     pub final_phase: Phase,
     /// The simulated boat autopilot's view of the velocity targets (boat.autopilot = true).
     pub boat_autopilot: Option<crate::sitl::rover::RoverStats>,
@@ -288,6 +300,9 @@ pub struct SitlOptions {
     pub clock: Clock,
     /// Where the flight folder goes (`DIR/YYYYMMDD-HHMMSS-sitl/`); `None`: no logs.
     pub log_dir: Option<std::path::PathBuf>,
+    /// Flood the drone daemon's peer port with this many junk datagrams per second from
+    /// another thread (`bench flood`; wall clock only).
+    pub peer_flood_hz: Option<f64>,
 }
 
 /// Builds the runtime `clock` needs and flies one landing on it.
@@ -324,6 +339,9 @@ pub async fn run(
     scenario: Scenario,
     options: SitlOptions,
 ) -> anyhow::Result<SitlSummary> {
+    if options.peer_flood_hz.is_some() && options.clock != Clock::Wall {
+        anyhow::bail!("a peer flood runs in real time: it needs the wall clock");
+    }
     let shutdown = CancellationToken::new();
     let flight_dir = match &options.log_dir {
         Some(root) => Some(
@@ -360,7 +378,17 @@ pub async fn run(
     rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
     let key = Key::new(&key_bytes)?;
 
-    let (setup, deck) = autopilot_setup(&config, &scenario);
+    let (mut setup, deck) = autopilot_setup(&config, &scenario);
+    let signing = scenario
+        .mavlink_signing
+        .then(|| crate::signing::LinkSigning {
+            key: crate::signing::SigningKey::random(),
+            link_id: 0,
+            require: true,
+        });
+    setup.signing = signing
+        .clone()
+        .map(|s| crate::signing::LinkSigning { link_id: 1, ..s });
     let (deck_tx, deck_rx) = watch::channel(deck);
     let (truth_tx, mut truth_rx) = watch::channel(Truth {
         t_s: 0.0,
@@ -406,6 +434,7 @@ pub async fn run(
         log_dir: flight_dir.clone(),
         mavlink: boat_mavlink,
         allow_arm: true,
+        signing: None,
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,
@@ -428,8 +457,13 @@ pub async fn run(
         solver_time_limit: options.clock == Clock::Wall,
         inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
+        signing,
     };
     let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
+    let flood = options
+        .peer_flood_hz
+        .map(|hz| Flood::start(drone_real, hz))
+        .transpose()?;
 
     // Score from the truth while the drone daemon flies.
     let geometry = SafetyGeometry::new(&config);
@@ -473,6 +507,7 @@ pub async fn run(
         r = drone => r,
         _ = score => unreachable_score(),
     };
+    let flood_datagrams_sent = flood.map_or(0, Flood::stop);
     let drone_report = drone_result??;
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
@@ -503,7 +538,10 @@ pub async fn run(
         min_thrust: stats.min_thrust,
         max_thrust: stats.max_thrust,
         wrong_type_mask: stats.wrong_type_mask,
+        autopilot_signing: stats.signing,
+        spoofed_frames: stats.spoofed_frames,
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
+        flood_datagrams_sent,
         final_phase: drone_report.phase,
         boat_autopilot,
         flight_dir: flight_dir.clone(),
@@ -516,6 +554,60 @@ pub async fn run(
             .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     }
     Ok(summary)
+}
+
+/// A thread sending junk datagrams to one address at a fixed rate, in 1 ms bursts: a third
+/// of them random bytes, a third well-formed boat datagrams sealed with a wrong key (each
+/// costs the receiver an HMAC), a third random datagrams of 1400 bytes (a full Ethernet frame).
+struct Flood {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<u64>,
+}
+
+impl Flood {
+    fn start(to: SocketAddr, rate_hz: f64) -> std::io::Result<Self> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xf100d);
+            let wrong = Key::new(b"not the link key, an attacker's").expect("long enough");
+            let junk: Vec<Vec<u8>> = (0..64)
+                .map(|i| match i % 3 {
+                    0 => (0..rng.random_range(1..256))
+                        .map(|_| rng.random())
+                        .collect(),
+                    1 => {
+                        let body: Vec<u8> = (0..rng.random_range(8..200))
+                            .map(|_| rng.random())
+                            .collect();
+                        crate::wire::seal_raw(&wrong, crate::wire::Role::Boat as u8, i, &body)
+                    }
+                    _ => (0..1400).map(|_| rng.random()).collect(),
+                })
+                .collect();
+            let start = std::time::Instant::now();
+            let mut sent: u64 = 0;
+            while !flag.load(Ordering::Relaxed) {
+                let due = (start.elapsed().as_secs_f64() * rate_hz) as u64;
+                while sent < due {
+                    let _ = socket.send_to(&junk[(sent % 64) as usize], to);
+                    sent += 1;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            sent
+        });
+        Ok(Self { stop, thread })
+    }
+
+    /// Stops the flood; the datagrams sent.
+    fn stop(self) -> u64 {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap_or(0)
+    }
 }
 
 /// Forwards boat → drone (arriving on `from_boat`) and drone → boat (on `from_drone`), each
@@ -611,6 +703,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         seed: scenario.seed,
         origin: SITL_ORIGIN,
         faults: scenario.faults.clone(),
+        signing: None,
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],

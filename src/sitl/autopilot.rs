@@ -13,7 +13,7 @@ use mavlink::dialects::ardupilotmega::{
     LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavLandedState, MavMessage, MavModeFlag,
     MavResult, MavState, MavType, MavVtolState,
 };
-use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion};
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -47,6 +47,9 @@ pub struct AutopilotSetup {
     pub origin: crate::mav::GeoOrigin,
     /// Injected faults (none by default).
     pub faults: AutopilotFaults,
+    /// MAVLink 2 signing, as ArduPilot does with a key installed: everything sent is
+    /// signed and, if required, unsigned input is refused.
+    pub signing: Option<crate::signing::LinkSigning>,
 }
 
 /// Faults the simulated autopilot can inject, each at a time [s] since it started (scenario
@@ -68,6 +71,10 @@ pub struct AutopilotFaults {
     /// time_boot_ms start again from 0 and the message intervals fall back to their
     /// defaults (the vehicle flies on in its mode).
     pub reboot_at_s: Option<f64>,
+    /// An intruder on the link in [from, to): beside each LOCAL_POSITION_NED, an unsigned
+    /// one 3 m further north, from the same system and component. Only signing (scenario
+    /// `mavlink_signing = true`) tells the two apart.
+    pub spoofed_position_s: Option<[f64; 2]>,
 }
 
 fn within(window: Option<[f64; 2]>, t: f64) -> bool {
@@ -105,6 +112,10 @@ pub struct StreamStats {
     pub max_thrust: f32,
     pub wrong_type_mask: u64,
     pub parse_errors: u64,
+    /// Unsigned LOCAL_POSITION_NED frames the intruder fault sent.
+    pub spoofed_frames: u64,
+    /// With signing: what the autopilot signed, accepted and refused.
+    pub signing: Option<crate::signing::SigningStats>,
 }
 
 impl StreamStats {
@@ -173,6 +184,7 @@ pub async fn run(
         next_heartbeat: 0.0,
         next_ext: 0.0,
     };
+    let mut signer = setup.signing.as_ref().map(|s| s.signer());
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -238,8 +250,17 @@ pub async fn run(
                 }
                 truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
                 if let Some(to) = peer {
+                    let spoofing = within(faults.spoofed_position_s, t);
                     for msg in telemetry(t, boot_t, &mut rates, &state, mode, armed, &setup, &mut rng) {
-                        send(&socket, to, setup.system_id, &mut seq, &msg).await;
+                        send(&socket, to, setup.system_id, &mut seq, &msg, signer.as_mut()).await;
+                        if let (true, MavMessage::LOCAL_POSITION_NED(p)) = (spoofing, &msg) {
+                            let spoof = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                                x: p.x + 3.0,
+                                ..*p
+                            });
+                            send(&socket, to, setup.system_id, &mut seq, &spoof, None).await;
+                            stats.spoofed_frames += 1;
+                        }
                     }
                 }
             }
@@ -248,8 +269,20 @@ pub async fn run(
                 peer = Some(from);
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 loop {
-                    match reader.read_message::<MavMessage>(MavlinkVersion::V2) {
-                        Ok((_h, msg)) => {
+                    let parsed = reader
+                        .read_raw_message::<MavMessage>(MavlinkVersion::V2)
+                        .and_then(|raw| {
+                            if let Some(Err(reason)) = signer.as_mut().map(|s| s.check(&raw)) {
+                                debug!(%reason, "SITL: MAVLink frame refused by signing");
+                                return Ok(None);
+                            }
+                            MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
+                                .map(Some)
+                                .map_err(Into::into)
+                        });
+                    match parsed {
+                        Ok(None) => {}
+                        Ok(Some(msg)) => {
                             let reply = handle(
                                 msg,
                                 &setup,
@@ -261,7 +294,7 @@ pub async fn run(
                                 &mut stats,
                             );
                             if let Some(reply) = reply {
-                                send(&socket, from, setup.system_id, &mut seq, &reply).await;
+                                send(&socket, from, setup.system_id, &mut seq, &reply, signer.as_mut()).await;
                             }
                         }
                         Err(mavlink::error::MessageReadError::Io(_)) => break,
@@ -275,6 +308,7 @@ pub async fn run(
             }
         }
     }
+    stats.signing = signer.map(|s| s.stats());
     Ok(stats)
 }
 
@@ -546,13 +580,15 @@ fn telemetry(
     out
 }
 
-/// Sends `msg` from the autopilot component of `system_id` to `to`.
+/// Sends `msg` from the autopilot component of `system_id` to `to`, signed by `signer`
+/// if given.
 pub(crate) async fn send(
     socket: &UdpSocket,
     to: SocketAddr,
     system_id: u8,
     seq: &mut u8,
     msg: &MavMessage,
+    signer: Option<&mut crate::signing::Signer>,
 ) {
     let header = MavHeader {
         system_id: system_id.into(),
@@ -560,8 +596,14 @@ pub(crate) async fn send(
         sequence: *seq,
     };
     *seq = seq.wrapping_add(1);
-    let mut raw = MAVLinkV2MessageRaw::new();
-    raw.serialize_message(header, msg);
+    let raw = match signer {
+        Some(s) => s.sign(header, msg),
+        None => {
+            let mut raw = MAVLinkV2MessageRaw::new();
+            raw.serialize_message(header, msg);
+            raw
+        }
+    };
     if let Err(e) = socket.send_to(raw.raw_bytes(), to).await {
         debug!(error = %e, "SITL: send failed");
     }

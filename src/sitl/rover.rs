@@ -143,7 +143,7 @@ pub async fn run(
                         system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
                         mavlink_version: 3,
                     });
-                    send(&socket, to, setup.system_id, &mut seq, &hb).await;
+                    send(&socket, to, setup.system_id, &mut seq, &hb, None).await;
                 }
                 if t >= next_position {
                     next_position = (next_position + position_interval_s).max(t);
@@ -156,7 +156,7 @@ pub async fn run(
                         vy: hull.vel.y as f32,
                         vz: 0.0,
                     });
-                    send(&socket, to, setup.system_id, &mut seq, &p).await;
+                    send(&socket, to, setup.system_id, &mut seq, &p, None).await;
                 }
             }
             r = socket.recv_from(&mut buf) => {
@@ -224,7 +224,7 @@ pub async fn run(
                                 MavCmd::MAV_CMD_REQUEST_MESSAGE
                                     if c.param1 as u32 == crate::mav::GPS_GLOBAL_ORIGIN_ID =>
                                 {
-                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t)).await;
+                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t), None).await;
                                     MavResult::MAV_RESULT_ACCEPTED
                                 }
                                 _ => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -238,7 +238,7 @@ pub async fn run(
                         _ => None,
                     };
                     if let Some(reply) = reply {
-                        send(&socket, from, setup.system_id, &mut seq, &reply).await;
+                        send(&socket, from, setup.system_id, &mut seq, &reply, None).await;
                     }
                 }
             }

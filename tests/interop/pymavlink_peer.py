@@ -11,9 +11,15 @@ switching to LOITER -> the daemon stops commanding and exits.
 Part 2 reads the built-in simulated autopilot (`rendezvous autopilot`) with pymavlink: its
 HEARTBEAT, and LOCAL_POSITION_NED at the rate asked for with SET_MESSAGE_INTERVAL.
 
+Part 3 plays an ArduCopter that holds a MAVLink 2 signing key (pymavlink's signing, unsigned
+input refused) to `rendezvous uav --mavlink-key`: every frame the daemon sends must carry a
+good signature, the unsigned LOCAL_POSITION_NED frames an intruder injects must be refused
+and counted by the daemon, and the key must appear in none of its output or log files.
+
 Usage: pymavlink_peer.py PATH_TO_RENDEZVOUS_BINARY. Prints one JSON object; exit 0 on pass.
 """
 
+import hashlib
 import json
 import math
 import os
@@ -206,11 +212,129 @@ def part2(binary, result):
         ap.wait()
 
 
+def part3(binary, result):
+    ap_port = free_udp_port()
+    conn = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{ap_port}", source_system=1, source_component=1, dialect="ardupilotmega"
+    )
+    conn.mav.robust_parsing = True
+    secret = hashlib.sha256(b"interop signing passphrase").digest()
+    conn.setup_signing(secret, sign_outgoing=True, allow_unsigned_callback=None, link_id=1)
+    # An intruder on the same radio: same system and component, no key.
+    intruder = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    tmp = tempfile.mkdtemp()
+    link_key = os.path.join(tmp, "link.key")
+    with open(link_key, "wb") as f:
+        f.write(b"interop test key, 32 bytes long!")
+    os.chmod(link_key, 0o600)
+    mavlink_key = os.path.join(tmp, "mavlink.key")
+    with open(mavlink_key, "w") as f:
+        f.write(secret.hex() + "\n")
+    os.chmod(mavlink_key, 0o600)
+    logs = os.path.join(tmp, "logs")
+    daemon = subprocess.Popen(
+        [
+            binary, "uav",
+            "--mavlink", f"udpout:127.0.0.1:{ap_port}",
+            "--peer", f"127.0.0.1:{sink.getsockname()[1]}",
+            "--listen", "127.0.0.1:0",
+            "--key-file", link_key,
+            "--mavlink-key", mavlink_key,
+            "--autopilot", "ardupilot",
+            "--timeout", "30",
+            "--log-dir", logs,
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    mode = 3
+    start = time.monotonic()
+    next_tel = next_hb = start
+    setpoints = 0
+    injected = 0
+    loiter_at = 5.0
+    while time.monotonic() - start < 6.5:
+        now = time.monotonic()
+        t = now - start
+        if now >= next_hb:
+            next_hb += 1.0
+            custom = LOITER if t >= loiter_at else mode
+            conn.mav.heartbeat_send(
+                mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED, custom, mav.MAV_STATE_ACTIVE,
+            )
+        if now >= next_tel:
+            next_tel += 0.02
+            ms = int(t * 1000)
+            conn.mav.local_position_ned_send(ms, 0.0, 0.0, -7.0, 0.0, 0.0, 0.0)
+            conn.mav.attitude_send(ms, 0.0, 0.0, 1.5707963, 0.0, 0.0, 0.0)
+            if 2.0 <= t < 4.0:
+                spoof = intruder.local_position_ned_encode(ms, 0.0, 0.0, -30.0, 0.0, 0.0, 0.0)
+                conn.write(spoof.pack(intruder))
+                injected += 1
+        m = conn.recv_match(blocking=True, timeout=0.005)
+        if m is None:
+            continue
+        typ = m.get_type()
+        if typ == "SET_ATTITUDE_TARGET":
+            setpoints += 1
+        elif typ == "COMMAND_LONG":
+            if m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == GUIDED_NOGPS and t < loiter_at:
+                mode = GUIDED_NOGPS
+            conn.mav.command_ack_send(m.command, mav.MAV_RESULT_ACCEPTED)
+    try:
+        out, err = daemon.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        daemon.kill()
+        out, err = daemon.communicate()
+        failures.append("signed daemon did not exit after the pilot took over")
+    sig = conn.mav.signing
+    check(sig.goodsig_count > 50, f"only {sig.goodsig_count} good signatures from the daemon")
+    check(sig.badsig_count == 0, f"{sig.badsig_count} bad signatures from the daemon")
+    check(sig.reject_count == 0, f"{sig.reject_count} unsigned frames from the daemon")
+    check(setpoints > 50, f"only {setpoints} signed setpoints")
+    report = {}
+    try:
+        report = json.loads(out.decode().strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        failures.append(f"no JSON report from the signed daemon; stderr: {err.decode()[-500:]}")
+    signing = report.get("mavlink_signing") or {}
+    check(signing.get("rejected_unsigned") == injected,
+          f"daemon refused {signing.get('rejected_unsigned')} unsigned frames, {injected} injected")
+    check(signing.get("rejected_bad_signature") == 0, f"daemon signing counts {signing}")
+    check((signing.get("accepted_signed") or 0) > 100, f"daemon signing counts {signing}")
+    # The key, raw or as hex, in nothing the daemon wrote.
+    hexkey = secret.hex().encode()
+    leaks = ["stdout"] if secret in out or hexkey in out else []
+    leaks += ["stderr"] if secret in err or hexkey in err else []
+    files = 0
+    for root, _, names in os.walk(logs):
+        for name in names:
+            files += 1
+            with open(os.path.join(root, name), "rb") as f:
+                data = f.read()
+            if secret in data or hexkey in data:
+                leaks.append(name)
+    check(files >= 2, f"only {files} log files written")
+    check(not leaks, f"the signing key appears in {leaks}")
+    result["part3"] = {
+        "setpoints": setpoints,
+        "good_signatures": sig.goodsig_count,
+        "injected_unsigned": injected,
+        "daemon_signing": signing,
+        "log_files_checked": files,
+    }
+
+
 def main():
     binary = sys.argv[1]
     result = {}
     part1(binary, result)
     part2(binary, result)
+    part3(binary, result)
     result["failures"] = failures
     print(json.dumps(result))
     sys.exit(1 if failures else 0)
