@@ -331,13 +331,7 @@ impl Config {
             toml::from_str(DEFAULT_TOML).map_err(|e| syntax(e, "built-in defaults"))?;
         let overlay: toml::Table = toml::from_str(text).map_err(|e| syntax(e, origin))?;
         merge(&mut base, overlay);
-        let config: Config =
-            toml::Value::Table(base)
-                .try_into()
-                .map_err(|e: toml::de::Error| ConfigError::Schema {
-                    origin: origin.to_string(),
-                    message: e.message().to_string(),
-                })?;
+        let config: Config = from_table(base, origin)?;
         config.validate()?;
         Ok(config)
     }
@@ -534,6 +528,28 @@ impl Config {
 
 /// Largest horizon accepted; far beyond what any solver here runs at 20 Hz.
 pub const MAX_HORIZON: usize = 100_000;
+
+/// Deserialises `T` from a parsed TOML table; a value of the wrong type, a missing or an
+/// unknown key is a [`ConfigError::Schema`] whose message names the dotted key.
+pub fn from_table<T: serde::de::DeserializeOwned>(
+    table: toml::Table,
+    origin: &str,
+) -> Result<T, ConfigError> {
+    serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(
+        |e: serde_path_to_error::Error<toml::de::Error>| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            ConfigError::Schema {
+                origin: origin.to_string(),
+                message: if path.is_empty() || path == "." {
+                    inner.message().to_string()
+                } else {
+                    format!("key `{path}`: {}", inner.message())
+                },
+            }
+        },
+    )
+}
 
 /// Deep-merges `overlay` into `base`: tables merge key by key, any other value replaces.
 fn merge(base: &mut toml::Table, overlay: toml::Table) {

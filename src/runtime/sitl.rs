@@ -118,10 +118,11 @@ pub struct Noise {
 impl Scenario {
     /// Parses a scenario file's text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| ConfigError::Schema {
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Syntax {
             origin: origin.to_string(),
-            message: e.message().to_string(),
+            message: e.to_string(),
         })?;
+        let s: Scenario = crate::config::from_table(table, origin)?;
         let bad = |key: &str, v: f64, reason: &str| ConfigError::Invalid {
             key: key.into(),
             value: v.to_string(),
@@ -129,6 +130,32 @@ impl Scenario {
         };
         if !(s.timeout_s.is_finite() && s.timeout_s > 0.0) {
             return Err(bad("timeout_s", s.timeout_s, "must be greater than 0"));
+        }
+        let b = &s.boat;
+        let mut finite: Vec<(String, f64)> = vec![
+            ("drone.heading_deg".into(), s.drone.heading_deg),
+            ("boat.heading_deg".into(), b.heading_deg),
+        ];
+        for (key, v) in [
+            ("drone.position_m", s.drone.position_m),
+            ("boat.position_m", b.position_m),
+            ("boat.velocity_mps", b.velocity_mps),
+            ("boat.origin_offset_m", b.origin_offset_m),
+            ("wind.steady_mps", s.wind.steady_mps),
+        ] {
+            finite.extend(
+                v.iter()
+                    .enumerate()
+                    .map(|(i, x)| (format!("{key}[{i}]"), *x)),
+            );
+        }
+        if let Some((key, v)) = finite.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(bad(key, *v, "must be a finite number"));
+        }
+        if let Some(v) = b.pilot_hold_after_s
+            && !(v.is_finite() && v >= 0.0)
+        {
+            return Err(bad("boat.pilot_hold_after_s", v, "must be a time >= 0"));
         }
         if !(s.deck_radius_m.is_finite() && s.deck_radius_m > 0.0) {
             return Err(bad(

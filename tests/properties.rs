@@ -1,0 +1,371 @@
+//! Property tests (proptest): configuration and scenario parsing, and the QPs' in-place data
+//! updates.
+//!
+//! - Any value of any type at any key of the configuration (or of a SITL scenario) is either
+//!   accepted — and then it is what the parsed configuration holds — or refused with an
+//!   error that names the key; arbitrary text never panics the parser.
+//! - A QP object that has solved other problems before, updated in place (clarabel: `b`,
+//!   `q` and P's values pushed; Riccati: its data and, with warm starts, the previous
+//!   solution), gives the solution a freshly built object gives; data with a NaN is refused
+//!   with an error and does not poison the next solve.
+
+use proptest::prelude::*;
+use proptest::test_runner::Config as ProptestConfig;
+use rendezvous::config::{Config, ConfigError};
+use rendezvous::control::{ControlParams, DriverOptions};
+use rendezvous::plan::VerticalState;
+use rendezvous::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
+use rendezvous::qp::vertical::VerticalQp;
+use rendezvous::qp::{QpSettings, SolveStatus, SolverKind};
+use rendezvous::runtime::sitl::Scenario;
+
+/// Cases per property: `default`, or `RENDEZVOUS_PROPTEST_CASES` for long runs
+/// (docs/reliability.md records them).
+fn cases(default: u32) -> u32 {
+    std::env::var("RENDEZVOUS_PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+const DEFAULT_TOML: &str = include_str!("../config/default.toml");
+const THESIS_SCENARIO: &str = include_str!("../sitl/thesis.toml");
+
+/// Dotted paths of every non-table value in a TOML document.
+fn leaf_paths(text: &str) -> Vec<String> {
+    fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<String>) {
+        for (k, v) in t {
+            let path = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(inner) => walk(&path, inner, out),
+                _ => out.push(path),
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk("", &toml::from_str(text).unwrap(), &mut out);
+    out
+}
+
+/// A TOML value of any type, weighted toward numbers (NaN, infinities and extremes included).
+fn any_value() -> impl Strategy<Value = toml::Value> {
+    let float = prop_oneof![
+        any::<f64>(),
+        Just(f64::NAN),
+        Just(f64::INFINITY),
+        Just(f64::NEG_INFINITY),
+        Just(0.0),
+        Just(-1.0),
+        -1e3..1e3f64,
+    ];
+    let leaf = prop_oneof![
+        4 => float.prop_map(toml::Value::Float),
+        2 => any::<i64>().prop_map(toml::Value::Integer),
+        1 => (-5i64..5000).prop_map(toml::Value::Integer),
+        1 => any::<bool>().prop_map(toml::Value::Boolean),
+        1 => "[a-z_]{0,12}".prop_map(toml::Value::String),
+    ];
+    leaf.prop_recursive(2, 16, 4, |inner| {
+        prop_oneof![
+            prop::collection::vec(inner.clone(), 0..5).prop_map(toml::Value::Array),
+            prop::collection::btree_map("[a-z]{1,4}", inner, 0..3)
+                .prop_map(|m| toml::Value::Table(m.into_iter().collect())),
+        ]
+    })
+}
+
+/// `{path = value}` as TOML text, the path's tables nested.
+fn overlay(path: &str, value: toml::Value) -> String {
+    let mut parts: Vec<&str> = path.split('.').collect();
+    let last = parts.pop().unwrap();
+    let mut v = toml::Table::new();
+    v.insert(last.to_string(), value);
+    while let Some(p) = parts.pop() {
+        let mut outer = toml::Table::new();
+        outer.insert(p.to_string(), toml::Value::Table(v));
+        v = outer;
+    }
+    toml::to_string(&v).unwrap()
+}
+
+fn non_finite(v: &toml::Value) -> bool {
+    match v {
+        toml::Value::Float(x) => !x.is_finite(),
+        toml::Value::Array(a) => a.iter().any(non_finite),
+        toml::Value::Table(t) => t.values().any(non_finite),
+        _ => false,
+    }
+}
+
+fn lookup<'a>(v: &'a toml::Value, path: &str) -> Option<&'a toml::Value> {
+    path.split('.').try_fold(v, |v, k| v.get(k))
+}
+
+/// Equal as numbers where both are numbers (an integer written for a float is fine).
+fn same(a: &toml::Value, b: &toml::Value) -> bool {
+    match (a, b) {
+        (toml::Value::Array(x), toml::Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(a, b)| same(a, b))
+        }
+        _ => match (
+            a.as_float().or(a.as_integer().map(|i| i as f64)),
+            b.as_float().or(b.as_integer().map(|i| i as f64)),
+        ) {
+            (Some(x), Some(y)) => x == y || (x.is_nan() && y.is_nan()),
+            _ => a == b,
+        },
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(512), failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn any_value_at_any_config_key_is_taken_or_refused_by_name(
+        index in any::<prop::sample::Index>(),
+        value in any_value(),
+    ) {
+        let paths = leaf_paths(DEFAULT_TOML);
+        let path = index.get(&paths).clone();
+        let text = overlay(&path, value.clone());
+        match Config::from_toml_str(&text, "prop.toml") {
+            Ok(c) => {
+                prop_assert!(!non_finite(&value), "{path} = {value} accepted");
+                let back = toml::Value::try_from(&c).unwrap();
+                let held = lookup(&back, &path);
+                prop_assert!(
+                    held.is_some_and(|h| same(h, &value)),
+                    "{path} = {value} accepted, but the configuration holds {held:?}"
+                );
+                prop_assert!(c.validate().is_ok());
+            }
+            Err(ConfigError::Schema { message, .. }) => {
+                prop_assert!(
+                    message.contains(&format!("`{path}")),
+                    "{path} = {value}: the message does not name the key: {message}"
+                );
+            }
+            Err(ConfigError::Invalid { key, reason, .. }) => {
+                // Either the key itself, or the other half of a relation it broke, in the
+                // same table (dl < ds, the tilt limit against amax, …).
+                let table = path.rsplit_once('.').map_or("", |(t, _)| t);
+                prop_assert!(
+                    key == path || key.starts_with(&format!("{path}[")) || key.starts_with(table),
+                    "{path} = {value}: refused naming `{key}` ({reason})"
+                );
+            }
+            Err(other) => prop_assert!(false, "{path} = {value}: unexpected error {other}"),
+        }
+    }
+
+    #[test]
+    fn any_value_at_any_scenario_key_is_taken_or_refused_by_name(
+        index in any::<prop::sample::Index>(),
+        value in any_value(),
+    ) {
+        let paths = leaf_paths(THESIS_SCENARIO);
+        let path = index.get(&paths).clone();
+        let mut doc: toml::Table = toml::from_str(THESIS_SCENARIO).unwrap();
+        let mut parts: Vec<&str> = path.split('.').collect();
+        let last = parts.pop().unwrap();
+        let mut t = &mut doc;
+        for p in parts {
+            t = t.get_mut(p).and_then(toml::Value::as_table_mut).unwrap();
+        }
+        t.insert(last.to_string(), value.clone());
+        let text = toml::to_string(&doc).unwrap();
+        match Scenario::from_toml_str(&text, "prop.toml") {
+            Ok(s) => {
+                prop_assert!(!non_finite(&value), "{path} = {value} accepted");
+                let back = toml::Value::try_from(&s).unwrap();
+                let held = lookup(&back, &path);
+                prop_assert!(
+                    held.is_some_and(|h| same(h, &value)),
+                    "{path} = {value} accepted, but the scenario holds {held:?}"
+                );
+            }
+            Err(ConfigError::Schema { message, .. }) => {
+                prop_assert!(
+                    message.contains(&format!("`{path}")),
+                    "{path} = {value}: the message does not name the key: {message}"
+                );
+            }
+            Err(ConfigError::Invalid { key, .. }) => {
+                prop_assert!(key.starts_with(&path), "{path} = {value}: refused naming `{key}`");
+            }
+            Err(other) => prop_assert!(false, "{path} = {value}: unexpected error {other}"),
+        }
+    }
+
+    #[test]
+    fn arbitrary_text_never_panics_the_parsers(text in "(\\PC|\\n|\\[|\\]|=|\"){0,200}") {
+        let _ = Config::from_toml_str(&text, "prop.toml");
+        let _ = Scenario::from_toml_str(&text, "prop.toml");
+        let _ = Config::from_toml_str(&format!("[mpc]\n{text}"), "prop.toml");
+    }
+}
+
+fn params() -> ControlParams {
+    ControlParams::new(
+        &Config::default(),
+        DriverOptions {
+            solver_time_limit: false,
+        },
+    )
+    .unwrap()
+}
+
+fn settings(p: &ControlParams, kind: SolverKind, warm_start: bool) -> QpSettings {
+    QpSettings {
+        kind,
+        warm_start,
+        max_iterations: 200,
+        ..p.solver
+    }
+}
+
+/// The three ways a problem is solved: cold Riccati, warm Riccati, clarabel; and how close
+/// a reused object's first input must be to a fresh one's.
+const KINDS: [(SolverKind, bool, f64); 3] = [
+    (SolverKind::Riccati, false, 1e-9),
+    (SolverKind::Riccati, true, 1e-4),
+    (SolverKind::Clarabel, false, 1e-5),
+];
+
+const N: usize = 30;
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + b.abs())
+}
+
+fn axis_state(p_max: f64, v_max: f64) -> impl Strategy<Value = [f64; 2]> {
+    (-p_max..p_max, -v_max..v_max).prop_map(|(p, v)| [p, v])
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(48), failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn a_reused_centralised_qp_solves_like_a_fresh_one(
+        states in prop::collection::vec((axis_state(40.0, 4.0), axis_state(40.0, 3.0)), 2..5),
+        axis in 0usize..2,
+    ) {
+        let p = params();
+        for (kind, warm, tol) in KINDS {
+            let make = || CentralisedAxisQp::new(
+                N, &p.uav.axes[axis], &p.usv.axes[axis], &p.centralised_weights[axis],
+                p.constraints, settings(&p, kind, warm),
+            ).unwrap();
+            let mut reused = make();
+            for (i, &(uav, usv)) in states.iter().enumerate() {
+                let a = reused.solve(uav, usv).unwrap();
+                let mut fresh = make();
+                let b = fresh.solve(uav, usv).unwrap();
+                prop_assert_eq!(a.status, SolveStatus::Solved);
+                prop_assert_eq!(b.status, SolveStatus::Solved);
+                for (x, y) in [
+                    (reused.uav_inputs()[0], fresh.uav_inputs()[0]),
+                    (reused.usv_inputs()[0], fresh.usv_inputs()[0]),
+                ] {
+                    prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
+                }
+                prop_assert!(close(a.objective, b.objective, 1e-6), "{kind:?} objective {} vs {}", a.objective, b.objective);
+            }
+        }
+    }
+
+    #[test]
+    fn a_reused_tracking_qp_solves_like_a_fresh_one(
+        starts in prop::collection::vec((axis_state(30.0, 4.0), axis_state(30.0, 2.5), -0.5..0.5f64), 2..5),
+        axis in 0usize..2,
+    ) {
+        let p = params();
+        for (kind, warm, tol) in KINDS {
+            let make = || TrackingAxisQp::new(
+                N, &p.uav.axes[axis], &p.uav_weights[axis], p.constraints, settings(&p, kind, warm),
+            ).unwrap();
+            let mut reused = make();
+            for (i, &(x0, [mut pos, mut vel], acc)) in starts.iter().enumerate() {
+                let plan: Vec<[f64; 2]> = (0..=N).map(|_| {
+                    let s = [pos, vel];
+                    pos += vel * p.ts;
+                    vel += acc * p.ts;
+                    s
+                }).collect();
+                let a = reused.solve(x0, &plan).unwrap();
+                let mut fresh = make();
+                let b = fresh.solve(x0, &plan).unwrap();
+                prop_assert_eq!(a.status, SolveStatus::Solved);
+                let (x, y) = (reused.inputs()[0], fresh.inputs()[0]);
+                prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
+                prop_assert!(close(a.objective, b.objective, 1e-6));
+            }
+        }
+    }
+
+    #[test]
+    fn a_reused_vertical_qp_solves_like_a_fresh_one(
+        cases in prop::collection::vec((0.2..8.0f64, -1.0..1.0f64, 0.0..12.0f64, 0.0..3.0f64), 2..5),
+    ) {
+        let p = params();
+        for (kind, warm, tol) in KINDS {
+            let make = || VerticalQp::new(
+                N, &p.models.uav_v, &p.geometry, p.wmax, &p.vertical_weights, p.constraints,
+                settings(&p, kind, warm),
+            ).unwrap();
+            let mut reused = make();
+            for (i, &(h, w, d0, rate)) in cases.iter().enumerate() {
+                let d: Vec<f64> = (0..=N).map(|k| (d0 - rate * k as f64 * p.ts).abs()).collect();
+                let x0 = VerticalState { h, w };
+                let a = reused.solve(x0, &d).unwrap();
+                let b = make().solve(x0, &d).unwrap();
+                prop_assert_eq!(a.info.status, SolveStatus::Solved);
+                let (x, y) = (a.trajectory.inputs[0], b.trajectory.inputs[0]);
+                prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
+                prop_assert!(close(a.info.objective, b.info.objective, 1e-6));
+                prop_assert_eq!(a.stages_in_zone, b.stages_in_zone);
+            }
+        }
+    }
+
+    #[test]
+    fn nan_data_is_refused_and_does_not_poison_the_next_solve(
+        uav in axis_state(40.0, 4.0),
+        usv in axis_state(40.0, 3.0),
+        which in 0usize..4,
+        h in 0.2..8.0f64,
+    ) {
+        let p = params();
+        for (kind, warm, tol) in KINDS {
+            let make = || CentralisedAxisQp::new(
+                N, &p.uav.axes[0], &p.usv.axes[0], &p.centralised_weights[0],
+                p.constraints, settings(&p, kind, warm),
+            ).unwrap();
+            let mut reused = make();
+            let mut bad = [uav[0], uav[1], usv[0], usv[1]];
+            bad[which] = f64::NAN;
+            prop_assert!(reused.solve([bad[0], bad[1]], [bad[2], bad[3]]).is_err(), "{kind:?}: NaN state solved");
+            reused.solve(uav, usv).unwrap();
+            let mut fresh = make();
+            fresh.solve(uav, usv).unwrap();
+            prop_assert!(close(reused.uav_inputs()[0], fresh.uav_inputs()[0], tol));
+
+            let make_v = || VerticalQp::new(
+                N, &p.models.uav_v, &p.geometry, p.wmax, &p.vertical_weights, p.constraints,
+                settings(&p, kind, warm),
+            ).unwrap();
+            let mut v = make_v();
+            let mut d = vec![5.0; N + 1];
+            d[which * 7] = f64::NAN;
+            prop_assert!(v.solve(VerticalState { h, w: 0.0 }, &d).is_err(), "{kind:?}: NaN distance solved");
+            let good = vec![5.0; N + 1];
+            let a = v.solve(VerticalState { h, w: 0.0 }, &good).unwrap();
+            let b = make_v().solve(VerticalState { h, w: 0.0 }, &good).unwrap();
+            prop_assert!(close(a.trajectory.inputs[0], b.trajectory.inputs[0], tol));
+        }
+    }
+}
