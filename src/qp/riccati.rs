@@ -35,8 +35,12 @@ fn fmax(a: f64, b: f64) -> f64 {
     if b > a { b } else { a }
 }
 
-/// The smallest slack or multiplier of a warm start.
-const WARM_FLOOR: f64 = 1e-3;
+/// The smallest slack or multiplier of a warm start. Smaller starts closer to the previous
+/// optimum: mean warm iterations over 30 randomised landings per algorithm (local
+/// simulation) 8.9 at 1e-3, 6.7 at 1e-6, 5.7 at 1e-8, and over the SITL fault campaign
+/// 10.4, 8.5, 8.2 — but the longest warm solve grows (27, 32, 38 and 29, 37, 44
+/// iterations), and no warm start failed at any of them. 1e-6 takes most of the gain.
+const WARM_FLOOR: f64 = 1e-6;
 
 /// Relative tolerance on the residuals and the gap.
 pub const TOLERANCE: f64 = 1e-9;
@@ -279,10 +283,15 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         let rows = self.row_count(data) as f64;
         self.iterations = 0;
         loop {
-            let (rp, mu, rd) = self.residuals(data);
+            self.gradient(data);
+            let (rp, mu) = self.primal_residual_and_gap(data);
             self.objective = self.cost(data);
             let tol = TOLERANCE * (1.0 + self.objective.abs());
-            if rp <= TOLERANCE * scale && mu * rows <= tol && rd <= TOLERANCE * (1.0 + data.rho) {
+            // The dual residual takes an adjoint sweep: only worth it once the rest holds.
+            if rp <= TOLERANCE * scale
+                && mu * rows <= tol
+                && self.dual_residual(data) <= TOLERANCE * (1.0 + data.rho)
+            {
                 if self.x.iter().any(|v| !v.iter().all(|e| e.is_finite())) {
                     return Err(QpError::NonFiniteSolution);
                 }
@@ -306,8 +315,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     iterations: self.iterations,
                 });
             }
-            if !mu.is_finite() || !rp.is_finite() || !rd.is_finite() || !self.objective.is_finite()
-            {
+            if !mu.is_finite() || !rp.is_finite() || !self.objective.is_finite() {
                 return Err(QpError::Failed {
                     status: SolveStatus::NumericalError,
                     iterations: self.iterations,
@@ -440,8 +448,16 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
     }
 
-    /// Primal residual (∞), mean complementarity, reduced dual residual (∞).
-    fn residuals(&self, data: &OcpData<NX, NU, NC>) -> (f64, f64, f64) {
+    /// The cost's state gradient `Q x + q` at every stage, shared by the cost, the dual
+    /// residual and the Newton step of this iterate.
+    fn gradient(&mut self, data: &OcpData<NX, NU, NC>) {
+        for i in 0..=data.n {
+            self.gf[i] = data.q[i] * self.x[i] + data.ql[i];
+        }
+    }
+
+    /// Primal residual (∞) and mean complementarity.
+    fn primal_residual_and_gap(&self, data: &OcpData<NX, NU, NC>) -> (f64, f64) {
         let n = data.n;
         let mut rp = 0.0f64;
         let mut gap = 0.0;
@@ -460,12 +476,19 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
             }
             gap += self.t_s[i].dot(&self.l_s[i]) + self.t_p[i].dot(&self.l_p[i]);
         }
+        let rows = self.row_count(data).max(1) as f64;
+        (rp, gap / rows)
+    }
+
+    /// Reduced dual residual (∞), from [`Self::gradient`]'s `gf`.
+    fn dual_residual(&self, data: &OcpData<NX, NU, NC>) -> f64 {
+        let n = data.n;
         // Adjoint sweep: ν_i = ∇x L at stage i plus Aᵀν_{i+1}; the input gradient is
         // R u_i + box multipliers + Bᵀν_{i+1}; the slack gradient ρ − λ_s − λ_p.
         let mut rd = 0.0f64;
         let mut nu = SVector::<f64, NX>::zeros();
         for i in (0..=n).rev() {
-            let mut gx = data.q[i] * self.x[i] + data.ql[i];
+            let mut gx = self.gf[i];
             if Self::soft_active(data, i) {
                 for j in 0..NC {
                     gx += data.c[j] * self.l_s[i][j];
@@ -482,14 +505,14 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 nu = gx;
             }
         }
-        let rows = self.row_count(data).max(1) as f64;
-        (rp, gap / rows, rd)
+        rd
     }
 
     fn cost(&self, data: &OcpData<NX, NU, NC>) -> f64 {
         let mut f = 0.0;
         for i in 0..=data.n {
-            f += 0.5 * self.x[i].dot(&(data.q[i] * self.x[i])) + data.ql[i].dot(&self.x[i]);
+            // ½xᵀQx + qᵀx = ½xᵀ(Qx + q) + ½qᵀx, with Qx + q from `gradient`.
+            f += 0.5 * (self.x[i].dot(&self.gf[i]) + data.ql[i].dot(&self.x[i]));
             if Self::soft_active(data, i) {
                 f += data.rho * self.sig[i].sum();
             }
@@ -504,7 +527,6 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
     fn prepare(&mut self, data: &OcpData<NX, NU, NC>) {
         let n = data.n;
         for i in 0..=n {
-            self.gf[i] = data.q[i] * self.x[i] + data.ql[i];
             if Self::soft_active(data, i) {
                 for j in 0..NC {
                     self.rp_s[i][j] =
