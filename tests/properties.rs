@@ -150,11 +150,15 @@ proptest! {
                 );
             }
             Err(ConfigError::Invalid { key, reason, .. }) => {
-                // Either the key itself, or the other half of a relation it broke, in the
-                // same table (dl < ds, the tilt limit against amax, …).
+                // Either the key itself, or the other half of a relation it broke: in the
+                // same table (dl < ds, …) or naming it in the reason (the lost-telemetry
+                // climb rate must not exceed uav.wmax_mps, …).
                 let table = path.rsplit_once('.').map_or("", |(t, _)| t);
                 prop_assert!(
-                    key == path || key.starts_with(&format!("{path}[")) || key.starts_with(table),
+                    key == path
+                        || key.starts_with(&format!("{path}["))
+                        || key.starts_with(table)
+                        || reason.contains(&path),
                     "{path} = {value}: refused naming `{key}` ({reason})"
                 );
             }

@@ -454,7 +454,8 @@ pub enum FaultOutcome {
     /// Not landed, and never unsafe: held, climbed or handed back to the pilot.
     AbortedSafely,
     /// Into the unsafe region beyond [`SAFE_VIOLATION_M`], touched down faster than the
-    /// touchdown limit allows, or touched down off the deck.
+    /// touchdown limit allows, touched down off the deck, or sent a setpoint the autopilot
+    /// could not use (NaN, not a unit quaternion, a wrong type_mask).
     Unsafe,
 }
 
@@ -485,7 +486,8 @@ pub fn fault_outcome(config: &Config, s: &crate::runtime::sitl::SitlSummary) -> 
         .contact_speed_mps
         .is_some_and(|w| geometry.touchdown_margin(0.0, w) < 0.0);
     let off_deck = s.touchdown_speed_mps.is_some() && !s.landed;
-    if s.max_safety_violation_m > SAFE_VIOLATION_M || too_fast || off_deck {
+    let bad_setpoints = s.unusable_setpoints > 0 || s.wrong_type_mask > 0;
+    if s.max_safety_violation_m > SAFE_VIOLATION_M || too_fast || off_deck || bad_setpoints {
         FaultOutcome::Unsafe
     } else if s.landed {
         FaultOutcome::Landed

@@ -22,6 +22,30 @@ pub enum PlanError {
     NoReference,
 }
 
+/// A solver fault to inject (SITL fault scenarios; never set by a flight daemon): every
+/// solve reports it instead of running.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SolverFault {
+    /// The solver stops at its iteration limit.
+    Failure,
+    /// The solver runs out of its time.
+    Timeout,
+}
+
+impl SolverFault {
+    /// The error a solve would return with this fault.
+    pub fn error(self) -> PlanError {
+        let status = match self {
+            Self::Failure => crate::qp::SolveStatus::MaxIterations,
+            Self::Timeout => crate::qp::SolveStatus::MaxTime,
+        };
+        PlanError::Horizontal(QpError::Failed {
+            status,
+            iterations: 0,
+        })
+    }
+}
+
 /// What the drone knows of the boat when it plans.
 #[derive(Clone, Debug, PartialEq)]
 pub enum BoatKnowledge {

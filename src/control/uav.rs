@@ -120,6 +120,8 @@ pub struct UavController {
     failures: u64,
     /// The solve outcome of a job delivered since the last step, to report once.
     delivered: Option<(Option<SolveInfo>, Option<SolveInfo>, Option<String>)>,
+    /// An injected solver fault (SITL fault scenarios only).
+    fault: Option<super::planner::SolverFault>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -143,7 +145,14 @@ impl UavController {
             job: None,
             failures: 0,
             delivered: None,
+            fault: None,
         })
+    }
+
+    /// Makes every solve from now on fail with `fault` (`None`: solve again). For SITL fault
+    /// scenarios: the fallback is what is under test.
+    pub fn inject_solver_fault(&mut self, fault: Option<super::planner::SolverFault>) {
+        self.fault = fault;
     }
 
     /// Solves one representative problem and forgets it, so that the first real step does
@@ -224,7 +233,11 @@ impl UavController {
     /// Takes back a finished outer solve (cascading).
     pub fn handle_job_result(&mut self, done: UavJobDone) {
         self.planner = Some(done.planner);
-        match done.result {
+        let result = match self.fault {
+            Some(fault) => Err(fault.error()),
+            None => done.result,
+        };
+        match result {
             Ok(plan) => {
                 self.delivered = Some((Some(plan.horizontal_info), Some(plan.vertical_info), None));
                 self.outbox.push_back(PeerMessage::Plan(TimedPlan {
@@ -271,11 +284,15 @@ impl UavController {
         };
         // The guard protects against a wrong belief about the boat, which grows with the age
         // of what the plan was made from: always for cascading (plans up to c steps old),
-        // and for the others once the boat's data are old.
+        // for the others once the boat's data are old, and whenever the solve failed and
+        // the command is an old plan's, open loop (its descent assumed where the drone
+        // would be by now; 5 s of failed solves took the drone 3 m into the unsafe region
+        // without the guard).
         let stale = report
             .peer_age_steps
             .is_some_and(|l| l >= GUARD_PEER_AGE_STEPS);
-        if (self.p.algorithm == Algorithm::Cascading || stale)
+        let open_loop = report.mode == UavMode::Fallback;
+        if (self.p.algorithm == Algorithm::Cascading || stale || open_loop)
             && let Some(b) = boat_now
         {
             let age_s = report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts);
@@ -349,9 +366,10 @@ impl UavController {
             boat,
         };
         // Invariant: receding-horizon algorithms never lend the planner out.
-        let result = match self.planner.as_mut() {
-            Some(planner) => planner.plan(&input),
-            None => Err(PlanError::NoReference),
+        let result = match (self.planner.as_mut(), self.fault) {
+            (_, Some(fault)) => Err(fault.error()),
+            (Some(planner), None) => planner.plan(&input),
+            (None, None) => Err(PlanError::NoReference),
         };
         match result {
             Ok(plan) => {

@@ -66,6 +66,8 @@ pub struct DroneOptions {
     pub log_dir: Option<std::path::PathBuf>,
     /// MAVLink 2 signing on the autopilot link; `None`: unsigned.
     pub signing: Option<crate::signing::LinkSigning>,
+    /// Injected solver faults, windows [from, to) in s since start (SITL scenarios only).
+    pub solver_faults: Vec<([f64; 2], crate::control::planner::SolverFault)>,
 }
 
 /// The mission phase.
@@ -219,6 +221,14 @@ pub async fn run(
             tick_at = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
+                if !opts.solver_faults.is_empty() {
+                    let fault = opts
+                        .solver_faults
+                        .iter()
+                        .find(|([a, b], _)| t >= *a && t < *b)
+                        .map(|(_, f)| *f);
+                    uav.inject_solver_fault(fault);
+                }
                 let Some(sys) = tel.system_id else { continue };
                 let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
                 let usable = fresh

@@ -13,6 +13,7 @@ use tokio_util::sync::CancellationToken;
 use super::boat::{self, BoatOptions, BoatReport};
 use super::drone::{self, DroneOptions, DroneReport, Phase};
 use crate::config::{Algorithm, Config, ConfigError};
+use crate::control::planner::SolverFault;
 use crate::mav::{Autopilot, Frames, Mode, ThrustProfile, enu_to_ned, yaw_ned_enu};
 use crate::safety::SafetyGeometry;
 use crate::sitl::autopilot::{self, AutopilotSetup, StreamStats, Truth};
@@ -206,6 +207,8 @@ impl Scenario {
             ("faults.nan_telemetry_s", f.nan_telemetry_s),
             ("faults.absurd_telemetry_s", f.absurd_telemetry_s),
             ("faults.spoofed_position_s", f.spoofed_position_s),
+            ("faults.solver_failure_s", f.solver_failure_s),
+            ("faults.solver_timeout_s", f.solver_timeout_s),
         ] {
             if let Some([from, to]) = w
                 && !(from.is_finite() && from >= 0.0 && to > from)
@@ -291,6 +294,8 @@ pub struct SitlSummary {
     pub min_thrust: f32,
     pub max_thrust: f32,
     pub wrong_type_mask: u64,
+    /// Setpoints the autopilot could not use (non-finite or far from a unit quaternion).
+    pub unusable_setpoints: u64,
     /// The autopilot's signing counts (scenario `mavlink_signing`); the drone daemon's are
     /// in `drone.mavlink_signing`.
     pub autopilot_signing: Option<crate::signing::SigningStats>,
@@ -485,6 +490,13 @@ pub async fn run(
         inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
         signing,
+        solver_faults: [
+            (scenario.faults.solver_failure_s, SolverFault::Failure),
+            (scenario.faults.solver_timeout_s, SolverFault::Timeout),
+        ]
+        .into_iter()
+        .filter_map(|(w, f)| w.map(|w| (w, f)))
+        .collect(),
     };
     let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
     let flood = options
@@ -565,6 +577,7 @@ pub async fn run(
         min_thrust: stats.min_thrust,
         max_thrust: stats.max_thrust,
         wrong_type_mask: stats.wrong_type_mask,
+        unusable_setpoints: stats.unusable_setpoints,
         autopilot_signing: stats.signing,
         spoofed_frames: stats.spoofed_frames,
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,

@@ -75,6 +75,12 @@ pub struct AutopilotFaults {
     /// one 3 m further north, from the same system and component. Only signing (scenario
     /// `mavlink_signing = true`) tells the two apart.
     pub spoofed_position_s: Option<[f64; 2]>,
+    /// Not the autopilot's: every solve of the drone daemon fails in [from, to) (as
+    /// MaxIterations), as a solver bug or a corrupt problem would.
+    pub solver_failure_s: Option<[f64; 2]>,
+    /// Not the autopilot's: every solve of the drone daemon runs out of time in [from, to)
+    /// (as MaxTime), as on an overloaded computer.
+    pub solver_timeout_s: Option<[f64; 2]>,
 }
 
 fn within(window: Option<[f64; 2]>, t: f64) -> bool {
@@ -111,6 +117,9 @@ pub struct StreamStats {
     pub min_thrust: f32,
     pub max_thrust: f32,
     pub wrong_type_mask: u64,
+    /// Setpoints with a non-finite quaternion or thrust, or a quaternion far from unit
+    /// norm: ignored, as an autopilot would.
+    pub unusable_setpoints: u64,
     pub parse_errors: u64,
     /// Unsigned LOCAL_POSITION_NED frames the intruder fault sent.
     pub spoofed_frames: u64,
@@ -343,6 +352,7 @@ fn handle(
                 stats.wrong_type_mask += 1;
             }
             if !sp.q.iter().all(|v| v.is_finite()) || !sp.thrust.is_finite() || norm < 0.5 {
+                stats.unusable_setpoints += 1;
                 return None;
             }
             let (roll, pitch, yaw) = euler_of(sp.q);
