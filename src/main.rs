@@ -901,13 +901,14 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{:.0} s, {} landings: {} landed, {} unsafe, {} missed setpoints, largest gap {:.1} ms, {} solver failures",
+                    "{:.0} s, {} landings: {} landed, {} unsafe, {} missed setpoints, largest gap {:.1} ms, largest tick-to-socket latency {:.1} ms, {} solver failures",
                     r.duration_s,
                     r.landings,
                     r.landed,
                     r.unsafe_landings,
                     r.missed_setpoints,
                     r.max_setpoint_gap_ms,
+                    r.max_setpoint_latency_ms,
                     r.solver_failures
                 );
                 println!(

@@ -70,6 +70,9 @@ pub struct SoakLanding {
     pub max_safety_violation_m: f64,
     pub max_setpoint_gap_ms: f64,
     pub missed_setpoints: u64,
+    /// The drone daemon's own tick-to-socket latency [ms]: a missed setpoint with a small
+    /// maximum here was late in delivery, not in the daemon.
+    pub setpoint_latency_ms: crate::review::Percentiles,
     pub solver_failures: u64,
     /// When the landing ended [s since the soak started].
     pub end_t_s: f64,
@@ -88,6 +91,8 @@ pub struct SoakReport {
     /// Control steps without a setpoint at the autopilot, over all landings.
     pub missed_setpoints: u64,
     pub max_setpoint_gap_ms: f64,
+    /// The largest tick-to-socket latency of the drone daemon over all landings [ms].
+    pub max_setpoint_latency_ms: f64,
     pub solver_failures: u64,
     /// Between-landing sample that the growth is measured from (first after the warm-up).
     pub rss_warm_kb: u64,
@@ -187,6 +192,7 @@ pub fn soak(
                 max_safety_violation_m: s.max_safety_violation_m,
                 max_setpoint_gap_ms: s.max_setpoint_gap_ms,
                 missed_setpoints: s.missed_setpoints,
+                setpoint_latency_ms: s.drone.setpoint_latency_ms,
                 solver_failures: s.solver_failures,
                 end_t_s: start.elapsed().as_secs_f64(),
                 rss_kb,
@@ -250,6 +256,10 @@ pub fn report(
             .iter()
             .map(|r| r.max_setpoint_gap_ms)
             .fold(0.0, f64::max),
+        max_setpoint_latency_ms: runs
+            .iter()
+            .map(|r| r.setpoint_latency_ms.max)
+            .fold(0.0, f64::max),
         solver_failures: runs.iter().map(|r| r.solver_failures).sum(),
         rss_warm_kb,
         rss_end_kb: runs.last().map_or(0, |r| r.rss_kb),
@@ -282,6 +292,7 @@ mod tests {
             max_safety_violation_m: 0.0,
             max_setpoint_gap_ms: 55.0,
             missed_setpoints: 0,
+            setpoint_latency_ms: Default::default(),
             solver_failures: 0,
             end_t_s,
             rss_kb,
