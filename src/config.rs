@@ -327,8 +327,19 @@ impl Config {
             origin: origin.to_string(),
             message: e.to_string(),
         };
-        let mut base: toml::Table =
-            toml::from_str(DEFAULT_TOML).map_err(|e| syntax(e, "built-in defaults"))?;
+        // The defaults parsed once per process (every `Config::default()` and every file
+        // laid over them starts from this table).
+        static DEFAULTS: std::sync::OnceLock<Result<toml::Table, String>> =
+            std::sync::OnceLock::new();
+        let mut base: toml::Table = DEFAULTS
+            .get_or_init(|| {
+                toml::from_str(DEFAULT_TOML).map_err(|e: toml::de::Error| e.to_string())
+            })
+            .clone()
+            .map_err(|message| ConfigError::Syntax {
+                origin: "built-in defaults".to_string(),
+                message,
+            })?;
         let overlay: toml::Table = toml::from_str(text).map_err(|e| syntax(e, origin))?;
         merge(&mut base, overlay);
         let config: Config = from_table(base, origin)?;

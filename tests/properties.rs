@@ -129,8 +129,8 @@ proptest! {
         index in any::<prop::sample::Index>(),
         value in any_value(),
     ) {
-        let paths = leaf_paths(DEFAULT_TOML);
-        let path = index.get(&paths).clone();
+        static PATHS: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+        let path = index.get(PATHS.get_or_init(|| leaf_paths(DEFAULT_TOML))).clone();
         let text = overlay(&path, value.clone());
         match Config::from_toml_str(&text, "prop.toml") {
             Ok(c) => {
@@ -171,8 +171,8 @@ proptest! {
         index in any::<prop::sample::Index>(),
         value in any_value(),
     ) {
-        let paths = leaf_paths(THESIS_SCENARIO);
-        let path = index.get(&paths).clone();
+        static PATHS: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+        let path = index.get(PATHS.get_or_init(|| leaf_paths(THESIS_SCENARIO))).clone();
         let mut doc: toml::Table = toml::from_str(THESIS_SCENARIO).unwrap();
         let mut parts: Vec<&str> = path.split('.').collect();
         let last = parts.pop().unwrap();
