@@ -335,6 +335,15 @@ fn read_key(path: &std::path::Path) -> Result<rendezvous::wire::Key> {
     rendezvous::wire::Key::new(trimmed).with_context(|| format!("key file {}", path.display()))
 }
 
+/// The scenario file at `path`, or the built-in thesis scenario.
+fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous::runtime::sitl::Scenario> {
+    use rendezvous::runtime::sitl::Scenario;
+    Ok(match path {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::thesis(),
+    })
+}
+
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
     Ok(match path {
         Some(p) => Config::load(p)?,
@@ -378,11 +387,7 @@ async fn until_signal<T>(
 }
 
 fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
-    use rendezvous::runtime::sitl::Scenario;
-    let mut scenario = match &args.scenario {
-        Some(p) => Scenario::load(p)?,
-        None => Scenario::thesis(),
-    };
+    let mut scenario = scenario_or_thesis(&args.scenario)?;
     if let Some(a) = args.autopilot {
         scenario.autopilot = a;
     }
@@ -726,13 +731,10 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 }
 
 fn sitl(args: SitlArgs) -> Result<ExitCode> {
-    use rendezvous::runtime::sitl::{self as sitl_run, Scenario};
+    use rendezvous::runtime::sitl as sitl_run;
     let config = args.control.config()?;
     config.validate().context("invalid command-line override")?;
-    let mut scenario = match &args.scenario {
-        Some(path) => Scenario::load(path)?,
-        None => Scenario::thesis(),
-    };
+    let mut scenario = scenario_or_thesis(&args.scenario)?;
     if let Some(a) = args.autopilot {
         scenario.autopilot = a;
     }
@@ -826,11 +828,7 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
     };
     match args.what {
         BenchWhat::Flood { rate, scenario } => {
-            use rendezvous::runtime::sitl::Scenario;
-            let scenario = match &scenario {
-                Some(path) => Scenario::load(path)?,
-                None => Scenario::thesis(),
-            };
+            let scenario = scenario_or_thesis(&scenario)?;
             let a = args.algorithm.unwrap_or(Algorithm::Centralised);
             let r = bench::flood::flood(&config, &scenario, a, rate)?;
             if args.json {
@@ -871,11 +869,7 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
             scenario,
             keep_logs,
         } => {
-            use rendezvous::runtime::sitl::Scenario;
-            let scenario = match &scenario {
-                Some(path) => Scenario::load(path)?,
-                None => Scenario::thesis(),
-            };
+            let scenario = scenario_or_thesis(&scenario)?;
             let options = bench::soak::SoakOptions {
                 duration_s,
                 warmup_s,

@@ -356,10 +356,7 @@ pub async fn run(
                         debug!(error = %e, "boat MAVLink read error");
                     }
                     Some(Inbound::Rejected { system_id, message_id, reason }) => {
-                        let n = mav.signing_stats().map_or(0, |s| s.rejected());
-                        if n.is_power_of_two() {
-                            warn!(system_id, message_id, %reason, count = n, "boat MAVLink frame refused by signing");
-                        }
+                        mav.log_rejected(system_id, message_id, reason);
                     }
                     None => anyhow::bail!("boat MAVLink connection closed"),
                 }

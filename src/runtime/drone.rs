@@ -171,8 +171,6 @@ pub async fn run(
     let mut link = PeerSession::new(opts.key.clone(), Role::Drone, config, unix_us);
     let mut tel = Telemetry::default();
     let mut phase = Phase::WaitingTelemetry;
-    // Frames refused by signing so far (the first, second, fourth… are logged).
-    let mut rejected: u64 = 0;
     let mut report = DroneReport {
         phase,
         landed: false,
@@ -507,10 +505,7 @@ pub async fn run(
                         debug!(error = %e, "MAVLink read error");
                     }
                     Some(Inbound::Rejected { system_id, message_id, reason }) => {
-                        rejected += 1;
-                        if rejected.is_power_of_two() {
-                            warn!(system_id, message_id, %reason, count = rejected, "MAVLink frame refused by signing");
-                        }
+                        mav.log_rejected(system_id, message_id, reason);
                     }
                     None => anyhow::bail!("MAVLink connection closed"),
                 }

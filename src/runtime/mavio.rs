@@ -174,6 +174,15 @@ impl MavIo {
         self.send_errors
     }
 
+    /// Logs a frame the signing layer refused: the first, second, fourth, … (a flood of
+    /// unsigned frames cannot flood the log), with the running count.
+    pub fn log_rejected(&self, system_id: u32, message_id: u32, reason: Rejection) {
+        let n = self.signing_stats().map_or(0, |s| s.rejected());
+        if n.is_power_of_two() {
+            warn!(system_id, message_id, %reason, count = n, "MAVLink frame refused by signing");
+        }
+    }
+
     /// What the signing layer signed, accepted and refused (`None` without signing).
     pub fn signing_stats(&self) -> Option<SigningStats> {
         self.signer
