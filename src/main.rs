@@ -918,6 +918,15 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                     "descriptors after warm-up: {}, max {}, growth {}",
                     r.fds_warm, r.fds_max, r.fds_growth
                 );
+                println!(
+                    "machine: {} probe stalls over {:.0} ms (longest {:.1} ms), steal {}; missed setpoints during a probe stall {}, without {}",
+                    r.probe_stalls,
+                    bench::soak::PROBE_STALL_MS,
+                    r.max_probe_stall_ms,
+                    r.steal_ms.map_or("unknown".into(), |s| format!("{s:.0} ms")),
+                    r.missed_setpoints_during_probe_stalls,
+                    r.missed_setpoints_without_probe_stall
+                );
                 println!("{}", if r.passed { "passed" } else { "FAILED" });
             }
             if !r.passed {

@@ -8,6 +8,12 @@
 //!   `q` and P's values pushed; Riccati: its data and, with warm starts, the previous
 //!   solution), gives the solution a freshly built object gives; data with a NaN is refused
 //!   with an error and does not poison the next solve.
+//! - Cheaper, so they run by the ten million: after any sequence of in-place loads (some
+//!   refused for NaN, infinity or a wrong length), a QP object of any horizon holds bit for
+//!   bit the data a freshly built object holds after only the last good load, and a load
+//!   refused for its length changes nothing. These check the update code itself — every
+//!   entry a solve reads is rewritten, none is left over from an earlier problem — without
+//!   paying for a solve.
 
 use proptest::prelude::*;
 use proptest::test_runner::Config as ProptestConfig;
@@ -16,7 +22,7 @@ use rendezvous::control::{ControlParams, DriverOptions};
 use rendezvous::plan::VerticalState;
 use rendezvous::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
 use rendezvous::qp::vertical::VerticalQp;
-use rendezvous::qp::{QpSettings, SolveStatus, SolverKind};
+use rendezvous::qp::{DataSnapshot, QpError, QpSettings, SolveStatus, SolverKind};
 use rendezvous::runtime::sitl::Scenario;
 
 /// Cases per property: `default`, or `RENDEZVOUS_PROPTEST_CASES` for long runs
@@ -213,14 +219,17 @@ proptest! {
     }
 }
 
-fn params() -> ControlParams {
-    ControlParams::new(
-        &Config::default(),
-        DriverOptions {
-            solver_time_limit: false,
-        },
-    )
-    .unwrap()
+fn params() -> &'static ControlParams {
+    static PARAMS: std::sync::OnceLock<ControlParams> = std::sync::OnceLock::new();
+    PARAMS.get_or_init(|| {
+        ControlParams::new(
+            &Config::default(),
+            DriverOptions {
+                solver_time_limit: false,
+            },
+        )
+        .unwrap()
+    })
 }
 
 fn settings(p: &ControlParams, kind: SolverKind, warm_start: bool) -> QpSettings {
@@ -371,5 +380,129 @@ proptest! {
             let b = make_v().solve(VerticalState { h, w: 0.0 }, &good).unwrap();
             prop_assert!(close(a.trajectory.inputs[0], b.trajectory.inputs[0], tol));
         }
+    }
+}
+
+/// A number a load might carry: mostly finite in `-m..m`, sometimes NaN or ±infinity.
+fn value(m: f64) -> impl Strategy<Value = f64> {
+    prop_oneof![
+        30 => -m..m,
+        1 => Just(f64::NAN),
+        1 => Just(f64::INFINITY),
+        1 => Just(f64::NEG_INFINITY),
+    ]
+}
+
+const BACKENDS: [SolverKind; 2] = [SolverKind::Riccati, SolverKind::Clarabel];
+
+/// Horizons 1…30 (the data-update code has no special case for any length).
+const MAX_N: usize = 30;
+
+/// Runs `loads` through one object and checks it against a fresh one: a load is refused
+/// exactly when `bad` says so, a load refused for its length leaves the data as it was, and
+/// after the sequence the data is bit for bit a fresh object's after only the last good load.
+/// (One fresh build a case, not one a load: shorter sequences are other cases.)
+fn check_loads<Q, L>(
+    make: impl Fn() -> Q,
+    load: impl Fn(&mut Q, &L) -> Result<(), QpError>,
+    snapshot: impl Fn(&Q) -> DataSnapshot,
+    loads: &[(L, bool, bool)],
+) -> Result<(), TestCaseError> {
+    let mut reused = make();
+    let mut last_good = None;
+    for (i, (l, bad_value, bad_length)) in loads.iter().enumerate() {
+        let before = snapshot(&reused);
+        let result = load(&mut reused, l);
+        if *bad_length {
+            prop_assert!(matches!(result, Err(QpError::Update(_))), "load {i}: wrong length taken: {result:?}");
+            prop_assert!(snapshot(&reused).same_bits(&before), "load {i}: refused length changed the data");
+        } else if *bad_value {
+            prop_assert!(result.is_err(), "load {i}: non-finite data taken");
+        } else {
+            prop_assert!(result.is_ok(), "load {i}: {result:?}");
+            // A later refused value may leave entries half written (the next good load
+            // rewrites them), so the comparison is of the data right after this load.
+            last_good = Some((i, snapshot(&reused)));
+        }
+    }
+    if let Some((i, data)) = last_good {
+        let mut fresh = make();
+        load(&mut fresh, &loads[i].0).unwrap();
+        prop_assert!(data.same_bits(&snapshot(&fresh)), "after load {i}: in-place data differs from a fresh build's");
+    }
+    Ok(())
+}
+
+fn any_non_finite(v: &[f64]) -> bool {
+    v.iter().any(|x| !x.is_finite())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(256), failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn centralised_loads_leave_the_data_of_a_fresh_build(
+        n in 1..=MAX_N,
+        backend in 0usize..2,
+        axis in 0usize..2,
+        loads in prop::collection::vec([value(60.0), value(5.0), value(60.0), value(5.0)], 1..6),
+    ) {
+        let p = params();
+        let kind = BACKENDS[backend];
+        let make = || CentralisedAxisQp::new(
+            n, &p.uav.axes[axis], &p.usv.axes[axis], &p.centralised_weights[axis],
+            p.constraints, settings(p, kind, true),
+        ).unwrap();
+        let loads: Vec<_> = loads.into_iter().map(|s| (s, any_non_finite(&s), false)).collect();
+        check_loads(make, |q, s| q.load([s[0], s[1]], [s[2], s[3]]), |q| q.data_snapshot(), &loads)?;
+    }
+
+    #[test]
+    fn tracking_loads_leave_the_data_of_a_fresh_build(
+        (n, loads) in (1..=MAX_N).prop_flat_map(|n| (Just(n), prop::collection::vec(
+            ([value(60.0), value(5.0)], prop::collection::vec([value(60.0), value(5.0)], n..=n + 2)),
+            1..6,
+        ))),
+        backend in 0usize..2,
+        axis in 0usize..2,
+    ) {
+        let p = params();
+        let kind = BACKENDS[backend];
+        let make = || TrackingAxisQp::new(
+            n, &p.uav.axes[axis], &p.uav_weights[axis], p.constraints, settings(p, kind, true),
+        ).unwrap();
+        let loads: Vec<_> = loads.into_iter().map(|(x0, plan)| {
+            let bad_value = any_non_finite(&x0) || plan.iter().any(|s| any_non_finite(s));
+            let bad_length = plan.len() != n + 1;
+            ((x0, plan), bad_value, bad_length)
+        }).collect();
+        check_loads(make, |q, (x0, plan)| q.load(*x0, plan), |q| q.data_snapshot(), &loads)?;
+    }
+
+    #[test]
+    fn vertical_loads_leave_the_data_of_a_fresh_build(
+        (n, loads) in (1..=MAX_N).prop_flat_map(|n| (Just(n), prop::collection::vec(
+            (value(10.0), value(2.0), prop::collection::vec(prop_oneof![
+                // Distances near the zone edges matter most: the weights switch there.
+                8 => 0.0..3.0f64,
+                4 => 0.0..40.0f64,
+                1 => value(40.0),
+            ], n..=n + 2)),
+            1..6,
+        ))),
+        backend in 0usize..2,
+    ) {
+        let p = params();
+        let kind = BACKENDS[backend];
+        let make = || VerticalQp::new(
+            n, &p.models.uav_v, &p.geometry, p.wmax, &p.vertical_weights, p.constraints,
+            settings(p, kind, true),
+        ).unwrap();
+        let loads: Vec<_> = loads.into_iter().map(|(h, w, d)| {
+            let bad_value = !h.is_finite() || !w.is_finite() || any_non_finite(&d);
+            let bad_length = d.len() != n + 1;
+            ((VerticalState { h, w }, d), bad_value, bad_length)
+        }).collect();
+        check_loads(make, |q, (x0, d)| q.load(*x0, d), |q| q.data_snapshot(), &loads)?;
     }
 }

@@ -11,7 +11,9 @@
 use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
 
 use super::riccati::{OcpData, OcpSolver};
-use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind};
+use super::{
+    DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind,
+};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{PlanarState, PlanarTrajectory};
@@ -230,6 +232,13 @@ impl CentralisedAxisQp {
 
     /// Solves from the measured `[p, v]` of each vehicle.
     pub fn solve(&mut self, uav: [f64; 2], usv: [f64; 2]) -> Result<SolveInfo, QpError> {
+        self.load(uav, usv)?;
+        self.solve_loaded()
+    }
+
+    /// Writes the measured states into the problem without solving; refuses non-finite ones
+    /// (the data may then hold them until the next load overwrites them).
+    pub fn load(&mut self, uav: [f64; 2], usv: [f64; 2]) -> Result<(), QpError> {
         match &mut self.backend {
             CentralisedBackend::Clarabel {
                 qp, uav_x0, usv_x0, ..
@@ -239,14 +248,31 @@ impl CentralisedAxisQp {
                     b[uav_x0[c]] = uav[c];
                     b[usv_x0[c]] = usv[c];
                 }
-                qp.push_b()?;
-                qp.solve()
+                qp.push_b()
             }
-            CentralisedBackend::Riccati { solver, data } => {
+            CentralisedBackend::Riccati { data, .. } => {
                 data.x0 = Vector4::new(uav[0], uav[1], usv[0], usv[1]);
-                solver.solve(data)
+                data.check()
             }
         }
+    }
+
+    /// Solves the problem as last loaded.
+    pub fn solve_loaded(&mut self) -> Result<SolveInfo, QpError> {
+        match &mut self.backend {
+            CentralisedBackend::Clarabel { qp, .. } => qp.solve(),
+            CentralisedBackend::Riccati { solver, data } => solver.solve(data),
+        }
+    }
+
+    /// Every number the next solve would read (see [`DataSnapshot`]).
+    pub fn data_snapshot(&self) -> DataSnapshot {
+        let mut out = Vec::new();
+        match &self.backend {
+            CentralisedBackend::Clarabel { qp, .. } => qp.snapshot_into(&mut out),
+            CentralisedBackend::Riccati { data, .. } => data.snapshot_into(&mut out),
+        }
+        DataSnapshot(out)
     }
 
     fn vehicle_states(&self, second: bool) -> Vec<[f64; 2]> {
@@ -367,6 +393,13 @@ impl TrackingAxisQp {
 
     /// Solves from `x0` toward `reference` (N+1 `[p, v]` pairs).
     pub fn solve(&mut self, x0: [f64; 2], reference: &[[f64; 2]]) -> Result<SolveInfo, QpError> {
+        self.load(x0, reference)?;
+        self.solve_loaded()
+    }
+
+    /// Writes the start state and the reference into the problem without solving; refuses a
+    /// reference of the wrong length or non-finite values.
+    pub fn load(&mut self, x0: [f64; 2], reference: &[[f64; 2]]) -> Result<(), QpError> {
         let n = self.n;
         if reference.len() != n + 1 {
             return Err(QpError::Update(format!(
@@ -390,18 +423,35 @@ impl TrackingAxisQp {
                 let b = qp.b_mut();
                 b[rows[0]] = x0[0];
                 b[rows[1]] = x0[1];
-                qp.push_b()?;
-                qp.solve()
+                qp.push_b()
             }
-            TrackingBackend::Riccati { solver, data } => {
+            TrackingBackend::Riccati { data, .. } => {
                 for (i, r) in reference.iter().enumerate() {
                     let m = mat2(if i < n { &w.q } else { &w.p });
                     data.ql[i] = -2.0 * (m * Vector2::new(r[0], r[1]));
                 }
                 data.x0 = Vector2::new(x0[0], x0[1]);
-                solver.solve(data)
+                data.check()
             }
         }
+    }
+
+    /// Solves the problem as last loaded.
+    pub fn solve_loaded(&mut self) -> Result<SolveInfo, QpError> {
+        match &mut self.backend {
+            TrackingBackend::Clarabel { qp, .. } => qp.solve(),
+            TrackingBackend::Riccati { solver, data } => solver.solve(data),
+        }
+    }
+
+    /// Every number the next solve would read (see [`DataSnapshot`]).
+    pub fn data_snapshot(&self) -> DataSnapshot {
+        let mut out = Vec::new();
+        match &self.backend {
+            TrackingBackend::Clarabel { qp, .. } => qp.snapshot_into(&mut out),
+            TrackingBackend::Riccati { data, .. } => data.snapshot_into(&mut out),
+        }
+        DataSnapshot(out)
     }
 
     pub fn states(&self) -> Vec<[f64; 2]> {

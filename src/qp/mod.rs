@@ -10,7 +10,6 @@ pub mod horizontal;
 pub mod riccati;
 pub mod vertical;
 
-use std::collections::BTreeMap;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -146,9 +145,10 @@ pub type Row = usize;
 #[derive(Debug, Default)]
 pub struct QpBuilder {
     n: usize,
-    p: BTreeMap<(usize, usize), f64>,
+    /// Triplets `(column, row, value)`; repeats are summed when building.
+    p: Vec<(usize, usize, f64)>,
     q: Vec<f64>,
-    a: BTreeMap<(usize, usize), f64>,
+    a: Vec<(usize, usize, f64)>,
     b: Vec<f64>,
     cones: Vec<SupportedConeT<f64>>,
 }
@@ -166,8 +166,7 @@ impl QpBuilder {
     /// Adds `v` to P[i][j] (and keeps the entry, even if zero, so it can be updated later).
     /// Only the upper triangle is stored; `(i, j)` and `(j, i)` name the same entry.
     pub fn add_p(&mut self, i: usize, j: usize, v: f64) {
-        let key = (i.max(j), i.min(j)); // (column, row) with row ≤ column
-        *self.p.entry(key).or_insert(0.0) += v;
+        self.p.push((i.max(j), i.min(j), v)); // (column, row) with row ≤ column
     }
 
     /// Adds `v` to q[i].
@@ -187,9 +186,7 @@ impl QpBuilder {
 
     fn row(&mut self, coefs: &[(usize, f64)], rhs: f64, equality: bool) -> Row {
         let r = self.b.len();
-        for &(j, c) in coefs {
-            *self.a.entry((j, r)).or_insert(0.0) += c;
-        }
+        self.a.extend(coefs.iter().map(|&(j, c)| (j, r, c)));
         self.b.push(rhs);
         match (self.cones.last_mut(), equality) {
             (Some(SupportedConeT::ZeroConeT(k)), true)
@@ -208,8 +205,8 @@ impl QpBuilder {
     /// Builds the solver.
     pub fn build(self, settings: QpSettings) -> Result<Qp, QpError> {
         let m = self.b.len();
-        let p = csc(self.n, self.n, &self.p);
-        let a = csc(m, self.n, &self.a);
+        let p = csc(self.n, self.n, self.p);
+        let a = csc(m, self.n, self.a);
         let mut s = DefaultSettingsBuilder::<f64>::default();
         s.verbose(false)
             .presolve_enable(false)
@@ -236,12 +233,23 @@ impl QpBuilder {
     }
 }
 
-fn csc(m: usize, n: usize, entries: &BTreeMap<(usize, usize), f64>) -> CscMatrix<f64> {
-    // BTreeMap keys are (column, row), so iteration is already column-major and sorted.
+/// Compressed columns from `(column, row, value)` triplets, repeats summed (and kept even
+/// when they sum to zero, so that the entry can be updated later).
+fn csc(m: usize, n: usize, mut entries: Vec<(usize, usize, f64)>) -> CscMatrix<f64> {
+    // Stable, so repeats are summed in the order they were added.
+    entries.sort_by_key(|&(col, row, _)| (col, row));
     let mut colptr = vec![0usize; n + 1];
     let mut rowval = Vec::with_capacity(entries.len());
-    let mut nzval = Vec::with_capacity(entries.len());
-    for (&(col, row), &v) in entries {
+    let mut nzval: Vec<f64> = Vec::with_capacity(entries.len());
+    let mut last = None;
+    for (col, row, v) in entries {
+        if last == Some((col, row)) {
+            if let Some(x) = nzval.last_mut() {
+                *x += v;
+            }
+            continue;
+        }
+        last = Some((col, row));
         colptr[col + 1] += 1;
         rowval.push(row);
         nzval.push(v);
@@ -353,6 +361,11 @@ impl Qp {
         })
     }
 
+    /// Appends our copy of the data (P's stored values, q, A's stored values, b).
+    pub fn snapshot_into(&self, out: &mut Vec<f64>) {
+        out.extend(self.p.nzval.iter().chain(&self.q).chain(&self.a.nzval).chain(&self.b));
+    }
+
     /// The primal solution of the last solve.
     pub fn x(&self) -> &[f64] {
         &self.solver.solution.x
@@ -421,6 +434,22 @@ impl Qp {
             cone,
             objective,
         }
+    }
+}
+
+/// Every number a solve reads, flattened in a fixed order: for the clarabel backend P's
+/// stored values, q, A's stored values and b; for the Riccati backend the fields of
+/// [`riccati::OcpData`]. Two problems whose snapshots agree bit for bit are the same
+/// problem, which is how the property tests check that a problem updated in place holds
+/// exactly what a fresh build would (`tests/properties.rs`).
+#[derive(Clone, Debug, Default)]
+pub struct DataSnapshot(pub Vec<f64>);
+
+impl DataSnapshot {
+    /// Bit-for-bit equality (NaN equal to the same NaN, 0.0 not equal to -0.0).
+    pub fn same_bits(&self, other: &Self) -> bool {
+        self.0.len() == other.0.len()
+            && self.0.iter().zip(&other.0).all(|(a, b)| a.to_bits() == b.to_bits())
     }
 }
 

@@ -83,7 +83,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
         }
     }
 
-    fn check(&self) -> Result<(), QpError> {
+    /// Checks the data a solve would read: stage lengths, finiteness, the soft penalty.
+    pub fn check(&self) -> Result<(), QpError> {
         let n = self.n;
         if self.q.len() != n + 1 || self.ql.len() != n + 1 || self.d.len() != n + 1 {
             return Err(QpError::Update(format!(
@@ -111,6 +112,22 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
             )));
         }
         Ok(())
+    }
+}
+
+impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
+    /// Appends every number a solve reads, in a fixed order (see [`crate::qp::DataSnapshot`]).
+    pub fn snapshot_into(&self, out: &mut Vec<f64>) {
+        out.push(self.n as f64);
+        out.extend(self.a.iter().chain(self.b.iter()));
+        out.extend(self.q.iter().flat_map(|m| m.iter()));
+        out.extend(self.ql.iter().flat_map(|v| v.iter()));
+        out.extend(self.r.iter().chain(self.u_lo.iter()).chain(self.u_hi.iter()));
+        out.extend(self.c.iter().flat_map(|v| v.iter()));
+        out.extend(self.d.iter().flat_map(|v| v.iter()));
+        out.push(self.first_soft_stage as f64);
+        out.push(self.rho);
+        out.extend(self.x0.iter());
     }
 }
 

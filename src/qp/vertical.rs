@@ -11,7 +11,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::horizontal::StateConstraints;
 use super::riccati::{OcpData, OcpSolver};
-use super::{Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
+use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{VerticalState, VerticalTrajectory};
@@ -32,6 +32,8 @@ pub struct VerticalQp {
     n: usize,
     geometry: SafetyGeometry,
     weights: VerticalWeights,
+    /// Stages of the last loaded distance profile inside the landing zone.
+    in_zone: usize,
 }
 
 #[derive(Debug)]
@@ -95,6 +97,7 @@ impl VerticalQp {
                 n,
                 geometry: *geometry,
                 weights: *weights,
+                in_zone: 0,
             });
         }
         let x = |i: usize, c: usize| 2 * i + c;
@@ -163,6 +166,7 @@ impl VerticalQp {
             n,
             geometry: *geometry,
             weights: *weights,
+            in_zone: 0,
         })
     }
 
@@ -172,6 +176,13 @@ impl VerticalQp {
 
     /// Solves from `x0` with the predicted horizontal distances `d` (N+1 values, d_0 first).
     pub fn solve(&mut self, x0: VerticalState, d: &[f64]) -> Result<VerticalSolution, QpError> {
+        self.load(x0, d)?;
+        self.solve_loaded()
+    }
+
+    /// Writes the start state, the zone weights and the safety bounds of the distance profile
+    /// `d` into the problem without solving; refuses a wrong length or non-finite values.
+    pub fn load(&mut self, x0: VerticalState, d: &[f64]) -> Result<(), QpError> {
         let n = self.n;
         if d.len() != n + 1 {
             return Err(QpError::Update(format!(
@@ -185,7 +196,7 @@ impl VerticalQp {
         }
         let g = self.geometry;
         let w = self.weights;
-        let in_zone = d.iter().filter(|&&di| g.in_landing_zone(di)).count();
+        self.in_zone = d.iter().filter(|&&di| g.in_landing_zone(di)).count();
         // Stage weight b_i·Q (P = 2·that) and the safety bound backed off by the plan
         // margin, so that model mismatch eats the margin, not safety.
         let stage_weight = |i: usize| {
@@ -194,7 +205,7 @@ impl VerticalQp {
             [s * m[0][0], s * m[0][1], s * m[1][1]]
         };
         let bound = |i: usize| -(g.min_height(d[i]) + g.plan_margin);
-        let (info, states, inputs) = match &mut self.backend {
+        match &mut self.backend {
             Backend::Clarabel {
                 qp,
                 x0: rows,
@@ -215,7 +226,25 @@ impl VerticalQp {
                 for (i, &row) in safety.iter().enumerate() {
                     b[row] = bound(i + 1);
                 }
-                qp.push_b()?;
+                qp.push_b()
+            }
+            Backend::Riccati { data, .. } => {
+                for i in 0..=n {
+                    let [a, b, c] = stage_weight(i);
+                    data.q[i] = nalgebra::Matrix2::new(a, b, b, c);
+                    data.d[i][0] = bound(i);
+                }
+                data.x0 = Vector2::new(x0.h, x0.w);
+                data.check()
+            }
+        }
+    }
+
+    /// Solves the problem as last loaded.
+    pub fn solve_loaded(&mut self) -> Result<VerticalSolution, QpError> {
+        let n = self.n;
+        let (info, states, inputs) = match &mut self.backend {
+            Backend::Clarabel { qp, .. } => {
                 let info = qp.solve()?;
                 let x = qp.x();
                 (
@@ -230,12 +259,6 @@ impl VerticalQp {
                 )
             }
             Backend::Riccati { solver, data } => {
-                for i in 0..=n {
-                    let [a, b, c] = stage_weight(i);
-                    data.q[i] = nalgebra::Matrix2::new(a, b, b, c);
-                    data.d[i][0] = bound(i);
-                }
-                data.x0 = Vector2::new(x0.h, x0.w);
                 let info = solver.solve(data)?;
                 (
                     info,
@@ -251,8 +274,18 @@ impl VerticalQp {
         Ok(VerticalSolution {
             trajectory: VerticalTrajectory { states, inputs },
             info,
-            stages_in_zone: in_zone,
+            stages_in_zone: self.in_zone,
         })
+    }
+
+    /// Every number the next solve would read (see [`DataSnapshot`]).
+    pub fn data_snapshot(&self) -> DataSnapshot {
+        let mut out = Vec::new();
+        match &self.backend {
+            Backend::Clarabel { qp, .. } => qp.snapshot_into(&mut out),
+            Backend::Riccati { data, .. } => data.snapshot_into(&mut out),
+        }
+        DataSnapshot(out)
     }
 
     /// The underlying sparse QP (clarabel backend only), for KKT checks.

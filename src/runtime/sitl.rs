@@ -290,6 +290,11 @@ pub struct SitlSummary {
     /// Control steps without a setpoint at the autopilot (a gap over 1.5 Ts counts
     /// `round(gap / Ts) − 1`), from the first setpoint to the last.
     pub missed_setpoints: u64,
+    /// Those gaps, when and how long (the first 100).
+    pub setpoint_gaps: Vec<crate::sitl::autopilot::SetpointGap>,
+    /// The zero of `setpoint_gaps[].at_s` on the wall clock (wall-clock runs).
+    #[serde(skip)]
+    pub autopilot_started: Option<std::time::Instant>,
     pub max_quaternion_norm_error: f64,
     pub min_thrust: f32,
     pub max_thrust: f32,
@@ -375,6 +380,8 @@ pub async fn run(
         anyhow::bail!("a peer flood runs in real time: it needs the wall clock");
     }
     let shutdown = CancellationToken::new();
+    // Whatever way this returns, every task and the drone's thread stop with it.
+    let _stop_all = shutdown.clone().drop_guard();
     let flight_dir = match &options.log_dir {
         Some(root) => Some(
             super::flightlog::create_flight_dir(root, "sitl").map_err(|e| {
@@ -498,7 +505,7 @@ pub async fn run(
         .filter_map(|(w, f)| w.map(|w| (w, f)))
         .collect(),
     };
-    let drone = tokio::spawn(drone::run(drone_opts, drone_socket, shutdown.clone()));
+    let drone = spawn_drone(options.clock, drone_opts, drone_socket, shutdown.clone())?;
     let flood = options
         .peer_flood_hz
         .map(|hz| Flood::start(drone_real, hz))
@@ -547,7 +554,7 @@ pub async fn run(
         _ = score => unreachable_score(),
     };
     let flood_datagrams_sent = flood.map_or(0, Flood::stop);
-    let drone_report = drone_result??;
+    let drone_report = drone_result?;
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
     let boat_report = boat.await??;
@@ -573,6 +580,8 @@ pub async fn run(
         setpoint_rate_hz: rate,
         max_setpoint_gap_ms: gap,
         missed_setpoints: stats.missed_setpoints(config.ts()),
+        setpoint_gaps: stats.gaps(config.ts()).into_iter().take(100).collect(),
+        autopilot_started: stats.started.filter(|_| options.clock == Clock::Wall),
         max_quaternion_norm_error: stats.max_quaternion_norm_error,
         min_thrust: stats.min_thrust,
         max_thrust: stats.max_thrust,
@@ -792,9 +801,57 @@ pub fn rover_setup(config: &Config, scenario: &Scenario) -> crate::sitl::rover::
     }
 }
 
-fn unreachable_score() -> Result<anyhow::Result<DroneReport>, tokio::task::JoinError> {
+fn unreachable_score() -> anyhow::Result<DroneReport> {
     // The truth channel only closes when the autopilot task ends, which needs `shutdown`.
-    Ok(Err(anyhow::anyhow!(
+    Err(anyhow::anyhow!(
         "the simulated autopilot stopped before the drone daemon"
-    )))
+    ))
+}
+
+/// Starts the drone daemon. On the simulated clock it is one more task on the shared
+/// runtime (the paused clock needs every task on it). On the wall clock it gets its own
+/// thread with its own single-threaded runtime, as it would be its own process on the
+/// companion computer: the simulated autopilot, rover, boat daemon and relay then cannot
+/// hold up its control steps by queueing on the same tokio workers (the OS still shares
+/// the cores between them).
+fn spawn_drone(
+    clock: Clock,
+    opts: DroneOptions,
+    socket: UdpSocket,
+    shutdown: CancellationToken,
+) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<DroneReport>>> {
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    match clock {
+        Clock::Sim => {
+            let task = tokio::spawn(drone::run(opts, socket, shutdown));
+            tokio::spawn(async move {
+                let _ = tx.send(task.await.unwrap_or_else(|e| {
+                    Err(anyhow::anyhow!("the drone daemon task failed: {e}"))
+                }));
+            });
+        }
+        Clock::Wall => {
+            // The socket moves to the new runtime's reactor.
+            let socket = socket.into_std()?;
+            std::thread::Builder::new()
+                .name("drone-daemon".into())
+                .spawn(move || {
+                    let result = tokio::runtime::Builder::new_current_thread()
+                        .enable_all()
+                        .build()
+                        .map_err(anyhow::Error::from)
+                        .and_then(|rt| {
+                            rt.block_on(async {
+                                let socket = UdpSocket::from_std(socket)?;
+                                drone::run(opts, socket, shutdown).await
+                            })
+                        });
+                    let _ = tx.send(result);
+                })?;
+        }
+    }
+    Ok(async move {
+        rx.await
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the drone daemon thread ended without a report")))
+    })
 }

@@ -113,6 +113,9 @@ pub struct StreamStats {
     /// Arrival times [s] since start of every SET_ATTITUDE_TARGET.
     #[serde(skip)]
     pub arrivals: Vec<f64>,
+    /// When the autopilot started (the zero of `arrivals`), on the wall clock.
+    #[serde(skip)]
+    pub started: Option<std::time::Instant>,
     pub max_quaternion_norm_error: f64,
     pub min_thrust: f32,
     pub max_thrust: f32,
@@ -142,13 +145,31 @@ impl StreamStats {
     /// Control steps whose setpoint never arrived, from the first setpoint to the last: a
     /// gap of more than 1.5 periods counts as `round(gap / period) − 1` missed steps.
     pub fn missed_setpoints(&self, period_s: f64) -> u64 {
+        self.gaps(period_s).iter().map(|g| g.missed).sum()
+    }
+
+    /// Every gap of more than 1.5 periods between setpoints, in order.
+    pub fn gaps(&self, period_s: f64) -> Vec<SetpointGap> {
         self.arrivals
             .windows(2)
-            .map(|w| w[1] - w[0])
-            .filter(|gap| *gap > 1.5 * period_s)
-            .map(|gap| ((gap / period_s).round() as u64).saturating_sub(1))
-            .sum()
+            .filter(|w| w[1] - w[0] > 1.5 * period_s)
+            .map(|w| SetpointGap {
+                at_s: w[1],
+                gap_ms: (w[1] - w[0]) * 1e3,
+                missed: (((w[1] - w[0]) / period_s).round() as u64).saturating_sub(1),
+            })
+            .collect()
     }
+}
+
+/// A gap in the setpoint stream as the autopilot received it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SetpointGap {
+    /// Arrival of the setpoint that ended the gap [s since the autopilot started].
+    pub at_s: f64,
+    pub gap_ms: f64,
+    /// Control steps without a setpoint in it (`round(gap / Ts) − 1`).
+    pub missed: u64,
 }
 
 struct Rates {
@@ -179,6 +200,7 @@ pub async fn run(
     let mut stats = StreamStats {
         min_thrust: f32::MAX,
         max_thrust: f32::MIN,
+        started: Some(start.into_std()),
         ..Default::default()
     };
     let mut seq: u8 = 0;
