@@ -923,7 +923,8 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                     r.probe_stalls,
                     bench::soak::PROBE_STALL_MS,
                     r.max_probe_stall_ms,
-                    r.steal_ms.map_or("unknown".into(), |s| format!("{s:.0} ms")),
+                    r.steal_ms
+                        .map_or("unknown".into(), |s| format!("{s:.0} ms")),
                     r.missed_setpoints_during_probe_stalls,
                     r.missed_setpoints_without_probe_stall
                 );

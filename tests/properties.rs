@@ -271,7 +271,7 @@ proptest! {
         for (kind, warm, tol) in KINDS {
             let make = || CentralisedAxisQp::new(
                 N, &p.uav.axes[axis], &p.usv.axes[axis], &p.centralised_weights[axis],
-                p.constraints, settings(&p, kind, warm),
+                p.constraints, settings(p, kind, warm),
             ).unwrap();
             let mut reused = make();
             for (i, &(uav, usv)) in states.iter().enumerate() {
@@ -299,7 +299,7 @@ proptest! {
         let p = params();
         for (kind, warm, tol) in KINDS {
             let make = || TrackingAxisQp::new(
-                N, &p.uav.axes[axis], &p.uav_weights[axis], p.constraints, settings(&p, kind, warm),
+                N, &p.uav.axes[axis], &p.uav_weights[axis], p.constraints, settings(p, kind, warm),
             ).unwrap();
             let mut reused = make();
             for (i, &(x0, [mut pos, mut vel], acc)) in starts.iter().enumerate() {
@@ -328,7 +328,7 @@ proptest! {
         for (kind, warm, tol) in KINDS {
             let make = || VerticalQp::new(
                 N, &p.models.uav_v, &p.geometry, p.wmax, &p.vertical_weights, p.constraints,
-                settings(&p, kind, warm),
+                settings(p, kind, warm),
             ).unwrap();
             let mut reused = make();
             for (i, &(h, w, d0, rate)) in cases.iter().enumerate() {
@@ -356,7 +356,7 @@ proptest! {
         for (kind, warm, tol) in KINDS {
             let make = || CentralisedAxisQp::new(
                 N, &p.uav.axes[0], &p.usv.axes[0], &p.centralised_weights[0],
-                p.constraints, settings(&p, kind, warm),
+                p.constraints, settings(p, kind, warm),
             ).unwrap();
             let mut reused = make();
             let mut bad = [uav[0], uav[1], usv[0], usv[1]];
@@ -369,7 +369,7 @@ proptest! {
 
             let make_v = || VerticalQp::new(
                 N, &p.models.uav_v, &p.geometry, p.wmax, &p.vertical_weights, p.constraints,
-                settings(&p, kind, warm),
+                settings(p, kind, warm),
             ).unwrap();
             let mut v = make_v();
             let mut d = vec![5.0; N + 1];
@@ -414,8 +414,14 @@ fn check_loads<Q, L>(
         let before = snapshot(&reused);
         let result = load(&mut reused, l);
         if *bad_length {
-            prop_assert!(matches!(result, Err(QpError::Update(_))), "load {i}: wrong length taken: {result:?}");
-            prop_assert!(snapshot(&reused).same_bits(&before), "load {i}: refused length changed the data");
+            prop_assert!(
+                matches!(result, Err(QpError::Update(_))),
+                "load {i}: wrong length taken: {result:?}"
+            );
+            prop_assert!(
+                snapshot(&reused).same_bits(&before),
+                "load {i}: refused length changed the data"
+            );
         } else if *bad_value {
             prop_assert!(result.is_err(), "load {i}: non-finite data taken");
         } else {
@@ -428,7 +434,10 @@ fn check_loads<Q, L>(
     if let Some((i, data)) = last_good {
         let mut fresh = make();
         load(&mut fresh, &loads[i].0).unwrap();
-        prop_assert!(data.same_bits(&snapshot(&fresh)), "after load {i}: in-place data differs from a fresh build's");
+        prop_assert!(
+            data.same_bits(&snapshot(&fresh)),
+            "after load {i}: in-place data differs from a fresh build's"
+        );
     }
     Ok(())
 }

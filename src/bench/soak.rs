@@ -429,7 +429,10 @@ pub fn report(
         missed_setpoints_without_probe_stall: missed_setpoints
             .saturating_sub(missed_setpoints_during_probe_stalls),
         probe_stalls: runs.iter().map(|r| r.probe_stalls).sum(),
-        max_probe_stall_ms: runs.iter().map(|r| r.max_probe_stall_ms).fold(0.0, f64::max),
+        max_probe_stall_ms: runs
+            .iter()
+            .map(|r| r.max_probe_stall_ms)
+            .fold(0.0, f64::max),
         steal_ms: None,
         max_setpoint_gap_ms: runs
             .iter()
@@ -561,8 +564,16 @@ mod tests {
             stop: Arc::new(std::sync::atomic::AtomicBool::new(false)),
             thread: None,
         };
-        assert_eq!(probe.between(at(900), at(1010)).len(), 1, "overlaps its start");
-        assert_eq!(probe.between(at(1070), at(1200)).len(), 1, "overlaps its end");
+        assert_eq!(
+            probe.between(at(900), at(1010)).len(),
+            1,
+            "overlaps its start"
+        );
+        assert_eq!(
+            probe.between(at(1070), at(1200)).len(),
+            1,
+            "overlaps its end"
+        );
         assert_eq!(probe.between(at(1020), at(1040)).len(), 1, "inside it");
         assert!(probe.between(at(500), at(990)).is_empty(), "before it");
         assert!(probe.between(at(1090), at(1200)).is_empty(), "after it");

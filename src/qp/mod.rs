@@ -10,7 +10,6 @@ pub mod horizontal;
 pub mod riccati;
 pub mod vertical;
 
-
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -363,7 +362,14 @@ impl Qp {
 
     /// Appends our copy of the data (P's stored values, q, A's stored values, b).
     pub fn snapshot_into(&self, out: &mut Vec<f64>) {
-        out.extend(self.p.nzval.iter().chain(&self.q).chain(&self.a.nzval).chain(&self.b));
+        out.extend(
+            self.p
+                .nzval
+                .iter()
+                .chain(&self.q)
+                .chain(&self.a.nzval)
+                .chain(&self.b),
+        );
     }
 
     /// The primal solution of the last solve.
@@ -449,7 +455,11 @@ impl DataSnapshot {
     /// Bit-for-bit equality (NaN equal to the same NaN, 0.0 not equal to -0.0).
     pub fn same_bits(&self, other: &Self) -> bool {
         self.0.len() == other.0.len()
-            && self.0.iter().zip(&other.0).all(|(a, b)| a.to_bits() == b.to_bits())
+            && self
+                .0
+                .iter()
+                .zip(&other.0)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
     }
 }
 

@@ -122,7 +122,12 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
         out.extend(self.a.iter().chain(self.b.iter()));
         out.extend(self.q.iter().flat_map(|m| m.iter()));
         out.extend(self.ql.iter().flat_map(|v| v.iter()));
-        out.extend(self.r.iter().chain(self.u_lo.iter()).chain(self.u_hi.iter()));
+        out.extend(
+            self.r
+                .iter()
+                .chain(self.u_lo.iter())
+                .chain(self.u_hi.iter()),
+        );
         out.extend(self.c.iter().flat_map(|v| v.iter()));
         out.extend(self.d.iter().flat_map(|v| v.iter()));
         out.push(self.first_soft_stage as f64);

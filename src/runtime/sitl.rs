@@ -825,9 +825,10 @@ fn spawn_drone(
         Clock::Sim => {
             let task = tokio::spawn(drone::run(opts, socket, shutdown));
             tokio::spawn(async move {
-                let _ = tx.send(task.await.unwrap_or_else(|e| {
-                    Err(anyhow::anyhow!("the drone daemon task failed: {e}"))
-                }));
+                let _ =
+                    tx.send(task.await.unwrap_or_else(|e| {
+                        Err(anyhow::anyhow!("the drone daemon task failed: {e}"))
+                    }));
             });
         }
         Clock::Wall => {
@@ -851,7 +852,10 @@ fn spawn_drone(
         }
     }
     Ok(async move {
-        rx.await
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the drone daemon thread ended without a report")))
+        rx.await.unwrap_or_else(|_| {
+            Err(anyhow::anyhow!(
+                "the drone daemon thread ended without a report"
+            ))
+        })
     })
 }
