@@ -1,7 +1,8 @@
 //! MAVLink 2 signing on the autopilot link (src/signing.rs): the simulated autopilot refuses
 //! unsigned, wrongly signed and replayed commands; a signed SITL flight shrugs off an
 //! intruder that, on an unsigned link, drives the drone into the unsafe region; key files
-//! with loose permissions or a bad format are refused by name. pymavlink's view of our
+//! with loose permissions or a bad format are refused by name; the boat's link to its
+//! (simulated ArduRover) autopilot is signed both ways too. pymavlink's view of our
 //! signatures is in tests/interop.rs (part 3).
 
 use std::process::Command;
@@ -150,6 +151,35 @@ fn signing_stops_an_intruder_that_an_unsigned_link_lets_in() {
         "the intruder did no harm unsigned ({:.3} m): the test shows nothing",
         unsigned.max_safety_violation_m
     );
+}
+
+#[test]
+fn the_boat_autopilot_link_is_signed_both_ways() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/boat-autopilot.toml");
+    let mut scenario = Scenario::load(&path).unwrap();
+    assert!(scenario.boat.autopilot);
+    scenario.mavlink_signing = true;
+    let s = sitl::fly(
+        Config::default(),
+        scenario,
+        SitlOptions {
+            clock: Clock::Sim,
+            log_dir: None,
+            peer_flood_hz: None,
+        },
+    )
+    .unwrap();
+    let rover = s.boat_autopilot.expect("rover stats");
+    let r = rover.signing.expect("rover signing stats");
+    let b = s.boat.mavlink_signing.expect("boat daemon signing stats");
+    eprintln!("landed {} in {:?} s; rover {r:?}; boat daemon {b:?}", s.landed, s.landing_time_s);
+    assert!(s.landed && s.max_safety_violation_m <= 0.05);
+    // Both ends signed and took each other's frames (the counts differ by the frames in
+    // flight when each stopped); nothing was refused and nothing unsigned passed.
+    assert!(b.signed_sent > 100 && r.signed_sent > 100, "{b:?} {r:?}");
+    assert!(r.accepted_signed > 100 && b.accepted_signed > 100, "{b:?} {r:?}");
+    assert_eq!(r.rejected() + b.rejected() + r.accepted_unsigned + b.accepted_unsigned, 0);
+    assert!(rover.targets > 100, "the rover obeyed {} velocity targets", rover.targets);
 }
 
 fn key_file(name: &str, contents: &[u8], mode: u32) -> std::path::PathBuf {

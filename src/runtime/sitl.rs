@@ -42,8 +42,9 @@ pub struct Scenario {
     /// Faults the simulated drone autopilot injects.
     #[serde(default)]
     pub faults: crate::sitl::autopilot::AutopilotFaults,
-    /// Sign the drone's autopilot link (MAVLink 2 signing with a random key for the flight,
-    /// unsigned frames refused at both ends).
+    /// Sign the autopilot links (MAVLink 2 signing with a random key per link for the
+    /// flight, unsigned frames refused at both ends): the drone's, and the boat's with
+    /// `boat.autopilot`.
     #[serde(default)]
     pub mavlink_signing: bool,
 }
@@ -444,10 +445,20 @@ pub async fn run(
     ));
 
     // A simulated boat autopilot, if the scenario asks: it owns the deck then.
+    let boat_signing = (scenario.mavlink_signing && scenario.boat.autopilot).then(|| {
+        crate::signing::LinkSigning {
+            key: crate::signing::SigningKey::random(),
+            link_id: 0,
+            require: true,
+        }
+    });
     let (rover, boat_mavlink, hull_deck) = if scenario.boat.autopilot {
         let socket = UdpSocket::bind("127.0.0.1:0").await?;
         let addr = socket.local_addr()?;
-        let setup = rover_setup(&config, &scenario);
+        let mut setup = rover_setup(&config, &scenario);
+        setup.signing = boat_signing
+            .clone()
+            .map(|s| crate::signing::LinkSigning { link_id: 1, ..s });
         let task = tokio::spawn(crate::sitl::rover::run(
             socket,
             setup,
@@ -473,7 +484,7 @@ pub async fn run(
         log_dir: flight_dir.clone(),
         mavlink: boat_mavlink,
         allow_arm: true,
-        signing: None,
+        signing: boat_signing,
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,
@@ -798,6 +809,7 @@ pub fn rover_setup(config: &Config, scenario: &Scenario) -> crate::sitl::rover::
         deck_radius_m: scenario.deck_radius_m,
         velocity_tau_s: config.boat_autopilot.velocity_tau_s,
         pilot_hold_after_s: scenario.boat.pilot_hold_after_s,
+        signing: None,
     }
 }
 

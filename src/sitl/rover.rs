@@ -5,7 +5,9 @@
 //! GPS_GLOBAL_ORIGIN on MAV_CMD_REQUEST_MESSAGE, mode changes (GUIDED 15, HOLD 4), arming,
 //! and SET_POSITION_TARGET_LOCAL_NED velocity targets in GUIDED. A target that does not mask
 //! out acceleration, or is not in MAV_FRAME_LOCAL_NED, is refused (counted), as Rover does;
-//! with no target for 3 s in GUIDED the boat stops (Rover's guided timeout).
+//! with no target for 3 s in GUIDED the boat stops (Rover's guided timeout). With
+//! [`RoverSetup::signing`] it signs what it sends and refuses frames that are unsigned,
+//! wrongly signed or replayed, as Rover does with a signing key installed.
 //!
 //! Physics: [`HullState`] (heading dynamics, thrust along the heading) driven by a velocity
 //! loop `a = (v_target − v)/τ` limited to the hull's acceleration. The hull lives in the
@@ -15,7 +17,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::MavlinkVersion;
+use mavlink::{MavlinkVersion, Message};
 use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame,
     MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
@@ -51,6 +53,8 @@ pub struct RoverSetup {
     pub velocity_tau_s: f64,
     /// Fault injection: the pilot switches to HOLD this long [s] after GUIDED was entered.
     pub pilot_hold_after_s: Option<f64>,
+    /// MAVLink 2 signing of the boat autopilot link; `None`: unsigned.
+    pub signing: Option<crate::signing::LinkSigning>,
 }
 
 /// What the boat autopilot saw of its velocity targets.
@@ -62,6 +66,8 @@ pub struct RoverStats {
     /// Largest gap between accepted targets while in GUIDED [ms].
     pub max_target_gap_ms: f64,
     pub parse_errors: u64,
+    /// With signing: what the rover signed, accepted and refused.
+    pub signing: Option<crate::signing::SigningStats>,
 }
 
 /// Runs the boat autopilot until `shutdown`, publishing the deck on `deck`.
@@ -84,6 +90,7 @@ pub async fn run(
     let (mut next_position, mut next_heartbeat) = (0.0, 0.0);
     let mut sim_t = 0.0;
     let mut guided_since: Option<f64> = None;
+    let mut signer = setup.signing.as_ref().map(|s| s.signer());
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -143,7 +150,7 @@ pub async fn run(
                         system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
                         mavlink_version: 3,
                     });
-                    send(&socket, to, setup.system_id, &mut seq, &hb, None).await;
+                    send(&socket, to, setup.system_id, &mut seq, &hb, signer.as_mut()).await;
                 }
                 if t >= next_position {
                     next_position = (next_position + position_interval_s).max(t);
@@ -156,7 +163,7 @@ pub async fn run(
                         vy: hull.vel.y as f32,
                         vz: 0.0,
                     });
-                    send(&socket, to, setup.system_id, &mut seq, &p, None).await;
+                    send(&socket, to, setup.system_id, &mut seq, &p, signer.as_mut()).await;
                 }
             }
             r = socket.recv_from(&mut buf) => {
@@ -164,8 +171,20 @@ pub async fn run(
                 peer = Some(from);
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 loop {
-                    let msg = match reader.read_message::<MavMessage>(MavlinkVersion::V2) {
-                        Ok((_, m)) => m,
+                    let parsed = reader
+                        .read_raw_message::<MavMessage>(MavlinkVersion::V2)
+                        .and_then(|raw| {
+                            if let Some(Err(reason)) = signer.as_mut().map(|s| s.check(&raw)) {
+                                debug!(%reason, "SITL rover: MAVLink frame refused by signing");
+                                return Ok(None);
+                            }
+                            MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
+                                .map(Some)
+                                .map_err(Into::into)
+                        });
+                    let msg = match parsed {
+                        Ok(Some(m)) => m,
+                        Ok(None) => continue,
                         Err(mavlink::error::MessageReadError::Io(_)) => break,
                         Err(e) => {
                             stats.parse_errors += 1;
@@ -224,7 +243,7 @@ pub async fn run(
                                 MavCmd::MAV_CMD_REQUEST_MESSAGE
                                     if c.param1 as u32 == crate::mav::GPS_GLOBAL_ORIGIN_ID =>
                                 {
-                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t), None).await;
+                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t), signer.as_mut()).await;
                                     MavResult::MAV_RESULT_ACCEPTED
                                 }
                                 _ => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -238,11 +257,12 @@ pub async fn run(
                         _ => None,
                     };
                     if let Some(reply) = reply {
-                        send(&socket, from, setup.system_id, &mut seq, &reply, None).await;
+                        send(&socket, from, setup.system_id, &mut seq, &reply, signer.as_mut()).await;
                     }
                 }
             }
         }
     }
+    stats.signing = signer.map(|s| s.stats());
     Ok(stats)
 }
