@@ -391,19 +391,17 @@ pub async fn run(
         ..
     } = plant
     {
-        report.mavlink_signing = mav.signing_stats();
+        let mut mav = mav;
         // Done: stop the boat where it is, if we were the ones driving it.
         if let Some(sys) = tel.system_id
             && commanding
             && !released
         {
-            let mut mav = mav;
             mav.send(&mav::ardupilot_mode_request(sys, mav::ROVER_HOLD))
                 .await;
-            mav.close().await;
-        } else {
-            mav.close().await;
         }
+        report.mavlink_signing = mav.signing_stats();
+        mav.close().await;
     }
     if let Some(d) = decisions.as_mut() {
         d.flush();
