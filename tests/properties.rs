@@ -242,12 +242,32 @@ fn settings(p: &ControlParams, kind: SolverKind, warm_start: bool) -> QpSettings
 }
 
 /// The three ways a problem is solved: cold Riccati, warm Riccati, clarabel; and how close
-/// a reused object's first input must be to a fresh one's.
+/// a reused object's first input must be to a fresh one's when it repeats the fresh one's
+/// arithmetic (cold Riccati, clarabel; relative). Warm starts: [`input_tolerance`].
 const KINDS: [(SolverKind, bool, f64); 3] = [
     (SolverKind::Riccati, false, 1e-9),
     (SolverKind::Riccati, true, 1e-4),
     (SolverKind::Clarabel, false, 1e-5),
 ];
+
+/// Relative agreement of a reused object's optimal cost with a fresh one's.
+const COST_TOLERANCE: f64 = 1e-8;
+
+/// How far a reused object's first input may be from a fresh one's. A warm start takes
+/// another path to the optimum and stops when its gap is within tolerance, which bounds the
+/// distance to the optimum only through the cost's curvature: with input weight `r` the cost
+/// is at least 2r-strongly convex in the inputs, so two input sequences whose costs are both
+/// within ε of the optimum are within 2·√(ε/r) of each other, ε = COST_TOLERANCE·(1 + |cost|).
+/// On the large costs of vehicles far apart (10⁵) that allows 0.1 m/s² and more; the
+/// differences measured were 1e-3 (the costs then agree to 1e-10).
+fn input_tolerance(warm: bool, tol: f64, fresh: f64, cost: f64, r: f64) -> f64 {
+    let exact = tol * (1.0 + fresh.abs());
+    if warm {
+        exact.max(2.0 * (COST_TOLERANCE * (1.0 + cost.abs()) / r).sqrt())
+    } else {
+        exact
+    }
+}
 
 const N: usize = 30;
 
@@ -280,13 +300,15 @@ proptest! {
                 let b = fresh.solve(uav, usv).unwrap();
                 prop_assert_eq!(a.status, SolveStatus::Solved);
                 prop_assert_eq!(b.status, SolveStatus::Solved);
+                let r = p.uav.axes[axis].r.min(p.usv.axes[axis].r);
                 for (x, y) in [
                     (reused.uav_inputs()[0], fresh.uav_inputs()[0]),
                     (reused.usv_inputs()[0], fresh.usv_inputs()[0]),
                 ] {
-                    prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
+                    let t = input_tolerance(warm, tol, y, b.objective, r);
+                    prop_assert!((x - y).abs() <= t, "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y} (tolerance {t})");
                 }
-                prop_assert!(close(a.objective, b.objective, 1e-6), "{kind:?} objective {} vs {}", a.objective, b.objective);
+                prop_assert!(close(a.objective, b.objective, COST_TOLERANCE), "{kind:?} objective {} vs {}", a.objective, b.objective);
             }
         }
     }
@@ -314,8 +336,9 @@ proptest! {
                 let b = fresh.solve(x0, &plan).unwrap();
                 prop_assert_eq!(a.status, SolveStatus::Solved);
                 let (x, y) = (reused.inputs()[0], fresh.inputs()[0]);
-                prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
-                prop_assert!(close(a.objective, b.objective, 1e-6));
+                let t = input_tolerance(warm, tol, y, b.objective, p.uav.axes[axis].r);
+                prop_assert!((x - y).abs() <= t, "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y} (tolerance {t})");
+                prop_assert!(close(a.objective, b.objective, COST_TOLERANCE), "{kind:?} objective {} vs {}", a.objective, b.objective);
             }
         }
     }
@@ -338,8 +361,9 @@ proptest! {
                 let b = make().solve(x0, &d).unwrap();
                 prop_assert_eq!(a.info.status, SolveStatus::Solved);
                 let (x, y) = (a.trajectory.inputs[0], b.trajectory.inputs[0]);
-                prop_assert!(close(x, y, tol), "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y}");
-                prop_assert!(close(a.info.objective, b.info.objective, 1e-6));
+                let t = input_tolerance(warm, tol, y, b.info.objective, p.vertical_weights.rv);
+                prop_assert!((x - y).abs() <= t, "{kind:?} warm={warm} solve {i}: first input {x} vs fresh {y} (tolerance {t})");
+                prop_assert!(close(a.info.objective, b.info.objective, COST_TOLERANCE), "{kind:?} objective {} vs {}", a.info.objective, b.info.objective);
                 prop_assert_eq!(a.stages_in_zone, b.stages_in_zone);
             }
         }

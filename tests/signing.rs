@@ -172,15 +172,31 @@ fn the_boat_autopilot_link_is_signed_both_ways() {
     let rover = s.boat_autopilot.expect("rover stats");
     let r = rover.signing.expect("rover signing stats");
     let b = s.boat.mavlink_signing.expect("boat daemon signing stats");
-    eprintln!("landed {} in {:?} s; rover {r:?}; boat daemon {b:?}", s.landed, s.landing_time_s);
+    eprintln!(
+        "landed {} in {:?} s; rover {r:?}; boat daemon {b:?}",
+        s.landed, s.landing_time_s
+    );
     assert!(s.landed && s.max_safety_violation_m <= 0.05);
     // Both ends signed and took each other's frames (fewer than were sent: the last ones
     // were in flight when the other end stopped); nothing was refused, nothing unsigned passed.
     assert!(b.signed_sent > 100 && r.signed_sent > 100, "{b:?} {r:?}");
-    assert!(r.accepted_signed > 100 && r.accepted_signed <= b.signed_sent, "{b:?} {r:?}");
-    assert!(b.accepted_signed > 100 && b.accepted_signed <= r.signed_sent, "{b:?} {r:?}");
-    assert_eq!(r.rejected() + b.rejected() + r.accepted_unsigned + b.accepted_unsigned, 0);
-    assert!(rover.targets > 100, "the rover obeyed {} velocity targets", rover.targets);
+    assert!(
+        r.accepted_signed > 100 && r.accepted_signed <= b.signed_sent,
+        "{b:?} {r:?}"
+    );
+    assert!(
+        b.accepted_signed > 100 && b.accepted_signed <= r.signed_sent,
+        "{b:?} {r:?}"
+    );
+    assert_eq!(
+        r.rejected() + b.rejected() + r.accepted_unsigned + b.accepted_unsigned,
+        0
+    );
+    assert!(
+        rover.targets > 100,
+        "the rover obeyed {} velocity targets",
+        rover.targets
+    );
 }
 
 fn key_file(name: &str, contents: &[u8], mode: u32) -> std::path::PathBuf {

@@ -17,11 +17,11 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::{MavlinkVersion, Message};
 use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame,
     MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
 };
+use mavlink::{MavlinkVersion, Message};
 use nalgebra::Vector3;
 use serde::Serialize;
 use tokio::net::UdpSocket;
