@@ -300,17 +300,7 @@ pub async fn run(
                 peer = Some(from);
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 loop {
-                    let parsed = reader
-                        .read_raw_message::<MavMessage>(MavlinkVersion::V2)
-                        .and_then(|raw| {
-                            if let Some(Err(reason)) = signer.as_mut().map(|s| s.check(&raw)) {
-                                debug!(%reason, "SITL: MAVLink frame refused by signing");
-                                return Ok(None);
-                            }
-                            MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
-                                .map(Some)
-                                .map_err(Into::into)
-                        });
+                    let parsed = read_checked(&mut reader, signer.as_mut());
                     match parsed {
                         Ok(None) => {}
                         Ok(Some(msg)) => {
@@ -610,6 +600,22 @@ fn telemetry(
         }));
     }
     out
+}
+
+/// Reads the next MAVLink 2 frame of a datagram and parses it, unless `signer` refuses it
+/// (`Ok(None)`, logged): how the simulated autopilots take their input.
+pub(crate) fn read_checked(
+    reader: &mut mavlink::MavlinkReader<&[u8]>,
+    signer: Option<&mut crate::signing::Signer>,
+) -> Result<Option<MavMessage>, mavlink::error::MessageReadError> {
+    let raw = reader.read_raw_message::<MavMessage>(MavlinkVersion::V2)?;
+    if let Some(Err(reason)) = signer.map(|s| s.check(&raw)) {
+        debug!(%reason, "SITL: MAVLink frame refused by signing");
+        return Ok(None);
+    }
+    MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
+        .map(Some)
+        .map_err(Into::into)
 }
 
 /// Sends `msg` from the autopilot component of `system_id` to `to`, signed by `signer`

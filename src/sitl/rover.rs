@@ -21,7 +21,6 @@ use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame,
     MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
 };
-use mavlink::{MavlinkVersion, Message};
 use nalgebra::Vector3;
 use serde::Serialize;
 use tokio::net::UdpSocket;
@@ -29,7 +28,7 @@ use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, info};
 
-use super::autopilot::{origin_message, send};
+use super::autopilot::{origin_message, read_checked, send};
 use super::plant::{HullParams, HullState, Surface};
 use crate::mav::{GeoOrigin, ROVER_GUIDED, ROVER_HOLD};
 
@@ -171,17 +170,7 @@ pub async fn run(
                 peer = Some(from);
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 loop {
-                    let parsed = reader
-                        .read_raw_message::<MavMessage>(MavlinkVersion::V2)
-                        .and_then(|raw| {
-                            if let Some(Err(reason)) = signer.as_mut().map(|s| s.check(&raw)) {
-                                debug!(%reason, "SITL rover: MAVLink frame refused by signing");
-                                return Ok(None);
-                            }
-                            MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
-                                .map(Some)
-                                .map_err(Into::into)
-                        });
+                    let parsed = read_checked(&mut reader, signer.as_mut());
                     let msg = match parsed {
                         Ok(Some(m)) => m,
                         Ok(None) => continue,
