@@ -113,9 +113,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
         }
         Ok(())
     }
-}
 
-impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
     /// Appends every number a solve reads, in a fixed order (see [`crate::qp::DataSnapshot`]).
     pub fn snapshot_into(&self, out: &mut Vec<f64>) {
         out.push(self.n as f64);
