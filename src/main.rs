@@ -217,9 +217,13 @@ struct UavArgs {
     /// File holding the link's pre-shared key (at least 16 bytes; must not be readable by others).
     #[arg(long, value_name = "F")]
     key_file: PathBuf,
-    /// Allow the daemon to arm the vehicle and take control without a pilot.
+    /// Allow the daemon to arm the vehicle and take control without a pilot; from the ground
+    /// it then takes off itself (external mode, arm, level climb to --takeoff-height).
     #[arg(long)]
     allow_arm: bool,
+    /// Height above the deck [m] of the daemon's own take-off [default: safety.hs_m].
+    #[arg(long, value_name = "M", value_parser = parse_height)]
+    takeoff_height: Option<f64>,
     /// Deck height above the shared frame's zero [m].
     #[arg(long, value_name = "M", default_value_t = 0.0)]
     deck_height: f64,
@@ -431,6 +435,14 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn parse_height(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(h) if h.is_finite() && h > 0.0 && h <= 100.0 => Ok(h),
+        Ok(h) => Err(format!("{h} is not a height in (0, 100] m")),
+        Err(e) => Err(format!("`{text}` is not a number: {e}")),
+    }
+}
+
 fn uav(args: UavArgs) -> Result<ExitCode> {
     use rendezvous::runtime::drone;
     let config = load_config(&args.config)?;
@@ -442,6 +454,7 @@ fn uav(args: UavArgs) -> Result<ExitCode> {
         config,
         key,
         allow_arm: args.allow_arm,
+        takeoff_height_m: args.takeoff_height,
         frames: rendezvous::mav::Frames {
             origin_enu_m: [0.0; 3],
             deck_height_m: args.deck_height,
@@ -568,6 +581,16 @@ struct SitlArgs {
     /// (solves then take no simulated time and have no wall-time limit).
     #[arg(long, value_name = "C", value_enum, default_value_t = rendezvous::runtime::sitl::Clock::Wall)]
     clock: rendezvous::runtime::sitl::Clock,
+    /// Fly the real ArduCopter SITL in DIR (bin/arducopter, bin/ardurover, params/ — as in
+    /// ../shared/ardupilot/, or an ArduPilot build/sitl) instead of the built-in autopilot:
+    /// it starts on the ground and the drone daemon takes off itself. Real time only.
+    #[arg(long, value_name = "DIR")]
+    ardupilot: Option<PathBuf>,
+    /// With --ardupilot: what flies as the boat: hull (the boat daemon's simulated hull) or
+    /// ardurover (the real ArduRover SITL, commanded over MAVLink) [default: the scenario's
+    /// boat.autopilot, else hull].
+    #[arg(long, value_name = "B", value_enum, requires = "ardupilot")]
+    boat: Option<rendezvous::runtime::ardupilot::BoatVehicle>,
     #[command(flatten)]
     log: LogArgs,
     /// Print exactly one JSON object on stdout instead of the summary.
@@ -744,9 +767,21 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
         peer_flood_hz: None,
     };
     let touchdown_limit_mps = config.uav.wmin_land_mps;
+    if args.ardupilot.is_some() && args.clock != sitl_run::Clock::Wall {
+        anyhow::bail!("--ardupilot runs ArduPilot in real time: it needs --clock wall");
+    }
     let summary = sitl_run::runtime(args.clock)?.block_on(async {
+        let flight = async {
+            match &args.ardupilot {
+                Some(dir) => {
+                    let boat = args.boat.unwrap_or_default();
+                    rendezvous::runtime::ardupilot::run(config, scenario, options, dir, boat).await
+                }
+                None => sitl_run::run(config, scenario, options).await,
+            }
+        };
         tokio::select! {
-            r = sitl_run::run(config, scenario, options) => r,
+            r = flight => r,
             _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
         }
     })?;

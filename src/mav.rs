@@ -350,6 +350,8 @@ pub fn request_message(target_system: u8, message_id: u32) -> MavMessage {
 
 /// GPS_GLOBAL_ORIGIN's message id.
 pub const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
+/// EXTENDED_SYS_STATE (the landed state).
+pub const EXTENDED_SYS_STATE_ID: u32 = 245;
 
 /// The type_mask of a velocity-only SET_POSITION_TARGET_LOCAL_NED: position, acceleration
 /// (ArduRover refuses a target that sets it), yaw and yaw rate ignored.

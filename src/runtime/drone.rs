@@ -3,9 +3,13 @@
 //!
 //! Phases (logged on every change):
 //! `WaitingTelemetry` → `Streaming` (setpoints flow, the external mode is requested once the
-//! stream is established — PX4 refuses OFFBOARD without one) → `Active` (the autopilot is in
-//! the external mode: the MPC flies) → `Handover` (landed: the autopilot's LAND takes the last
-//! centimetres) → `Done`. The pilot leaving the external mode while `Active` → `Released`: the
+//! stream is established — PX4 refuses OFFBOARD without one; on the ground the setpoints are
+//! level with a descent demand, so nothing lifts off) → `Takeoff` (only from the ground, with
+//! `--allow-arm`: external mode first, then arm, then a level climb to the take-off height
+//! before the MPC commands anything) → `Active` (the autopilot is in the external mode and
+//! the drone is airborne: the MPC flies) → `Touchdown` (at the landed height within the
+//! landing radius of a fresh boat estimate) → `Handover` (contact: the autopilot's LAND
+//! takes the last centimetres) → `Done`. The pilot leaving the external mode while `Active` → `Released`: the
 //! daemon stops commanding at once and for good. Stale telemetry → no setpoints until it is
 //! fresh again (the autopilot's own loss-of-offboard failsafe holds the vehicle).
 
@@ -41,6 +45,15 @@ pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
 pub const SETPOINTS_BEFORE_MODE_REQUEST: u64 = 10;
 /// Telemetry rate asked of the autopilot [Hz].
 pub const TELEMETRY_RATE_HZ: f64 = 50.0;
+/// EXTENDED_SYS_STATE (the autopilot's landed state) rate asked of the autopilot [Hz].
+pub const LANDED_STATE_RATE_HZ: f64 = 5.0;
+/// At or above this height above the deck [m] the drone counts as airborne: no landing can
+/// be declared before it has been (a ground start would otherwise be "landed" at once).
+pub const AIRBORNE_HEIGHT_M: f64 = 0.5;
+/// Climb rate of the daemon's own take-off [m/s] (level, no tilt).
+pub const TAKEOFF_CLIMB_MPS: f64 = 1.0;
+/// The take-off ends this far below its target height [m] (the climb's own lag covers it).
+pub const TAKEOFF_DONE_BELOW_M: f64 = 0.2;
 
 /// How the daemon is run.
 #[derive(Clone, Debug)]
@@ -51,8 +64,11 @@ pub struct DroneOptions {
     pub autopilot: Autopilot,
     pub config: Config,
     pub key: Key,
-    /// Arm and take control without a pilot (SITL, or a field test that says so).
+    /// Arm and take control without a pilot (SITL, or a field test that says so); from the
+    /// ground the daemon then takes off itself.
     pub allow_arm: bool,
+    /// Height above the deck [m] the daemon's own take-off climbs to (`None`: `safety.hs_m`).
+    pub takeoff_height_m: Option<f64>,
     pub frames: Frames,
     /// Stop after this long even if not landed [s].
     pub timeout_s: f64,
@@ -76,6 +92,8 @@ pub struct DroneOptions {
 pub enum Phase {
     WaitingTelemetry,
     Streaming,
+    /// From the ground: a level climb to the take-off height, before the MPC flies.
+    Takeoff,
     Active,
     /// At the landed height (the landing counts from here), still commanding until the deck
     /// is touched, so that the touchdown speed is the controller's (within the touchdown
@@ -93,8 +111,19 @@ pub struct DroneReport {
     pub landed: bool,
     /// Time [s] since start at which the controller saw the drone at the landed height.
     pub landing_time_s: Option<f64>,
-    /// Time [s] since start at which the autopilot accepted the external mode.
+    /// Time [s] since start at which the MPC took control (the autopilot in the external
+    /// mode, the drone airborne: after the take-off when there was one).
     pub active_since_s: Option<f64>,
+    /// Time [s] since start at which the daemon's own take-off began, if it took off.
+    pub takeoff_since_s: Option<f64>,
+    /// What decided the landing: the drone at the landed height within the landing radius
+    /// of a fresh boat estimate (`landed_distance_m` from it, `landed_boat_age_s` old).
+    pub landed_distance_m: Option<f64>,
+    pub landed_boat_age_s: Option<f64>,
+    /// What confirmed contact with the deck: `autopilot_landed_state` (EXTENDED_SYS_STATE
+    /// on ground), `stopped_at_deck` (own height ≤ contact height, no longer descending) or
+    /// `timeout` (the touchdown phase ran out).
+    pub contact_evidence: Option<&'static str>,
     pub setpoints_sent: u64,
     /// From each control tick's scheduled instant to its setpoint handed to the MAVLink
     /// socket [ms] (wake-up, solves and all the step does): p50, p99, max.
@@ -176,6 +205,10 @@ pub async fn run(
         landed: false,
         landing_time_s: None,
         active_since_s: None,
+        takeoff_since_s: None,
+        landed_distance_m: None,
+        landed_boat_age_s: None,
+        contact_evidence: None,
         setpoints_sent: 0,
         setpoint_latency_ms: Default::default(),
         steps: 0,
@@ -203,6 +236,9 @@ pub async fn run(
     let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
+    let takeoff_height = opts.takeoff_height_m.unwrap_or(config.safety.hs_m);
+    // Whether the drone has been airborne under this daemon (or was when it first saw it).
+    let mut airborne = false;
     let mut latencies_ms: Vec<f64> = Vec::new();
 
     macro_rules! send_mav {
@@ -253,7 +289,7 @@ pub async fn run(
                 // be a descent. Hold instead: level, the last heading, climbing at
                 // failsafe.telemetry_lost_climb_mps; after TELEMETRY_LOST_HANDOVER_S ask for the
                 // autopilot's own position hold.
-                if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming) {
+                if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming | Phase::Takeoff) {
                     let since = *telemetry_bad_since.get_or_insert(t);
                     if phase != Phase::Streaming && t - since >= TELEMETRY_LOST_HANDOVER_S {
                         warn!(
@@ -303,8 +339,11 @@ pub async fn run(
                 if phase == Phase::WaitingTelemetry {
                     set_phase(&mut phase, Phase::Streaming, t);
                 }
+                if !airborne && m.vertical.h >= AIRBORNE_HEIGHT_M {
+                    airborne = true;
+                }
                 // The pilot took over: stop at once.
-                if matches!(phase, Phase::Active | Phase::Touchdown) && tel.mode != Some(Mode::External) {
+                if matches!(phase, Phase::Active | Phase::Touchdown | Phase::Takeoff) && tel.mode != Some(Mode::External) {
                     warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
                     set_phase(&mut phase, Phase::Released, t);
                 }
@@ -340,6 +379,22 @@ pub async fn run(
                         w_final,
                         m.vertical.w,
                         step.attitude.heading_enu_rad,
+                        &touchdown_attitude,
+                    );
+                }
+                // On the ground before the take-off: level, asking to descend (nothing lifts
+                // off); during the take-off: level, climbing. The MPC's commands wait until
+                // the drone is up.
+                let grounded = phase == Phase::Streaming && !airborne;
+                if grounded || phase == Phase::Takeoff {
+                    let w = if grounded { config.uav.wmin_mps } else { TAKEOFF_CLIMB_MPS };
+                    step.command = crate::control::uav::UavCommand { ax: 0.0, ay: 0.0, w_des: w };
+                    step.attitude = crate::attitude::command_angles(
+                        0.0,
+                        0.0,
+                        w,
+                        m.vertical.w,
+                        m.heading_enu_rad,
                         &touchdown_attitude,
                     );
                 }
@@ -414,26 +469,50 @@ pub async fn run(
                 }
 
                 if phase == Phase::Streaming {
-                    if tel.mode == Some(Mode::External) {
-                        report.active_since_s = Some(t);
-                        set_phase(&mut phase, Phase::Active, t);
-                    } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST && t - last_mode_request > 1.0 {
-                        if !tel.armed {
-                            if opts.allow_arm {
-                                send_mav!(mav::arm(sys, true));
-                            } else if t - last_mode_request > 5.0 {
-                                info!("waiting for the pilot to arm");
-                            }
+                    // External mode first, then arm (a disarmed vehicle can change mode;
+                    // an armed one on the ground must not wait long for a climb demand).
+                    if tel.mode == Some(Mode::External) && tel.armed {
+                        if airborne {
+                            report.active_since_s = Some(t);
+                            set_phase(&mut phase, Phase::Active, t);
+                        } else {
+                            info!(target_m = takeoff_height, "taking off: level climb before the MPC flies");
+                            report.takeoff_since_s = Some(t);
+                            set_phase(&mut phase, Phase::Takeoff, t);
                         }
+                    } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST && t - last_mode_request > 1.0 {
                         last_mode_request = t;
-                        send_mav!(Mode::External.request(opts.autopilot, sys));
+                        if tel.mode != Some(Mode::External) {
+                            send_mav!(Mode::External.request(opts.autopilot, sys));
+                        } else if opts.allow_arm {
+                            send_mav!(mav::arm(sys, true));
+                        } else if t - last_mode_request > 5.0 {
+                            info!("waiting for the pilot to arm");
+                        }
                     }
+                } else if phase == Phase::Takeoff && m.vertical.h >= takeoff_height - TAKEOFF_DONE_BELOW_M {
+                    report.active_since_s = Some(t);
+                    set_phase(&mut phase, Phase::Active, t);
                 }
-                if phase == Phase::Active && m.vertical.h <= landed_height {
+                // Landed: at the landed height, having been airborne, within the landing
+                // radius of a boat estimate that is not older than the lost-link limit.
+                let boat_fresh = step
+                    .report
+                    .peer_age_steps
+                    .map(|l| l as f64 * ts)
+                    .filter(|age| *age <= config.failsafe.peer_lost_after_s);
+                let boat_distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
+                if phase == Phase::Active
+                    && airborne
+                    && m.vertical.h <= landed_height
+                    && let (Some(age), Some(d)) = (boat_fresh, boat_distance)
+                    && d <= config.safety.dl_m
+                {
                     report.landed = true;
                     report.landing_time_s = Some(t);
-                    link.send_finished(true);
-                    link.flush(&peer_socket, opts.peer).await;
+                    report.landed_distance_m = Some(d);
+                    report.landed_boat_age_s = Some(age);
+                    info!(distance_m = d, boat_age_s = age, "at the landed height on the deck");
                     set_phase(&mut phase, Phase::Touchdown, t);
                 }
                 // Contact: the autopilot says so, or the drone is at the deck and no longer
@@ -441,10 +520,22 @@ pub async fn run(
                 // landing finishes (disarm).
                 if phase == Phase::Touchdown {
                     let since = report.landing_time_s.unwrap_or(t);
-                    let contact = tel.on_ground
-                        || (m.vertical.h <= CONTACT_HEIGHT_M && m.vertical.w > -0.05)
-                        || t - since > TOUCHDOWN_TIMEOUT_S;
-                    if contact {
+                    let contact = if tel.on_ground {
+                        Some("autopilot_landed_state")
+                    } else if m.vertical.h <= CONTACT_HEIGHT_M && m.vertical.w > -0.05 {
+                        Some("stopped_at_deck")
+                    } else if t - since > TOUCHDOWN_TIMEOUT_S {
+                        Some("timeout")
+                    } else {
+                        None
+                    };
+                    if let Some(evidence) = contact {
+                        info!(evidence, "deck contact");
+                        report.contact_evidence = Some(evidence);
+                        // The boat holds its course until now: the drone's last steps need
+                        // fresh boat data.
+                        link.send_finished(true);
+                        link.flush(&peer_socket, opts.peer).await;
                         last_mode_request = t;
                         send_mav!(Mode::Land.request(opts.autopilot, sys));
                         set_phase(&mut phase, Phase::Handover, t);
@@ -475,6 +566,7 @@ pub async fn run(
                         if rate_requests <= 3 || tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
                             send_mav!(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
                             send_mav!(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
+                            send_mav!(mav::set_message_interval(sys, mav::EXTENDED_SYS_STATE_ID, LANDED_STATE_RATE_HZ));
                         }
                     }
                 }
@@ -660,6 +752,7 @@ impl Phase {
         match self {
             Self::WaitingTelemetry => "waiting_telemetry",
             Self::Streaming => "streaming",
+            Self::Takeoff => "takeoff",
             Self::Active => "active",
             Self::Touchdown => "touchdown",
             Self::Handover => "handover",

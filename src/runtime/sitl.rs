@@ -315,8 +315,27 @@ pub struct SitlSummary {
     pub boat_autopilot: Option<crate::sitl::rover::RoverStats>,
     /// The flight folder with the logs, if logging.
     pub flight_dir: Option<std::path::PathBuf>,
+    /// With `--ardupilot`: the real vehicles' side (`null` in the built-in SITL).
+    pub real_autopilot: Option<RealAutopilot>,
     pub drone: DroneReport,
     pub boat: BoatReport,
+}
+
+/// What a flight against the real ArduPilot SITL adds to the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct RealAutopilot {
+    /// The SITL instances flown (ports 5760 + 10·I onwards).
+    pub copter_instance: u16,
+    pub rover_instance: Option<u16>,
+    /// The copter's mode and arming state at the end (ArduCopter's mode name).
+    pub final_mode: Option<String>,
+    pub final_armed: bool,
+    /// What flew as the boat.
+    pub boat: super::ardupilot::BoatVehicle,
+    /// From leaving the ground to the end of the daemon's take-off [s] (truth).
+    pub takeoff_s: Option<f64>,
+    /// Every STATUSTEXT the vehicles sent on the truth links.
+    pub statustext: Vec<super::ardupilot::VehicleText>,
 }
 
 /// Which clock the SITL's tasks run on.
@@ -499,6 +518,7 @@ pub async fn run(
         config: config.clone(),
         key,
         allow_arm: true,
+        takeoff_height_m: None,
         frames: Frames {
             origin_enu_m: [0.0; 3],
             deck_height_m: scenario.deck_height_m,
@@ -605,6 +625,7 @@ pub async fn run(
         final_phase: drone_report.phase,
         boat_autopilot,
         flight_dir: flight_dir.clone(),
+        real_autopilot: None,
         drone: drone_report,
         boat: boat_report,
     };
@@ -672,7 +693,7 @@ impl Flood {
 
 /// Forwards boat → drone (arriving on `from_boat`) and drone → boat (on `from_drone`), each
 /// datagram delayed and possibly dropped.
-async fn relay(
+pub(crate) async fn relay(
     from_boat: UdpSocket,
     from_drone: UdpSocket,
     drone: SocketAddr,
@@ -826,7 +847,7 @@ fn unreachable_score() -> anyhow::Result<DroneReport> {
 /// companion computer: the simulated autopilot, rover, boat daemon and relay then cannot
 /// hold up its control steps by queueing on the same tokio workers (the OS still shares
 /// the cores between them).
-fn spawn_drone(
+pub(crate) fn spawn_drone(
     clock: Clock,
     opts: DroneOptions,
     socket: UdpSocket,

@@ -2,6 +2,7 @@
 //!
 //! [`plant`] is the physics (pure). [`autopilot`] is the MAVLink endpoint around it.
 
+pub mod ardupilot;
 pub mod autopilot;
 pub mod plant;
 pub mod rover;

@@ -1,0 +1,483 @@
+//! `rendezvous sitl --ardupilot DIR`: the same landing flown against the real ArduCopter
+//! SITL (and with `--boat ardurover` the real ArduRover as the boat), started as child
+//! processes, each its own instance.
+//!
+//! The copter starts on the ground at the scenario's drone position; the drone daemon takes
+//! off itself (`--allow-arm`: GUIDED_NOGPS, arm, level climb to the scenario's height) and
+//! then lands on the boat. ArduPilot simulates no deck: the deck is the ground at the boat's
+//! position, so the scenario's deck height is not used. Scoring is from the simulator's
+//! truth (SIM_STATE of each vehicle, in the shared frame from the copter's GPS origin); the
+//! setpoint stream is measured by a relay between the copter's SERIAL0 and the daemon.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+use tracing::info;
+
+use super::boat::{self, BoatOptions};
+use super::drone::DroneOptions;
+use super::sitl::{SITL_ORIGIN, Scenario, SitlOptions, SitlSummary, relay};
+use crate::config::Config;
+use crate::mav::{Autopilot, Frames, GeoOrigin, Mode, enu_to_ned, ned_to_enu, yaw_ned_enu};
+use crate::safety::SafetyGeometry;
+use crate::sitl::ardupilot::{
+    self as real, ArdupilotDir, Launch, StatusText, TruthLink, Vehicle, VehicleTruth,
+};
+use crate::sitl::plant::Surface;
+use crate::wire::Key;
+
+/// Below this height above the ground [m] (truth) the copter is on it.
+const CONTACT_HEIGHT_M: f64 = 0.02;
+/// The copter's take-off counts as done, for scoring, this far below its target [m].
+const ACTIVE_BELOW_TARGET_M: f64 = 0.3;
+/// Time given to the vehicles to start and pass their pre-arm checks, on top of the
+/// scenario's timeout [s] (ArduPilot's EKF needs about 38 s for GPS).
+const START_ALLOWANCE_S: f64 = 120.0;
+
+/// What flies as the boat.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum BoatVehicle {
+    /// The boat daemon's own simulated hull.
+    #[default]
+    Hull,
+    /// The real ArduRover SITL, commanded by the boat daemon over MAVLink (`usv --mavlink`).
+    Ardurover,
+}
+
+/// A vehicle's STATUSTEXT, named.
+#[derive(Clone, Debug, Serialize)]
+pub struct VehicleText {
+    pub vehicle: Vehicle,
+    #[serde(flatten)]
+    pub text: StatusText,
+}
+
+/// Flies one landing against the real ArduPilot in `dir` (the multi-threaded wall-clock
+/// runtime: ArduPilot runs in real time).
+pub async fn run(
+    config: Config,
+    scenario: Scenario,
+    options: SitlOptions,
+    dir: &Path,
+    boat_vehicle: BoatVehicle,
+) -> anyhow::Result<SitlSummary> {
+    if scenario.autopilot != Autopilot::Ardupilot {
+        anyhow::bail!(
+            "--ardupilot flies the ArduPilot profile: the scenario (or --autopilot) says px4"
+        );
+    }
+    let boat_vehicle = if scenario.boat.autopilot {
+        BoatVehicle::Ardurover
+    } else {
+        boat_vehicle
+    };
+    let dir = ArdupilotDir::new(dir);
+    dir.files(Vehicle::Copter)?;
+    if boat_vehicle == BoatVehicle::Ardurover {
+        dir.files(Vehicle::Rover)?;
+    }
+    let shutdown = CancellationToken::new();
+    let _stop_all = shutdown.clone().drop_guard();
+    let flight_dir = match &options.log_dir {
+        Some(root) => Some(super::flightlog::create_flight_dir(root, "ardupilot")?),
+        None => None,
+    };
+    // The vehicles' run folders: inside the flight folder, or a temporary one removed after.
+    let scratch = TempDir::new(flight_dir.as_deref())?;
+
+    // The shared frame's zero is the copter's EKF origin, i.e. where it starts.
+    let home = SITL_ORIGIN.offset_by([
+        scenario.drone.position_m[0],
+        scenario.drone.position_m[1],
+        0.0,
+    ]);
+    let boat_shared = [
+        scenario.boat.position_m[0] - scenario.drone.position_m[0],
+        scenario.boat.position_m[1] - scenario.drone.position_m[1],
+    ];
+    let copter_launch = Launch {
+        vehicle: Vehicle::Copter,
+        home,
+        heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
+        params: real::wind_params(scenario.wind.steady_mps, scenario.wind.gust_std_mps),
+        rundir: scratch.path().join("copter"),
+    };
+    let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let copter = real::spawn(&dir, &copter_launch, relay_socket.local_addr()?.port())?;
+    info!(instance = copter.instance, "ArduCopter SITL started");
+    let daemon_port = real::free_udp_port()?;
+    let stream = tokio::spawn(real::relay(
+        relay_socket,
+        ([127, 0, 0, 1], daemon_port).into(),
+        shutdown.clone(),
+    ));
+    let copter_truth = TruthLink::connect(copter.serial1_port(), shutdown.clone()).await?;
+
+    let (rover, rover_truth, boat_mavlink) = if boat_vehicle == BoatVehicle::Ardurover {
+        let launch = Launch {
+            vehicle: Vehicle::Rover,
+            home: home.offset_by([boat_shared[0], boat_shared[1], 0.0]),
+            heading_deg: yaw_ned_enu(scenario.boat.heading_deg.to_radians()).to_degrees(),
+            params: Vec::new(),
+            rundir: scratch.path().join("rover"),
+        };
+        let port = real::free_udp_port()?;
+        let rover = real::spawn(&dir, &launch, port)?;
+        info!(instance = rover.instance, "ArduRover SITL started");
+        let truth = TruthLink::connect(rover.serial1_port(), shutdown.clone()).await?;
+        (
+            Some(rover),
+            Some(truth),
+            Some(format!("udpin:127.0.0.1:{port}")),
+        )
+    } else {
+        (None, None, None)
+    };
+
+    // The daemons' link, through the scenario's impairment.
+    let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
+    let relay_for_boat = UdpSocket::bind("127.0.0.1:0").await?;
+    let relay_for_drone = UdpSocket::bind("127.0.0.1:0").await?;
+    let (drone_addr, boat_addr) = (relay_for_boat.local_addr()?, relay_for_drone.local_addr()?);
+    let link_relay = tokio::spawn(relay(
+        relay_for_boat,
+        relay_for_drone,
+        drone_socket.local_addr()?,
+        boat_socket.local_addr()?,
+        scenario.link.clone(),
+        scenario.seed,
+        shutdown.clone(),
+    ));
+    let mut key_bytes = [0u8; 32];
+    rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
+    let key = Key::new(&key_bytes)?;
+    let timeout_s = scenario.timeout_s + START_ALLOWANCE_S;
+
+    let (hull_tx, hull_rx) = watch::channel(Surface {
+        deck_ned: nalgebra::Vector3::from(enu_to_ned([boat_shared[0], boat_shared[1], 0.0])),
+        deck_vel: nalgebra::Vector3::zeros(),
+        radius_m: scenario.deck_radius_m,
+    });
+    let boat = tokio::spawn(boat::run(
+        BoatOptions {
+            peer: drone_addr,
+            config: config.clone(),
+            key: key.clone(),
+            position_m: boat_shared,
+            velocity_mps: scenario.boat.velocity_mps,
+            heading_enu_rad: scenario.boat.heading_deg.to_radians(),
+            deck_height_m: 0.0,
+            deck_radius_m: scenario.deck_radius_m,
+            timeout_s: timeout_s + 5.0,
+            solver_time_limit: true,
+            inline_solves: false,
+            log_dir: flight_dir.clone(),
+            mavlink: boat_mavlink.clone(),
+            allow_arm: true,
+            signing: None,
+        },
+        boat_socket,
+        boat_mavlink.is_none().then_some(hull_tx),
+        shutdown.clone(),
+    ));
+    let drone_opts = DroneOptions {
+        mavlink: format!("udpin:127.0.0.1:{daemon_port}"),
+        peer: boat_addr,
+        autopilot: Autopilot::Ardupilot,
+        config: config.clone(),
+        key,
+        allow_arm: true,
+        takeoff_height_m: Some(scenario.drone.height_m),
+        frames: Frames {
+            origin_enu_m: [0.0; 3],
+            deck_height_m: 0.0,
+        },
+        timeout_s,
+        solver_time_limit: true,
+        inline_solves: false,
+        log_dir: flight_dir.clone(),
+        signing: None,
+        solver_faults: Vec::new(),
+    };
+    let drone = super::sitl::spawn_drone(
+        super::sitl::Clock::Wall,
+        drone_opts,
+        drone_socket,
+        shutdown.clone(),
+    )?;
+
+    let mut score = Score::new(&config, scenario.drone.height_m);
+    let mut truth_rx = copter_truth.truth.clone();
+    let rover_rx = rover_truth.as_ref().map(|t| t.truth.clone());
+    let pilot_modes = copter_truth.modes.clone();
+    let pilot_hold_after_s = scenario.faults.pilot_hold_at_s;
+    let scoring = async {
+        let mut pilot_done = false;
+        while truth_rx.changed().await.is_ok() {
+            let t = *truth_rx.borrow_and_update();
+            let deck = match &rover_rx {
+                Some(rx) => deck_of_rover(&rx.borrow(), t.origin),
+                None => Some(ned_to_enu(hull_rx.borrow().deck_ned.into())),
+            };
+            score.sample(&t, deck);
+            if let (Some(after), Some(active)) = (pilot_hold_after_s, score.active_since)
+                && !pilot_done
+                && t.t_s - active >= after
+            {
+                info!("SITL fault: the pilot switches the copter to LOITER");
+                pilot_done = true;
+                let _ = pilot_modes
+                    .send(Mode::Hold.custom_mode(Autopilot::Ardupilot))
+                    .await;
+            }
+        }
+    };
+    let drone_result = tokio::select! {
+        r = drone => r,
+        _ = scoring => Err(anyhow::anyhow!("the ArduCopter truth link closed before the drone daemon finished")),
+    };
+    // Let the autopilot's LAND finish what the daemon handed over, for the final mode.
+    let settle_until = tokio::time::Instant::now() + std::time::Duration::from_secs(2);
+    let mut truth_rx = copter_truth.truth.clone();
+    while tokio::time::timeout_at(settle_until, truth_rx.changed())
+        .await
+        .is_ok_and(|r| r.is_ok())
+    {
+        let t = *truth_rx.borrow_and_update();
+        let deck = match &rover_truth {
+            Some(rt) => deck_of_rover(&rt.truth.borrow(), t.origin),
+            None => Some(ned_to_enu(hull_rx.borrow().deck_ned.into())),
+        };
+        score.sample(&t, deck);
+    }
+    let final_truth = *copter_truth.truth.borrow();
+    shutdown.cancel();
+    let drone_report = drone_result?;
+    let boat_report = boat.await??;
+    let stats = stream.await??;
+    link_relay.await?;
+    let mut texts: Vec<VehicleText> = copter_truth
+        .finish()
+        .await
+        .into_iter()
+        .map(|text| VehicleText {
+            vehicle: Vehicle::Copter,
+            text,
+        })
+        .collect();
+    if let Some(rt) = rover_truth {
+        texts.extend(rt.finish().await.into_iter().map(|text| VehicleText {
+            vehicle: Vehicle::Rover,
+            text,
+        }));
+    }
+    let copter_instance = copter.instance;
+    copter.stop().await;
+    let rover_instance = rover.as_ref().map(|r| r.instance);
+    if let Some(r) = rover {
+        r.stop().await;
+    }
+    let (rate, gap) = stats.rate_and_gap();
+    let summary = SitlSummary {
+        algorithm: config.mpc.algorithm,
+        autopilot: Autopilot::Ardupilot,
+        horizon: config.horizon(),
+        landed: score
+            .touchdown
+            .is_some_and(|(_, _, d)| d <= config.safety.dl_m),
+        landing_time_s: score
+            .touchdown
+            .zip(score.active_since)
+            .map(|((t, _, _), a)| t - a),
+        max_safety_violation_m: score.max_violation,
+        max_vertical_violation_m: score.max_vertical,
+        touchdown_speed_mps: score.touchdown.map(|t| t.1),
+        touchdown_distance_m: score.touchdown.map(|t| t.2),
+        contact_speed_mps: score.contact,
+        setpoints_sent: drone_report.setpoints_sent,
+        setpoint_rate_hz: rate,
+        max_setpoint_gap_ms: gap,
+        missed_setpoints: stats.missed_setpoints(config.ts()),
+        setpoint_gaps: stats.gaps(config.ts()).into_iter().take(100).collect(),
+        autopilot_started: stats.started,
+        max_quaternion_norm_error: stats.max_quaternion_norm_error,
+        min_thrust: stats.min_thrust,
+        max_thrust: stats.max_thrust,
+        wrong_type_mask: stats.wrong_type_mask,
+        unusable_setpoints: stats.unusable_setpoints,
+        autopilot_signing: None,
+        spoofed_frames: 0,
+        solver_failures: drone_report.solver_failures + boat_report.solver_failures,
+        flood_datagrams_sent: 0,
+        final_phase: drone_report.phase,
+        boat_autopilot: None,
+        flight_dir: flight_dir.clone(),
+        real_autopilot: Some(super::sitl::RealAutopilot {
+            copter_instance,
+            rover_instance,
+            final_mode: final_truth
+                .custom_mode
+                .map(|m| ardupilot_mode_name(m).to_string()),
+            final_armed: final_truth.armed,
+            boat: boat_vehicle,
+            takeoff_s: score.takeoff_s(),
+            statustext: texts,
+        }),
+        drone: drone_report,
+        boat: boat_report,
+    };
+    if let Some(dir) = &flight_dir {
+        let path = dir.join(super::flightlog::SUMMARY);
+        std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    }
+    Ok(summary)
+}
+
+/// The rover's deck (its simulated position, ENU in the shared frame), once both origins
+/// are known.
+fn deck_of_rover(rover: &VehicleTruth, copter_origin: Option<GeoOrigin>) -> Option<[f64; 3]> {
+    let origin = copter_origin?;
+    let p = rover.position?;
+    Some(origin.enu_of(&p))
+}
+
+/// ArduCopter's name of a custom mode (the ones a landing meets).
+pub fn ardupilot_mode_name(custom_mode: u32) -> &'static str {
+    match custom_mode {
+        0 => "STABILIZE",
+        2 => "ALT_HOLD",
+        3 => "AUTO",
+        4 => "GUIDED",
+        5 => "LOITER",
+        6 => "RTL",
+        9 => "LAND",
+        16 => "POSHOLD",
+        17 => "BRAKE",
+        20 => "GUIDED_NOGPS",
+        _ => "OTHER",
+    }
+}
+
+/// The landing scored from the copter's truth, as the built-in SITL scores its own.
+struct Score {
+    geometry: SafetyGeometry,
+    landed_height: f64,
+    takeoff_target_m: f64,
+    /// Altitude [mm] of the copter on the ground before it armed (the ground's, for it).
+    ground_alt_mm: Option<i32>,
+    took_off_at: Option<f64>,
+    active_since: Option<f64>,
+    max_violation: f64,
+    max_vertical: f64,
+    touchdown: Option<(f64, f64, f64)>,
+    contact: Option<f64>,
+    last_airborne_w: Option<f64>,
+}
+
+impl Score {
+    fn new(config: &Config, takeoff_target_m: f64) -> Self {
+        Self {
+            geometry: SafetyGeometry::new(config),
+            landed_height: config.safety.landed_height_m,
+            takeoff_target_m,
+            ground_alt_mm: None,
+            took_off_at: None,
+            active_since: None,
+            max_violation: 0.0,
+            max_vertical: 0.0,
+            touchdown: None,
+            contact: None,
+            last_airborne_w: None,
+        }
+    }
+
+    fn takeoff_s(&self) -> Option<f64> {
+        self.took_off_at.zip(self.active_since).map(|(a, b)| b - a)
+    }
+
+    fn sample(&mut self, t: &VehicleTruth, deck_enu: Option<[f64; 3]>) {
+        let (Some(pos), Some(origin)) = (t.position, t.origin) else {
+            return;
+        };
+        if !t.armed && self.took_off_at.is_none() {
+            self.ground_alt_mm = Some(pos.alt_mm);
+            return;
+        }
+        let Some(ground) = self.ground_alt_mm else {
+            return;
+        };
+        let h = f64::from(pos.alt_mm - ground) * 1e-3;
+        let w = -t.velocity_ned_mps[2];
+        if self.took_off_at.is_none() && h > CONTACT_HEIGHT_M {
+            self.took_off_at = Some(t.t_s);
+        }
+        let external = t.custom_mode == Some(Mode::External.custom_mode(Autopilot::Ardupilot));
+        if self.active_since.is_none() {
+            if external && h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_M {
+                self.active_since = Some(t.t_s);
+            } else {
+                return;
+            }
+        }
+        if self.contact.is_none() {
+            if h <= CONTACT_HEIGHT_M {
+                self.contact = self.last_airborne_w;
+            } else {
+                self.last_airborne_w = Some(w);
+            }
+        }
+        if self.touchdown.is_some() {
+            return;
+        }
+        let Some(deck) = deck_enu else { return };
+        let p = origin.enu_of(&pos);
+        let d = (p[0] - deck[0]).hypot(p[1] - deck[1]);
+        self.max_violation = self.max_violation.max(self.geometry.penetration(d, h));
+        self.max_vertical = self.max_vertical.max(self.geometry.violation(d, h));
+        if h <= self.landed_height {
+            self.touchdown = Some((t.t_s, w, d));
+        }
+    }
+}
+
+/// A run folder that is removed when dropped unless it lies inside a flight folder.
+struct TempDir {
+    path: PathBuf,
+    remove: bool,
+}
+
+impl TempDir {
+    fn new(flight_dir: Option<&Path>) -> std::io::Result<Self> {
+        let (path, remove) = match flight_dir {
+            Some(d) => (d.join("vehicles"), false),
+            None => {
+                let unique = format!(
+                    "rendezvous-ardupilot-{}-{}",
+                    std::process::id(),
+                    crate::tlog::unix_now_us()
+                );
+                (std::env::temp_dir().join(unique), true)
+            }
+        };
+        std::fs::create_dir_all(&path)?;
+        Ok(Self { path, remove })
+    }
+
+    fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if self.remove {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+    }
+}
