@@ -122,7 +122,28 @@ pub struct Config {
     pub cascading: Cascading,
     pub failsafe: Failsafe,
     pub boat_autopilot: BoatAutopilot,
+    /// The controller's model of each autopilot's responses, used in place of the `[uav]`
+    /// keys of the same names when flying that autopilot (`uav`, `sitl`).
+    pub profile: Profiles,
     pub scenario: Scenario,
+}
+
+/// The autopilot response models, one per profile.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Profiles {
+    pub ardupilot: ResponseModel,
+    pub px4: ResponseModel,
+}
+
+/// How an autopilot's climb rate answers the daemon's climb-rate command.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResponseModel {
+    /// First-order time constant [s] (replaces `uav.tau_w_s`).
+    pub tau_w_s: f64,
+    /// Pure delay before the climb rate starts to answer [s] (replaces `uav.climb_delay_s`).
+    pub climb_delay_s: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -140,6 +161,9 @@ pub struct UavParams {
     pub kdy_per_s: f64,
     pub kdz_per_s: f64,
     pub tau_w_s: f64,
+    /// Delay of the climb-rate response [s]: the controller predicts its own vertical state
+    /// this far ahead with the commands already sent (rounded to whole steps).
+    pub climb_delay_s: f64,
     pub kw: f64,
     pub vmax_mps: f64,
     pub amax_mps2: f64,
@@ -347,6 +371,24 @@ impl Config {
         Ok(config)
     }
 
+    /// This configuration with the controller's model of `autopilot`'s responses
+    /// (`[profile.*]`) in place of the `[uav]` keys they replace.
+    pub fn for_autopilot(&self, autopilot: crate::mav::Autopilot) -> Config {
+        let r = match autopilot {
+            crate::mav::Autopilot::Ardupilot => &self.profile.ardupilot,
+            crate::mav::Autopilot::Px4 => &self.profile.px4,
+        };
+        let mut c = self.clone();
+        c.uav.tau_w_s = r.tau_w_s;
+        c.uav.climb_delay_s = r.climb_delay_s;
+        c
+    }
+
+    /// The climb-rate delay in whole control steps.
+    pub fn climb_delay_steps(&self) -> usize {
+        (self.uav.climb_delay_s / self.ts()).round() as usize
+    }
+
     /// The sampling time [s].
     pub fn ts(&self) -> f64 {
         self.timing.ts_s
@@ -368,6 +410,11 @@ impl Config {
         non_negative("uav.kdy_per_s", u.kdy_per_s)?;
         non_negative("uav.kdz_per_s", u.kdz_per_s)?;
         positive("uav.tau_w_s", u.tau_w_s)?;
+        delay("uav.climb_delay_s", u.climb_delay_s)?;
+        for (name, r) in [("ardupilot", &c.profile.ardupilot), ("px4", &c.profile.px4)] {
+            positive(&format!("profile.{name}.tau_w_s"), r.tau_w_s)?;
+            delay(&format!("profile.{name}.climb_delay_s"), r.climb_delay_s)?;
+        }
         positive("uav.kw", u.kw)?;
         positive("uav.vmax_mps", u.vmax_mps)?;
         positive("uav.amax_mps2", u.amax_mps2)?;
@@ -609,6 +656,17 @@ fn negative(key: &str, v: f64) -> Result<(), ConfigError> {
         Ok(())
     } else {
         invalid(key, v, "must be less than 0")
+    }
+}
+
+/// A response delay [s]: not negative, at most 2 s (a longer one is no autopilot the
+/// controller can fly).
+fn delay(key: &str, v: f64) -> Result<(), ConfigError> {
+    non_negative(key, v)?;
+    if v <= 2.0 {
+        Ok(())
+    } else {
+        invalid(key, v, "must be at most 2 s")
     }
 }
 

@@ -15,6 +15,7 @@ pub mod bench;
 pub mod config;
 pub mod control;
 pub mod feedback;
+pub mod identify;
 pub mod mav;
 pub mod model;
 pub mod plan;

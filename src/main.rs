@@ -56,6 +56,13 @@ enum Command {
     /// Exit status: 0 when the verdict is "landed safely", 3 for "landed with violations"
     /// or "did not land", 1 when nothing could be read.
     Review(ReviewArgs),
+    /// Fit the autopilot's responses from a flight's .tlog (or a flight folder's drone.tlog):
+    /// the climb rate to the climb-rate demand and roll/pitch to their commands, each a
+    /// first-order lag with a delay, with the fit's residual; prints the config keys to use.
+    ///
+    /// Exit status: 0 when at least one response was fitted, 3 when none could be, 1 when
+    /// the log could not be read.
+    Identify(IdentifyArgs),
     /// Only the built-in simulated autopilot, on a UDP address, for other MAVLink peers
     /// (a ground station, pymavlink, a daemon started by hand). Runs until the timeout.
     Autopilot(AutopilotArgs),
@@ -235,6 +242,19 @@ struct UavArgs {
     #[command(flatten)]
     log: LogArgs,
     /// Print the final report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct IdentifyArgs {
+    /// A .tlog file, or a flight folder holding drone.tlog.
+    #[arg(value_name = "FLIGHT_DIR|TLOG")]
+    path: PathBuf,
+    /// Autopilot profile the log was flown with: ardupilot or px4 [default: ardupilot].
+    #[arg(long, value_name = "P", default_value = "ardupilot")]
+    autopilot: rendezvous::mav::Autopilot,
+    /// Print one JSON object on stdout instead of the text report.
     #[arg(long)]
     json: bool,
 }
@@ -441,6 +461,55 @@ fn parse_height(text: &str) -> Result<f64, String> {
         Ok(h) => Err(format!("{h} is not a height in (0, 100] m")),
         Err(e) => Err(format!("`{text}` is not a number: {e}")),
     }
+}
+
+fn identify(args: IdentifyArgs) -> Result<ExitCode> {
+    let path = if args.path.is_dir() {
+        args.path.join(rendezvous::runtime::flightlog::DRONE_TLOG)
+    } else {
+        args.path.clone()
+    };
+    let log = rendezvous::tlog::read_tlog_file(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let id = rendezvous::identify::identify(&log.records, args.autopilot);
+    if args.json {
+        println!("{}", serde_json::to_string(&id)?);
+    } else {
+        println!("{}: {} records", path.display(), log.records.len());
+        let show = |name: &str, unit: &str, f: &Option<rendezvous::identify::Fit>| {
+            if let Some(f) = f {
+                println!(
+                    "{name}: tau {:.3} s, delay {:.3} s, gain {:.3}; residual RMS {:.4} {unit} (signal RMS {:.4}), {} samples over {:.1} s",
+                    f.tau_s, f.delay_s, f.gain, f.residual_rms, f.signal_rms, f.samples, f.span_s
+                );
+            }
+        };
+        show("vertical (climb rate to demand)", "m/s", &id.vertical);
+        show("roll", "rad", &id.roll);
+        show("pitch", "rad", &id.pitch);
+        if args.autopilot == rendezvous::mav::Autopilot::Ardupilot {
+            println!(
+                "thrust read as climb rate with WPNAV_SPEED_UP {:.2} m/s, WPNAV_SPEED_DN {:.2} m/s ({})",
+                id.speed_up_mps,
+                id.speed_dn_mps,
+                if id.speeds_from_log {
+                    "from the log"
+                } else {
+                    "ArduCopter's defaults: not in the log"
+                }
+            );
+        }
+        for n in &id.notes {
+            println!("note: {n}");
+        }
+        println!("\nconfig keys:\n{}", id.config_lines());
+    }
+    let any = id.vertical.is_some() || id.roll.is_some() || id.pitch.is_some();
+    Ok(if any {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
 }
 
 fn uav(args: UavArgs) -> Result<ExitCode> {
@@ -667,6 +736,7 @@ fn main() -> ExitCode {
         Command::Autopilot(args) => autopilot(args),
         Command::Review(args) => review(args),
         Command::Bench(args) => bench(args),
+        Command::Identify(args) => identify(args),
     };
     match result {
         Ok(code) => code,

@@ -61,7 +61,11 @@ pub struct UavPlanInput {
     /// Time [s] of the plan's first state.
     pub t0_s: f64,
     pub planar: PlanarState,
+    /// The vertical state `vertical_lead_steps` ahead of `t0_s` (predicted over the climb
+    /// delay): the vertical plan starts there, and pairs stage i with the horizontal
+    /// plan's stage i + lead.
     pub vertical: VerticalState,
+    pub vertical_lead_steps: usize,
     pub boat: BoatKnowledge,
 }
 
@@ -171,9 +175,20 @@ impl UavPlanner {
             .zip(&boat)
             .map(|(d, b)| d.distance(b))
             .collect();
+        let lead = input.vertical_lead_steps;
+        let shifted;
+        let vertical_distances = if lead == 0 {
+            &distances
+        } else {
+            let last = distances.len().saturating_sub(1);
+            shifted = (0..distances.len())
+                .map(|i| distances[(i + lead).min(last)])
+                .collect::<Vec<f64>>();
+            &shifted
+        };
         let v = self
             .vertical
-            .solve(input.vertical, &distances)
+            .solve(input.vertical, vertical_distances)
             .map_err(PlanError::Vertical)?;
         Ok(UavPlan {
             t0_s: input.t0_s,

@@ -122,6 +122,9 @@ pub struct UavController {
     delivered: Option<(Option<SolveInfo>, Option<SolveInfo>, Option<String>)>,
     /// An injected solver fault (SITL fault scenarios only).
     fault: Option<super::planner::SolverFault>,
+    /// The climb commands of the last `climb_delay_steps` steps, oldest first: still on
+    /// their way through the autopilot's delay.
+    climb_in_flight: VecDeque<f64>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -146,6 +149,7 @@ impl UavController {
             failures: 0,
             delivered: None,
             fault: None,
+            climb_in_flight: VecDeque::new(),
         })
     }
 
@@ -169,6 +173,7 @@ impl UavController {
                 t0_s: 0.0,
                 planar: PlanarState::default(),
                 vertical: VerticalState { h: 5.0, w: 0.0 },
+                vertical_lead_steps: self.p.climb_delay_steps,
                 boat: knowledge,
             });
         }
@@ -253,10 +258,37 @@ impl UavController {
         }
     }
 
-    /// One control period at time `now_s` with the drone's measured state.
-    pub fn step(&mut self, now_s: f64, m: &UavMeasurement) -> UavStep {
+    /// The climb command this step really sent, when the driver replaced the step's own
+    /// (take-off, touchdown): the delay prediction must know what is on its way.
+    pub fn replace_climb_command(&mut self, w_des: f64) {
+        if let Some(last) = self.climb_in_flight.back_mut()
+            && w_des.is_finite()
+        {
+            *last = w_des;
+        }
+    }
+
+    /// `m` with its vertical state moved on over the climb delay by the vertical model and
+    /// the commands already sent (a Smith predictor: the command decided now acts only
+    /// then, so the plan starts there). Unchanged without a delay.
+    fn predicted(&self, m: &UavMeasurement) -> UavMeasurement {
+        let mut p = *m;
+        let mut x = [m.vertical.h, m.vertical.w];
+        for &w in &self.climb_in_flight {
+            x = self.p.models.uav_v.step(x, w);
+        }
+        p.vertical = VerticalState { h: x[0], w: x[1] };
+        p
+    }
+
+    /// One control period at time `now_s` with the drone's measured state. With a climb
+    /// delay, every vertical decision (plan, guard, lost-link climb) is made on the state
+    /// predicted over it.
+    pub fn step(&mut self, now_s: f64, measured: &UavMeasurement) -> UavStep {
         let k = self.k;
         self.k += 1;
+        let predicted = self.predicted(measured);
+        let m = &predicted;
         let mut report = UavReport {
             k,
             mode: UavMode::Hover,
@@ -304,6 +336,12 @@ impl UavController {
             command.w_des = self.climb_to_safe_height(m);
         }
         let command = self.sanitise(command, m);
+        if self.p.climb_delay_steps > 0 {
+            self.climb_in_flight.push_back(command.w_des);
+            while self.climb_in_flight.len() > self.p.climb_delay_steps {
+                self.climb_in_flight.pop_front();
+            }
+        }
         let attitude = command_angles(
             command.ax,
             command.ay,
@@ -363,6 +401,7 @@ impl UavController {
             t0_s: now_s,
             planar: m.planar,
             vertical: m.vertical,
+            vertical_lead_steps: self.p.climb_delay_steps,
             boat,
         };
         // Invariant: receding-horizon algorithms never lend the planner out.
@@ -445,6 +484,7 @@ impl UavController {
                     t0_s: now_s,
                     planar: m.planar,
                     vertical: m.vertical,
+                    vertical_lead_steps: self.p.climb_delay_steps,
                     boat,
                 };
                 self.job = Some(UavJob::new(planner, input, self.plan.is_none()));

@@ -165,7 +165,14 @@ pub async fn run(
     peer_socket: UdpSocket,
     shutdown: CancellationToken,
 ) -> anyhow::Result<DroneReport> {
-    let config = &opts.config;
+    // The controller's model of this autopilot's climb response ([profile.*]).
+    let config = &opts.config.for_autopilot(opts.autopilot);
+    info!(
+        autopilot = ?opts.autopilot,
+        tau_w_s = config.uav.tau_w_s,
+        climb_delay_s = config.uav.climb_delay_s,
+        "climb response model"
+    );
     let params = ControlParams::new(
         config,
         DriverOptions {
@@ -197,7 +204,8 @@ pub async fn run(
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_micros() as u64)
         .unwrap_or(0);
-    let mut link = PeerSession::new(opts.key.clone(), Role::Drone, config, unix_us);
+    // The link agrees on the shared configuration, not on the drone's model of its autopilot.
+    let mut link = PeerSession::new(opts.key.clone(), Role::Drone, &opts.config, unix_us);
     let mut tel = Telemetry::default();
     let mut phase = Phase::WaitingTelemetry;
     let mut report = DroneReport {
@@ -373,6 +381,7 @@ pub async fn run(
                 if phase == Phase::Touchdown {
                     let w_final = 0.5 * config.uav.wmin_land_mps;
                     step.command.w_des = w_final;
+                    uav.replace_climb_command(w_final);
                     step.attitude = crate::attitude::command_angles(
                         step.command.ax,
                         step.command.ay,
@@ -389,6 +398,7 @@ pub async fn run(
                 if grounded || phase == Phase::Takeoff {
                     let w = if grounded { config.uav.wmin_mps } else { TAKEOFF_CLIMB_MPS };
                     step.command = crate::control::uav::UavCommand { ax: 0.0, ay: 0.0, w_des: w };
+                    uav.replace_climb_command(w);
                     step.attitude = crate::attitude::command_angles(
                         0.0,
                         0.0,
