@@ -22,8 +22,8 @@ const DELAY_STEP_S: f64 = 0.01;
 /// Time constants tried [s]: a geometric grid between these.
 const TAU_RANGE_S: (f64, f64) = (0.02, 4.0);
 const TAU_STEPS: usize = 240;
-/// Samples in the external mode, armed and at least this high [m] above the start are
-/// used (on the ground the response is the ground's).
+/// Samples in the external mode, armed and at least this high [m] above the autopilot's
+/// origin are used (on the ground the response is the ground's).
 const MIN_HEIGHT_M: f64 = 0.5;
 /// A gap in the telemetry longer than this [s] starts a new segment.
 const SEGMENT_GAP_S: f64 = 0.5;
@@ -103,11 +103,20 @@ impl Identification {
     }
 }
 
-/// Identifies the responses in a drone daemon's `.tlog` (records in file order).
+/// Logs fitted together are laid this far apart in time [s], so no segment or command of
+/// one reaches into another.
+const LOG_SPACING_S: f64 = 1.0e5;
+
+/// Identifies the responses in one drone daemon's `.tlog` (records in file order).
 pub fn identify(records: &[TlogRecord], autopilot: Autopilot) -> Identification {
+    identify_many(&[records], autopilot)
+}
+
+/// Identifies the responses from several logs at once (one model fitted to all of them).
+pub fn identify_many(logs: &[&[TlogRecord]], autopilot: Autopilot) -> Identification {
     let mut profile = ThrustProfile::new(autopilot, 9.8);
     let (mut up, mut dn) = (None, None);
-    for r in records {
+    for r in logs.iter().flat_map(|l| l.iter()) {
         if let MavMessage::PARAM_VALUE(p) = &r.message {
             let id = String::from_utf8_lossy(&p.param_id.to_vec())
                 .trim_end_matches('\0')
@@ -126,7 +135,19 @@ pub fn identify(records: &[TlogRecord], autopilot: Autopilot) -> Identification 
     if let Some(d) = dn.filter(|d| *d > 0.0) {
         profile.speed_dn_mps = d;
     }
-    let series = extract(records, autopilot, &profile);
+    let mut series: [Series; 3] = Default::default();
+    for (i, log) in logs.iter().enumerate() {
+        let offset = i as f64 * LOG_SPACING_S;
+        for (all, one) in series.iter_mut().zip(extract(log, autopilot, &profile)) {
+            all.commands
+                .extend(one.commands.iter().map(|&(t, u)| (t + offset, u)));
+            all.segments.extend(
+                one.segments
+                    .into_iter()
+                    .map(|seg| seg.into_iter().map(|(t, y)| (t + offset, y)).collect()),
+            );
+        }
+    }
     let mut notes = Vec::new();
     let mut fit_named = |name: &str, s: &Series| {
         let f = fit(s);
@@ -173,7 +194,6 @@ fn extract(records: &[TlogRecord], autopilot: Autopilot, profile: &ThrustProfile
     };
     let time = |r: &TlogRecord| (r.unix_us.saturating_sub(t0)) as f64 * 1e-6;
     let mut flying = false;
-    let mut ground_z: Option<f64> = None;
     let mut height = 0.0;
     let mut last_t: [Option<f64>; 3] = [None; 3];
     for r in records {
@@ -194,9 +214,8 @@ fn extract(records: &[TlogRecord], autopilot: Autopilot, profile: &ThrustProfile
                 out[2].commands.push((t, pitch));
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
-                let z = f64::from(p.z);
-                let g = *ground_z.get_or_insert(z);
-                height = g - z;
+                // Above the autopilot's origin (the take-off point, or the deck level).
+                height = -f64::from(p.z);
                 if flying && height >= MIN_HEIGHT_M {
                     push(&mut out[0], &mut last_t[0], t, -f64::from(p.vz));
                 }

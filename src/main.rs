@@ -248,9 +248,9 @@ struct UavArgs {
 
 #[derive(clap::Args, Debug)]
 struct IdentifyArgs {
-    /// A .tlog file, or a flight folder holding drone.tlog.
-    #[arg(value_name = "FLIGHT_DIR|TLOG")]
-    path: PathBuf,
+    /// .tlog files or flight folders holding drone.tlog; several are fitted together.
+    #[arg(value_name = "FLIGHT_DIR|TLOG", required = true)]
+    paths: Vec<PathBuf>,
     /// Autopilot profile the log was flown with: ardupilot or px4 [default: ardupilot].
     #[arg(long, value_name = "P", default_value = "ardupilot")]
     autopilot: rendezvous::mav::Autopilot,
@@ -464,18 +464,26 @@ fn parse_height(text: &str) -> Result<f64, String> {
 }
 
 fn identify(args: IdentifyArgs) -> Result<ExitCode> {
-    let path = if args.path.is_dir() {
-        args.path.join(rendezvous::runtime::flightlog::DRONE_TLOG)
-    } else {
-        args.path.clone()
-    };
-    let log = rendezvous::tlog::read_tlog_file(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let id = rendezvous::identify::identify(&log.records, args.autopilot);
+    let mut logs = Vec::new();
+    for p in &args.paths {
+        let path = if p.is_dir() {
+            p.join(rendezvous::runtime::flightlog::DRONE_TLOG)
+        } else {
+            p.clone()
+        };
+        let log = rendezvous::tlog::read_tlog_file(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        logs.push((path, log));
+    }
+    let records: Vec<&[rendezvous::tlog::TlogRecord]> =
+        logs.iter().map(|(_, l)| l.records.as_slice()).collect();
+    let id = rendezvous::identify::identify_many(&records, args.autopilot);
     if args.json {
         println!("{}", serde_json::to_string(&id)?);
     } else {
-        println!("{}: {} records", path.display(), log.records.len());
+        for (path, log) in &logs {
+            println!("{}: {} records", path.display(), log.records.len());
+        }
         let show = |name: &str, unit: &str, f: &Option<rendezvous::identify::Fit>| {
             if let Some(f) = f {
                 println!(

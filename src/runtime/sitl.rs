@@ -772,7 +772,15 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
     let setup = AutopilotSetup {
         autopilot: scenario.autopilot,
         system_id: 1,
-        params: DroneParams::new(config),
+        params: DroneParams {
+            // ArduCopter's own fast velocity loop sits behind its shaping of the demand
+            // (sitl::plant::ArducopterClimb); PX4's thrust goes to the physics directly.
+            tau_w_s: match scenario.autopilot {
+                Autopilot::Ardupilot => crate::sitl::plant::ArducopterClimb::VELOCITY_LOOP_TAU_S,
+                Autopilot::Px4 => config.uav.tau_w_s,
+            },
+            ..DroneParams::new(config)
+        },
         start: DroneState::at_rest(Vector3::from(start_ned), yaw_ned_enu(heading)),
         start_mode: Mode::Hold,
         armed: true,

@@ -153,6 +153,8 @@ pub struct Launch {
 /// A running vehicle; killed when dropped.
 pub struct VehicleProcess {
     child: tokio::process::Child,
+    /// Held while the vehicle runs (see `free_instance`).
+    _instance_lock: std::fs::File,
     pub instance: u16,
     /// The UDP port SERIAL0 sends to (someone must listen there).
     pub serial0_port: u16,
@@ -175,18 +177,32 @@ impl VehicleProcess {
 /// Instances handed out by this process, so parallel flights never share one.
 static NEXT_INSTANCE: AtomicU16 = AtomicU16::new(FIRST_INSTANCE);
 
-/// The next instance whose ports are all free now.
-fn free_instance() -> Result<u16, ArdupilotError> {
+/// The next instance whose ports are all free now, with its lock: a file in the temporary
+/// folder locked for as long as the vehicle runs, so that flights in other processes
+/// (parallel tests, two `rendezvous sitl` at once) never take the same instance.
+fn free_instance() -> Result<(u16, std::fs::File), ArdupilotError> {
     for _ in 0..INSTANCES {
         let i = NEXT_INSTANCE.fetch_add(1, Ordering::Relaxed);
         let i = FIRST_INSTANCE + (i - FIRST_INSTANCE) % INSTANCES;
+        let path = std::env::temp_dir().join(format!("rendezvous-ardupilot-instance-{i}.lock"));
+        let Ok(lock) = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+        else {
+            continue;
+        };
+        if lock.try_lock().is_err() {
+            continue;
+        }
         let tcp_free = (0..4).all(|k| {
             std::net::TcpListener::bind(("127.0.0.1", TCP_BASE_PORT + 10 * i + k)).is_ok()
         });
         let udp_free =
             std::net::UdpSocket::bind(("127.0.0.1", SIM_INPUT_BASE_PORT + 10 * i)).is_ok();
         if tcp_free && udp_free {
-            return Ok(i);
+            return Ok((i, lock));
         }
     }
     Err(ArdupilotError::NoInstance)
@@ -217,7 +233,7 @@ pub fn spawn(
     }
     let console = std::fs::File::create(launch.rundir.join("console.txt")).map_err(spawn_err)?;
     let console_err = console.try_clone().map_err(spawn_err)?;
-    let instance = free_instance()?;
+    let (instance, instance_lock) = free_instance()?;
     let home = format!(
         "{:.7},{:.7},{:.3},{:.1}",
         f64::from(launch.home.lat_e7) * 1e-7,
@@ -239,6 +255,7 @@ pub fn spawn(
         .map_err(spawn_err)?;
     Ok(VehicleProcess {
         child,
+        _instance_lock: instance_lock,
         instance,
         serial0_port,
         vehicle: launch.vehicle,
@@ -418,12 +435,19 @@ async fn truth_loop(
     let mut texts = Vec::new();
     let mut truth = VehicleTruth::default();
     let mut system: Option<u8> = None;
+    // Once the pilot has taken over: the sticks held centred (RC override, renewed within
+    // ArduPilot's RC_OVERRIDE_TIME of 3 s), as a pilot who wants the copter to hover would.
+    // Without it the SITL's throttle rests low, and LOITER descends.
+    let mut pilot = false;
     let mut ask = tokio::time::interval(std::time::Duration::from_secs(1));
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
             _ = ask.tick() => {
                 conn.send(&gcs_heartbeat()).await;
+                if let (true, Some(sys)) = (pilot, system) {
+                    conn.send(&centred_sticks(sys)).await;
+                }
                 if let Some(sys) = system {
                     conn.send(&mav::set_message_interval(sys, SIM_STATE_ID, TRUTH_RATE_HZ)).await;
                     if truth.origin.is_none() {
@@ -434,6 +458,8 @@ async fn truth_loop(
             Some(mode) = modes.recv() => {
                 if let Some(sys) = system {
                     conn.send(&mav::ardupilot_mode_request(sys, mode)).await;
+                    pilot = true;
+                    conn.send(&centred_sticks(sys)).await;
                 }
             }
             item = conn.recv() => {
@@ -481,6 +507,36 @@ async fn truth_loop(
     }
     conn.close().await;
     texts
+}
+
+/// RC_CHANNELS_OVERRIDE with roll, pitch, throttle and yaw centred (1500 µs) and every
+/// other channel left alone (UINT16_MAX: ignore).
+fn centred_sticks(target_system: u8) -> MavMessage {
+    use mavlink::dialects::ardupilotmega::RC_CHANNELS_OVERRIDE_DATA;
+    const CENTRE: u16 = 1500;
+    const IGNORE: u16 = u16::MAX;
+    MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
+        chan1_raw: CENTRE,
+        chan2_raw: CENTRE,
+        chan3_raw: CENTRE,
+        chan4_raw: CENTRE,
+        chan5_raw: IGNORE,
+        chan6_raw: IGNORE,
+        chan7_raw: IGNORE,
+        chan8_raw: IGNORE,
+        target_system,
+        target_component: mav::AUTOPILOT_COMPONENT,
+        chan9_raw: IGNORE,
+        chan10_raw: IGNORE,
+        chan11_raw: IGNORE,
+        chan12_raw: IGNORE,
+        chan13_raw: IGNORE,
+        chan14_raw: IGNORE,
+        chan15_raw: IGNORE,
+        chan16_raw: IGNORE,
+        chan17_raw: IGNORE,
+        chan18_raw: IGNORE,
+    })
 }
 
 /// SIM_STATE's message id.

@@ -197,6 +197,7 @@ pub async fn run(
     let mut armed = setup.armed;
     let mut peer: Option<SocketAddr> = None;
     let mut last_setpoint: Option<(f64, DroneCommand)> = None;
+    let mut climb_shaper = super::plant::ArducopterClimb::new(-setup.start.vel.z);
     let mut stats = StreamStats {
         min_thrust: f32::MAX,
         max_thrust: f32::MIN,
@@ -265,7 +266,12 @@ pub async fn run(
                 }
                 let deck_now = *deck.borrow();
                 while sim_t + 1e-3 <= t {
-                    let cmd = command_for(mode, armed, fresh.map(|f| f.1), &state, home_yaw, &setup);
+                    let mut cmd = command_for(mode, armed, fresh.map(|f| f.1), &state, home_yaw, &setup);
+                    // ArduCopter's position controller between the climb demand and the
+                    // vehicle (PX4's thrust goes straight to the motors).
+                    if let (Autopilot::Ardupilot, ThrustCommand::ClimbRate(w)) = (setup.autopilot, cmd.thrust) {
+                        cmd.thrust = ThrustCommand::ClimbRate(climb_shaper.step(w, 1e-3));
+                    }
                     let w = wind(&setup, &mut gust, &mut rng);
                     state.step(&setup.params, &cmd, w, &deck_now, 1e-3);
                     sim_t += 1e-3;

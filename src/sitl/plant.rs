@@ -249,6 +249,63 @@ impl HullState {
     }
 }
 
+/// ArduCopter's handling of a climb-rate demand in GUIDED / GUIDED_NOGPS, which the thesis's
+/// first-order model (and this plant's `tau_w_s`) leaves out: AC_PosControl shapes the
+/// demanded climb rate into a target whose acceleration is limited by WPNAV_ACCEL_Z and
+/// whose jerk by PSC_JERK_Z (`shape_vel_accel`, linear part), and the demand reaches it
+/// through the attitude-target path a little late. The constants are ArduCopter 4.6's
+/// defaults, written here independently of the daemon's `[profile.ardupilot]`, so that a
+/// controller whose model of the response is wrong fails in the built-in SITL too.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArducopterClimb {
+    vel: f64,
+    accel: f64,
+    /// Demands on their way [m/s], one per physics step, oldest first.
+    pending: std::collections::VecDeque<f64>,
+}
+
+impl ArducopterClimb {
+    /// WPNAV_ACCEL_Z: largest vertical acceleration of the shaped target [m/s²].
+    pub const ACCEL_MAX_MPS2: f64 = 1.0;
+    /// PSC_JERK_Z: largest jerk of the shaped target [m/s³].
+    pub const JERK_MAX_MPS3: f64 = 5.0;
+    /// From the setpoint's arrival to the position controller acting on it [s]. The real
+    /// copter's dead time (≈ 0.1 s to the first change, `sitl/ardupilot/step_response.py`)
+    /// is the jerk-limited start of the shaped target, so nothing is added here.
+    pub const DELAY_S: f64 = 0.0;
+    /// Time constant of ArduCopter's vertical velocity loop (PSC_VELZ_P, PSC_ACCZ_*) on
+    /// the shaped target [s]: the plant's `tau_w_s` in the ArduPilot profile.
+    pub const VELOCITY_LOOP_TAU_S: f64 = 0.1;
+
+    /// At rest, climbing at `climb_mps`.
+    pub fn new(climb_mps: f64) -> Self {
+        Self {
+            vel: climb_mps,
+            accel: 0.0,
+            pending: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// The shaped climb-rate target after `dt` [s] with `demand` [m/s] just arrived.
+    pub fn step(&mut self, demand: f64, dt: f64) -> f64 {
+        let delay_steps = (Self::DELAY_S / dt).round() as usize;
+        self.pending.push_back(demand);
+        let d = if self.pending.len() > delay_steps {
+            self.pending.pop_front().unwrap_or(demand)
+        } else {
+            self.vel
+        };
+        let kpa = Self::JERK_MAX_MPS3 / Self::ACCEL_MAX_MPS2;
+        let accel_target =
+            (kpa * (d - self.vel)).clamp(-Self::ACCEL_MAX_MPS2, Self::ACCEL_MAX_MPS2);
+        let jerk =
+            (kpa * (accel_target - self.accel)).clamp(-Self::JERK_MAX_MPS3, Self::JERK_MAX_MPS3);
+        self.accel += jerk * dt;
+        self.vel += self.accel * dt;
+        self.vel
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -418,5 +475,79 @@ mod tests {
             "it did not turn round: {h:?}"
         );
         assert!(h.vel.y < v0);
+    }
+
+    /// The real ArduCopter 4.6 SITL's climb rate answering climb-rate steps mid-air
+    /// (`sitl/ardupilot/step_response.py`, pymavlink only): `(t, demand, climb)`.
+    fn real_arducopter_steps() -> Vec<(f64, f64, f64)> {
+        include_str!("../../tests/data/arducopter-climb-steps.csv")
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+                (v[0], v[1], v[2])
+            })
+            .collect()
+    }
+
+    /// RMS [m/s] between the recorded climb and this plant replaying the recorded demands
+    /// from the first recorded climb rate, with (`shaped`) or without ArduCopter's shaping.
+    fn replay_rms(rows: &[(f64, f64, f64)], tau_w_s: f64, shaped: bool) -> f64 {
+        let p = DroneParams {
+            tau_w_s,
+            ..params()
+        };
+        let mut s = DroneState::at_rest(Vector3::new(0.0, 0.0, -10.0), 0.0);
+        s.vel.z = -rows[0].2;
+        let mut shaper = ArducopterClimb::new(rows[0].2);
+        let dt = 0.001;
+        let mut t = rows[0].0;
+        let mut sse = 0.0;
+        let mut demand = rows[0].1;
+        for &(tm, d, climb) in rows {
+            while t < tm {
+                let w = if shaped {
+                    shaper.step(demand, dt)
+                } else {
+                    demand
+                };
+                let cmd = DroneCommand {
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: 0.0,
+                    thrust: ThrustCommand::ClimbRate(w),
+                };
+                s.step(&p, &cmd, Vector3::zeros(), &high_surface(), dt);
+                t += dt;
+            }
+            demand = d;
+            sse += (-s.vel.z - climb).powi(2);
+        }
+        (sse / rows.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn the_ardupilot_profile_climbs_like_the_real_arducopter() {
+        // Measured on the real SITL, not derived from this code: the built-in ArduPilot
+        // profile must answer the same demands as closely as a model of this size can, and
+        // clearly closer than the thesis's first-order response without the shaping (which
+        // hid the real copter's lag from the fast tests).
+        let rows = real_arducopter_steps();
+        assert!(
+            rows.len() > 500 && rows.iter().any(|r| r.1 < -0.9) && rows.iter().any(|r| r.1 > 0.4)
+        );
+        let builtin = replay_rms(&rows, ArducopterClimb::VELOCITY_LOOP_TAU_S, true);
+        let thesis = replay_rms(&rows, Config::default().uav.tau_w_s, false);
+        eprintln!(
+            "climb-rate RMS against the real ArduCopter: built-in {builtin:.4} m/s, thesis model {thesis:.4} m/s"
+        );
+        assert!(
+            builtin < 0.08,
+            "built-in ArduPilot profile off by {builtin:.4} m/s RMS"
+        );
+        assert!(
+            builtin < 0.75 * thesis,
+            "built-in {builtin:.4} vs thesis {thesis:.4}"
+        );
     }
 }
