@@ -53,12 +53,26 @@ const CASES: &[Case] = &[
     },
     Case {
         name: "centralised, ArduRover boat",
-        args: &["--algorithm", "centralised", "--boat", "ardurover"],
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--boat",
+            "ardurover",
+            "--config",
+            "config/ardurover.toml",
+        ],
         expect: Expect::LandedSafely,
     },
     Case {
         name: "distributed, ArduRover boat",
-        args: &["--algorithm", "distributed", "--boat", "ardurover"],
+        args: &[
+            "--algorithm",
+            "distributed",
+            "--boat",
+            "ardurover",
+            "--config",
+            "config/ardurover.toml",
+        ],
         expect: Expect::LandedSafely,
     },
     Case {
@@ -96,7 +110,11 @@ const CASES: &[Case] = &[
 #[test]
 fn real_ardupilot_landings() {
     let Some(dir) = std::env::var_os("RENDEZVOUS_ARDUPILOT").map(PathBuf::from) else {
-        println!(
+        // Written to the terminal directly: the test harness captures print! of a passing
+        // test, and a skipped flight must not pass silently.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr(),
             "tests/ardupilot.rs: NOT RUN: RENDEZVOUS_ARDUPILOT is not set (point it at a folder \
              like ../shared/ardupilot/ holding bin/arducopter, bin/ardurover and params/)"
         );
@@ -119,10 +137,7 @@ fn real_ardupilot_landings() {
             .map(|(i, case)| {
                 let (dir, logs) = (
                     dir.clone(),
-                    logs.join(format!(
-                        "{}",
-                        case.name.replace([' ', ',', '/', '.', '%'], "_")
-                    )),
+                    logs.join(case.name.replace([' ', ',', '/', '.', '%'], "_")),
                 );
                 // Stagger the starts: the vehicles' first seconds are their busiest.
                 std::thread::sleep(std::time::Duration::from_millis(300 * i as u64));

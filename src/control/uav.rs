@@ -88,6 +88,25 @@ pub struct UavReport {
     pub boat_estimate: Option<PlanarState>,
 }
 
+impl UavReport {
+    /// A step's report before anything was decided: hovering, nothing known.
+    fn new(k: u64) -> Self {
+        Self {
+            k,
+            mode: UavMode::Hover,
+            peer_age_steps: None,
+            plan_index: None,
+            horizontal: None,
+            vertical: None,
+            failure: None,
+            stages_in_zone: 0,
+            guarded: false,
+            peer_lost: false,
+            boat_estimate: None,
+        }
+    }
+}
+
 /// Time [s] over which the descent guard lets the drone close its margin to the unsafe
 /// region, on top of the vertical time constant.
 pub const DESCENT_GUARD_HORIZON_S: f64 = 1.0;
@@ -125,6 +144,11 @@ pub struct UavController {
     /// The climb commands of the last `climb_delay_steps` steps, oldest first: still on
     /// their way through the autopilot's delay.
     climb_in_flight: VecDeque<f64>,
+    /// The last measurement a step was given, and its open-loop continuation through a
+    /// telemetry hold (see [`Self::telemetry_hold`]).
+    last_measured: Option<UavMeasurement>,
+    last_measured_at: Option<f64>,
+    dead_reckoned: Option<UavMeasurement>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -150,6 +174,9 @@ impl UavController {
             delivered: None,
             fault: None,
             climb_in_flight: VecDeque::new(),
+            last_measured: None,
+            last_measured_at: None,
+            dead_reckoned: None,
         })
     }
 
@@ -268,6 +295,71 @@ impl UavController {
         }
     }
 
+    /// A climb command the driver sent without a step (a hold while telemetry is bad):
+    /// it is on its way through the delay like the others.
+    pub fn note_climb_command(&mut self, w_des: f64) {
+        if self.p.climb_delay_steps > 0 && w_des.is_finite() {
+            self.climb_in_flight.push_back(w_des);
+            while self.climb_in_flight.len() > self.p.climb_delay_steps {
+                self.climb_in_flight.pop_front();
+            }
+        }
+    }
+
+    /// The command for one period at `now_s` while telemetry cannot be used (stale, NaN,
+    /// refused): brake on the drone's dead-reckoned state (the last measurement moved on by
+    /// the models with the commands sent since), so that it does not coast on at cruise
+    /// speed, and climb at `climb_mps` (higher is never less safe), with the descent guard
+    /// on that state allowing for the drone's own stray since the last measurement as for
+    /// the boat's. (Following the last plan open loop instead was tried: with the real
+    /// copter's attitude and climb lags the open-loop path drifted metres from the plan.)
+    /// `None` before any measurement.
+    pub fn telemetry_hold(&mut self, now_s: f64, climb_mps: f64) -> Option<AttitudeCommand> {
+        let mut est = self.dead_reckoned.or(self.last_measured)?;
+        let [ax, ay] = brake(&est.planar, &self.p.uav);
+        let mut c = UavCommand {
+            ax,
+            ay,
+            w_des: climb_mps.clamp(self.p.wmin, self.p.wmax),
+        };
+        if let Some((b, age_s)) = self.boat_estimate(now_s) {
+            let blind_s = self.last_measured_at.map_or(0.0, |t| (now_s - t).max(0.0));
+            self.guard_descent(&mut c, &est, &b, age_s + blind_s);
+        }
+        let c = self.sanitise(c, &est);
+        let attitude = command_angles(
+            c.ax,
+            c.ay,
+            c.w_des,
+            est.vertical.w,
+            est.heading_enu_rad,
+            &self.p.attitude,
+        );
+        let models = &self.p.models;
+        let x = models.uav_x.step([est.planar.px, est.planar.vx], c.ax);
+        let y = models.uav_y.step([est.planar.py, est.planar.vy], c.ay);
+        let v = models.uav_v.step([est.vertical.h, est.vertical.w], c.w_des);
+        est.planar = PlanarState::new(x[0], y[0], x[1], y[1]);
+        est.vertical = VerticalState { h: v[0], w: v[1] };
+        self.dead_reckoned = Some(est);
+        self.note_climb_command(c.w_des);
+        Some(attitude)
+    }
+
+    /// The boat's state at `now_s` as the drone believes it, and the age [s] of the data it
+    /// comes from; `None` before any boat data.
+    fn boat_estimate(&self, now_s: f64) -> Option<(PlanarState, f64)> {
+        let mut report = UavReport::new(self.k);
+        let boat = match self.boat_knowledge(now_s, &mut report)? {
+            BoatKnowledge::State(s) => s,
+            BoatKnowledge::Plan(p) => *p.first()?,
+        };
+        Some((
+            boat,
+            report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts),
+        ))
+    }
+
     /// `m` with its vertical state moved on over the climb delay by the vertical model and
     /// the commands already sent (a Smith predictor: the command decided now acts only
     /// then, so the plan starts there). Unchanged without a delay.
@@ -287,21 +379,12 @@ impl UavController {
     pub fn step(&mut self, now_s: f64, measured: &UavMeasurement) -> UavStep {
         let k = self.k;
         self.k += 1;
+        self.last_measured = Some(*measured);
+        self.last_measured_at = Some(now_s);
+        self.dead_reckoned = None;
         let predicted = self.predicted(measured);
         let m = &predicted;
-        let mut report = UavReport {
-            k,
-            mode: UavMode::Hover,
-            peer_age_steps: None,
-            plan_index: None,
-            horizontal: None,
-            vertical: None,
-            failure: None,
-            stages_in_zone: 0,
-            guarded: false,
-            peer_lost: false,
-            boat_estimate: None,
-        };
+        let mut report = UavReport::new(k);
         let boat = self.boat_knowledge(now_s, &mut report);
         let boat_now = boat.as_ref().and_then(|b| match b {
             BoatKnowledge::State(s) => Some(*s),
@@ -336,12 +419,7 @@ impl UavController {
             command.w_des = self.climb_to_safe_height(m);
         }
         let command = self.sanitise(command, m);
-        if self.p.climb_delay_steps > 0 {
-            self.climb_in_flight.push_back(command.w_des);
-            while self.climb_in_flight.len() > self.p.climb_delay_steps {
-                self.climb_in_flight.pop_front();
-            }
-        }
+        self.note_climb_command(command.w_des);
         let attitude = command_angles(
             command.ax,
             command.ay,
@@ -547,6 +625,9 @@ impl UavController {
         boat: &PlanarState,
         age_s: f64,
     ) -> bool {
+        // The vertical response's time constant and a second to spare. (Adding the climb
+        // delay as well made cascading landings 12 % slower and kept none of the fault
+        // campaign's rows safer on the default SITL.)
         let tau_w = self.p.attitude.tau_w;
         let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
         // The tighter of the bounds now and where both are heading within the horizon.
@@ -575,10 +656,19 @@ impl UavController {
         ((self.p.geometry.hs - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
     }
 
-    /// Brake horizontally, hold altitude.
+    /// Brake horizontally, hold altitude — or climb back to the plans' lowest height away
+    /// from the boat (hs plus the plan margin) when below it: a hover may last, and riding
+    /// the safe height's edge leaves noise and lag nothing to spare.
     fn hover(&self, m: &UavMeasurement) -> UavCommand {
+        const CLIMB_TIME_S: f64 = 1.0;
         let [ax, ay] = brake(&m.planar, &self.p.uav);
-        UavCommand { ax, ay, w_des: 0.0 }
+        let floor = self.p.geometry.hs + self.p.geometry.plan_margin;
+        let w_des = if m.vertical.h.is_finite() && m.vertical.h < floor {
+            ((floor - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
+        } else {
+            0.0
+        };
+        UavCommand { ax, ay, w_des }
     }
 
     /// Last line of defence: never a NaN or out-of-range command.

@@ -31,6 +31,9 @@ use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::wire::{Key, Role};
 
+/// Telemetry older than this stops the descent [s] (the slowest stream a fault scenario
+/// flies is 5 Hz, 0.2 s).
+pub const TELEMETRY_LATE_AFTER_S: f64 = 0.25;
 /// Telemetry older than this stops the setpoint stream [s].
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
 /// Below this height above the deck [m], and no longer descending, the drone is on it.
@@ -235,8 +238,6 @@ pub async fn run(
     let mut slow = tokio::time::interval(Duration::from_millis(500));
     let mut last_heartbeat = -1.0;
     let mut last_mode_request = -1.0;
-    // The heading last commanded, held by the hover setpoints of a telemetry fault.
-    let mut last_heading_enu_rad: Option<f64> = None;
     // Since when telemetry has been stale or unusable while commanding.
     let mut telemetry_bad_since: Option<f64> = None;
     let mut gate = TelemetryGate::default();
@@ -308,13 +309,8 @@ pub async fn run(
                         set_phase(&mut phase, Phase::Released, t);
                         break;
                     }
-                    if let Some(heading) = last_heading_enu_rad {
-                        let hover = crate::attitude::AttitudeCommand::level_climb(
-                            heading,
-                            config.failsafe.telemetry_lost_climb_mps,
-                            config.uav.g_mps2,
-                        );
-                        send_mav!(mav::attitude_target(&hover, &thrust, sys, (t * 1e3) as u32));
+                    if let Some(hold) = uav.telemetry_hold(t, config.failsafe.telemetry_lost_climb_mps) {
+                        send_mav!(mav::attitude_target(&hold, &thrust, sys, (t * 1e3) as u32));
                         latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
                         report.setpoints_sent += 1;
                         report.hover_setpoints += 1;
@@ -375,6 +371,22 @@ pub async fn run(
                 }
                 let step_started = std::time::Instant::now();
                 let mut step = uav.step(t, &m);
+                // Telemetry late (a stall beginning; it is dead-reckoned until stale): stop
+                // descending now, not once it is stale — a real ArduCopter needs a second
+                // or more to turn a descent into a climb.
+                let telemetry_age = tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
+                if telemetry_age > TELEMETRY_LATE_AFTER_S && step.command.w_des < 0.0 {
+                    step.command.w_des = 0.0;
+                    uav.replace_climb_command(0.0);
+                    step.attitude = crate::attitude::command_angles(
+                        step.command.ax,
+                        step.command.ay,
+                        0.0,
+                        m.vertical.w,
+                        step.attitude.heading_enu_rad,
+                        &touchdown_attitude,
+                    );
+                }
                 // The last decimetre: the controller's horizontal commands, and a constant
                 // gentle descent (half the touchdown limit) that no guard holds up, so the
                 // deck is met well within the touchdown limit.
@@ -442,7 +454,6 @@ pub async fn run(
                 if matches!(step.report.mode, UavMode::Fallback) {
                     report.fallback_steps += 1;
                 }
-                last_heading_enu_rad = Some(step.attitude.heading_enu_rad);
                 let setpoint = mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32);
                 send_mav!(setpoint);
                 latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);

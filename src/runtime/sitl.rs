@@ -73,6 +73,22 @@ pub struct DroneStart {
     pub position_m: [f64; 2],
     pub height_m: f64,
     pub heading_deg: f64,
+    /// How the simulated ArduPilot answers the climb-rate demand (ArduPilot profile).
+    #[serde(default)]
+    pub climb_response: ClimbResponse,
+}
+
+/// The built-in ArduPilot profile's vertical response.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClimbResponse {
+    /// The thesis's first-order response (`uav.tau_w_s`), no shaping.
+    #[default]
+    FirstOrder,
+    /// Like the real ArduCopter 4.6: the demand shaped with WPNAV_ACCEL_Z and PSC_JERK_Z
+    /// behind a fast velocity loop (`sitl::plant::ArducopterClimb`, checked against the
+    /// real SITL's measured step response).
+    Arducopter,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -774,10 +790,12 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         system_id: 1,
         params: DroneParams {
             // ArduCopter's own fast velocity loop sits behind its shaping of the demand
-            // (sitl::plant::ArducopterClimb); PX4's thrust goes to the physics directly.
-            tau_w_s: match scenario.autopilot {
-                Autopilot::Ardupilot => crate::sitl::plant::ArducopterClimb::VELOCITY_LOOP_TAU_S,
-                Autopilot::Px4 => config.uav.tau_w_s,
+            // (sitl::plant::ArducopterClimb); otherwise the thesis's first-order response.
+            tau_w_s: match (scenario.autopilot, scenario.drone.climb_response) {
+                (Autopilot::Ardupilot, ClimbResponse::Arducopter) => {
+                    crate::sitl::plant::ArducopterClimb::VELOCITY_LOOP_TAU_S
+                }
+                _ => config.uav.tau_w_s,
             },
             ..DroneParams::new(config)
         },
@@ -793,6 +811,8 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         origin: SITL_ORIGIN,
         faults: scenario.faults.clone(),
         signing: None,
+        arducopter_climb: scenario.autopilot == Autopilot::Ardupilot
+            && scenario.drone.climb_response == ClimbResponse::Arducopter,
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],

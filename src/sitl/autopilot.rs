@@ -50,6 +50,8 @@ pub struct AutopilotSetup {
     /// MAVLink 2 signing, as ArduPilot does with a key installed: everything sent is
     /// signed and, if required, unsigned input is refused.
     pub signing: Option<crate::signing::LinkSigning>,
+    /// Shape the climb demand like ArduCopter (`plant::ArducopterClimb`) before the plant.
+    pub arducopter_climb: bool,
 }
 
 /// Faults the simulated autopilot can inject, each at a time [s] since it started (scenario
@@ -268,8 +270,8 @@ pub async fn run(
                 while sim_t + 1e-3 <= t {
                     let mut cmd = command_for(mode, armed, fresh.map(|f| f.1), &state, home_yaw, &setup);
                     // ArduCopter's position controller between the climb demand and the
-                    // vehicle (PX4's thrust goes straight to the motors).
-                    if let (Autopilot::Ardupilot, ThrustCommand::ClimbRate(w)) = (setup.autopilot, cmd.thrust) {
+                    // vehicle, when the scenario asks for it.
+                    if let (true, ThrustCommand::ClimbRate(w)) = (setup.arducopter_climb, cmd.thrust) {
                         cmd.thrust = ThrustCommand::ClimbRate(climb_shaper.step(w, 1e-3));
                     }
                     let w = wind(&setup, &mut gust, &mut rng);
