@@ -125,12 +125,18 @@ fn real_ardupilot_landings() {
         "RENDEZVOUS_ARDUPILOT={} has no bin/arducopter",
         dir.display()
     );
+    // RENDEZVOUS_ARDUPILOT_CASES=word flies only the cases whose name contains it.
+    let only = std::env::var("RENDEZVOUS_ARDUPILOT_CASES").ok();
+    let cases: Vec<&'static Case> = CASES
+        .iter()
+        .filter(|c| only.as_deref().is_none_or(|o| c.name.contains(o)))
+        .collect();
     let logs =
         std::env::temp_dir().join(format!("rendezvous-ardupilot-tests-{}", std::process::id()));
     std::fs::create_dir_all(&logs).unwrap();
     let started = std::time::Instant::now();
     let mut failures = Vec::new();
-    for batch in CASES.chunks(PARALLEL) {
+    for batch in cases.chunks(PARALLEL) {
         let handles: Vec<_> = batch
             .iter()
             .enumerate()
@@ -141,6 +147,7 @@ fn real_ardupilot_landings() {
                 );
                 // Stagger the starts: the vehicles' first seconds are their busiest.
                 std::thread::sleep(std::time::Duration::from_millis(300 * i as u64));
+                let case: &'static Case = case;
                 std::thread::spawn(move || fly(&dir, &logs, case))
             })
             .collect();
@@ -157,14 +164,14 @@ fn real_ardupilot_landings() {
     }
     println!(
         "{} real ArduPilot flights in {:.0} s",
-        CASES.len(),
+        cases.len(),
         started.elapsed().as_secs_f64()
     );
     assert!(
         failures.is_empty(),
         "{} of {} failed:\n{}",
         failures.len(),
-        CASES.len(),
+        cases.len(),
         failures.join("\n")
     );
     let _ = std::fs::remove_dir_all(&logs);
@@ -269,6 +276,11 @@ fn fly(dir: &Path, logs: &Path, case: &Case) -> Result<String, String> {
             }
         }
         Expect::ReleasedToLoiter => {
+            if let Some(td) = f("touchdown_speed_mps") {
+                problems.push(format!(
+                    "the copter came down in LOITER ({td:.2} m/s): the pilot's hover did not hold"
+                ));
+            }
             if s["final_phase"] != "released" {
                 problems.push(format!(
                     "final phase {} (expected released)",

@@ -235,3 +235,50 @@ fn scenario_files_parse_and_bad_values_are_named() {
         .to_string();
     assert!(e.contains("betaflight") || e.contains("autopilot"), "{e}");
 }
+
+/// The built-in SITL's ArduCopter-like climb response catches what only the real ArduCopter
+/// showed before: the thesis's model of the response (τw 0.4 s, no delay) meets the landed
+/// height faster than the touchdown limit; the identified model ([profile.ardupilot]) lands
+/// within it, with every algorithm.
+#[test]
+fn the_arducopter_climb_response_needs_the_identified_model() {
+    let scenario = Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/sitl/arducopter-climb.toml"
+    )))
+    .unwrap();
+    let limit = Config::default().uav.wmin_land_mps;
+    let mut thesis = Config::default();
+    thesis.mpc.algorithm = Algorithm::Centralised;
+    thesis.profile.ardupilot.tau_w_s = thesis.uav.tau_w_s;
+    thesis.profile.ardupilot.climb_delay_s = 0.0;
+    let s = sitl::fly(
+        thesis,
+        scenario.clone(),
+        sitl::SitlOptions {
+            clock: Clock::Sim,
+            log_dir: None,
+            peer_flood_hz: None,
+        },
+    )
+    .unwrap();
+    let fast = s.touchdown_speed_mps.expect("reaches the landed height");
+    eprintln!("thesis model on the ArduCopter response: touchdown {fast:.3} m/s");
+    assert!(
+        fast < limit,
+        "the thesis model should break the touchdown limit here ({fast:.3} m/s)"
+    );
+    for algorithm in [
+        Algorithm::Centralised,
+        Algorithm::Distributed,
+        Algorithm::Cascading,
+    ] {
+        let s = fly(algorithm, scenario.clone(), Clock::Sim);
+        assert_good(&s, &format!("{algorithm:?}, ArduCopter climb response"));
+        let td = s.touchdown_speed_mps.unwrap();
+        assert!(
+            td >= limit,
+            "{algorithm:?}: touchdown {td:.3} m/s at the landed height"
+        );
+    }
+}

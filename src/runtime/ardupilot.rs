@@ -103,7 +103,7 @@ pub async fn run(
         vehicle: Vehicle::Copter,
         home,
         heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
-        params: real::wind_params(scenario.wind.steady_mps, scenario.wind.gust_std_mps),
+        params: copter_params(&scenario),
         rundir: scratch.path().join("copter"),
     };
     let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
@@ -337,6 +337,15 @@ pub async fn run(
             .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     }
     Ok(summary)
+}
+
+/// The copter's parameters over ArduPilot's SITL defaults: the scenario's wind, and the
+/// truth link as its ground station (ArduPilot takes RC overrides, the pilot's sticks in the
+/// takeover case, only from SYSID_MYGCS).
+fn copter_params(scenario: &Scenario) -> Vec<(String, f64)> {
+    let mut p = real::wind_params(scenario.wind.steady_mps, scenario.wind.gust_std_mps);
+    p.push(("SYSID_MYGCS".into(), f64::from(real::TRUTH_SYSTEM_ID)));
+    p
 }
 
 /// The rover's deck (its simulated position, ENU in the shared frame), once both origins

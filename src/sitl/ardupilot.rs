@@ -31,7 +31,7 @@ const FIRST_INSTANCE: u16 = 1;
 /// Instances tried before giving up.
 const INSTANCES: u16 = 60;
 /// The truth link's identity: a ground station (not 255, the user's own GCS).
-const TRUTH_SYSTEM_ID: u8 = 250;
+pub const TRUTH_SYSTEM_ID: u8 = 250;
 const TRUTH_COMPONENT_ID: u8 = 190;
 /// SIM_STATE rate asked on the truth link [Hz].
 const TRUTH_RATE_HZ: f64 = 50.0;
