@@ -549,6 +549,9 @@ fn uav(args: UavArgs) -> Result<ExitCode> {
         let shutdown = tokio_util::sync::CancellationToken::new();
         until_signal(shutdown.clone(), drone::run(opts, socket, shutdown)).await
     })?;
+    if let Some(why) = &report.refused {
+        eprintln!("rendezvous uav: refused to take control: {why}");
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -882,6 +885,9 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
                 "did not land on the deck (final phase {:?})",
                 summary.final_phase
             ),
+        }
+        if let Some(why) = &summary.drone.refused {
+            println!("the drone daemon refused to take control: {why}");
         }
         println!(
             "safety: deepest entry into the unsafe region {:.3} m",

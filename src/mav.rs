@@ -443,9 +443,153 @@ pub fn arm(target_system: u8, arm: bool) -> MavMessage {
     )
 }
 
+/// The autopilot parameters the thrust mapping and the failsafes depend on, per profile:
+/// read at start (PARAM_REQUEST_READ), used, logged, and checked before taking control.
+pub fn required_params(a: Autopilot) -> &'static [&'static str] {
+    match a {
+        Autopilot::Ardupilot => &[
+            "WPNAV_SPEED_UP",
+            "WPNAV_SPEED_DN",
+            "WPNAV_ACCEL_Z",
+            "PSC_JERK_Z",
+            "GUID_OPTIONS",
+            "GUID_TIMEOUT",
+        ],
+        Autopilot::Px4 => &["MPC_THR_HOVER", "COM_OF_LOSS_T"],
+    }
+}
+
+/// PARAM_REQUEST_READ of `name` from the autopilot.
+pub fn param_request_read(target_system: u8, name: &str) -> MavMessage {
+    MavMessage::PARAM_REQUEST_READ(mavlink::dialects::ardupilotmega::PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system,
+        target_component: AUTOPILOT_COMPONENT,
+        param_id: name.into(),
+    })
+}
+
+/// A parameter name as MAVLink carries it (NUL-padded, at most 16 bytes).
+pub fn param_name(id: &[u8]) -> String {
+    let end = id.iter().position(|b| *b == 0).unwrap_or(id.len());
+    String::from_utf8_lossy(&id[..end]).into_owned()
+}
+
+/// What the daemon read of the autopilot's parameters.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct AutopilotParams {
+    pub values: std::collections::BTreeMap<String, f32>,
+}
+
+impl AutopilotParams {
+    /// The required parameters of `a` not read yet.
+    pub fn missing(&self, a: Autopilot) -> Vec<&'static str> {
+        required_params(a)
+            .iter()
+            .copied()
+            .filter(|n| !self.values.contains_key(*n))
+            .collect()
+    }
+
+    /// Records a PARAM_VALUE (only finite values; any name).
+    pub fn record(&mut self, name: String, value: f32) {
+        if value.is_finite() {
+            self.values.insert(name, value);
+        }
+    }
+
+    /// `profile` with what was read in place of the defaults (ArduPilot's speeds are in
+    /// cm/s; values that cannot be right — zero, negative — are left at the default).
+    pub fn apply(&self, profile: &mut ThrustProfile) {
+        let get = |n: &str| self.values.get(n).map(|v| f64::from(*v));
+        match profile.autopilot {
+            Autopilot::Ardupilot => {
+                if let Some(v) = get("WPNAV_SPEED_UP").filter(|v| *v > 0.0) {
+                    profile.speed_up_mps = v / 100.0;
+                }
+                if let Some(v) = get("WPNAV_SPEED_DN").filter(|v| *v > 0.0) {
+                    profile.speed_dn_mps = v / 100.0;
+                }
+            }
+            Autopilot::Px4 => {
+                if let Some(v) = get("MPC_THR_HOVER").filter(|v| *v > 0.0 && *v < 1.0) {
+                    profile.hover_thrust = v;
+                }
+            }
+        }
+    }
+
+    /// Why the daemon must not take control with these values, if it must not: a thrust
+    /// mapping that cannot work with the profile.
+    pub fn refusal(&self, a: Autopilot) -> Option<String> {
+        let get = |n: &str| self.values.get(n).copied();
+        match a {
+            Autopilot::Ardupilot => {
+                if let Some(v) = get("GUID_OPTIONS")
+                    && (v as u32) & GUID_OPTIONS_RAW_THRUST != 0
+                {
+                    return Some(format!(
+                        "GUID_OPTIONS = {v}: bit 3 (SetAttitudeTarget_ThrustAsThrust) makes the thrust field a raw thrust, but the ardupilot profile sends a climb-rate demand; clear bit 3 on the autopilot"
+                    ));
+                }
+                for n in ["WPNAV_SPEED_UP", "WPNAV_SPEED_DN"] {
+                    if let Some(v) = get(n).filter(|v| *v <= 0.0) {
+                        return Some(format!(
+                            "{n} = {v}: the climb-rate demand is scaled by it and must be positive"
+                        ));
+                    }
+                }
+                None
+            }
+            Autopilot::Px4 => get("MPC_THR_HOVER")
+                .filter(|v| !(*v > 0.0 && *v < 1.0))
+                .map(|v| format!("MPC_THR_HOVER = {v}: the hover thrust must be in (0, 1)")),
+        }
+    }
+}
+
+/// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate.
+pub const GUID_OPTIONS_RAW_THRUST: u32 = 1 << 3;
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn parameters_read_replace_the_defaults_and_a_raw_thrust_option_is_refused() {
+        let mut p = AutopilotParams::default();
+        assert_eq!(p.missing(Autopilot::Ardupilot).len(), 6);
+        p.record("WPNAV_SPEED_UP".into(), 500.0);
+        p.record("WPNAV_SPEED_DN".into(), 100.0);
+        p.record("GUID_OPTIONS".into(), 0.0);
+        p.record("GUID_TIMEOUT".into(), f32::NAN);
+        assert_eq!(
+            p.missing(Autopilot::Ardupilot),
+            vec!["WPNAV_ACCEL_Z", "PSC_JERK_Z", "GUID_TIMEOUT"]
+        );
+        let mut profile = ThrustProfile::new(Autopilot::Ardupilot, 9.8);
+        p.apply(&mut profile);
+        assert_eq!((profile.speed_up_mps, profile.speed_dn_mps), (5.0, 1.0));
+        assert_eq!(p.refusal(Autopilot::Ardupilot), None);
+        p.record("GUID_OPTIONS".into(), 8.0);
+        let why = p.refusal(Autopilot::Ardupilot).unwrap();
+        assert!(
+            why.contains("GUID_OPTIONS = 8") && why.contains("bit 3"),
+            "{why}"
+        );
+        let mut px4 = AutopilotParams::default();
+        px4.record("MPC_THR_HOVER".into(), 0.62);
+        let mut profile = ThrustProfile::new(Autopilot::Px4, 9.8);
+        px4.apply(&mut profile);
+        assert!((profile.hover_thrust - 0.62).abs() < 1e-6);
+        px4.record("MPC_THR_HOVER".into(), 1.5);
+        assert!(
+            px4.refusal(Autopilot::Px4)
+                .unwrap()
+                .contains("MPC_THR_HOVER = 1.5")
+        );
+        assert_eq!(param_name(b"GUID_OPTIONS\0\0\0\0"), "GUID_OPTIONS");
+    }
 
     #[test]
     fn ned_enu_round_trip_and_axes() {

@@ -282,3 +282,43 @@ fn the_arducopter_climb_response_needs_the_identified_model() {
         );
     }
 }
+
+/// The daemon reads the autopilot's parameters before taking control and uses them: the
+/// simulated ArduCopter answers from its own table, here with climb speeds twice the
+/// defaults the daemon would otherwise assume; the landing stays within the touchdown limit
+/// only because the daemon scales its climb demand by what it read.
+#[test]
+fn the_autopilots_climb_speeds_are_read_and_used() {
+    let mut scenario = Scenario::thesis();
+    scenario
+        .autopilot_params
+        .insert("WPNAV_SPEED_UP".into(), 500.0);
+    scenario
+        .autopilot_params
+        .insert("WPNAV_SPEED_DN".into(), 300.0);
+    let s = fly(Algorithm::Centralised, scenario, Clock::Sim);
+    assert_eq!(s.drone.autopilot_params.get("WPNAV_SPEED_UP"), Some(&500.0));
+    assert_eq!(s.drone.autopilot_params.get("WPNAV_SPEED_DN"), Some(&300.0));
+    assert_eq!(s.drone.autopilot_params.get("GUID_OPTIONS"), Some(&0.0));
+    assert_good(&s, "WPNAV_SPEED_UP/DN 5/3 m/s");
+    // The thrust field now spans ±5 / ±3 m/s: a 1 m/s climb is 0.6, a 1 m/s descent 0.333.
+    assert!(
+        s.max_thrust <= 0.6 + 1e-3 && s.min_thrust >= 1.0 / 3.0 - 1e-3,
+        "thrust {}..{}",
+        s.min_thrust,
+        s.max_thrust
+    );
+}
+
+/// GUID_OPTIONS bit 3 makes ArduCopter read the thrust field as thrust: the daemon refuses to
+/// take control, names the parameter and its value, and never asks for the external mode.
+#[test]
+fn a_raw_thrust_guided_option_is_refused_before_taking_control() {
+    let mut scenario = Scenario::thesis();
+    scenario.autopilot_params.insert("GUID_OPTIONS".into(), 8.0);
+    let s = fly(Algorithm::Centralised, scenario, Clock::Sim);
+    let why = s.drone.refused.as_deref().expect("refused");
+    assert!(why.contains("GUID_OPTIONS = 8"), "{why}");
+    assert!(!s.landed && s.drone.active_since_s.is_none());
+    assert_eq!(s.final_phase, rendezvous::runtime::drone::Phase::Streaming);
+}

@@ -46,6 +46,9 @@ pub const TOUCHDOWN_TIMEOUT_S: f64 = 3.0;
 pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
 /// Setpoints streamed before the external mode is requested.
 pub const SETPOINTS_BEFORE_MODE_REQUEST: u64 = 10;
+/// How long the daemon waits for the autopilot's parameters before it takes control with
+/// the profile's defaults for those not read [s].
+pub const PARAMS_WAIT_S: f64 = 5.0;
 /// Telemetry rate asked of the autopilot [Hz].
 pub const TELEMETRY_RATE_HZ: f64 = 50.0;
 /// EXTENDED_SYS_STATE (the autopilot's landed state) rate asked of the autopilot [Hz].
@@ -142,6 +145,10 @@ pub struct DroneReport {
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::signing::SigningStats>,
+    /// The autopilot parameters read at start (`mav::required_params`), as used.
+    pub autopilot_params: std::collections::BTreeMap<String, f32>,
+    /// Why the daemon refused to take control (a parameter the mapping cannot work with).
+    pub refused: Option<String>,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: LinkStats,
@@ -160,6 +167,7 @@ struct Telemetry {
     system_id: Option<u8>,
     /// The autopilot's local-frame origin, sent to the boat as the shared frame's.
     origin: Option<crate::mav::GeoOrigin>,
+    params: mav::AutopilotParams,
 }
 
 /// Runs the drone daemon until landed, released, timed out or `shutdown`.
@@ -185,7 +193,8 @@ pub async fn run(
     let ts = params.ts;
     let mut uav = UavController::new(params)?;
     uav.warm_up();
-    let thrust = ThrustProfile::new(opts.autopilot, config.uav.g_mps2);
+    // The profile's defaults until the autopilot's own values are read (see `params_ready`).
+    let mut thrust = ThrustProfile::new(opts.autopilot, config.uav.g_mps2);
     let clock = UnixClock::new();
     let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::DRONE_TLOG)?;
     let mut decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::DRONE_DECISIONS)?;
@@ -230,6 +239,8 @@ pub async fn run(
         implausible_telemetry: 0,
         mavlink_parse_errors: 0,
         mavlink_signing: None,
+        autopilot_params: Default::default(),
+        refused: None,
         tlog_frames: 0,
         link: LinkStats::default(),
     };
@@ -242,6 +253,9 @@ pub async fn run(
     let mut telemetry_bad_since: Option<f64> = None;
     let mut gate = TelemetryGate::default();
     let mut rate_requests = 0u32;
+    // When the autopilot was first heard, and whether its parameters have been taken in.
+    let mut first_heard_s: Option<f64> = None;
+    let mut params_taken = false;
     let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
     let landed_height = config.safety.landed_height_m;
@@ -501,6 +515,25 @@ pub async fn run(
                             report.takeoff_since_s = Some(t);
                             set_phase(&mut phase, Phase::Takeoff, t);
                         }
+                    } else if !params_taken {
+                        // The thrust mapping depends on the autopilot's parameters: read
+                        // them before taking control; without an answer, the defaults.
+                        let waited = first_heard_s.is_some_and(|f| t - f >= PARAMS_WAIT_S);
+                        let missing = tel.params.missing(opts.autopilot);
+                        if missing.is_empty() || waited {
+                            params_taken = true;
+                            tel.params.apply(&mut thrust);
+                            report.autopilot_params = tel.params.values.clone();
+                            info!(params = ?tel.params.values, speed_up_mps = thrust.speed_up_mps, speed_dn_mps = thrust.speed_dn_mps, hover_thrust = thrust.hover_thrust, "autopilot parameters");
+                            if !missing.is_empty() {
+                                warn!(?missing, "autopilot parameters not read: flying with the profile's defaults for them");
+                            }
+                            if let Some(why) = tel.params.refusal(opts.autopilot) {
+                                warn!("refusing to take control: {why}");
+                                report.refused = Some(why);
+                                break;
+                            }
+                        }
                     } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST && t - last_mode_request > 1.0 {
                         last_mode_request = t;
                         if tel.mode != Some(Mode::External) {
@@ -577,6 +610,12 @@ pub async fn run(
                     last_heartbeat = t;
                     send_mav!(mav::onboard_heartbeat());
                     if let Some(sys) = tel.system_id {
+                        first_heard_s.get_or_insert(t);
+                        if !params_taken {
+                            for name in tel.params.missing(opts.autopilot) {
+                                send_mav!(mav::param_request_read(sys, name));
+                            }
+                        }
                         if tel.origin.is_none() {
                             send_mav!(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
                         }
@@ -821,6 +860,13 @@ fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot:
             if origin.is_valid() && tel.origin != Some(origin) {
                 info!(?origin, "autopilot frame origin");
                 tel.origin = Some(origin);
+            }
+        }
+        MavMessage::PARAM_VALUE(p) => {
+            // Only what the daemon asked for (autopilots also send others unasked).
+            let name = mav::param_name(&p.param_id.to_vec());
+            if mav::required_params(autopilot).contains(&name.as_str()) {
+                tel.params.record(name, p.param_value);
             }
         }
         MavMessage::EXTENDED_SYS_STATE(e) => {

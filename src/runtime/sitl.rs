@@ -14,7 +14,7 @@ use super::boat::{self, BoatOptions, BoatReport};
 use super::drone::{self, DroneOptions, DroneReport, Phase};
 use crate::config::{Algorithm, Config, ConfigError};
 use crate::control::planner::SolverFault;
-use crate::mav::{Autopilot, Frames, Mode, ThrustProfile, enu_to_ned, yaw_ned_enu};
+use crate::mav::{Autopilot, Frames, Mode, enu_to_ned, yaw_ned_enu};
 use crate::safety::SafetyGeometry;
 use crate::sitl::autopilot::{self, AutopilotSetup, StreamStats, Truth};
 use crate::sitl::plant::{DroneParams, DroneState, Surface};
@@ -42,6 +42,10 @@ pub struct Scenario {
     /// Faults the simulated drone autopilot injects.
     #[serde(default)]
     pub faults: crate::sitl::autopilot::AutopilotFaults,
+    /// The simulated autopilot's parameters that differ from its own defaults
+    /// (`sitl::autopilot::default_params`), e.g. `GUID_OPTIONS = 8`.
+    #[serde(default)]
+    pub autopilot_params: std::collections::BTreeMap<String, f32>,
     /// Sign the autopilot links (MAVLink 2 signing with a random key per link for the
     /// flight, unsigned frames refused at both ends): the drone's, and the boat's with
     /// `boat.autopilot`.
@@ -785,6 +789,13 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         scenario.wind.steady_mps[1],
         0.0,
     ]);
+    let mut params = autopilot::default_params(scenario.autopilot);
+    params.extend(
+        scenario
+            .autopilot_params
+            .iter()
+            .map(|(k, v)| (k.clone(), *v)),
+    );
     let setup = AutopilotSetup {
         autopilot: scenario.autopilot,
         system_id: 1,
@@ -802,7 +813,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         start: DroneState::at_rest(Vector3::from(start_ned), yaw_ned_enu(heading)),
         start_mode: Mode::Hold,
         armed: true,
-        thrust: ThrustProfile::new(scenario.autopilot, config.uav.g_mps2),
+        thrust: autopilot::thrust_of(scenario.autopilot, &params, config.uav.g_mps2),
         wind_ned: Vector3::from(wind),
         gust_std_mps: scenario.wind.gust_std_mps,
         position_noise_m: scenario.noise.position_m,
@@ -813,6 +824,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         signing: None,
         arducopter_climb: scenario.autopilot == Autopilot::Ardupilot
             && scenario.drone.climb_response == ClimbResponse::Arducopter,
+        autopilot_params: params,
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],

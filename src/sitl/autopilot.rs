@@ -52,6 +52,44 @@ pub struct AutopilotSetup {
     pub signing: Option<crate::signing::LinkSigning>,
     /// Shape the climb demand like ArduCopter (`plant::ArducopterClimb`) before the plant.
     pub arducopter_climb: bool,
+    /// The autopilot's parameters, answered to PARAM_REQUEST_READ and obeyed where the
+    /// simulation has the behaviour (`default_params`, laid over by the scenario's
+    /// `[autopilot_params]`). `thrust` must be made from them ([`thrust_of`]).
+    pub autopilot_params: std::collections::BTreeMap<String, f32>,
+}
+
+/// This simulated autopilot's own parameter values (ArduCopter 4.6's and PX4's defaults),
+/// kept apart from the daemon's assumptions in `mav::ThrustProfile::new` so that a mismatch
+/// between the two can fail a test.
+pub fn default_params(a: Autopilot) -> std::collections::BTreeMap<String, f32> {
+    let table: &[(&str, f32)] = match a {
+        Autopilot::Ardupilot => &[
+            ("WPNAV_SPEED_UP", 250.0),
+            ("WPNAV_SPEED_DN", 150.0),
+            ("WPNAV_ACCEL_Z", 100.0),
+            ("PSC_JERK_Z", 5.0),
+            ("GUID_OPTIONS", 0.0),
+            ("GUID_TIMEOUT", 3.0),
+        ],
+        Autopilot::Px4 => &[("MPC_THR_HOVER", 0.5), ("COM_OF_LOSS_T", 1.0)],
+    };
+    table.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+}
+
+/// How this autopilot reads the thrust field, from its parameters.
+pub fn thrust_of(
+    a: Autopilot,
+    params: &std::collections::BTreeMap<String, f32>,
+    g: f64,
+) -> ThrustProfile {
+    let get = |n: &str, default: f64| params.get(n).map_or(default, |v| f64::from(*v));
+    ThrustProfile {
+        autopilot: a,
+        speed_up_mps: get("WPNAV_SPEED_UP", 250.0) / 100.0,
+        speed_dn_mps: get("WPNAV_SPEED_DN", 150.0) / 100.0,
+        hover_thrust: get("MPC_THR_HOVER", 0.5),
+        g,
+    }
 }
 
 /// Faults the simulated autopilot can inject, each at a time [s] since it started (scenario
@@ -376,7 +414,16 @@ fn handle(
                 return None;
             }
             let (roll, pitch, yaw) = euler_of(sp.q);
+            let raw_thrust = setup
+                .autopilot_params
+                .get("GUID_OPTIONS")
+                .is_some_and(|v| (*v as u32) & crate::mav::GUID_OPTIONS_RAW_THRUST != 0);
             let thrust = match setup.autopilot {
+                // GUID_OPTIONS bit 3: the thrust field is thrust (hover at 0.5).
+                Autopilot::Ardupilot if raw_thrust => ThrustCommand::Normalised {
+                    thrust: f64::from(sp.thrust),
+                    hover: 0.5,
+                },
                 Autopilot::Ardupilot => {
                     ThrustCommand::ClimbRate(setup.thrust.climb_rate_of(sp.thrust))
                 }
@@ -395,6 +442,23 @@ fn handle(
                 },
             ));
             None
+        }
+        MavMessage::PARAM_REQUEST_READ(r) => {
+            if r.target_system != setup.system_id {
+                return None;
+            }
+            let name = crate::mav::param_name(&r.param_id.to_vec());
+            let index = setup.autopilot_params.keys().position(|k| *k == name)?;
+            Some(MavMessage::PARAM_VALUE(
+                mavlink::dialects::ardupilotmega::PARAM_VALUE_DATA {
+                    param_value: setup.autopilot_params[&name],
+                    param_count: setup.autopilot_params.len() as u16,
+                    param_index: index as u16,
+                    param_id: name.as_str().into(),
+                    param_type:
+                        mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_REAL32,
+                },
+            ))
         }
         MavMessage::COMMAND_LONG(c) => {
             if c.target_system != setup.system_id {

@@ -37,6 +37,22 @@ LOITER = 5
 failures = []
 
 
+# ArduCopter 4.6's values of the parameters the daemon reads before taking control; this
+# stand-in autopilot answers PARAM_REQUEST_READ with them, as ArduCopter does.
+PARAMS = {
+    "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0, "WPNAV_ACCEL_Z": 100.0,
+    "PSC_JERK_Z": 5.0, "GUID_OPTIONS": 0.0, "GUID_TIMEOUT": 3.0,
+}
+
+
+def answer_param(conn, m, asked):
+    name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+    asked.add(name)
+    if name in PARAMS:
+        index = sorted(PARAMS).index(name)
+        conn.mav.param_value_send(name.encode(), PARAMS[name], mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
+
+
 def check(cond, what):
     if not cond:
         failures.append(what)
@@ -83,6 +99,7 @@ def part1(binary, result):
     heartbeats = []
     interval_requests = set()
     mode_requests = []
+    params_asked = set()
     stall = (6.0, 7.5)
     loiter_at = 10.0
     while time.monotonic() - start < 13.0:
@@ -109,6 +126,8 @@ def part1(binary, result):
             heartbeats.append((m.get_srcSystem(), m.get_srcComponent(), m.type, m.autopilot))
         elif typ == "SET_ATTITUDE_TARGET":
             setpoints.append((t, m))
+        elif typ == "PARAM_REQUEST_READ":
+            answer_param(conn, m, params_asked)
         elif typ == "COMMAND_LONG":
             if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
                 interval_requests.add((int(m.param1), round(1e6 / m.param2)))
@@ -124,6 +143,7 @@ def part1(binary, result):
         out, err = daemon.communicate()
         failures.append("daemon did not exit after the pilot took over")
 
+    check(set(PARAMS) <= params_asked, f"the daemon asked for {sorted(params_asked)}, not all of {sorted(PARAMS)}")
     check(heartbeats, "no heartbeat from the daemon")
     check(all(h[1] == 191 and h[2] == mav.MAV_TYPE_ONBOARD_CONTROLLER for h in heartbeats),
           f"heartbeat identity {set(heartbeats)}")
@@ -281,6 +301,8 @@ def part3(binary, result):
         typ = m.get_type()
         if typ == "SET_ATTITUDE_TARGET":
             setpoints += 1
+        elif typ == "PARAM_REQUEST_READ":
+            answer_param(conn, m, set())
         elif typ == "COMMAND_LONG":
             if m.command == mav.MAV_CMD_DO_SET_MODE and int(m.param2) == GUIDED_NOGPS and t < loiter_at:
                 mode = GUIDED_NOGPS
