@@ -331,11 +331,7 @@ pub async fn run(
         drone: drone_report,
         boat: boat_report,
     };
-    if let Some(dir) = &flight_dir {
-        let path = dir.join(super::flightlog::SUMMARY);
-        std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    }
+    summary.write_to_flight_dir()?;
     Ok(summary)
 }
 

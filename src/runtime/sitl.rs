@@ -358,6 +358,18 @@ pub struct RealAutopilot {
     pub statustext: Vec<super::ardupilot::VehicleText>,
 }
 
+impl SitlSummary {
+    /// Writes the summary into its flight folder (`summary.json`), if it has one.
+    pub fn write_to_flight_dir(&self) -> anyhow::Result<()> {
+        if let Some(dir) = &self.flight_dir {
+            let path = dir.join(super::flightlog::SUMMARY);
+            std::fs::write(&path, serde_json::to_vec_pretty(self)?)
+                .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+        }
+        Ok(())
+    }
+}
+
 /// Which clock the SITL's tasks run on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -649,11 +661,7 @@ pub async fn run(
         drone: drone_report,
         boat: boat_report,
     };
-    if let Some(dir) = &flight_dir {
-        let path = dir.join(super::flightlog::SUMMARY);
-        std::fs::write(&path, serde_json::to_vec_pretty(&summary)?)
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    }
+    summary.write_to_flight_dir()?;
     Ok(summary)
 }
 

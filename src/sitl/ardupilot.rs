@@ -321,24 +321,7 @@ fn record_setpoints(datagram: &[u8], t: f64, stats: &mut StreamStats) {
             .map(|raw| MavMessage::parse(raw.version(), raw.message_id(), raw.payload()));
         match parsed {
             Ok(Ok(MavMessage::SET_ATTITUDE_TARGET(sp))) => {
-                stats.setpoints += 1;
-                stats.arrivals.push(t);
-                let norm =
-                    sp.q.iter()
-                        .map(|x| f64::from(*x).powi(2))
-                        .sum::<f64>()
-                        .sqrt();
-                if norm.is_finite() && sp.thrust.is_finite() {
-                    stats.max_quaternion_norm_error =
-                        stats.max_quaternion_norm_error.max((norm - 1.0).abs());
-                    stats.min_thrust = stats.min_thrust.min(sp.thrust);
-                    stats.max_thrust = stats.max_thrust.max(sp.thrust);
-                } else {
-                    stats.unusable_setpoints += 1;
-                }
-                if sp.type_mask != mav::setpoint_type_mask() {
-                    stats.wrong_type_mask += 1;
-                }
+                stats.record_setpoint(t, &sp);
             }
             Ok(Ok(_)) => {}
             Err(mavlink::error::MessageReadError::Io(_)) => break,

@@ -171,6 +171,33 @@ pub struct StreamStats {
 }
 
 impl StreamStats {
+    /// Counts one SET_ATTITUDE_TARGET that arrived at `t` [s]; whether an autopilot could use
+    /// it (finite, quaternion near unit norm).
+    pub fn record_setpoint(
+        &mut self,
+        t: f64,
+        sp: &mavlink::dialects::ardupilotmega::SET_ATTITUDE_TARGET_DATA,
+    ) -> bool {
+        self.setpoints += 1;
+        self.arrivals.push(t);
+        let norm =
+            sp.q.iter()
+                .map(|v| f64::from(*v).powi(2))
+                .sum::<f64>()
+                .sqrt();
+        self.max_quaternion_norm_error = self.max_quaternion_norm_error.max((norm - 1.0).abs());
+        self.min_thrust = self.min_thrust.min(sp.thrust);
+        self.max_thrust = self.max_thrust.max(sp.thrust);
+        if sp.type_mask != crate::mav::setpoint_type_mask() {
+            self.wrong_type_mask += 1;
+        }
+        let usable = sp.q.iter().all(|v| v.is_finite()) && sp.thrust.is_finite() && norm >= 0.5;
+        if !usable {
+            self.unusable_setpoints += 1;
+        }
+        usable
+    }
+
     /// Mean rate [Hz] and largest gap [ms] between setpoints.
     pub fn rate_and_gap(&self) -> (f64, f64) {
         let a = &self.arrivals;
@@ -395,22 +422,7 @@ fn handle(
             if sp.target_system != setup.system_id {
                 return None;
             }
-            stats.setpoints += 1;
-            stats.arrivals.push(t);
-            let norm =
-                sp.q.iter()
-                    .map(|v| f64::from(*v).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-            stats.max_quaternion_norm_error =
-                stats.max_quaternion_norm_error.max((norm - 1.0).abs());
-            stats.min_thrust = stats.min_thrust.min(sp.thrust);
-            stats.max_thrust = stats.max_thrust.max(sp.thrust);
-            if sp.type_mask != crate::mav::setpoint_type_mask() {
-                stats.wrong_type_mask += 1;
-            }
-            if !sp.q.iter().all(|v| v.is_finite()) || !sp.thrust.is_finite() || norm < 0.5 {
-                stats.unusable_setpoints += 1;
+            if !stats.record_setpoint(t, &sp) {
                 return None;
             }
             let (roll, pitch, yaw) = euler_of(sp.q);
