@@ -255,6 +255,7 @@ pub async fn run(
     let mut rate_requests = 0u32;
     // When the autopilot was first heard, and whether its parameters have been taken in.
     let mut first_heard_s: Option<f64> = None;
+    let mut last_arm_notice = f64::NEG_INFINITY;
     let mut params_taken = false;
     let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
@@ -540,8 +541,9 @@ pub async fn run(
                             send_mav!(Mode::External.request(opts.autopilot, sys));
                         } else if opts.allow_arm {
                             send_mav!(mav::arm(sys, true));
-                        } else if t - last_mode_request > 5.0 {
-                            info!("waiting for the pilot to arm");
+                        } else if t - last_arm_notice >= 5.0 {
+                            last_arm_notice = t;
+                            info!("in the external mode, disarmed: waiting for the pilot to arm");
                         }
                     }
                 } else if phase == Phase::Takeoff && m.vertical.h >= takeoff_height - TAKEOFF_DONE_BELOW_M {
