@@ -19,7 +19,7 @@ use tracing::info;
 
 use super::boat::{self, BoatOptions};
 use super::drone::DroneOptions;
-use super::sitl::{SITL_ORIGIN, Scenario, SitlOptions, SitlSummary, relay};
+use super::sitl::{DaemonLink, SITL_ORIGIN, Scenario, SitlOptions, SitlSummary};
 use crate::config::Config;
 use crate::mav::{Autopilot, Frames, GeoOrigin, Mode, enu_to_ned, ned_to_enu, yaw_ned_enu};
 use crate::safety::SafetyGeometry;
@@ -27,7 +27,6 @@ use crate::sitl::ardupilot::{
     self as real, ArdupilotDir, Launch, StatusText, TruthLink, Vehicle, VehicleTruth,
 };
 use crate::sitl::plant::Surface;
-use crate::wire::Key;
 
 /// Below this height above the ground [m] (truth) the copter is on it.
 const CONTACT_HEIGHT_M: f64 = 0.02;
@@ -139,23 +138,15 @@ pub async fn run(
     };
 
     // The daemons' link, through the scenario's impairment.
-    let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let relay_for_boat = UdpSocket::bind("127.0.0.1:0").await?;
-    let relay_for_drone = UdpSocket::bind("127.0.0.1:0").await?;
-    let (drone_addr, boat_addr) = (relay_for_boat.local_addr()?, relay_for_drone.local_addr()?);
-    let link_relay = tokio::spawn(relay(
-        relay_for_boat,
-        relay_for_drone,
-        drone_socket.local_addr()?,
-        boat_socket.local_addr()?,
-        scenario.link.clone(),
-        scenario.seed,
-        shutdown.clone(),
-    ));
-    let mut key_bytes = [0u8; 32];
-    rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
-    let key = Key::new(&key_bytes)?;
+    let DaemonLink {
+        drone_socket,
+        boat_socket,
+        drone_addr,
+        boat_addr,
+        key,
+        relay: link_relay,
+        ..
+    } = DaemonLink::start(&scenario, shutdown.clone()).await?;
     let timeout_s = scenario.timeout_s + START_ALLOWANCE_S;
 
     let (hull_tx, hull_rx) = watch::channel(Surface {

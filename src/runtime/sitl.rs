@@ -447,27 +447,15 @@ pub async fn run(
     };
     let ap_socket = UdpSocket::bind("127.0.0.1:0").await?;
     let ap_addr = ap_socket.local_addr()?;
-    let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let (drone_real, boat_real): (SocketAddr, SocketAddr) =
-        (drone_socket.local_addr()?, boat_socket.local_addr()?);
-    // Each daemon talks to the relay, which forwards to the other with the scenario's
-    // impairment; with none it forwards at once.
-    let relay_for_boat = UdpSocket::bind("127.0.0.1:0").await?; // the boat sends here
-    let relay_for_drone = UdpSocket::bind("127.0.0.1:0").await?; // the drone sends here
-    let (drone_addr, boat_addr) = (relay_for_boat.local_addr()?, relay_for_drone.local_addr()?);
-    let relay = tokio::spawn(relay(
-        relay_for_boat,
-        relay_for_drone,
+    let DaemonLink {
+        drone_socket,
+        boat_socket,
         drone_real,
-        boat_real,
-        scenario.link.clone(),
-        scenario.seed,
-        shutdown.clone(),
-    ));
-    let mut key_bytes = [0u8; 32];
-    rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
-    let key = Key::new(&key_bytes)?;
+        drone_addr,
+        boat_addr,
+        key,
+        relay,
+    } = DaemonLink::start(&scenario, shutdown.clone()).await?;
 
     let (mut setup, deck) = autopilot_setup(&config, &scenario);
     let signing = scenario
@@ -665,6 +653,56 @@ pub async fn run(
     Ok(summary)
 }
 
+/// The two daemons' sockets, their link through a relay with the scenario's impairment, and
+/// a fresh random key for it: what both SITL runners (built-in and real ArduPilot) set up.
+pub(crate) struct DaemonLink {
+    pub drone_socket: UdpSocket,
+    pub boat_socket: UdpSocket,
+    /// The drone daemon's own address (the flood's target).
+    pub drone_real: SocketAddr,
+    /// Where each daemon sends to reach the other (the relay's sockets).
+    pub drone_addr: SocketAddr,
+    pub boat_addr: SocketAddr,
+    pub key: Key,
+    pub relay: tokio::task::JoinHandle<()>,
+}
+
+impl DaemonLink {
+    pub(crate) async fn start(
+        scenario: &Scenario,
+        shutdown: CancellationToken,
+    ) -> anyhow::Result<Self> {
+        let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
+        let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
+        let (drone_real, boat_real) = (drone_socket.local_addr()?, boat_socket.local_addr()?);
+        // Each daemon talks to the relay, which forwards to the other with the scenario's
+        // impairment; with none it forwards at once.
+        let relay_for_boat = UdpSocket::bind("127.0.0.1:0").await?; // the boat sends here
+        let relay_for_drone = UdpSocket::bind("127.0.0.1:0").await?; // the drone sends here
+        let (drone_addr, boat_addr) = (relay_for_boat.local_addr()?, relay_for_drone.local_addr()?);
+        let relay = tokio::spawn(relay(
+            relay_for_boat,
+            relay_for_drone,
+            drone_real,
+            boat_real,
+            scenario.link.clone(),
+            scenario.seed,
+            shutdown,
+        ));
+        let mut key_bytes = [0u8; 32];
+        rand::Rng::fill(&mut rand::rng(), &mut key_bytes[..]);
+        Ok(Self {
+            drone_socket,
+            boat_socket,
+            drone_real,
+            drone_addr,
+            boat_addr,
+            key: Key::new(&key_bytes)?,
+            relay,
+        })
+    }
+}
+
 /// A thread sending junk datagrams to one address at a fixed rate, in 1 ms bursts: a third
 /// of them random bytes, a third well-formed boat datagrams sealed with a wrong key (each
 /// costs the receiver an HMAC), a third random datagrams of 1400 bytes (a full Ethernet frame).
@@ -721,7 +759,7 @@ impl Flood {
 
 /// Forwards boat → drone (arriving on `from_boat`) and drone → boat (on `from_drone`), each
 /// datagram delayed and possibly dropped.
-pub(crate) async fn relay(
+async fn relay(
     from_boat: UdpSocket,
     from_drone: UdpSocket,
     drone: SocketAddr,
