@@ -26,7 +26,7 @@ use super::flightlog::{self, DroneDecision, JsonLog};
 use super::mavio::{Inbound, MavIo, UnixClock};
 use super::peer::{Incoming, LinkStats, PeerSession};
 use crate::config::Config;
-use crate::control::uav::{UavController, UavMeasurement, UavMode};
+use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::wire::{Key, Role};
@@ -391,49 +391,24 @@ pub async fn run(
                 // or more to turn a descent into a climb.
                 let telemetry_age = tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
                 if telemetry_age > TELEMETRY_LATE_AFTER_S && step.command.w_des < 0.0 {
-                    step.command.w_des = 0.0;
-                    uav.replace_climb_command(0.0);
-                    step.attitude = crate::attitude::command_angles(
-                        step.command.ax,
-                        step.command.ay,
-                        0.0,
-                        m.vertical.w,
-                        step.attitude.heading_enu_rad,
-                        &touchdown_attitude,
-                    );
+                    let c = UavCommand { w_des: 0.0, ..step.command };
+                    replace_command(&mut step, &mut uav, c, &m, &touchdown_attitude);
                 }
                 // The last decimetre: the controller's horizontal commands, and a constant
                 // gentle descent (half the touchdown limit) that no guard holds up, so the
                 // deck is met well within the touchdown limit.
                 if phase == Phase::Touchdown {
-                    let w_final = 0.5 * config.uav.wmin_land_mps;
-                    step.command.w_des = w_final;
-                    uav.replace_climb_command(w_final);
-                    step.attitude = crate::attitude::command_angles(
-                        step.command.ax,
-                        step.command.ay,
-                        w_final,
-                        m.vertical.w,
-                        step.attitude.heading_enu_rad,
-                        &touchdown_attitude,
-                    );
+                    let c = UavCommand { w_des: 0.5 * config.uav.wmin_land_mps, ..step.command };
+                    replace_command(&mut step, &mut uav, c, &m, &touchdown_attitude);
                 }
                 // On the ground before the take-off: level, asking to descend (nothing lifts
                 // off); during the take-off: level, climbing. The MPC's commands wait until
                 // the drone is up.
                 let grounded = phase == Phase::Streaming && !airborne;
                 if grounded || phase == Phase::Takeoff {
-                    let w = if grounded { config.uav.wmin_mps } else { TAKEOFF_CLIMB_MPS };
-                    step.command = crate::control::uav::UavCommand { ax: 0.0, ay: 0.0, w_des: w };
-                    uav.replace_climb_command(w);
-                    step.attitude = crate::attitude::command_angles(
-                        0.0,
-                        0.0,
-                        w,
-                        m.vertical.w,
-                        m.heading_enu_rad,
-                        &touchdown_attitude,
-                    );
+                    let w_des = if grounded { config.uav.wmin_mps } else { TAKEOFF_CLIMB_MPS };
+                    let c = UavCommand { ax: 0.0, ay: 0.0, w_des };
+                    replace_command(&mut step, &mut uav, c, &m, &touchdown_attitude);
                 }
                 for msg in std::iter::from_fn(|| uav.poll_transmit()) {
                     link.send(&msg);
@@ -726,6 +701,28 @@ pub fn fuzz_mavlink_input(bytes: &[u8]) {
             let _ = gate.check(t, dead_reckoned(m, 0.01));
         }
     }
+}
+
+/// The driver's own command in place of the step's (take-off, touchdown, a late sample):
+/// the attitude recomputed for it at the step's heading, and the controller told what is
+/// really on its way through the climb delay.
+fn replace_command(
+    step: &mut crate::control::uav::UavStep,
+    uav: &mut UavController,
+    command: UavCommand,
+    m: &UavMeasurement,
+    params: &crate::attitude::AttitudeParams,
+) {
+    step.command = command;
+    uav.replace_climb_command(command.w_des);
+    step.attitude = crate::attitude::command_angles(
+        command.ax,
+        command.ay,
+        command.w_des,
+        m.vertical.w,
+        step.attitude.heading_enu_rad,
+        params,
+    );
 }
 
 /// `m` moved on by `age_s` (at most the stale limit) with its own velocity: telemetry is a

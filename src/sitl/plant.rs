@@ -252,16 +252,15 @@ impl HullState {
 /// ArduCopter's handling of a climb-rate demand in GUIDED / GUIDED_NOGPS, which the thesis's
 /// first-order model (and this plant's `tau_w_s`) leaves out: AC_PosControl shapes the
 /// demanded climb rate into a target whose acceleration is limited by WPNAV_ACCEL_Z and
-/// whose jerk by PSC_JERK_Z (`shape_vel_accel`, linear part), and the demand reaches it
-/// through the attitude-target path a little late. The constants are ArduCopter 4.6's
+/// whose jerk by PSC_JERK_Z (`shape_vel_accel`, linear part). The real copter's dead time
+/// (≈ 0.1 s to the first change, `sitl/ardupilot/step_response.py`) is the jerk-limited start
+/// of the shaped target, so no pure delay is added. The constants are ArduCopter 4.6's
 /// defaults, written here independently of the daemon's `[profile.ardupilot]`, so that a
 /// controller whose model of the response is wrong fails in the built-in SITL too.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ArducopterClimb {
     vel: f64,
     accel: f64,
-    /// Demands on their way [m/s], one per physics step, oldest first.
-    pending: std::collections::VecDeque<f64>,
 }
 
 impl ArducopterClimb {
@@ -269,10 +268,6 @@ impl ArducopterClimb {
     pub const ACCEL_MAX_MPS2: f64 = 1.0;
     /// PSC_JERK_Z: largest jerk of the shaped target [m/s³].
     pub const JERK_MAX_MPS3: f64 = 5.0;
-    /// From the setpoint's arrival to the position controller acting on it [s]. The real
-    /// copter's dead time (≈ 0.1 s to the first change, `sitl/ardupilot/step_response.py`)
-    /// is the jerk-limited start of the shaped target, so nothing is added here.
-    pub const DELAY_S: f64 = 0.0;
     /// Time constant of ArduCopter's vertical velocity loop (PSC_VELZ_P, PSC_ACCZ_*) on
     /// the shaped target [s]: the plant's `tau_w_s` in the ArduPilot profile.
     pub const VELOCITY_LOOP_TAU_S: f64 = 0.1;
@@ -282,22 +277,14 @@ impl ArducopterClimb {
         Self {
             vel: climb_mps,
             accel: 0.0,
-            pending: std::collections::VecDeque::new(),
         }
     }
 
     /// The shaped climb-rate target after `dt` [s] with `demand` [m/s] just arrived.
     pub fn step(&mut self, demand: f64, dt: f64) -> f64 {
-        let delay_steps = (Self::DELAY_S / dt).round() as usize;
-        self.pending.push_back(demand);
-        let d = if self.pending.len() > delay_steps {
-            self.pending.pop_front().unwrap_or(demand)
-        } else {
-            self.vel
-        };
         let kpa = Self::JERK_MAX_MPS3 / Self::ACCEL_MAX_MPS2;
         let accel_target =
-            (kpa * (d - self.vel)).clamp(-Self::ACCEL_MAX_MPS2, Self::ACCEL_MAX_MPS2);
+            (kpa * (demand - self.vel)).clamp(-Self::ACCEL_MAX_MPS2, Self::ACCEL_MAX_MPS2);
         let jerk =
             (kpa * (accel_target - self.accel)).clamp(-Self::JERK_MAX_MPS3, Self::JERK_MAX_MPS3);
         self.accel += jerk * dt;
