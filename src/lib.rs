@@ -20,6 +20,7 @@ pub mod mav;
 pub mod model;
 pub mod plan;
 pub mod qp;
+pub mod rangefinder;
 pub mod review;
 pub mod runtime;
 pub mod safety;

@@ -666,6 +666,12 @@ struct SitlArgs {
     /// it starts on the ground and the drone daemon takes off itself. Real time only.
     #[arg(long, value_name = "DIR")]
     ardupilot: Option<PathBuf>,
+    /// Fly the real PX4 SITL with its SIH quadrotor in DIR (bin/px4 and etc/ — as in
+    /// ../shared/px4/, or a PX4 build/px4_sitl_default) instead of the built-in autopilot,
+    /// with the PX4 profile: it starts on the ground and the drone daemon takes off itself.
+    /// The boat is the simulated hull; SIH has no wind. Real time only.
+    #[arg(long, value_name = "DIR", conflicts_with = "ardupilot")]
+    px4: Option<PathBuf>,
     /// With --ardupilot: what flies as the boat: hull (the boat daemon's simulated hull) or
     /// ardurover (the real ArduRover SITL, commanded over MAVLink) [default: the scenario's
     /// boat.autopilot, else hull].
@@ -839,6 +845,16 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
     let config = args.control.config()?;
     config.validate().context("invalid command-line override")?;
     let mut scenario = scenario_or_thesis(&args.scenario)?;
+    let real = match (&args.ardupilot, &args.px4) {
+        (Some(dir), _) => Some(rendezvous::runtime::ardupilot::RealDrone::Ardupilot(dir)),
+        (None, Some(dir)) => Some(rendezvous::runtime::ardupilot::RealDrone::Px4(dir)),
+        (None, None) => None,
+    };
+    // A real autopilot sets the profile; an explicit --autopilot that contradicts it is refused
+    // by the runner, by name.
+    if let Some(r) = real {
+        scenario.autopilot = r.autopilot();
+    }
     if let Some(a) = args.autopilot {
         scenario.autopilot = a;
     }
@@ -848,15 +864,18 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
         peer_flood_hz: None,
     };
     let touchdown_limit_mps = config.uav.wmin_land_mps;
-    if args.ardupilot.is_some() && args.clock != sitl_run::Clock::Wall {
-        anyhow::bail!("--ardupilot runs ArduPilot in real time: it needs --clock wall");
+    if real.is_some() && args.clock != sitl_run::Clock::Wall {
+        anyhow::bail!(
+            "--ardupilot and --px4 run the real autopilot in real time: they need --clock wall"
+        );
     }
     let summary = sitl_run::runtime(args.clock)?.block_on(async {
         let flight = async {
-            match &args.ardupilot {
-                Some(dir) => {
+            match real {
+                Some(drone) => {
                     let boat = args.boat.unwrap_or_default();
-                    rendezvous::runtime::ardupilot::run(config, scenario, options, dir, boat).await
+                    rendezvous::runtime::ardupilot::run(config, scenario, options, drone, boat)
+                        .await
                 }
                 None => sitl_run::run(config, scenario, options).await,
             }

@@ -1,55 +1,46 @@
 //! Landings against the real ArduPilot SITL (ArduCopter 4.6, and ArduRover as the boat),
 //! flown by `rendezvous sitl --ardupilot DIR` as a user would run it, whenever
 //! `RENDEZVOUS_ARDUPILOT` names a folder like `../shared/ardupilot/` (`.ci/run` sets it when
-//! that folder exists). Without it the test prints one line saying so and why.
+//! that folder exists). Without it the test prints one line saying so and why;
+//! `RENDEZVOUS_ARDUPILOT_CASES=word` flies only the cases whose name contains it.
 //!
-//! Each flight starts the vehicles as child processes (each its own SITL instance), the
-//! copter on the ground: the drone daemon takes off itself (`--allow-arm`), flies the MPC
-//! and lands on the boat. ArduPilot needs about 40 s before it can arm, so the flights run
-//! in parallel, a few at a time, and the whole set takes a few minutes of wall time.
-//!
-//! Each landing case asserts what `rendezvous review` says of the flight folder
-//! (`landed_safely`) and, from the summary scored on the simulator's truth: deck contact
-//! within the touchdown limit, touchdown within the landing radius, no entry into the unsafe
-//! region beyond 0.05 m, the stream at the autopilot 20 ± 1 Hz with no gap over 100 ms, the
-//! copter disarmed in LAND at the end, and the take-off level and done before the MPC flew.
+//! ArduPilot needs about 40 s before it can arm, so the flights run in parallel, a few at a
+//! time, and the whole set takes a few minutes of wall time. What each case asserts:
+//! `tests/real_sitl/mod.rs`.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod real_sitl;
 
-use serde_json::Value;
+use real_sitl::{Autopilot, Case, Expect};
 
-/// Flights at once: each real vehicle takes ~10 % of a core, each daemon a little more.
-const PARALLEL: usize = 5;
+/// Five flights at once: each real vehicle takes ~10 % of a core, each daemon a little more.
+const ARDUPILOT: Autopilot = Autopilot {
+    flag: "--ardupilot",
+    env: "RENDEZVOUS_ARDUPILOT",
+    binary: "bin/arducopter",
+    parallel: 5,
+    stagger_ms: 300,
+};
 
-struct Case {
-    name: &'static str,
-    args: &'static [&'static str],
-    expect: Expect,
-}
-
-#[derive(Clone, Copy, PartialEq)]
-enum Expect {
-    LandedSafely,
-    /// The pilot took over: released, the copter in LOITER, still armed (flying).
-    ReleasedToLoiter,
-}
+/// ArduCopter ends a landing the daemon handed over in LAND, disarmed.
+const LANDED: Expect = Expect::LandedSafely {
+    final_modes: &["LAND"],
+};
 
 const CASES: &[Case] = &[
     Case {
         name: "centralised",
         args: &["--algorithm", "centralised"],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "distributed",
         args: &["--algorithm", "distributed"],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "cascading",
         args: &["--algorithm", "cascading"],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "centralised, ArduRover boat",
@@ -61,7 +52,7 @@ const CASES: &[Case] = &[
             "--config",
             "config/ardurover.toml",
         ],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "distributed, ArduRover boat",
@@ -73,7 +64,7 @@ const CASES: &[Case] = &[
             "--config",
             "config/ardurover.toml",
         ],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "distributed, boat 1 m/s, 3 m/s wind",
@@ -83,7 +74,7 @@ const CASES: &[Case] = &[
             "--scenario",
             "sitl/moving-boat-wind.toml",
         ],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "centralised, link 0.2 s + 10 % loss",
@@ -93,7 +84,7 @@ const CASES: &[Case] = &[
             "--scenario",
             "sitl/link-delay-loss.toml",
         ],
-        expect: Expect::LandedSafely,
+        expect: LANDED,
     },
     Case {
         name: "pilot switches to LOITER mid-descent",
@@ -103,200 +94,11 @@ const CASES: &[Case] = &[
             "--scenario",
             "sitl/ardupilot/pilot-loiter.toml",
         ],
-        expect: Expect::ReleasedToLoiter,
+        expect: Expect::Released { mode: "LOITER" },
     },
 ];
 
 #[test]
 fn real_ardupilot_landings() {
-    let Some(dir) = std::env::var_os("RENDEZVOUS_ARDUPILOT").map(PathBuf::from) else {
-        // Written to the terminal directly: the test harness captures print! of a passing
-        // test, and a skipped flight must not pass silently.
-        use std::io::Write;
-        let _ = writeln!(
-            std::io::stderr(),
-            "tests/ardupilot.rs: NOT RUN: RENDEZVOUS_ARDUPILOT is not set (point it at a folder \
-             like ../shared/ardupilot/ holding bin/arducopter, bin/ardurover and params/)"
-        );
-        return;
-    };
-    assert!(
-        dir.join("bin/arducopter").is_file(),
-        "RENDEZVOUS_ARDUPILOT={} has no bin/arducopter",
-        dir.display()
-    );
-    // RENDEZVOUS_ARDUPILOT_CASES=word flies only the cases whose name contains it.
-    let only = std::env::var("RENDEZVOUS_ARDUPILOT_CASES").ok();
-    let cases: Vec<&'static Case> = CASES
-        .iter()
-        .filter(|c| only.as_deref().is_none_or(|o| c.name.contains(o)))
-        .collect();
-    let logs =
-        std::env::temp_dir().join(format!("rendezvous-ardupilot-tests-{}", std::process::id()));
-    std::fs::create_dir_all(&logs).unwrap();
-    let started = std::time::Instant::now();
-    let mut failures = Vec::new();
-    for batch in cases.chunks(PARALLEL) {
-        let handles: Vec<_> = batch
-            .iter()
-            .enumerate()
-            .map(|(i, case)| {
-                let (dir, logs) = (
-                    dir.clone(),
-                    logs.join(case.name.replace([' ', ',', '/', '.', '%'], "_")),
-                );
-                // Stagger the starts: the vehicles' first seconds are their busiest.
-                std::thread::sleep(std::time::Duration::from_millis(300 * i as u64));
-                let case: &'static Case = case;
-                std::thread::spawn(move || fly(&dir, &logs, case))
-            })
-            .collect();
-        for (case, h) in batch.iter().zip(handles) {
-            match h.join() {
-                Ok(Ok(line)) => println!("ok   {}: {line}", case.name),
-                Ok(Err(why)) => {
-                    println!("FAIL {}: {why}", case.name);
-                    failures.push(format!("{}: {why}", case.name));
-                }
-                Err(_) => failures.push(format!("{}: the flight thread panicked", case.name)),
-            }
-        }
-    }
-    println!(
-        "{} real ArduPilot flights in {:.0} s",
-        cases.len(),
-        started.elapsed().as_secs_f64()
-    );
-    assert!(
-        failures.is_empty(),
-        "{} of {} failed:\n{}",
-        failures.len(),
-        cases.len(),
-        failures.join("\n")
-    );
-    let _ = std::fs::remove_dir_all(&logs);
-}
-
-/// Flies one case; a one-line account, or why it failed.
-fn fly(dir: &Path, logs: &Path, case: &Case) -> Result<String, String> {
-    std::fs::create_dir_all(logs).map_err(|e| e.to_string())?;
-    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .arg("sitl")
-        .arg("--ardupilot")
-        .arg(dir)
-        .args(case.args)
-        .arg("--log-dir")
-        .arg(logs)
-        .arg("--json")
-        .output()
-        .map_err(|e| format!("cannot run rendezvous: {e}"))?;
-    let stderr_tail = || {
-        let e = String::from_utf8_lossy(&out.stderr);
-        e.lines()
-            .rev()
-            .take(8)
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect::<Vec<_>>()
-            .join("\n")
-    };
-    let s: Value = serde_json::from_slice(&out.stdout).map_err(|e| {
-        format!(
-            "no JSON summary ({e}); exit {:?}; stderr:\n{}",
-            out.status.code(),
-            stderr_tail()
-        )
-    })?;
-    let f = |k: &str| s[k].as_f64();
-    let real = &s["real_autopilot"];
-    let mode = real["final_mode"].as_str().unwrap_or("-").to_string();
-    let armed = real["final_armed"].as_bool().unwrap_or(true);
-    let line = format!(
-        "landing {:?} s, contact {:?} m/s, touchdown {:?} m/s at {:?} m, violation {:?} m, stream {:.2} Hz gap {:.1} ms, take-off {:?} s, final {mode} armed={armed}, phase {}",
-        f("landing_time_s").map(|v| (v * 100.0).round() / 100.0),
-        f("contact_speed_mps").map(|v| (v * 1000.0).round() / 1000.0),
-        f("touchdown_speed_mps").map(|v| (v * 1000.0).round() / 1000.0),
-        f("touchdown_distance_m").map(|v| (v * 1000.0).round() / 1000.0),
-        f("max_safety_violation_m").map(|v| (v * 1000.0).round() / 1000.0),
-        f("setpoint_rate_hz").unwrap_or(0.0),
-        f("max_setpoint_gap_ms").unwrap_or(0.0),
-        real["takeoff_s"]
-            .as_f64()
-            .map(|v| (v * 100.0).round() / 100.0),
-        s["final_phase"],
-    );
-    let mut problems = Vec::new();
-    let violation = f("max_safety_violation_m").unwrap_or(f64::INFINITY);
-    if violation > 0.05 {
-        problems.push(format!("unsafe entry {violation:.3} m"));
-    }
-    let rate = f("setpoint_rate_hz").unwrap_or(0.0);
-    if (rate - 20.0).abs() > 1.0 {
-        problems.push(format!("stream {rate:.2} Hz"));
-    }
-    let gap = f("max_setpoint_gap_ms").unwrap_or(f64::INFINITY);
-    if gap > 100.0 {
-        problems.push(format!("gap {gap:.1} ms"));
-    }
-    if real["takeoff_s"].as_f64().is_none() {
-        problems.push("no take-off seen in the truth".into());
-    }
-    match case.expect {
-        Expect::LandedSafely => {
-            if s["landed"] != Value::Bool(true) {
-                problems.push("did not land on the deck".into());
-            }
-            let contact = f("contact_speed_mps").unwrap_or(f64::NEG_INFINITY);
-            if contact < -0.3 {
-                problems.push(format!("deck contact at {contact:.3} m/s (limit -0.3)"));
-            }
-            let d = f("touchdown_distance_m").unwrap_or(f64::INFINITY);
-            if d > 1.0 {
-                problems.push(format!("touchdown {d:.2} m from the deck centre"));
-            }
-            if mode != "LAND" || armed {
-                problems.push(format!(
-                    "copter ends in {mode}, armed={armed} (expected LAND, disarmed)"
-                ));
-            }
-            let flight = s["flight_dir"].as_str().ok_or("no flight folder")?;
-            let review = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
-                .args(["review", flight, "--json"])
-                .output()
-                .map_err(|e| format!("cannot run review: {e}"))?;
-            let r: Value = serde_json::from_slice(&review.stdout)
-                .map_err(|e| format!("review printed no JSON: {e}"))?;
-            if r["verdict"] != "landed_safely" {
-                problems.push(format!(
-                    "review verdict {} ({})",
-                    r["verdict"], r["problems"]
-                ));
-            }
-        }
-        Expect::ReleasedToLoiter => {
-            if let Some(td) = f("touchdown_speed_mps") {
-                problems.push(format!(
-                    "the copter came down in LOITER ({td:.2} m/s): the pilot's hover did not hold"
-                ));
-            }
-            if s["final_phase"] != "released" {
-                problems.push(format!(
-                    "final phase {} (expected released)",
-                    s["final_phase"]
-                ));
-            }
-            if mode != "LOITER" || !armed {
-                problems.push(format!(
-                    "copter ends in {mode}, armed={armed} (expected LOITER, armed)"
-                ));
-            }
-        }
-    }
-    if problems.is_empty() {
-        Ok(line)
-    } else {
-        Err(format!("{}; {line}", problems.join("; ")))
-    }
+    real_sitl::fly_all(&ARDUPILOT, CASES);
 }

@@ -1,13 +1,14 @@
-//! `rendezvous sitl --ardupilot DIR`: the same landing flown against the real ArduCopter
-//! SITL (and with `--boat ardurover` the real ArduRover as the boat), started as child
-//! processes, each its own instance.
+//! `rendezvous sitl --ardupilot DIR` / `--px4 DIR`: the same landing flown against the real
+//! ArduCopter SITL (and with `--boat ardurover` the real ArduRover as the boat) or the real
+//! PX4 with its SIH quadrotor, started as child processes, each its own instance.
 //!
-//! The copter starts on the ground at the scenario's drone position; the drone daemon takes
-//! off itself (`--allow-arm`: GUIDED_NOGPS, arm, level climb to the scenario's height) and
-//! then lands on the boat. ArduPilot simulates no deck: the deck is the ground at the boat's
-//! position, so the scenario's deck height is not used. Scoring is from the simulator's
-//! truth (SIM_STATE of each vehicle, in the shared frame from the copter's GPS origin); the
-//! setpoint stream is measured by a relay between the copter's SERIAL0 and the daemon.
+//! The drone starts on the ground at the scenario's drone position; the drone daemon takes
+//! off itself (`--allow-arm`: GUIDED_NOGPS or OFFBOARD, arm, level climb to the scenario's
+//! height) and then lands on the boat. Neither simulator has a deck: the deck is the ground
+//! at the boat's position, so the scenario's deck height is not used. Scoring is from the
+//! simulator's truth (ArduPilot's SIM_STATE, PX4 SIH's HIL_STATE_QUATERNION, in the shared
+//! frame from the drone's GPS origin); the setpoint stream is measured by a relay between
+//! the autopilot's companion link and the daemon.
 
 use std::path::{Path, PathBuf};
 
@@ -24,9 +25,11 @@ use crate::config::Config;
 use crate::mav::{Autopilot, Frames, GeoOrigin, Mode, enu_to_ned, ned_to_enu, yaw_ned_enu};
 use crate::safety::SafetyGeometry;
 use crate::sitl::ardupilot::{
-    self as real, ArdupilotDir, Launch, StatusText, TruthLink, Vehicle, VehicleTruth,
+    self as real, ArdupilotDir, Launch, StatusText, TruthLink, Vehicle, VehicleProcess,
+    VehicleTruth,
 };
 use crate::sitl::plant::Surface;
+use crate::sitl::px4::{self, Px4Dir, Px4Process};
 
 /// Below this height above the ground [m] (truth) the copter is on it.
 const CONTACT_HEIGHT_M: f64 = 0.02;
@@ -35,6 +38,10 @@ const ACTIVE_BELOW_TARGET_M: f64 = 0.3;
 /// Time given to the vehicles to start and pass their pre-arm checks, on top of the
 /// scenario's timeout [s] (ArduPilot's EKF needs about 38 s for GPS).
 const START_ALLOWANCE_S: f64 = 120.0;
+/// After the drone daemon ends: the truth is followed for at least this long [s] ...
+const SETTLE_S: f64 = 2.0;
+/// ... and, while the autopilot is landing and still armed, up to this long [s].
+const SETTLE_MAX_S: f64 = 10.0;
 
 /// What flies as the boat.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -55,18 +62,76 @@ pub struct VehicleText {
     pub text: StatusText,
 }
 
-/// Flies one landing against the real ArduPilot in `dir` (the multi-threaded wall-clock
-/// runtime: ArduPilot runs in real time).
+/// Which real autopilot flies as the drone, from which folder.
+#[derive(Clone, Copy, Debug)]
+pub enum RealDrone<'a> {
+    /// ArduCopter from an ArduPilot SITL folder (which also holds ArduRover).
+    Ardupilot(&'a Path),
+    /// PX4 with its SIH quadrotor.
+    Px4(&'a Path),
+}
+
+impl RealDrone<'_> {
+    pub fn autopilot(self) -> Autopilot {
+        match self {
+            Self::Ardupilot(_) => Autopilot::Ardupilot,
+            Self::Px4(_) => Autopilot::Px4,
+        }
+    }
+
+    fn flag(self) -> &'static str {
+        match self {
+            Self::Ardupilot(_) => "--ardupilot",
+            Self::Px4(_) => "--px4",
+        }
+    }
+}
+
+/// The drone's simulator process.
+enum DroneProcess {
+    Copter(VehicleProcess),
+    Px4(Px4Process),
+}
+
+impl DroneProcess {
+    fn instance(&self) -> u16 {
+        match self {
+            Self::Copter(p) => p.instance,
+            Self::Px4(p) => p.instance,
+        }
+    }
+
+    async fn stop(self) {
+        match self {
+            Self::Copter(p) => p.stop().await,
+            Self::Px4(p) => p.stop().await,
+        }
+    }
+}
+
+/// The autopilot's name of a custom mode.
+pub fn mode_name(autopilot: Autopilot, custom_mode: u32) -> &'static str {
+    match autopilot {
+        Autopilot::Ardupilot => ardupilot_mode_name(custom_mode),
+        Autopilot::Px4 => px4::mode_name(custom_mode),
+    }
+}
+
+/// Flies one landing against the real autopilot `drone` (the multi-threaded wall-clock
+/// runtime: the autopilots run in real time).
 pub async fn run(
     config: Config,
     scenario: Scenario,
     options: SitlOptions,
-    dir: &Path,
+    drone: RealDrone<'_>,
     boat_vehicle: BoatVehicle,
 ) -> anyhow::Result<SitlSummary> {
-    if scenario.autopilot != Autopilot::Ardupilot {
+    let autopilot = drone.autopilot();
+    if scenario.autopilot != autopilot {
         anyhow::bail!(
-            "--ardupilot flies the ArduPilot profile: the scenario (or --autopilot) says px4"
+            "{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
+            drone.flag(),
+            scenario.autopilot
         );
     }
     let boat_vehicle = if scenario.boat.autopilot {
@@ -74,15 +139,45 @@ pub async fn run(
     } else {
         boat_vehicle
     };
-    let dir = ArdupilotDir::new(dir);
-    dir.files(Vehicle::Copter)?;
-    if boat_vehicle == BoatVehicle::Ardurover {
-        dir.files(Vehicle::Rover)?;
-    }
+    let ardupilot_dir = match drone {
+        RealDrone::Ardupilot(dir) => {
+            let dir = ArdupilotDir::new(dir);
+            dir.files(Vehicle::Copter)?;
+            Some(dir)
+        }
+        RealDrone::Px4(dir) => {
+            Px4Dir::new(dir).check()?;
+            let wind = scenario.wind.steady_mps;
+            if wind[0] != 0.0 || wind[1] != 0.0 || scenario.wind.gust_std_mps != 0.0 {
+                anyhow::bail!(
+                    "--px4: PX4's SIH simulates no wind, so the scenario's wind ({:?} m/s, gusts {} m/s) cannot be flown; use a scenario without [wind]",
+                    wind,
+                    scenario.wind.gust_std_mps
+                );
+            }
+            None
+        }
+    };
+    let rover_dir = match (boat_vehicle, &ardupilot_dir) {
+        (BoatVehicle::Hull, _) => None,
+        (BoatVehicle::Ardurover, Some(dir)) => {
+            dir.files(Vehicle::Rover)?;
+            Some(dir)
+        }
+        (BoatVehicle::Ardurover, None) => anyhow::bail!(
+            "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
+        ),
+    };
     let shutdown = CancellationToken::new();
     let _stop_all = shutdown.clone().drop_guard();
     let flight_dir = match &options.log_dir {
-        Some(root) => Some(super::flightlog::create_flight_dir(root, "ardupilot")?),
+        Some(root) => Some(super::flightlog::create_flight_dir(
+            root,
+            match drone {
+                RealDrone::Ardupilot(_) => "ardupilot",
+                RealDrone::Px4(_) => "px4",
+            },
+        )?),
         None => None,
     };
     // The vehicles' run folders: inside the flight folder, or a temporary one removed after.
@@ -98,25 +193,46 @@ pub async fn run(
         scenario.boat.position_m[0] - scenario.drone.position_m[0],
         scenario.boat.position_m[1] - scenario.drone.position_m[1],
     ];
-    let copter_launch = Launch {
-        vehicle: Vehicle::Copter,
-        home,
-        heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
-        params: copter_params(&scenario),
-        rundir: scratch.path().join("copter"),
+    let (copter, relay_socket, truth_port) = match drone {
+        RealDrone::Ardupilot(path) => {
+            let launch = Launch {
+                vehicle: Vehicle::Copter,
+                home,
+                heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
+                params: copter_params(&scenario),
+                rundir: scratch.path().join("copter"),
+            };
+            let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
+            let copter = real::spawn(
+                &ArdupilotDir::new(path),
+                &launch,
+                relay_socket.local_addr()?.port(),
+            )?;
+            info!(instance = copter.instance, "ArduCopter SITL started");
+            let port = copter.serial1_port();
+            (DroneProcess::Copter(copter), relay_socket, port)
+        }
+        RealDrone::Px4(path) => {
+            let (px4, onboard) = px4::spawn(&Px4Dir::new(path), home, &scratch.path().join("px4"))?;
+            info!(
+                instance = px4.instance,
+                system = px4.system_id(),
+                "PX4 SITL (SIH) started"
+            );
+            onboard.set_nonblocking(true)?;
+            let port = px4.gcs_port();
+            (DroneProcess::Px4(px4), UdpSocket::from_std(onboard)?, port)
+        }
     };
-    let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
-    let copter = real::spawn(&dir, &copter_launch, relay_socket.local_addr()?.port())?;
-    info!(instance = copter.instance, "ArduCopter SITL started");
     let daemon_port = real::free_udp_port()?;
     let stream = tokio::spawn(real::relay(
         relay_socket,
         ([127, 0, 0, 1], daemon_port).into(),
         shutdown.clone(),
     ));
-    let copter_truth = TruthLink::connect(copter.serial1_port(), shutdown.clone()).await?;
+    let copter_truth = TruthLink::connect(autopilot, truth_port, shutdown.clone()).await?;
 
-    let (rover, rover_truth, boat_mavlink) = if boat_vehicle == BoatVehicle::Ardurover {
+    let (rover, rover_truth, boat_mavlink) = if let Some(dir) = rover_dir {
         let launch = Launch {
             vehicle: Vehicle::Rover,
             home: home.offset_by([boat_shared[0], boat_shared[1], 0.0]),
@@ -125,9 +241,11 @@ pub async fn run(
             rundir: scratch.path().join("rover"),
         };
         let port = real::free_udp_port()?;
-        let rover = real::spawn(&dir, &launch, port)?;
+        let rover = real::spawn(dir, &launch, port)?;
         info!(instance = rover.instance, "ArduRover SITL started");
-        let truth = TruthLink::connect(rover.serial1_port(), shutdown.clone()).await?;
+        let truth =
+            TruthLink::connect(Autopilot::Ardupilot, rover.serial1_port(), shutdown.clone())
+                .await?;
         (
             Some(rover),
             Some(truth),
@@ -179,7 +297,7 @@ pub async fn run(
     let drone_opts = DroneOptions {
         mavlink: format!("udpin:127.0.0.1:{daemon_port}"),
         peer: boat_addr,
-        autopilot: Autopilot::Ardupilot,
+        autopilot,
         config: config.clone(),
         key,
         allow_arm: true,
@@ -202,7 +320,7 @@ pub async fn run(
         shutdown.clone(),
     )?;
 
-    let mut score = Score::new(&config, scenario.drone.height_m);
+    let mut score = Score::new(&config, autopilot, scenario.drone.height_m);
     let mut truth_rx = copter_truth.truth.clone();
     let rover_rx = rover_truth.as_ref().map(|t| t.truth.clone());
     let pilot_modes = copter_truth.modes.clone();
@@ -220,26 +338,35 @@ pub async fn run(
                 && !pilot_done
                 && t.t_s - active >= after
             {
-                info!("SITL fault: the pilot switches the copter to LOITER");
+                info!(
+                    mode = mode_name(autopilot, Mode::Hold.custom_mode(autopilot)),
+                    "SITL fault: the pilot switches the drone to its hold mode"
+                );
                 pilot_done = true;
-                let _ = pilot_modes
-                    .send(Mode::Hold.custom_mode(Autopilot::Ardupilot))
-                    .await;
+                let _ = pilot_modes.send(Mode::Hold).await;
             }
         }
     };
     let drone_result = tokio::select! {
         r = drone => r,
-        _ = scoring => Err(anyhow::anyhow!("the ArduCopter truth link closed before the drone daemon finished")),
+        _ = scoring => Err(anyhow::anyhow!("the drone's truth link closed before the drone daemon finished")),
     };
-    // Let the autopilot's LAND finish what the daemon handed over, for the final mode.
-    let settle_until = tokio::time::Instant::now() + std::time::Duration::from_secs(2);
+    // Let the autopilot's LAND finish what the daemon handed over, for the final mode: until
+    // it disarms (PX4 waits COM_DISARM_LAND after its land detector), at most SETTLE_MAX_S,
+    // and no longer than SETTLE_S if it is not landing.
+    let settle_start = tokio::time::Instant::now();
+    let settle_until = settle_start + std::time::Duration::from_secs_f64(SETTLE_MAX_S);
+    let land = Mode::Land.custom_mode(autopilot);
     let mut truth_rx = copter_truth.truth.clone();
     while tokio::time::timeout_at(settle_until, truth_rx.changed())
         .await
         .is_ok_and(|r| r.is_ok())
     {
         let t = *truth_rx.borrow_and_update();
+        let landing = t.armed && t.custom_mode == Some(land);
+        if !landing && settle_start.elapsed().as_secs_f64() >= SETTLE_S {
+            break;
+        }
         let deck = match &rover_truth {
             Some(rt) => deck_of_rover(&rt.truth.borrow(), t.origin),
             None => Some(ned_to_enu(hull_rx.borrow().deck_ned.into())),
@@ -267,7 +394,7 @@ pub async fn run(
             text,
         }));
     }
-    let copter_instance = copter.instance;
+    let copter_instance = copter.instance();
     copter.stop().await;
     let rover_instance = rover.as_ref().map(|r| r.instance);
     if let Some(r) = rover {
@@ -276,7 +403,7 @@ pub async fn run(
     let (rate, gap) = stats.rate_and_gap();
     let summary = SitlSummary {
         algorithm: config.mpc.algorithm,
-        autopilot: Autopilot::Ardupilot,
+        autopilot,
         horizon: config.horizon(),
         landed: score
             .touchdown
@@ -313,7 +440,7 @@ pub async fn run(
             rover_instance,
             final_mode: final_truth
                 .custom_mode
-                .map(|m| ardupilot_mode_name(m).to_string()),
+                .map(|m| mode_name(autopilot, m).to_string()),
             final_armed: final_truth.armed,
             boat: boat_vehicle,
             takeoff_s: score.takeoff_s(),
@@ -363,6 +490,7 @@ pub fn ardupilot_mode_name(custom_mode: u32) -> &'static str {
 /// The landing scored from the copter's truth, as the built-in SITL scores its own.
 struct Score {
     geometry: SafetyGeometry,
+    autopilot: Autopilot,
     landed_height: f64,
     takeoff_target_m: f64,
     /// Altitude [mm] of the copter on the ground before it armed (the ground's, for it).
@@ -377,9 +505,10 @@ struct Score {
 }
 
 impl Score {
-    fn new(config: &Config, takeoff_target_m: f64) -> Self {
+    fn new(config: &Config, autopilot: Autopilot, takeoff_target_m: f64) -> Self {
         Self {
             geometry: SafetyGeometry::new(config),
+            autopilot,
             landed_height: config.safety.landed_height_m,
             takeoff_target_m,
             ground_alt_mm: None,
@@ -413,7 +542,7 @@ impl Score {
         if self.took_off_at.is_none() && h > CONTACT_HEIGHT_M {
             self.took_off_at = Some(t.t_s);
         }
-        let external = t.custom_mode == Some(Mode::External.custom_mode(Autopilot::Ardupilot));
+        let external = t.custom_mode == Some(Mode::External.custom_mode(self.autopilot));
         if self.active_since.is_none() {
             if external && h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_M {
                 self.active_since = Some(t.t_s);

@@ -110,6 +110,16 @@ pub enum Phase {
     Done,
 }
 
+/// What the downward rangefinder did to the height estimate.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct RangefinderReport {
+    /// Readings used over the deck.
+    pub readings_used: u64,
+    /// Largest correction (estimate − measured) [m], and the last.
+    pub max_correction_m: f64,
+    pub last_correction_m: f64,
+}
+
 /// What the daemon did.
 #[derive(Clone, Debug, Serialize)]
 pub struct DroneReport {
@@ -149,6 +159,9 @@ pub struct DroneReport {
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
     /// Why the daemon refused to take control (a parameter the mapping cannot work with).
     pub refused: Option<String>,
+    /// The downward rangefinder's correction of the height over the deck
+    /// ([`crate::rangefinder`]); `null` when no reading was used.
+    pub rangefinder: Option<RangefinderReport>,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: LinkStats,
@@ -168,6 +181,8 @@ struct Telemetry {
     /// The autopilot's local-frame origin, sent to the boat as the shared frame's.
     origin: Option<crate::mav::GeoOrigin>,
     params: mav::AutopilotParams,
+    /// The downward rangefinder's correction of the height estimate, if there is one.
+    deck_height: crate::rangefinder::DeckHeight,
 }
 
 /// Runs the drone daemon until landed, released, timed out or `shutdown`.
@@ -241,6 +256,7 @@ pub async fn run(
         mavlink_signing: None,
         autopilot_params: Default::default(),
         refused: None,
+        rangefinder: None,
         tlog_frames: 0,
         link: LinkStats::default(),
     };
@@ -263,6 +279,9 @@ pub async fn run(
     let takeoff_height = opts.takeoff_height_m.unwrap_or(config.safety.hs_m);
     // Whether the drone has been airborne under this daemon (or was when it first saw it).
     let mut airborne = false;
+    // Within the landing radius of the boat estimate at the last step (a downward
+    // rangefinder then sees the deck).
+    let mut over_deck = false;
     let mut latencies_ms: Vec<f64> = Vec::new();
 
     macro_rules! send_mav {
@@ -351,14 +370,20 @@ pub async fn run(
                     }
                     continue;
                 }
-                let Some(m) = usable else {
+                let Some(mut m) = usable else {
                     report.stale_telemetry_steps += 1;
                     continue;
                 };
+                // Over the deck, a downward rangefinder corrects the autopilot's height.
+                let (roll, pitch) = tel.attitude.as_ref().map_or((0.0, 0.0), |a| (a.roll.into(), a.pitch.into()));
+                m.vertical.h = tel.deck_height.correct(t, m.vertical.h, roll, pitch, over_deck);
                 if phase == Phase::WaitingTelemetry {
                     set_phase(&mut phase, Phase::Streaming, t);
                 }
-                if !airborne && m.vertical.h >= AIRBORNE_HEIGHT_M {
+                // Airborne: armed, not reported on the ground, and up. A disarmed vehicle is on
+                // the ground whatever its estimate says (PX4's EKF reads a metre of height
+                // in its first second, before it converges).
+                if !airborne && tel.armed && !tel.on_ground && m.vertical.h >= AIRBORNE_HEIGHT_M {
                     airborne = true;
                 }
                 // The pilot took over: stop at once.
@@ -533,6 +558,7 @@ pub async fn run(
                     .map(|l| l as f64 * ts)
                     .filter(|age| *age <= config.failsafe.peer_lost_after_s);
                 let boat_distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
+                over_deck = boat_distance.is_some_and(|d| d <= config.safety.dl_m);
                 if phase == Phase::Active
                     && airborne
                     && m.vertical.h <= landed_height
@@ -652,6 +678,11 @@ pub async fn run(
     }
     report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
+    report.rangefinder = tel.deck_height.bias_m().map(|last| RangefinderReport {
+        readings_used: tel.deck_height.used,
+        max_correction_m: tel.deck_height.max_correction_m,
+        last_correction_m: last,
+    });
     report.mavlink_signing = mav.signing_stats();
     mav.close().await;
     if let Some(d) = decisions.as_mut() {
@@ -871,6 +902,13 @@ fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot:
         MavMessage::EXTENDED_SYS_STATE(e) => {
             tel.on_ground = e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
         }
+        MavMessage::DISTANCE_SENSOR(d) => tel.deck_height.on_reading(
+            t,
+            d.current_distance,
+            d.min_distance,
+            d.max_distance,
+            d.orientation == mavlink::dialects::ardupilotmega::MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+        ),
         _ => {}
     }
 }

@@ -19,7 +19,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::warn;
 
 use super::autopilot::StreamStats;
-use crate::mav::{self, GeoOrigin};
+use crate::mav::{self, Autopilot, GeoOrigin, Mode};
 use crate::runtime::mavio::{Inbound, MavIo, UnixClock};
 
 /// The SITL's TCP ports are 5760 + 10·INSTANCE onwards; SERIAL1 (our truth link) is +2.
@@ -177,14 +177,21 @@ impl VehicleProcess {
 /// Instances handed out by this process, so parallel flights never share one.
 static NEXT_INSTANCE: AtomicU16 = AtomicU16::new(FIRST_INSTANCE);
 
-/// The next instance whose ports are all free now, with its lock: a file in the temporary
-/// folder locked for as long as the vehicle runs, so that flights in other processes
-/// (parallel tests, two `rendezvous sitl` at once) never take the same instance.
-fn free_instance() -> Result<(u16, std::fs::File), ArdupilotError> {
-    for _ in 0..INSTANCES {
-        let i = NEXT_INSTANCE.fetch_add(1, Ordering::Relaxed);
-        let i = FIRST_INSTANCE + (i - FIRST_INSTANCE) % INSTANCES;
-        let path = std::env::temp_dir().join(format!("rendezvous-ardupilot-instance-{i}.lock"));
+/// The next instance whose ports are all free now (`ports_free`), with its lock: a file in
+/// the temporary folder locked for as long as the vehicle runs, so that flights in other
+/// processes (parallel tests, two `rendezvous sitl` at once) never take the same instance.
+/// `kind` names the lock files (`rendezvous-KIND-instance-I.lock`); `next` is the caller's
+/// own counter, so one process hands out its instances in turn.
+pub(crate) fn claim_instance(
+    kind: &str,
+    instances: std::ops::RangeInclusive<u16>,
+    next: &AtomicU16,
+    mut ports_free: impl FnMut(u16) -> bool,
+) -> Option<(u16, std::fs::File)> {
+    let (first, count) = (*instances.start(), instances.len() as u16);
+    for _ in 0..count {
+        let i = first + next.fetch_add(1, Ordering::Relaxed).wrapping_sub(first) % count;
+        let path = std::env::temp_dir().join(format!("rendezvous-{kind}-instance-{i}.lock"));
         let Ok(lock) = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
@@ -196,16 +203,28 @@ fn free_instance() -> Result<(u16, std::fs::File), ArdupilotError> {
         if lock.try_lock().is_err() {
             continue;
         }
-        let tcp_free = (0..4).all(|k| {
-            std::net::TcpListener::bind(("127.0.0.1", TCP_BASE_PORT + 10 * i + k)).is_ok()
-        });
-        let udp_free =
-            std::net::UdpSocket::bind(("127.0.0.1", SIM_INPUT_BASE_PORT + 10 * i)).is_ok();
-        if tcp_free && udp_free {
-            return Ok((i, lock));
+        if ports_free(i) {
+            return Some((i, lock));
         }
     }
-    Err(ArdupilotError::NoInstance)
+    None
+}
+
+/// An ArduPilot instance whose TCP ports 5760+10·I.. and simulator port are free.
+fn free_instance() -> Result<(u16, std::fs::File), ArdupilotError> {
+    claim_instance(
+        "ardupilot",
+        FIRST_INSTANCE..=FIRST_INSTANCE + INSTANCES - 1,
+        &NEXT_INSTANCE,
+        |i| {
+            let tcp_free = (0..4).all(|k| {
+                std::net::TcpListener::bind(("127.0.0.1", TCP_BASE_PORT + 10 * i + k)).is_ok()
+            });
+            tcp_free
+                && std::net::UdpSocket::bind(("127.0.0.1", SIM_INPUT_BASE_PORT + 10 * i)).is_ok()
+        },
+    )
+    .ok_or(ArdupilotError::NoInstance)
 }
 
 /// Starts a vehicle whose SERIAL0 sends MAVLink 2 to 127.0.0.1:`serial0_port`.
@@ -354,19 +373,29 @@ pub struct StatusText {
     pub text: String,
 }
 
-/// The truth link: a ground-station connection to the vehicle's SERIAL1 (TCP) that asks
-/// for SIM_STATE at 50 Hz and follows HEARTBEAT, GPS_GLOBAL_ORIGIN and STATUSTEXT; `modes`
-/// are mode changes to send (the pilot's, in fault scenarios).
+/// The truth link: a ground-station connection to the vehicle that asks for the
+/// simulator's state at 50 Hz (ArduPilot: SIM_STATE on SERIAL1, TCP; PX4: SIH's
+/// HIL_STATE_QUATERNION on its ground-station UDP port) and follows HEARTBEAT,
+/// GPS_GLOBAL_ORIGIN and STATUSTEXT; `modes` are mode changes to send (the pilot's, in
+/// fault scenarios).
 pub struct TruthLink {
     pub truth: watch::Receiver<VehicleTruth>,
-    pub modes: tokio::sync::mpsc::Sender<u32>,
+    pub modes: tokio::sync::mpsc::Sender<Mode>,
     task: tokio::task::JoinHandle<Vec<StatusText>>,
 }
 
 impl TruthLink {
-    /// Connects to TCP `port` (retrying while the SITL starts) and starts the reader.
-    pub async fn connect(port: u16, shutdown: CancellationToken) -> Result<Self, ArdupilotError> {
-        let address = format!("tcpout:127.0.0.1:{port}");
+    /// Connects to ArduPilot's SERIAL1 on TCP `port` (retrying while the SITL starts), or
+    /// to PX4's ground-station UDP `port`, and starts the reader.
+    pub async fn connect(
+        autopilot: Autopilot,
+        port: u16,
+        shutdown: CancellationToken,
+    ) -> Result<Self, ArdupilotError> {
+        let address = match autopilot {
+            Autopilot::Ardupilot => format!("tcpout:127.0.0.1:{port}"),
+            Autopilot::Px4 => format!("udpout:127.0.0.1:{port}"),
+        };
         let mut last = String::new();
         let mut conn = None;
         for _ in 0..100 {
@@ -394,7 +423,7 @@ impl TruthLink {
         })?;
         let (tx, rx) = watch::channel(VehicleTruth::default());
         let (modes_tx, modes_rx) = tokio::sync::mpsc::channel(4);
-        let task = tokio::spawn(truth_loop(conn, tx, modes_rx, shutdown));
+        let task = tokio::spawn(truth_loop(autopilot, conn, tx, modes_rx, shutdown));
         Ok(Self {
             truth: rx,
             modes: modes_tx,
@@ -409,19 +438,25 @@ impl TruthLink {
 }
 
 async fn truth_loop(
+    autopilot: Autopilot,
     mut conn: MavIo,
     tx: watch::Sender<VehicleTruth>,
-    mut modes: tokio::sync::mpsc::Receiver<u32>,
+    mut modes: tokio::sync::mpsc::Receiver<Mode>,
     shutdown: CancellationToken,
 ) -> Vec<StatusText> {
     let start = tokio::time::Instant::now();
     let mut texts = Vec::new();
     let mut truth = VehicleTruth::default();
     let mut system: Option<u8> = None;
-    // Once the pilot has taken over: the sticks held centred (RC override, renewed within
-    // ArduPilot's RC_OVERRIDE_TIME of 3 s), as a pilot who wants the copter to hover would.
-    // Without it the SITL's throttle rests low, and LOITER descends.
+    // Once the pilot has taken over ArduPilot: the sticks held centred (RC override, renewed
+    // within ArduPilot's RC_OVERRIDE_TIME of 3 s), as a pilot who wants the copter to hover
+    // would. Without it the SITL's throttle rests low, and LOITER descends. (PX4's Hold
+    // holds its height without sticks.)
     let mut pilot = false;
+    let truth_id = match autopilot {
+        Autopilot::Ardupilot => SIM_STATE_ID,
+        Autopilot::Px4 => HIL_STATE_QUATERNION_ID,
+    };
     let mut ask = tokio::time::interval(std::time::Duration::from_secs(1));
     loop {
         tokio::select! {
@@ -432,7 +467,7 @@ async fn truth_loop(
                     conn.send(&centred_sticks(sys)).await;
                 }
                 if let Some(sys) = system {
-                    conn.send(&mav::set_message_interval(sys, SIM_STATE_ID, TRUTH_RATE_HZ)).await;
+                    conn.send(&mav::set_message_interval(sys, truth_id, TRUTH_RATE_HZ)).await;
                     if truth.origin.is_none() {
                         conn.send(&mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID)).await;
                     }
@@ -440,9 +475,11 @@ async fn truth_loop(
             }
             Some(mode) = modes.recv() => {
                 if let Some(sys) = system {
-                    conn.send(&mav::ardupilot_mode_request(sys, mode)).await;
-                    pilot = true;
-                    conn.send(&centred_sticks(sys)).await;
+                    conn.send(&mode.request(autopilot, sys)).await;
+                    if autopilot == Autopilot::Ardupilot {
+                        pilot = true;
+                        conn.send(&centred_sticks(sys)).await;
+                    }
                 }
             }
             item = conn.recv() => {
@@ -468,6 +505,15 @@ async fn truth_loop(
                             alt_mm: (f64::from(s.alt) * 1e3).round() as i32,
                         });
                         truth.velocity_ned_mps = [s.vn.into(), s.ve.into(), s.vd.into()];
+                    }
+                    MavMessage::HIL_STATE_QUATERNION(s) => {
+                        truth.position = Some(GeoOrigin {
+                            lat_e7: s.lat,
+                            lon_e7: s.lon,
+                            alt_mm: s.alt,
+                        });
+                        truth.velocity_ned_mps =
+                            [s.vx, s.vy, s.vz].map(|v| f64::from(v) * 1e-2);
                     }
                     MavMessage::GPS_GLOBAL_ORIGIN(o) => {
                         truth.origin = Some(GeoOrigin {
@@ -522,8 +568,10 @@ fn centred_sticks(target_system: u8) -> MavMessage {
     })
 }
 
-/// SIM_STATE's message id.
+/// SIM_STATE's message id (ArduPilot's simulator truth).
 const SIM_STATE_ID: u32 = 108;
+/// HIL_STATE_QUATERNION's message id (PX4 SIH's truth).
+const HIL_STATE_QUATERNION_ID: u32 = 115;
 
 fn gcs_heartbeat() -> MavMessage {
     use mavlink::dialects::ardupilotmega::{HEARTBEAT_DATA, MavAutopilot, MavState, MavType};

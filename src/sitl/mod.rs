@@ -5,4 +5,5 @@
 pub mod ardupilot;
 pub mod autopilot;
 pub mod plant;
+pub mod px4;
 pub mod rover;

@@ -1,0 +1,255 @@
+//! Flights against a real autopilot's SITL (`rendezvous sitl --ardupilot DIR` or `--px4 DIR`),
+//! flown as a user would run them, shared by `tests/ardupilot.rs` and `tests/px4.rs`.
+//!
+//! Each flight starts the vehicles as child processes (each its own SITL instance), the
+//! drone on the ground: the drone daemon takes off itself (`--allow-arm`), flies the MPC and
+//! lands on the boat. The flights run in parallel, a few at a time.
+//!
+//! Each landing case asserts what `rendezvous review` says of the flight folder
+//! (`landed_safely`) and, from the summary scored on the simulator's truth: deck contact
+//! within the touchdown limit, touchdown within the landing radius, no entry into the unsafe
+//! region beyond 0.05 m, the stream at the autopilot 20 ± 1 Hz with no gap over 100 ms, the
+//! drone disarmed at the end (in one of the modes the autopilot ends a landing in), and the
+//! take-off level and done before the MPC flew.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+/// One flight: its name, the `rendezvous sitl` arguments, what must hold.
+pub struct Case {
+    pub name: &'static str,
+    pub args: &'static [&'static str],
+    pub expect: Expect,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+pub enum Expect {
+    /// Landed within the constraints, disarmed at the end in one of these modes.
+    LandedSafely {
+        final_modes: &'static [&'static str],
+    },
+    /// The pilot took over: released, the drone in this mode, still armed (flying).
+    Released { mode: &'static str },
+}
+
+/// Which real autopilot, how the tests find it.
+pub struct Autopilot {
+    /// `sitl` flag that names the folder (`--ardupilot`, `--px4`).
+    pub flag: &'static str,
+    /// Environment variable that names the folder.
+    pub env: &'static str,
+    /// A file the folder must hold.
+    pub binary: &'static str,
+    /// Flights at once.
+    pub parallel: usize,
+    /// Seconds between the starts in a batch (the vehicles' first seconds are their busiest).
+    pub stagger_ms: u64,
+}
+
+/// Flies `cases` (those whose name contains `${env}_CASES`, if set) against the autopilot in
+/// the folder `${env}` names, and fails with every failing case's account. Without `${env}`
+/// it prints one line saying the flights were not run, and why.
+pub fn fly_all(autopilot: &Autopilot, cases: &'static [Case]) {
+    let Some(dir) = std::env::var_os(autopilot.env).map(PathBuf::from) else {
+        // Written to the terminal directly: the test harness captures print! of a passing
+        // test, and a skipped flight must not pass silently.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr(),
+            "real {} flights: NOT RUN: {} is not set (point it at a folder like ../shared/{}/ holding {})",
+            &autopilot.flag[2..],
+            autopilot.env,
+            &autopilot.flag[2..],
+            autopilot.binary,
+        );
+        return;
+    };
+    assert!(
+        dir.join(autopilot.binary).is_file(),
+        "{}={} has no {}",
+        autopilot.env,
+        dir.display(),
+        autopilot.binary
+    );
+    let only = std::env::var(format!("{}_CASES", autopilot.env)).ok();
+    let cases: Vec<&'static Case> = cases
+        .iter()
+        .filter(|c| only.as_deref().is_none_or(|o| c.name.contains(o)))
+        .collect();
+    let logs = std::env::temp_dir().join(format!(
+        "rendezvous-{}-tests-{}",
+        &autopilot.flag[2..],
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&logs).unwrap();
+    let started = std::time::Instant::now();
+    let mut failures = Vec::new();
+    for batch in cases.chunks(autopilot.parallel) {
+        let handles: Vec<_> = batch
+            .iter()
+            .enumerate()
+            .map(|(i, case)| {
+                let (dir, logs) = (
+                    dir.clone(),
+                    logs.join(case.name.replace([' ', ',', '/', '.', '%'], "_")),
+                );
+                std::thread::sleep(std::time::Duration::from_millis(
+                    autopilot.stagger_ms * i as u64,
+                ));
+                let case: &'static Case = case;
+                let flag = autopilot.flag;
+                std::thread::spawn(move || fly(flag, &dir, &logs, case))
+            })
+            .collect();
+        for (case, h) in batch.iter().zip(handles) {
+            match h.join() {
+                Ok(Ok(line)) => println!("ok   {}: {line}", case.name),
+                Ok(Err(why)) => {
+                    println!("FAIL {}: {why}", case.name);
+                    failures.push(format!("{}: {why}", case.name));
+                }
+                Err(_) => failures.push(format!("{}: the flight thread panicked", case.name)),
+            }
+        }
+    }
+    println!(
+        "{} real {} flights in {:.0} s",
+        cases.len(),
+        &autopilot.flag[2..],
+        started.elapsed().as_secs_f64()
+    );
+    assert!(
+        failures.is_empty(),
+        "{} of {} failed:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n")
+    );
+    let _ = std::fs::remove_dir_all(&logs);
+}
+
+/// Flies one case; a one-line account, or why it failed.
+fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, String> {
+    std::fs::create_dir_all(logs).map_err(|e| e.to_string())?;
+    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .arg("sitl")
+        .arg(flag)
+        .arg(dir)
+        .args(case.args)
+        .arg("--log-dir")
+        .arg(logs)
+        .arg("--json")
+        .output()
+        .map_err(|e| format!("cannot run rendezvous: {e}"))?;
+    let stderr_tail = || {
+        let e = String::from_utf8_lossy(&out.stderr);
+        e.lines()
+            .rev()
+            .take(8)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let s: Value = serde_json::from_slice(&out.stdout).map_err(|e| {
+        format!(
+            "no JSON summary ({e}); exit {:?}; stderr:\n{}",
+            out.status.code(),
+            stderr_tail()
+        )
+    })?;
+    let f = |k: &str| s[k].as_f64();
+    let real = &s["real_autopilot"];
+    let mode = real["final_mode"].as_str().unwrap_or("-").to_string();
+    let armed = real["final_armed"].as_bool().unwrap_or(true);
+    let line = format!(
+        "landing {:?} s, contact {:?} m/s, touchdown {:?} m/s at {:?} m, violation {:?} m, stream {:.2} Hz gap {:.1} ms, take-off {:?} s, final {mode} armed={armed}, phase {}",
+        f("landing_time_s").map(|v| (v * 100.0).round() / 100.0),
+        f("contact_speed_mps").map(|v| (v * 1000.0).round() / 1000.0),
+        f("touchdown_speed_mps").map(|v| (v * 1000.0).round() / 1000.0),
+        f("touchdown_distance_m").map(|v| (v * 1000.0).round() / 1000.0),
+        f("max_safety_violation_m").map(|v| (v * 1000.0).round() / 1000.0),
+        f("setpoint_rate_hz").unwrap_or(0.0),
+        f("max_setpoint_gap_ms").unwrap_or(0.0),
+        real["takeoff_s"]
+            .as_f64()
+            .map(|v| (v * 100.0).round() / 100.0),
+        s["final_phase"],
+    );
+    let mut problems = Vec::new();
+    let violation = f("max_safety_violation_m").unwrap_or(f64::INFINITY);
+    if violation > 0.05 {
+        problems.push(format!("unsafe entry {violation:.3} m"));
+    }
+    let rate = f("setpoint_rate_hz").unwrap_or(0.0);
+    if (rate - 20.0).abs() > 1.0 {
+        problems.push(format!("stream {rate:.2} Hz"));
+    }
+    let gap = f("max_setpoint_gap_ms").unwrap_or(f64::INFINITY);
+    if gap > 100.0 {
+        problems.push(format!("gap {gap:.1} ms"));
+    }
+    if real["takeoff_s"].as_f64().is_none() {
+        problems.push("no take-off seen in the truth".into());
+    }
+    match case.expect {
+        Expect::LandedSafely { final_modes } => {
+            if s["landed"] != Value::Bool(true) {
+                problems.push("did not land on the deck".into());
+            }
+            let contact = f("contact_speed_mps").unwrap_or(f64::NEG_INFINITY);
+            if contact < -0.3 {
+                problems.push(format!("deck contact at {contact:.3} m/s (limit -0.3)"));
+            }
+            let d = f("touchdown_distance_m").unwrap_or(f64::INFINITY);
+            if d > 1.0 {
+                problems.push(format!("touchdown {d:.2} m from the deck centre"));
+            }
+            if !final_modes.contains(&mode.as_str()) || armed {
+                problems.push(format!(
+                    "drone ends in {mode}, armed={armed} (expected {final_modes:?}, disarmed)"
+                ));
+            }
+            let flight = s["flight_dir"].as_str().ok_or("no flight folder")?;
+            let review = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+                .args(["review", flight, "--json"])
+                .output()
+                .map_err(|e| format!("cannot run review: {e}"))?;
+            let r: Value = serde_json::from_slice(&review.stdout)
+                .map_err(|e| format!("review printed no JSON: {e}"))?;
+            if r["verdict"] != "landed_safely" {
+                problems.push(format!(
+                    "review verdict {} ({})",
+                    r["verdict"], r["problems"]
+                ));
+            }
+        }
+        Expect::Released { mode: expected } => {
+            if let Some(td) = f("touchdown_speed_mps") {
+                problems.push(format!(
+                    "the drone came down in {expected} ({td:.2} m/s): the pilot's hold did not hold"
+                ));
+            }
+            if s["final_phase"] != "released" {
+                problems.push(format!(
+                    "final phase {} (expected released)",
+                    s["final_phase"]
+                ));
+            }
+            if mode != expected || !armed {
+                problems.push(format!(
+                    "drone ends in {mode}, armed={armed} (expected {expected}, armed)"
+                ));
+            }
+        }
+    }
+    if problems.is_empty() {
+        Ok(line)
+    } else {
+        Err(format!("{}; {line}", problems.join("; ")))
+    }
+}
