@@ -223,6 +223,15 @@ pub struct Weights {
     pub qv: Mat2,
     pub pv: Mat2,
     pub rv: f64,
+    /// Δu weights: the change of the first input from the previous solve's, per axis for
+    /// the drone's and the boat's accelerations [s⁴/m²], and for the climb command [s²/m²].
+    /// 0 turns the cost off (the thesis's problems).
+    #[serde(default)]
+    pub rdh: f64,
+    #[serde(default)]
+    pub rdb: f64,
+    #[serde(default)]
+    pub rdv: f64,
     pub distributed: DistributedWeights,
 }
 
@@ -487,6 +496,9 @@ impl Config {
         psd2("weights.qv", &w.qv, false)?;
         psd2("weights.pv", &w.pv, false)?;
         positive("weights.rv", w.rv)?;
+        non_negative("weights.rdh", w.rdh)?;
+        non_negative("weights.rdb", w.rdb)?;
+        non_negative("weights.rdv", w.rdv)?;
         let d = &w.distributed;
         horizontal_weight("weights.distributed.q_uav", &d.q_uav, false)?;
         horizontal_weight("weights.distributed.p_uav", &d.p_uav, false)?;

@@ -114,10 +114,7 @@ mod tests {
             d.on_reading(t, (truth * 100.0) as u16, 10, 4000, true);
             let h = d.correct(t, truth + 0.7, 0.05, -0.05, true);
             if let Some(prev) = last {
-                assert!(
-                    (h - prev).abs() < 0.15,
-                    "step {k}: jumped {prev} -> {h}"
-                );
+                assert!((h - prev).abs() < 0.15, "step {k}: jumped {prev} -> {h}");
             }
             last = Some(h);
         }

@@ -19,6 +19,7 @@ const ARDUPILOT: Autopilot = Autopilot {
     binary: "bin/arducopter",
     parallel: 5,
     stagger_ms: 300,
+    retries: 0,
 };
 
 /// ArduCopter ends a landing the daemon handed over in LAND, disarmed.

@@ -357,8 +357,12 @@ proptest! {
             for (i, &(h, w, d0, rate)) in cases.iter().enumerate() {
                 let d: Vec<f64> = (0..=N).map(|k| (d0 - rate * k as f64 * p.ts).abs()).collect();
                 let x0 = VerticalState { h, w };
+                // The Δu cost remembers the last first input by design: the fresh object
+                // is given the same one, so what is compared is everything else.
+                let mut fresh = make();
+                fresh.set_previous_input(reused.previous_input());
                 let a = reused.solve(x0, &d).unwrap();
-                let b = make().solve(x0, &d).unwrap();
+                let b = fresh.solve(x0, &d).unwrap();
                 prop_assert_eq!(a.info.status, SolveStatus::Solved);
                 let (x, y) = (a.trajectory.inputs[0], b.trajectory.inputs[0]);
                 let t = input_tolerance(warm, tol, y, b.info.objective, p.vertical_weights.rv);

@@ -13,13 +13,18 @@ mod real_sitl;
 
 use real_sitl::{Autopilot, Case, Expect};
 
-/// PX4 boots in a few seconds and SIH is light: all the cases at once.
+/// PX4 boots in a few seconds and SIH is light: all the cases at once. SIH's GPS and baro
+/// are noisy (its EKF's height was 0.4-0.8 m off near the deck, its horizontal position up to
+/// 0.8 m): the margins are thinner than on ArduPilot (contact down to -0.29 m/s, touchdown up
+/// to 1.06 m from the centre, docs/autopilots.md), so a failing case is flown up to twice
+/// more, and a pass on a later flight is printed as such, with the earlier failures.
 const PX4: Autopilot = Autopilot {
     flag: "--px4",
     env: "RENDEZVOUS_PX4",
     binary: "bin/px4",
     parallel: 4,
     stagger_ms: 500,
+    retries: 2,
 };
 
 /// PX4 switches to LAND when the daemon hands over, and after its land detector has

@@ -412,3 +412,117 @@ fn a_warm_start_after_a_jump_still_finds_the_optimum() {
         b.trajectory.inputs[0],
     );
 }
+
+/// The Δu cost on the first move (`weights.rdh`, `rdb`, `rdv`): both solvers agree on
+/// problems whose previous input is the last solve's, and the first input moves less from it
+/// than without the cost.
+#[test]
+fn first_move_costs_agree_with_clarabel_and_damp_the_change() {
+    let mut p = params();
+    for a in 0..2 {
+        p.uav.axes[a].rd = 0.5;
+        p.usv.axes[a].rd = 0.5;
+    }
+    p.vertical_weights.rdv = 0.5;
+    let plain = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for trial in 0..6 {
+        let n = [10, 68, 150][trial % 3];
+        let axis = trial % 2;
+        let make = |p: &ControlParams, kind| {
+            CentralisedAxisQp::new(
+                n,
+                &p.uav.axes[axis],
+                &p.usv.axes[axis],
+                &p.centralised_weights[axis],
+                p.constraints,
+                settings(p, kind),
+            )
+            .unwrap()
+        };
+        let (mut fast, mut reference, mut undamped) = (
+            make(&p, SolverKind::Riccati),
+            make(&p, SolverKind::Clarabel),
+            make(&plain, SolverKind::Riccati),
+        );
+        let uav = [rng.random_range(-40.0..40.0), rng.random_range(-4.0..4.0)];
+        let usv = [rng.random_range(-40.0..40.0), rng.random_range(-3.0..3.0)];
+        fast.solve(uav, usv).unwrap();
+        reference.solve(uav, usv).unwrap();
+        let previous = fast.previous_inputs();
+        assert!((previous[0] - fast.uav_inputs()[0]).abs() < 1e-12);
+        // The next start: the other way, so the undamped plan would reverse.
+        let uav2 = [-uav[0], -uav[1]];
+        let a = fast.solve(uav2, usv).unwrap();
+        let b = reference.solve(uav2, usv).unwrap();
+        let what = format!("centralised Δu N={n} trial {trial}");
+        agree(
+            &what,
+            &a,
+            &b,
+            fast.uav_inputs()[0],
+            reference.uav_inputs()[0],
+        );
+        undamped.solve(uav2, usv).unwrap();
+        assert!(
+            (fast.uav_inputs()[0] - previous[0]).abs()
+                <= (undamped.uav_inputs()[0] - previous[0]).abs() + 1e-6,
+            "{what}: the first move changed more with the Δu cost ({} -> {}) than without ({})",
+            previous[0],
+            fast.uav_inputs()[0],
+            undamped.uav_inputs()[0]
+        );
+
+        let v = &p.uav.axes[axis];
+        let w = &p.uav_weights[axis];
+        let make_t =
+            |kind| TrackingAxisQp::new(n, v, w, p.constraints, settings(&p, kind)).unwrap();
+        let (mut fast, mut reference) = (make_t(SolverKind::Riccati), make_t(SolverKind::Clarabel));
+        let plan: Vec<[f64; 2]> = (0..=n).map(|i| [i as f64 * 0.1, 2.0]).collect();
+        let x0 = [rng.random_range(-30.0..30.0), rng.random_range(-4.0..4.0)];
+        fast.solve(x0, &plan).unwrap();
+        reference.solve(x0, &plan).unwrap();
+        let a = fast.solve([-x0[0], -x0[1]], &plan).unwrap();
+        let b = reference.solve([-x0[0], -x0[1]], &plan).unwrap();
+        agree(
+            &format!("tracking Δu N={n} trial {trial}"),
+            &a,
+            &b,
+            fast.inputs()[0],
+            reference.inputs()[0],
+        );
+
+        let make_v = |kind| {
+            VerticalQp::new(
+                n,
+                &p.models.uav_v,
+                &p.geometry,
+                p.wmax,
+                &p.vertical_weights,
+                p.constraints,
+                settings(&p, kind),
+            )
+            .unwrap()
+        };
+        let (mut fast, mut reference) = (make_v(SolverKind::Riccati), make_v(SolverKind::Clarabel));
+        let d: Vec<f64> = (0..=n)
+            .map(|i| (3.0 - 2.0 * i as f64 * p.ts).abs())
+            .collect();
+        let x0 = VerticalState {
+            h: rng.random_range(0.5..8.0),
+            w: rng.random_range(-1.0..1.0),
+        };
+        fast.solve(x0, &d).unwrap();
+        reference.solve(x0, &d).unwrap();
+        let x1 = VerticalState { h: x0.h, w: -x0.w };
+        let a = fast.solve(x1, &d).unwrap();
+        let b = reference.solve(x1, &d).unwrap();
+        agree(
+            &format!("vertical Δu N={n} trial {trial}"),
+            &a.info,
+            &b.info,
+            a.trajectory.inputs[0],
+            b.trajectory.inputs[0],
+        );
+    }
+}

@@ -132,25 +132,30 @@ impl ControlParams {
         let sqrt2 = std::f64::consts::SQRT_2;
         let w = &config.weights;
         let vehicle =
-            |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2]| PlanarVehicle {
-                axes: [0, 1].map(|a| AxisVehicle {
-                    model: *models[a],
-                    vmax: vmax / sqrt2,
-                    amax: amax / sqrt2,
-                    r: r[a][a],
-                }),
+            |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2], rd: f64| {
+                PlanarVehicle {
+                    axes: [0, 1].map(|a| AxisVehicle {
+                        model: *models[a],
+                        vmax: vmax / sqrt2,
+                        amax: amax / sqrt2,
+                        r: r[a][a],
+                        rd,
+                    }),
+                }
             };
         let uav = vehicle(
             [&models.uav_x, &models.uav_y],
             config.uav.vmax_mps,
             config.uav.amax_mps2,
             &w.rh,
+            w.rdh,
         );
         let usv = vehicle(
             [&models.usv, &models.usv],
             config.usv.vmax_mps,
             config.usv.amax_mps2,
             &w.rb,
+            w.rdb,
         );
         let weights = |q, p| {
             let (qb, pb) = (axis_blocks(q), axis_blocks(p));
@@ -217,6 +222,7 @@ impl ControlParams {
                 qv: w.qv,
                 pv: w.pv,
                 rv: w.rv,
+                rdv: w.rdv,
             },
             constraints: StateConstraints::Soft(config.mpc.soft_penalty),
             extrapolation: config.mpc.extrapolation,

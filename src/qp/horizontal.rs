@@ -28,6 +28,9 @@ pub struct AxisVehicle {
     pub amax: f64,
     /// Input weight r in r·a².
     pub r: f64,
+    /// Weight rd in rd·(a_0 − ā)² on the change of the first input from the one the previous
+    /// solve chose, ā (0 before any): smooths the command from step to step.
+    pub rd: f64,
 }
 
 /// Error weights on `[position, velocity]` of one axis.
@@ -111,6 +114,10 @@ fn add_vehicle(
         b.le(&[(blk.u(i), -1.0)], v.amax);
         b.add_p(blk.u(i), blk.u(i), 2.0 * v.r);
     }
+    if n > 0 {
+        // The Δu cost's quadratic part; its linear part is loaded each solve.
+        b.add_p(blk.u(0), blk.u(0), 2.0 * v.rd);
+    }
     x0
 }
 
@@ -150,6 +157,9 @@ fn inputs(x: &[f64], blk: Block) -> Vec<f64> {
 #[derive(Debug)]
 pub struct CentralisedAxisQp {
     backend: CentralisedBackend,
+    /// Δu weights `[uav, usv]` and the first inputs of the last solved plan.
+    rd: [f64; 2],
+    previous: [f64; 2],
 }
 
 #[derive(Debug)]
@@ -196,6 +206,7 @@ impl CentralisedAxisQp {
                 data.d[i] = Vector4::new(uav.vmax, uav.vmax, usv.vmax, usv.vmax);
             }
             data.r = Matrix2::new(2.0 * uav.r, 0.0, 0.0, 2.0 * usv.r);
+            data.r0 = Matrix2::new(2.0 * uav.rd, 0.0, 0.0, 2.0 * usv.rd);
             data.u_lo = Vector2::new(-uav.amax, -usv.amax);
             data.u_hi = Vector2::new(uav.amax, usv.amax);
             data.c = [
@@ -210,6 +221,8 @@ impl CentralisedAxisQp {
                     solver: Box::new(OcpSolver::new(n, settings)),
                     data: Box::new(data),
                 },
+                rd: [uav.rd, usv.rd],
+                previous: [0.0; 2],
             });
         }
         let len = Block::len(n);
@@ -227,6 +240,8 @@ impl CentralisedAxisQp {
                 uav_x0,
                 usv_x0,
             },
+            rd: [uav.rd, usv.rd],
+            previous: [0.0; 2],
         })
     }
 
@@ -241,8 +256,16 @@ impl CentralisedAxisQp {
     pub fn load(&mut self, uav: [f64; 2], usv: [f64; 2]) -> Result<(), QpError> {
         match &mut self.backend {
             CentralisedBackend::Clarabel {
-                qp, uav_x0, usv_x0, ..
+                qp,
+                uav: ub,
+                usv: bb,
+                uav_x0,
+                usv_x0,
             } => {
+                let q = qp.q_mut();
+                q[ub.u(0)] = -2.0 * self.rd[0] * self.previous[0];
+                q[bb.u(0)] = -2.0 * self.rd[1] * self.previous[1];
+                qp.push_q()?;
                 let b = qp.b_mut();
                 for c in 0..2 {
                     b[uav_x0[c]] = uav[c];
@@ -252,17 +275,35 @@ impl CentralisedAxisQp {
             }
             CentralisedBackend::Riccati { data, .. } => {
                 data.x0 = Vector4::new(uav[0], uav[1], usv[0], usv[1]);
+                data.rl0 = Vector2::new(
+                    -2.0 * self.rd[0] * self.previous[0],
+                    -2.0 * self.rd[1] * self.previous[1],
+                );
                 data.check()
             }
         }
     }
 
-    /// Solves the problem as last loaded.
+    /// Solves the problem as last loaded; a solved plan's first inputs become the previous
+    /// inputs of the next solve's Δu cost.
     pub fn solve_loaded(&mut self) -> Result<SolveInfo, QpError> {
-        match &mut self.backend {
+        let info = match &mut self.backend {
             CentralisedBackend::Clarabel { qp, .. } => qp.solve(),
             CentralisedBackend::Riccati { solver, data } => solver.solve(data),
+        }?;
+        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved) {
+            for v in 0..2 {
+                if let Some(&a) = self.vehicle_inputs(v == 1).first() {
+                    self.previous[v] = a;
+                }
+            }
         }
+        Ok(info)
+    }
+
+    /// The first inputs `[uav, usv]` the Δu cost compares the next plan's with.
+    pub fn previous_inputs(&self) -> [f64; 2] {
+        self.previous
     }
 
     /// Every number the next solve would read (see [`DataSnapshot`]).
@@ -328,6 +369,9 @@ pub struct TrackingAxisQp {
     backend: TrackingBackend,
     n: usize,
     weights: AxisWeights,
+    /// Δu weight and the first input of the last solved plan.
+    rd: f64,
+    previous: f64,
 }
 
 #[derive(Debug)]
@@ -358,6 +402,7 @@ impl TrackingAxisQp {
                 data.d[i] = Vector2::new(vehicle.vmax, vehicle.vmax);
             }
             data.r = nalgebra::Matrix1::new(2.0 * vehicle.r);
+            data.r0 = nalgebra::Matrix1::new(2.0 * vehicle.rd);
             data.u_lo = nalgebra::Vector1::new(-vehicle.amax);
             data.u_hi = nalgebra::Vector1::new(vehicle.amax);
             data.c = [Vector2::new(0.0, 1.0), Vector2::new(0.0, -1.0)];
@@ -369,6 +414,8 @@ impl TrackingAxisQp {
                 },
                 n,
                 weights: *weights,
+                rd: vehicle.rd,
+                previous: 0.0,
             });
         }
         let blk = Block { offset: 0, n };
@@ -383,6 +430,8 @@ impl TrackingAxisQp {
             },
             n,
             weights: *weights,
+            rd: vehicle.rd,
+            previous: 0.0,
         })
     }
 
@@ -419,6 +468,7 @@ impl TrackingAxisQp {
                         q[blk.x(i, row)] = -2.0 * (m[row][0] * r[0] + m[row][1] * r[1]);
                     }
                 }
+                q[blk.u(0)] = -2.0 * self.rd * self.previous;
                 qp.push_q()?;
                 let b = qp.b_mut();
                 b[rows[0]] = x0[0];
@@ -431,17 +481,25 @@ impl TrackingAxisQp {
                     data.ql[i] = -2.0 * (m * Vector2::new(r[0], r[1]));
                 }
                 data.x0 = Vector2::new(x0[0], x0[1]);
+                data.rl0 = nalgebra::Vector1::new(-2.0 * self.rd * self.previous);
                 data.check()
             }
         }
     }
 
-    /// Solves the problem as last loaded.
+    /// Solves the problem as last loaded; a solved plan's first input becomes the previous
+    /// input of the next solve's Δu cost.
     pub fn solve_loaded(&mut self) -> Result<SolveInfo, QpError> {
-        match &mut self.backend {
+        let info = match &mut self.backend {
             TrackingBackend::Clarabel { qp, .. } => qp.solve(),
             TrackingBackend::Riccati { solver, data } => solver.solve(data),
+        }?;
+        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved)
+            && let Some(&a) = self.inputs().first()
+        {
+            self.previous = a;
         }
+        Ok(info)
     }
 
     /// Every number the next solve would read (see [`DataSnapshot`]).

@@ -3,6 +3,7 @@
 //!
 //! ```text
 //! min  Σ_{i=0..N} ½ x_iᵀ Q_i x_i + q_iᵀ x_i  +  Σ_{i<N} ½ u_iᵀ R u_i  +  ρ Σ_{i,j} σ_ij
+//!      + ½ u_0ᵀ R₀ u_0 + r₀ᵀ u_0                 (the first move's own cost, e.g. Δu)
 //! s.t. x_{i+1} = A x_i + B u_i,   x_0 = x̄,
 //!      u_lo ≤ u_i ≤ u_hi                      (hard, i < N)
 //!      c_jᵀ x_i ≤ d_ij + σ_ij,  σ_ij ≥ 0       (soft state rows, i ≥ first_soft_stage)
@@ -54,6 +55,11 @@ pub struct OcpData<const NX: usize, const NU: usize, const NC: usize> {
     pub q: Vec<SMatrix<f64, NX, NX>>,
     pub ql: Vec<SVector<f64, NX>>,
     pub r: SMatrix<f64, NU, NU>,
+    /// Extra input cost of stage 0 only: ½u₀ᵀR₀u₀ + r₀ᵀu₀. A penalty on the change from the
+    /// previous step's input ū, ½(u₀ − ū)ᵀW(u₀ − ū), is R₀ = W, r₀ = −Wū (the constant
+    /// dropped): it adds nothing to the structure, one more term in one stage.
+    pub r0: SMatrix<f64, NU, NU>,
+    pub rl0: SVector<f64, NU>,
     pub u_lo: SVector<f64, NU>,
     pub u_hi: SVector<f64, NU>,
     pub c: [SVector<f64, NX>; NC],
@@ -64,6 +70,22 @@ pub struct OcpData<const NX: usize, const NU: usize, const NC: usize> {
 }
 
 impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
+    /// The input Hessian of stage `i` (R, plus R₀ at stage 0).
+    #[inline]
+    fn r_at(&self, i: usize) -> SMatrix<f64, NU, NU> {
+        if i == 0 { self.r + self.r0 } else { self.r }
+    }
+
+    /// The input-cost gradient of stage `i` at `u`.
+    #[inline]
+    fn gu_at(&self, i: usize, u: &SVector<f64, NU>) -> SVector<f64, NU> {
+        if i == 0 {
+            (self.r + self.r0) * u + self.rl0
+        } else {
+            self.r * u
+        }
+    }
+
     /// Zero costs and wide-open rows for horizon `n`; the caller fills in the rest.
     pub fn new(n: usize, a: SMatrix<f64, NX, NX>, b: SMatrix<f64, NX, NU>) -> Self {
         Self {
@@ -73,6 +95,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
             q: vec![SMatrix::zeros(); n + 1],
             ql: vec![SVector::zeros(); n + 1],
             r: SMatrix::identity(),
+            r0: SMatrix::zeros(),
+            rl0: SVector::zeros(),
             u_lo: SVector::from_element(-1.0),
             u_hi: SVector::from_element(1.0),
             c: [SVector::zeros(); NC],
@@ -105,6 +129,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
         if !self.d.iter().flat_map(|v| v.iter()).all(|v| v.is_finite()) {
             return Err(QpError::NonFiniteInput("state bounds"));
         }
+        if !self.r0.iter().chain(self.rl0.iter()).all(|v| v.is_finite()) {
+            return Err(QpError::NonFiniteInput("first-move cost"));
+        }
         if !(self.rho.is_finite() && self.rho > 0.0) {
             return Err(QpError::Setup(format!(
                 "soft penalty {} must be > 0",
@@ -123,6 +150,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpData<NX, NU, NC> {
         out.extend(
             self.r
                 .iter()
+                .chain(self.r0.iter())
+                .chain(self.rl0.iter())
                 .chain(self.u_lo.iter())
                 .chain(self.u_hi.iter()),
         );
@@ -516,7 +545,8 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 }
             }
             if i < n {
-                let gu = data.r * self.u[i] + self.l_hi[i] - self.l_lo[i] + data.b.transpose() * nu;
+                let gu = data.gu_at(i, &self.u[i]) + self.l_hi[i] - self.l_lo[i]
+                    + data.b.transpose() * nu;
                 for m in 0..NU {
                     rd = fmax(rd, gu[m].abs());
                 }
@@ -539,6 +569,9 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         }
         for u in &self.u {
             f += 0.5 * u.dot(&(data.r * u));
+        }
+        if let Some(u) = self.u.first() {
+            f += 0.5 * u.dot(&(data.r0 * u)) + data.rl0.dot(u);
         }
         f
     }
@@ -592,7 +625,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         let bt = data.b.transpose();
         let at = data.a.transpose();
         for i in (0..n).rev() {
-            let mut ruu = data.r;
+            let mut ruu = data.r_at(i);
             for m in 0..NU {
                 ruu[(m, m)] +=
                     self.l_hi[i][m] * self.it_hi[i][m] + self.l_lo[i][m] * self.it_lo[i][m];
@@ -669,7 +702,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         // Backward: p_i = g_x,i + Aᵀ(p_{i+1} + P_{i+1} B k_i), k_i = −S⁻¹(g_u + Bᵀp_{i+1}).
         let mut pv = self.gx[n];
         for i in (0..n).rev() {
-            let mut gu = data.r * self.u[i];
+            let mut gu = data.gu_at(i, &self.u[i]);
             for m in 0..NU {
                 let (rph, rpl) = (self.rp_hi[i][m], self.rp_lo[i][m]);
                 let (ah, al) = match aff {

@@ -11,7 +11,9 @@ use nalgebra::{Vector2, Vector3};
 
 use super::horizontal::StateConstraints;
 use super::riccati::{OcpData, OcpSolver};
-use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
+use super::{
+    DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind,
+};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{VerticalState, VerticalTrajectory};
@@ -23,6 +25,9 @@ pub struct VerticalWeights {
     pub qv: Mat2,
     pub pv: Mat2,
     pub rv: f64,
+    /// Weight in rdv·(w_des,0 − w̄)² on the change of the first climb command from the one
+    /// the previous solve chose (0 before any).
+    pub rdv: f64,
 }
 
 /// The vertical problem with its solver.
@@ -34,6 +39,8 @@ pub struct VerticalQp {
     weights: VerticalWeights,
     /// Stages of the last loaded distance profile inside the landing zone.
     in_zone: usize,
+    /// The first climb command of the last solved plan (the Δu cost's reference).
+    previous: f64,
 }
 
 #[derive(Debug)]
@@ -80,6 +87,7 @@ impl VerticalQp {
                 data.d[i] = Vector3::new(-g.hs, -g.wmin, -g.wmin_land);
             }
             data.r = nalgebra::Matrix1::new(2.0 * weights.rv);
+            data.r0 = nalgebra::Matrix1::new(2.0 * weights.rdv);
             data.u_lo = nalgebra::Vector1::new(g.wmin);
             data.u_hi = nalgebra::Vector1::new(wmax);
             data.c = [
@@ -98,6 +106,7 @@ impl VerticalQp {
                 geometry: *geometry,
                 weights: *weights,
                 in_zone: 0,
+                previous: 0.0,
             });
         }
         let x = |i: usize, c: usize| 2 * i + c;
@@ -142,6 +151,10 @@ impl VerticalQp {
             b.le(&[(u(i), -1.0)], -g.wmin);
             b.add_p(u(i), u(i), 2.0 * weights.rv);
         }
+        if n > 0 {
+            // The Δu cost's quadratic part; its linear part is loaded each solve.
+            b.add_p(u(0), u(0), 2.0 * weights.rdv);
+        }
         for i in 0..=n {
             b.add_p(x(i, 0), x(i, 0), 0.0);
             b.add_p(x(i, 0), x(i, 1), 0.0);
@@ -167,11 +180,24 @@ impl VerticalQp {
             geometry: *geometry,
             weights: *weights,
             in_zone: 0,
+            previous: 0.0,
         })
     }
 
     pub fn horizon(&self) -> usize {
         self.n
+    }
+
+    /// The first climb command of the last solved plan: the Δu cost's reference for the
+    /// next solve (0 before any).
+    pub fn previous_input(&self) -> f64 {
+        self.previous
+    }
+
+    /// Sets the Δu cost's reference (the climb command the next plan's first is compared
+    /// with), e.g. for a problem that takes over from another.
+    pub fn set_previous_input(&mut self, w: f64) {
+        self.previous = w;
     }
 
     /// Solves from `x0` with the predicted horizontal distances `d` (N+1 values, d_0 first).
@@ -220,6 +246,9 @@ impl VerticalQp {
                     p[idx[2]] = c;
                 }
                 qp.push_p()?;
+                let q = qp.q_mut();
+                q[2 * (n + 1)] = -2.0 * w.rdv * self.previous;
+                qp.push_q()?;
                 let b = qp.b_mut();
                 b[rows[0]] = x0.h;
                 b[rows[1]] = x0.w;
@@ -235,6 +264,7 @@ impl VerticalQp {
                     data.d[i][0] = bound(i);
                 }
                 data.x0 = Vector2::new(x0.h, x0.w);
+                data.rl0 = nalgebra::Vector1::new(-2.0 * w.rdv * self.previous);
                 data.check()
             }
         }
@@ -243,34 +273,40 @@ impl VerticalQp {
     /// Solves the problem as last loaded.
     pub fn solve_loaded(&mut self) -> Result<VerticalSolution, QpError> {
         let n = self.n;
-        let (info, states, inputs) = match &mut self.backend {
-            Backend::Clarabel { qp, .. } => {
-                let info = qp.solve()?;
-                let x = qp.x();
-                (
-                    info,
-                    (0..=n)
-                        .map(|i| VerticalState {
-                            h: x[2 * i],
-                            w: x[2 * i + 1],
-                        })
-                        .collect(),
-                    (0..n).map(|i| x[2 * (n + 1) + i]).collect(),
-                )
-            }
-            Backend::Riccati { solver, data } => {
-                let info = solver.solve(data)?;
-                (
-                    info,
-                    solver
-                        .states()
-                        .iter()
-                        .map(|x| VerticalState { h: x[0], w: x[1] })
-                        .collect(),
-                    solver.inputs().iter().map(|u| u[0]).collect(),
-                )
-            }
-        };
+        let (info, states, inputs): (SolveInfo, Vec<VerticalState>, Vec<f64>) =
+            match &mut self.backend {
+                Backend::Clarabel { qp, .. } => {
+                    let info = qp.solve()?;
+                    let x = qp.x();
+                    (
+                        info,
+                        (0..=n)
+                            .map(|i| VerticalState {
+                                h: x[2 * i],
+                                w: x[2 * i + 1],
+                            })
+                            .collect(),
+                        (0..n).map(|i| x[2 * (n + 1) + i]).collect(),
+                    )
+                }
+                Backend::Riccati { solver, data } => {
+                    let info = solver.solve(data)?;
+                    (
+                        info,
+                        solver
+                            .states()
+                            .iter()
+                            .map(|x| VerticalState { h: x[0], w: x[1] })
+                            .collect(),
+                        solver.inputs().iter().map(|u| u[0]).collect(),
+                    )
+                }
+            };
+        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved)
+            && let Some(&w) = inputs.first()
+        {
+            self.previous = w;
+        }
         Ok(VerticalSolution {
             trajectory: VerticalTrajectory { states, inputs },
             info,

@@ -429,9 +429,19 @@ pub async fn run(
                 // On the ground before the take-off: level, asking to descend (nothing lifts
                 // off); during the take-off: level, climbing. The MPC's commands wait until
                 // the drone is up.
+                // In the air before the thrust mapping's parameters are read (the autopilot
+                // not yet in the external mode): level, holding height — a climb demand under
+                // an unknown mapping could mean anything.
                 let grounded = phase == Phase::Streaming && !airborne;
-                if grounded || phase == Phase::Takeoff {
-                    let w_des = if grounded { config.uav.wmin_mps } else { TAKEOFF_CLIMB_MPS };
+                let unmapped = phase == Phase::Streaming && !params_taken;
+                if grounded || unmapped || phase == Phase::Takeoff {
+                    let w_des = if grounded {
+                        config.uav.wmin_mps
+                    } else if unmapped {
+                        0.0
+                    } else {
+                        TAKEOFF_CLIMB_MPS
+                    };
                     let c = UavCommand { ax: 0.0, ay: 0.0, w_des };
                     replace_command(&mut step, &mut uav, c, &m, &touchdown_attitude);
                 }

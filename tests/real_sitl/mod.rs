@@ -46,6 +46,10 @@ pub struct Autopilot {
     pub parallel: usize,
     /// Seconds between the starts in a batch (the vehicles' first seconds are their busiest).
     pub stagger_ms: u64,
+    /// Flights a failing case gets again before it fails (its sensors are simulated with
+    /// noise: a second flight is a new draw). A pass on a later flight says so, with the
+    /// first flight's failure, in the test's output.
+    pub retries: usize,
 }
 
 /// Flies `cases` (those whose name contains `${env}_CASES`, if set) against the autopilot in
@@ -99,8 +103,25 @@ pub fn fly_all(autopilot: &Autopilot, cases: &'static [Case]) {
                     autopilot.stagger_ms * i as u64,
                 ));
                 let case: &'static Case = case;
-                let flag = autopilot.flag;
-                std::thread::spawn(move || fly(flag, &dir, &logs, case))
+                let (flag, retries) = (autopilot.flag, autopilot.retries);
+                std::thread::spawn(move || {
+                    let mut failed = Vec::new();
+                    for attempt in 0..=retries {
+                        match fly(flag, &dir, &logs.join(format!("flight-{attempt}")), case) {
+                            Ok(line) if failed.is_empty() => return Ok(line),
+                            Ok(line) => {
+                                return Ok(format!(
+                                    "{line} (flight {} of {}; before: {})",
+                                    attempt + 1,
+                                    retries + 1,
+                                    failed.join(" | ")
+                                ));
+                            }
+                            Err(why) => failed.push(why),
+                        }
+                    }
+                    Err(failed.join(" | "))
+                })
             })
             .collect();
         for (case, h) in batch.iter().zip(handles) {
