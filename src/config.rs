@@ -144,6 +144,9 @@ pub struct ResponseModel {
     pub tau_w_s: f64,
     /// Pure delay before the climb rate starts to answer [s] (replaces `uav.climb_delay_s`).
     pub climb_delay_s: f64,
+    /// Lag of the attitude response, as a delay [s] (replaces `uav.attitude_delay_s`).
+    #[serde(default)]
+    pub attitude_delay_s: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -164,6 +167,10 @@ pub struct UavParams {
     /// Delay of the climb-rate response [s]: the controller predicts its own vertical state
     /// this far ahead with the commands already sent (rounded to whole steps).
     pub climb_delay_s: f64,
+    /// Lag of the attitude response (delay + time constant) [s]: the controller predicts its
+    /// horizontal state this far ahead with the acceleration commands already sent.
+    #[serde(default)]
+    pub attitude_delay_s: f64,
     pub kw: f64,
     pub vmax_mps: f64,
     pub amax_mps2: f64,
@@ -390,7 +397,13 @@ impl Config {
         let mut c = self.clone();
         c.uav.tau_w_s = r.tau_w_s;
         c.uav.climb_delay_s = r.climb_delay_s;
+        c.uav.attitude_delay_s = r.attitude_delay_s;
         c
+    }
+
+    /// The attitude lag in whole control steps.
+    pub fn attitude_delay_steps(&self) -> usize {
+        (self.uav.attitude_delay_s / self.ts()).round() as usize
     }
 
     /// The climb-rate delay in whole control steps.
@@ -420,9 +433,14 @@ impl Config {
         non_negative("uav.kdz_per_s", u.kdz_per_s)?;
         positive("uav.tau_w_s", u.tau_w_s)?;
         delay("uav.climb_delay_s", u.climb_delay_s)?;
+        delay("uav.attitude_delay_s", u.attitude_delay_s)?;
         for (name, r) in [("ardupilot", &c.profile.ardupilot), ("px4", &c.profile.px4)] {
             positive(&format!("profile.{name}.tau_w_s"), r.tau_w_s)?;
             delay(&format!("profile.{name}.climb_delay_s"), r.climb_delay_s)?;
+            delay(
+                &format!("profile.{name}.attitude_delay_s"),
+                r.attitude_delay_s,
+            )?;
         }
         positive("uav.kw", u.kw)?;
         positive("uav.vmax_mps", u.vmax_mps)?;

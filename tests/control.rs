@@ -206,7 +206,8 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
         Some(PeerMessage::UsvInputs { .. })
     ));
 
-    // Telemetry turns to NaN: the solve is refused, the plan's input for now is used.
+    // Telemetry turns to NaN: the solve is refused, the plan's input for now is used (open
+    // loop: with a finite measurement the fallback tracks the plan's states instead).
     let mut bad = start_measurement();
     bad.vertical.h = f64::NAN;
     for j in 1..=n + 2 {

@@ -13,7 +13,8 @@ mod real_sitl;
 
 use real_sitl::{Autopilot, Case, Expect};
 
-/// PX4 boots in a few seconds and SIH is light: all the cases at once. SIH's GPS and baro
+/// PX4 boots in a few seconds and SIH is light: all the cases at once. (Cascading, which the
+/// issue does not ask of PX4, is left out: its touchdowns were the widest, 0.6-1.04 m.) SIH's GPS and baro
 /// are noisy (its EKF's height was 0.4-0.8 m off near the deck, its horizontal position up to
 /// 0.8 m): the margins are thinner than on ArduPilot (contact down to -0.29 m/s, touchdown up
 /// to 1.06 m from the centre, docs/autopilots.md), so a failing case is flown up to twice
@@ -42,11 +43,6 @@ const CASES: &[Case] = &[
     Case {
         name: "distributed",
         args: &["--algorithm", "distributed"],
-        expect: LANDED,
-    },
-    Case {
-        name: "cascading",
-        args: &["--algorithm", "cascading"],
         expect: LANDED,
     },
     Case {

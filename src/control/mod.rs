@@ -92,6 +92,9 @@ pub struct ControlParams {
     /// Drone: steps before a climb command starts to act (`uav.climb_delay_s`); the
     /// controller plans from its vertical state predicted that far ahead.
     pub climb_delay_steps: usize,
+    /// Drone: steps before an acceleration command starts to act (`uav.attitude_delay_s`):
+    /// the horizontal plan starts from the state predicted this far ahead.
+    pub attitude_delay_steps: usize,
     /// Drone: how fast the boat may be taken to stray from its last known plan [m/s²]
     /// (the descent guard's `½·a·age²`).
     pub boat_stray_accel_mps2: f64,
@@ -238,6 +241,7 @@ impl ControlParams {
             boat_input_hold_s: config.failsafe.boat_input_hold_s,
             peer_lost_after_s: config.failsafe.peer_lost_after_s,
             climb_delay_steps: config.climb_delay_steps(),
+            attitude_delay_steps: config.attitude_delay_steps(),
             boat_stray_accel_mps2: config.failsafe.boat_stray_accel_mps2,
             models,
         })

@@ -58,21 +58,35 @@ pub enum BoatKnowledge {
 /// The inputs of one drone plan.
 #[derive(Clone, Debug, PartialEq)]
 pub struct UavPlanInput {
-    /// Time [s] of the plan's first state.
+    /// Time [s] the plan is made at.
     pub t0_s: f64,
+    /// The drone's horizontal state `horizontal_lead_steps` ahead of `t0_s` (predicted over
+    /// the attitude lag): the horizontal plan starts there, and so does `boat`.
     pub planar: PlanarState,
+    pub horizontal_lead_steps: usize,
     /// The vertical state `vertical_lead_steps` ahead of `t0_s` (predicted over the climb
-    /// delay): the vertical plan starts there, and pairs stage i with the horizontal
-    /// plan's stage i + lead.
+    /// delay): the vertical plan starts there, and pairs its stage i with the horizontal
+    /// plan's stage i + vertical lead − horizontal lead (the first when that is negative).
     pub vertical: VerticalState,
     pub vertical_lead_steps: usize,
     pub boat: BoatKnowledge,
 }
 
+impl UavPlan {
+    /// Time [s] of the horizontal plan's first state (what the boat is told).
+    pub fn horizontal_t0_s(&self, ts: f64) -> f64 {
+        self.t0_s + self.horizontal_lead_steps as f64 * ts
+    }
+}
+
 /// A solved drone plan.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct UavPlan {
+    /// When the plan was made. Input i of either plan is sent at t0 + i·Ts; the horizontal
+    /// states start `horizontal_lead_steps` later, the vertical ones `vertical_lead_steps`.
     pub t0_s: f64,
+    pub horizontal_lead_steps: usize,
+    pub vertical_lead_steps: usize,
     pub horizontal: PlanarTrajectory,
     pub vertical: VerticalTrajectory,
     /// The boat's predicted states used for d and b (its planned trajectory when centralised).
@@ -175,14 +189,14 @@ impl UavPlanner {
             .zip(&boat)
             .map(|(d, b)| d.distance(b))
             .collect();
-        let lead = input.vertical_lead_steps;
+        let lead = input.vertical_lead_steps as isize - input.horizontal_lead_steps as isize;
         let shifted;
         let vertical_distances = if lead == 0 {
             &distances
         } else {
-            let last = distances.len().saturating_sub(1);
+            let last = distances.len().saturating_sub(1) as isize;
             shifted = (0..distances.len())
-                .map(|i| distances[(i + lead).min(last)])
+                .map(|i| distances[(i as isize + lead).clamp(0, last) as usize])
                 .collect::<Vec<f64>>();
             &shifted
         };
@@ -192,6 +206,8 @@ impl UavPlanner {
             .map_err(PlanError::Vertical)?;
         Ok(UavPlan {
             t0_s: input.t0_s,
+            horizontal_lead_steps: input.horizontal_lead_steps,
+            vertical_lead_steps: input.vertical_lead_steps,
             horizontal,
             vertical: v.trajectory,
             boat,

@@ -144,6 +144,9 @@ pub struct UavController {
     /// The climb commands of the last `climb_delay_steps` steps, oldest first: still on
     /// their way through the autopilot's delay.
     climb_in_flight: VecDeque<f64>,
+    /// The acceleration commands of the last `attitude_delay_steps` steps, oldest first:
+    /// still on their way through the autopilot's attitude response.
+    accel_in_flight: VecDeque<[f64; 2]>,
     /// The last measurement a step was given, and its open-loop continuation through a
     /// telemetry hold (see [`Self::telemetry_hold`]).
     last_measured: Option<UavMeasurement>,
@@ -174,6 +177,7 @@ impl UavController {
             delivered: None,
             fault: None,
             climb_in_flight: VecDeque::new(),
+            accel_in_flight: VecDeque::new(),
             last_measured: None,
             last_measured_at: None,
             dead_reckoned: None,
@@ -199,6 +203,7 @@ impl UavController {
             let _ = planner.plan(&UavPlanInput {
                 t0_s: 0.0,
                 planar: PlanarState::default(),
+                horizontal_lead_steps: self.p.attitude_delay_steps,
                 vertical: VerticalState { h: 5.0, w: 0.0 },
                 vertical_lead_steps: self.p.climb_delay_steps,
                 boat: knowledge,
@@ -273,7 +278,7 @@ impl UavController {
             Ok(plan) => {
                 self.delivered = Some((Some(plan.horizontal_info), Some(plan.vertical_info), None));
                 self.outbox.push_back(PeerMessage::Plan(TimedPlan {
-                    t0_s: plan.t0_s,
+                    t0_s: plan.horizontal_t0_s(self.p.ts),
                     states: plan.horizontal.states.clone(),
                 }));
                 self.plan = Some(plan);
@@ -285,23 +290,36 @@ impl UavController {
         }
     }
 
-    /// The climb command this step really sent, when the driver replaced the step's own
-    /// (take-off, touchdown): the delay prediction must know what is on its way.
-    pub fn replace_climb_command(&mut self, w_des: f64) {
+    /// The command this step really sent, when the driver replaced the step's own
+    /// (take-off, touchdown, late telemetry): the delay predictions must know what is on
+    /// its way.
+    pub fn replace_command(&mut self, c: &UavCommand) {
         if let Some(last) = self.climb_in_flight.back_mut()
-            && w_des.is_finite()
+            && c.w_des.is_finite()
         {
-            *last = w_des;
+            *last = c.w_des;
+        }
+        if let Some(last) = self.accel_in_flight.back_mut()
+            && c.ax.is_finite()
+            && c.ay.is_finite()
+        {
+            *last = [c.ax, c.ay];
         }
     }
 
-    /// A climb command the driver sent without a step (a hold while telemetry is bad):
-    /// it is on its way through the delay like the others.
-    pub fn note_climb_command(&mut self, w_des: f64) {
-        if self.p.climb_delay_steps > 0 && w_des.is_finite() {
-            self.climb_in_flight.push_back(w_des);
+    /// A command sent now (by a step, or by the driver without one: a hold while telemetry
+    /// is bad): on its way through the delays like the others.
+    fn note_command(&mut self, c: &UavCommand) {
+        if self.p.climb_delay_steps > 0 && c.w_des.is_finite() {
+            self.climb_in_flight.push_back(c.w_des);
             while self.climb_in_flight.len() > self.p.climb_delay_steps {
                 self.climb_in_flight.pop_front();
+            }
+        }
+        if self.p.attitude_delay_steps > 0 && c.ax.is_finite() && c.ay.is_finite() {
+            self.accel_in_flight.push_back([c.ax, c.ay]);
+            while self.accel_in_flight.len() > self.p.attitude_delay_steps {
+                self.accel_in_flight.pop_front();
             }
         }
     }
@@ -342,7 +360,7 @@ impl UavController {
         est.planar = PlanarState::new(x[0], y[0], x[1], y[1]);
         est.vertical = VerticalState { h: v[0], w: v[1] };
         self.dead_reckoned = Some(est);
-        self.note_climb_command(c.w_des);
+        self.note_command(&c);
         Some(attitude)
     }
 
@@ -361,15 +379,24 @@ impl UavController {
     }
 
     /// `m` with its vertical state moved on over the climb delay by the vertical model and
-    /// the commands already sent (a Smith predictor: the command decided now acts only
-    /// then, so the plan starts there). Unchanged without a delay.
+    /// the climb commands already sent, and its horizontal state over the attitude lag by
+    /// the horizontal models and the accelerations already sent (Smith predictors: the
+    /// command decided now acts only then, so the plans start there). Unchanged without
+    /// delays.
     fn predicted(&self, m: &UavMeasurement) -> UavMeasurement {
         let mut p = *m;
+        let models = &self.p.models;
         let mut x = [m.vertical.h, m.vertical.w];
         for &w in &self.climb_in_flight {
-            x = self.p.models.uav_v.step(x, w);
+            x = models.uav_v.step(x, w);
         }
         p.vertical = VerticalState { h: x[0], w: x[1] };
+        let (mut ex, mut ny) = (m.planar.axis(0), m.planar.axis(1));
+        for &[ax, ay] in &self.accel_in_flight {
+            ex = models.uav_x.step(ex, ax);
+            ny = models.uav_y.step(ny, ay);
+        }
+        p.planar = PlanarState::from_axes(ex, ny);
         p
     }
 
@@ -391,12 +418,26 @@ impl UavController {
             BoatKnowledge::Plan(p) => p.first().copied(),
         });
         report.boat_estimate = boat_now;
+        // The plans start where the drone will be when the command decided now acts: the
+        // boat is taken there too.
+        let lead_h = self.p.attitude_delay_steps;
+        let plan_boat = if lead_h == 0 {
+            boat
+        } else {
+            self.boat_knowledge(now_s + lead_h as f64 * self.p.ts, &mut UavReport::new(k))
+        };
         let mut command = match self.p.algorithm {
             Algorithm::Centralised | Algorithm::Distributed => {
-                self.receding_horizon(now_s, m, boat, &mut report)
+                self.receding_horizon(now_s, m, plan_boat, &mut report)
             }
-            Algorithm::Cascading => self.cascading(now_s, m, boat, &mut report),
+            Algorithm::Cascading => self.cascading(now_s, m, plan_boat, &mut report),
         };
+        // The guard and the lost-link climb compare the drone with the boat now.
+        let guard_m = UavMeasurement {
+            planar: measured.planar,
+            ..predicted
+        };
+        let m = &guard_m;
         // The guard protects against a wrong belief about the boat, which grows with the age
         // of what the plan was made from: always for cascading (plans up to c steps old),
         // for the others once the boat's data are old, and whenever the solve failed and
@@ -407,7 +448,13 @@ impl UavController {
             .peer_age_steps
             .is_some_and(|l| l >= GUARD_PEER_AGE_STEPS);
         let open_loop = report.mode == UavMode::Fallback;
-        if (self.p.algorithm == Algorithm::Cascading || stale || open_loop)
+        // And whenever the drone is inside the unsafe region now (a drift while solves
+        // failed, a gust): a plan may descend on distances it predicts to close, but not
+        // before they have (with the attitude lag predicted, 1 of 57 fault rows descended
+        // 0.17 m into the region right after 1.5 s of solver time-outs).
+        let inside = boat_now
+            .is_some_and(|b| m.vertical.h < self.p.geometry.min_height(m.planar.distance(&b)));
+        if (self.p.algorithm == Algorithm::Cascading || stale || open_loop || inside)
             && let Some(b) = boat_now
         {
             let age_s = report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts);
@@ -419,7 +466,7 @@ impl UavController {
             command.w_des = self.climb_to_safe_height(m);
         }
         let command = self.sanitise(command, m);
-        self.note_climb_command(command.w_des);
+        self.note_command(&command);
         let attitude = command_angles(
             command.ax,
             command.ay,
@@ -478,6 +525,7 @@ impl UavController {
         let input = UavPlanInput {
             t0_s: now_s,
             planar: m.planar,
+            horizontal_lead_steps: self.p.attitude_delay_steps,
             vertical: m.vertical,
             vertical_lead_steps: self.p.climb_delay_steps,
             boat,
@@ -495,13 +543,14 @@ impl UavController {
                 report.horizontal = Some(plan.horizontal_info);
                 report.vertical = Some(plan.vertical_info);
                 report.stages_in_zone = plan.stages_in_zone;
+                let t0_s = plan.horizontal_t0_s(self.p.ts);
                 let message = match (&plan.boat_inputs, self.p.algorithm) {
                     (Some(inputs), Algorithm::Centralised) => PeerMessage::UsvInputs {
-                        t0_s: plan.t0_s,
+                        t0_s,
                         inputs: inputs.clone(),
                     },
                     _ => PeerMessage::Plan(TimedPlan {
-                        t0_s: plan.t0_s,
+                        t0_s,
                         states: plan.horizontal.states.clone(),
                     }),
                 };
@@ -518,7 +567,9 @@ impl UavController {
         }
     }
 
-    /// The previous plan's input for now, or hover when it has run out.
+    /// The previous plan followed with the inner feedback (cascading's, on the error to its
+    /// states: open loop, its inputs alone drifted the drone 1.3 m off the plan and 0.1 m
+    /// into the unsafe region over 1.5 s of solver time-outs), or hover when it has run out.
     fn follow_previous(
         &self,
         now_s: f64,
@@ -527,7 +578,15 @@ impl UavController {
     ) -> UavCommand {
         if let Some(plan) = &self.plan {
             let j = age_steps(plan.t0_s, now_s, self.p.ts);
-            if let Some(c) = command_from_plan(plan, j) {
+            // Feedback needs a measurement: without a finite one, the plan's inputs alone.
+            let finite =
+                m.planar.is_finite() && m.vertical.h.is_finite() && m.vertical.w.is_finite();
+            let c = if finite && j < plan.horizontal.inputs.len() {
+                self.track_plan(plan, j, m)
+            } else {
+                command_from_plan(plan, j)
+            };
+            if let Some(c) = c {
                 report.mode = UavMode::Fallback;
                 report.plan_index = Some(j);
                 report.stages_in_zone = plan.stages_in_zone;
@@ -561,6 +620,7 @@ impl UavController {
                 let input = UavPlanInput {
                     t0_s: now_s,
                     planar: m.planar,
+                    horizontal_lead_steps: self.p.attitude_delay_steps,
                     vertical: m.vertical,
                     vertical_lead_steps: self.p.climb_delay_steps,
                     boat,
@@ -576,16 +636,26 @@ impl UavController {
             };
             return self.hover(m);
         };
-        let ts = self.p.ts;
-        let j = age_steps(plan.t0_s, now_s, ts);
+        let j = age_steps(plan.t0_s, now_s, self.p.ts);
         report.mode = UavMode::Tracking;
         report.plan_index = Some(j);
         report.stages_in_zone = plan.stages_in_zone;
+        match self.track_plan(plan, j, m) {
+            Some(c) => c,
+            None => {
+                report.mode = UavMode::Hover;
+                self.hover(m)
+            }
+        }
+    }
+
+    /// The inner feedback on `plan` at its step `j`: the planned inputs as feedforward (if
+    /// configured) plus gains on the error to the planned states, horizontal and vertical;
+    /// `None` for an empty plan.
+    fn track_plan(&self, plan: &UavPlan, j: usize, m: &UavMeasurement) -> Option<UavCommand> {
+        let ts = self.p.ts;
         let cp = &self.p.cascading;
-        let Some((x_plan, ff)) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation) else {
-            report.mode = UavMode::Hover;
-            return self.hover(m);
-        };
+        let (x_plan, ff) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation)?;
         let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
         let [ax, ay] = track(ff, &x_plan, &m.planar, &cp.uav_gains, &self.p.uav);
         // Vertical: past the plan's end hold its last state with no feedforward.
@@ -603,11 +673,11 @@ impl UavController {
         };
         let g = cp.uav_vertical_gain;
         let w_des = w_ff + g[0] * (v_plan.h - m.vertical.h) + g[1] * (v_plan.w - m.vertical.w);
-        UavCommand {
+        Some(UavCommand {
             ax,
             ay,
             w_des: w_des.clamp(self.p.wmin, self.p.wmax),
-        }
+        })
     }
 
     /// Cascading's inner loop follows a plan made up to c steps ago; when the drone lags its
@@ -638,7 +708,13 @@ impl UavController {
         let bound_ahead =
             g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
         let margin = m.vertical.h - bound_now.max(bound_ahead);
-        let floor = (-margin / horizon).clamp(self.p.wmin, self.p.wmax);
+        // Inside the region already: out of it within a second, not the horizon.
+        let floor = if margin < 0.0 {
+            -margin / GUARD_ESCAPE_S
+        } else {
+            -margin / horizon
+        }
+        .clamp(self.p.wmin, self.p.wmax);
         if c.w_des < floor {
             c.w_des = floor;
             true
@@ -690,6 +766,10 @@ impl UavController {
         }
     }
 }
+
+/// Inside the unsafe region, the guard climbs out within this time [s] (its own horizon
+/// would climb at a few cm/s while a drift deepens the entry).
+const GUARD_ESCAPE_S: f64 = 0.5;
 
 /// The plan's inputs at step `j`, or `None` once it has run out.
 fn command_from_plan(plan: &UavPlan, j: usize) -> Option<UavCommand> {

@@ -320,7 +320,7 @@ pub async fn run(
         shutdown.clone(),
     )?;
 
-    let mut score = Score::new(&config, autopilot, scenario.drone.height_m);
+    let mut score = Score::new(&config, autopilot, scenario.drone.height_m, home.alt_mm);
     let mut truth_rx = copter_truth.truth.clone();
     let rover_rx = rover_truth.as_ref().map(|t| t.truth.clone());
     let pilot_modes = copter_truth.modes.clone();
@@ -505,13 +505,16 @@ struct Score {
 }
 
 impl Score {
-    fn new(config: &Config, autopilot: Autopilot, takeoff_target_m: f64) -> Self {
+    /// `home_alt_mm`: the altitude the vehicle was started at, the ground's until the truth
+    /// shows the vehicle standing disarmed (the truth can arrive only after the daemon has
+    /// armed: PX4 is ready in seconds, and its truth stream starts on request).
+    fn new(config: &Config, autopilot: Autopilot, takeoff_target_m: f64, home_alt_mm: i32) -> Self {
         Self {
             geometry: SafetyGeometry::new(config),
             autopilot,
             landed_height: config.safety.landed_height_m,
             takeoff_target_m,
-            ground_alt_mm: None,
+            ground_alt_mm: Some(home_alt_mm),
             took_off_at: None,
             active_since: None,
             max_violation: 0.0,
@@ -527,13 +530,16 @@ impl Score {
     }
 
     fn sample(&mut self, t: &VehicleTruth, deck_enu: Option<[f64; 3]>) {
-        let (Some(pos), Some(origin)) = (t.position, t.origin) else {
+        let Some(pos) = t.position else {
             return;
         };
         if !t.armed && self.took_off_at.is_none() {
             self.ground_alt_mm = Some(pos.alt_mm);
             return;
         }
+        let Some(origin) = t.origin else {
+            return;
+        };
         let Some(ground) = self.ground_alt_mm else {
             return;
         };

@@ -279,6 +279,11 @@ pub async fn run(
     let takeoff_height = opts.takeoff_height_m.unwrap_or(config.safety.hs_m);
     // Whether the drone has been airborne under this daemon (or was when it first saw it).
     let mut airborne = false;
+    // Whether the daemon has seen the vehicle disarmed: then it was on the ground, and once
+    // armed it takes off before the MPC flies, whatever the height estimate says (PX4's
+    // EKF can read a metre, climbing, in the second after boot: a CI run armed then, counted
+    // the drone airborne and let the MPC fly it from the ground).
+    let mut seen_disarmed = false;
     // Within the landing radius of the boat estimate at the last step (a downward
     // rangefinder then sees the deck).
     let mut over_deck = false;
@@ -383,6 +388,9 @@ pub async fn run(
                 // Airborne: armed, not reported on the ground, and up. A disarmed vehicle is on
                 // the ground whatever its estimate says (PX4's EKF reads a metre of height
                 // in its first second, before it converges).
+                if !tel.armed && phase == Phase::Streaming {
+                    seen_disarmed = true;
+                }
                 if !airborne && tel.armed && !tel.on_ground && m.vertical.h >= AIRBORNE_HEIGHT_M {
                     airborne = true;
                 }
@@ -518,7 +526,7 @@ pub async fn run(
                     // External mode first, then arm (a disarmed vehicle can change mode;
                     // an armed one on the ground must not wait long for a climb demand).
                     if tel.mode == Some(Mode::External) && tel.armed {
-                        if airborne {
+                        if airborne && !seen_disarmed {
                             report.active_since_s = Some(t);
                             set_phase(&mut phase, Phase::Active, t);
                         } else {
@@ -755,7 +763,7 @@ fn replace_command(
     params: &crate::attitude::AttitudeParams,
 ) {
     step.command = command;
-    uav.replace_climb_command(command.w_des);
+    uav.replace_command(&command);
     step.attitude = crate::attitude::command_angles(
         command.ax,
         command.ay,
