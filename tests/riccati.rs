@@ -36,6 +36,33 @@ fn settings(p: &ControlParams, kind: SolverKind) -> QpSettings {
     }
 }
 
+/// The vertical problem of `p` at horizon `n` for `kind`.
+fn vertical_qp(p: &ControlParams, n: usize, kind: SolverKind) -> VerticalQp {
+    VerticalQp::new(
+        n,
+        &p.models.uav_v,
+        &p.geometry,
+        p.wmax,
+        &p.vertical_weights,
+        p.constraints,
+        settings(p, kind),
+    )
+    .unwrap()
+}
+
+/// The centralised problem of `p` on `axis` at horizon `n` for `kind`.
+fn centralised_qp(p: &ControlParams, n: usize, axis: usize, kind: SolverKind) -> CentralisedAxisQp {
+    CentralisedAxisQp::new(
+        n,
+        &p.uav.axes[axis],
+        &p.usv.axes[axis],
+        &p.centralised_weights[axis],
+        p.constraints,
+        settings(p, kind),
+    )
+    .unwrap()
+}
+
 fn agree(what: &str, a: &SolveInfo, b: &SolveInfo, ua: f64, ub: f64) {
     assert_eq!(a.status, SolveStatus::Solved, "{what}: riccati {a:?}");
     let rel = (a.objective - b.objective).abs() / (1.0 + b.objective.abs());
@@ -55,17 +82,7 @@ fn centralised_problems_agree_with_clarabel() {
     for n in [10, 68, 150] {
         for trial in 0..8 {
             let axis = trial % 2;
-            let make = |kind| {
-                CentralisedAxisQp::new(
-                    n,
-                    &p.uav.axes[axis],
-                    &p.usv.axes[axis],
-                    &p.centralised_weights[axis],
-                    p.constraints,
-                    settings(&p, kind),
-                )
-                .unwrap()
-            };
+            let make = |kind| centralised_qp(&p, n, axis, kind);
             let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
             // Some start beyond the speed box, so that soft constraints are active.
             let uav = [rng.random_range(-40.0..40.0), rng.random_range(-4.0..4.0)];
@@ -131,18 +148,7 @@ fn vertical_problems_agree_with_clarabel() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for n in [10, 68, 260] {
         for trial in 0..8 {
-            let make = |kind| {
-                VerticalQp::new(
-                    n,
-                    &p.models.uav_v,
-                    &p.geometry,
-                    p.wmax,
-                    &p.vertical_weights,
-                    p.constraints,
-                    settings(&p, kind),
-                )
-                .unwrap()
-            };
+            let make = |kind| vertical_qp(&p, n, kind);
             let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
             // Distance closing from d0 at a random rate, sometimes reaching the zone.
             let d0 = rng.random_range(0.0..12.0);
@@ -173,17 +179,7 @@ fn vertical_problems_agree_with_clarabel() {
 fn the_thesis_start_agrees_at_long_horizons() {
     let p = params();
     for n in [300, 1000] {
-        let make = |kind| {
-            CentralisedAxisQp::new(
-                n,
-                &p.uav.axes[0],
-                &p.usv.axes[0],
-                &p.centralised_weights[0],
-                p.constraints,
-                settings(&p, kind),
-            )
-            .unwrap()
-        };
+        let make = |kind| centralised_qp(&p, n, 0, kind);
         let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
         let a = fast.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
         let b = reference.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
@@ -429,17 +425,7 @@ fn first_move_costs_agree_with_clarabel_and_damp_the_change() {
     for trial in 0..6 {
         let n = [10, 68, 150][trial % 3];
         let axis = trial % 2;
-        let make = |p: &ControlParams, kind| {
-            CentralisedAxisQp::new(
-                n,
-                &p.uav.axes[axis],
-                &p.usv.axes[axis],
-                &p.centralised_weights[axis],
-                p.constraints,
-                settings(p, kind),
-            )
-            .unwrap()
-        };
+        let make = |p: &ControlParams, kind| centralised_qp(p, n, axis, kind);
         let (mut fast, mut reference, mut undamped) = (
             make(&p, SolverKind::Riccati),
             make(&p, SolverKind::Clarabel),
@@ -492,18 +478,7 @@ fn first_move_costs_agree_with_clarabel_and_damp_the_change() {
             reference.inputs()[0],
         );
 
-        let make_v = |kind| {
-            VerticalQp::new(
-                n,
-                &p.models.uav_v,
-                &p.geometry,
-                p.wmax,
-                &p.vertical_weights,
-                p.constraints,
-                settings(&p, kind),
-            )
-            .unwrap()
-        };
+        let make_v = |kind| vertical_qp(&p, n, kind);
         let (mut fast, mut reference) = (make_v(SolverKind::Riccati), make_v(SolverKind::Clarabel));
         let d: Vec<f64> = (0..=n)
             .map(|i| (3.0 - 2.0 * i as f64 * p.ts).abs())

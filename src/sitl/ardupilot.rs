@@ -250,8 +250,6 @@ pub fn spawn(
         std::fs::write(&extra, text).map_err(spawn_err)?;
         defaults_arg = format!("{defaults_arg},{}", extra.display());
     }
-    let console = std::fs::File::create(launch.rundir.join("console.txt")).map_err(spawn_err)?;
-    let console_err = console.try_clone().map_err(spawn_err)?;
     let (instance, instance_lock) = free_instance()?;
     let home = format!(
         "{:.7},{:.7},{:.3},{:.1}",
@@ -260,18 +258,14 @@ pub fn spawn(
         f64::from(launch.home.alt_mm) * 1e-3,
         launch.heading_deg.rem_euclid(360.0)
     );
-    let child = tokio::process::Command::new(&binary)
+    let mut command = tokio::process::Command::new(&binary);
+    command
         .current_dir(&launch.rundir)
         .args(["--model", launch.vehicle.model(), "--speedup", "1"])
         .arg(format!("-I{instance}"))
         .args(["--home", &home, "--wipe", "--defaults", &defaults_arg])
-        .args(["--serial0", &format!("udpclient:127.0.0.1:{serial0_port}")])
-        .stdin(std::process::Stdio::null())
-        .stdout(console)
-        .stderr(console_err)
-        .kill_on_drop(true)
-        .spawn()
-        .map_err(spawn_err)?;
+        .args(["--serial0", &format!("udpclient:127.0.0.1:{serial0_port}")]);
+    let child = spawn_logged(command, &launch.rundir).map_err(spawn_err)?;
     Ok(VehicleProcess {
         child,
         _instance_lock: instance_lock,
@@ -279,6 +273,22 @@ pub fn spawn(
         serial0_port,
         vehicle: launch.vehicle,
     })
+}
+
+/// Starts a simulated vehicle's process: no input, its output and errors into
+/// `rundir/console.txt`, killed when its handle is dropped.
+pub(crate) fn spawn_logged(
+    mut command: tokio::process::Command,
+    rundir: &Path,
+) -> std::io::Result<tokio::process::Child> {
+    let console = std::fs::File::create(rundir.join("console.txt"))?;
+    let console_err = console.try_clone()?;
+    command
+        .stdin(std::process::Stdio::null())
+        .stdout(console)
+        .stderr(console_err)
+        .kill_on_drop(true)
+        .spawn()
 }
 
 /// A UDP port free now on loopback (for a SITL to send to and a daemon to listen on).

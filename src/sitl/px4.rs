@@ -167,8 +167,6 @@ pub fn spawn(
     })
     .ok_or(Px4Error::NoInstance)?;
     let onboard = onboard.ok_or(Px4Error::NoInstance)?;
-    let console = std::fs::File::create(rundir.join("console.txt")).map_err(spawn_err)?;
-    let console_err = console.try_clone().map_err(spawn_err)?;
     let path = match std::env::var_os("PATH") {
         Some(p) => {
             let mut all = vec![links.clone()];
@@ -177,7 +175,8 @@ pub fn spawn(
         }
         None => links.clone().into_os_string(),
     };
-    let child = tokio::process::Command::new(links.join("px4"))
+    let mut command = tokio::process::Command::new(links.join("px4"));
+    command
         .current_dir(rundir)
         .arg("-i")
         .arg(instance.to_string())
@@ -198,13 +197,8 @@ pub fn spawn(
         .env(
             "PX4_HOME_ALT",
             format!("{:.3}", f64::from(home.alt_mm) * 1e-3),
-        )
-        .stdin(std::process::Stdio::null())
-        .stdout(console)
-        .stderr(console_err)
-        .kill_on_drop(true)
-        .spawn()
-        .map_err(spawn_err)?;
+        );
+    let child = super::ardupilot::spawn_logged(command, rundir).map_err(spawn_err)?;
     Ok((
         Px4Process {
             child,
