@@ -33,8 +33,14 @@ use crate::sitl::px4::{self, Px4Dir, Px4Process};
 
 /// Below this height above the ground [m] (truth) the copter is on it.
 const CONTACT_HEIGHT_M: f64 = 0.02;
-/// The copter's take-off counts as done, for scoring, this far below its target [m].
+/// The copter's take-off counts as done, for scoring, this far below its target [m] ...
 const ACTIVE_BELOW_TARGET_M: f64 = 0.3;
+/// ... or, once the climb has stopped (below `CLIMB_STOPPED_MPS`), this far below [m]: the
+/// daemon climbs to its target by the autopilot's estimate, which on PX4 SIH was up to
+/// 0.8 m high (the truth then topped out at 6.2-6.4 m for a 7 m target, and the scorer never
+/// saw the take-off end).
+const ACTIVE_BELOW_TARGET_STOPPED_M: f64 = 1.0;
+const CLIMB_STOPPED_MPS: f64 = 0.2;
 /// Time given to the vehicles to start and pass their pre-arm checks, on top of the
 /// scenario's timeout [s] (ArduPilot's EKF needs about 38 s for GPS).
 const START_ALLOWANCE_S: f64 = 120.0;
@@ -546,11 +552,25 @@ impl Score {
         let h = f64::from(pos.alt_mm - ground) * 1e-3;
         let w = -t.velocity_ned_mps[2];
         if self.took_off_at.is_none() && h > CONTACT_HEIGHT_M {
+            info!(
+                t_s = t.t_s,
+                ground_alt_mm = ground,
+                alt_mm = pos.alt_mm,
+                "truth: the drone left the ground"
+            );
             self.took_off_at = Some(t.t_s);
         }
         let external = t.custom_mode == Some(Mode::External.custom_mode(self.autopilot));
         if self.active_since.is_none() {
-            if external && h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_M {
+            let done = h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_M
+                || (h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_STOPPED_M
+                    && w < CLIMB_STOPPED_MPS);
+            if external && done {
+                info!(
+                    t_s = t.t_s,
+                    h_m = h,
+                    "truth: take-off done in the external mode"
+                );
                 self.active_since = Some(t.t_s);
             } else {
                 return;
