@@ -33,9 +33,19 @@ pub struct DeckHeight {
     /// Time [s] of the last update of `bias`.
     updated_at: Option<f64>,
     /// Largest |bias| so far [m] (for the report).
-    pub max_correction_m: f64,
+    max_correction_m: f64,
     /// Readings used.
-    pub used: u64,
+    used: u64,
+}
+
+/// What the downward rangefinder did to the height estimate.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RangefinderReport {
+    /// Readings used over the deck.
+    pub readings_used: u64,
+    /// Largest correction (estimate − measured) [m], and the last.
+    pub max_correction_m: f64,
+    pub last_correction_m: f64,
 }
 
 impl DeckHeight {
@@ -94,6 +104,15 @@ impl DeckHeight {
     /// The bias now [m] (estimate − measured), if a reading has been used.
     pub fn bias_m(&self) -> Option<f64> {
         self.bias
+    }
+
+    /// What the correction did, once a reading has been used.
+    pub fn report(&self) -> Option<RangefinderReport> {
+        self.bias.map(|last| RangefinderReport {
+            readings_used: self.used,
+            max_correction_m: self.max_correction_m,
+            last_correction_m: last,
+        })
     }
 }
 

@@ -83,10 +83,9 @@ impl UavPlan {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct UavPlan {
     /// When the plan was made. Input i of either plan is sent at t0 + i·Ts; the horizontal
-    /// states start `horizontal_lead_steps` later, the vertical ones `vertical_lead_steps`.
+    /// states start `horizontal_lead_steps` later, the vertical ones the climb delay later.
     pub t0_s: f64,
     pub horizontal_lead_steps: usize,
-    pub vertical_lead_steps: usize,
     pub horizontal: PlanarTrajectory,
     pub vertical: VerticalTrajectory,
     /// The boat's predicted states used for d and b (its planned trajectory when centralised).
@@ -207,7 +206,6 @@ impl UavPlanner {
         Ok(UavPlan {
             t0_s: input.t0_s,
             horizontal_lead_steps: input.horizontal_lead_steps,
-            vertical_lead_steps: input.vertical_lead_steps,
             horizontal,
             vertical: v.trajectory,
             boat,

@@ -708,7 +708,7 @@ impl UavController {
         let bound_ahead =
             g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
         let margin = m.vertical.h - bound_now.max(bound_ahead);
-        // Inside the region already: out of it within a second, not the horizon.
+        // Inside the region already: out of it within GUARD_ESCAPE_S, not the horizon.
         let floor = if margin < 0.0 {
             -margin / GUARD_ESCAPE_S
         } else {

@@ -291,11 +291,10 @@ impl CentralisedAxisQp {
             CentralisedBackend::Clarabel { qp, .. } => qp.solve(),
             CentralisedBackend::Riccati { solver, data } => solver.solve(data),
         }?;
-        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved) {
-            for v in 0..2 {
-                if let Some(&a) = self.vehicle_inputs(v == 1).first() {
-                    self.previous[v] = a;
-                }
+        // Both backends return only solutions (Solved, AlmostSolved) as Ok.
+        for v in 0..2 {
+            if let Some(&a) = self.vehicle_inputs(v == 1).first() {
+                self.previous[v] = a;
             }
         }
         Ok(info)
@@ -494,9 +493,8 @@ impl TrackingAxisQp {
             TrackingBackend::Clarabel { qp, .. } => qp.solve(),
             TrackingBackend::Riccati { solver, data } => solver.solve(data),
         }?;
-        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved)
-            && let Some(&a) = self.inputs().first()
-        {
+        // Both backends return only solutions (Solved, AlmostSolved) as Ok.
+        if let Some(&a) = self.inputs().first() {
             self.previous = a;
         }
         Ok(info)

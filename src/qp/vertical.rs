@@ -11,9 +11,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::horizontal::StateConstraints;
 use super::riccati::{OcpData, OcpSolver};
-use super::{
-    DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind,
-};
+use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
 use crate::config::Mat2;
 use crate::model::AxisModel;
 use crate::plan::{VerticalState, VerticalTrajectory};
@@ -302,9 +300,8 @@ impl VerticalQp {
                     )
                 }
             };
-        if matches!(info.status, SolveStatus::Solved | SolveStatus::AlmostSolved)
-            && let Some(&w) = inputs.first()
-        {
+        // Both backends return only solutions (Solved, AlmostSolved) as Ok.
+        if let Some(&w) = inputs.first() {
             self.previous = w;
         }
         Ok(VerticalSolution {

@@ -85,12 +85,19 @@ impl RealDrone<'_> {
         }
     }
 
-    fn flag(self) -> &'static str {
+    /// `ardupilot` or `px4`: the flag without its dashes, the flight folder's suffix.
+    fn name(self) -> &'static str {
         match self {
-            Self::Ardupilot(_) => "--ardupilot",
-            Self::Px4(_) => "--px4",
+            Self::Ardupilot(_) => "ardupilot",
+            Self::Px4(_) => "px4",
         }
     }
+}
+
+/// The drone's simulator folder, checked.
+enum DroneDir {
+    Ardupilot(ArdupilotDir),
+    Px4(Px4Dir),
 }
 
 /// The drone's simulator process.
@@ -135,8 +142,8 @@ pub async fn run(
     let autopilot = drone.autopilot();
     if scenario.autopilot != autopilot {
         anyhow::bail!(
-            "{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
-            drone.flag(),
+            "--{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
+            drone.name(),
             scenario.autopilot
         );
     }
@@ -145,14 +152,16 @@ pub async fn run(
     } else {
         boat_vehicle
     };
-    let ardupilot_dir = match drone {
+    // The drone's folder, checked once and used for the start.
+    let drone_dir = match drone {
         RealDrone::Ardupilot(dir) => {
             let dir = ArdupilotDir::new(dir);
             dir.files(Vehicle::Copter)?;
-            Some(dir)
+            DroneDir::Ardupilot(dir)
         }
         RealDrone::Px4(dir) => {
-            Px4Dir::new(dir).check()?;
+            let dir = Px4Dir::new(dir);
+            dir.check()?;
             let wind = scenario.wind.steady_mps;
             if wind[0] != 0.0 || wind[1] != 0.0 || scenario.wind.gust_std_mps != 0.0 {
                 anyhow::bail!(
@@ -161,29 +170,23 @@ pub async fn run(
                     scenario.wind.gust_std_mps
                 );
             }
-            None
+            DroneDir::Px4(dir)
         }
     };
-    let rover_dir = match (boat_vehicle, &ardupilot_dir) {
+    let rover_dir = match (boat_vehicle, &drone_dir) {
         (BoatVehicle::Hull, _) => None,
-        (BoatVehicle::Ardurover, Some(dir)) => {
+        (BoatVehicle::Ardurover, DroneDir::Ardupilot(dir)) => {
             dir.files(Vehicle::Rover)?;
             Some(dir)
         }
-        (BoatVehicle::Ardurover, None) => anyhow::bail!(
+        (BoatVehicle::Ardurover, DroneDir::Px4(_)) => anyhow::bail!(
             "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
         ),
     };
     let shutdown = CancellationToken::new();
     let _stop_all = shutdown.clone().drop_guard();
     let flight_dir = match &options.log_dir {
-        Some(root) => Some(super::flightlog::create_flight_dir(
-            root,
-            match drone {
-                RealDrone::Ardupilot(_) => "ardupilot",
-                RealDrone::Px4(_) => "px4",
-            },
-        )?),
+        Some(root) => Some(super::flightlog::create_flight_dir(root, drone.name())?),
         None => None,
     };
     // The vehicles' run folders: inside the flight folder, or a temporary one removed after.
@@ -199,8 +202,8 @@ pub async fn run(
         scenario.boat.position_m[0] - scenario.drone.position_m[0],
         scenario.boat.position_m[1] - scenario.drone.position_m[1],
     ];
-    let (copter, relay_socket, truth_port) = match drone {
-        RealDrone::Ardupilot(path) => {
+    let (copter, relay_socket, truth_port) = match &drone_dir {
+        DroneDir::Ardupilot(dir) => {
             let launch = Launch {
                 vehicle: Vehicle::Copter,
                 home,
@@ -209,17 +212,13 @@ pub async fn run(
                 rundir: scratch.path().join("copter"),
             };
             let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
-            let copter = real::spawn(
-                &ArdupilotDir::new(path),
-                &launch,
-                relay_socket.local_addr()?.port(),
-            )?;
+            let copter = real::spawn(dir, &launch, relay_socket.local_addr()?.port())?;
             info!(instance = copter.instance, "ArduCopter SITL started");
             let port = copter.serial1_port();
             (DroneProcess::Copter(copter), relay_socket, port)
         }
-        RealDrone::Px4(path) => {
-            let (px4, onboard) = px4::spawn(&Px4Dir::new(path), home, &scratch.path().join("px4"))?;
+        DroneDir::Px4(dir) => {
+            let (px4, onboard) = px4::spawn(dir, home, &scratch.path().join("px4"))?;
             info!(
                 instance = px4.instance,
                 system = px4.system_id(),
@@ -499,8 +498,8 @@ struct Score {
     autopilot: Autopilot,
     landed_height: f64,
     takeoff_target_m: f64,
-    /// Altitude [mm] of the copter on the ground before it armed (the ground's, for it).
-    ground_alt_mm: Option<i32>,
+    /// Altitude [mm] of the drone on the ground before it armed (the ground's, for it).
+    ground_alt_mm: i32,
     took_off_at: Option<f64>,
     active_since: Option<f64>,
     max_violation: f64,
@@ -520,7 +519,7 @@ impl Score {
             autopilot,
             landed_height: config.safety.landed_height_m,
             takeoff_target_m,
-            ground_alt_mm: Some(home_alt_mm),
+            ground_alt_mm: home_alt_mm,
             took_off_at: None,
             active_since: None,
             max_violation: 0.0,
@@ -540,15 +539,13 @@ impl Score {
             return;
         };
         if !t.armed && self.took_off_at.is_none() {
-            self.ground_alt_mm = Some(pos.alt_mm);
+            self.ground_alt_mm = pos.alt_mm;
             return;
         }
         let Some(origin) = t.origin else {
             return;
         };
-        let Some(ground) = self.ground_alt_mm else {
-            return;
-        };
+        let ground = self.ground_alt_mm;
         let h = f64::from(pos.alt_mm - ground) * 1e-3;
         let w = -t.velocity_ned_mps[2];
         if self.took_off_at.is_none() && h > CONTACT_HEIGHT_M {

@@ -110,16 +110,6 @@ pub enum Phase {
     Done,
 }
 
-/// What the downward rangefinder did to the height estimate.
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct RangefinderReport {
-    /// Readings used over the deck.
-    pub readings_used: u64,
-    /// Largest correction (estimate − measured) [m], and the last.
-    pub max_correction_m: f64,
-    pub last_correction_m: f64,
-}
-
 /// What the daemon did.
 #[derive(Clone, Debug, Serialize)]
 pub struct DroneReport {
@@ -161,7 +151,7 @@ pub struct DroneReport {
     pub refused: Option<String>,
     /// The downward rangefinder's correction of the height over the deck
     /// ([`crate::rangefinder`]); `null` when no reading was used.
-    pub rangefinder: Option<RangefinderReport>,
+    pub rangefinder: Option<crate::rangefinder::RangefinderReport>,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: LinkStats,
@@ -696,11 +686,7 @@ pub async fn run(
     }
     report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
-    report.rangefinder = tel.deck_height.bias_m().map(|last| RangefinderReport {
-        readings_used: tel.deck_height.used,
-        max_correction_m: tel.deck_height.max_correction_m,
-        last_correction_m: last,
-    });
+    report.rangefinder = tel.deck_height.report();
     report.mavlink_signing = mav.signing_stats();
     mav.close().await;
     if let Some(d) = decisions.as_mut() {
