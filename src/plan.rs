@@ -50,6 +50,26 @@ impl PlanarState {
         self.px.is_finite() && self.py.is_finite() && self.vx.is_finite() && self.vy.is_finite()
     }
 
+    /// The component-wise difference `self − other`.
+    pub fn minus(&self, other: &PlanarState) -> Self {
+        Self::new(
+            self.px - other.px,
+            self.py - other.py,
+            self.vx - other.vx,
+            self.vy - other.vy,
+        )
+    }
+
+    /// The component-wise sum `self + other`.
+    pub fn plus(&self, other: &PlanarState) -> Self {
+        Self::new(
+            self.px + other.px,
+            self.py + other.py,
+            self.vx + other.vx,
+            self.vy + other.vy,
+        )
+    }
+
     /// This state advanced by `dt` [s] at constant velocity.
     pub fn coast(&self, dt: f64) -> Self {
         Self::new(

@@ -242,6 +242,56 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
     assert_eq!(uav.failures(), (n + 2) as u64);
 }
 
+/// While solves fail, the previous plan is kept relative to the boat, not to the sea: a boat
+/// reported 0.1 m west of where the plan expected it pulls the fallback's command west by the
+/// inner loop's position gain times 0.1 m, and leaves north alone.
+#[test]
+fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
+    use rendezvous::control::planner::SolverFault;
+    let c = config(Algorithm::Centralised);
+    let p = params(&c);
+    let ts = p.ts;
+    let gain = p.cascading.uav_gains[0][0];
+    let amax = p.uav.axes[0].amax;
+    let boat = PlanarState::new(1.0, 0.5, 0.0, 0.0);
+    let fly = |boat_then: PlanarState| {
+        let mut uav = UavController::new(params(&c)).unwrap();
+        uav.handle_peer(PeerMessage::UsvState {
+            t_s: 0.0,
+            state: boat,
+            applied: [0.0, 0.0],
+        });
+        assert_eq!(
+            uav.step(0.0, &start_measurement()).report.mode,
+            UavMode::Planned
+        );
+        uav.inject_solver_fault(Some(SolverFault::Timeout));
+        uav.handle_peer(PeerMessage::UsvState {
+            t_s: ts,
+            state: boat_then,
+            applied: [0.0, 0.0],
+        });
+        let s = uav.step(ts, &start_measurement());
+        assert_eq!(s.report.mode, UavMode::Fallback);
+        s.command
+    };
+    let stayed = fly(boat);
+    let moved = fly(PlanarState::new(0.9, 0.5, 0.0, 0.0));
+    let expected = stayed.ax - gain * 0.1;
+    assert!(
+        gain > 0.0 && expected.abs() < amax,
+        "not saturated: {expected}"
+    );
+    assert!(
+        (moved.ax - expected).abs() < 1e-9 && (moved.ay - stayed.ay).abs() < 1e-9,
+        "east {:.3} -> {:.3} (expected {expected:.3}), north {:.3} -> {:.3}",
+        stayed.ax,
+        moved.ax,
+        stayed.ay,
+        moved.ay
+    );
+}
+
 #[test]
 fn solver_iteration_limit_leads_to_hover_not_nan() {
     let mut c = config(Algorithm::Distributed);

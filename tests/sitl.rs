@@ -310,6 +310,41 @@ fn the_autopilots_climb_speeds_are_read_and_used() {
     );
 }
 
+/// The simulated ArduCopter shapes the climb demand with its own WPNAV_ACCEL_Z; the daemon,
+/// whose model was identified at 100 cm/s², names the difference in its report and still
+/// lands; the default table gives no warning. A GUID_TIMEOUT shorter than four setpoint
+/// periods is refused by name.
+#[test]
+fn climb_shaping_and_setpoint_timeout_are_checked_against_the_model() {
+    let default = fly(Algorithm::Centralised, Scenario::thesis(), Clock::Sim);
+    assert!(default.drone.autopilot_param_warnings.is_empty());
+    let mut scenario = Scenario::thesis();
+    scenario.drone.climb_response = rendezvous::runtime::sitl::ClimbResponse::Arducopter;
+    let mut fast = scenario.clone();
+    fast.autopilot_params.insert("WPNAV_ACCEL_Z".into(), 250.0);
+    let s = fly(Algorithm::Centralised, fast, Clock::Sim);
+    assert_good(&s, "WPNAV_ACCEL_Z 2.5 m/s²");
+    let w = &s.drone.autopilot_param_warnings;
+    assert!(
+        w.len() == 1 && w[0].starts_with("WPNAV_ACCEL_Z = 250"),
+        "{w:?}"
+    );
+    // The plant used it: the same flight on the default shaping meets the deck slower.
+    let slow = fly(Algorithm::Centralised, scenario.clone(), Clock::Sim);
+    assert!(
+        s.touchdown_speed_mps.unwrap() < slow.touchdown_speed_mps.unwrap() - 0.02,
+        "touchdown {:?} vs {:?}",
+        s.touchdown_speed_mps,
+        slow.touchdown_speed_mps
+    );
+    let mut short = scenario;
+    short.autopilot_params.insert("GUID_TIMEOUT".into(), 0.1);
+    let s = fly(Algorithm::Centralised, short, Clock::Sim);
+    let why = s.drone.refused.as_deref().expect("refused");
+    assert!(why.contains("GUID_TIMEOUT = 0.1"), "{why}");
+    assert!(!s.landed && s.drone.active_since_s.is_none());
+}
+
 /// GUID_OPTIONS bit 3 makes ArduCopter read the thrust field as thrust: the daemon refuses to
 /// take control, names the parameter and its value, and never asks for the external mode.
 #[test]

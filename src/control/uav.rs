@@ -522,6 +522,10 @@ impl UavController {
             report.mode = UavMode::WaitingForPeer;
             return self.hover(m);
         };
+        let boat_now = match &boat {
+            BoatKnowledge::State(s) => Some(*s),
+            BoatKnowledge::Plan(p) => p.first().copied(),
+        };
         let input = UavPlanInput {
             t0_s: now_s,
             planar: m.planar,
@@ -562,7 +566,7 @@ impl UavController {
             Err(e) => {
                 self.failures += 1;
                 report.failure = Some(e.to_string());
-                self.follow_previous(now_s, m, report)
+                self.follow_previous(now_s, m, boat_now, report)
             }
         }
     }
@@ -570,10 +574,16 @@ impl UavController {
     /// The previous plan followed with the inner feedback (cascading's, on the error to its
     /// states: open loop, its inputs alone drifted the drone 1.3 m off the plan and 0.1 m
     /// into the unsafe region over 1.5 s of solver time-outs), or hover when it has run out.
+    /// The planned states are moved by where the boat is now against where the plan
+    /// expected it (`boat_now`, the latest knowledge): what the plan keeps is the drone's
+    /// place relative to the deck, not a place on the sea (tracking the old plan's absolute
+    /// states drifted the drone 1.6 m away from a boat that re-planned, and 0.5 m into the
+    /// unsafe region, over 1.5 s of solver time-outs with ArduCopter's climb lag).
     fn follow_previous(
         &self,
         now_s: f64,
         m: &UavMeasurement,
+        boat_now: Option<PlanarState>,
         report: &mut UavReport,
     ) -> UavCommand {
         if let Some(plan) = &self.plan {
@@ -582,7 +592,11 @@ impl UavController {
             let finite =
                 m.planar.is_finite() && m.vertical.h.is_finite() && m.vertical.w.is_finite();
             let c = if finite && j < plan.horizontal.inputs.len() {
-                self.track_plan(plan, j, m)
+                let shift = boat_now
+                    .filter(PlanarState::is_finite)
+                    .zip(plan.boat.get(j))
+                    .map(|(now, then)| now.minus(then));
+                self.track_plan(plan, j, m, shift)
             } else {
                 command_from_plan(plan, j)
             };
@@ -640,7 +654,7 @@ impl UavController {
         report.mode = UavMode::Tracking;
         report.plan_index = Some(j);
         report.stages_in_zone = plan.stages_in_zone;
-        match self.track_plan(plan, j, m) {
+        match self.track_plan(plan, j, m, None) {
             Some(c) => c,
             None => {
                 report.mode = UavMode::Hover;
@@ -650,12 +664,19 @@ impl UavController {
     }
 
     /// The inner feedback on `plan` at its step `j`: the planned inputs as feedforward (if
-    /// configured) plus gains on the error to the planned states, horizontal and vertical;
-    /// `None` for an empty plan.
-    fn track_plan(&self, plan: &UavPlan, j: usize, m: &UavMeasurement) -> Option<UavCommand> {
+    /// configured) plus gains on the error to the planned states (moved by `shift`, when
+    /// given), horizontal and vertical; `None` for an empty plan.
+    fn track_plan(
+        &self,
+        plan: &UavPlan,
+        j: usize,
+        m: &UavMeasurement,
+        shift: Option<PlanarState>,
+    ) -> Option<UavCommand> {
         let ts = self.p.ts;
         let cp = &self.p.cascading;
         let (x_plan, ff) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation)?;
+        let x_plan = shift.map_or(x_plan, |s| x_plan.plus(&s));
         let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
         let [ax, ay] = track(ff, &x_plan, &m.planar, &cp.uav_gains, &self.p.uav);
         // Vertical: past the plan's end hold its last state with no feedforward.

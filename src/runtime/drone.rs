@@ -147,6 +147,9 @@ pub struct DroneReport {
     pub mavlink_signing: Option<crate::signing::SigningStats>,
     /// The autopilot parameters read at start (`mav::required_params`), as used.
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
+    /// Parameters the daemon flew with although the controller's model was identified at
+    /// other values (`AutopilotParams::model_warnings`), one line each.
+    pub autopilot_param_warnings: Vec<String>,
     /// Why the daemon refused to take control (a parameter the mapping cannot work with).
     pub refused: Option<String>,
     /// The downward rangefinder's correction of the height over the deck
@@ -245,6 +248,7 @@ pub async fn run(
         mavlink_parse_errors: 0,
         mavlink_signing: None,
         autopilot_params: Default::default(),
+        autopilot_param_warnings: Vec::new(),
         refused: None,
         rangefinder: None,
         tlog_frames: 0,
@@ -537,7 +541,11 @@ pub async fn run(
                             if !missing.is_empty() {
                                 warn!(?missing, "autopilot parameters not read: flying with the profile's defaults for them");
                             }
-                            if let Some(why) = tel.params.refusal(opts.autopilot) {
+                            for why in tel.params.model_warnings(opts.autopilot) {
+                                warn!("autopilot parameter: {why}");
+                                report.autopilot_param_warnings.push(why);
+                            }
+                            if let Some(why) = tel.params.refusal(opts.autopilot, config.timing.ts_s) {
                                 warn!("refusing to take control: {why}");
                                 report.refused = Some(why);
                                 break;

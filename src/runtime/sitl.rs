@@ -86,12 +86,13 @@ pub struct DroneStart {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ClimbResponse {
-    /// The thesis's first-order response (`uav.tau_w_s`), no shaping.
-    #[default]
+    /// The thesis's first-order response (`uav.tau_w_s`), no shaping: the thesis scenario's,
+    /// which reproduces the thesis's model.
     FirstOrder,
-    /// Like the real ArduCopter 4.6: the demand shaped with WPNAV_ACCEL_Z and PSC_JERK_Z
-    /// behind a fast velocity loop (`sitl::plant::ArducopterClimb`, checked against the
-    /// real SITL's measured step response).
+    /// Like the real ArduCopter 4.6 (the default): the demand shaped with WPNAV_ACCEL_Z and
+    /// PSC_JERK_Z behind a fast velocity loop (`sitl::plant::ArducopterClimb`, checked against
+    /// the real SITL's measured step response).
+    #[default]
     Arducopter,
 }
 

@@ -264,7 +264,18 @@ pub async fn run(
     let mut armed = setup.armed;
     let mut peer: Option<SocketAddr> = None;
     let mut last_setpoint: Option<(f64, DroneCommand)> = None;
-    let mut climb_shaper = super::plant::ArducopterClimb::new(-setup.start.vel.z);
+    // The shaping limits from this autopilot's own table (cm/s² and m/s³, as ArduCopter).
+    let table = |n: &str, default: f64| {
+        setup
+            .autopilot_params
+            .get(n)
+            .map_or(default, |v| f64::from(*v))
+    };
+    let mut climb_shaper = super::plant::ArducopterClimb::with_limits(
+        -setup.start.vel.z,
+        table("WPNAV_ACCEL_Z", 100.0) / 100.0,
+        table("PSC_JERK_Z", super::plant::ArducopterClimb::JERK_MAX_MPS3),
+    );
     let mut stats = StreamStats {
         min_thrust: f32::MAX,
         max_thrust: f32::MIN,

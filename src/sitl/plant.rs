@@ -261,32 +261,41 @@ impl HullState {
 pub struct ArducopterClimb {
     vel: f64,
     accel: f64,
+    accel_max: f64,
+    jerk_max: f64,
 }
 
 impl ArducopterClimb {
-    /// WPNAV_ACCEL_Z: largest vertical acceleration of the shaped target [m/s²].
+    /// WPNAV_ACCEL_Z's default: largest vertical acceleration of the shaped target [m/s²].
     pub const ACCEL_MAX_MPS2: f64 = 1.0;
-    /// PSC_JERK_Z: largest jerk of the shaped target [m/s³].
+    /// PSC_JERK_Z's default: largest jerk of the shaped target [m/s³].
     pub const JERK_MAX_MPS3: f64 = 5.0;
     /// Time constant of ArduCopter's vertical velocity loop (PSC_VELZ_P, PSC_ACCZ_*) on
     /// the shaped target [s]: the plant's `tau_w_s` in the ArduPilot profile.
     pub const VELOCITY_LOOP_TAU_S: f64 = 0.1;
 
-    /// At rest, climbing at `climb_mps`.
+    /// At rest, climbing at `climb_mps`, with ArduCopter's default limits.
     pub fn new(climb_mps: f64) -> Self {
+        Self::with_limits(climb_mps, Self::ACCEL_MAX_MPS2, Self::JERK_MAX_MPS3)
+    }
+
+    /// Likewise with the vehicle's WPNAV_ACCEL_Z [m/s²] and PSC_JERK_Z [m/s³]; values that
+    /// are not positive fall back to the defaults (ArduCopter constrains them likewise).
+    pub fn with_limits(climb_mps: f64, accel_max_mps2: f64, jerk_max_mps3: f64) -> Self {
+        let positive = |v: f64, default: f64| if v > 0.0 && v.is_finite() { v } else { default };
         Self {
             vel: climb_mps,
             accel: 0.0,
+            accel_max: positive(accel_max_mps2, Self::ACCEL_MAX_MPS2),
+            jerk_max: positive(jerk_max_mps3, Self::JERK_MAX_MPS3),
         }
     }
 
     /// The shaped climb-rate target after `dt` [s] with `demand` [m/s] just arrived.
     pub fn step(&mut self, demand: f64, dt: f64) -> f64 {
-        let kpa = Self::JERK_MAX_MPS3 / Self::ACCEL_MAX_MPS2;
-        let accel_target =
-            (kpa * (demand - self.vel)).clamp(-Self::ACCEL_MAX_MPS2, Self::ACCEL_MAX_MPS2);
-        let jerk =
-            (kpa * (accel_target - self.accel)).clamp(-Self::JERK_MAX_MPS3, Self::JERK_MAX_MPS3);
+        let kpa = self.jerk_max / self.accel_max;
+        let accel_target = (kpa * (demand - self.vel)).clamp(-self.accel_max, self.accel_max);
+        let jerk = (kpa * (accel_target - self.accel)).clamp(-self.jerk_max, self.jerk_max);
         self.accel += jerk * dt;
         self.vel += self.accel * dt;
         self.vel
