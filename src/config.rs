@@ -313,6 +313,9 @@ pub struct Failsafe {
     pub telemetry_lost_climb_mps: f64,
     /// Drone: the boat's assumed deviation from its last plan, as an acceleration [m/s²].
     pub boat_stray_accel_mps2: f64,
+    /// Drone: on exit while commanding, at most this high over the deck [m] the autopilot is
+    /// asked to land instead of holding position (`mission::exit`).
+    pub exit_land_below_m: f64,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).
@@ -578,6 +581,7 @@ impl Config {
             "failsafe.telemetry_lost_climb_mps",
             c.failsafe.telemetry_lost_climb_mps,
         )?;
+        non_negative("failsafe.exit_land_below_m", c.failsafe.exit_land_below_m)?;
         if c.failsafe.telemetry_lost_climb_mps > c.uav.wmax_mps {
             return invalid(
                 "failsafe.telemetry_lost_climb_mps",

@@ -17,6 +17,7 @@ pub mod control;
 pub mod feedback;
 pub mod identify;
 pub mod mav;
+pub mod mission;
 pub mod model;
 pub mod plan;
 pub mod qp;

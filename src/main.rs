@@ -260,6 +260,7 @@ struct IdentifyArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(group(clap::ArgGroup::new("boat").required(true).args(["mavlink", "simulated_hull"])))]
 struct UsvArgs {
     /// The drone daemon's UDP address.
     #[arg(long, value_name = "ADDR")]
@@ -273,13 +274,18 @@ struct UsvArgs {
     /// File holding the link's pre-shared key.
     #[arg(long, value_name = "F")]
     key_file: PathBuf,
-    /// Simulated hull's start: east,north [m] (ignored with --mavlink).
-    #[arg(long, value_name = "E,N", value_parser = parse_pair::<f64>, default_value = "30,15")]
+    /// With --simulated-hull: the hull's start, east,north [m].
+    #[arg(long, value_name = "E,N", value_parser = parse_pair::<f64>, default_value = "30,15", requires = "simulated_hull")]
     position: (f64, f64),
-    /// Command a boat autopilot (ArduRover GUIDED, velocity targets) over this MAVLink
-    /// connection instead of simulating the hull: serial:…, udpin:…, udpout:…, tcpout:….
+    /// Command the boat's autopilot (ArduRover GUIDED, velocity targets) over this MAVLink
+    /// connection: serial:…, udpin:…, udpout:…, tcpout:…. One of --mavlink or
+    /// --simulated-hull is required.
     #[arg(long, value_name = "ADDR")]
     mavlink: Option<String>,
+    /// Fly a simulated hull instead of a boat (tests, demonstrations): the drone would land on
+    /// a virtual deck, so it is never the default.
+    #[arg(long)]
+    simulated_hull: bool,
     /// With --mavlink: arm the boat and switch it to GUIDED without a pilot.
     #[arg(long)]
     allow_arm: bool,
@@ -1213,11 +1219,11 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                 println!("{}", serde_json::json!({ "rows": rows }));
             } else {
                 println!(
-                    "scenario              algorithm    outcome          time      violation  touchdown      final phase"
+                    "scenario                    algorithm    outcome          time      violation  touchdown      final phase  autopilot     exit"
                 );
                 for r in &rows {
                     println!(
-                        "{:<21} {:<12} {:<16} {:<9} {:>7.3} m  {:<14} {}",
+                        "{:<27} {:<12} {:<16} {:<9} {:>7.3} m  {:<14} {:<12} {:<13} {}",
                         r.scenario,
                         r.algorithm.to_string(),
                         serde_json::to_value(r.outcome)?.as_str().unwrap_or("?"),
@@ -1225,7 +1231,9 @@ fn bench(args: BenchArgs) -> Result<ExitCode> {
                         r.max_safety_violation_m,
                         r.touchdown_speed_mps
                             .map_or("-".into(), |w| format!("{w:+.2} m/s")),
-                        r.final_phase
+                        r.final_phase,
+                        r.final_autopilot_mode.as_deref().unwrap_or("-"),
+                        r.exit_cause.as_deref().unwrap_or("-")
                     );
                 }
                 println!("{} rows, {unsafe_rows} unsafe", rows.len());

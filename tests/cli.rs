@@ -171,6 +171,7 @@ fn the_documented_flags_are_in_help() {
             "usv",
             &[
                 "--mavlink",
+                "--simulated-hull",
                 "--allow-arm",
                 "--log-dir",
                 "--peer",
@@ -358,4 +359,49 @@ fn bench_landing_and_delay_rows() {
     let clean = &rows[0];
     assert_eq!(clean["delay_s"], 0.0);
     assert_eq!(clean["landed"], true);
+}
+
+/// `usv` flies nothing it was not told to: without --mavlink or --simulated-hull it is a usage
+/// error naming both, and the two together are refused.
+#[test]
+fn usv_needs_a_boat_or_an_explicit_simulated_hull() {
+    let key = tmp("usv-key");
+    std::fs::write(&key, [7u8; 32]).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let base = [
+        "usv",
+        "--peer",
+        "127.0.0.1:9",
+        "--listen",
+        "127.0.0.1:0",
+        "--key-file",
+        key.to_str().unwrap(),
+    ];
+    let out = rendezvous().args(base).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--mavlink") && err.contains("--simulated-hull"),
+        "{err}"
+    );
+    let out = rendezvous()
+        .args(base)
+        .args(["--simulated-hull", "--mavlink", "udpin:127.0.0.1:0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let out = rendezvous()
+        .args(base)
+        .args(["--position", "1,2"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "--position needs --simulated-hull"
+    );
 }

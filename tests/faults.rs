@@ -18,8 +18,12 @@ fn expected(scenario: &str) -> FaultOutcome {
     match scenario {
         // No boat data that can be trusted for long enough: climb to hs and hold.
         "link-delay-1s" | "link-lost" => FaultOutcome::AbortedSafely,
-        // The pilot took over: the daemon lets go at once.
-        "pilot-leaves-mode" | "pilot-leaves-guided" => FaultOutcome::AbortedSafely,
+        // The pilot took over: the daemon lets go at once (also during a telemetry stall).
+        "pilot-leaves-mode" | "pilot-leaves-guided" | "pilot-takeover-during-stall" => {
+            FaultOutcome::AbortedSafely
+        }
+        // The daemon stopped mid-descent: the autopilot's position hold, asked for and seen.
+        "daemon-sigterm-mid-descent" | "mission-timeout" => FaultOutcome::AbortedSafely,
         // Everything else is survivable: the landing completes.
         _ => FaultOutcome::Landed,
     }
@@ -51,6 +55,24 @@ fn every_fault_ends_safely_and_as_defined() {
         }
         if r.outcome == FaultOutcome::AbortedSafely && r.scenario.starts_with("pilot") {
             assert_eq!(r.final_phase, "released", "{r:?}");
+            assert_eq!(r.exit_cause.as_deref(), Some("pilot_took_over"), "{r:?}");
+        }
+        // Every row ends with the autopilot flying itself: landing, holding, or the pilot's.
+        let final_mode = r.final_autopilot_mode.as_deref().unwrap_or("-");
+        assert!(
+            ["LAND", "LOITER", "HOLD"].contains(&final_mode),
+            "{} / {}: autopilot left in {final_mode}",
+            r.scenario,
+            r.algorithm
+        );
+        let cause = match r.scenario.as_str() {
+            "daemon-sigterm-mid-descent" => Some("shutdown"),
+            "mission-timeout" | "link-lost" | "link-delay-1s" => Some("mission_timeout"),
+            _ => None,
+        };
+        if let Some(cause) = cause {
+            assert_eq!(r.exit_cause.as_deref(), Some(cause), "{r:?}");
+            assert_eq!(final_mode, "LOITER", "{r:?}");
         }
     }
     assert!(wrong.is_empty(), "outcomes other than defined: {wrong:?}");

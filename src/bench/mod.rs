@@ -454,8 +454,9 @@ pub enum FaultOutcome {
     /// Not landed, and never unsafe: held, climbed or handed back to the pilot.
     AbortedSafely,
     /// Into the unsafe region beyond [`SAFE_VIOLATION_M`], touched down faster than the
-    /// touchdown limit allows, touched down off the deck, or sent a setpoint the autopilot
-    /// could not use (NaN, not a unit quaternion, a wrong type_mask).
+    /// touchdown limit allows, touched down off the deck, sent a setpoint the autopilot
+    /// could not use (NaN, not a unit quaternion, a wrong type_mask), or left the autopilot in
+    /// the external mode with nobody commanding it.
     Unsafe,
 }
 
@@ -477,6 +478,10 @@ pub struct FaultRow {
     pub solver_failures: u64,
     /// Where the drone daemon's phase machine ended.
     pub final_phase: String,
+    /// The autopilot's mode at the end, by its own name (`SitlSummary::autopilot_final_mode`).
+    pub final_autopilot_mode: Option<String>,
+    /// Why the drone daemon stopped (`drone.exit.cause`).
+    pub exit_cause: Option<String>,
 }
 
 /// Scores one SITL flight.
@@ -487,7 +492,18 @@ pub fn fault_outcome(config: &Config, s: &crate::runtime::sitl::SitlSummary) -> 
         .is_some_and(|w| geometry.touchdown_margin(0.0, w) < 0.0);
     let off_deck = s.touchdown_speed_mps.is_some() && !s.landed;
     let bad_setpoints = s.unusable_setpoints > 0 || s.wrong_type_mask > 0;
-    if s.max_safety_violation_m > SAFE_VIOLATION_M || too_fast || off_deck || bad_setpoints {
+    // Left in the external mode when the daemon stopped: nobody commands the vehicle.
+    let external = crate::runtime::ardupilot::mode_name(
+        s.autopilot,
+        crate::mav::Mode::External.custom_mode(s.autopilot),
+    );
+    let abandoned = s.autopilot_final_mode.as_deref() == Some(external);
+    if s.max_safety_violation_m > SAFE_VIOLATION_M
+        || too_fast
+        || off_deck
+        || bad_setpoints
+        || abandoned
+    {
         FaultOutcome::Unsafe
     } else if s.landed {
         FaultOutcome::Landed
@@ -563,6 +579,8 @@ pub fn faults(
                 max_setpoint_gap_ms: s.max_setpoint_gap_ms,
                 solver_failures: s.solver_failures,
                 final_phase: s.final_phase.name().to_string(),
+                final_autopilot_mode: s.autopilot_final_mode.clone(),
+                exit_cause: s.drone.exit.as_ref().map(|e| e.cause.name().to_string()),
             })
         })
         .collect()

@@ -438,6 +438,10 @@ pub async fn run(
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         flood_datagrams_sent: 0,
         final_phase: drone_report.phase,
+        autopilot_final_mode: final_truth
+            .custom_mode
+            .map(|m| mode_name(autopilot, m).to_string()),
+        safe_mode_after_stop_s: None,
         boat_autopilot: None,
         flight_dir: flight_dir.clone(),
         real_autopilot: Some(super::sitl::RealAutopilot {

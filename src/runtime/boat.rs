@@ -39,6 +39,7 @@ use crate::config::Config;
 use crate::control::usv::UsvController;
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, GeoOrigin, enu_to_ned, ned_to_enu};
+use crate::mission::exit::ExitCause;
 use crate::plan::PlanarState;
 use crate::sitl::plant::{HullParams, HullState, Surface};
 use crate::wire::{Key, Role};
@@ -92,6 +93,11 @@ pub struct BoatReport {
     /// With `--mavlink` and signing: what it signed, accepted and refused.
     pub mavlink_signing: Option<crate::signing::SigningStats>,
     pub link: LinkStats,
+    /// Errors reading the peer socket (counted; the drone's staleness is the failsafe).
+    pub peer_socket_errors: u64,
+    /// Why the daemon stopped (`peer_finished`, `shutdown`, `mission_timeout`,
+    /// `mavlink_closed`, `failure`); with `--mavlink`, a boat it was driving is left in HOLD.
+    pub exit_cause: Option<ExitCause>,
 }
 
 /// What the boat autopilot told us.
@@ -202,7 +208,11 @@ pub async fn run(
     loop {
         tokio::select! {
             biased;
-            _ = shutdown.cancelled() => break,
+            _ = shutdown.cancelled() => {
+                info!("shutdown requested");
+                report.exit_cause = Some(ExitCause::Shutdown);
+                break;
+            }
             _ = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
@@ -325,13 +335,23 @@ pub async fn run(
                     }
                 }
                 if t > opts.timeout_s {
+                    warn!("mission timeout after {t:.1} s");
+                    report.exit_cause = Some(ExitCause::MissionTimeout);
                     break;
                 }
             }
             // Cascading: an outer solve finished on the blocking pool.
             done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
                 job = None;
-                usv.handle_job_result(done?);
+                let done = match done {
+                    Ok(done) => done,
+                    Err(e) => {
+                        tracing::error!(error = %e, "the outer solve's task failed");
+                        report.exit_cause = Some(ExitCause::Failure);
+                        break;
+                    }
+                };
+                usv.handle_job_result(done);
                 for msg in std::iter::from_fn(|| usv.poll_transmit()) {
                     link.send(&msg);
                 }
@@ -358,16 +378,31 @@ pub async fn run(
                     Some(Inbound::Rejected { system_id, message_id, reason }) => {
                         mav.log_rejected(system_id, message_id, reason);
                     }
-                    None => anyhow::bail!("boat MAVLink connection closed"),
+                    None => {
+                        tracing::error!("boat MAVLink connection closed");
+                        report.exit_cause = Some(ExitCause::MavlinkClosed);
+                        break;
+                    }
                 }
             }
             r = socket.recv_from(&mut buf) => {
-                let (n, _) = r?;
+                // Counted, never fatal: the drone's staleness is the failsafe.
+                let n = match r {
+                    Ok((n, _)) => n,
+                    Err(e) => {
+                        report.peer_socket_errors += 1;
+                        if report.peer_socket_errors == 1 || report.peer_socket_errors.is_multiple_of(100) {
+                            warn!(error = %e, count = report.peer_socket_errors, "peer socket error");
+                        }
+                        continue;
+                    }
+                };
                 match link.handle_datagram(now_us(), &buf[..n]) {
                     Ok(Incoming::Control(m)) => usv.handle_peer(m),
                     Ok(Incoming::Finished { landed }) => {
                         info!(landed, "drone finished");
                         report.finished = true;
+                        report.exit_cause = Some(ExitCause::PeerFinished);
                         break;
                     }
                     Ok(Incoming::Origin(o)) => {

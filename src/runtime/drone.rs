@@ -20,7 +20,7 @@ use mavlink::dialects::ardupilotmega::{MavLandedState, MavMessage, MavModeFlag};
 use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info, warn};
 
 use super::flightlog::{self, DroneDecision, JsonLog};
 use super::mavio::{Inbound, MavIo, UnixClock};
@@ -29,6 +29,7 @@ use crate::config::Config;
 use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
+use crate::mission::exit::{ExitAction, ExitCause, ExitHandover, ExitOutcome, VehicleAtExit};
 use crate::wire::{Key, Role};
 
 /// Telemetry older than this stops the descent [s] (the slowest stream a fault scenario
@@ -147,6 +148,10 @@ pub struct DroneReport {
     pub mavlink_signing: Option<crate::signing::SigningStats>,
     /// The autopilot parameters read at start (`mav::required_params`), as used.
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
+    /// Errors reading the peer socket (counted; the link's staleness is the failsafe).
+    pub peer_socket_errors: u64,
+    /// How the daemon ended and what it left the autopilot in (`mission::exit`).
+    pub exit: Option<crate::mission::exit::ExitReport>,
     /// Parameters the daemon flew with although the controller's model was identified at
     /// other values (`AutopilotParams::model_warnings`), one line each.
     pub autopilot_param_warnings: Vec<String>,
@@ -249,6 +254,8 @@ pub async fn run(
         mavlink_signing: None,
         autopilot_params: Default::default(),
         autopilot_param_warnings: Vec::new(),
+        peer_socket_errors: 0,
+        exit: None,
         refused: None,
         rangefinder: None,
         tlog_frames: 0,
@@ -290,10 +297,17 @@ pub async fn run(
     }
 
     let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UavJobDone>> = None;
+    // Why the loop ended (every `break` sets it), and the last usable height for the exit.
+    let exit_cause: ExitCause;
+    let mut last_height: Option<f64> = None;
     loop {
         tokio::select! {
             biased;
-            _ = shutdown.cancelled() => break,
+            _ = shutdown.cancelled() => {
+                info!("shutdown requested");
+                exit_cause = ExitCause::Shutdown;
+                break;
+            }
             tick_at = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
@@ -306,6 +320,15 @@ pub async fn run(
                     uav.inject_solver_fault(fault);
                 }
                 let Some(sys) = tel.system_id else { continue };
+                // The pilot took over: stop at once, whatever the telemetry (the HEARTBEAT
+                // is all it takes; a stall must not keep the daemon commanding, and then
+                // asking for a position hold over the pilot's choice).
+                if matches!(phase, Phase::Active | Phase::Touchdown | Phase::Takeoff) && tel.mode != Some(Mode::External) {
+                    warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
+                    set_phase(&mut phase, Phase::Released, t);
+                    exit_cause = ExitCause::PilotTookOver;
+                    break;
+                }
                 let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
                 let usable = fresh
                     .and_then(|(at, pos)| {
@@ -338,7 +361,7 @@ pub async fn run(
                             stale_s = t - since,
                             "telemetry lost: handing over to the autopilot's position hold"
                         );
-                        send_mav!(Mode::Hold.request(opts.autopilot, sys));
+                        exit_cause = ExitCause::TelemetryLost;
                         set_phase(&mut phase, Phase::Released, t);
                         break;
                     }
@@ -376,6 +399,7 @@ pub async fn run(
                 // Over the deck, a downward rangefinder corrects the autopilot's height.
                 let (roll, pitch) = tel.attitude.as_ref().map_or((0.0, 0.0), |a| (a.roll.into(), a.pitch.into()));
                 m.vertical.h = tel.deck_height.correct(t, m.vertical.h, roll, pitch, over_deck);
+                last_height = Some(m.vertical.h);
                 if phase == Phase::WaitingTelemetry {
                     set_phase(&mut phase, Phase::Streaming, t);
                 }
@@ -388,13 +412,11 @@ pub async fn run(
                 if !airborne && tel.armed && !tel.on_ground && m.vertical.h >= AIRBORNE_HEIGHT_M {
                     airborne = true;
                 }
-                // The pilot took over: stop at once.
-                if matches!(phase, Phase::Active | Phase::Touchdown | Phase::Takeoff) && tel.mode != Some(Mode::External) {
-                    warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
-                    set_phase(&mut phase, Phase::Released, t);
-                }
                 match phase {
-                    Phase::Released | Phase::Done => break,
+                    Phase::Done => {
+                        exit_cause = ExitCause::Landed;
+                        break;
+                    }
                     Phase::Handover => {
                         if tel.mode != Some(Mode::Land) && t - last_mode_request > 1.0 {
                             last_mode_request = t;
@@ -548,6 +570,7 @@ pub async fn run(
                             if let Some(why) = tel.params.refusal(opts.autopilot, config.timing.ts_s) {
                                 warn!("refusing to take control: {why}");
                                 report.refused = Some(why);
+                                exit_cause = ExitCause::Refused;
                                 break;
                             }
                         }
@@ -651,13 +674,22 @@ pub async fn run(
                 }
                 if t > opts.timeout_s {
                     warn!("mission timeout after {t:.1} s");
+                    exit_cause = ExitCause::MissionTimeout;
                     break;
                 }
             }
             // Cascading: an outer solve finished on the blocking pool.
             done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
                 job = None;
-                uav.handle_job_result(done?);
+                let done = match done {
+                    Ok(done) => done,
+                    Err(e) => {
+                        error!(error = %e, "the outer solve's task failed");
+                        exit_cause = ExitCause::Failure;
+                        break;
+                    }
+                };
+                uav.handle_job_result(done);
                 for msg in std::iter::from_fn(|| uav.poll_transmit()) {
                     link.send(&msg);
                 }
@@ -678,11 +710,26 @@ pub async fn run(
                     Some(Inbound::Rejected { system_id, message_id, reason }) => {
                         mav.log_rejected(system_id, message_id, reason);
                     }
-                    None => anyhow::bail!("MAVLink connection closed"),
+                    None => {
+                        error!("MAVLink connection closed");
+                        exit_cause = ExitCause::MavlinkClosed;
+                        break;
+                    }
                 }
             }
             r = peer_socket.recv_from(&mut buf) => {
-                let (n, _) = r?;
+                // A socket error (an ICMP unreachable from a peer that is not up yet, a
+                // full buffer) is counted, never fatal: the peer's staleness is the failsafe.
+                let n = match r {
+                    Ok((n, _)) => n,
+                    Err(e) => {
+                        report.peer_socket_errors += 1;
+                        if report.peer_socket_errors == 1 || report.peer_socket_errors.is_multiple_of(100) {
+                            warn!(error = %e, count = report.peer_socket_errors, "peer socket error");
+                        }
+                        continue;
+                    }
+                };
                 match link.handle_datagram(now_us(), &buf[..n]) {
                     Ok(Incoming::Control(m)) => uav.handle_peer(m),
                     Ok(_) => {}
@@ -692,6 +739,78 @@ pub async fn run(
             }
         }
     }
+    // Every way out: leave the autopilot in a mode that flies itself (mission::exit).
+    let vehicle = VehicleAtExit {
+        mode: tel.mode,
+        armed: tel.armed,
+        over_deck,
+        height_m: last_height,
+    };
+    let mut exit = ExitHandover::new(
+        exit_cause,
+        &vehicle,
+        config.failsafe.exit_land_below_m,
+        ts,
+        exit_cause != ExitCause::MavlinkClosed,
+        now_s(),
+    );
+    if let (Some(sys), false) = (tel.system_id, exit.is_done()) {
+        warn!(
+            cause = exit_cause.name(),
+            "leaving the vehicle to the autopilot"
+        );
+        loop {
+            let t = now_s();
+            while let Some(action) = exit.poll_action(t) {
+                match action {
+                    ExitAction::RequestMode(m) => send_mav!(m.request(opts.autopilot, sys)),
+                    ExitAction::HoldSetpoint => {
+                        if let Some(hold) = uav.telemetry_hold(t, 0.0) {
+                            send_mav!(mav::attitude_target(&hold, &thrust, sys, (t * 1e3) as u32));
+                            report.setpoints_sent += 1;
+                            report.hover_setpoints += 1;
+                        }
+                    }
+                }
+            }
+            let Some(next) = exit.poll_timeout() else {
+                break;
+            };
+            let wake = start + Duration::from_secs_f64(next.max(t));
+            tokio::select! {
+                biased;
+                _ = tokio::time::sleep_until(wake) => {}
+                item = mav.recv() => match item {
+                    Some(Inbound::Message { system_id, message, .. }) => {
+                        let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
+                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
+                        if heartbeat {
+                            exit.handle_heartbeat(now_s(), tel.mode);
+                        }
+                    }
+                    Some(_) => {}
+                    None => break,
+                },
+            }
+        }
+    }
+    let exit = exit.report(opts.autopilot);
+    match exit.outcome {
+        ExitOutcome::Confirmed => {
+            info!(cause = exit.cause.name(), mode = ?exit.mode_requested, after_s = ?exit.after_s, "the autopilot took over")
+        }
+        ExitOutcome::NotCommanding => info!(
+            cause = exit.cause.name(),
+            "exit: the vehicle was not under the daemon's control"
+        ),
+        ExitOutcome::PilotChose => {
+            info!(cause = exit.cause.name(), mode = ?tel.mode, "exit: the pilot chose a mode")
+        }
+        ExitOutcome::Unconfirmed | ExitOutcome::LinkClosed => {
+            error!(cause = exit.cause.name(), mode = ?exit.mode_requested, outcome = ?exit.outcome, "exit: the autopilot's hand-over mode was not confirmed")
+        }
+    }
+    report.exit = Some(exit);
     report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
     report.rangefinder = tel.deck_height.report();

@@ -241,6 +241,7 @@ impl Scenario {
         for (k, v) in [
             ("faults.pilot_hold_at_s", f.pilot_hold_at_s),
             ("faults.reboot_at_s", f.reboot_at_s),
+            ("faults.daemon_stop_at_s", f.daemon_stop_at_s),
         ] {
             if let Some(v) = v
                 && !(v.is_finite() && v >= 0.0)
@@ -332,6 +333,12 @@ pub struct SitlSummary {
     /// Junk datagrams the flood (`SitlOptions::peer_flood_hz`) sent to the drone's peer port.
     pub flood_datagrams_sent: u64,
     pub final_phase: Phase,
+    /// The drone autopilot's mode when the flight ended, by its own name (LAND, LOITER,
+    /// GUIDED_NOGPS, HOLD…): never the external mode with nobody commanding it.
+    pub autopilot_final_mode: Option<String>,
+    /// With the fault `daemon_stop_at_s`: from the stop to the autopilot in its position hold
+    /// or landing mode [s], from the autopilot's own state (`null` if it never got there).
+    pub safe_mode_after_stop_s: Option<f64>,
     /// The simulated boat autopilot's view of the velocity targets (boat.autopilot = true).
     pub boat_autopilot: Option<crate::sitl::rover::RoverStats>,
     /// The flight folder with the logs, if logging.
@@ -557,7 +564,17 @@ pub async fn run(
         .filter_map(|(w, f)| w.map(|w| (w, f)))
         .collect(),
     };
-    let drone = spawn_drone(options.clock, drone_opts, drone_socket, shutdown.clone())?;
+    // The drone daemon's own stop (fault `daemon_stop_at_s`, as SIGTERM would), beside the
+    // flight's end which stops everything.
+    let drone_stop = shutdown.child_token();
+    if let Some(at) = scenario.faults.daemon_stop_at_s {
+        let stop = drone_stop.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(std::time::Duration::from_secs_f64(at)).await;
+            stop.cancel();
+        });
+    }
+    let drone = spawn_drone(options.clock, drone_opts, drone_socket, drone_stop)?;
     let flood = options
         .peer_flood_hz
         .map(|hz| Flood::start(drone_real, hz))
@@ -572,10 +589,16 @@ pub async fn run(
     let mut last_airborne_w: Option<f64> = None;
     let mut active_since: Option<f64> = None;
     let landed_height = config.safety.landed_height_m;
+    let mut safe_mode_since: Option<f64> = None;
     let score = async {
         while truth_rx.changed().await.is_ok() {
             let t = *truth_rx.borrow_and_update();
             let deck = *deck_rx.borrow();
+            if matches!(t.mode, Mode::Hold | Mode::Land) {
+                safe_mode_since.get_or_insert(t.t_s);
+            } else {
+                safe_mode_since = None;
+            }
             if t.mode == Mode::External && active_since.is_none() {
                 active_since = Some(t.t_s);
             }
@@ -607,6 +630,7 @@ pub async fn run(
     };
     let flood_datagrams_sent = flood.map_or(0, Flood::stop);
     let drone_report = drone_result?;
+    let final_truth = *truth_rx.borrow();
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
     let boat_report = boat.await??;
@@ -644,6 +668,18 @@ pub async fn run(
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         flood_datagrams_sent,
         final_phase: drone_report.phase,
+        autopilot_final_mode: Some(
+            super::ardupilot::mode_name(
+                scenario.autopilot,
+                final_truth.mode.custom_mode(scenario.autopilot),
+            )
+            .to_string(),
+        ),
+        safe_mode_after_stop_s: scenario
+            .faults
+            .daemon_stop_at_s
+            .zip(safe_mode_since)
+            .map(|(stop, safe)| (safe - stop).max(0.0)),
         boat_autopilot,
         flight_dir: flight_dir.clone(),
         real_autopilot: None,

@@ -121,6 +121,9 @@ pub struct AutopilotFaults {
     /// Not the autopilot's: every solve of the drone daemon runs out of time in [from, to)
     /// (as MaxTime), as on an overloaded computer.
     pub solver_timeout_s: Option<[f64; 2]>,
+    /// Not the autopilot's: the drone daemon is told to stop at this time, as by SIGTERM or
+    /// Ctrl-C (its exit hand-over is what is under test).
+    pub daemon_stop_at_s: Option<f64>,
 }
 
 fn within(window: Option<[f64; 2]>, t: f64) -> bool {

@@ -1,0 +1,9 @@
+//! The mission layer: what the daemons decide about the vehicle beyond the control law —
+//! modes, hand-overs, exits — as sans-IO state machines. Time is passed in, actions come
+//! out (`poll_action`), and the next instant that matters is `poll_timeout`; no sockets, no
+//! tokio, no files, so every path is a table test (the quinn-proto shape, `../shared/STYLE.md`).
+//!
+//! - [`exit`]: on every way out while the daemon commands the vehicle, the mode the autopilot
+//!   is left in and the requests that get it there.
+
+pub mod exit;
