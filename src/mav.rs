@@ -150,15 +150,16 @@ pub struct Frames {
     pub deck_height_m: f64,
 }
 
-/// Telemetry → the controller's measurement (ENU, height above the deck).
+/// Telemetry → the controller's measurement (ENU, height above the deck). Both messages are
+/// needed: without ATTITUDE the heading is unknown (not 0), and the measurement is none.
 pub fn measurement(
     pos: &LOCAL_POSITION_NED_DATA,
-    att: Option<&ATTITUDE_DATA>,
+    att: &ATTITUDE_DATA,
     frames: &Frames,
 ) -> Option<UavMeasurement> {
     let p = ned_to_enu([pos.x.into(), pos.y.into(), pos.z.into()]);
     let v = ned_to_enu([pos.vx.into(), pos.vy.into(), pos.vz.into()]);
-    let heading = att.map_or(0.0, |a| yaw_ned_enu(a.yaw.into()));
+    let heading = yaw_ned_enu(att.yaw.into());
     let m = UavMeasurement {
         planar: PlanarState::new(
             p[0] + frames.origin_enu_m[0],
@@ -432,6 +433,19 @@ impl GeoOrigin {
     pub fn is_valid(&self) -> bool {
         self.lat_e7.abs() <= 900_000_000 && self.lon_e7.abs() <= 1_800_000_000
     }
+}
+
+/// STATUSTEXT: one chunk (id 0), `text` at most 50 bytes (see `mission::status::framed`).
+pub fn statustext(
+    severity: mavlink::dialects::ardupilotmega::MavSeverity,
+    text: &str,
+) -> MavMessage {
+    MavMessage::STATUSTEXT(mavlink::dialects::ardupilotmega::STATUSTEXT_DATA {
+        severity,
+        text: text.into(),
+        id: 0,
+        chunk_seq: 0,
+    })
 }
 
 /// MAV_CMD_COMPONENT_ARM_DISARM.

@@ -345,6 +345,60 @@ fn climb_shaping_and_setpoint_timeout_are_checked_against_the_model() {
     assert!(!s.landed && s.drone.active_since_s.is_none());
 }
 
+/// A second vehicle joins the MAVLink link mid-flight (same autopilot, a quadrotor in LOITER,
+/// 10 m away): the daemon stays locked onto its own autopilot, drops and counts every frame
+/// of the other, and lands.
+#[test]
+fn a_second_vehicle_on_the_link_is_ignored() {
+    let scenario = Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/sitl/faults/second-vehicle.toml"
+    )))
+    .unwrap();
+    let s = fly(Algorithm::Centralised, scenario, Clock::Sim);
+    assert_good(&s, "second vehicle on the link");
+    assert!(s.second_vehicle_frames > 100, "{}", s.second_vehicle_frames);
+    let lock = &s.drone.vehicle_lock;
+    assert_eq!(lock.system_id, Some(1));
+    // All of them but those sent in the 0.2 s after the daemon stopped listening.
+    assert!(
+        lock.foreign_frames + 60 >= s.second_vehicle_frames,
+        "dropped {} of {}",
+        lock.foreign_frames,
+        s.second_vehicle_frames
+    );
+    assert_eq!(s.drone.exit.as_ref().unwrap().cause.name(), "landed");
+}
+
+/// The daemon told to stop mid-descent (as by SIGTERM): the simulated autopilot is in LOITER
+/// within a second of the stop by its own state, the report names the exit, and the operator
+/// saw it (STATUSTEXT).
+#[test]
+fn a_stop_mid_descent_leaves_the_autopilot_in_loiter_and_says_so() {
+    let scenario = Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/sitl/faults/daemon-sigterm-mid-descent.toml"
+    )))
+    .unwrap();
+    for algorithm in Algorithm::ALL {
+        let s = fly(algorithm, scenario.clone(), Clock::Sim);
+        assert!(!s.landed && s.max_safety_violation_m <= 0.05, "{algorithm:?}");
+        assert_eq!(s.autopilot_final_mode.as_deref(), Some("LOITER"));
+        let after = s.safe_mode_after_stop_s.expect("reached LOITER");
+        assert!(after < 1.0, "{algorithm:?}: LOITER {after:.3} s after the stop");
+        let exit = s.drone.exit.as_ref().unwrap();
+        assert_eq!(exit.cause.name(), "shutdown");
+        assert_eq!(exit.mode_requested.as_deref(), Some("LOITER"));
+        assert!(
+            s.autopilot_statustext
+                .iter()
+                .any(|t| t == "RDV exit shutdown: LOITER"),
+            "{:?}",
+            s.autopilot_statustext
+        );
+    }
+}
+
 /// GUID_OPTIONS bit 3 makes ArduCopter read the thrust field as thrust: the daemon refuses to
 /// take control, names the parameter and its value, and never asks for the external mode.
 #[test]
@@ -356,4 +410,12 @@ fn a_raw_thrust_guided_option_is_refused_before_taking_control() {
     assert!(why.contains("GUID_OPTIONS = 8"), "{why}");
     assert!(!s.landed && s.drone.active_since_s.is_none());
     assert_eq!(s.final_phase, rendezvous::runtime::drone::Phase::Streaming);
+    // The operator is told, through the autopilot.
+    assert!(
+        s.autopilot_statustext
+            .iter()
+            .any(|t| t.starts_with("RDV refused: GUID_OPTIONS = 8")),
+        "{:?}",
+        s.autopilot_statustext
+    );
 }

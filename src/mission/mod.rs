@@ -5,5 +5,9 @@
 //!
 //! - [`exit`]: on every way out while the daemon commands the vehicle, the mode the autopilot
 //!   is left in and the requests that get it there.
+//! - [`telemetry`]: which MAVLink frames are the vehicle's (one autopilot, locked).
+//! - [`status`]: what the operator is told (STATUSTEXT), rate-limited.
 
 pub mod exit;
+pub mod status;
+pub mod telemetry;

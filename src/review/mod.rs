@@ -287,6 +287,8 @@ pub struct Review {
     pub tilt_saturated_s: f64,
     pub telemetry: Vec<MessageRate>,
     pub mode_changes: Vec<Event>,
+    /// The daemon's STATUSTEXT to the operator (`mission::status`): "SEVERITY text".
+    pub statustext: Vec<Event>,
     pub arming: Vec<Event>,
     pub landed_states: Vec<Event>,
     pub decisions: Option<DecisionFigures>,
@@ -368,6 +370,21 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
 
     // Telemetry from everyone but the companion computer.
     let mut by_name: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+    let statustext: Vec<Event> = records
+        .iter()
+        .filter(|r| r.component_id == ONBOARD_COMPUTER_COMPONENT)
+        .filter_map(|r| match &r.message {
+            MavMessage::STATUSTEXT(st) => Some(Event {
+                t_s: secs(r.unix_us),
+                value: format!(
+                    "{} {}",
+                    format!("{:?}", st.severity).trim_start_matches("MAV_SEVERITY_"),
+                    String::from_utf8_lossy(&st.text.to_vec()).trim_end_matches('\0')
+                ),
+            }),
+            _ => None,
+        })
+        .collect();
     let (mut mode_changes, mut arming, mut landed_states) = (Vec::new(), Vec::new(), Vec::new());
     let (mut last_mode, mut last_armed, mut last_landed) = (None, None, None);
     for r in records {
@@ -537,6 +554,7 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
         tilt_saturated_s,
         telemetry,
         mode_changes,
+        statustext,
         arming,
         landed_states,
         decisions,
@@ -749,6 +767,7 @@ pub fn render_text(r: &Review) -> String {
         )
     };
     s += &events("modes", &r.mode_changes);
+    s += &events("status texts", &r.statustext);
     s += &events("arming", &r.arming);
     s += &events("landed state", &r.landed_states);
     if let Some(d) = &r.decisions {

@@ -435,6 +435,8 @@ pub async fn run(
         unusable_setpoints: stats.unusable_setpoints,
         autopilot_signing: None,
         spoofed_frames: 0,
+        second_vehicle_frames: 0,
+        autopilot_statustext: Vec::new(),
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         flood_datagrams_sent: 0,
         final_phase: drone_report.phase,

@@ -16,7 +16,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::dialects::ardupilotmega::{MavLandedState, MavMessage, MavModeFlag};
+use mavlink::dialects::ardupilotmega::{MavLandedState, MavMessage, MavModeFlag, MavSeverity};
 use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
@@ -30,6 +30,8 @@ use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::mission::exit::{ExitAction, ExitCause, ExitHandover, ExitOutcome, VehicleAtExit};
+use crate::mission::status::StatusTexts;
+use crate::mission::telemetry::{self, VehicleLock};
 use crate::wire::{Key, Role};
 
 /// Telemetry older than this stops the descent [s] (the slowest stream a fault scenario
@@ -152,6 +154,11 @@ pub struct DroneReport {
     pub peer_socket_errors: u64,
     /// How the daemon ended and what it left the autopilot in (`mission::exit`).
     pub exit: Option<crate::mission::exit::ExitReport>,
+    /// The autopilot locked onto and the MAVLink frames dropped as not its
+    /// (`mission::telemetry`).
+    pub vehicle_lock: crate::mission::telemetry::LockStats,
+    /// STATUSTEXT sent to the autopilot for the operator, and dropped by the rate limit.
+    pub statustext: crate::mission::status::StatusStats,
     /// Parameters the daemon flew with although the controller's model was identified at
     /// other values (`AutopilotParams::model_warnings`), one line each.
     pub autopilot_param_warnings: Vec<String>,
@@ -171,7 +178,9 @@ struct Telemetry {
         f64,
         mavlink::dialects::ardupilotmega::LOCAL_POSITION_NED_DATA,
     )>,
-    attitude: Option<mavlink::dialects::ardupilotmega::ATTITUDE_DATA>,
+    /// The last ATTITUDE and when it came: stale like the position after
+    /// [`TELEMETRY_STALE_AFTER_S`].
+    attitude: Option<(f64, mavlink::dialects::ardupilotmega::ATTITUDE_DATA)>,
     mode: Option<Mode>,
     armed: bool,
     on_ground: bool,
@@ -256,6 +265,8 @@ pub async fn run(
         autopilot_param_warnings: Vec::new(),
         peer_socket_errors: 0,
         exit: None,
+        vehicle_lock: Default::default(),
+        statustext: Default::default(),
         refused: None,
         rangefinder: None,
         tlog_frames: 0,
@@ -299,6 +310,10 @@ pub async fn run(
     let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UavJobDone>> = None;
     // Why the loop ended (every `break` sets it), and the last usable height for the exit.
     let exit_cause: ExitCause;
+    let mut lock = VehicleLock::new(opts.autopilot);
+    let mut status = StatusTexts::default();
+    // Failsafe episodes already told to the operator (one STATUSTEXT at each start).
+    let (mut told_stale, mut told_peer_lost, mut told_fallback) = (false, false, false);
     let mut last_height: Option<f64> = None;
     loop {
         tokio::select! {
@@ -311,6 +326,9 @@ pub async fn run(
             tick_at = control.tick() => {
                 let t = now_s();
                 report.steps += 1;
+                while let Some((severity, text)) = status.poll(t) {
+                    send_mav!(mav::statustext(severity, &text));
+                }
                 if !opts.solver_faults.is_empty() {
                     let fault = opts
                         .solver_faults
@@ -325,14 +343,21 @@ pub async fn run(
                 // asking for a position hold over the pilot's choice).
                 if matches!(phase, Phase::Active | Phase::Touchdown | Phase::Takeoff) && tel.mode != Some(Mode::External) {
                     warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
-                    set_phase(&mut phase, Phase::Released, t);
+                    set_phase(&mut phase, Phase::Released, t, &mut status);
                     exit_cause = ExitCause::PilotTookOver;
                     break;
                 }
-                let fresh = tel.position.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+                // Position and attitude both fresh: an old attitude is stale telemetry too,
+                // and a missing one is no heading.
+                let fresh_attitude = tel.attitude.as_ref().filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+                let fresh = tel
+                    .position
+                    .as_ref()
+                    .filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S)
+                    .zip(fresh_attitude);
                 let usable = fresh
-                    .and_then(|(at, pos)| {
-                        mav::measurement(pos, tel.attitude.as_ref(), &opts.frames)
+                    .and_then(|((at, pos), (_, att))| {
+                        mav::measurement(pos, att, &opts.frames)
                             .map(|m| dead_reckoned(m, t - at))
                     })
                     .and_then(|m| match gate.check(t, m) {
@@ -362,7 +387,7 @@ pub async fn run(
                             "telemetry lost: handing over to the autopilot's position hold"
                         );
                         exit_cause = ExitCause::TelemetryLost;
-                        set_phase(&mut phase, Phase::Released, t);
+                        set_phase(&mut phase, Phase::Released, t, &mut status);
                         break;
                     }
                     if let Some(hold) = uav.telemetry_hold(t, config.failsafe.telemetry_lost_climb_mps) {
@@ -389,19 +414,24 @@ pub async fn run(
                         if report.stale_telemetry_steps == 1 || report.stale_telemetry_steps.is_multiple_of(20) {
                             warn!("telemetry stale: holding level, climbing slowly");
                         }
+                        if !told_stale {
+                            told_stale = true;
+                            status.say(MavSeverity::MAV_SEVERITY_WARNING, "telemetry stale: holding, climbing");
+                        }
                     }
                     continue;
                 }
+                told_stale = false;
                 let Some(mut m) = usable else {
                     report.stale_telemetry_steps += 1;
                     continue;
                 };
                 // Over the deck, a downward rangefinder corrects the autopilot's height.
-                let (roll, pitch) = tel.attitude.as_ref().map_or((0.0, 0.0), |a| (a.roll.into(), a.pitch.into()));
+                let (roll, pitch) = tel.attitude.as_ref().map_or((0.0, 0.0), |(_, a)| (a.roll.into(), a.pitch.into()));
                 m.vertical.h = tel.deck_height.correct(t, m.vertical.h, roll, pitch, over_deck);
                 last_height = Some(m.vertical.h);
                 if phase == Phase::WaitingTelemetry {
-                    set_phase(&mut phase, Phase::Streaming, t);
+                    set_phase(&mut phase, Phase::Streaming, t, &mut status);
                 }
                 // Airborne: armed, not reported on the ground, and up. A disarmed vehicle is on
                 // the ground whatever its estimate says (PX4's EKF reads a metre of height
@@ -427,7 +457,7 @@ pub async fn run(
                             if tel.armed && opts.allow_arm {
                                 send_mav!(mav::arm(sys, false));
                             }
-                            set_phase(&mut phase, Phase::Done, t);
+                            set_phase(&mut phase, Phase::Done, t, &mut status);
                         }
                         continue;
                     }
@@ -500,9 +530,18 @@ pub async fn run(
                 if let Some(why) = &step.report.failure {
                     warn!(t_s = t, mode = ?step.report.mode, reason = %why, "solve failed");
                 }
-                if matches!(step.report.mode, UavMode::Fallback) {
+                let fallback = matches!(step.report.mode, UavMode::Fallback);
+                if fallback {
                     report.fallback_steps += 1;
                 }
+                if fallback && !told_fallback {
+                    status.say(MavSeverity::MAV_SEVERITY_WARNING, "solve failed: following the last plan");
+                }
+                told_fallback = fallback;
+                if step.report.peer_lost && !told_peer_lost {
+                    status.say(MavSeverity::MAV_SEVERITY_WARNING, "boat link lost: climbing to safe height");
+                }
+                told_peer_lost = step.report.peer_lost;
                 let setpoint = mav::attitude_target(&step.attitude, &thrust, sys, (t * 1e3) as u32);
                 send_mav!(setpoint);
                 latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
@@ -544,11 +583,11 @@ pub async fn run(
                     if tel.mode == Some(Mode::External) && tel.armed {
                         if airborne && !seen_disarmed {
                             report.active_since_s = Some(t);
-                            set_phase(&mut phase, Phase::Active, t);
+                            set_phase(&mut phase, Phase::Active, t, &mut status);
                         } else {
                             info!(target_m = takeoff_height, "taking off: level climb before the MPC flies");
                             report.takeoff_since_s = Some(t);
-                            set_phase(&mut phase, Phase::Takeoff, t);
+                            set_phase(&mut phase, Phase::Takeoff, t, &mut status);
                         }
                     } else if !params_taken {
                         // The thrust mapping depends on the autopilot's parameters: read
@@ -569,6 +608,10 @@ pub async fn run(
                             }
                             if let Some(why) = tel.params.refusal(opts.autopilot, config.timing.ts_s) {
                                 warn!("refusing to take control: {why}");
+                                status.say(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("refused: {why}"));
+                                while let Some((severity, text)) = status.poll(t) {
+                                    send_mav!(mav::statustext(severity, &text));
+                                }
                                 report.refused = Some(why);
                                 exit_cause = ExitCause::Refused;
                                 break;
@@ -587,7 +630,7 @@ pub async fn run(
                     }
                 } else if phase == Phase::Takeoff && m.vertical.h >= takeoff_height - TAKEOFF_DONE_BELOW_M {
                     report.active_since_s = Some(t);
-                    set_phase(&mut phase, Phase::Active, t);
+                    set_phase(&mut phase, Phase::Active, t, &mut status);
                 }
                 // Landed: at the landed height, having been airborne, within the landing
                 // radius of a boat estimate that is not older than the lost-link limit.
@@ -609,7 +652,8 @@ pub async fn run(
                     report.landed_distance_m = Some(d);
                     report.landed_boat_age_s = Some(age);
                     info!(distance_m = d, boat_age_s = age, "at the landed height on the deck");
-                    set_phase(&mut phase, Phase::Touchdown, t);
+                    status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("on deck {d:.2} m off centre"));
+                    set_phase(&mut phase, Phase::Touchdown, t, &mut status);
                 }
                 // Contact: the autopilot says so, or the drone is at the deck and no longer
                 // descending; or the touchdown takes too long. Then the autopilot's own
@@ -627,6 +671,7 @@ pub async fn run(
                     };
                     if let Some(evidence) = contact {
                         info!(evidence, "deck contact");
+                        status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("contact ({evidence}): LAND"));
                         report.contact_evidence = Some(evidence);
                         // The boat holds its course until now: the drone's last steps need
                         // fresh boat data.
@@ -634,7 +679,7 @@ pub async fn run(
                         link.flush(&peer_socket, opts.peer).await;
                         last_mode_request = t;
                         send_mav!(Mode::Land.request(opts.autopilot, sys));
-                        set_phase(&mut phase, Phase::Handover, t);
+                        set_phase(&mut phase, Phase::Handover, t, &mut status);
                     }
                 }
             }
@@ -697,10 +742,9 @@ pub async fn run(
             }
             item = mav.recv() => {
                 match item {
-                    Some(Inbound::Message { system_id, message, .. }) => {
-                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
-                        if let Some(id) = tel.system_id {
-                            mav.set_system_id(id);
+                    Some(Inbound::Message { system_id, component_id, message }) => {
+                        if take_in(&mut lock, system_id, component_id, &message, &mut mav) {
+                            on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
                         }
                     }
                     Some(Inbound::Error(e)) => {
@@ -759,8 +803,19 @@ pub async fn run(
             cause = exit_cause.name(),
             "leaving the vehicle to the autopilot"
         );
+        let asked = exit
+            .report(opts.autopilot)
+            .mode_requested
+            .unwrap_or_default();
+        status.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("exit {}: {asked}", exit_cause.name()),
+        );
         loop {
             let t = now_s();
+            while let Some((severity, text)) = status.poll(t) {
+                send_mav!(mav::statustext(severity, &text));
+            }
             while let Some(action) = exit.poll_action(t) {
                 match action {
                     ExitAction::RequestMode(m) => send_mav!(m.request(opts.autopilot, sys)),
@@ -781,11 +836,13 @@ pub async fn run(
                 biased;
                 _ = tokio::time::sleep_until(wake) => {}
                 item = mav.recv() => match item {
-                    Some(Inbound::Message { system_id, message, .. }) => {
-                        let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
-                        on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
-                        if heartbeat {
-                            exit.handle_heartbeat(now_s(), tel.mode);
+                    Some(Inbound::Message { system_id, component_id, message }) => {
+                        if take_in(&mut lock, system_id, component_id, &message, &mut mav) {
+                            let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
+                            on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
+                            if heartbeat {
+                                exit.handle_heartbeat(now_s(), tel.mode);
+                            }
                         }
                     }
                     Some(_) => {}
@@ -811,6 +868,8 @@ pub async fn run(
         }
     }
     report.exit = Some(exit);
+    report.statustext = status.stats().clone();
+    report.vehicle_lock = lock.stats().clone();
     report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
     report.rangefinder = tel.deck_height.report();
@@ -825,6 +884,33 @@ pub async fn run(
     Ok(report)
 }
 
+/// Whether a frame is the locked vehicle's (`mission::telemetry`): locks on the first
+/// acceptable HEARTBEAT (and points the link at it), names a refused one now and then.
+fn take_in(
+    lock: &mut VehicleLock,
+    system_id: u32,
+    component_id: u8,
+    message: &MavMessage,
+    mav: &mut MavIo,
+) -> bool {
+    match lock.check(system_id, component_id, message) {
+        telemetry::Verdict::Take => true,
+        telemetry::Verdict::Locked(id) => {
+            info!(system_id = id, "locked onto the autopilot");
+            mav.set_system_id(id);
+            true
+        }
+        telemetry::Verdict::Foreign => false,
+        telemetry::Verdict::Refused(why) => {
+            let n = lock.stats().refused_heartbeats;
+            if n == 1 || n.is_multiple_of(30) {
+                warn!(system_id, reason = ?why, count = n, "HEARTBEAT from an autopilot this profile cannot fly: ignored (check --autopilot)");
+            }
+            false
+        }
+    }
+}
+
 /// Fuzzing entry for the MAVLink input path: frames parsed from `bytes` as the reader task
 /// does (MAVLink 1 and 2, CRC-checked), each message folded into the daemon's telemetry, and
 /// the telemetry turned into a measurement and passed through the gate, as a control step
@@ -834,6 +920,7 @@ pub fn fuzz_mavlink_input(bytes: &[u8]) {
     use mavlink::Message;
     let mut tel = Telemetry::default();
     let mut gate = TelemetryGate::default();
+    let mut lock = VehicleLock::new(Autopilot::Ardupilot);
     let frames = Frames {
         origin_enu_m: [0.0; 3],
         deck_height_m: 0.0,
@@ -854,11 +941,18 @@ pub fn fuzz_mavlink_input(bytes: &[u8]) {
             continue;
         }
         if let Ok(msg) = MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-            on_mavlink(raw.system_id(), msg, t, &mut tel, Autopilot::Ardupilot);
+            let verdict = lock.check(raw.system_id(), raw.component_id(), &msg);
+            if matches!(
+                verdict,
+                telemetry::Verdict::Take | telemetry::Verdict::Locked(_)
+            ) {
+                on_mavlink(raw.system_id(), msg, t, &mut tel, Autopilot::Ardupilot);
+            }
         }
         t += 0.05;
         if let Some((_, pos)) = &tel.position
-            && let Some(m) = mav::measurement(pos, tel.attitude.as_ref(), &frames)
+            && let Some((_, att)) = &tel.attitude
+            && let Some(m) = mav::measurement(pos, att, &frames)
         {
             let _ = gate.check(t, dead_reckoned(m, 0.01));
         }
@@ -983,9 +1077,16 @@ impl Phase {
     }
 }
 
-fn set_phase(phase: &mut Phase, next: Phase, t: f64) {
+/// Moves to `next`, logged and told to the operator (STATUSTEXT).
+fn set_phase(phase: &mut Phase, next: Phase, t: f64, status: &mut StatusTexts) {
     if *phase != next {
         info!(from = ?*phase, to = ?next, t_s = t, "phase");
+        let severity = match next {
+            Phase::Released => MavSeverity::MAV_SEVERITY_WARNING,
+            Phase::WaitingTelemetry | Phase::Streaming => MavSeverity::MAV_SEVERITY_INFO,
+            _ => MavSeverity::MAV_SEVERITY_NOTICE,
+        };
+        status.say(severity, &format!("phase {}", next.name()));
         *phase = next;
     }
 }
@@ -1011,7 +1112,7 @@ fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut Telemetry, autopilot:
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
         }
         MavMessage::LOCAL_POSITION_NED(p) => tel.position = Some((t, p)),
-        MavMessage::ATTITUDE(a) => tel.attitude = Some(a),
+        MavMessage::ATTITUDE(a) => tel.attitude = Some((t, a)),
         MavMessage::GPS_GLOBAL_ORIGIN(o) => {
             let origin = crate::mav::GeoOrigin {
                 lat_e7: o.latitude,

@@ -229,6 +229,7 @@ impl Scenario {
             ("faults.nan_telemetry_s", f.nan_telemetry_s),
             ("faults.absurd_telemetry_s", f.absurd_telemetry_s),
             ("faults.spoofed_position_s", f.spoofed_position_s),
+            ("faults.second_vehicle_s", f.second_vehicle_s),
             ("faults.solver_failure_s", f.solver_failure_s),
             ("faults.solver_timeout_s", f.solver_timeout_s),
         ] {
@@ -329,6 +330,11 @@ pub struct SitlSummary {
     pub autopilot_signing: Option<crate::signing::SigningStats>,
     /// Unsigned position frames an intruder sent (fault `spoofed_position_s`).
     pub spoofed_frames: u64,
+    /// Frames the second vehicle on the link sent (fault `second_vehicle_s`).
+    pub second_vehicle_frames: u64,
+    /// The drone daemon's STATUSTEXT as the simulated autopilot received them (what a ground
+    /// station would show).
+    pub autopilot_statustext: Vec<String>,
     pub solver_failures: u64,
     /// Junk datagrams the flood (`SitlOptions::peer_flood_hz`) sent to the drone's peer port.
     pub flood_datagrams_sent: u64,
@@ -630,6 +636,9 @@ pub async fn run(
     };
     let flood_datagrams_sent = flood.map_or(0, Flood::stop);
     let drone_report = drone_result?;
+    // What the daemon sent last (a STATUSTEXT, a mode request) reaches the autopilot before
+    // it stops.
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     let final_truth = *truth_rx.borrow();
     shutdown.cancel();
     let stats: StreamStats = ap.await??;
@@ -664,6 +673,8 @@ pub async fn run(
         wrong_type_mask: stats.wrong_type_mask,
         unusable_setpoints: stats.unusable_setpoints,
         autopilot_signing: stats.signing,
+        second_vehicle_frames: stats.second_vehicle_frames,
+        autopilot_statustext: stats.statustext.clone(),
         spoofed_frames: stats.spoofed_frames,
         solver_failures: drone_report.solver_failures + boat_report.solver_failures,
         flood_datagrams_sent,

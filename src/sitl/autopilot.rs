@@ -115,6 +115,12 @@ pub struct AutopilotFaults {
     /// one 3 m further north, from the same system and component. Only signing (scenario
     /// `mavlink_signing = true`) tells the two apart.
     pub spoofed_position_s: Option<[f64; 2]>,
+    /// A second vehicle on the link in [from, to): system [`SECOND_VEHICLE_SYSTEM_ID`], an
+    /// ArduCopter/PX4 quadrotor of the same profile, disarmed in its position hold, sends
+    /// HEARTBEAT, LOCAL_POSITION_NED (10 m east of the drone) and ATTITUDE beside the
+    /// autopilot's own, as on a shared router. Only the daemon's vehicle lock tells them
+    /// apart.
+    pub second_vehicle_s: Option<[f64; 2]>,
     /// Not the autopilot's: every solve of the drone daemon fails in [from, to) (as
     /// MaxIterations), as a solver bug or a corrupt problem would.
     pub solver_failure_s: Option<[f64; 2]>,
@@ -125,6 +131,9 @@ pub struct AutopilotFaults {
     /// Ctrl-C (its exit hand-over is what is under test).
     pub daemon_stop_at_s: Option<f64>,
 }
+
+/// The system id of the fault `second_vehicle_s`'s vehicle.
+pub const SECOND_VEHICLE_SYSTEM_ID: u8 = 2;
 
 fn within(window: Option<[f64; 2]>, t: f64) -> bool {
     window.is_some_and(|[a, b]| t >= a && t < b)
@@ -169,6 +178,10 @@ pub struct StreamStats {
     pub parse_errors: u64,
     /// Unsigned LOCAL_POSITION_NED frames the intruder fault sent.
     pub spoofed_frames: u64,
+    /// Frames the second vehicle (fault `second_vehicle_s`) sent.
+    pub second_vehicle_frames: u64,
+    /// STATUSTEXT the companion sent, as the autopilot would show them (the first 200).
+    pub statustext: Vec<String>,
     /// With signing: what the autopilot signed, accepted and refused.
     pub signing: Option<crate::signing::SigningStats>,
 }
@@ -286,6 +299,7 @@ pub async fn run(
         ..Default::default()
     };
     let mut seq: u8 = 0;
+    let mut second_seq: u8 = 0;
     let mut rng = ChaCha8Rng::seed_from_u64(setup.seed);
     let mut gust = Vector3::zeros();
     let mut on_surface_since: Option<f64> = None;
@@ -369,8 +383,31 @@ pub async fn run(
                 truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
                 if let Some(to) = peer {
                     let spoofing = within(faults.spoofed_position_s, t);
+                    let second = within(faults.second_vehicle_s, t);
                     for msg in telemetry(t, boot_t, &mut rates, &state, mode, armed, &setup, &mut rng) {
                         send(&socket, to, setup.system_id, &mut seq, &msg, signer.as_mut()).await;
+                        if second {
+                            let other = match &msg {
+                                MavMessage::HEARTBEAT(h) => Some(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                                    custom_mode: Mode::Hold.custom_mode(setup.autopilot),
+                                    base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                    ..*h
+                                })),
+                                MavMessage::LOCAL_POSITION_NED(p) => Some(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                                    y: p.y + 10.0,
+                                    vx: 0.0,
+                                    vy: 0.0,
+                                    vz: 0.0,
+                                    ..*p
+                                })),
+                                MavMessage::ATTITUDE(a) => Some(MavMessage::ATTITUDE(ATTITUDE_DATA { yaw: a.yaw + 1.0, ..*a })),
+                                _ => None,
+                            };
+                            if let Some(other) = other {
+                                send(&socket, to, SECOND_VEHICLE_SYSTEM_ID, &mut second_seq, &other, None).await;
+                                stats.second_vehicle_frames += 1;
+                            }
+                        }
                         if let (true, MavMessage::LOCAL_POSITION_NED(p)) = (spoofing, &msg) {
                             let spoof = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                                 x: p.x + 3.0,
@@ -432,6 +469,15 @@ fn handle(
     stats: &mut StreamStats,
 ) -> Option<MavMessage> {
     match msg {
+        MavMessage::STATUSTEXT(st) => {
+            if stats.statustext.len() < 200 {
+                let text = String::from_utf8_lossy(&st.text.to_vec())
+                    .trim_end_matches('\0')
+                    .to_string();
+                stats.statustext.push(text);
+            }
+            None
+        }
         MavMessage::SET_ATTITUDE_TARGET(sp) => {
             if sp.target_system != setup.system_id {
                 return None;
