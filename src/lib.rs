@@ -16,6 +16,7 @@ pub mod config;
 pub mod control;
 pub mod feedback;
 pub mod identify;
+pub mod logsink;
 pub mod mav;
 pub mod mission;
 pub mod model;

@@ -161,6 +161,8 @@ pub enum Rejection {
     Replayed { timestamp: u64, last: u64 },
     #[error("a new stream whose timestamp {timestamp} is more than a minute behind ours, {ours}")]
     StaleStream { timestamp: u64, ours: u64 },
+    #[error("the signer is unusable (a thread panicked holding it): refused, fail closed")]
+    SignerUnavailable,
 }
 
 /// Counts of what the signing layer did (in daemon reports).
@@ -174,11 +176,17 @@ pub struct SigningStats {
     pub rejected_bad_signature: u64,
     /// Replays and streams too far in the past.
     pub rejected_replay: u64,
+    /// Frames not sent, or refused on arrival, because the signer was unusable (a poisoned
+    /// lock): the link fails closed rather than sending unsigned or reading unchecked.
+    pub fail_closed: u64,
 }
 
 impl SigningStats {
     pub fn rejected(&self) -> u64 {
-        self.rejected_unsigned + self.rejected_bad_signature + self.rejected_replay
+        self.rejected_unsigned
+            + self.rejected_bad_signature
+            + self.rejected_replay
+            + self.fail_closed
     }
 }
 
@@ -273,6 +281,7 @@ impl Signer {
             Err(Rejection::Replayed { .. } | Rejection::StaleStream { .. }) => {
                 self.stats.rejected_replay += 1
             }
+            Err(Rejection::SignerUnavailable) => self.stats.fail_closed += 1,
         }
         verdict
     }

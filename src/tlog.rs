@@ -135,43 +135,59 @@ impl Drop for LogFile {
     }
 }
 
-/// Writes MAVLink frames as `.tlog` records.
+/// Writes MAVLink frames as `.tlog` records, on its own writer thread
+/// ([`crate::logsink`]): the owner closes it; [`TlogHandle`]s write from anywhere.
 #[derive(Debug)]
 pub struct TlogWriter {
-    file: LogFile,
-    frames: u64,
+    sink: crate::logsink::LogSink,
 }
 
 impl TlogWriter {
     pub fn create(path: &Path) -> io::Result<Self> {
         Ok(Self {
-            file: LogFile::create(path, DEFAULT_ROTATE_BYTES)?,
-            frames: 0,
+            sink: crate::logsink::LogSink::create(path, DEFAULT_ROTATE_BYTES)?,
         })
     }
 
+    /// A handle to write through (cheap to clone, never blocks).
+    pub fn handle(&self) -> TlogHandle {
+        TlogHandle(self.sink.handle())
+    }
+
+    /// Flushes and stops the writer: what it wrote and dropped.
+    pub fn close(self) -> crate::logsink::LogStats {
+        self.sink.close()
+    }
+}
+
+/// Where `.tlog` records are handed over (to the writer thread of a [`TlogWriter`]).
+#[derive(Clone, Debug)]
+pub struct TlogHandle(crate::logsink::LogHandle);
+
+impl TlogHandle {
     /// Records one raw frame received or sent at `unix_us`.
-    pub fn record_frame(&mut self, unix_us: u64, frame: &[u8]) {
+    pub fn record_frame(&self, unix_us: u64, frame: &[u8]) {
         let mut record = Vec::with_capacity(8 + frame.len());
         record.extend_from_slice(&unix_us.to_be_bytes());
         record.extend_from_slice(frame);
-        self.file.write(&record);
-        self.frames += 1;
+        self.0.write(record);
     }
 
     /// Records `message` as the MAVLink 2 frame it is (unsigned) with `header`.
-    pub fn record_message(&mut self, unix_us: u64, header: MavHeader, message: &MavMessage) {
+    pub fn record_message(&self, unix_us: u64, header: MavHeader, message: &MavMessage) {
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message(header, message);
         self.record_frame(unix_us, raw.raw_bytes());
     }
 
+    /// Frames handed to the writer.
     pub fn frames(&self) -> u64 {
-        self.frames
+        self.0.records()
     }
 
-    pub fn flush(&mut self) {
-        self.file.flush();
+    /// Frames dropped because the writer was behind.
+    pub fn dropped(&self) -> u64 {
+        self.0.dropped()
     }
 }
 

@@ -1,5 +1,7 @@
-//! One SITL landing in real time (`Clock::Wall`): the setpoint stream as the simulated
-//! autopilot receives it — 20 ± 1 Hz, no gap over 100 ms — with solve times counting.
+//! One SITL landing in real time (`Clock::Wall`) with logs on: the setpoint stream as the
+//! simulated autopilot receives it — 20 ± 1 Hz, no gap over 100 ms — with solve times
+//! counting, while the `.tlog` and the decision logs are written on their own threads
+//! (`rendezvous::logsink`), complete, nothing dropped.
 //!
 //! A test binary of its own, so that cargo runs it alone, not beside the simulated-clock
 //! flights of `tests/sitl.rs` that keep both cores busy.
@@ -11,16 +13,34 @@ use rendezvous::runtime::sitl::{self, Clock, Scenario, SitlOptions};
 fn real_time_stream_is_20_hz_without_gaps() {
     let mut config = Config::default();
     config.mpc.algorithm = Algorithm::Centralised;
+    let logs = std::env::temp_dir().join(format!("rendezvous-realtime-{}", std::process::id()));
     let s = sitl::fly(
         config,
         Scenario::thesis(),
         SitlOptions {
             clock: Clock::Wall,
-            log_dir: None,
+            log_dir: Some(logs.clone()),
             peer_flood_hz: None,
         },
     )
     .unwrap();
+    let dir = s.flight_dir.clone().expect("a flight folder");
+    let decisions = std::fs::read_to_string(dir.join("drone.decisions.jsonl")).unwrap();
+    let tlog = std::fs::metadata(dir.join("drone.tlog")).unwrap().len();
+    eprintln!(
+        "logs: {} decision records, .tlog {tlog} bytes ({} frames), {} dropped",
+        decisions.lines().count(),
+        s.drone.tlog_frames,
+        s.drone.log_records_dropped
+    );
+    assert_eq!(s.drone.log_records_dropped, 0);
+    assert_eq!(s.boat.log_records_dropped, 0);
+    assert!(
+        decisions.lines().count() as u64 + 5 >= s.drone.steps,
+        "decision records missing"
+    );
+    assert!(s.drone.tlog_frames > s.setpoints_sent && tlog > 0);
+    let _ = std::fs::remove_dir_all(&logs);
     eprintln!(
         "real time: landed={} in {:?} s, violation {:.3} m, {} setpoints at {:.2} Hz, gap {:.1} ms, failures {}",
         s.landed,

@@ -95,6 +95,9 @@ pub struct BoatReport {
     pub link: LinkStats,
     /// Errors reading the peer socket (counted; the drone's staleness is the failsafe).
     pub peer_socket_errors: u64,
+    /// Decision records (and with `--mavlink`, `.tlog` frames) dropped because a log's writer
+    /// thread fell behind (`crate::logsink`).
+    pub log_records_dropped: u64,
     /// Why the daemon stopped (`peer_finished`, `shutdown`, `mission_timeout`,
     /// `mavlink_closed`, `failure`); with `--mavlink`, a boat it was driving is left in HOLD.
     pub exit_cause: Option<ExitCause>,
@@ -436,10 +439,11 @@ pub async fn run(
                 .await;
         }
         report.mavlink_signing = mav.signing_stats();
+        report.log_records_dropped += mav.dropped_log_frames();
         mav.close().await;
     }
-    if let Some(d) = decisions.as_mut() {
-        d.flush();
+    if let Some(d) = decisions.take() {
+        report.log_records_dropped += super::drone::close_log(d).await;
     }
     report.solver_failures = usv.failures();
     report.link = link.stats.clone();

@@ -167,6 +167,9 @@ pub struct DroneReport {
     /// The downward rangefinder's correction of the height over the deck
     /// ([`crate::rangefinder`]); `null` when no reading was used.
     pub rangefinder: Option<crate::rangefinder::RangefinderReport>,
+    /// Log records (`.tlog` frames, decision records) dropped because a log's writer thread
+    /// fell behind (`crate::logsink`): the control loop never waits for a disk.
+    pub log_records_dropped: u64,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: LinkStats,
@@ -270,6 +273,7 @@ pub async fn run(
         refused: None,
         rangefinder: None,
         tlog_frames: 0,
+        log_records_dropped: 0,
         link: LinkStats::default(),
     };
     let mut control = tokio::time::interval(Duration::from_secs_f64(ts));
@@ -872,16 +876,31 @@ pub async fn run(
     report.vehicle_lock = lock.stats().clone();
     report.setpoint_latency_ms = crate::review::Percentiles::of(&latencies_ms);
     report.tlog_frames = mav.logged_frames();
+    report.log_records_dropped = mav.dropped_log_frames();
     report.rangefinder = tel.deck_height.report();
     report.mavlink_signing = mav.signing_stats();
     mav.close().await;
-    if let Some(d) = decisions.as_mut() {
-        d.flush();
+    if let Some(d) = decisions.take() {
+        report.log_records_dropped += close_log(d).await;
     }
     report.phase = phase;
     report.solver_failures = uav.failures();
     report.link = link.stats.clone();
     Ok(report)
+}
+
+/// Closes a decision log off the runtime's threads (the writer is joined): records dropped.
+pub(crate) async fn close_log(log: JsonLog) -> u64 {
+    let stats = tokio::task::spawn_blocking(move || log.close()).await;
+    match stats {
+        Ok(s) => {
+            if let Some(e) = &s.error {
+                warn!(error = %e, "a decision log could not be written in full");
+            }
+            s.dropped
+        }
+        Err(_) => 0,
+    }
 }
 
 /// Whether a frame is the locked vehicle's (`mission::telemetry`): locks on the first

@@ -23,7 +23,7 @@ use crate::control::uav::UavStep;
 use crate::control::usv::UsvStep;
 use crate::plan::PlanarState;
 use crate::qp::SolveInfo;
-use crate::tlog::{DEFAULT_ROTATE_BYTES, LogFile, TlogWriter};
+use crate::tlog::{DEFAULT_ROTATE_BYTES, TlogWriter};
 
 pub const DRONE_TLOG: &str = "drone.tlog";
 pub const BOAT_TLOG: &str = "boat.tlog";
@@ -80,31 +80,44 @@ pub fn open_tlog(dir: Option<&Path>, name: &str) -> std::io::Result<Option<TlogW
     dir.map(|d| TlogWriter::create(&d.join(name))).transpose()
 }
 
-/// A JSON-lines log: one serialised record a line.
+/// A JSON-lines log: one serialised record a line, written on its own thread
+/// ([`crate::logsink`]): the control loop serialises and hands over, nothing more.
 #[derive(Debug)]
 pub struct JsonLog {
-    file: LogFile,
+    sink: crate::logsink::LogSink,
+    handle: crate::logsink::LogHandle,
 }
 
 impl JsonLog {
     /// Opens `name` in `dir`, if logging.
     pub fn open(dir: Option<&Path>, name: &str) -> std::io::Result<Option<Self>> {
-        dir.map(|d| LogFile::create(&d.join(name), DEFAULT_ROTATE_BYTES).map(|file| Self { file }))
-            .transpose()
+        dir.map(|d| {
+            crate::logsink::LogSink::create(&d.join(name), DEFAULT_ROTATE_BYTES).map(|sink| {
+                let handle = sink.handle();
+                Self { sink, handle }
+            })
+        })
+        .transpose()
     }
 
     pub fn write<T: Serialize>(&mut self, record: &T) {
         match serde_json::to_vec(record) {
             Ok(mut line) => {
                 line.push(b'\n');
-                self.file.write(&line);
+                self.handle.write(line);
             }
             Err(e) => tracing::warn!(error = %e, "decision record not serialisable"),
         }
     }
 
+    /// Asks the writer to flush (it also does every second on its own).
     pub fn flush(&mut self) {
-        self.file.flush();
+        self.handle.flush();
+    }
+
+    /// Flushes and stops the writer: what it wrote and dropped.
+    pub fn close(self) -> crate::logsink::LogStats {
+        self.sink.close()
     }
 }
 

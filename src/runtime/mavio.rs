@@ -18,10 +18,10 @@ use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MavHeader, Message};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
-use tracing::warn;
+use tracing::{error, warn};
 
 use crate::signing::{Rejection, Signer, SigningStats};
-use crate::tlog::TlogWriter;
+use crate::tlog::{TlogHandle, TlogWriter};
 
 /// What the reader delivers.
 // Messages are the common case; boxing them to shrink the rare error variant would cost an
@@ -78,8 +78,12 @@ pub struct MavIo {
     rx: mpsc::Receiver<Inbound>,
     stop: CancellationToken,
     reader: tokio::task::JoinHandle<()>,
-    tlog: Option<Arc<Mutex<TlogWriter>>>,
+    tlog: Option<TlogWriter>,
+    tlog_handle: Option<TlogHandle>,
     signer: Option<Arc<Mutex<Signer>>>,
+    /// Frames not sent or refused because the signer was unusable (a poisoned lock): the
+    /// link fails closed.
+    fail_closed: Arc<std::sync::atomic::AtomicU64>,
     clock: UnixClock,
     system_id: u8,
     component_id: u8,
@@ -103,15 +107,17 @@ impl MavIo {
                 .await
                 .map_err(|e| anyhow::anyhow!("cannot open MAVLink connection {address}: {e}"))?,
         );
-        let tlog = tlog.map(|t| Arc::new(Mutex::new(t)));
+        let tlog_handle = tlog.as_ref().map(TlogWriter::handle);
         let signer = signer.map(|s| Arc::new(Mutex::new(s)));
+        let fail_closed = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let (tx, rx) = mpsc::channel(256);
         let stop = CancellationToken::new();
         let reader = tokio::spawn(read_loop(
             conn.clone(),
             tx,
-            tlog.clone(),
+            tlog_handle.clone(),
             signer.clone(),
+            fail_closed.clone(),
             clock,
             stop.clone(),
         ));
@@ -121,7 +127,9 @@ impl MavIo {
             stop,
             reader,
             tlog,
+            tlog_handle,
             signer,
+            fail_closed,
             clock,
             system_id,
             component_id,
@@ -143,13 +151,23 @@ impl MavIo {
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
-        let signed = self
-            .signer
-            .as_ref()
-            .and_then(|s| s.lock().ok().map(|mut s| s.sign(header, message)));
-        if let Some(t) = &self.tlog
-            && let Ok(mut t) = t.lock()
-        {
+        let signed = match sign(self.signer.as_deref(), header, message) {
+            Ok(signed) => signed,
+            Err(FailClosed) => {
+                let n = self
+                    .fail_closed
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if n.is_power_of_two() || n == 0 {
+                    error!(
+                        message = message.message_name(),
+                        count = n + 1,
+                        "the signer is unusable: frame not sent (fail closed)"
+                    );
+                }
+                return;
+            }
+        };
+        if let Some(t) = &self.tlog_handle {
             match &signed {
                 Some(raw) => t.record_frame(self.clock.now_us(), raw.raw_bytes()),
                 None => t.record_message(self.clock.now_us(), header, message),
@@ -183,38 +201,78 @@ impl MavIo {
         }
     }
 
-    /// What the signing layer signed, accepted and refused (`None` without signing).
+    /// What the signing layer signed, accepted and refused (`None` without signing); with a
+    /// poisoned signer, only the frames refused because of it.
     pub fn signing_stats(&self) -> Option<SigningStats> {
-        self.signer
-            .as_ref()
-            .and_then(|s| s.lock().ok().map(|s| s.stats()))
+        self.signer.as_ref().map(|s| {
+            let mut stats = s.lock().map(|s| s.stats()).unwrap_or_default();
+            stats.fail_closed = self.fail_closed.load(std::sync::atomic::Ordering::Relaxed);
+            stats
+        })
     }
 
     /// Frames logged so far (0 without a `.tlog`).
     pub fn logged_frames(&self) -> u64 {
-        self.tlog
-            .as_ref()
-            .and_then(|t| t.lock().ok().map(|t| t.frames()))
-            .unwrap_or(0)
+        self.tlog_handle.as_ref().map_or(0, TlogHandle::frames)
     }
 
-    /// Stops the reader and flushes the `.tlog`.
+    /// Frames the `.tlog` writer could not keep up with (dropped, counted).
+    pub fn dropped_log_frames(&self) -> u64 {
+        self.tlog_handle.as_ref().map_or(0, TlogHandle::dropped)
+    }
+
+    /// Stops the reader, then flushes and closes the `.tlog` (off the control path: the
+    /// flight is over).
     pub async fn close(self) {
         self.stop.cancel();
         let _ = self.reader.await;
-        if let Some(t) = &self.tlog
-            && let Ok(mut t) = t.lock()
-        {
-            t.flush();
+        if let Some(t) = self.tlog {
+            let stats = tokio::task::spawn_blocking(move || t.close()).await;
+            if let Ok(crate::logsink::LogStats { error: Some(e), .. }) = stats {
+                warn!(error = %e, "the .tlog could not be written in full");
+            }
         }
+    }
+}
+
+/// The signer could not be used (its lock is poisoned: a thread panicked holding it).
+#[derive(Debug, PartialEq, Eq)]
+pub struct FailClosed;
+
+/// `message` signed if the link signs; an unusable signer refuses rather than sending the
+/// frame unsigned.
+pub fn sign(
+    signer: Option<&Mutex<Signer>>,
+    header: MavHeader,
+    message: &MavMessage,
+) -> Result<Option<mavlink::MAVLinkV2MessageRaw>, FailClosed> {
+    match signer {
+        None => Ok(None),
+        Some(s) => s
+            .lock()
+            .map(|mut s| Some(s.sign(header, message)))
+            .map_err(|_| FailClosed),
+    }
+}
+
+/// Whether an incoming frame passes the signing checks; an unusable signer refuses it rather
+/// than letting it in unchecked.
+pub fn check(signer: Option<&Mutex<Signer>>, raw: &MAVLinkMessageRaw) -> Result<(), Rejection> {
+    match signer {
+        None => Ok(()),
+        Some(s) => s
+            .lock()
+            .map_err(|_| Rejection::SignerUnavailable)
+            .and_then(|mut s| s.check(raw)),
     }
 }
 
 async fn read_loop(
     conn: Arc<Connection>,
     tx: mpsc::Sender<Inbound>,
-    tlog: Option<Arc<Mutex<TlogWriter>>>,
+    tlog: Option<TlogHandle>,
     signer: Option<Arc<Mutex<Signer>>>,
+    fail_closed: Arc<std::sync::atomic::AtomicU64>,
     clock: UnixClock,
     stop: CancellationToken,
 ) {
@@ -224,10 +282,10 @@ async fn read_loop(
             _ = stop.cancelled() => break,
             r = conn.recv_raw() => match r {
                 Ok(raw) => {
-                    let verdict = signer
-                        .as_ref()
-                        .and_then(|s| s.lock().ok().map(|mut s| s.check(&raw)))
-                        .unwrap_or(Ok(()));
+                    let verdict = check(signer.as_deref(), &raw);
+                    if verdict == Err(Rejection::SignerUnavailable) {
+                        fail_closed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
                     if let Err(reason) = verdict {
                         if tx
                             .send(Inbound::Rejected {
@@ -242,9 +300,7 @@ async fn read_loop(
                         }
                         continue;
                     }
-                    if let Some(t) = &tlog
-                        && let Ok(mut t) = t.lock()
-                    {
+                    if let Some(t) = &tlog {
                         let bytes = match &raw {
                             MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
                             MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
@@ -279,5 +335,41 @@ async fn read_loop(
         if tx.send(item).await.is_err() {
             break;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::signing::SigningKey;
+
+    fn poisoned() -> Mutex<Signer> {
+        let m = Mutex::new(Signer::new(SigningKey::from_bytes([7; 32]), 1, false));
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let _guard = m.lock().unwrap();
+            panic!("poison the signer");
+        }));
+        assert!(m.is_poisoned());
+        m
+    }
+
+    /// A poisoned signer neither lets a frame out unsigned nor one in unchecked.
+    #[test]
+    fn a_poisoned_signer_fails_closed_both_ways() {
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        };
+        let msg = crate::mav::onboard_heartbeat();
+        let m = poisoned();
+        assert_eq!(sign(Some(&m), header, &msg).err(), Some(FailClosed));
+        // Unsigned is what a link without signing sends; with one, never.
+        assert!(matches!(sign(None, header, &msg), Ok(None)));
+        let healthy = Mutex::new(Signer::new(SigningKey::from_bytes([7; 32]), 1, false));
+        let raw = sign(Some(&healthy), header, &msg).unwrap().unwrap();
+        let raw = MAVLinkMessageRaw::V2(raw);
+        assert_eq!(check(Some(&m), &raw), Err(Rejection::SignerUnavailable));
+        assert_eq!(check(None, &raw), Ok(()));
     }
 }
