@@ -316,6 +316,9 @@ pub struct Failsafe {
     /// Drone: on exit while commanding, at most this high over the deck [m] the autopilot is
     /// asked to land instead of holding position (`mission::exit`).
     pub exit_land_below_m: f64,
+    /// Drone: keep asking for the external mode after the autopilot refused it or the pilot
+    /// chose another mode (always so with `--allow-arm`).
+    pub keep_requesting_external_mode: bool,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).

@@ -32,7 +32,8 @@ enum Command {
     /// boat daemon and the drone daemon, talking over real loopback sockets in real time.
     ///
     /// Exit status: 0 when the drone landed on the deck with no safety violation over
-    /// 0.05 m and a setpoint stream of 20 ± 1 Hz without a gap over 100 ms; 3 otherwise;
+    /// 0.05 m and a setpoint stream at the control rate 1/Ts ± 1 Hz (20 ± 1 Hz by default)
+    /// without a gap over 100 ms; 3 otherwise;
     /// 1 on an error. (Solver failures are reported: each is handled by the fallback.)
     Sitl(SitlArgs),
     /// The drone's companion daemon: MAVLink to the autopilot, UDP to the boat daemon.
@@ -770,9 +771,6 @@ fn main() -> ExitCode {
     }
 }
 
-/// Largest safety violation [m] that still counts as a safe landing (issue acceptance bound).
-const SAFE_VIOLATION_M: f64 = 0.05;
-
 fn simulate(args: SimulateArgs) -> Result<ExitCode> {
     let mut config = args.control.config()?;
     let s = &mut config.scenario;
@@ -836,9 +834,7 @@ fn simulate(args: SimulateArgs) -> Result<ExitCode> {
     } else {
         print_summary(&summary, config.cascading.feedforward);
     }
-    let safe = summary.landed
-        && summary.max_safety_violation_m <= SAFE_VIOLATION_M
-        && summary.solver_failures == 0;
+    let safe = summary.passes();
     Ok(if safe {
         ExitCode::SUCCESS
     } else {
@@ -875,6 +871,7 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
             "--ardupilot and --px4 run the real autopilot in real time: they need --clock wall"
         );
     }
+    let ts_s = config.ts();
     let summary = sitl_run::runtime(args.clock)?.block_on(async {
         let flight = async {
             match real {
@@ -942,10 +939,7 @@ fn sitl(args: SitlArgs) -> Result<ExitCode> {
             );
         }
     }
-    let ok = summary.landed
-        && summary.max_safety_violation_m <= SAFE_VIOLATION_M
-        && (summary.setpoint_rate_hz - 20.0).abs() <= 1.0
-        && summary.max_setpoint_gap_ms <= 100.0;
+    let ok = summary.passes(ts_s);
     Ok(if ok {
         ExitCode::SUCCESS
     } else {

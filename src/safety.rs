@@ -5,6 +5,21 @@
 
 use crate::config::Config;
 
+/// Largest entry into the unsafe region [m] that still counts as safe: the one pass/fail
+/// bound of every verdict (`sitl`, `simulate`, `review`, `bench`).
+pub const SAFE_VIOLATION_M: f64 = 0.05;
+/// A setpoint gap longer than this while the drone is under control fails the stream [ms].
+pub const MAX_SAFE_GAP_MS: f64 = 100.0;
+/// The setpoint rate must be within this of the control rate 1/Ts [Hz].
+pub const RATE_TOLERANCE_HZ: f64 = 1.0;
+
+/// Whether a setpoint stream of `rate_hz` with its longest gap `gap_ms` is good for the
+/// sampling time `ts_s`: the control rate ± [`RATE_TOLERANCE_HZ`], no gap over
+/// [`MAX_SAFE_GAP_MS`].
+pub fn stream_ok(rate_hz: f64, gap_ms: f64, ts_s: f64) -> bool {
+    (rate_hz - 1.0 / ts_s).abs() <= RATE_TOLERANCE_HZ && gap_ms <= MAX_SAFE_GAP_MS
+}
+
 /// The landing geometry and touchdown limits.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SafetyGeometry {

@@ -101,6 +101,16 @@ pub struct SimSummary {
     pub seed: u64,
 }
 
+impl SimSummary {
+    /// The `simulate` verdict (exit status 0): landed, no entry into the unsafe region over
+    /// `safety::SAFE_VIOLATION_M`, and no solver failure.
+    pub fn passes(&self) -> bool {
+        self.landed
+            && self.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
+            && self.solver_failures == 0
+    }
+}
+
 /// One row of the trace: both vehicles' states and inputs at step k.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TraceRow {

@@ -35,9 +35,21 @@ fn real_time_stream_is_20_hz_without_gaps() {
     );
     assert_eq!(s.drone.log_records_dropped, 0);
     assert_eq!(s.boat.log_records_dropped, 0);
+    // Complete to the end (closing flushed it) and every line whole.
+    let ks: Vec<u64> = decisions
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["k"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert!(ks.windows(2).all(|w| w[1] > w[0]), "records out of order");
+    let last = *ks.last().unwrap();
     assert!(
-        decisions.lines().count() as u64 + 5 >= s.drone.steps,
-        "decision records missing"
+        last + 3 >= s.drone.steps,
+        "last record k {last} of {} steps",
+        s.drone.steps
     );
     assert!(s.drone.tlog_frames > s.setpoints_sent && tlog > 0);
     let _ = std::fs::remove_dir_all(&logs);

@@ -282,8 +282,9 @@ pub struct LandingRow {
     pub thesis_mean_landing_time_s: f64,
 }
 
-/// A landing counts as a success when it lands with no violation over 0.05 m.
-pub const SAFE_VIOLATION_M: f64 = 0.05;
+/// A landing counts as a success when it lands with no violation over this (the library's
+/// one bound, `safety::SAFE_VIOLATION_M`).
+pub use crate::safety::SAFE_VIOLATION_M;
 
 fn landing_row(algorithm: Algorithm, scenario: &str, results: &[SimSummary]) -> LandingRow {
     let ok: Vec<&SimSummary> = results

@@ -7,7 +7,9 @@
 //!   is left in and the requests that get it there.
 //! - [`telemetry`]: which MAVLink frames are the vehicle's (one autopilot, locked).
 //! - [`status`]: what the operator is told (STATUSTEXT), rate-limited.
+//! - [`request`]: asking for the external mode, and when the pilot's "no" stops it.
 
 pub mod exit;
+pub mod request;
 pub mod status;
 pub mod telemetry;

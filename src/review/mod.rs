@@ -37,10 +37,7 @@ use crate::runtime::flightlog::{
 use crate::safety::SafetyGeometry;
 use crate::tlog::{TlogRead, TlogRecord, read_tlog_file};
 
-/// Largest entry into the unsafe region [m] that still counts as safe.
-pub const SAFE_VIOLATION_M: f64 = 0.05;
-/// A setpoint gap longer than this while the drone is under control is a violation [ms].
-pub const MAX_SAFE_GAP_MS: f64 = 100.0;
+pub use crate::safety::{MAX_SAFE_GAP_MS, SAFE_VIOLATION_M};
 
 /// Why a review could not start at all (anything less gives partial results).
 #[derive(Debug, Error)]

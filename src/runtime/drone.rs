@@ -30,6 +30,7 @@ use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::mission::exit::{ExitAction, ExitCause, ExitHandover, ExitOutcome, VehicleAtExit};
+use crate::mission::request::ExternalModeRequests;
 use crate::mission::status::StatusTexts;
 use crate::mission::telemetry::{self, VehicleLock};
 use crate::wire::{Key, Role};
@@ -164,6 +165,9 @@ pub struct DroneReport {
     pub autopilot_param_warnings: Vec<String>,
     /// Why the daemon refused to take control (a parameter the mapping cannot work with).
     pub refused: Option<String>,
+    /// Why the daemon stopped asking for the external mode: the autopilot refused it or
+    /// the pilot chose another mode (`mission::request`).
+    pub external_mode_refused: Option<crate::mission::request::StopReason>,
     /// The downward rangefinder's correction of the height over the deck
     /// ([`crate::rangefinder`]); `null` when no reading was used.
     pub rangefinder: Option<crate::rangefinder::RangefinderReport>,
@@ -271,6 +275,7 @@ pub async fn run(
         vehicle_lock: Default::default(),
         statustext: Default::default(),
         refused: None,
+        external_mode_refused: None,
         rangefinder: None,
         tlog_frames: 0,
         log_records_dropped: 0,
@@ -316,6 +321,8 @@ pub async fn run(
     let exit_cause: ExitCause;
     let mut lock = VehicleLock::new(opts.autopilot);
     let mut status = StatusTexts::default();
+    let mut requests =
+        ExternalModeRequests::new(opts.allow_arm || config.failsafe.keep_requesting_external_mode);
     // Failsafe episodes already told to the operator (one STATUSTEXT at each start).
     let (mut told_stale, mut told_peer_lost, mut told_fallback) = (false, false, false);
     let mut last_height: Option<f64> = None;
@@ -385,7 +392,12 @@ pub async fn run(
                 // autopilot's own position hold.
                 if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming | Phase::Takeoff) {
                     let since = *telemetry_bad_since.get_or_insert(t);
-                    if phase != Phase::Streaming && t - since >= TELEMETRY_LOST_HANDOVER_S {
+                    // Streaming, it is the daemon's problem too once the autopilot is in the
+                    // external mode and armed (the pilot switched while telemetry was stale):
+                    // it would otherwise stream hold setpoints until the mission timeout.
+                    let commanded = phase != Phase::Streaming
+                        || (tel.mode == Some(Mode::External) && tel.armed);
+                    if commanded && t - since >= TELEMETRY_LOST_HANDOVER_S {
                         warn!(
                             stale_s = t - since,
                             "telemetry lost: handing over to the autopilot's position hold"
@@ -621,15 +633,24 @@ pub async fn run(
                                 break;
                             }
                         }
-                    } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST && t - last_mode_request > 1.0 {
-                        last_mode_request = t;
-                        if tel.mode != Some(Mode::External) {
+                    } else if report.setpoints_sent >= SETPOINTS_BEFORE_MODE_REQUEST {
+                        if requests.due(t, tel.mode) {
                             send_mav!(Mode::External.request(opts.autopilot, sys));
-                        } else if opts.allow_arm {
-                            send_mav!(mav::arm(sys, true));
-                        } else if t - last_arm_notice >= 5.0 {
-                            last_arm_notice = t;
-                            info!("in the external mode, disarmed: waiting for the pilot to arm");
+                        } else if tel.mode == Some(Mode::External) && t - last_mode_request > 1.0 {
+                            last_mode_request = t;
+                            if opts.allow_arm {
+                                send_mav!(mav::arm(sys, true));
+                            } else if t - last_arm_notice >= 5.0 {
+                                last_arm_notice = t;
+                                info!("in the external mode, disarmed: waiting for the pilot to arm");
+                            }
+                        }
+                        if let Some(why) = requests.stopped()
+                            && report.external_mode_refused.is_none()
+                        {
+                            warn!(reason = ?why, "the pilot or the autopilot said no to the external mode: no more requests");
+                            status.say(MavSeverity::MAV_SEVERITY_WARNING, "external mode refused: not asking again");
+                            report.external_mode_refused = Some(why.clone());
                         }
                     }
                 } else if phase == Phase::Takeoff && m.vertical.h >= takeoff_height - TAKEOFF_DONE_BELOW_M {
@@ -748,7 +769,18 @@ pub async fn run(
                 match item {
                     Some(Inbound::Message { system_id, component_id, message }) => {
                         if take_in(&mut lock, system_id, component_id, &message, &mut mav) {
+                            // Before control, the answers to the external-mode requests.
+                            let streaming = phase == Phase::Streaming;
+                            if let (true, MavMessage::COMMAND_ACK(a)) = (streaming, &message)
+                                && a.command == mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_DO_SET_MODE
+                            {
+                                requests.handle_ack(a.result);
+                            }
+                            let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
                             on_mavlink(system_id, message, now_s(), &mut tel, opts.autopilot);
+                            if streaming && heartbeat {
+                                requests.handle_mode(tel.mode);
+                            }
                         }
                     }
                     Some(Inbound::Error(e)) => {

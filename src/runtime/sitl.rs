@@ -373,6 +373,15 @@ pub struct RealAutopilot {
 }
 
 impl SitlSummary {
+    /// The `sitl` verdict (exit status 0): landed on the deck, no entry into the unsafe region
+    /// over `safety::SAFE_VIOLATION_M`, and a setpoint stream at the control rate 1/`ts_s`
+    /// ± 1 Hz with no gap over 100 ms (`safety::stream_ok`).
+    pub fn passes(&self, ts_s: f64) -> bool {
+        self.landed
+            && self.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
+            && crate::safety::stream_ok(self.setpoint_rate_hz, self.max_setpoint_gap_ms, ts_s)
+    }
+
     /// Writes the summary into its flight folder (`summary.json`), if it has one.
     pub fn write_to_flight_dir(&self) -> anyhow::Result<()> {
         if let Some(dir) = &self.flight_dir {
