@@ -91,52 +91,26 @@ fn sigterm_mid_descent_leaves_the_autopilot_in_loiter() {
     let (drone_port, boat_port) = (free_port(), free_port());
     let drone_addr = format!("127.0.0.1:{drone_port}");
     let boat_addr = format!("127.0.0.1:{boat_port}");
-    let boat = Daemon(
-        rendezvous()
-            .args([
-                "usv",
-                "--simulated-hull",
-                "--no-log",
-                "--json",
-                "--timeout",
-                "60",
-            ])
-            .args([
-                "--peer",
-                &drone_addr,
-                "--listen",
-                &boat_addr,
-                "--key-file",
-                &key,
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let drone = Daemon(
-        rendezvous()
-            .args([
-                "uav",
-                "--allow-arm",
-                "--no-log",
-                "--json",
-                "--timeout",
-                "60",
-            ])
-            .args(["--mavlink", &format!("udpout:{ap_addr}")])
-            .args([
-                "--peer",
-                &boat_addr,
-                "--listen",
-                &drone_addr,
-                "--key-file",
-                &key,
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
+    // A daemon with its JSON report on stdout and its log discarded.
+    let daemon = |role: &str, extra: &[&str], peer: &str, listen: &str| {
+        Daemon(
+            rendezvous()
+                .args([role, "--no-log", "--json", "--timeout", "60"])
+                .args(extra)
+                .args(["--peer", peer, "--listen", listen, "--key-file", &key])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let boat = daemon("usv", &["--simulated-hull"], &drone_addr, &boat_addr);
+    let mavlink = format!("udpout:{ap_addr}");
+    let drone = daemon(
+        "uav",
+        &["--allow-arm", "--mavlink", &mavlink],
+        &boat_addr,
+        &drone_addr,
     );
     // Mid-descent: the landing takes about 14 s after the daemon takes control (≈ 2 s).
     std::thread::sleep(Duration::from_secs(9));

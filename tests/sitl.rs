@@ -50,6 +50,16 @@ fn assert_good(s: &SitlSummary, what: &str) {
         s.touchdown_distance_m.unwrap() <= 1.0,
         "{what}: off the platform"
     );
+    // The daemon's own verdict agrees, from the boat's latest estimate at contact.
+    assert!(
+        s.drone.landed,
+        "{what}: the daemon did not call it a landing"
+    );
+    assert!(
+        s.drone.contact_distance_m.is_some_and(|d| d <= 1.0),
+        "{what}: contact {:?} m from the boat's estimate",
+        s.drone.contact_distance_m
+    );
     assert!(
         s.touchdown_speed_mps.unwrap() >= -0.5,
         "{what}: hard touchdown"

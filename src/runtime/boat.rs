@@ -389,14 +389,10 @@ pub async fn run(
                 }
             }
             r = socket.recv_from(&mut buf) => {
-                // Counted, never fatal: the drone's staleness is the failsafe.
                 let n = match r {
                     Ok((n, _)) => n,
                     Err(e) => {
-                        report.peer_socket_errors += 1;
-                        if report.peer_socket_errors == 1 || report.peer_socket_errors.is_multiple_of(100) {
-                            warn!(error = %e, count = report.peer_socket_errors, "peer socket error");
-                        }
+                        super::note_peer_socket_error(&mut report.peer_socket_errors, &e);
                         continue;
                     }
                 };

@@ -134,6 +134,9 @@ pub struct DroneReport {
     /// on ground), `stopped_at_deck` (own height ≤ contact height, no longer descending) or
     /// `timeout` (the touchdown phase ran out).
     pub contact_evidence: Option<&'static str>,
+    /// Distance [m] from the boat's latest estimate at contact: `landed` also needs it within
+    /// the landing radius.
+    pub contact_distance_m: Option<f64>,
     pub setpoints_sent: u64,
     /// From each control tick's scheduled instant to its setpoint handed to the MAVLink
     /// socket [ms] (wake-up, solves and all the step does): p50, p99, max.
@@ -258,6 +261,7 @@ pub async fn run(
         landed_distance_m: None,
         landed_boat_age_s: None,
         contact_evidence: None,
+        contact_distance_m: None,
         setpoints_sent: 0,
         setpoint_latency_ms: Default::default(),
         steps: 0,
@@ -695,8 +699,18 @@ pub async fn run(
                         None
                     };
                     if let Some(evidence) = contact {
-                        info!(evidence, "deck contact");
-                        status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("contact ({evidence}): LAND"));
+                        // On the deck means within the landing radius of the boat's latest
+                        // estimate at contact too, not only at the landed height.
+                        report.contact_distance_m = boat_distance;
+                        let on_deck = boat_distance.is_some_and(|d| d <= config.safety.dl_m);
+                        if on_deck {
+                            info!(evidence, distance_m = ?boat_distance, "deck contact");
+                            status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("contact ({evidence}): LAND"));
+                        } else {
+                            report.landed = false;
+                            warn!(evidence, distance_m = ?boat_distance, "contact off the deck: not landed");
+                            status.say(MavSeverity::MAV_SEVERITY_CRITICAL, "contact off the deck: LAND");
+                        }
                         report.contact_evidence = Some(evidence);
                         // The boat holds its course until now: the drone's last steps need
                         // fresh boat data.
@@ -798,15 +812,10 @@ pub async fn run(
                 }
             }
             r = peer_socket.recv_from(&mut buf) => {
-                // A socket error (an ICMP unreachable from a peer that is not up yet, a
-                // full buffer) is counted, never fatal: the peer's staleness is the failsafe.
                 let n = match r {
                     Ok((n, _)) => n,
                     Err(e) => {
-                        report.peer_socket_errors += 1;
-                        if report.peer_socket_errors == 1 || report.peer_socket_errors.is_multiple_of(100) {
-                            warn!(error = %e, count = report.peer_socket_errors, "peer socket error");
-                        }
+                        super::note_peer_socket_error(&mut report.peer_socket_errors, &e);
                         continue;
                     }
                 };

@@ -8,3 +8,13 @@ pub mod flightlog;
 pub mod mavio;
 pub mod peer;
 pub mod sitl;
+
+/// A failed read of the peer socket (an ICMP unreachable from a peer not up yet, a full
+/// buffer): counted in `count`, logged at the first and every 100th, never fatal — the peer's
+/// staleness is the failsafe.
+pub(crate) fn note_peer_socket_error(count: &mut u64, error: &std::io::Error) {
+    *count += 1;
+    if *count == 1 || count.is_multiple_of(100) {
+        tracing::warn!(%error, count = *count, "peer socket error");
+    }
+}
