@@ -30,6 +30,7 @@ use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode};
 use crate::control::{ControlParams, DriverOptions};
 use crate::mav::{self, Autopilot, Frames, Mode, ThrustProfile};
 use crate::mission::exit::{ExitAction, ExitCause, ExitHandover, ExitOutcome, VehicleAtExit};
+use crate::mission::phase::{self, Decision, Facts, Limits};
 use crate::mission::request::ExternalModeRequests;
 use crate::mission::status::StatusTexts;
 use crate::mission::telemetry::{self, VehicleLock};
@@ -40,11 +41,7 @@ use crate::wire::{Key, Role};
 pub const TELEMETRY_LATE_AFTER_S: f64 = 0.25;
 /// Telemetry older than this stops the setpoint stream [s].
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
-/// Below this height above the deck [m], and no longer descending, the drone is on it.
-pub const CONTACT_HEIGHT_M: f64 = 0.03;
-/// The touchdown phase lasts at most this long [s] (from the landed height at 0.15 m/s the
-/// deck is two thirds of a second away).
-pub const TOUCHDOWN_TIMEOUT_S: f64 = 3.0;
+pub use crate::mission::phase::{CONTACT_HEIGHT_M, TAKEOFF_DONE_BELOW_M, TOUCHDOWN_TIMEOUT_S};
 /// Telemetry stale (or unusable) this long while commanding: ask the autopilot for its own
 /// position hold and let go [s].
 pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
@@ -62,8 +59,6 @@ pub const LANDED_STATE_RATE_HZ: f64 = 5.0;
 pub const AIRBORNE_HEIGHT_M: f64 = 0.5;
 /// Climb rate of the daemon's own take-off [m/s] (level, no tilt).
 pub const TAKEOFF_CLIMB_MPS: f64 = 1.0;
-/// The take-off ends this far below its target height [m] (the climb's own lag covers it).
-pub const TAKEOFF_DONE_BELOW_M: f64 = 0.2;
 
 /// How the daemon is run.
 #[derive(Clone, Debug)]
@@ -96,23 +91,7 @@ pub struct DroneOptions {
     pub solver_faults: Vec<([f64; 2], crate::control::planner::SolverFault)>,
 }
 
-/// The mission phase.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Phase {
-    WaitingTelemetry,
-    Streaming,
-    /// From the ground: a level climb to the take-off height, before the MPC flies.
-    Takeoff,
-    Active,
-    /// At the landed height (the landing counts from here), still commanding until the deck
-    /// is touched, so that the touchdown speed is the controller's (within the touchdown
-    /// limit) and not the autopilot's landing speed.
-    Touchdown,
-    Handover,
-    Released,
-    Done,
-}
+pub use crate::mission::phase::Phase;
 
 /// What the daemon did.
 #[derive(Clone, Debug, Serialize)]
@@ -300,8 +279,12 @@ pub async fn run(
     let mut params_taken = false;
     let touchdown_attitude = crate::attitude::AttitudeParams::new(config);
     let mut buf = vec![0u8; 65_536];
-    let landed_height = config.safety.landed_height_m;
     let takeoff_height = opts.takeoff_height_m.unwrap_or(config.safety.hs_m);
+    let limits = Limits {
+        landed_height_m: config.safety.landed_height_m,
+        landing_radius_m: config.safety.dl_m,
+        takeoff_height_m: takeoff_height,
+    };
     // Whether the drone has been airborne under this daemon (or was when it first saw it).
     let mut airborne = false;
     // Whether the daemon has seen the vehicle disarmed: then it was on the ground, and once
@@ -356,7 +339,7 @@ pub async fn run(
                 // The pilot took over: stop at once, whatever the telemetry (the HEARTBEAT
                 // is all it takes; a stall must not keep the daemon commanding, and then
                 // asking for a position hold over the pilot's choice).
-                if matches!(phase, Phase::Active | Phase::Touchdown | Phase::Takeoff) && tel.mode != Some(Mode::External) {
+                if phase::released(phase, tel.mode) {
                     warn!(mode = ?tel.mode, "autopilot left the external mode: releasing control");
                     set_phase(&mut phase, Phase::Released, t, &mut status);
                     exit_cause = ExitCause::PilotTookOver;
@@ -472,7 +455,8 @@ pub async fn run(
                             last_mode_request = t;
                             send_mav!(Mode::Land.request(opts.autopilot, sys));
                         }
-                        if tel.on_ground || !tel.armed {
+                        let landing_over = Facts { boat: None, touchdown_for_s: 0.0, ..facts(&tel, &m, airborne, seen_disarmed) };
+                        if phase::decide(phase, &landing_over, &limits) == Decision::Done {
                             info!("autopilot reports the vehicle on the deck");
                             if tel.armed && opts.allow_arm {
                                 send_mav!(mav::arm(sys, false));
@@ -597,19 +581,24 @@ pub async fn run(
                     .with_step(&step));
                 }
 
-                if phase == Phase::Streaming {
+                // The phase rules (mission::phase) on what is known now.
+                let boat_fresh = step
+                    .report
+                    .peer_age_steps
+                    .map(|l| l as f64 * ts)
+                    .filter(|age| *age <= config.failsafe.peer_lost_after_s);
+                let boat_distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
+                over_deck = boat_distance.is_some_and(|d| d <= config.safety.dl_m);
+                let now_known = Facts {
+                    boat: boat_distance.zip(boat_fresh),
+                    touchdown_for_s: report.landing_time_s.map_or(0.0, |since| t - since),
+                    ..facts(&tel, &m, airborne, seen_disarmed)
+                };
+                let decision = phase::decide(phase, &now_known, &limits);
+                if phase == Phase::Streaming && decision == Decision::Stay {
                     // External mode first, then arm (a disarmed vehicle can change mode;
                     // an armed one on the ground must not wait long for a climb demand).
-                    if tel.mode == Some(Mode::External) && tel.armed {
-                        if airborne && !seen_disarmed {
-                            report.active_since_s = Some(t);
-                            set_phase(&mut phase, Phase::Active, t, &mut status);
-                        } else {
-                            info!(target_m = takeoff_height, "taking off: level climb before the MPC flies");
-                            report.takeoff_since_s = Some(t);
-                            set_phase(&mut phase, Phase::Takeoff, t, &mut status);
-                        }
-                    } else if !params_taken {
+                    if !params_taken {
                         // The thrust mapping depends on the autopilot's parameters: read
                         // them before taking control; without an answer, the defaults.
                         let waited = first_heard_s.is_some_and(|f| t - f >= PARAMS_WAIT_S);
@@ -657,25 +646,21 @@ pub async fn run(
                             report.external_mode_refused = Some(why.clone());
                         }
                     }
-                } else if phase == Phase::Takeoff && m.vertical.h >= takeoff_height - TAKEOFF_DONE_BELOW_M {
-                    report.active_since_s = Some(t);
-                    set_phase(&mut phase, Phase::Active, t, &mut status);
                 }
-                // Landed: at the landed height, having been airborne, within the landing
-                // radius of a boat estimate that is not older than the lost-link limit.
-                let boat_fresh = step
-                    .report
-                    .peer_age_steps
-                    .map(|l| l as f64 * ts)
-                    .filter(|age| *age <= config.failsafe.peer_lost_after_s);
-                let boat_distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
-                over_deck = boat_distance.is_some_and(|d| d <= config.safety.dl_m);
-                if phase == Phase::Active
-                    && airborne
-                    && m.vertical.h <= landed_height
-                    && let (Some(age), Some(d)) = (boat_fresh, boat_distance)
-                    && d <= config.safety.dl_m
-                {
+                match decision {
+                    Decision::Stay | Decision::Done => {}
+                    Decision::TakeOff => {
+                        info!(target_m = takeoff_height, "taking off: level climb before the MPC flies");
+                        report.takeoff_since_s = Some(t);
+                        set_phase(&mut phase, Phase::Takeoff, t, &mut status);
+                    }
+                    Decision::Activate => {
+                        report.active_since_s = Some(t);
+                        set_phase(&mut phase, Phase::Active, t, &mut status);
+                    }
+                    // Landed: at the landed height, having been airborne, within the landing
+                    // radius of a boat estimate that is not older than the lost-link limit.
+                    Decision::Touchdown { distance_m: d, boat_age_s: age } => {
                     report.landed = true;
                     report.landing_time_s = Some(t);
                     report.landed_distance_m = Some(d);
@@ -683,26 +668,13 @@ pub async fn run(
                     info!(distance_m = d, boat_age_s = age, "at the landed height on the deck");
                     status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("on deck {d:.2} m off centre"));
                     set_phase(&mut phase, Phase::Touchdown, t, &mut status);
-                }
-                // Contact: the autopilot says so, or the drone is at the deck and no longer
-                // descending; or the touchdown takes too long. Then the autopilot's own
-                // landing finishes (disarm).
-                if phase == Phase::Touchdown {
-                    let since = report.landing_time_s.unwrap_or(t);
-                    let contact = if tel.on_ground {
-                        Some("autopilot_landed_state")
-                    } else if m.vertical.h <= CONTACT_HEIGHT_M && m.vertical.w > -0.05 {
-                        Some("stopped_at_deck")
-                    } else if t - since > TOUCHDOWN_TIMEOUT_S {
-                        Some("timeout")
-                    } else {
-                        None
-                    };
-                    if let Some(evidence) = contact {
-                        // On the deck means within the landing radius of the boat's latest
-                        // estimate at contact too, not only at the landed height.
-                        report.contact_distance_m = boat_distance;
-                        let on_deck = boat_distance.is_some_and(|d| d <= config.safety.dl_m);
+                    }
+                    // Contact: the autopilot says so, or the drone is at the deck and no
+                    // longer descending; or the touchdown takes too long. Then the
+                    // autopilot's own landing finishes (disarm). On the deck means within
+                    // the landing radius of the boat's latest estimate at contact too.
+                    Decision::Contact { evidence, on_deck, distance_m } => {
+                        report.contact_distance_m = distance_m;
                         if on_deck {
                             info!(evidence, distance_m = ?boat_distance, "deck contact");
                             status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("contact ({evidence}): LAND"));
@@ -1121,19 +1093,18 @@ impl TelemetryGate {
     }
 }
 
-impl Phase {
-    /// The snake_case name, as in JSON.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::WaitingTelemetry => "waiting_telemetry",
-            Self::Streaming => "streaming",
-            Self::Takeoff => "takeoff",
-            Self::Active => "active",
-            Self::Touchdown => "touchdown",
-            Self::Handover => "handover",
-            Self::Released => "released",
-            Self::Done => "done",
-        }
+/// What the phase rules need, from the telemetry and the measurement (no boat yet).
+fn facts(tel: &Telemetry, m: &UavMeasurement, airborne: bool, seen_disarmed: bool) -> Facts {
+    Facts {
+        mode: tel.mode,
+        armed: tel.armed,
+        on_ground: tel.on_ground,
+        airborne,
+        seen_disarmed,
+        h_m: m.vertical.h,
+        w_mps: m.vertical.w,
+        boat: None,
+        touchdown_for_s: 0.0,
     }
 }
 
