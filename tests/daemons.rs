@@ -34,9 +34,10 @@ impl Drop for Daemon {
     }
 }
 
+/// SIGTERM through the shell's own `kill` (a builtin: no procps needed).
 fn sigterm(child: &Child) {
-    let ok = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+    let ok = Command::new("sh")
+        .args(["-c", &format!("kill -TERM {}", child.id())])
         .status()
         .unwrap()
         .success();
