@@ -241,11 +241,24 @@ fn sitl_json_on_the_simulated_clock_without_logs() {
         "flight_dir",
         "boat_autopilot",
         "contact_speed_mps",
+        "autopilot_final_mode",
+        "safe_mode_after_stop_s",
+        "autopilot_statustext",
+        "second_vehicle_frames",
     ] {
         assert!(v.get(k).is_some(), "missing {k}");
     }
     assert_eq!(v["landed"], true);
     assert!(v["flight_dir"].is_null());
+    // How it ended, by the names the README gives.
+    let d = &v["drone"];
+    assert_eq!(d["exit"]["cause"], "landed");
+    assert_eq!(d["exit"]["outcome"], "not_commanding");
+    assert_eq!(d["vehicle_lock"]["system_id"], 1);
+    assert_eq!(d["log_records_dropped"], 0);
+    assert!(d["contact_distance_m"].as_f64().is_some_and(|m| m <= 1.0));
+    assert_eq!(v["autopilot_final_mode"], "LAND");
+    assert_eq!(v["boat"]["exit_cause"], "peer_finished");
 }
 
 fn json_of(args: &[&str]) -> serde_json::Value {
