@@ -141,6 +141,73 @@ impl VehicleLock {
     }
 }
 
+/// Telemetry stale (or unusable) this long while the daemon commands: exit, handing the
+/// vehicle to the autopilot's position hold [s].
+pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
+
+/// What to do at a control step, given whether its telemetry is usable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TelemetryAction {
+    /// Usable: fly on.
+    Fly,
+    /// Not usable, nothing is commanded yet (waiting for telemetry, or streaming before the
+    /// autopilot is in the external mode): send nothing.
+    Wait,
+    /// Not usable while commanding: a level hold setpoint that brakes and climbs slowly (the
+    /// autopilot would otherwise fly on with the last setpoint, which may be a descent).
+    Hold,
+    /// Not usable for [`TELEMETRY_LOST_HANDOVER_S`] while commanding: exit
+    /// (`telemetry_lost`), the exit hand-over asks for the autopilot's position hold.
+    HandOver,
+}
+
+/// The stale-telemetry timer.
+#[derive(Clone, Debug, Default)]
+pub struct TelemetryWatch {
+    bad_since: Option<f64>,
+}
+
+impl TelemetryWatch {
+    /// At a control step at `now_s` in `phase`, the vehicle in `mode`, `armed`: what to do,
+    /// `usable` telemetry or not. Streaming counts as commanding once the autopilot is in the
+    /// external mode and armed (the pilot switched while telemetry was stale): otherwise the
+    /// daemon would stream hold setpoints until the mission timeout.
+    pub fn on_step(
+        &mut self,
+        now_s: f64,
+        phase: crate::mission::phase::Phase,
+        usable: bool,
+        mode: Option<crate::mav::Mode>,
+        armed: bool,
+    ) -> TelemetryAction {
+        use crate::mission::phase::Phase;
+        if usable {
+            self.bad_since = None;
+            return TelemetryAction::Fly;
+        }
+        let holding = matches!(
+            phase,
+            Phase::Streaming | Phase::Takeoff | Phase::Active | Phase::Touchdown
+        );
+        if !holding {
+            return TelemetryAction::Wait;
+        }
+        let since = *self.bad_since.get_or_insert(now_s);
+        let commanded =
+            phase != Phase::Streaming || (mode == Some(crate::mav::Mode::External) && armed);
+        if commanded && now_s - since >= TELEMETRY_LOST_HANDOVER_S {
+            TelemetryAction::HandOver
+        } else {
+            TelemetryAction::Hold
+        }
+    }
+
+    /// How long telemetry has been unusable [s] (0 when usable).
+    pub fn stale_for_s(&self, now_s: f64) -> f64 {
+        self.bad_since.map_or(0.0, |t| now_s - t)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -213,6 +280,59 @@ mod tests {
         let s = lock.stats();
         assert_eq!(s.refused_heartbeats, 1);
         assert_eq!(s.foreign_frames, 4 + 15 + 1);
+    }
+
+    /// Phase × mode × armed × how long telemetry has been unusable: hold while commanding,
+    /// hand over after 3 s, never a hand-over before the daemon commands, and a usable
+    /// sample resets the timer.
+    #[test]
+    fn stale_telemetry_holds_then_hands_over_only_while_commanding() {
+        use crate::mav::Mode;
+        use crate::mission::phase::Phase;
+        for phase in Phase::ALL {
+            for mode in [None, Some(Mode::External), Some(Mode::Hold)] {
+                for armed in [false, true] {
+                    for stale_s in [0.0, 1.0, 2.95, 3.0, 10.0] {
+                        let mut w = TelemetryWatch::default();
+                        assert_eq!(
+                            w.on_step(0.0, phase, true, mode, armed),
+                            TelemetryAction::Fly
+                        );
+                        let _ = w.on_step(1.0, phase, false, mode, armed);
+                        let got = w.on_step(1.0 + stale_s, phase, false, mode, armed);
+                        let holding = matches!(
+                            phase,
+                            Phase::Streaming | Phase::Takeoff | Phase::Active | Phase::Touchdown
+                        );
+                        let commanded =
+                            phase != Phase::Streaming || (mode == Some(Mode::External) && armed);
+                        let want = if !holding {
+                            TelemetryAction::Wait
+                        } else if commanded && stale_s >= 3.0 {
+                            TelemetryAction::HandOver
+                        } else {
+                            TelemetryAction::Hold
+                        };
+                        assert_eq!(
+                            got, want,
+                            "{phase:?} {mode:?} armed {armed}, stale {stale_s} s"
+                        );
+                        // Telemetry back: fly, and the timer starts again.
+                        assert_eq!(
+                            w.on_step(20.0, phase, true, mode, armed),
+                            TelemetryAction::Fly
+                        );
+                        assert_eq!(w.stale_for_s(20.0), 0.0);
+                        if holding {
+                            assert_eq!(
+                                w.on_step(20.05, phase, false, mode, armed),
+                                TelemetryAction::Hold
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

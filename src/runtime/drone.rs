@@ -33,7 +33,7 @@ use crate::mission::exit::{ExitAction, ExitCause, ExitHandover, ExitOutcome, Veh
 use crate::mission::phase::{self, Decision, Facts, Limits};
 use crate::mission::request::ExternalModeRequests;
 use crate::mission::status::StatusTexts;
-use crate::mission::telemetry::{self, VehicleLock};
+use crate::mission::telemetry::{self, TelemetryAction, TelemetryWatch, VehicleLock};
 use crate::wire::{Key, Role};
 
 /// Telemetry older than this stops the descent [s] (the slowest stream a fault scenario
@@ -42,9 +42,7 @@ pub const TELEMETRY_LATE_AFTER_S: f64 = 0.25;
 /// Telemetry older than this stops the setpoint stream [s].
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
 pub use crate::mission::phase::{CONTACT_HEIGHT_M, TAKEOFF_DONE_BELOW_M, TOUCHDOWN_TIMEOUT_S};
-/// Telemetry stale (or unusable) this long while commanding: ask the autopilot for its own
-/// position hold and let go [s].
-pub const TELEMETRY_LOST_HANDOVER_S: f64 = 3.0;
+pub use crate::mission::telemetry::TELEMETRY_LOST_HANDOVER_S;
 /// Setpoints streamed before the external mode is requested.
 pub const SETPOINTS_BEFORE_MODE_REQUEST: u64 = 10;
 /// How long the daemon waits for the autopilot's parameters before it takes control with
@@ -269,8 +267,8 @@ pub async fn run(
     let mut slow = tokio::time::interval(Duration::from_millis(500));
     let mut last_heartbeat = -1.0;
     let mut last_mode_request = -1.0;
-    // Since when telemetry has been stale or unusable while commanding.
-    let mut telemetry_bad_since: Option<f64> = None;
+    // The stale-telemetry timer (mission::telemetry::TelemetryWatch).
+    let mut watch = TelemetryWatch::default();
     let mut gate = TelemetryGate::default();
     let mut rate_requests = 0u32;
     // When the autopilot was first heard, and whether its parameters have been taken in.
@@ -377,30 +375,25 @@ pub async fn run(
                 // be a descent. Hold instead: level, the last heading, climbing at
                 // failsafe.telemetry_lost_climb_mps; after TELEMETRY_LOST_HANDOVER_S ask for the
                 // autopilot's own position hold.
-                if usable.is_none() && matches!(phase, Phase::Active | Phase::Touchdown | Phase::Streaming | Phase::Takeoff) {
-                    let since = *telemetry_bad_since.get_or_insert(t);
-                    // Streaming, it is the daemon's problem too once the autopilot is in the
-                    // external mode and armed (the pilot switched while telemetry was stale):
-                    // it would otherwise stream hold setpoints until the mission timeout.
-                    let commanded = phase != Phase::Streaming
-                        || (tel.mode == Some(Mode::External) && tel.armed);
-                    if commanded && t - since >= TELEMETRY_LOST_HANDOVER_S {
+                match watch.on_step(t, phase, usable.is_some(), tel.mode, tel.armed) {
+                    TelemetryAction::Fly | TelemetryAction::Wait => {}
+                    TelemetryAction::HandOver => {
                         warn!(
-                            stale_s = t - since,
+                            stale_s = watch.stale_for_s(t),
                             "telemetry lost: handing over to the autopilot's position hold"
                         );
                         exit_cause = ExitCause::TelemetryLost;
                         set_phase(&mut phase, Phase::Released, t, &mut status);
                         break;
                     }
-                    if let Some(hold) = uav.telemetry_hold(t, config.failsafe.telemetry_lost_climb_mps) {
-                        send_mav!(mav::attitude_target(&hold, &thrust, sys, (t * 1e3) as u32));
-                        latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
-                        report.setpoints_sent += 1;
-                        report.hover_setpoints += 1;
+                    TelemetryAction::Hold => {
+                        if let Some(hold) = uav.telemetry_hold(t, config.failsafe.telemetry_lost_climb_mps) {
+                            send_mav!(mav::attitude_target(&hold, &thrust, sys, (t * 1e3) as u32));
+                            latencies_ms.push(tick_at.elapsed().as_secs_f64() * 1e3);
+                            report.setpoints_sent += 1;
+                            report.hover_setpoints += 1;
+                        }
                     }
-                } else if usable.is_some() {
-                    telemetry_bad_since = None;
                 }
                 if fresh.is_none() {
                     if phase != Phase::WaitingTelemetry {
