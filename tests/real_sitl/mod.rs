@@ -217,17 +217,17 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
     if real["takeoff_s"].as_f64().is_none() {
         problems.push("no take-off seen in the truth".into());
     }
-    // The operator sees the daemon: ArduPilot routes the companion's STATUSTEXT on to its
-    // ground-station link, which is the truth link here.
-    if flag == "--ardupilot" {
-        let seen = real["statustext"].as_array().is_some_and(|texts| {
-            texts
-                .iter()
-                .any(|t| t["text"].as_str() == Some("RDV phase active"))
-        });
-        if !seen {
-            problems.push("the ground station never saw the daemon's \"RDV phase active\"".into());
-        }
+    // The operator sees the daemon: ArduPilot and PX4 both route the companion's STATUSTEXT
+    // on to their ground-station link, which is the truth link here.
+    let seen = real["statustext"].as_array().is_some_and(|texts| {
+        texts
+            .iter()
+            .any(|t| t["text"].as_str() == Some("RDV phase active"))
+    });
+    if !seen {
+        problems.push(format!(
+            "the ground station ({flag}) never saw the daemon's \"RDV phase active\""
+        ));
     }
     match case.expect {
         Expect::LandedSafely { final_modes } => {
