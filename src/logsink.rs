@@ -7,7 +7,7 @@
 //! SIGTERM, a failure path that returns) loses nothing; on a panic the thread still
 //! flushes what it has when the channel closes.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
@@ -85,17 +85,12 @@ impl LogHandle {
 pub struct LogSink {
     handle: LogHandle,
     thread: Option<std::thread::JoinHandle<(u32, Option<String>)>>,
-    path: PathBuf,
 }
 
 impl LogSink {
     /// Creates (truncates) `path`, rotating at `rotate_bytes`, with its writer thread.
     pub fn create(path: &Path, rotate_bytes: u64) -> std::io::Result<Self> {
         let file = LogFile::create(path, rotate_bytes)?;
-        Self::spawn(file, path)
-    }
-
-    fn spawn(file: LogFile, path: &Path) -> std::io::Result<Self> {
         Self::with_writer(path, move |rx| writer(file, rx))
     }
 
@@ -117,16 +112,11 @@ impl LogSink {
                 counters: Arc::default(),
             },
             thread: Some(thread),
-            path: path.to_path_buf(),
         })
     }
 
     pub fn handle(&self) -> LogHandle {
         self.handle.clone()
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 
     /// Flushes everything handed over, stops the thread and says what it did. Blocks until
@@ -175,7 +165,7 @@ fn writer(mut file: LogFile, rx: Receiver<Command>) -> (u32, Option<String>) {
 mod tests {
     use super::*;
 
-    fn dir(name: &str) -> PathBuf {
+    fn dir(name: &str) -> std::path::PathBuf {
         let d =
             std::env::temp_dir().join(format!("rendezvous-logsink-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();

@@ -435,6 +435,13 @@ impl GeoOrigin {
     }
 }
 
+/// A STATUSTEXT's text as a string (NUL padding dropped).
+pub fn statustext_text(s: &mavlink::dialects::ardupilotmega::STATUSTEXT_DATA) -> String {
+    String::from_utf8_lossy(&s.text.to_vec())
+        .trim_end_matches('\0')
+        .to_string()
+}
+
 /// STATUSTEXT: one chunk (id 0), `text` at most 50 bytes (see `mission::status::framed`).
 pub fn statustext(
     severity: mavlink::dialects::ardupilotmega::MavSeverity,

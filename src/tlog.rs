@@ -140,18 +140,19 @@ impl Drop for LogFile {
 #[derive(Debug)]
 pub struct TlogWriter {
     sink: crate::logsink::LogSink,
+    handle: TlogHandle,
 }
 
 impl TlogWriter {
     pub fn create(path: &Path) -> io::Result<Self> {
-        Ok(Self {
-            sink: crate::logsink::LogSink::create(path, DEFAULT_ROTATE_BYTES)?,
-        })
+        let sink = crate::logsink::LogSink::create(path, DEFAULT_ROTATE_BYTES)?;
+        let handle = TlogHandle(sink.handle());
+        Ok(Self { sink, handle })
     }
 
-    /// A handle to write through (cheap to clone, never blocks).
-    pub fn handle(&self) -> TlogHandle {
-        TlogHandle(self.sink.handle())
+    /// The handle to write through (clone it for another task; it never blocks).
+    pub fn handle(&self) -> &TlogHandle {
+        &self.handle
     }
 
     /// Flushes and stops the writer: what it wrote and dropped.

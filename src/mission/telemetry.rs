@@ -185,10 +185,7 @@ impl TelemetryWatch {
             self.bad_since = None;
             return TelemetryAction::Fly;
         }
-        let holding = matches!(
-            phase,
-            Phase::Streaming | Phase::Takeoff | Phase::Active | Phase::Touchdown
-        );
+        let holding = phase == Phase::Streaming || phase.commanding();
         if !holding {
             return TelemetryAction::Wait;
         }

@@ -376,7 +376,7 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
                 value: format!(
                     "{} {}",
                     format!("{:?}", st.severity).trim_start_matches("MAV_SEVERITY_"),
-                    String::from_utf8_lossy(&st.text.to_vec()).trim_end_matches('\0')
+                    crate::mav::statustext_text(st)
                 ),
             }),
             _ => None,

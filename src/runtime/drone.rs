@@ -448,7 +448,7 @@ pub async fn run(
                             last_mode_request = t;
                             send_mav!(Mode::Land.request(opts.autopilot, sys));
                         }
-                        let landing_over = Facts { boat: None, touchdown_for_s: 0.0, ..facts(&tel, &m, airborne, seen_disarmed) };
+                        let landing_over = facts(&tel, &m, airborne, seen_disarmed);
                         if phase::decide(phase, &landing_over, &limits) == Decision::Done {
                             info!("autopilot reports the vehicle on the deck");
                             if tel.armed && opts.allow_arm {
@@ -611,9 +611,6 @@ pub async fn run(
                             if let Some(why) = tel.params.refusal(opts.autopilot, config.timing.ts_s) {
                                 warn!("refusing to take control: {why}");
                                 status.say(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("refused: {why}"));
-                                while let Some((severity, text)) = status.poll(t) {
-                                    send_mav!(mav::statustext(severity, &text));
-                                }
                                 report.refused = Some(why);
                                 exit_cause = ExitCause::Refused;
                                 break;
@@ -654,13 +651,13 @@ pub async fn run(
                     // Landed: at the landed height, having been airborne, within the landing
                     // radius of a boat estimate that is not older than the lost-link limit.
                     Decision::Touchdown { distance_m: d, boat_age_s: age } => {
-                    report.landed = true;
-                    report.landing_time_s = Some(t);
-                    report.landed_distance_m = Some(d);
-                    report.landed_boat_age_s = Some(age);
-                    info!(distance_m = d, boat_age_s = age, "at the landed height on the deck");
-                    status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("on deck {d:.2} m off centre"));
-                    set_phase(&mut phase, Phase::Touchdown, t, &mut status);
+                        report.landed = true;
+                        report.landing_time_s = Some(t);
+                        report.landed_distance_m = Some(d);
+                        report.landed_boat_age_s = Some(age);
+                        info!(distance_m = d, boat_age_s = age, "at the landed height on the deck");
+                        status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("on deck {d:.2} m off centre"));
+                        set_phase(&mut phase, Phase::Touchdown, t, &mut status);
                     }
                     // Contact: the autopilot says so, or the drone is at the deck and no
                     // longer descending; or the touchdown takes too long. Then the
@@ -669,11 +666,11 @@ pub async fn run(
                     Decision::Contact { evidence, on_deck, distance_m } => {
                         report.contact_distance_m = distance_m;
                         if on_deck {
-                            info!(evidence, distance_m = ?boat_distance, "deck contact");
+                            info!(evidence, distance_m = ?distance_m, "deck contact");
                             status.say(MavSeverity::MAV_SEVERITY_NOTICE, &format!("contact ({evidence}): LAND"));
                         } else {
                             report.landed = false;
-                            warn!(evidence, distance_m = ?boat_distance, "contact off the deck: not landed");
+                            warn!(evidence, distance_m = ?distance_m, "contact off the deck: not landed");
                             status.say(MavSeverity::MAV_SEVERITY_CRITICAL, "contact off the deck: LAND");
                         }
                         report.contact_evidence = Some(evidence);
@@ -859,6 +856,13 @@ pub async fn run(
                     None => break,
                 },
             }
+        }
+    }
+    // What is still queued for the operator (a refusal, the last phase) goes out on every
+    // exit, commanding or not, while the link is there.
+    if exit_cause != ExitCause::MavlinkClosed {
+        while let Some((severity, text)) = status.poll(now_s()) {
+            send_mav!(mav::statustext(severity, &text));
         }
     }
     let exit = exit.report(opts.autopilot);

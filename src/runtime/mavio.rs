@@ -79,7 +79,6 @@ pub struct MavIo {
     stop: CancellationToken,
     reader: tokio::task::JoinHandle<()>,
     tlog: Option<TlogWriter>,
-    tlog_handle: Option<TlogHandle>,
     signer: Option<Arc<Mutex<Signer>>>,
     /// Frames not sent or refused because the signer was unusable (a poisoned lock): the
     /// link fails closed.
@@ -107,7 +106,6 @@ impl MavIo {
                 .await
                 .map_err(|e| anyhow::anyhow!("cannot open MAVLink connection {address}: {e}"))?,
         );
-        let tlog_handle = tlog.as_ref().map(TlogWriter::handle);
         let signer = signer.map(|s| Arc::new(Mutex::new(s)));
         let fail_closed = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let (tx, rx) = mpsc::channel(256);
@@ -115,7 +113,7 @@ impl MavIo {
         let reader = tokio::spawn(read_loop(
             conn.clone(),
             tx,
-            tlog_handle.clone(),
+            tlog.as_ref().map(|t| t.handle().clone()),
             signer.clone(),
             fail_closed.clone(),
             clock,
@@ -127,7 +125,6 @@ impl MavIo {
             stop,
             reader,
             tlog,
-            tlog_handle,
             signer,
             fail_closed,
             clock,
@@ -167,7 +164,7 @@ impl MavIo {
                 return;
             }
         };
-        if let Some(t) = &self.tlog_handle {
+        if let Some(t) = self.tlog.as_ref().map(TlogWriter::handle) {
             match &signed {
                 Some(raw) => t.record_frame(self.clock.now_us(), raw.raw_bytes()),
                 None => t.record_message(self.clock.now_us(), header, message),
@@ -213,12 +210,12 @@ impl MavIo {
 
     /// Frames logged so far (0 without a `.tlog`).
     pub fn logged_frames(&self) -> u64 {
-        self.tlog_handle.as_ref().map_or(0, TlogHandle::frames)
+        self.tlog.as_ref().map_or(0, |t| t.handle().frames())
     }
 
     /// Frames the `.tlog` writer could not keep up with (dropped, counted).
     pub fn dropped_log_frames(&self) -> u64 {
-        self.tlog_handle.as_ref().map_or(0, TlogHandle::dropped)
+        self.tlog.as_ref().map_or(0, |t| t.handle().dropped())
     }
 
     /// Stops the reader, then flushes and closes the `.tlog` (off the control path: the

@@ -533,9 +533,7 @@ async fn truth_loop(
                         });
                     }
                     MavMessage::STATUSTEXT(s) => {
-                        let text = String::from_utf8_lossy(&s.text.to_vec())
-                            .trim_end_matches('\0')
-                            .to_string();
+                        let text = crate::mav::statustext_text(&s);
                         texts.push(StatusText { t_s: truth.t_s, severity: s.severity as u8, text });
                     }
                     _ => continue,

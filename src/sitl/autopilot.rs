@@ -471,10 +471,7 @@ fn handle(
     match msg {
         MavMessage::STATUSTEXT(st) => {
             if stats.statustext.len() < 200 {
-                let text = String::from_utf8_lossy(&st.text.to_vec())
-                    .trim_end_matches('\0')
-                    .to_string();
-                stats.statustext.push(text);
+                stats.statustext.push(crate::mav::statustext_text(&st));
             }
             None
         }
