@@ -236,6 +236,11 @@ impl ExitHandover {
         }
     }
 
+    /// Why the daemon is leaving.
+    pub fn cause(&self) -> ExitCause {
+        self.cause
+    }
+
     /// Whether the hand-over has ended (the driver may stop).
     pub fn is_done(&self) -> bool {
         self.outcome.is_some()

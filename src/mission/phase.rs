@@ -12,9 +12,10 @@ use serde::Serialize;
 use crate::mav::Mode;
 
 /// The mission phase. Names are a stable interface (`--json`: `phase`, `final_phase`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
+    #[default]
     WaitingTelemetry,
     Streaming,
     /// From the ground: a level climb to the take-off height, before the MPC flies.
