@@ -798,11 +798,17 @@ impl DroneMission {
             touchdown_for_s: self.report.landing_time_s.map_or(0.0, |since| t - since),
             ..self.facts(m)
         };
-        let decision = phase::decide(self.phase, &now_known, &self.limits);
-        if self.phase == Phase::Streaming && decision == Decision::Stay {
+        let mut decision = phase::decide(self.phase, &now_known, &self.limits);
+        // Nothing is flown before the parameters the thrust mapping depends on are read (or
+        // waited for), even when the autopilot is already in the external mode and armed (a
+        // daemon restarted in flight).
+        if self.phase == Phase::Streaming && (decision == Decision::Stay || !self.params_taken) {
             self.take_control(t, sys);
             if self.exit.is_some() {
                 return;
+            }
+            if !self.params_taken {
+                decision = Decision::Stay;
             }
         }
         match decision {
@@ -1377,3 +1383,7 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+#[path = "drone_table.rs"]
+mod table;
