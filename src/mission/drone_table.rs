@@ -690,7 +690,11 @@ fn nothing_is_flown_before_the_parameters_are_read() {
     f.answer_params = false;
     f.fly_until("5 s", 6.0, |f| f.t >= 5.0);
     assert_eq!(f.m.phase(), Phase::Streaming);
-    let thrusts: Vec<f32> = f.sent.iter().filter_map(|s| is_setpoint(&s.action)).collect();
+    let thrusts: Vec<f32> = f
+        .sent
+        .iter()
+        .filter_map(|s| is_setpoint(&s.action))
+        .collect();
     assert!(thrusts.len() > 50);
     assert!(
         thrusts.iter().all(|t| (t - 0.5).abs() < 1e-6),

@@ -3,6 +3,7 @@
 //! out (`poll_action`), and the next instant that matters is `poll_timeout`; no sockets, no
 //! tokio, no files, so every path is a table test (the quinn-proto shape, `../shared/STYLE.md`).
 //!
+//! - [`boat`]: the boat daemon's supervisor (its autopilot's modes, the exit to HOLD).
 //! - [`drone`]: the drone daemon's supervisor, which the pieces below make up.
 //! - [`phase`]: the mission phases and the rules that move between them.
 //! - [`exit`]: on every way out while the daemon commands the vehicle, the mode the autopilot
@@ -11,6 +12,7 @@
 //! - [`status`]: what the operator is told (STATUSTEXT), rate-limited.
 //! - [`request`]: asking for the external mode, and when the pilot's "no" stops it.
 
+pub mod boat;
 pub mod drone;
 pub mod exit;
 pub mod phase;

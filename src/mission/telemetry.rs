@@ -1,4 +1,4 @@
-//! One vehicle, locked: the drone daemon takes MAVLink input from one autopilot only.
+//! One vehicle, locked: each daemon takes MAVLink input from one autopilot only.
 //!
 //! On a shared link (a MAVLink router, a radio with a ground station and a second vehicle on
 //! it) any system can send HEARTBEAT, LOCAL_POSITION_NED or ATTITUDE. Taking them from
@@ -7,7 +7,9 @@
 //! the first HEARTBEAT from an autopilot component ([`AUTOPILOT_COMPONENT`]) whose vehicle type
 //! is a multicopter and whose autopilot is the profile's (ArduPilot for `--autopilot
 //! ardupilot`, PX4 for `px4`), and from then on takes frames from that system's autopilot
-//! component only. Everything else is dropped and counted by reason.
+//! component only. Everything else is dropped and counted by reason. The boat daemon locks
+//! the same way onto an ArduPilot boat or rover ([`VehicleClass::SurfaceVehicle`]), so that it
+//! can never command the drone on a shared link.
 
 use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage, MavType};
 use serde::Serialize;
@@ -32,6 +34,32 @@ pub fn is_multicopter(t: MavType) -> bool {
     )
 }
 
+/// Vehicle types the boat daemon can drive (MAV_TYPE): ArduRover's boat and rover frames.
+pub fn is_surface_vehicle(t: MavType) -> bool {
+    matches!(
+        t,
+        MavType::MAV_TYPE_SURFACE_BOAT | MavType::MAV_TYPE_GROUND_ROVER
+    )
+}
+
+/// What kind of vehicle a daemon locks onto.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VehicleClass {
+    /// The drone daemon: [`is_multicopter`].
+    Multicopter,
+    /// The boat daemon: [`is_surface_vehicle`].
+    SurfaceVehicle,
+}
+
+impl VehicleClass {
+    pub fn accepts(self, t: MavType) -> bool {
+        match self {
+            Self::Multicopter => is_multicopter(t),
+            Self::SurfaceVehicle => is_surface_vehicle(t),
+        }
+    }
+}
+
 /// The HEARTBEAT `autopilot` field of a profile.
 pub fn mav_autopilot(a: Autopilot) -> MavAutopilot {
     match a {
@@ -47,15 +75,17 @@ pub struct LockStats {
     pub system_id: Option<u8>,
     /// Frames from other systems or components once locked, or before any lock.
     pub foreign_frames: u64,
-    /// HEARTBEATs from an autopilot component that could not be locked onto: not a
-    /// multicopter, or another autopilot than the profile's.
+    /// HEARTBEATs from an autopilot component that could not be locked onto: not the
+    /// daemon's kind of vehicle (a multicopter, a boat), or another autopilot than the
+    /// profile's.
     pub refused_heartbeats: u64,
 }
 
 /// Why a HEARTBEAT was not locked onto (logged once by the driver).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Refusal {
-    NotMulticopter(MavType),
+    /// Not the daemon's kind of vehicle.
+    WrongVehicle(MavType),
     OtherAutopilot(MavAutopilot),
 }
 
@@ -76,13 +106,20 @@ pub enum Verdict {
 #[derive(Clone, Debug)]
 pub struct VehicleLock {
     autopilot: Autopilot,
+    class: VehicleClass,
     stats: LockStats,
 }
 
 impl VehicleLock {
+    /// The drone daemon's lock: a multicopter flown by `autopilot`.
     pub fn new(autopilot: Autopilot) -> Self {
+        Self::for_class(autopilot, VehicleClass::Multicopter)
+    }
+
+    pub fn for_class(autopilot: Autopilot, class: VehicleClass) -> Self {
         Self {
             autopilot,
+            class,
             stats: LockStats::default(),
         }
     }
@@ -113,8 +150,8 @@ impl VehicleLock {
                 }
                 let refusal = if h.autopilot != mav_autopilot(self.autopilot) {
                     Some(Refusal::OtherAutopilot(h.autopilot))
-                } else if !is_multicopter(h.mavtype) {
-                    Some(Refusal::NotMulticopter(h.mavtype))
+                } else if !self.class.accepts(h.mavtype) {
+                    Some(Refusal::WrongVehicle(h.mavtype))
                 } else {
                     None
                 };
@@ -244,7 +281,7 @@ mod tests {
         let rover = heartbeat(MavType::MAV_TYPE_GROUND_ROVER, APM);
         assert_eq!(
             lock.check(2, 1, &rover),
-            Verdict::Refused(Refusal::NotMulticopter(MavType::MAV_TYPE_GROUND_ROVER))
+            Verdict::Refused(Refusal::WrongVehicle(MavType::MAV_TYPE_GROUND_ROVER))
         );
         // A copter's heartbeat from a component other than the autopilot does not lock.
         assert_eq!(

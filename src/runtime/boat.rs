@@ -14,40 +14,38 @@
 //! origin from it to every position. Until both origins are known the boat does not take
 //! part (it could not say where it is).
 //!
-//! Mode policy with `--mavlink`: the daemon arms and asks for GUIDED only with
+//! Mode policy with `--mavlink` (decided in [`crate::mission::boat`], the sans-IO
+//! supervisor this loop drives): the daemon arms and asks for GUIDED only with
 //! `--allow-arm`; otherwise it waits for the pilot to do so. Once it has commanded, the pilot
 //! leaving GUIDED releases the boat for good: no more targets, but the boat keeps sending
 //! its state and plans so that the drone can still land on a boat steered by hand.
 //! Telemetry older than 0.5 s: no targets (Rover stops by its guided timeout) and nothing
-//! sent to the drone, whose lost-link failsafe then climbs and holds.
+//! sent to the drone, whose lost-link failsafe then climbs and holds. Every exit while
+//! driving the boat leaves it in HOLD, asked for until a HEARTBEAT shows it.
 
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage, MavModeFlag};
 use nalgebra::Vector3;
-use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info};
 
-use super::flightlog::{self, BoatDecision, JsonLog};
+use super::flightlog::{self, JsonLog};
 use super::mavio::{Inbound, MavIo, UnixClock};
-use super::peer::{Incoming, LinkStats, PeerSession};
+use super::peer::{Incoming, PeerSession};
 use crate::config::Config;
 use crate::control::usv::UsvController;
 use crate::control::{ControlParams, DriverOptions};
-use crate::mav::{self, GeoOrigin, enu_to_ned, ned_to_enu};
+use crate::mav::{self, enu_to_ned, ned_to_enu};
+use crate::mission::boat::{BoatAction, BoatMission, HOUSEKEEPING_PERIOD_S, Plant};
 use crate::mission::exit::ExitCause;
 use crate::plan::PlanarState;
 use crate::sitl::plant::{HullParams, HullState, Surface};
 use crate::wire::{Key, Role};
 
-/// Boat telemetry older than this stops the velocity targets [s].
-pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
-/// Telemetry rate asked of the boat autopilot [Hz].
-pub const TELEMETRY_RATE_HZ: f64 = 20.0;
+pub use crate::mission::boat::{BoatReport, TELEMETRY_RATE_HZ, TELEMETRY_STALE_AFTER_S};
 
 /// How the daemon is run.
 #[derive(Clone, Debug)]
@@ -78,60 +76,16 @@ pub struct BoatOptions {
     pub signing: Option<crate::signing::LinkSigning>,
 }
 
-/// What the daemon did. Field names are a stable interface (`usv --json`).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct BoatReport {
-    pub steps: u64,
-    pub solver_failures: u64,
-    pub finished: bool,
-    /// With `--mavlink`: velocity targets sent, steps without fresh telemetry, whether the
-    /// pilot took the boat back.
-    pub targets_sent: u64,
-    pub stale_telemetry_steps: u64,
-    pub released: bool,
-    pub mavlink_parse_errors: u64,
-    /// With `--mavlink` and signing: what it signed, accepted and refused.
-    pub mavlink_signing: Option<crate::signing::SigningStats>,
-    pub link: LinkStats,
-    /// Errors reading the peer socket (counted; the drone's staleness is the failsafe).
-    pub peer_socket_errors: u64,
-    /// Decision records (and with `--mavlink`, `.tlog` frames) dropped because a log's writer
-    /// thread fell behind (`crate::logsink`).
-    pub log_records_dropped: u64,
-    /// Why the daemon stopped (`peer_finished`, `shutdown`, `mission_timeout`,
-    /// `mavlink_closed`, `failure`); with `--mavlink`, a boat it was driving is left in HOLD.
-    pub exit_cause: Option<ExitCause>,
+/// A simulated hull, integrated by the driver between control steps.
+struct Hull {
+    hull: HullState,
+    params: HullParams,
+    deck: Option<watch::Sender<Surface>>,
+    last_t: f64,
 }
 
-/// What the boat autopilot told us.
-#[derive(Default)]
-struct BoatTelemetry {
-    system_id: Option<u8>,
-    position: Option<(f64, [f64; 4])>,
-    origin: Option<GeoOrigin>,
-    guided: bool,
-    armed: bool,
-}
-
-/// The plant the commands go to.
-enum Plant {
-    Hull {
-        hull: HullState,
-        params: HullParams,
-        deck: Option<watch::Sender<Surface>>,
-        last_t: f64,
-    },
-    Autopilot {
-        mav: Box<MavIo>,
-        tel: BoatTelemetry,
-        commanding: bool,
-        released: bool,
-        last_request: f64,
-    },
-}
-
-/// Runs until the drone says it is finished, timeout or `shutdown`. `deck` (if given)
-/// publishes a simulated hull's true state for a simulator.
+/// Runs until the drone says it is finished, timeout or `shutdown`: the I/O around
+/// [`BoatMission`]. `deck` (if given) publishes a simulated hull's true state for a simulator.
 pub async fn run(
     opts: BoatOptions,
     socket: UdpSocket,
@@ -139,24 +93,17 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> anyhow::Result<BoatReport> {
     let config = &opts.config;
-    let params = ControlParams::new(
-        config,
-        DriverOptions {
-            solver_time_limit: opts.solver_time_limit,
-        },
-    )?;
-    let ts = params.ts;
-    let drag = config.usv.kdb_per_s;
-    let tau = config.boat_autopilot.velocity_tau_s;
-    let vmax = config.usv.vmax_mps;
-    let mut usv = UsvController::new(params)?;
+    let driver = DriverOptions {
+        solver_time_limit: opts.solver_time_limit,
+    };
+    let mut usv = UsvController::new(ControlParams::new(config, driver)?)?;
     usv.warm_up();
     let clock = UnixClock::new();
-    let mut plant = match &opts.mavlink {
+    let (mut hull, mav, plant) = match &opts.mavlink {
         None => {
             let pos = enu_to_ned([opts.position_m[0], opts.position_m[1], 0.0]);
             let vel = enu_to_ned([opts.velocity_mps[0], opts.velocity_mps[1], 0.0]);
-            Plant::Hull {
+            let hull = Hull {
                 hull: HullState {
                     pos: Vector3::from(pos),
                     vel: Vector3::from(vel),
@@ -166,284 +113,202 @@ pub async fn run(
                 params: HullParams::new(config),
                 deck,
                 last_t: 0.0,
-            }
+            };
+            (Some(hull), None, Plant::Hull)
         }
         Some(address) => {
             let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::BOAT_TLOG)?;
             let signer = opts.signing.as_ref().map(|s| s.signer());
-            let mav = MavIo::connect(
-                address,
-                1,
-                mav::ONBOARD_COMPUTER_COMPONENT,
-                tlog,
-                clock,
-                signer,
-            )
-            .await?;
-            Plant::Autopilot {
-                mav: Box::new(mav),
-                tel: BoatTelemetry::default(),
-                commanding: false,
-                released: false,
-                last_request: -10.0,
-            }
+            let component = mav::ONBOARD_COMPUTER_COMPONENT;
+            let mav = MavIo::connect(address, 1, component, tlog, clock, signer).await?;
+            (None, Some(Box::new(mav)), Plant::Autopilot)
         }
     };
-    let mut decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::BOAT_DECISIONS)?;
+    let decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::BOAT_DECISIONS)?;
+    let mut mission = BoatMission::new(config, usv, plant, opts.allow_arm, opts.timeout_s);
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;
-    let mut link = PeerSession::new(opts.key.clone(), Role::Boat, config, clock.now_us());
-    let mut report = BoatReport::default();
-    let mut control = tokio::time::interval(Duration::from_secs_f64(ts));
+    let link = PeerSession::new(opts.key.clone(), Role::Boat, config, clock.now_us());
+    let mut control = tokio::time::interval(Duration::from_secs_f64(config.timing.ts_s));
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut slow = tokio::time::interval(Duration::from_millis(500));
+    let mut housekeeping = tokio::time::interval(Duration::from_secs_f64(HOUSEKEEPING_PERIOD_S));
     let mut buf = vec![0u8; 65_536];
-    let mut command = [0.0f64; 2];
-    // The shared frame's origin (the drone's), from the link.
-    let mut shared_origin: Option<GeoOrigin> = None;
-    let mut last_heartbeat = -1.0;
-    if let Plant::Hull { hull, deck, .. } = &plant {
-        publish(deck.as_ref(), hull, &opts);
+    let mut peer_socket_errors = 0;
+    if let Some(h) = &hull {
+        publish(h.deck.as_ref(), &h.hull, &opts);
     }
-
-    let mut job: Option<tokio::task::JoinHandle<crate::control::planner::UsvJobDone>> = None;
-    loop {
+    let mut io = BoatIo {
+        mav,
+        link,
+        socket,
+        peer: opts.peer,
+        decisions,
+        job: None,
+        inline_solves: opts.inline_solves,
+    };
+    while !mission.exiting() {
         tokio::select! {
             biased;
             _ = shutdown.cancelled() => {
                 info!("shutdown requested");
-                report.exit_cause = Some(ExitCause::Shutdown);
-                break;
+                mission.handle_exit(now_s(), ExitCause::Shutdown);
             }
             _ = control.tick() => {
                 let t = now_s();
-                report.steps += 1;
-                // The boat's state in the shared frame, if it can be known.
-                let own = match &mut plant {
-                    Plant::Hull { hull, params, deck, last_t } => {
-                        // The simulated hull runs at 1 ms between control steps.
-                        let mut left = t - *last_t;
-                        *last_t = t;
-                        let a_ned = enu_to_ned([command[0], command[1], 0.0]);
-                        while left > 0.0 {
-                            let dt = left.min(1e-3);
-                            hull.step(params, [a_ned[0], a_ned[1]], dt);
-                            left -= dt;
-                        }
-                        publish(deck.as_ref(), hull, &opts);
-                        let p = ned_to_enu([hull.pos.x, hull.pos.y, 0.0]);
-                        let v = ned_to_enu([hull.vel.x, hull.vel.y, 0.0]);
-                        Some(PlanarState::new(p[0], p[1], v[0], v[1]))
-                    }
-                    Plant::Autopilot { tel, .. } => {
-                        let fresh = tel.position.filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
-                        match (fresh, tel.origin, shared_origin) {
-                            (Some((_, [px, py, vx, vy])), Some(own_origin), Some(shared)) => {
-                                let off = shared.enu_of(&own_origin);
-                                Some(PlanarState::new(px + off[0], py + off[1], vx, vy))
-                            }
-                            (None, ..) if tel.position.is_some() => {
-                                report.stale_telemetry_steps += 1;
-                                if report.stale_telemetry_steps == 1
-                                    || report.stale_telemetry_steps.is_multiple_of(20)
-                                {
-                                    warn!("boat telemetry stale: not commanding, not reporting");
-                                }
-                                None
-                            }
-                            _ => None, // no telemetry yet, or an origin still unknown
-                        }
-                    }
-                };
-                let Some(own) = own.filter(|_| link.ready()) else { continue };
-                let step_started = std::time::Instant::now();
-                let step = usv.step(t, &own);
-                command = step.command;
-                if let Some(why) = &step.report.failure {
-                    warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
+                if let Some(h) = hull.as_mut() {
+                    mission.handle_hull_state(h.advance(t, mission.command()));
+                    publish(h.deck.as_ref(), &h.hull, &opts);
                 }
-                let mut record = BoatDecision::of(t, own, &step, step_started.elapsed().as_secs_f64() * 1e3);
-                if let Plant::Autopilot { mav, tel, commanding, released, last_request } = &mut plant
-                    && let Some(sys) = tel.system_id
-                {
-                    if *commanding && !tel.guided && !*released {
-                        warn!("boat autopilot left GUIDED: releasing the boat to its pilot");
-                        *released = true;
-                        report.released = true;
-                    }
-                    if tel.guided && tel.armed && !*released {
-                        *commanding = true;
-                        // The velocity the command leads to, through the autopilot's loop.
-                        let mut v = [0, 1].map(|a| {
-                            let vel = [own.vx, own.vy][a];
-                            vel + (command[a] - drag * vel) * tau
-                        });
-                        let speed = v[0].hypot(v[1]);
-                        if speed > vmax {
-                            v = v.map(|x| x * vmax / speed);
-                        }
-                        mav.send(&mav::velocity_target(v, sys, (t * 1e3) as u32)).await;
-                        report.targets_sent += 1;
-                        record.velocity_setpoint = Some(v);
-                    } else if !*released && opts.allow_arm && t - *last_request > 1.0 {
-                        *last_request = t;
-                        if !tel.armed {
-                            mav.send(&mav::arm(sys, true)).await;
-                        }
-                        mav.send(&mav::ardupilot_mode_request(sys, mav::ROVER_GUIDED)).await;
-                    }
-                }
-                if let Some(d) = decisions.as_mut() {
-                    d.write(&record);
-                }
-                if report.steps.is_multiple_of(20) {
-                    debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
-                        ax = command[0], ay = command[1], mode = ?step.report.mode, "boat control");
-                }
-                for msg in std::iter::from_fn(|| usv.poll_transmit()) {
-                    link.send(&msg);
-                }
-                if let Some(j) = usv.poll_job() {
-                    if opts.inline_solves {
-                        usv.handle_job_result(j.run());
-                        for msg in std::iter::from_fn(|| usv.poll_transmit()) {
-                            link.send(&msg);
-                        }
-                    } else {
-                        job = Some(tokio::task::spawn_blocking(move || j.run()));
-                    }
-                }
-                link.flush(&socket, opts.peer).await;
+                mission.handle_tick(t, io.link.ready());
             }
-            _ = slow.tick() => {
-                if let Some(d) = decisions.as_mut() {
+            _ = housekeeping.tick() => {
+                if let Some(d) = io.decisions.as_mut() {
                     d.flush();
                 }
-                link.handle_timer(now_us());
-                link.flush(&socket, opts.peer).await;
-                let t = now_s();
-                if let Plant::Autopilot { mav, tel, .. } = &mut plant
-                    && t - last_heartbeat >= 1.0
-                {
-                    last_heartbeat = t;
-                    mav.send(&mav::onboard_heartbeat()).await;
-                    if let Some(sys) = tel.system_id {
-                        if tel.position.as_ref().is_none_or(|(at, _)| t - at > 2.0 / TELEMETRY_RATE_HZ) {
-                            mav.send(&mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ)).await;
-                        }
-                        if tel.origin.is_none() {
-                            mav.send(&mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID)).await;
-                        }
-                    }
-                }
-                if t > opts.timeout_s {
-                    warn!("mission timeout after {t:.1} s");
-                    report.exit_cause = Some(ExitCause::MissionTimeout);
-                    break;
-                }
+                io.link.handle_timer(now_us());
+                io.link.flush(&io.socket, io.peer).await;
+                mission.handle_housekeeping(now_s());
             }
             // Cascading: an outer solve finished on the blocking pool.
-            done = async { job.as_mut().expect("guarded by the condition").await }, if job.is_some() => {
-                job = None;
-                let done = match done {
-                    Ok(done) => done,
+            done = async { io.job.as_mut().expect("guarded by the condition").await }, if io.job.is_some() => {
+                io.job = None;
+                match done {
+                    Ok(done) => mission.handle_job_result(done),
                     Err(e) => {
-                        tracing::error!(error = %e, "the outer solve's task failed");
-                        report.exit_cause = Some(ExitCause::Failure);
-                        break;
+                        error!(error = %e, "the outer solve's task failed");
+                        mission.handle_exit(now_s(), ExitCause::Failure);
                     }
-                };
-                usv.handle_job_result(done);
-                for msg in std::iter::from_fn(|| usv.poll_transmit()) {
-                    link.send(&msg);
                 }
-                link.flush(&socket, opts.peer).await;
             }
-            item = async {
-                match &mut plant {
-                    Plant::Autopilot { mav, .. } => mav.recv().await,
-                    Plant::Hull { .. } => std::future::pending().await,
+            item = recv(&mut io.mav) => match item {
+                Some(Inbound::Message { system_id, component_id, message }) => {
+                    mission.handle_mavlink(now_s(), system_id, component_id, &message);
                 }
-            } => {
-                let Plant::Autopilot { tel, mav, .. } = &mut plant else { continue };
-                match item {
-                    Some(Inbound::Message { system_id, message, .. }) => {
-                        on_mavlink(system_id, message, now_s(), tel);
-                        if let Some(id) = tel.system_id {
-                            mav.set_system_id(id);
-                        }
-                    }
-                    Some(Inbound::Error(e)) => {
-                        report.mavlink_parse_errors += 1;
-                        debug!(error = %e, "boat MAVLink read error");
-                    }
-                    Some(Inbound::Rejected { system_id, message_id, reason }) => {
+                Some(Inbound::Error(e)) => {
+                    mission.handle_mavlink_error();
+                    debug!(error = %e, "boat MAVLink read error");
+                }
+                Some(Inbound::Rejected { system_id, message_id, reason }) => {
+                    if let Some(mav) = &io.mav {
                         mav.log_rejected(system_id, message_id, reason);
                     }
-                    None => {
-                        tracing::error!("boat MAVLink connection closed");
-                        report.exit_cause = Some(ExitCause::MavlinkClosed);
-                        break;
-                    }
                 }
-            }
-            r = socket.recv_from(&mut buf) => {
-                let n = match r {
-                    Ok((n, _)) => n,
-                    Err(e) => {
-                        super::note_peer_socket_error(&mut report.peer_socket_errors, &e);
-                        continue;
-                    }
-                };
-                match link.handle_datagram(now_us(), &buf[..n]) {
-                    Ok(Incoming::Control(m)) => usv.handle_peer(m),
-                    Ok(Incoming::Finished { landed }) => {
-                        info!(landed, "drone finished");
-                        report.finished = true;
-                        report.exit_cause = Some(ExitCause::PeerFinished);
-                        break;
-                    }
-                    Ok(Incoming::Origin(o)) => {
-                        if shared_origin != Some(o) {
-                            info!(?o, "shared frame origin (the drone's)");
-                        }
-                        shared_origin = Some(o);
-                    }
+                None => {
+                    error!("boat MAVLink connection closed");
+                    mission.handle_exit(now_s(), ExitCause::MavlinkClosed);
+                }
+            },
+            r = io.socket.recv_from(&mut buf) => match r {
+                Ok((n, _)) => match io.link.handle_datagram(now_us(), &buf[..n]) {
+                    Ok(Incoming::Control(m)) => mission.handle_peer(m),
+                    Ok(Incoming::Finished { landed }) => mission.handle_finished(now_s(), landed),
+                    Ok(Incoming::Origin(o)) => mission.handle_origin(o),
                     Ok(Incoming::Internal) => {}
                     Err(e) => debug!(error = %e, "peer datagram rejected"),
-                }
-                link.flush(&socket, opts.peer).await;
-            }
+                },
+                Err(e) => super::note_peer_socket_error(&mut peer_socket_errors, &e),
+            },
         }
+        io.carry_out(&mut mission).await;
     }
-    if let Plant::Autopilot {
-        mav,
-        tel,
-        commanding,
-        released,
-        ..
-    } = plant
-    {
-        let mut mav = mav;
-        // Done: stop the boat where it is, if we were the ones driving it.
-        if let Some(sys) = tel.system_id
-            && commanding
-            && !released
-        {
-            mav.send(&mav::ardupilot_mode_request(sys, mav::ROVER_HOLD))
-                .await;
+    // The exit hand-over (a boat the daemon was driving: HOLD, until shown or the deadline).
+    while let Some(next) = mission.poll_timeout() {
+        let wake = start + Duration::from_secs_f64(next.max(0.0));
+        tokio::select! {
+            biased;
+            _ = tokio::time::sleep_until(wake) => mission.handle_timeout(now_s()),
+            item = recv(&mut io.mav) => match item {
+                Some(Inbound::Message { system_id, component_id, message }) => {
+                    mission.handle_mavlink(now_s(), system_id, component_id, &message);
+                }
+                Some(_) => {}
+                None => break,
+            },
         }
+        io.carry_out(&mut mission).await;
+    }
+    let mut report = mission.into_report();
+    report.peer_socket_errors = peer_socket_errors;
+    if let Some(mav) = io.mav.take() {
         report.mavlink_signing = mav.signing_stats();
         report.log_records_dropped += mav.dropped_log_frames();
         mav.close().await;
     }
-    if let Some(d) = decisions.take() {
+    if let Some(d) = io.decisions.take() {
         report.log_records_dropped += super::drone::close_log(d).await;
     }
-    report.solver_failures = usv.failures();
-    report.link = link.stats.clone();
+    report.link = io.link.stats.clone();
     Ok(report)
+}
+
+/// What the driver does I/O with.
+struct BoatIo {
+    mav: Option<Box<MavIo>>,
+    link: PeerSession,
+    socket: UdpSocket,
+    peer: SocketAddr,
+    decisions: Option<JsonLog>,
+    /// A cascading outer solve on the blocking pool.
+    job: Option<tokio::task::JoinHandle<crate::control::planner::UsvJobDone>>,
+    inline_solves: bool,
+}
+
+impl BoatIo {
+    /// Sends what the mission asks for, in order.
+    async fn carry_out(&mut self, mission: &mut BoatMission) {
+        while let Some(action) = mission.poll_action() {
+            match action {
+                BoatAction::Mavlink(m) => {
+                    if let Some(mav) = self.mav.as_mut() {
+                        mav.send(&m).await;
+                    }
+                }
+                BoatAction::Target(id) => {
+                    if let Some(mav) = self.mav.as_mut() {
+                        mav.set_system_id(id);
+                    }
+                }
+                BoatAction::Peer(m) => self.link.send(&m),
+                BoatAction::Solve(j) if self.inline_solves => mission.handle_job_result(j.run()),
+                BoatAction::Solve(j) => {
+                    self.job = Some(tokio::task::spawn_blocking(move || j.run()))
+                }
+                BoatAction::Log(record) => {
+                    if let Some(d) = self.decisions.as_mut() {
+                        d.write(&*record);
+                    }
+                }
+            }
+        }
+        self.link.flush(&self.socket, self.peer).await;
+    }
+}
+
+/// The boat autopilot's next frame; never, with a simulated hull.
+async fn recv(mav: &mut Option<Box<MavIo>>) -> Option<Inbound> {
+    match mav {
+        Some(mav) => mav.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+impl Hull {
+    /// Integrates the hull to `t` at 1 ms under `command` (ENU m/s²): its state then, in
+    /// the shared frame.
+    fn advance(&mut self, t: f64, command: [f64; 2]) -> PlanarState {
+        let mut left = t - self.last_t;
+        self.last_t = t;
+        let a_ned = enu_to_ned([command[0], command[1], 0.0]);
+        while left > 0.0 {
+            let dt = left.min(1e-3);
+            self.hull.step(&self.params, [a_ned[0], a_ned[1]], dt);
+            left -= dt;
+        }
+        let p = ned_to_enu([self.hull.pos.x, self.hull.pos.y, 0.0]);
+        let v = ned_to_enu([self.hull.vel.x, self.hull.vel.y, 0.0]);
+        PlanarState::new(p[0], p[1], v[0], v[1])
+    }
 }
 
 fn publish(deck: Option<&watch::Sender<Surface>>, hull: &HullState, opts: &BoatOptions) {
@@ -453,41 +318,5 @@ fn publish(deck: Option<&watch::Sender<Surface>>, hull: &HullState, opts: &BoatO
             deck_vel: hull.vel,
             radius_m: opts.deck_radius_m,
         });
-    }
-}
-
-fn on_mavlink(sys: u32, msg: MavMessage, t: f64, tel: &mut BoatTelemetry) {
-    match msg {
-        MavMessage::HEARTBEAT(h) if h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID => {
-            let Ok(id) = u8::try_from(sys) else { return };
-            if tel.system_id.is_none() {
-                info!("boat autopilot heartbeat received");
-            }
-            tel.system_id = Some(id);
-            tel.guided = h.custom_mode == mav::ROVER_GUIDED;
-            tel.armed = h
-                .base_mode
-                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-        }
-        MavMessage::LOCAL_POSITION_NED(p) => {
-            let pos = ned_to_enu([p.x.into(), p.y.into(), p.z.into()]);
-            let vel = ned_to_enu([p.vx.into(), p.vy.into(), p.vz.into()]);
-            let s = [pos[0], pos[1], vel[0], vel[1]];
-            if s.iter().all(|v| v.is_finite()) {
-                tel.position = Some((t, s));
-            }
-        }
-        MavMessage::GPS_GLOBAL_ORIGIN(o) => {
-            let origin = GeoOrigin {
-                lat_e7: o.latitude,
-                lon_e7: o.longitude,
-                alt_mm: o.altitude,
-            };
-            if origin.is_valid() && tel.origin != Some(origin) {
-                info!(?origin, "boat autopilot frame origin");
-                tel.origin = Some(origin);
-            }
-        }
-        _ => {}
     }
 }
