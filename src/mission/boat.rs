@@ -533,3 +533,7 @@ fn rover_mode(custom_mode: u32) -> Mode {
 fn ms(t_s: f64) -> u32 {
     (t_s * 1e3) as u32
 }
+
+#[cfg(test)]
+#[path = "boat_table.rs"]
+mod table;
