@@ -24,6 +24,8 @@ fn expected(scenario: &str) -> FaultOutcome {
         }
         // The daemon stopped mid-descent: the autopilot's position hold, asked for and seen.
         "daemon-sigterm-mid-descent" | "mission-timeout" => FaultOutcome::AbortedSafely,
+        // The MAVLink link closed mid-descent: opened again, the same hand-over.
+        "mavlink-link-closed" => FaultOutcome::AbortedSafely,
         // Everything else is survivable: the landing completes.
         _ => FaultOutcome::Landed,
     }
@@ -67,6 +69,7 @@ fn every_fault_ends_safely_and_as_defined() {
         );
         let cause = match r.scenario.as_str() {
             "daemon-sigterm-mid-descent" => Some("shutdown"),
+            "mavlink-link-closed" => Some("mavlink_closed"),
             "mission-timeout" | "link-lost" | "link-delay-1s" => Some("mission_timeout"),
             _ => None,
         };
@@ -110,6 +113,10 @@ fn fault_files_parse_and_bad_fault_values_are_named() {
             "faults.telemetry_rate_hz",
         ),
         ("[faults]\nreboot_at_s = -1.0\n", "faults.reboot_at_s"),
+        (
+            "[faults]\nmavlink_closed_at_s = -2.0\n",
+            "faults.mavlink_closed_at_s",
+        ),
     ] {
         let e = Scenario::from_toml_str(&text(extra), "t")
             .unwrap_err()

@@ -439,6 +439,15 @@ impl BoatMission {
 
     /// A way out at `now_s`; the first wins.
     pub fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
+        self.begin_exit(now_s, cause, cause != ExitCause::MavlinkClosed);
+    }
+
+    /// The boat autopilot's connection closed; `reopened`: the driver opened it again.
+    pub fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
+        self.begin_exit(now_s, ExitCause::MavlinkClosed, reopened);
+    }
+
+    fn begin_exit(&mut self, now_s: f64, cause: ExitCause, link_open: bool) {
         if self.exit.is_some() {
             return;
         }
@@ -449,7 +458,6 @@ impl BoatMission {
             over_deck: false,
             height_m: None,
         };
-        let link_open = cause != ExitCause::MavlinkClosed;
         let exit = ExitHandover::new(cause, &vehicle, 0.0, self.ts_s, link_open, now_s);
         if !exit.is_done() {
             warn!(

@@ -335,7 +335,7 @@ impl DroneMission {
             return;
         };
         // While the link is there, the operator's queue at its own rate.
-        let link_open = exit.cause() != ExitCause::MavlinkClosed;
+        let link_open = exit.link_open();
         if link_open {
             self.tell_operator(now_s);
         }
@@ -426,6 +426,16 @@ impl DroneMission {
     /// A way out the driver saw at `now_s` (shutdown, the MAVLink link closed, a failed
     /// task). The first exit wins; later ones are ignored.
     pub fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
+        self.begin_exit(now_s, cause, cause != ExitCause::MavlinkClosed);
+    }
+
+    /// The MAVLink connection closed at `now_s`; `reopened`: the driver has opened it again
+    /// (then the hand-over asks the autopilot as on any exit; else nothing can be asked).
+    pub fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
+        self.begin_exit(now_s, ExitCause::MavlinkClosed, reopened);
+    }
+
+    fn begin_exit(&mut self, now_s: f64, cause: ExitCause, link_open: bool) {
         if self.exit.is_some() {
             return;
         }
@@ -435,7 +445,6 @@ impl DroneMission {
             over_deck: self.over_deck,
             height_m: self.last_height_m,
         };
-        let link_open = cause != ExitCause::MavlinkClosed;
         let exit = ExitHandover::new(
             cause,
             &vehicle,

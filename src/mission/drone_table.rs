@@ -703,3 +703,31 @@ fn nothing_is_flown_before_the_parameters_are_read() {
     f.answer_params = true;
     f.fly_until("active", 3.0, |f| f.m.phase() == Phase::Active);
 }
+
+/// The MAVLink connection closed and the driver opened it again: the same hand-over as any
+/// exit (LOITER, asked for until shown); not opened again: nothing is written.
+#[test]
+fn a_link_opened_again_gets_the_hand_over() {
+    for reopened in [true, false] {
+        let mut f = reach(Phase::Active);
+        let from = f.sent.len();
+        f.link_closed = !reopened;
+        f.m.handle_link_closed(f.t, reopened);
+        f.collect();
+        f.finish();
+        let asked: Vec<Mode> = f.sent[from..]
+            .iter()
+            .filter_map(|s| is_mode_request(&s.action))
+            .collect();
+        let exit = f.m.into_report().exit.expect("exit");
+        assert_eq!(exit.cause, ExitCause::MavlinkClosed);
+        if reopened {
+            assert_eq!(asked, vec![Mode::Hold]);
+            assert_eq!(exit.outcome, ExitOutcome::Confirmed);
+            assert_eq!(f.mode, Mode::Hold);
+        } else {
+            assert!(f.sent[from..].iter().all(|s| !to_autopilot(&s.action)));
+            assert_eq!(exit.outcome, ExitOutcome::LinkClosed);
+        }
+    }
+}

@@ -153,6 +153,7 @@ pub struct ExitHandover {
     requests: u32,
     mode: Option<Mode>,
     outcome: Option<(ExitOutcome, f64)>,
+    link_open: bool,
 }
 
 impl ExitHandover {
@@ -183,6 +184,7 @@ impl ExitHandover {
             requests: 0,
             mode: vehicle.mode,
             outcome,
+            link_open,
         }
     }
 
@@ -239,6 +241,11 @@ impl ExitHandover {
     /// Why the daemon is leaving.
     pub fn cause(&self) -> ExitCause {
         self.cause
+    }
+
+    /// Whether the autopilot can still be written to.
+    pub fn link_open(&self) -> bool {
+        self.link_open
     }
 
     /// Whether the hand-over has ended (the driver may stop).

@@ -33,7 +33,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::{debug, error, info};
 
 use super::flightlog::{self, JsonLog};
-use super::mavio::{Inbound, MavIo, UnixClock};
+use super::mavio::{Inbound, MavIo, REOPEN_WINDOW_S, UnixClock};
 use super::peer::{Incoming, PeerSession};
 use crate::config::Config;
 use crate::control::usv::UsvController;
@@ -195,8 +195,12 @@ pub async fn run(
                     }
                 }
                 None => {
-                    error!("boat MAVLink connection closed");
-                    mission.handle_exit(now_s(), ExitCause::MavlinkClosed);
+                    error!("boat MAVLink connection closed: opening it again to hand over");
+                    let reopened = match (io.mav.as_mut(), opts.mavlink.as_deref()) {
+                        (Some(mav), Some(address)) => mav.reopen_within(address, REOPEN_WINDOW_S).await,
+                        _ => false,
+                    };
+                    mission.handle_link_closed(now_s(), reopened);
                 }
             },
             r = io.socket.recv_from(&mut buf) => match r {

@@ -21,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::{debug, error, info, warn};
 
 use super::flightlog::{self, JsonLog};
-use super::mavio::{Inbound, MavIo, UnixClock};
+use super::mavio::{Inbound, MavIo, REOPEN_WINDOW_S, UnixClock};
 use super::peer::{Incoming, PeerSession};
 use crate::config::Config;
 use crate::control::uav::UavController;
@@ -175,8 +175,9 @@ pub async fn run(
                     io.mav.log_rejected(system_id, message_id, reason);
                 }
                 None => {
-                    error!("MAVLink connection closed");
-                    mission.handle_exit(now_s(), ExitCause::MavlinkClosed);
+                    error!("MAVLink connection closed: opening it again to hand over");
+                    let reopened = io.mav.reopen_within(&opts.mavlink, REOPEN_WINDOW_S).await;
+                    mission.handle_link_closed(now_s(), reopened);
                 }
             },
             r = io.socket.recv_from(&mut buf) => match r {

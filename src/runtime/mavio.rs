@@ -23,6 +23,13 @@ use tracing::{error, warn};
 use crate::signing::{Rejection, Signer, SigningStats};
 use crate::tlog::{TlogHandle, TlogWriter};
 
+/// After the MAVLink connection closed, how long a daemon tries to open it again before it
+/// gives up on asking anything of the autopilot [s] (ArduPilot's SITL and a MAVLink router
+/// take a new TCP connection at once; a serial adapter re-enumerates in about a second).
+pub const REOPEN_WINDOW_S: f64 = 3.0;
+/// How often the connection is tried again within [`REOPEN_WINDOW_S`] [s].
+pub const REOPEN_EVERY_S: f64 = 0.25;
+
 /// What the reader delivers.
 // Messages are the common case; boxing them to shrink the rare error variant would cost an
 // allocation per message.
@@ -133,6 +140,56 @@ impl MavIo {
             seq: 0,
             send_errors: 0,
         })
+    }
+
+    /// Opens `address` again after the connection closed (a TCP peer that hung up, a serial
+    /// adapter that came back), keeping the `.tlog`, the signer and the sequence: a new
+    /// reader on a new connection.
+    pub async fn reopen(&mut self, address: &str) -> anyhow::Result<()> {
+        let conn: Arc<Connection> = Arc::new(
+            mavlink::connect_async::<MavMessage>(address)
+                .await
+                .map_err(|e| anyhow::anyhow!("cannot reopen MAVLink connection {address}: {e}"))?,
+        );
+        self.stop.cancel();
+        let (tx, rx) = mpsc::channel(256);
+        let stop = CancellationToken::new();
+        let reader = tokio::spawn(read_loop(
+            conn.clone(),
+            tx,
+            self.tlog.as_ref().map(|t| t.handle().clone()),
+            self.signer.clone(),
+            self.fail_closed.clone(),
+            self.clock,
+            stop.clone(),
+        ));
+        let old = std::mem::replace(&mut self.reader, reader);
+        let _ = old.await;
+        self.conn = conn;
+        self.rx = rx;
+        self.stop = stop;
+        Ok(())
+    }
+
+    /// Tries [`Self::reopen`] every [`REOPEN_EVERY_S`] for up to `window_s`: whether the link
+    /// is back.
+    pub async fn reopen_within(&mut self, address: &str, window_s: f64) -> bool {
+        let until = tokio::time::Instant::now() + std::time::Duration::from_secs_f64(window_s);
+        loop {
+            match self.reopen(address).await {
+                Ok(()) => {
+                    tracing::info!(address, "MAVLink connection reopened");
+                    return true;
+                }
+                Err(e) => tracing::debug!(error = %e, "MAVLink connection not back yet"),
+            }
+            let next =
+                tokio::time::Instant::now() + std::time::Duration::from_secs_f64(REOPEN_EVERY_S);
+            if next > until {
+                return false;
+            }
+            tokio::time::sleep_until(next).await;
+        }
     }
 
     /// The next message or read error; `None` once the connection has closed.

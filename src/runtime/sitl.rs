@@ -243,6 +243,7 @@ impl Scenario {
             ("faults.pilot_hold_at_s", f.pilot_hold_at_s),
             ("faults.reboot_at_s", f.reboot_at_s),
             ("faults.daemon_stop_at_s", f.daemon_stop_at_s),
+            ("faults.mavlink_closed_at_s", f.mavlink_closed_at_s),
         ] {
             if let Some(v) = v
                 && !(v.is_finite() && v >= 0.0)
@@ -554,8 +555,18 @@ pub async fn run(
         hull_deck,
         shutdown.clone(),
     ));
+    // Over TCP through an endpoint that hangs up (fault `mavlink_closed_at_s`), else UDP.
+    let drone_mavlink = match scenario.faults.mavlink_closed_at_s {
+        Some(at) => {
+            let endpoint = crate::sitl::tcp::TcpEndpoint::bind(ap_addr).await?;
+            let addr = endpoint.local_addr()?;
+            tokio::spawn(endpoint.run(Some(at), shutdown.clone()));
+            format!("tcpout:{addr}")
+        }
+        None => format!("udpout:{ap_addr}"),
+    };
     let drone_opts = DroneOptions {
-        mavlink: format!("udpout:{ap_addr}"),
+        mavlink: drone_mavlink,
         peer: boat_addr,
         autopilot: scenario.autopilot,
         config: config.clone(),

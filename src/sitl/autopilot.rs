@@ -130,6 +130,9 @@ pub struct AutopilotFaults {
     /// Not the autopilot's: the drone daemon is told to stop at this time, as by SIGTERM or
     /// Ctrl-C (its exit hand-over is what is under test).
     pub daemon_stop_at_s: Option<f64>,
+    /// The daemon reaches the autopilot over TCP (a SITL/router endpoint, `sitl::tcp`) and
+    /// the endpoint hangs up at this time, taking the next connection as the first.
+    pub mavlink_closed_at_s: Option<f64>,
 }
 
 /// The system id of the fault `second_vehicle_s`'s vehicle.

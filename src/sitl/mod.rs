@@ -7,3 +7,4 @@ pub mod autopilot;
 pub mod plant;
 pub mod px4;
 pub mod rover;
+pub mod tcp;
