@@ -201,8 +201,22 @@ struct AutopilotArgs {
     /// Stop after this long [s].
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     timeout: f64,
+    /// Which autopilot to be: `copter` (ArduCopter or PX4, per --autopilot) for `uav`, or
+    /// `boat` (ArduRover, at the scenario's boat start) for `usv --mavlink`.
+    #[arg(long, value_name = "V", default_value = "copter")]
+    vehicle: SimulatedVehicle,
+    /// Print one JSON object on stdout at the end: what the autopilot saw (setpoints or
+    /// targets, signing; for the boat, every mode change with its time).
+    #[arg(long)]
+    json: bool,
     #[command(flatten)]
     signing: SigningArgs,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SimulatedVehicle {
+    Copter,
+    Boat,
 }
 
 #[derive(clap::Args, Debug)]
@@ -426,7 +440,6 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
     let signing = args.signing.load()?;
     runtime()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
-        eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
         let shutdown = tokio_util::sync::CancellationToken::new();
         let stop = shutdown.clone();
         let timeout = args.timeout;
@@ -434,6 +447,24 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
             tokio::time::sleep(std::time::Duration::from_secs_f64(timeout)).await;
             stop.cancel();
         });
+        if args.vehicle == SimulatedVehicle::Boat {
+            eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
+            let mut setup = rendezvous::runtime::sitl::rover_setup(&config, &scenario);
+            setup.signing = signing;
+            let (deck_tx, _deck_rx) = tokio::sync::watch::channel(rendezvous::sitl::plant::Surface {
+                deck_ned: nalgebra::Vector3::zeros(),
+                deck_vel: nalgebra::Vector3::zeros(),
+                radius_m: scenario.deck_radius_m,
+            });
+            let run = rendezvous::sitl::rover::run(socket, setup, deck_tx, shutdown.clone());
+            let stats = until_signal(shutdown, run).await?;
+            eprintln!("{} velocity targets received; final mode {}", stats.targets, stats.final_mode);
+            if args.json {
+                println!("{}", serde_json::to_string(&stats)?);
+            }
+            return anyhow::Ok(());
+        }
+        eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
         let (mut setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
         setup.signing = signing;
         let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
@@ -457,6 +488,9 @@ fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
                 s.signed_sent, s.accepted_signed, s.rejected_unsigned, s.rejected_bad_signature, s.rejected_replay
             ))
         );
+        if args.json {
+            println!("{}", serde_json::to_string(&stats)?);
+        }
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)

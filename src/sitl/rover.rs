@@ -67,6 +67,36 @@ pub struct RoverStats {
     pub parse_errors: u64,
     /// With signing: what the rover signed, accepted and refused.
     pub signing: Option<crate::signing::SigningStats>,
+    /// Every mode change, by request or the pilot's (`t_s` since start, `unix_s` on the
+    /// machine's clock, so that another process can time it), and the mode at the end.
+    pub mode_changes: Vec<RoverModeChange>,
+    pub final_mode: String,
+}
+
+/// One mode change of the simulated boat autopilot.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RoverModeChange {
+    pub t_s: f64,
+    pub unix_s: f64,
+    pub mode: String,
+}
+
+/// ArduRover's name of a mode number (the ones this autopilot knows).
+pub fn rover_mode_name(mode: u32) -> String {
+    match mode {
+        0 => "MANUAL".into(),
+        ROVER_HOLD => "HOLD".into(),
+        ROVER_GUIDED => "GUIDED".into(),
+        m => format!("MODE_{m}"),
+    }
+}
+
+fn record_mode(stats: &mut RoverStats, t_s: f64, mode: u32) {
+    stats.mode_changes.push(RoverModeChange {
+        t_s,
+        unix_s: crate::tlog::unix_now_us() as f64 * 1e-6,
+        mode: rover_mode_name(mode),
+    });
 }
 
 /// Runs the boat autopilot until `shutdown`, publishing the deck on `deck`.
@@ -113,6 +143,7 @@ pub async fn run(
                     if setup.pilot_hold_after_s.is_some_and(|after| t - since >= after) {
                         info!("SITL rover: the pilot switches to HOLD");
                         mode = ROVER_HOLD;
+                        record_mode(&mut stats, t, mode);
                     }
                 }
                 let velocity = target
@@ -220,6 +251,7 @@ pub async fn run(
                                     } else {
                                         if m != mode {
                                             info!(mode = m, "SITL rover: mode change");
+                                            record_mode(&mut stats, t, m);
                                         }
                                         mode = m;
                                         MavResult::MAV_RESULT_ACCEPTED
@@ -253,5 +285,6 @@ pub async fn run(
         }
     }
     stats.signing = signer.map(|s| s.stats());
+    stats.final_mode = rover_mode_name(mode);
     Ok(stats)
 }
