@@ -1,0 +1,108 @@
+//! `rendezvous autopilot`: the built-in simulated autopilot (ArduCopter/PX4, or ArduRover
+//! with `--vehicle boat`) on a UDP socket, for the daemons run by hand.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+
+use rendezvous::config::Config;
+
+use super::*;
+
+#[derive(clap::Args, Debug)]
+pub struct AutopilotArgs {
+    /// UDP address to listen on; replies go to whoever spoke last.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14550")]
+    listen: std::net::SocketAddr,
+    /// Scenario file for the drone's start, wind and noise [default: built-in thesis scenario].
+    #[arg(long, value_name = "F")]
+    scenario: Option<PathBuf>,
+    /// Autopilot profile, overriding the scenario's.
+    #[arg(long, value_name = "P")]
+    autopilot: Option<rendezvous::mav::Autopilot>,
+    /// Stop after this long [s].
+    #[arg(long, value_name = "S", default_value_t = 600.0)]
+    timeout: f64,
+    /// Which autopilot to be: `copter` (ArduCopter or PX4, per --autopilot) for `uav`, or
+    /// `boat` (ArduRover, at the scenario's boat start) for `usv --mavlink`.
+    #[arg(long, value_name = "V", default_value = "copter")]
+    vehicle: SimulatedVehicle,
+    /// Print one JSON object on stdout at the end: what the autopilot saw (setpoints or
+    /// targets, signing; for the boat, every mode change with its time).
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    signing: SigningArgs,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum SimulatedVehicle {
+    Copter,
+    Boat,
+}
+
+pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
+    let mut scenario = scenario_or_thesis(&args.scenario)?;
+    if let Some(a) = args.autopilot {
+        scenario.autopilot = a;
+    }
+    let config = Config::default();
+    let signing = args.signing.load()?;
+    runtime()?.block_on(async {
+        let socket = tokio::net::UdpSocket::bind(args.listen).await?;
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        let stop = shutdown.clone();
+        let timeout = args.timeout;
+        tokio::spawn(async move {
+            tokio::time::sleep(std::time::Duration::from_secs_f64(timeout)).await;
+            stop.cancel();
+        });
+        if args.vehicle == SimulatedVehicle::Boat {
+            eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
+            let mut setup = rendezvous::runtime::sitl::rover_setup(&config, &scenario);
+            setup.signing = signing;
+            let (deck_tx, _deck_rx) = tokio::sync::watch::channel(rendezvous::sitl::plant::Surface {
+                deck_ned: nalgebra::Vector3::zeros(),
+                deck_vel: nalgebra::Vector3::zeros(),
+                radius_m: scenario.deck_radius_m,
+            });
+            let run = rendezvous::sitl::rover::run(socket, setup, deck_tx, shutdown.clone());
+            let stats = until_signal(shutdown, run).await?;
+            eprintln!("{} velocity targets received; final mode {}", stats.targets, stats.final_mode);
+            if args.json {
+                println!("{}", serde_json::to_string(&stats)?);
+            }
+            return anyhow::Ok(());
+        }
+        eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
+        let (mut setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
+        setup.signing = signing;
+        let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
+        let (truth_tx, _truth_rx) =
+            tokio::sync::watch::channel(rendezvous::sitl::autopilot::Truth {
+                t_s: 0.0,
+                drone: setup.start,
+                mode: setup.start_mode,
+                armed: setup.armed,
+            });
+        let stats = until_signal(
+            shutdown.clone(),
+            rendezvous::sitl::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
+        )
+        .await?;
+        eprintln!(
+            "{} setpoints received{}",
+            stats.setpoints,
+            stats.signing.map_or(String::new(), |s| format!(
+                "; signing: {} signed sent, {} accepted, {} refused unsigned, {} refused bad signature, {} refused replayed",
+                s.signed_sent, s.accepted_signed, s.rejected_unsigned, s.rejected_bad_signature, s.rejected_replay
+            ))
+        );
+        if args.json {
+            println!("{}", serde_json::to_string(&stats)?);
+        }
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
