@@ -229,6 +229,15 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
             "the ground station ({flag}) never saw the daemon's \"RDV phase active\""
         ));
     }
+    // A boat autopilot the boat daemon drove (ArduRover) is left in HOLD, shown by its own
+    // HEARTBEAT.
+    let boat = &s["boat"];
+    if boat["targets_sent"].as_u64().unwrap_or(0) > 0 {
+        let exit = &boat["exit"];
+        if exit["mode_requested"] != "HOLD" || exit["outcome"] != "confirmed" {
+            problems.push(format!("the boat autopilot was not left in HOLD: {exit}"));
+        }
+    }
     match case.expect {
         Expect::LandedSafely { final_modes } => {
             if s["landed"] != Value::Bool(true) {
