@@ -78,8 +78,8 @@ pub struct BoatReport {
     pub steps: u64,
     pub solver_failures: u64,
     pub finished: bool,
-    /// With `--mavlink`: velocity targets sent, steps without fresh telemetry, whether the
-    /// pilot took the boat back.
+    /// With `--mavlink`: velocity targets sent (the exit's stop targets included), steps
+    /// without fresh telemetry, whether the pilot took the boat back.
     pub targets_sent: u64,
     pub stale_telemetry_steps: u64,
     pub released: bool,
@@ -483,7 +483,8 @@ impl BoatMission {
                 }
                 // GUIDED still: stop where it is.
                 ExitAction::HoldSetpoint => {
-                    self.mavlink(mav::velocity_target([0.0, 0.0], sys, ms(now_s)))
+                    self.mavlink(mav::velocity_target([0.0, 0.0], sys, ms(now_s)));
+                    self.report.targets_sent += 1;
                 }
             }
         }
