@@ -195,7 +195,13 @@ fn sitl_boat_on_a_simulated_ardurover_lands() {
             "{a}: target gap {} ms",
             r.max_target_gap_ms
         );
-        assert_eq!(r.targets, s.boat.targets_sent, "{a}: every target arrived");
+        assert_eq!(
+            r.targets + r.targets_outside_guided,
+            s.boat.targets_sent,
+            "{a}: every target arrived"
+        );
+        // Outside GUIDED only the exit's stop targets, in the moment before HOLD is shown.
+        assert!(r.targets_outside_guided <= 25, "{a}: {r:?}");
         assert!(!s.boat.released);
     }
 }

@@ -59,7 +59,11 @@ pub struct RoverSetup {
 /// What the boat autopilot saw of its velocity targets.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct RoverStats {
+    /// Targets taken (in GUIDED).
     pub targets: u64,
+    /// Well-formed targets that came outside GUIDED, ignored as Rover does (the boat daemon's
+    /// stop targets after HOLD was entered, before its HEARTBEAT showed it).
+    pub targets_outside_guided: u64,
     /// Targets refused: acceleration not masked, wrong frame, non-finite.
     pub refused_targets: u64,
     /// Largest gap between accepted targets while in GUIDED [ms].
@@ -232,6 +236,8 @@ pub async fn run(
                                 target = Some((t, [f64::from(p.vx), f64::from(p.vy)]));
                             } else if !ok {
                                 stats.refused_targets += 1;
+                            } else {
+                                stats.targets_outside_guided += 1;
                             }
                             None
                         }
