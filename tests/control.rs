@@ -457,6 +457,49 @@ fn cascading_solves_off_the_loop_every_c_steps() {
     assert_eq!(jobs_at, vec![period, 2 * period, 3 * period]);
 }
 
+/// The boat's first cascading plan is stamped with its solve's start; no one-point
+/// announcement may be as new, or the drone (strictly newer plans only) drops the real one —
+/// whether the solve comes back in the same step (inline) or steps later (a worker thread).
+#[test]
+fn the_boats_first_cascading_plan_is_newer_than_its_announcements() {
+    let c = config(Algorithm::Cascading);
+    for delivered_after in [0, 3] {
+        let p = params(&c);
+        let ts = p.ts;
+        let mut usv = UsvController::new(p.clone()).unwrap();
+        let drone_plan = TimedPlan {
+            t0_s: 0.0,
+            states: vec![PlanarState::new(0.0, 0.0, 0.0, 0.0)],
+        };
+        usv.handle_peer(PeerMessage::Plan(drone_plan));
+        let own = PlanarState::new(30.0, 15.0, 0.0, 0.0);
+        let mut pending = None;
+        let mut plans = Vec::new();
+        for k in 0..10 {
+            let t = k as f64 * ts;
+            usv.step(t, &own);
+            if let Some(job) = usv.poll_job() {
+                pending = Some((k + delivered_after, job));
+            }
+            if pending.as_ref().is_some_and(|(at, _)| *at == k) {
+                let (_, job) = pending.take().unwrap();
+                usv.handle_job_result(job.run());
+            }
+            while let Some(msg) = usv.poll_transmit() {
+                if let PeerMessage::Plan(p) = &msg {
+                    plans.push((p.t0_s, p.states.len()));
+                }
+            }
+        }
+        let t0s: Vec<f64> = plans.iter().map(|(t, _)| *t).collect();
+        assert!(
+            t0s.windows(2).all(|w| w[1] > w[0]),
+            "delivered after {delivered_after}: plan stamps {plans:?}"
+        );
+        assert!(plans.iter().any(|(_, n)| *n > 1), "no real plan: {plans:?}");
+    }
+}
+
 #[test]
 fn cascading_inner_law_tracks_with_and_without_feedforward() {
     for feedforward in [true, false] {

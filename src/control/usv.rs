@@ -305,8 +305,12 @@ impl UsvController {
         }
         let Some(plan) = &self.plan else {
             report.mode = UsvMode::Idle;
-            // Keep announcing until the first own plan goes out.
-            self.announce_state(now_s, state);
+            // Keep announcing until the first own solve starts, and no longer: its plan is
+            // stamped with the solve's start, and an announcement as new or newer would make
+            // the drone (which takes only strictly newer plans) drop the first real one.
+            if self.job.is_none() && self.planner.is_some() {
+                self.announce_state(now_s, state);
+            }
             return [0.0, 0.0];
         };
         let j = age_steps(plan.t0_s, now_s, self.p.ts);

@@ -683,7 +683,17 @@ impl DroneMission {
     }
 
     /// After contact: the autopilot's LAND finishes; done once it says the vehicle is down.
+    /// No setpoint; the decision log still gets the step (mode `autopilot_land`), so that it
+    /// runs to the end of the flight.
     fn handover_step(&mut self, t: f64, sys: u8, m: &UavMeasurement) {
+        self.log(DroneDecision {
+            k: self.report.steps,
+            t_s: t,
+            phase: self.phase.name().into(),
+            mode: "autopilot_land".into(),
+            own: Some(drone_state(m)),
+            ..DroneDecision::default()
+        });
         if self.tel.mode != Some(Mode::Land) && t - self.last_mode_request_s > COMMAND_REPEAT_S {
             self.last_mode_request_s = t;
             self.mavlink(Mode::Land.request(self.opts.autopilot, sys));
@@ -1092,14 +1102,7 @@ impl DroneMission {
         step: &UavStep,
         started: std::time::Instant,
     ) {
-        let own = flightlog::DroneState {
-            px: m.planar.px,
-            py: m.planar.py,
-            vx: m.planar.vx,
-            vy: m.planar.vy,
-            h: m.vertical.h,
-            w: m.vertical.w,
-        };
+        let own = drone_state(m);
         let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
         let a = &step.attitude;
         let record = DroneDecision {
@@ -1121,6 +1124,18 @@ impl DroneMission {
         }
         .with_step(step);
         self.log(record);
+    }
+}
+
+/// The measured state as the decision log has it.
+fn drone_state(m: &UavMeasurement) -> flightlog::DroneState {
+    flightlog::DroneState {
+        px: m.planar.px,
+        py: m.planar.py,
+        vx: m.planar.vx,
+        vy: m.planar.vy,
+        h: m.vertical.h,
+        w: m.vertical.w,
     }
 }
 

@@ -152,7 +152,8 @@ pub struct DroneDecision {
     /// Mission phase (`streaming`, `active`, `handover`, …).
     pub phase: String,
     /// Controller mode (`planned`, `tracking`, `fallback`, `hover`, `waiting_for_peer`), or
-    /// `telemetry_stale` when the step sent nothing.
+    /// `telemetry_stale` when the step sent nothing, or `autopilot_land` in the hand-over
+    /// (the autopilot's LAND flies; no setpoint).
     pub mode: String,
     /// The descent guard raised the climb command.
     pub guarded: bool,
