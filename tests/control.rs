@@ -477,7 +477,7 @@ fn the_boats_first_cascading_plan_is_newer_than_its_announcements() {
         let mut plans = Vec::new();
         for k in 0..10 {
             let t = k as f64 * ts;
-            usv.step(t, &own);
+            let _ = usv.step(t, &own);
             if let Some(job) = usv.poll_job() {
                 pending = Some((k + delivered_after, job));
             }
