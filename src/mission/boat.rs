@@ -123,6 +123,7 @@ pub struct BoatMission {
     plant: Plant,
     allow_arm: bool,
     timeout_s: f64,
+    log_decisions: bool,
     ts_s: f64,
     drag_per_s: f64,
     velocity_tau_s: f64,
@@ -145,17 +146,20 @@ pub struct BoatMission {
 }
 
 impl BoatMission {
+    /// `log_decisions`: whether the driver keeps a decision log (else no records are built).
     pub fn new(
         config: &Config,
         usv: UsvController,
         plant: Plant,
         allow_arm: bool,
         timeout_s: f64,
+        log_decisions: bool,
     ) -> Self {
         Self {
             plant,
             allow_arm,
             timeout_s,
+            log_decisions,
             ts_s: config.timing.ts_s,
             drag_per_s: config.usv.kdb_per_s,
             velocity_tau_s: config.boat_autopilot.velocity_tau_s,
@@ -351,14 +355,17 @@ impl BoatMission {
         if let Some(why) = &step.report.failure {
             warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
         }
-        let mut record =
-            BoatDecision::of(t, own, &step, step_started.elapsed().as_secs_f64() * 1e3);
-        record.velocity_setpoint = self.drive(t, &own);
+        let step_ms = step_started.elapsed().as_secs_f64() * 1e3;
+        let velocity_setpoint = self.drive(t, &own);
         if self.report.steps.is_multiple_of(20) {
             debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
                 ax = self.command[0], ay = self.command[1], mode = ?step.report.mode, "boat control");
         }
-        self.actions.push_back(BoatAction::Log(Box::new(record)));
+        if self.log_decisions {
+            let mut record = BoatDecision::of(t, own, &step, step_ms);
+            record.velocity_setpoint = velocity_setpoint;
+            self.actions.push_back(BoatAction::Log(Box::new(record)));
+        }
         self.transmit();
         if let Some(j) = self.usv.poll_job() {
             self.actions.push_back(BoatAction::Solve(j));

@@ -77,7 +77,7 @@ impl Flight {
         config.mpc.horizon.centralised = 20;
         let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
         let usv = UsvController::new(params).expect("controller");
-        let mut m = BoatMission::new(&config, usv, Plant::Autopilot, allow_arm, 1e9);
+        let mut m = BoatMission::new(&config, usv, Plant::Autopilot, allow_arm, 1e9, true);
         m.handle_origin(ORIGIN);
         Self {
             m,

@@ -85,6 +85,8 @@ pub struct MissionOptions {
     pub timeout_s: f64,
     /// Injected solver faults, windows [from, to) in s since start (SITL scenarios only).
     pub solver_faults: Vec<([f64; 2], SolverFault)>,
+    /// Whether the driver keeps a decision log: without one no records are built.
+    pub log_decisions: bool,
 }
 
 /// What the supervisor asks of the driver, in the order it is to be done.
@@ -576,10 +578,10 @@ impl DroneMission {
         }
         if !fresh {
             if self.phase != Phase::WaitingTelemetry {
-                self.log(DroneDecision {
-                    k: self.report.steps,
+                self.log(|me| DroneDecision {
+                    k: me.report.steps,
                     t_s: t,
-                    phase: self.phase.name().into(),
+                    phase: me.phase.name().into(),
                     mode: "telemetry_stale".into(),
                     ..DroneDecision::default()
                 });
@@ -686,10 +688,10 @@ impl DroneMission {
     /// No setpoint; the decision log still gets the step (mode `autopilot_land`), so that it
     /// runs to the end of the flight.
     fn handover_step(&mut self, t: f64, sys: u8, m: &UavMeasurement) {
-        self.log(DroneDecision {
-            k: self.report.steps,
+        self.log(|me| DroneDecision {
+            k: me.report.steps,
             t_s: t,
-            phase: self.phase.name().into(),
+            phase: me.phase.name().into(),
             mode: "autopilot_land".into(),
             own: Some(drone_state(m)),
             ..DroneDecision::default()
@@ -1091,8 +1093,12 @@ impl DroneMission {
         self.actions.push_back(Action::Mavlink(message));
     }
 
-    fn log(&mut self, record: DroneDecision) {
-        self.actions.push_back(Action::Log(Box::new(record)));
+    /// A decision record, built only when the driver keeps a decision log.
+    fn log(&mut self, record: impl FnOnce(&Self) -> DroneDecision) {
+        if self.opts.log_decisions {
+            let record = record(self);
+            self.actions.push_back(Action::Log(Box::new(record)));
+        }
     }
 
     fn log_step(
@@ -1102,28 +1108,28 @@ impl DroneMission {
         step: &UavStep,
         started: std::time::Instant,
     ) {
-        let own = drone_state(m);
-        let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
-        let a = &step.attitude;
-        let record = DroneDecision {
-            k: self.report.steps,
-            t_s: t,
-            phase: self.phase.name().into(),
-            own: Some(own),
-            setpoint: Some(flightlog::Setpoint {
-                roll_rad: a.roll_rad,
-                pitch_rad: a.pitch_rad,
-                heading_enu_rad: a.heading_enu_rad,
-                thrust: self.thrust.thrust(a),
-                tilt_limited: a.tilt_limited,
-            }),
-            distance_m: distance,
-            safety_margin_m: distance.map(|d| m.vertical.h - self.geometry.min_height(d)),
-            step_ms: started.elapsed().as_secs_f64() * 1e3,
-            ..DroneDecision::default()
-        }
-        .with_step(step);
-        self.log(record);
+        self.log(|me| {
+            let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
+            let a = &step.attitude;
+            DroneDecision {
+                k: me.report.steps,
+                t_s: t,
+                phase: me.phase.name().into(),
+                own: Some(drone_state(m)),
+                setpoint: Some(flightlog::Setpoint {
+                    roll_rad: a.roll_rad,
+                    pitch_rad: a.pitch_rad,
+                    heading_enu_rad: a.heading_enu_rad,
+                    thrust: me.thrust.thrust(a),
+                    tilt_limited: a.tilt_limited,
+                }),
+                distance_m: distance,
+                safety_margin_m: distance.map(|d| m.vertical.h - me.geometry.min_height(d)),
+                step_ms: started.elapsed().as_secs_f64() * 1e3,
+                ..DroneDecision::default()
+            }
+            .with_step(step)
+        });
     }
 }
 

@@ -114,6 +114,7 @@ impl Flight {
                 },
                 timeout_s: 1e9,
                 solver_faults: Vec::new(),
+                log_decisions: true,
             },
         );
         Self {

@@ -125,7 +125,8 @@ pub async fn run(
         }
     };
     let decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::BOAT_DECISIONS)?;
-    let mut mission = BoatMission::new(config, usv, plant, opts.allow_arm, opts.timeout_s);
+    let logging = decisions.is_some();
+    let mut mission = BoatMission::new(config, usv, plant, opts.allow_arm, opts.timeout_s, logging);
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;

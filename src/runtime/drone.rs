@@ -110,6 +110,7 @@ pub async fn run(
             frames: opts.frames,
             timeout_s: opts.timeout_s,
             solver_faults: opts.solver_faults.clone(),
+            log_decisions: decisions.is_some(),
         },
     );
     let start = tokio::time::Instant::now();
