@@ -207,7 +207,7 @@ impl BoatMission {
         self.exit.as_ref()?.poll_timeout()
     }
 
-    /// A simulated hull's state at `now_s`, in the shared frame.
+    /// A simulated hull's state now (before the tick that uses it), in the shared frame.
     pub fn handle_hull_state(&mut self, state: PlanarState) {
         self.hull = Some(state);
     }
