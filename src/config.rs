@@ -120,6 +120,7 @@ pub struct Config {
     pub weights: Weights,
     pub mpc: Mpc,
     pub cascading: Cascading,
+    pub distributed: Distributed,
     pub failsafe: Failsafe,
     pub boat_autopilot: BoatAutopilot,
     /// The controller's model of each autopilot's responses, used in place of the `[uav]`
@@ -304,11 +305,38 @@ pub struct Cascading {
     pub feedforward: bool,
 }
 
+/// How the distributed algorithm's two vehicles take turns (docs/design.md, "The plan
+/// exchange").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Exchange {
+    /// Each vehicle re-plans only on a plan of the other's that answers its own latest one,
+    /// keeps the inputs it has published over the link's delay (the frozen prefix), and
+    /// between turns tracks its committed plan; the drone re-plans its descent every step.
+    Token,
+    /// The thesis's Algorithms 2 and 3: both re-plan every step on the other's latest plan.
+    EveryStep,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Distributed {
+    pub exchange: Exchange,
+    /// Longest frozen prefix [s]: a re-plan keeps the published inputs for the measured
+    /// one-way delay of the link, at most this long.
+    pub frozen_prefix_max_s: f64,
+    /// A vehicle farther than this [m] from its committed plan re-plans out of turn (from
+    /// where it is, against the other's committed plan): the plant does not follow its model.
+    pub replan_error_m: f64,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Failsafe {
     pub boat_input_hold_s: f64,
     pub peer_lost_after_s: f64,
+    /// Drone: boat data that took longer than this to arrive [s] count as a lost link too.
+    pub max_link_delay_s: f64,
     /// Drone: climb rate [m/s] commanded (level) while its telemetry is stale or unusable.
     pub telemetry_lost_climb_mps: f64,
     /// Drone: the boat's assumed deviation from its last plan, as an acceleration [m/s²].
@@ -576,6 +604,12 @@ impl Config {
 
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
+        positive("failsafe.max_link_delay_s", c.failsafe.max_link_delay_s)?;
+        non_negative(
+            "distributed.frozen_prefix_max_s",
+            c.distributed.frozen_prefix_max_s,
+        )?;
+        positive("distributed.replan_error_m", c.distributed.replan_error_m)?;
         non_negative(
             "failsafe.boat_stray_accel_mps2",
             c.failsafe.boat_stray_accel_mps2,

@@ -113,14 +113,38 @@ pub struct VerticalTrajectory {
 }
 
 /// A horizontal trajectory stamped with the time [s] of its first state, in the shared time
-/// base of the two vehicles.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// base of the two vehicles, with what the plan exchange needs to order the two vehicles'
+/// updates (docs/design.md, "The plan exchange").
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimedPlan {
     pub t0_s: f64,
     pub states: Vec<PlanarState>,
+    /// The sender's plan number: 0 for a one-point announcement of its state, then 1, 2, …
+    /// for each new plan. A plan sent again (every step) keeps its number.
+    pub revision: u32,
+    /// The revision of the receiver's plan that this one was made against (0: none).
+    pub answers: u32,
+    /// When this copy was sent [s]: the link's age is measured from it, the plan's from
+    /// `t0_s`.
+    pub sent_s: f64,
+    /// Until when [s] the sender will fly this plan whatever it decides next (its frozen
+    /// prefix): the receiver's copy of the sender's future is exact up to then.
+    pub committed_until_s: f64,
 }
 
 impl TimedPlan {
+    /// A plan with no exchange bookkeeping: revision 0, sent at `t0_s`.
+    pub fn new(t0_s: f64, states: Vec<PlanarState>) -> Self {
+        Self {
+            t0_s,
+            states,
+            revision: 0,
+            answers: 0,
+            sent_s: t0_s,
+            committed_until_s: t0_s,
+        }
+    }
+
     /// Age of the plan at `now` in whole steps of `ts`, never negative.
     pub fn age_steps(&self, now_s: f64, ts: f64) -> usize {
         age_steps(self.t0_s, now_s, ts)
@@ -180,13 +204,13 @@ mod tests {
     use super::*;
 
     fn plan() -> TimedPlan {
-        TimedPlan {
-            t0_s: 1.0,
-            states: vec![
+        TimedPlan::new(
+            1.0,
+            vec![
                 PlanarState::new(0.0, 0.0, 1.0, 0.0),
                 PlanarState::new(0.1, 0.0, 1.0, -2.0),
             ],
-        }
+        )
     }
 
     #[test]
@@ -212,10 +236,7 @@ mod tests {
 
     #[test]
     fn empty_plan_gives_nothing() {
-        let p = TimedPlan {
-            t0_s: 0.0,
-            states: vec![],
-        };
+        let p = TimedPlan::new(0.0, vec![]);
         assert!(p.window(0, 2, 0.1, Extrapolation::Hold).is_none());
     }
 }

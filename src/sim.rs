@@ -34,6 +34,10 @@ pub struct SimOptions {
     pub max_steps: usize,
     /// Extra one-way link delay [steps], both directions.
     pub delay_steps: usize,
+    /// The delay one way only [steps], replacing `delay_steps` there: drone → boat.
+    pub delay_to_boat_steps: Option<usize>,
+    /// Boat → drone, likewise.
+    pub delay_to_drone_steps: Option<usize>,
     /// Probability that a datagram is lost, each direction.
     pub loss: f64,
     /// Standard deviation of a white acceleration disturbance on both plants [m/s²].
@@ -52,6 +56,8 @@ impl SimOptions {
         Self {
             max_steps: s.max_steps,
             delay_steps: s.delay_steps,
+            delay_to_boat_steps: None,
+            delay_to_drone_steps: None,
             loss: s.loss,
             accel_noise_mps2: s.accel_noise_mps2,
             seed: s.seed,
@@ -359,8 +365,10 @@ pub fn run(
     );
 
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut to_usv = Link::new(options.delay_steps, options.loss, options.dropout_steps);
-    let mut to_uav = Link::new(options.delay_steps, options.loss, options.dropout_steps);
+    let to_boat = options.delay_to_boat_steps.unwrap_or(options.delay_steps);
+    let to_drone = options.delay_to_drone_steps.unwrap_or(options.delay_steps);
+    let mut to_usv = Link::new(to_boat, options.loss, options.dropout_steps);
+    let mut to_uav = Link::new(to_drone, options.loss, options.dropout_steps);
     let mut uav_job: Option<Running<UavJobDone>> = None;
     let mut usv_job: Option<Running<UsvJobDone>> = None;
 

@@ -5,7 +5,7 @@
 //! ```text
 //! offset  size  field
 //! 0       2     magic "RZ"
-//! 2       1     version (1)
+//! 2       1     version (2)
 //! 3       1     sender role (1 = drone, 2 = boat)
 //! 4       8     sequence number: sender's Unix time in µs at start-up, +1 per datagram
 //! 12      2     body length B
@@ -32,7 +32,7 @@ pub enum Role {
 }
 
 /// Current wire version.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 const MAGIC: [u8; 2] = *b"RZ";
 const HEADER_LEN: usize = 14;
 /// Bytes of the truncated HMAC tag.
@@ -66,11 +66,23 @@ pub enum Body {
         t_us: i64,
         state: WireState,
         applied: [f32; 2],
+        /// The `t0_us` of the drone's input plan the applied input came from, if any.
+        following_t0_us: Option<i64>,
     },
     /// Drone → boat, centralised: the boat's planned inputs from `t0_us`, one per step.
     BoatInputs { t0_us: i64, inputs: Vec<[f32; 2]> },
-    /// Either way: the sender's predicted trajectory, first state at `t0_us`.
-    Plan { t0_us: i64, states: Vec<WireState> },
+    /// Either way: the sender's predicted trajectory, first state at `t0_us`, this copy sent
+    /// at `sent_us`; `revision` numbers the sender's plans (0: a one-point announcement) and
+    /// `answers` is the revision of the receiver's plan it was made against (0: none).
+    Plan {
+        t0_us: i64,
+        sent_us: i64,
+        /// Until when the sender flies this plan whatever it decides next (its frozen prefix).
+        committed_until_us: i64,
+        revision: u32,
+        answers: u32,
+        states: Vec<WireState>,
+    },
     /// The drone has landed (or aborted): the boat may stop.
     Finished { landed: bool },
     /// Drone → boat: the geodetic origin of the drone's local frame, which is the shared
@@ -355,6 +367,10 @@ mod tests {
     fn round_trip() {
         let body = Body::Plan {
             t0_us: 123,
+            sent_us: 150,
+            committed_until_us: 400,
+            revision: 4,
+            answers: 3,
             states: vec![WireState([1.0, 2.0, 3.0, 4.0]); 3],
         };
         let bytes = encode(&key(), Role::Boat, 77, &body).unwrap();

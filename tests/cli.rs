@@ -364,7 +364,8 @@ fn bench_landing_and_delay_rows() {
     }
     let v = json_of(&["bench", "delay", "--algorithm", "distributed", "--json"]);
     let rows = v["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 11);
+    // 18 link conditions, distributed flown with both exchanges.
+    assert_eq!(rows.len(), 36);
     assert!(
         rows.iter()
             .any(|r| r["dropout"] == serde_json::json!([80, 130]))
@@ -372,6 +373,23 @@ fn bench_landing_and_delay_rows() {
     let clean = &rows[0];
     assert_eq!(clean["delay_s"], 0.0);
     assert_eq!(clean["landed"], true);
+    for d in [0.5, 0.75, 1.0] {
+        for dir in ["both", "to_boat", "to_drone"] {
+            let token = rows
+                .iter()
+                .find(|r| r["exchange"] == "token" && r["delay_s"] == d && r["direction"] == dir)
+                .unwrap_or_else(|| panic!("no token row at {d} s {dir}"));
+            assert_eq!(token["landed"], true, "{token}");
+            assert!(
+                token["max_safety_violation_m"].as_f64().unwrap() <= 0.05,
+                "{token}"
+            );
+            assert!(
+                token["min_touchdown_speed_margin_mps"].as_f64().unwrap() >= -1e-3,
+                "{token}"
+            );
+        }
+    }
 }
 
 /// `usv` flies nothing it was not told to: without --mavlink or --simulated-hull it is a usage

@@ -197,6 +197,7 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
         t_s: 0.0,
         state: boat,
         applied: [0.0, 0.0],
+        following_t0_s: None,
     });
     let good = uav.step(0.0, &start_measurement());
     assert_eq!(good.report.mode, UavMode::Planned);
@@ -216,6 +217,7 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
             t_s: j as f64 * ts,
             state: boat,
             applied: [0.0, 0.0],
+            following_t0_s: None,
         });
         let s = uav.step(j as f64 * ts, &bad);
         assert!(s.report.failure.is_some());
@@ -260,6 +262,7 @@ fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
             t_s: 0.0,
             state: boat,
             applied: [0.0, 0.0],
+            following_t0_s: None,
         });
         assert_eq!(
             uav.step(0.0, &start_measurement()).report.mode,
@@ -270,6 +273,7 @@ fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
             t_s: ts,
             state: boat_then,
             applied: [0.0, 0.0],
+            following_t0_s: None,
         });
         let s = uav.step(ts, &start_measurement());
         assert_eq!(s.report.mode, UavMode::Fallback);
@@ -297,10 +301,10 @@ fn solver_iteration_limit_leads_to_hover_not_nan() {
     let mut c = config(Algorithm::Distributed);
     c.mpc.solver_max_iterations = 1;
     let mut uav = UavController::new(params(&c)).unwrap();
-    uav.handle_peer(PeerMessage::Plan(TimedPlan {
-        t0_s: 0.0,
-        states: vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
-    }));
+    uav.handle_peer(PeerMessage::Plan(TimedPlan::new(
+        0.0,
+        vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
+    )));
     let s = uav.step(0.0, &start_measurement());
     assert_eq!(s.report.mode, UavMode::Hover);
     assert!(
@@ -363,22 +367,19 @@ fn centralised_boat_applies_the_input_planned_for_now() {
 fn non_finite_or_empty_peer_data_is_ignored() {
     let c = config(Algorithm::Distributed);
     let mut uav = UavController::new(params(&c)).unwrap();
-    uav.handle_peer(PeerMessage::Plan(TimedPlan {
-        t0_s: 0.0,
-        states: vec![],
-    }));
-    uav.handle_peer(PeerMessage::Plan(TimedPlan {
-        t0_s: 0.0,
-        states: vec![PlanarState::new(f64::NAN, 0.0, 0.0, 0.0)],
-    }));
+    uav.handle_peer(PeerMessage::Plan(TimedPlan::new(0.0, vec![])));
+    uav.handle_peer(PeerMessage::Plan(TimedPlan::new(
+        0.0,
+        vec![PlanarState::new(f64::NAN, 0.0, 0.0, 0.0)],
+    )));
     let s = uav.step(0.0, &start_measurement());
     assert_eq!(s.report.mode, UavMode::WaitingForPeer);
 
     let mut usv = UsvController::new(params(&c)).unwrap();
-    usv.handle_peer(PeerMessage::Plan(TimedPlan {
-        t0_s: 0.0,
-        states: vec![PlanarState::new(0.0, f64::INFINITY, 0.0, 0.0)],
-    }));
+    usv.handle_peer(PeerMessage::Plan(TimedPlan::new(
+        0.0,
+        vec![PlanarState::new(0.0, f64::INFINITY, 0.0, 0.0)],
+    )));
     let s = usv.step(0.0, &PlanarState::default());
     assert_eq!(s.report.mode, UsvMode::WaitingForPeer);
     // Before any drone plan the boat announces its state so the drone can start.
@@ -398,7 +399,7 @@ fn distributed_drone_uses_the_boat_plan_shifted_by_its_age() {
     let states: Vec<PlanarState> = (0..100)
         .map(|i| PlanarState::new(10.0 + i as f64 * ts, 0.0, 1.0, 0.0))
         .collect();
-    uav.handle_peer(PeerMessage::Plan(TimedPlan { t0_s: 2.0, states }));
+    uav.handle_peer(PeerMessage::Plan(TimedPlan::new(2.0, states)));
     let s = uav.step(2.0 + 4.0 * ts, &start_measurement());
     assert_eq!(s.report.mode, UavMode::Planned);
     assert_eq!(s.report.peer_age_steps, Some(4));
@@ -422,10 +423,10 @@ fn cascading_solves_off_the_loop_every_c_steps() {
     let p = params(&c);
     let (ts, period) = (p.ts, p.cascading.c);
     let mut uav = UavController::new(p).unwrap();
-    uav.handle_peer(PeerMessage::Plan(TimedPlan {
-        t0_s: 0.0,
-        states: vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
-    }));
+    uav.handle_peer(PeerMessage::Plan(TimedPlan::new(
+        0.0,
+        vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
+    )));
     let m = start_measurement();
     let s = uav.step(0.0, &m);
     assert_eq!(s.report.mode, UavMode::Hover, "no plan yet");
@@ -441,16 +442,21 @@ fn cascading_solves_off_the_loop_every_c_steps() {
     );
     let mut jobs_at = vec![];
     let mut plan_start = 0;
+    let mut switch_at = None;
     for k in 1..=3 * period {
+        if switch_at == Some(k) {
+            plan_start = k;
+        }
         let s = uav.step(k as f64 * ts, &m);
         assert_eq!(s.report.mode, UavMode::Tracking);
-        // Indexed from the start of the plan being tracked (here delivered at once).
-        assert_eq!(s.report.plan_index, Some(k - plan_start));
+        // Indexed from the start of the plan being tracked: a plan solved at step k takes
+        // over c steps later, from the state predicted then, and is stamped so.
+        assert_eq!(s.report.plan_index, Some(k - plan_start), "step {k}");
         if let Some(job) = uav.poll_job() {
             assert!(!job.blocking);
-            assert_eq!(job.input.t0_s, k as f64 * ts);
+            assert!((job.input.t0_s - (k + period) as f64 * ts).abs() < 1e-9);
             jobs_at.push(k);
-            plan_start = k;
+            switch_at = Some(k + period);
             uav.handle_job_result(job.run());
         }
     }
@@ -467,10 +473,7 @@ fn the_boats_first_cascading_plan_is_newer_than_its_announcements() {
         let p = params(&c);
         let ts = p.ts;
         let mut usv = UsvController::new(p.clone()).unwrap();
-        let drone_plan = TimedPlan {
-            t0_s: 0.0,
-            states: vec![PlanarState::new(0.0, 0.0, 0.0, 0.0)],
-        };
+        let drone_plan = TimedPlan::new(0.0, vec![PlanarState::new(0.0, 0.0, 0.0, 0.0)]);
         usv.handle_peer(PeerMessage::Plan(drone_plan));
         let own = PlanarState::new(30.0, 15.0, 0.0, 0.0);
         let mut pending = None;
@@ -491,9 +494,19 @@ fn the_boats_first_cascading_plan_is_newer_than_its_announcements() {
                 }
             }
         }
+        // Plans are sent again every step: stamps never go back, and every one-point
+        // announcement is strictly older than the first real plan.
         let t0s: Vec<f64> = plans.iter().map(|(t, _)| *t).collect();
         assert!(
-            t0s.windows(2).all(|w| w[1] > w[0]),
+            t0s.windows(2).all(|w| w[1] >= w[0]),
+            "delivered after {delivered_after}: plan stamps {plans:?}"
+        );
+        let first_real = plans.iter().find(|(_, n)| *n > 1).map(|(t, _)| *t);
+        assert!(
+            plans
+                .iter()
+                .filter(|(_, n)| *n == 1)
+                .all(|(t, _)| first_real.is_some_and(|r| *t < r)),
             "delivered after {delivered_after}: plan stamps {plans:?}"
         );
         assert!(plans.iter().any(|(_, n)| *n > 1), "no real plan: {plans:?}");
@@ -507,10 +520,10 @@ fn cascading_inner_law_tracks_with_and_without_feedforward() {
         c.cascading.feedforward = feedforward;
         let p = params(&c);
         let mut uav = UavController::new(p.clone()).unwrap();
-        uav.handle_peer(PeerMessage::Plan(TimedPlan {
-            t0_s: 0.0,
-            states: vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
-        }));
+        uav.handle_peer(PeerMessage::Plan(TimedPlan::new(
+            0.0,
+            vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
+        )));
         let m = start_measurement();
         let _ = uav.step(0.0, &m);
         let job = uav.poll_job().unwrap();
@@ -549,10 +562,10 @@ fn lost_boat_link_stops_the_descent_and_climbs_to_the_safe_height() {
     let (ts, hs, lost_after) = (p.ts, p.geometry.hs, p.peer_lost_after_s);
     let mut uav = UavController::new(p).unwrap();
     let boat = |t0: f64| {
-        PeerMessage::Plan(TimedPlan {
-            t0_s: t0,
-            states: vec![PlanarState::new(0.5, 0.0, 0.0, 0.0)],
-        })
+        PeerMessage::Plan(TimedPlan::new(
+            t0,
+            vec![PlanarState::new(0.5, 0.0, 0.0, 0.0)],
+        ))
     };
     uav.handle_peer(boat(0.0));
     // Low over the boat with a fresh plan: the MPC descends.
@@ -587,9 +600,57 @@ fn lost_boat_link_stops_the_descent_and_climbs_to_the_safe_height() {
         "holds above hs, never descends"
     );
     // Horizontal control continues on the extrapolated plan.
-    assert!(s.command.ax.is_finite() && s.report.mode == UavMode::Planned);
+    assert!(
+        s.command.ax.is_finite() && matches!(s.report.mode, UavMode::Planned | UavMode::Tracking),
+        "{:?}",
+        s.report.mode
+    );
     // The link returns: back to normal.
     let t = lost_after + 4.0 * ts;
     uav.handle_peer(boat(t));
     assert!(!uav.step(t, &low).report.peer_lost);
+}
+
+/// Issue 14 §3: centralised, the drone's plan gives the boat, at its first stage, the input the
+/// boat really applies then — its previous plan's, since the new plan reaches the boat a step
+/// later — instead of a free one the boat never applies.
+#[test]
+fn the_centralised_plan_pins_the_boat_input_already_being_applied() {
+    let c = config(Algorithm::Centralised);
+    let p = params(&c);
+    let ts = p.ts;
+    let mut uav = UavController::new(p.clone()).unwrap();
+    let mut usv = UsvController::new(p).unwrap();
+    // Near enough that no input saturates (far apart both plans push the box's corner).
+    let boat = PlanarState::new(1.5, 0.8, 0.3, -0.2);
+    let m = start_measurement();
+    let mut to_boat: Vec<PeerMessage> = Vec::new();
+    let mut checked = 0;
+    for k in 0..6 {
+        let now = k as f64 * ts;
+        for msg in to_boat.drain(..) {
+            usv.handle_peer(msg);
+        }
+        let applied = usv.step(now, &boat).command;
+        while let Some(msg) = usv.poll_transmit() {
+            uav.handle_peer(msg);
+        }
+        let _ = uav.step(now, &m);
+        while let Some(msg) = uav.poll_transmit() {
+            to_boat.push(msg);
+        }
+        if k >= 2 {
+            let planned = uav.plan().unwrap().boat_inputs.as_ref().unwrap()[0];
+            for a in 0..2 {
+                assert!(
+                    (planned[a] - applied[a]).abs() < 1e-3,
+                    "step {k} axis {a}: planned {} applied {}",
+                    planned[a],
+                    applied[a]
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 4);
 }

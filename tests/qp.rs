@@ -459,3 +459,52 @@ fn non_finite_measurements_never_reach_the_solver() {
     assert!(qp.solve([0.0, 0.0], [1.0, 0.0]).is_ok());
     let _ = PlanarState::default();
 }
+
+/// Issue 14 §3: the boat's first input can be pinned to what the boat is known to apply; both
+/// backends then plan it within 1e-3 m/s² of the pin, the rest of the plan free, and the
+/// clarabel solution still satisfies its KKT conditions.
+#[test]
+fn a_pinned_boat_input_is_planned_at_its_value_by_both_backends() {
+    let p = params();
+    let n = p.horizon;
+    for kind in [
+        rendezvous::qp::SolverKind::Riccati,
+        rendezvous::qp::SolverKind::Clarabel,
+    ] {
+        let settings = QpSettings { kind, ..p.solver };
+        let mut qp = CentralisedAxisQp::new(
+            n,
+            &p.uav.axes[0],
+            &p.usv.axes[0],
+            &p.centralised_weights[0],
+            soft(&p),
+            settings,
+        )
+        .unwrap();
+        qp.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
+        let free = qp.usv_inputs();
+        assert!(
+            free[0] < -0.1,
+            "{kind:?}: the boat heads for the drone: {}",
+            free[0]
+        );
+        qp.pin_usv_input(Some(0.4));
+        qp.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
+        let pinned = qp.usv_inputs();
+        assert!((pinned[0] - 0.4).abs() < 1e-3, "{kind:?}: {}", pinned[0]);
+        assert!(
+            pinned[1] < 0.0,
+            "{kind:?}: the rest stays free: {}",
+            pinned[1]
+        );
+        if let Some(q) = qp.qp() {
+            assert_kkt(q, "pinned centralised horizontal");
+        }
+        qp.pin_usv_input(None);
+        qp.solve([0.0, 0.0], [30.0, 0.0]).unwrap();
+        assert!(
+            (qp.usv_inputs()[0] - free[0]).abs() < 1e-6,
+            "{kind:?}: unpinned again"
+        );
+    }
+}

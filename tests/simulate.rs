@@ -96,11 +96,13 @@ fn cascading_lands_at_the_thesis_horizon_and_beats_the_thesis_inner_law() {
     let (ours, rows) = fly(&c, &o);
     assert_safe_landing(&ours, &rows, "cascading N=260 with feedforward");
     assert!(ours.max_outer_solve_ms.is_some());
-    // Plans are exchanged only when new: about once every c steps each way.
+    // The committed plan goes out every step each way (a lost one costs a step, and the
+    // receiver can tell the link's age), and no more.
     assert!(
-        ours.datagrams_sent < 2 * ours.steps as u64 / 4,
-        "sent {}",
-        ours.datagrams_sent
+        ours.datagrams_sent <= 2 * ours.steps as u64 + 2,
+        "sent {} in {} steps",
+        ours.datagrams_sent,
+        ours.steps
     );
 
     let mut thesis_variant = c.clone();
@@ -119,11 +121,13 @@ fn cascading_lands_at_the_thesis_horizon_and_beats_the_thesis_inner_law() {
         theirs.max_safety_violation_m,
         theirs.min_touchdown_speed_margin_mps,
     );
-    // Without feedforward the inner law lags its plan: it breaks a constraint ours keeps.
+    // Without feedforward the inner law lags its plan: it breaks a constraint ours keeps
+    // (since the hand-over fix by less: −0.017 m/s at touchdown, before −0.19) and lands later.
     assert!(
-        theirs.min_touchdown_speed_margin_mps < ours.min_touchdown_speed_margin_mps - 0.05
+        !theirs.landed
             || theirs.max_safety_violation_m > ours.max_safety_violation_m + 0.05
-            || !theirs.landed,
+            || (theirs.min_touchdown_speed_margin_mps < -TOUCHDOWN_TOL_MPS
+                && theirs.landing_time_s > ours.landing_time_s),
         "the thesis variant was expected to do worse"
     );
 }
@@ -147,8 +151,15 @@ fn distributed_with_a_five_step_delay_still_lands_safely() {
         "a delay should not speed the landing up ({later:+.2} s)"
     );
     assert!(later < 2.0, "the delay costs {later:.2} s");
-    // The drone sees the boat's plans at their true age.
-    assert!(rows.iter().skip(20).all(|r| r.plan_age_steps == Some(5)));
+    // The drone sees the boat's plans at their true age: never younger than the delay, and
+    // (token exchange: a round trip per turn) never older than three delays and a step.
+    assert!(
+        rows.iter()
+            .skip(20)
+            .all(|r| r.plan_age_steps.is_some_and(|l| (5..=16).contains(&l))),
+        "{:?}",
+        rows.iter().map(|r| r.plan_age_steps).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -234,4 +245,72 @@ fn every_algorithm_rides_out_the_authors_dropout_from_step_80_to_130() {
             s.peer_lost_steps
         );
     }
+}
+
+/// Issue 14 §1: with a one-way delay of 1 s (20 steps) the thesis's exchange never lands (the
+/// plan-exchange mode δ(k) = −δ(k−L)), and the token exchange lands safely within 25 % of its
+/// zero-delay landing time, the drone re-planning only on the boat's answers.
+#[test]
+fn the_token_exchange_lands_through_a_one_second_delay_and_the_thesis_exchange_does_not() {
+    use rendezvous::config::Exchange;
+    let (mut c, o) = thesis(Algorithm::Distributed, 79, 1000);
+    c.distributed.exchange = Exchange::Token;
+    let (base, rows) = fly(&c, &o);
+    assert_safe_landing(&base, &rows, "token, no delay");
+    let mut delayed = o.clone();
+    delayed.delay_steps = 20;
+    let (s, rows) = fly(&c, &delayed);
+    assert_safe_landing(&s, &rows, "token, delay 20 steps");
+    let ratio = s.landing_time_s.unwrap() / base.landing_time_s.unwrap();
+    eprintln!(
+        "token exchange: {:.2} s at 1 s delay, {:.2} s without ({ratio:.3})",
+        s.landing_time_s.unwrap(),
+        base.landing_time_s.unwrap()
+    );
+    assert!(
+        ratio <= 1.25,
+        "1 s of delay costs {ratio:.3}× the landing time"
+    );
+    assert!(s.touchdown_distance_m.unwrap() < 0.05);
+    // Between turns the drone tracks its committed plan: it does not re-plan every step.
+    let planned = rows
+        .iter()
+        .filter(|r| r.uav_mode == rendezvous::control::uav::UavMode::Planned)
+        .count();
+    assert!(
+        planned * 10 < rows.len(),
+        "{planned} of {} steps re-planned",
+        rows.len()
+    );
+
+    c.distributed.exchange = Exchange::EveryStep;
+    let (thesis_exchange, _) = fly(&c, &delayed);
+    assert!(
+        !thesis_exchange.landed,
+        "the every-step exchange was expected not to land at 1 s (it did at {:?})",
+        thesis_exchange.landing_time_s
+    );
+    assert!(thesis_exchange.max_safety_violation_m <= SAFE_M);
+}
+
+/// Issue 14 §2: cascading lands through a 1 s one-way delay, and the randomised landing that
+/// used to cycle for good (`bench landing`, seed 0, k = 10) lands.
+#[test]
+fn cascading_lands_through_a_one_second_delay_and_the_cycling_randomised_case() {
+    let (c, o) = thesis(Algorithm::Cascading, 260, 1000);
+    let mut delayed = o.clone();
+    delayed.delay_steps = 20;
+    let (s, rows) = fly(&c, &delayed);
+    assert_safe_landing(&s, &rows, "cascading, delay 20 steps");
+    assert_eq!(
+        s.peer_lost_steps, 0,
+        "a steady 1 s delay is not a lost link"
+    );
+
+    let r = rendezvous::bench::randomised(&c, 0, 10);
+    let mut o = SimOptions::from_config(&r);
+    o.max_steps = 1000;
+    let (s, rows) = fly(&r, &o);
+    assert_safe_landing(&s, &rows, "cascading, randomised seed 0 k 10");
+    assert!(s.landing_time_s.unwrap() < 20.0, "{:?}", s.landing_time_s);
 }

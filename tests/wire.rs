@@ -41,10 +41,10 @@ fn pair(config: &Config) -> (PeerSession, PeerSession) {
 }
 
 fn one_plan(drone: &mut PeerSession) -> Vec<u8> {
-    drone.send(&PeerMessage::Plan(TimedPlan {
-        t0_s: 1.0,
-        states: vec![PlanarState::new(1.0, 2.0, 0.5, -0.5); 5],
-    }));
+    drone.send(&PeerMessage::Plan(TimedPlan::new(
+        1.0,
+        vec![PlanarState::new(1.0, 2.0, 0.5, -0.5); 5],
+    )));
     let mut out: Vec<_> = drone.drain().collect();
     assert_eq!(out.len(), 1);
     out.remove(0)
@@ -141,11 +141,12 @@ fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
         boat.handle_datagram(0, b"RZ\x07\x01garbage-garbage-garbage-garbage"),
         Err(WireError::Version(7))
     ));
-    let mut v2 = d.clone();
-    v2[2] = 2;
+    // A datagram from a build that speaks the previous version (no plan revisions).
+    let mut v1 = d.clone();
+    v1[2] = 1;
     assert!(matches!(
-        boat.handle_datagram(0, &v2),
-        Err(WireError::Version(2))
+        boat.handle_datagram(0, &v1),
+        Err(WireError::Version(1))
     ));
     assert!(boat.stats.rejected() >= 8);
 }
@@ -155,6 +156,10 @@ fn non_finite_payloads_are_rejected_even_when_signed() {
     let (_drone, mut boat) = pair(&Config::default());
     let body = Body::Plan {
         t0_us: 0,
+        sent_us: 0,
+        committed_until_us: 0,
+        revision: 1,
+        answers: 0,
         states: vec![wire::WireState([f32::NAN, 0.0, 0.0, 0.0])],
     };
     let d = wire::encode(&key(), Role::Drone, u64::MAX / 2, &body).unwrap();

@@ -326,7 +326,8 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             }
         }
         BenchWhat::Delay => {
-            let n = all.len() * bench::delay_conditions().len();
+            let variants = all.len() + usize::from(all.contains(&Algorithm::Distributed));
+            let n = variants * bench::delay_conditions().len();
             let bar = progress_bar(n as u64, "link conditions");
             let rows = bench::delay(&config, &all, &|| bar.inc(1))?;
             bar.finish_and_clear();
@@ -334,18 +335,30 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                 println!("{}", serde_json::json!({ "rows": rows }));
             } else {
                 println!(
-                    "algorithm    delay   loss   dropout   landed  time      violation  lost-link steps"
+                    "algorithm    exchange    delay   direction  loss   dropout   landed  time      violation  touchdown  margin     lost-link steps"
                 );
                 for r in &rows {
+                    let exchange = match r.exchange {
+                        Some(e) => serde_json::to_value(e)
+                            .ok()
+                            .and_then(|v| v.as_str().map(str::to_owned))
+                            .unwrap_or_default(),
+                        None => "-".into(),
+                    };
                     println!(
-                        "{:<12} {:>4.2} s {:>4.0} %  {:<9} {:<7} {:<9} {:>7.3} m  {}",
+                        "{:<12} {:<11} {:>4.2} s {:<10} {:>4.0} %  {:<9} {:<7} {:<9} {:>7.3} m  {:<10} {:>+6.3}     {}",
                         r.algorithm.to_string(),
+                        exchange,
                         r.delay_s,
+                        r.direction.name(),
                         100.0 * r.loss,
                         r.dropout.map_or("-".into(), |(a, b)| format!("{a}-{b}")),
                         r.landed,
                         r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
                         r.max_safety_violation_m,
+                        r.touchdown_speed_mps
+                            .map_or("-".into(), |w| format!("{w:+.2} m/s")),
+                        r.min_touchdown_speed_margin_mps,
                         r.peer_lost_steps
                     );
                 }

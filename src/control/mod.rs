@@ -22,10 +22,10 @@ use nalgebra::RowVector2;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::config::{Algorithm, Config, Extrapolation, axis_blocks};
+use crate::config::{Algorithm, Config, Exchange, Extrapolation, axis_blocks};
 use crate::feedback::{FeedbackError, place_poles};
 use crate::model::{AxisModel, Models};
-use crate::plan::{PlanarState, PlanarTrajectory, TimedPlan, state_at};
+use crate::plan::{PlanarState, PlanarTrajectory, TimedPlan, age_steps, state_at};
 use crate::qp::QpSettings;
 use crate::qp::horizontal::{AxisVehicle, AxisWeights, PlanarVehicle, StateConstraints};
 use crate::qp::vertical::VerticalWeights;
@@ -34,11 +34,14 @@ use crate::safety::SafetyGeometry;
 /// What crosses the link between the two vehicles (the codec is the runtime's business).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum PeerMessage {
-    /// Boat → drone, centralised: the boat's measured state at `t_s` and the input it applied.
+    /// Boat → drone, centralised: the boat's measured state at `t_s`, the input it applied
+    /// then, and the `t0_s` of the drone's input plan it took that input from (none yet):
+    /// the drone then knows which of its own plans the boat applies until the report.
     UsvState {
         t_s: f64,
         state: PlanarState,
         applied: [f64; 2],
+        following_t0_s: Option<f64>,
     },
     /// Drone → boat, centralised: the boat's planned inputs, the first one for time `t0_s`.
     UsvInputs { t0_s: f64, inputs: Vec<[f64; 2]> },
@@ -87,8 +90,16 @@ pub struct ControlParams {
     pub cascading: CascadingParams,
     /// Centralised boat: how long [s] to keep the last received input past its plan.
     pub boat_input_hold_s: f64,
-    /// Drone: boat data older than this [s] counts as a lost link.
+    /// Drone: nothing heard from the boat for this long [s] counts as a lost link.
     pub peer_lost_after_s: f64,
+    /// Drone: boat data that took longer than this [s] to arrive count as a lost link.
+    pub max_link_delay_s: f64,
+    /// Distributed: how the two vehicles take turns.
+    pub exchange: Exchange,
+    /// Distributed, token exchange: the longest frozen prefix [steps].
+    pub max_frozen_steps: usize,
+    /// Distributed, token exchange: re-plan out of turn this far [m] off the committed plan.
+    pub replan_error_m: f64,
     /// Drone: steps before a climb command starts to act (`uav.climb_delay_s`); the
     /// controller plans from its vertical state predicted that far ahead.
     pub climb_delay_steps: usize,
@@ -240,6 +251,10 @@ impl ControlParams {
             cascading,
             boat_input_hold_s: config.failsafe.boat_input_hold_s,
             peer_lost_after_s: config.failsafe.peer_lost_after_s,
+            max_link_delay_s: config.failsafe.max_link_delay_s,
+            exchange: config.distributed.exchange,
+            max_frozen_steps: (config.distributed.frozen_prefix_max_s / ts).round() as usize,
+            replan_error_m: config.distributed.replan_error_m,
             climb_delay_steps: config.climb_delay_steps(),
             attitude_delay_steps: config.attitude_delay_steps(),
             boat_stray_accel_mps2: config.failsafe.boat_stray_accel_mps2,
@@ -289,4 +304,162 @@ pub(crate) fn planned_at(
     let state = state_at(&trajectory.states, j, ts, extrapolation)?;
     let ff = trajectory.inputs.get(j).copied().unwrap_or([0.0, 0.0]);
     Some((state, ff))
+}
+
+/// `x` moved on `steps` steps by `model` per axis with `inputs[from..]` (zero past their end):
+/// the states visited, `x` first (`steps + 1` of them), and the inputs used.
+pub(crate) fn roll_forward(
+    x: &PlanarState,
+    inputs: &[[f64; 2]],
+    from: usize,
+    steps: usize,
+    models: [&AxisModel; 2],
+) -> (Vec<PlanarState>, Vec<[f64; 2]>) {
+    let mut states = Vec::with_capacity(steps + 1);
+    let mut used = Vec::with_capacity(steps);
+    let (mut ex, mut ny) = (x.axis(0), x.axis(1));
+    states.push(*x);
+    for i in 0..steps {
+        let u = inputs.get(from + i).copied().unwrap_or([0.0, 0.0]);
+        ex = models[0].step(ex, u[0]);
+        ny = models[1].step(ny, u[1]);
+        states.push(PlanarState::from_axes(ex, ny));
+        used.push(u);
+    }
+    (states, used)
+}
+
+/// How far [m] the position of `actual` is from where `trajectory` has it at step `j`
+/// (0 without a planned state there).
+pub(crate) fn tracking_error_m(
+    trajectory: &PlanarTrajectory,
+    j: usize,
+    actual: &PlanarState,
+    ts: f64,
+    extrapolation: Extrapolation,
+) -> f64 {
+    state_at(&trajectory.states, j, ts, extrapolation).map_or(0.0, |p| p.distance(actual))
+}
+
+/// One vehicle's bookkeeping of the plan exchange (docs/design.md, "The plan exchange"): its
+/// plan numbers, what it has promised to fly, and what it has measured of the link.
+#[derive(Clone, Debug)]
+pub(crate) struct PlanBook {
+    /// The number of the vehicle's newest plan (0: none yet), and of the other's plan it was
+    /// made against.
+    pub revision: u32,
+    pub answered: u32,
+    /// The latest `committed_until_s` published: until then the vehicle flies the trajectory
+    /// it has published, whatever it re-plans (a re-plan keeps those inputs).
+    pub promised_until_s: f64,
+    /// Something arrived from the other since the last step.
+    pub heard: bool,
+    /// The link's one-way delay [s]: the newest datagram's age when it arrived.
+    pub link_delay_s: Option<f64>,
+}
+
+impl PlanBook {
+    pub fn new() -> Self {
+        Self {
+            revision: 0,
+            answered: 0,
+            promised_until_s: f64::NEG_INFINITY,
+            heard: false,
+            link_delay_s: None,
+        }
+    }
+
+    /// A new own plan, made against the other's plan number `peer_revision`.
+    pub fn commit(&mut self, peer_revision: u32) {
+        self.revision = self.revision.wrapping_add(1).max(1);
+        self.answered = peer_revision;
+    }
+
+    /// Takes a plan of the other's into `held`: a newer one replaces it; the same one sent
+    /// again moves on its sending time and commitment; an older one (reordered) is dropped,
+    /// as is one with no states or a non-finite number.
+    pub fn receive(&mut self, held: &mut Option<TimedPlan>, plan: TimedPlan) {
+        if plan.states.is_empty()
+            || !plan.states.iter().all(PlanarState::is_finite)
+            || !plan.sent_s.is_finite()
+            || !plan.committed_until_s.is_finite()
+        {
+            return;
+        }
+        match held {
+            Some(h) if h.t0_s == plan.t0_s && h.revision == plan.revision => {
+                if plan.sent_s > h.sent_s {
+                    h.sent_s = plan.sent_s;
+                    h.committed_until_s = h.committed_until_s.max(plan.committed_until_s);
+                    self.heard = true;
+                }
+            }
+            Some(h) if plan.t0_s <= h.t0_s => {}
+            _ => {
+                self.heard = true;
+                *held = Some(plan);
+            }
+        }
+    }
+
+    /// At the start of a step at `now_s`: when something arrived since the last, the link's
+    /// delay is measured on it (`age_s`, the newest datagram's age now). Returns whether it did.
+    pub fn on_step(&mut self, age_s: Option<f64>) -> bool {
+        let heard = std::mem::take(&mut self.heard);
+        if heard {
+            self.link_delay_s = age_s.or(self.link_delay_s);
+        }
+        heard
+    }
+
+    /// How many steps a plan made at `now_s` keeps of the committed one: the link's delay,
+    /// at least up to what was promised, at most `max_steps`.
+    pub fn frozen_steps(&self, now_s: f64, ts: f64, max_steps: usize) -> usize {
+        let link = self.link_delay_s.map_or(0, |a| age_steps(0.0, a, ts));
+        let promised = ((self.promised_until_s - now_s) / ts).ceil();
+        let promised = if promised.is_finite() && promised > 0.0 {
+            promised as usize
+        } else {
+            0
+        };
+        link.max(promised).min(max_steps)
+    }
+
+    /// Until when [s] a vehicle that publishes at `sent_s` is committed to its plan, given
+    /// the hand-over time of a plan already waiting (`pending_t0_s`), and records the promise:
+    /// the token exchange keeps the frozen prefix; cascading at least c steps (a solve
+    /// started now takes over no sooner); the every-step algorithms promise nothing.
+    pub fn promise(&mut self, p: &ControlParams, sent_s: f64, pending_t0_s: Option<f64>) -> f64 {
+        let frozen = self.frozen_steps(sent_s, p.ts, p.max_frozen_steps);
+        let until = match (p.algorithm, p.exchange) {
+            (Algorithm::Distributed, Exchange::Token) => sent_s + frozen as f64 * p.ts,
+            (Algorithm::Cascading, _) => {
+                pending_t0_s.unwrap_or(sent_s + frozen.max(p.cascading.c) as f64 * p.ts)
+            }
+            _ => sent_s,
+        }
+        .max(self.promised_until_s);
+        self.promised_until_s = until;
+        until
+    }
+
+    /// The committed plan as it goes on the link.
+    pub fn message(
+        &mut self,
+        p: &ControlParams,
+        t0_s: f64,
+        states: Vec<PlanarState>,
+        sent_s: f64,
+        pending_t0_s: Option<f64>,
+    ) -> PeerMessage {
+        let committed_until_s = self.promise(p, sent_s, pending_t0_s);
+        PeerMessage::Plan(TimedPlan {
+            t0_s,
+            states,
+            revision: self.revision,
+            answers: self.answered,
+            sent_s,
+            committed_until_s,
+        })
+    }
 }

@@ -8,7 +8,7 @@ use super::{ControlError, ControlParams};
 use crate::config::Algorithm;
 use crate::plan::{PlanarState, PlanarTrajectory, VerticalState, VerticalTrajectory};
 use crate::qp::horizontal::{CentralisedHorizontal, TrackingHorizontal};
-use crate::qp::vertical::VerticalQp;
+use crate::qp::vertical::{VerticalQp, VerticalSolution};
 use crate::qp::{QpError, SolveInfo};
 
 /// Which problem of a plan failed.
@@ -105,6 +105,15 @@ enum UavHorizontal {
     Tracking(TrackingHorizontal),
 }
 
+/// A solved horizontal drone problem (see [`UavPlanner::plan_horizontal`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct HorizontalPlan {
+    pub trajectory: PlanarTrajectory,
+    pub boat: Vec<PlanarState>,
+    pub boat_inputs: Option<Vec<[f64; 2]>>,
+    pub info: SolveInfo,
+}
+
 /// The drone's problems: horizontal (4.3 or 4.7, per axis) and vertical (4.6).
 #[derive(Debug)]
 pub struct UavPlanner {
@@ -148,40 +157,75 @@ impl UavPlanner {
         })
     }
 
+    /// Solves the horizontal problem from `planar` against what is known of the boat: the
+    /// drone's trajectory, the boat's trajectory it was planned against (its planned one when
+    /// centralised) and, centralised, the boat's planned inputs.
+    pub fn plan_horizontal(
+        &mut self,
+        planar: &PlanarState,
+        boat: &BoatKnowledge,
+    ) -> Result<HorizontalPlan, PlanError> {
+        let (trajectory, boat, boat_inputs, info) = match (&mut self.horizontal, boat) {
+            (UavHorizontal::Centralised(h), BoatKnowledge::State(b)) => {
+                let (drone, boat, info) = h.solve(planar, b).map_err(PlanError::Horizontal)?;
+                (drone, boat.states, Some(boat.inputs), info)
+            }
+            (UavHorizontal::Tracking(h), BoatKnowledge::Plan(reference)) => {
+                if reference.is_empty() {
+                    return Err(PlanError::NoReference);
+                }
+                let (drone, info) = h.solve(planar, reference).map_err(PlanError::Horizontal)?;
+                (drone, reference.clone(), None, info)
+            }
+            // A centralised planner given a plan (or the reverse) plans against the boat's
+            // first state / a constant trajectory rather than failing.
+            (UavHorizontal::Centralised(h), BoatKnowledge::Plan(reference)) => {
+                let b = reference.first().ok_or(PlanError::NoReference)?;
+                let (drone, boat, info) = h.solve(planar, b).map_err(PlanError::Horizontal)?;
+                (drone, boat.states, Some(boat.inputs), info)
+            }
+            (UavHorizontal::Tracking(h), BoatKnowledge::State(b)) => {
+                let reference = vec![*b; h.horizon() + 1];
+                let (drone, info) = h.solve(planar, &reference).map_err(PlanError::Horizontal)?;
+                (drone, reference, None, info)
+            }
+        };
+        Ok(HorizontalPlan {
+            trajectory,
+            boat,
+            boat_inputs,
+            info,
+        })
+    }
+
+    /// Centralised: holds the boat's first planned input at `pin`, the input the boat is known
+    /// to apply then (`None`: free; other algorithms ignore it).
+    pub fn pin_boat_input(&mut self, pin: Option<[f64; 2]>) {
+        if let UavHorizontal::Centralised(h) = &mut self.horizontal {
+            h.pin_usv_input(pin);
+        }
+    }
+
+    /// Solves the vertical problem from `vertical` on the distance profile `distances`
+    /// (N+1 values, stage i at the vertical state's time + i steps).
+    pub fn plan_vertical(
+        &mut self,
+        vertical: VerticalState,
+        distances: &[f64],
+    ) -> Result<VerticalSolution, PlanError> {
+        self.vertical
+            .solve(vertical, distances)
+            .map_err(PlanError::Vertical)
+    }
+
     /// Solves the horizontal problem, then the vertical one on its predicted distances.
     pub fn plan(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError> {
-        let (horizontal, boat, boat_inputs, horizontal_info) =
-            match (&mut self.horizontal, &input.boat) {
-                (UavHorizontal::Centralised(h), BoatKnowledge::State(b)) => {
-                    let (drone, boat, info) =
-                        h.solve(&input.planar, b).map_err(PlanError::Horizontal)?;
-                    (drone, boat.states, Some(boat.inputs), info)
-                }
-                (UavHorizontal::Tracking(h), BoatKnowledge::Plan(reference)) => {
-                    if reference.is_empty() {
-                        return Err(PlanError::NoReference);
-                    }
-                    let (drone, info) = h
-                        .solve(&input.planar, reference)
-                        .map_err(PlanError::Horizontal)?;
-                    (drone, reference.clone(), None, info)
-                }
-                // A centralised planner given a plan (or the reverse) plans against the
-                // boat's first state / a constant trajectory rather than failing.
-                (UavHorizontal::Centralised(h), BoatKnowledge::Plan(reference)) => {
-                    let b = reference.first().ok_or(PlanError::NoReference)?;
-                    let (drone, boat, info) =
-                        h.solve(&input.planar, b).map_err(PlanError::Horizontal)?;
-                    (drone, boat.states, Some(boat.inputs), info)
-                }
-                (UavHorizontal::Tracking(h), BoatKnowledge::State(b)) => {
-                    let reference = vec![*b; h.horizon() + 1];
-                    let (drone, info) = h
-                        .solve(&input.planar, &reference)
-                        .map_err(PlanError::Horizontal)?;
-                    (drone, reference, None, info)
-                }
-            };
+        let HorizontalPlan {
+            trajectory: horizontal,
+            boat,
+            boat_inputs,
+            info: horizontal_info,
+        } = self.plan_horizontal(&input.planar, &input.boat)?;
         let distances: Vec<f64> = horizontal
             .states
             .iter()

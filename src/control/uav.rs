@@ -12,9 +12,9 @@ use serde::Serialize;
 use super::planner::{
     BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner,
 };
-use super::{ControlError, ControlParams, PeerMessage, brake, planned_at, track};
+use super::{ControlError, ControlParams, PeerMessage, PlanBook, brake, planned_at, track};
 use crate::attitude::{AttitudeCommand, command_angles};
-use crate::config::Algorithm;
+use crate::config::{Algorithm, Exchange};
 use crate::plan::{PlanarState, TimedPlan, VerticalState, age_steps, state_at};
 use crate::qp::SolveInfo;
 
@@ -71,6 +71,9 @@ pub struct UavReport {
     pub mode: UavMode,
     /// Age in steps of the boat data used (state or plan), if any.
     pub peer_age_steps: Option<usize>,
+    /// Age in steps of the newest boat datagram (its sending time): the link's delay when
+    /// datagrams flow. The descent guard and the lost-link rule go by it.
+    pub link_age_steps: Option<usize>,
     /// Steps since the start of the plan being followed.
     pub plan_index: Option<usize>,
     pub horizontal: Option<SolveInfo>,
@@ -95,6 +98,7 @@ impl UavReport {
             k,
             mode: UavMode::Hover,
             peer_age_steps: None,
+            link_age_steps: None,
             plan_index: None,
             horizontal: None,
             vertical: None,
@@ -152,6 +156,17 @@ pub struct UavController {
     last_measured: Option<UavMeasurement>,
     last_measured_at: Option<f64>,
     dead_reckoned: Option<UavMeasurement>,
+    /// The plan exchange's numbers, promise and link delay.
+    book: PlanBook,
+    /// When a boat message last arrived (at step granularity).
+    last_heard_s: Option<f64>,
+    /// Token exchange: the newest descent plan and when it was made (the vertical problem is
+    /// solved every step on the committed horizontal plan).
+    descent: Option<(f64, crate::plan::VerticalTrajectory)>,
+    /// Cascading: a delivered plan waiting for the step it starts at.
+    pending: Option<UavPlan>,
+    /// Centralised: the boat input plans sent, oldest first (`t0_s`, inputs).
+    sent_inputs: VecDeque<(f64, Vec<[f64; 2]>)>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -159,7 +174,12 @@ struct BoatReport {
     t_s: f64,
     state: PlanarState,
     applied: [f64; 2],
+    following_t0_s: Option<f64>,
 }
+
+/// Centralised: how many of its input plans the drone remembers, to know what the boat has
+/// applied since its last report (2 s at 20 Hz: beyond the lost-link limits).
+const SENT_INPUTS_KEPT: usize = 40;
 
 impl UavController {
     pub fn new(params: ControlParams) -> Result<Self, ControlError> {
@@ -181,6 +201,11 @@ impl UavController {
             last_measured: None,
             last_measured_at: None,
             dead_reckoned: None,
+            book: PlanBook::new(),
+            last_heard_s: None,
+            descent: None,
+            pending: None,
+            sent_inputs: VecDeque::new(),
         })
     }
 
@@ -232,26 +257,22 @@ impl UavController {
                 t_s,
                 state,
                 applied,
+                following_t0_s,
             } => {
                 if state.is_finite()
                     && applied.iter().all(|a| a.is_finite())
                     && self.boat_state.is_none_or(|b| t_s > b.t_s)
                 {
+                    self.book.heard = true;
                     self.boat_state = Some(BoatReport {
                         t_s,
                         state,
                         applied,
+                        following_t0_s: following_t0_s.filter(|t| t.is_finite()),
                     });
                 }
             }
-            PeerMessage::Plan(plan) => {
-                if !plan.states.is_empty()
-                    && plan.states.iter().all(PlanarState::is_finite)
-                    && self.boat_plan.as_ref().is_none_or(|b| plan.t0_s > b.t0_s)
-                {
-                    self.boat_plan = Some(plan);
-                }
-            }
+            PeerMessage::Plan(plan) => self.book.receive(&mut self.boat_plan, plan),
             // The drone never receives boat inputs; drop it.
             PeerMessage::UsvInputs { .. } => {}
         }
@@ -267,7 +288,9 @@ impl UavController {
         self.job.take()
     }
 
-    /// Takes back a finished outer solve (cascading).
+    /// Takes back a finished outer solve (cascading). The first plan is followed at once; a
+    /// later one starts where the plan it replaces hands over (its `t0_s`, c steps after the
+    /// solve began) and waits until then.
     pub fn handle_job_result(&mut self, done: UavJobDone) {
         self.planner = Some(done.planner);
         let result = match self.fault {
@@ -277,17 +300,51 @@ impl UavController {
         match result {
             Ok(plan) => {
                 self.delivered = Some((Some(plan.horizontal_info), Some(plan.vertical_info), None));
-                self.outbox.push_back(PeerMessage::Plan(TimedPlan {
-                    t0_s: plan.horizontal_t0_s(self.p.ts),
-                    states: plan.horizontal.states.clone(),
-                }));
-                self.plan = Some(plan);
+                if self.plan.is_none() {
+                    self.commit(plan);
+                    self.publish(None);
+                } else {
+                    self.pending = Some(plan);
+                }
             }
             Err(e) => {
                 self.failures += 1;
                 self.delivered = Some((None, None, Some(e.to_string())));
             }
         }
+    }
+
+    /// Makes `plan` the one followed and published, with the next revision number.
+    fn commit(&mut self, plan: UavPlan) {
+        self.book
+            .commit(self.boat_plan.as_ref().map_or(0, |b| b.revision));
+        self.plan = Some(plan);
+    }
+
+    /// Queues the committed plan for the boat (sent again every step by the plan-exchanging
+    /// algorithms, so that a lost datagram costs one step and the boat can tell the link's
+    /// age); `now_s` is the sending time (`None`: the plan's own start).
+    fn publish(&mut self, now_s: Option<f64>) {
+        let Some(plan) = &self.plan else { return };
+        if self
+            .outbox
+            .iter()
+            .any(|m| matches!(m, PeerMessage::Plan(_)))
+        {
+            return;
+        }
+        let t0_s = plan.horizontal_t0_s(self.p.ts);
+        let sent_s = now_s.unwrap_or(plan.t0_s);
+        let states = plan.horizontal.states.clone();
+        let pending = self.pending.as_ref().map(|p| p.t0_s);
+        let message = self.book.message(&self.p, t0_s, states, sent_s, pending);
+        self.outbox.push_back(message);
+    }
+
+    /// How many steps a plan made at `now_s` keeps of the committed one (`PlanBook`).
+    fn frozen_steps(&self, now_s: f64) -> usize {
+        self.book
+            .frozen_steps(now_s, self.p.ts, self.p.max_frozen_steps)
     }
 
     /// The command this step really sent, when the driver replaced the step's own
@@ -372,10 +429,80 @@ impl UavController {
             BoatKnowledge::State(s) => s,
             BoatKnowledge::Plan(p) => *p.first()?,
         };
-        Some((
-            boat,
-            report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts),
-        ))
+        Some((boat, self.stray_age_s(now_s)))
+    }
+
+    /// For how long [s] the boat may have strayed from what the drone knows of it: since
+    /// its report (centralised), or since the end of what its plan is committed to.
+    fn stray_age_s(&self, now_s: f64) -> f64 {
+        let since = match (self.p.algorithm, self.p.exchange) {
+            (Algorithm::Centralised, _) => self.boat_state.map(|b| b.t_s),
+            (Algorithm::Distributed, Exchange::EveryStep) => {
+                self.boat_plan.as_ref().map(|p| p.sent_s)
+            }
+            _ => self
+                .boat_plan
+                .as_ref()
+                .map(|p| p.committed_until_s.max(p.sent_s)),
+        };
+        since.map_or(0.0, |t| (now_s - t).max(0.0))
+    }
+
+    /// Centralised: the input the boat applies at `t_s`, from the newest of the drone's
+    /// plans that started at least `lag_s` before (the boat's own rule, `usv::centralised`).
+    fn boat_input_at(&self, t_s: f64, lag_s: f64) -> Option<[f64; 2]> {
+        let ts = self.p.ts;
+        let (t0, inputs) = self
+            .sent_inputs
+            .iter()
+            .rev()
+            .find(|(t0, _)| *t0 <= t_s - lag_s + 0.5 * ts)?;
+        let j = age_steps(*t0, t_s, ts);
+        match inputs.get(j) {
+            Some(u) => Some(*u),
+            None if (j + 1 - inputs.len()) as f64 * ts <= self.p.boat_input_hold_s => {
+                inputs.last().copied()
+            }
+            None => Some([0.0, 0.0]),
+        }
+    }
+
+    /// Centralised: the input the boat will apply at the first stage of a plan made now
+    /// (`now_s` plus the attitude lead), when that is still an earlier plan's: the boat said
+    /// which plan it follows, and the plan made now reaches it a step or more later.
+    fn boat_input_pinned(&self, now_s: f64) -> Option<[f64; 2]> {
+        if self.p.algorithm != Algorithm::Centralised {
+            return None;
+        }
+        let b = self.boat_state?;
+        let lag = b.t_s - b.following_t0_s?;
+        if lag <= 0.5 * self.p.ts {
+            return None;
+        }
+        let t = now_s + self.p.attitude_delay_steps as f64 * self.p.ts;
+        self.boat_input_at(t, lag)
+    }
+
+    /// Age [s] of the newest boat datagram by its sending time (`None` before any).
+    fn link_age_s(&self, now_s: f64) -> Option<f64> {
+        let sent_s = match self.p.algorithm {
+            Algorithm::Centralised => self.boat_state.map(|b| b.t_s),
+            _ => self.boat_plan.as_ref().map(|p| p.sent_s),
+        }?;
+        Some((now_s - sent_s).max(0.0))
+    }
+
+    /// The lost-link rule: nothing heard from the boat for `peer_lost_after_s`, or what is
+    /// heard took longer than `max_link_delay_s` to come (never before the first datagram:
+    /// that is waiting, not a loss).
+    fn link_lost(&self, now_s: f64) -> bool {
+        let silent = self
+            .last_heard_s
+            .is_some_and(|t| now_s - t > self.p.peer_lost_after_s + 1e-9);
+        let late = self
+            .link_age_s(now_s)
+            .is_some_and(|a| a > self.p.max_link_delay_s + 1e-9);
+        silent || late
     }
 
     /// `m` with its vertical state moved on over the climb delay by the vertical model and
@@ -409,10 +536,22 @@ impl UavController {
         self.last_measured = Some(*measured);
         self.last_measured_at = Some(now_s);
         self.dead_reckoned = None;
+        if self.book.on_step(self.link_age_s(now_s)) {
+            self.last_heard_s = Some(now_s);
+        }
+        if self
+            .pending
+            .as_ref()
+            .is_some_and(|p| p.t0_s <= now_s + 0.5 * self.p.ts)
+            && let Some(plan) = self.pending.take()
+        {
+            self.commit(plan);
+        }
         let predicted = self.predicted(measured);
         let m = &predicted;
         let mut report = UavReport::new(k);
         let boat = self.boat_knowledge(now_s, &mut report);
+        report.link_age_steps = self.link_age_s(now_s).map(|a| age_steps(0.0, a, self.p.ts));
         let boat_now = boat.as_ref().and_then(|b| match b {
             BoatKnowledge::State(s) => Some(*s),
             BoatKnowledge::Plan(p) => p.first().copied(),
@@ -426,12 +565,19 @@ impl UavController {
         } else {
             self.boat_knowledge(now_s + lead_h as f64 * self.p.ts, &mut UavReport::new(k))
         };
-        let mut command = match self.p.algorithm {
-            Algorithm::Centralised | Algorithm::Distributed => {
+        let mut command = match (self.p.algorithm, self.p.exchange) {
+            (Algorithm::Distributed, Exchange::Token) => self.token_exchange(now_s, m, &mut report),
+            (Algorithm::Centralised | Algorithm::Distributed, _) => {
                 self.receding_horizon(now_s, m, plan_boat, &mut report)
             }
-            Algorithm::Cascading => self.cascading(now_s, m, plan_boat, &mut report),
+            (Algorithm::Cascading, _) => self.cascading(now_s, m, plan_boat, &mut report),
         };
+        if matches!(
+            (self.p.algorithm, self.p.exchange),
+            (Algorithm::Cascading, _) | (Algorithm::Distributed, Exchange::Token)
+        ) {
+            self.publish(Some(now_s));
+        }
         // The guard and the lost-link climb compare the drone with the boat now.
         let guard_m = UavMeasurement {
             planar: measured.planar,
@@ -445,7 +591,7 @@ impl UavController {
         // would be by now; 5 s of failed solves took the drone 3 m into the unsafe region
         // without the guard).
         let stale = report
-            .peer_age_steps
+            .link_age_steps
             .is_some_and(|l| l >= GUARD_PEER_AGE_STEPS);
         let open_loop = report.mode == UavMode::Fallback;
         // And whenever the drone is inside the unsafe region now (a drift while solves
@@ -457,11 +603,9 @@ impl UavController {
         if (self.p.algorithm == Algorithm::Cascading || stale || open_loop || inside)
             && let Some(b) = boat_now
         {
-            let age_s = report.peer_age_steps.map_or(0.0, |l| l as f64 * self.p.ts);
-            report.guarded = self.guard_descent(&mut command, m, &b, age_s);
+            report.guarded = self.guard_descent(&mut command, m, &b, self.stray_age_s(now_s));
         }
-        let age_s = report.peer_age_steps.map(|l| l as f64 * self.p.ts);
-        if age_s.is_some_and(|a| a > self.p.peer_lost_after_s) {
+        if self.link_lost(now_s) {
             report.peer_lost = true;
             command.w_des = self.climb_to_safe_height(m);
         }
@@ -490,13 +634,21 @@ impl UavController {
                 let b = self.boat_state?;
                 let age = age_steps(b.t_s, now_s, ts);
                 report.peer_age_steps = Some(age);
-                // Delay compensation: advance the reported state by its age, holding the
-                // input the boat said it applied.
+                // Delay compensation: advance the reported state by its age with the inputs
+                // the boat has applied since — the drone's own plans, as the boat indexes
+                // them, when the boat said which it follows; else the input it reported
+                // (holding it alone lost the landing from 0.75 s boat → drone delay).
                 let mut x = b.state.axis(0);
                 let mut y = b.state.axis(1);
-                for _ in 0..age {
-                    x = self.p.models.usv.step(x, b.applied[0]);
-                    y = self.p.models.usv.step(y, b.applied[1]);
+                let lag = b.following_t0_s.map(|f| b.t_s - f);
+                for i in 0..age.min(SENT_INPUTS_KEPT * 4) {
+                    let t = b.t_s + i as f64 * ts;
+                    let u = match lag {
+                        Some(lag) if i > 0 => self.boat_input_at(t, lag).unwrap_or(b.applied),
+                        _ => b.applied,
+                    };
+                    x = self.p.models.usv.step(x, u[0]);
+                    y = self.p.models.usv.step(y, u[1]);
                 }
                 Some(BoatKnowledge::State(PlanarState::from_axes(x, y)))
             }
@@ -534,6 +686,12 @@ impl UavController {
             vertical_lead_steps: self.p.climb_delay_steps,
             boat,
         };
+        // Centralised: the boat's first planned input is the one it will really apply then —
+        // an older plan's, when the new one reaches it only later (issue 14 §3).
+        let pin = self.boat_input_pinned(now_s);
+        if let Some(planner) = self.planner.as_mut() {
+            planner.pin_boat_input(pin);
+        }
         // Invariant: receding-horizon algorithms never lend the planner out.
         let result = match (self.planner.as_mut(), self.fault) {
             (_, Some(fault)) => Err(fault.error()),
@@ -548,19 +706,25 @@ impl UavController {
                 report.vertical = Some(plan.vertical_info);
                 report.stages_in_zone = plan.stages_in_zone;
                 let t0_s = plan.horizontal_t0_s(self.p.ts);
-                let message = match (&plan.boat_inputs, self.p.algorithm) {
-                    (Some(inputs), Algorithm::Centralised) => PeerMessage::UsvInputs {
-                        t0_s,
-                        inputs: inputs.clone(),
-                    },
-                    _ => PeerMessage::Plan(TimedPlan {
-                        t0_s,
-                        states: plan.horizontal.states.clone(),
-                    }),
+                let boat_inputs = match (&plan.boat_inputs, self.p.algorithm) {
+                    (Some(inputs), Algorithm::Centralised) => {
+                        self.sent_inputs.push_back((t0_s, inputs.clone()));
+                        while self.sent_inputs.len() > SENT_INPUTS_KEPT {
+                            self.sent_inputs.pop_front();
+                        }
+                        Some(PeerMessage::UsvInputs {
+                            t0_s,
+                            inputs: inputs.clone(),
+                        })
+                    }
+                    _ => None,
                 };
-                self.outbox.push_back(message);
                 let command = command_from_plan(&plan, 0);
-                self.plan = Some(plan);
+                self.commit(plan);
+                match boat_inputs {
+                    Some(message) => self.outbox.push_back(message),
+                    None => self.publish(Some(now_s)),
+                }
                 command.unwrap_or_else(|| self.hover(m))
             }
             Err(e) => {
@@ -611,6 +775,204 @@ impl UavController {
         self.hover(m)
     }
 
+    /// Algorithm 2 with the token exchange (docs/design.md, "The plan exchange"): the drone
+    /// re-plans horizontally only when the boat's newest plan answers the drone's own
+    /// newest one (or it has none yet), keeping the inputs it has already published over
+    /// the link's delay; otherwise it tracks its committed plan with the inner feedback.
+    /// The descent is re-planned every step on the committed plan and the boat's.
+    fn token_exchange(
+        &mut self,
+        now_s: f64,
+        m: &UavMeasurement,
+        report: &mut UavReport,
+    ) -> UavCommand {
+        let ts = self.p.ts;
+        let Some(boat_plan) = self.boat_plan.clone() else {
+            report.mode = UavMode::WaitingForPeer;
+            return self.hover(m);
+        };
+        let off_plan = self.plan.as_ref().is_some_and(|p| {
+            let j = age_steps(p.t0_s, now_s, ts);
+            super::tracking_error_m(&p.horizontal, j, &m.planar, ts, self.p.extrapolation)
+                > self.p.replan_error_m
+        });
+        // A committed plan that has run out is re-planned whoever's turn it is.
+        let ran_out = self.plan.as_ref().is_some_and(|p| {
+            age_steps(p.t0_s, now_s, ts) + self.p.max_frozen_steps >= p.horizontal.inputs.len()
+        });
+        let due =
+            self.plan.is_none() || boat_plan.answers == self.book.revision || off_plan || ran_out;
+        if due {
+            match self.replan_frozen(now_s, m, &boat_plan) {
+                Ok((plan, info)) => {
+                    report.mode = UavMode::Planned;
+                    report.horizontal = Some(info);
+                    self.commit(plan);
+                }
+                Err(e) => {
+                    // As the every-step algorithms do: the previous plan, moved with the
+                    // boat, while it lasts; then hover.
+                    self.failures += 1;
+                    report.failure = Some(e.to_string());
+                    let boat_now = boat_plan.state_at(
+                        boat_plan.age_steps(now_s, ts) + self.p.attitude_delay_steps,
+                        ts,
+                        self.p.extrapolation,
+                    );
+                    return self.follow_previous(now_s, m, boat_now, report);
+                }
+            }
+        }
+        let Some(plan) = &self.plan else {
+            report.mode = UavMode::Hover;
+            return self.hover(m);
+        };
+        let j = age_steps(plan.t0_s, now_s, ts);
+        report.plan_index = Some(j);
+        if report.mode != UavMode::Planned {
+            report.mode = if report.failure.is_some() {
+                UavMode::Fallback
+            } else {
+                UavMode::Tracking
+            };
+        }
+        // The descent, on the distances the committed plan and the boat's will keep.
+        let lead_h = self.p.attitude_delay_steps as isize;
+        let lead_v = self.p.climb_delay_steps;
+        let l_boat = boat_plan.age_steps(now_s, ts);
+        let distances: Option<Vec<f64>> = (0..=self.p.horizon)
+            .map(|i| {
+                let q = (j as isize + lead_v as isize - lead_h + i as isize).max(0) as usize;
+                let d = state_at(&plan.horizontal.states, q, ts, self.p.extrapolation)?;
+                let b = boat_plan.state_at(l_boat + lead_v + i, ts, self.p.extrapolation)?;
+                Some(d.distance(&b))
+            })
+            .collect();
+        let vertical = match (distances, self.planner.as_mut(), self.fault) {
+            (_, _, Some(fault)) => Err(fault.error()),
+            (Some(d), Some(planner), None) => planner.plan_vertical(m.vertical, &d),
+            _ => Err(PlanError::NoReference),
+        };
+        let w_des = match vertical {
+            Ok(v) => {
+                report.vertical = Some(v.info);
+                report.stages_in_zone = v.stages_in_zone;
+                let w = v.trajectory.inputs.first().copied();
+                self.descent = Some((now_s, v.trajectory));
+                w
+            }
+            Err(e) => {
+                if report.failure.is_none() {
+                    self.failures += 1;
+                    report.failure = Some(e.to_string());
+                    report.mode = UavMode::Fallback;
+                }
+                None
+            }
+        };
+        let Some(plan) = &self.plan else {
+            return self.hover(m);
+        };
+        // Out of turn because the solves fail: as `follow_previous`, the plan is kept
+        // relative to the boat, moved by where the boat is now against where it expected it.
+        let shift = report
+            .failure
+            .as_ref()
+            .and(boat_plan.state_at(l_boat + lead_h as usize, ts, self.p.extrapolation))
+            .filter(PlanarState::is_finite)
+            .zip(plan.boat.get(j))
+            .map(|(now, then)| now.minus(then));
+        let Some(mut command) = self.track_plan(plan, j, m, shift) else {
+            report.mode = UavMode::Hover;
+            return self.hover(m);
+        };
+        command.w_des = match (w_des, &self.descent) {
+            (Some(w), _) => w,
+            // A failed descent solve: the last descent plan, tracked at its age.
+            (None, Some((t0, v))) => {
+                let i = age_steps(*t0, now_s, ts);
+                let last = v.states.len().saturating_sub(1);
+                let x = v.states.get(i.min(last)).copied().unwrap_or(m.vertical);
+                let ff = v.inputs.get(i).copied().unwrap_or(0.0);
+                let g = self.p.cascading.uav_vertical_gain;
+                ff + g[0] * (x.h - m.vertical.h) + g[1] * (x.w - m.vertical.w)
+            }
+            (None, None) => 0.0,
+        }
+        .clamp(self.p.wmin, self.p.wmax);
+        command
+    }
+
+    /// A new horizontal plan from now whose first F inputs are the committed plan's (F: the
+    /// link's delay in steps, at most `max_frozen_steps`), so that the boat's copy of the
+    /// drone's near future stays exact; the rest is solved against the boat's plan from
+    /// where the prefix ends. Returns the plan (its vertical part is the descent solved at
+    /// the same time) and the horizontal solve's figures.
+    fn replan_frozen(
+        &mut self,
+        now_s: f64,
+        m: &UavMeasurement,
+        boat_plan: &TimedPlan,
+    ) -> Result<(UavPlan, SolveInfo), PlanError> {
+        if let Some(fault) = self.fault {
+            return Err(fault.error());
+        }
+        let ts = self.p.ts;
+        let lead_h = self.p.attitude_delay_steps;
+        let (frozen, j) = match &self.plan {
+            Some(plan) => (self.frozen_steps(now_s), age_steps(plan.t0_s, now_s, ts)),
+            None => (0, 0),
+        };
+        let committed: &[[f64; 2]] = self
+            .plan
+            .as_ref()
+            .map_or(&[], |p| p.horizontal.inputs.as_slice());
+        let models = &self.p.models;
+        let (prefix, used) = super::roll_forward(
+            &m.planar,
+            committed,
+            j,
+            frozen,
+            [&models.uav_x, &models.uav_y],
+        );
+        let start = *prefix.last().unwrap_or(&m.planar);
+        let n = self.p.horizon;
+        let l = boat_plan.age_steps(now_s + (lead_h + frozen) as f64 * ts, ts);
+        let window = boat_plan
+            .window(l, n + 1, ts, self.p.extrapolation)
+            .ok_or(PlanError::NoReference)?;
+        let planner = self.planner.as_mut().ok_or(PlanError::NoReference)?;
+        let solved = planner.plan_horizontal(&start, &BoatKnowledge::Plan(window))?;
+        let mut states = prefix;
+        states.extend(solved.trajectory.states.iter().skip(1));
+        let mut inputs = used;
+        inputs.extend(solved.trajectory.inputs.iter());
+        let l0 = boat_plan.age_steps(now_s + lead_h as f64 * ts, ts);
+        let boat = boat_plan
+            .window(l0, states.len(), ts, self.p.extrapolation)
+            .ok_or(PlanError::NoReference)?;
+        let distances: Vec<f64> = states
+            .iter()
+            .zip(&boat)
+            .map(|(d, b)| d.distance(b))
+            .collect();
+        Ok((
+            UavPlan {
+                t0_s: now_s,
+                horizontal_lead_steps: lead_h,
+                horizontal: crate::plan::PlanarTrajectory { states, inputs },
+                vertical: crate::plan::VerticalTrajectory::default(),
+                boat,
+                boat_inputs: None,
+                distances,
+                stages_in_zone: 0,
+                horizontal_info: solved.info,
+                vertical_info: solved.info,
+            },
+            solved.info,
+        ))
+    }
+
     /// Algorithm 4: outer solve every c steps off the loop, inner feedback every step.
     fn cascading(
         &mut self,
@@ -624,20 +986,45 @@ impl UavController {
             report.vertical = v;
             report.failure = failure;
         }
-        let c = self.p.cascading.c as u64;
+        let c = self.p.cascading.c;
         if let Some(boat) = boat {
-            let due = self.plan.is_none() || report.k.is_multiple_of(c);
+            let due = self.plan.is_none() || report.k.is_multiple_of(c as u64);
             if due
                 && self.job.is_none()
+                && self.pending.is_none()
                 && let Some(planner) = self.planner.take()
             {
-                let input = UavPlanInput {
-                    t0_s: now_s,
-                    planar: m.planar,
-                    horizontal_lead_steps: self.p.attitude_delay_steps,
-                    vertical: m.vertical,
-                    vertical_lead_steps: self.p.climb_delay_steps,
-                    boat,
+                // A plan solved now is followed only from c steps on, when it is delivered:
+                // it starts where the drone will be then under the plan it replaces, against
+                // the boat as it will be then (a plan from the state now began with c inputs
+                // that were never applied, and its switch-in cycled for good, issue 14).
+                let input = match &self.plan {
+                    Some(plan) => {
+                        let j = age_steps(plan.t0_s, now_s, self.p.ts);
+                        let lead_steps = self.frozen_steps(now_s).max(c);
+                        let then = self.predicted_under_plan(plan, j, m, lead_steps);
+                        let t0_s = now_s + lead_steps as f64 * self.p.ts;
+                        let lead = self.p.attitude_delay_steps as f64 * self.p.ts;
+                        let boat_then = self
+                            .boat_knowledge(t0_s + lead, &mut UavReport::new(report.k))
+                            .unwrap_or(boat);
+                        UavPlanInput {
+                            t0_s,
+                            planar: then.planar,
+                            horizontal_lead_steps: self.p.attitude_delay_steps,
+                            vertical: then.vertical,
+                            vertical_lead_steps: self.p.climb_delay_steps,
+                            boat: boat_then,
+                        }
+                    }
+                    None => UavPlanInput {
+                        t0_s: now_s,
+                        planar: m.planar,
+                        horizontal_lead_steps: self.p.attitude_delay_steps,
+                        vertical: m.vertical,
+                        vertical_lead_steps: self.p.climb_delay_steps,
+                        boat,
+                    },
                 };
                 self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
             }
@@ -661,6 +1048,30 @@ impl UavController {
                 self.hover(m)
             }
         }
+    }
+
+    /// `m` moved on `steps` steps by the models under the inner feedback on `plan` from its
+    /// step `j`: where the drone will be when a plan solved now takes over.
+    fn predicted_under_plan(
+        &self,
+        plan: &UavPlan,
+        j: usize,
+        m: &UavMeasurement,
+        steps: usize,
+    ) -> UavMeasurement {
+        let models = &self.p.models;
+        let mut x = *m;
+        for i in 0..steps {
+            let Some(c) = self.track_plan(plan, j + i, &x, None) else {
+                break;
+            };
+            let ex = models.uav_x.step(x.planar.axis(0), c.ax);
+            let ny = models.uav_y.step(x.planar.axis(1), c.ay);
+            x.planar = PlanarState::from_axes(ex, ny);
+            let v = models.uav_v.step(x.vertical.as_array(), c.w_des);
+            x.vertical = VerticalState { h: v[0], w: v[1] };
+        }
+        x
     }
 
     /// The inner feedback on `plan` at its step `j`: the planned inputs as feedforward (if

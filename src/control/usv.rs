@@ -12,8 +12,8 @@ use std::collections::VecDeque;
 use serde::Serialize;
 
 use super::planner::{UsvJob, UsvJobDone, UsvPlan, UsvPlanner};
-use super::{ControlError, ControlParams, PeerMessage, planned_at, track};
-use crate::config::Algorithm;
+use super::{ControlError, ControlParams, PeerMessage, PlanBook, planned_at, track};
+use crate::config::{Algorithm, Exchange};
 use crate::plan::{PlanarState, TimedPlan, age_steps};
 use crate::qp::SolveInfo;
 
@@ -84,6 +84,10 @@ pub struct UsvController {
     job: Option<UsvJob>,
     failures: u64,
     delivered: Option<(Option<SolveInfo>, Option<String>)>,
+    /// The plan exchange's numbers, promise and link delay.
+    book: PlanBook,
+    /// Cascading: a delivered plan waiting for the step it starts at.
+    pending: Option<UsvPlan>,
 }
 
 impl UsvController {
@@ -103,6 +107,8 @@ impl UsvController {
             job: None,
             failures: 0,
             delivered: None,
+            book: PlanBook::new(),
+            pending: None,
         })
     }
 
@@ -129,14 +135,7 @@ impl UsvController {
                     self.inputs = Some((t0_s, inputs));
                 }
             }
-            PeerMessage::Plan(plan) => {
-                if !plan.states.is_empty()
-                    && plan.states.iter().all(PlanarState::is_finite)
-                    && self.drone_plan.as_ref().is_none_or(|d| plan.t0_s > d.t0_s)
-                {
-                    self.drone_plan = Some(plan);
-                }
-            }
+            PeerMessage::Plan(plan) => self.book.receive(&mut self.drone_plan, plan),
             PeerMessage::UsvState { .. } => {}
         }
     }
@@ -149,22 +148,56 @@ impl UsvController {
         self.job.take()
     }
 
+    /// Takes back a finished outer solve (cascading): the first plan is followed at once, a
+    /// later one from its `t0_s` (where the plan it replaces hands over).
     pub fn handle_job_result(&mut self, done: UsvJobDone) {
         self.planner = Some(done.planner);
         match done.result {
             Ok(plan) => {
                 self.delivered = Some((Some(plan.info), None));
-                self.outbox.push_back(PeerMessage::Plan(TimedPlan {
-                    t0_s: plan.t0_s,
-                    states: plan.horizontal.states.clone(),
-                }));
-                self.plan = Some(plan);
+                if self.plan.is_none() {
+                    let t0_s = plan.t0_s;
+                    self.commit(plan);
+                    self.publish(t0_s);
+                } else {
+                    self.pending = Some(plan);
+                }
             }
             Err(e) => {
                 self.failures += 1;
                 self.delivered = Some((None, Some(e.to_string())));
             }
         }
+    }
+
+    /// Makes `plan` the one followed and published, with the next revision number.
+    fn commit(&mut self, plan: UsvPlan) {
+        self.book
+            .commit(self.drone_plan.as_ref().map_or(0, |d| d.revision));
+        self.plan = Some(plan);
+    }
+
+    /// Queues the committed plan for the drone, sent at `now_s`, unless one is queued.
+    fn publish(&mut self, now_s: f64) {
+        let Some(plan) = &self.plan else { return };
+        if self
+            .outbox
+            .iter()
+            .any(|m| matches!(m, PeerMessage::Plan(_)))
+        {
+            return;
+        }
+        let states = plan.horizontal.states.clone();
+        let t0_s = plan.t0_s;
+        let pending = self.pending.as_ref().map(|p| p.t0_s);
+        let message = self.book.message(&self.p, t0_s, states, now_s, pending);
+        self.outbox.push_back(message);
+    }
+
+    /// How many steps a plan made at `now_s` keeps of the committed one (`PlanBook`).
+    fn frozen_steps(&self, now_s: f64) -> usize {
+        self.book
+            .frozen_steps(now_s, self.p.ts, self.p.max_frozen_steps)
     }
 
     /// One control period at `now_s` with the boat's measured state.
@@ -178,17 +211,46 @@ impl UsvController {
             info: None,
             failure: None,
         };
-        let command = match self.p.algorithm {
-            Algorithm::Centralised => self.centralised(now_s, state, &mut report),
-            Algorithm::Distributed => self.distributed(now_s, state, &mut report),
-            Algorithm::Cascading => self.cascading(now_s, state, &mut report),
+        let age_s = self
+            .drone_plan
+            .as_ref()
+            .map(|d| (now_s - d.sent_s).max(0.0));
+        self.book.on_step(age_s);
+        if self
+            .pending
+            .as_ref()
+            .is_some_and(|p| p.t0_s <= now_s + 0.5 * self.p.ts)
+            && let Some(plan) = self.pending.take()
+        {
+            self.commit(plan);
+        }
+        let command = match (self.p.algorithm, self.p.exchange) {
+            (Algorithm::Centralised, _) => self.centralised(now_s, state, &mut report),
+            (Algorithm::Distributed, Exchange::Token) => {
+                self.token_exchange(now_s, state, &mut report)
+            }
+            (Algorithm::Distributed, Exchange::EveryStep) => {
+                self.distributed(now_s, state, &mut report)
+            }
+            (Algorithm::Cascading, _) => self.cascading(now_s, state, &mut report),
         };
+        if matches!(
+            (self.p.algorithm, self.p.exchange),
+            (Algorithm::Cascading, _) | (Algorithm::Distributed, Exchange::Token)
+        ) {
+            self.publish(now_s);
+        }
         let command = self.sanitise(command);
         if self.p.algorithm == Algorithm::Centralised {
+            let following_t0_s = match report.mode {
+                UsvMode::Following | UsvMode::Holding => self.inputs.as_ref().map(|(t0, _)| *t0),
+                _ => None,
+            };
             self.outbox.push_back(PeerMessage::UsvState {
                 t_s: now_s,
                 state: *state,
                 applied: command,
+                following_t0_s,
             });
         }
         UsvStep { command, report }
@@ -225,10 +287,8 @@ impl UsvController {
     }
 
     fn announce_state(&mut self, now_s: f64, state: &PlanarState) {
-        self.outbox.push_back(PeerMessage::Plan(TimedPlan {
-            t0_s: now_s,
-            states: vec![*state],
-        }));
+        self.outbox
+            .push_back(PeerMessage::Plan(TimedPlan::new(now_s, vec![*state])));
     }
 
     fn distributed(&mut self, now_s: f64, state: &PlanarState, report: &mut UsvReport) -> [f64; 2] {
@@ -245,17 +305,14 @@ impl UsvController {
             Ok(plan) => {
                 report.mode = UsvMode::Planned;
                 report.info = Some(plan.info);
-                self.outbox.push_back(PeerMessage::Plan(TimedPlan {
-                    t0_s: now_s,
-                    states: plan.horizontal.states.clone(),
-                }));
                 let u = plan
                     .horizontal
                     .inputs
                     .first()
                     .copied()
                     .unwrap_or([0.0, 0.0]);
-                self.plan = Some(plan);
+                self.commit(plan);
+                self.publish(now_s);
                 u
             }
             Err(e) => {
@@ -286,15 +343,25 @@ impl UsvController {
                 let due = self.plan.is_none() || report.k.is_multiple_of(c);
                 if due
                     && self.job.is_none()
+                    && self.pending.is_none()
                     && let Some(planner) = self.planner.take()
                 {
-                    self.job = Some(UsvJob::new(
-                        planner,
-                        now_s,
-                        *state,
-                        reference,
-                        self.plan.is_none(),
-                    ));
+                    // As the drone's: a plan solved now takes over c steps on, from where the
+                    // boat will be then under the plan it replaces.
+                    let job = match (&self.plan, &self.drone_plan) {
+                        (Some(plan), Some(drone)) => {
+                            let lead = self.frozen_steps(now_s).max(self.p.cascading.c);
+                            let t0_s = now_s + lead as f64 * self.p.ts;
+                            let then = self.predicted_under_plan(plan, now_s, state, lead);
+                            let l = drone.age_steps(t0_s, self.p.ts);
+                            let shifted = drone
+                                .window(l, self.p.horizon + 1, self.p.ts, self.p.extrapolation)
+                                .unwrap_or(reference);
+                            UsvJob::new(planner, t0_s, then, shifted, false)
+                        }
+                        _ => UsvJob::new(planner, now_s, *state, reference, self.plan.is_none()),
+                    };
+                    self.job = Some(job);
                 }
             }
             None => {
@@ -323,6 +390,133 @@ impl UsvController {
         let cp = &self.p.cascading;
         let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
         track(ff, &x_plan, state, &cp.usv_gains, &self.p.usv)
+    }
+
+    /// `state` moved on `steps` steps by the boat's model under the inner feedback on `plan`
+    /// from now.
+    fn predicted_under_plan(
+        &self,
+        plan: &UsvPlan,
+        now_s: f64,
+        state: &PlanarState,
+        steps: usize,
+    ) -> PlanarState {
+        let ts = self.p.ts;
+        let j = age_steps(plan.t0_s, now_s, ts);
+        let cp = &self.p.cascading;
+        let model = &self.p.models.usv;
+        let mut x = *state;
+        for i in 0..steps {
+            let Some((x_plan, ff)) = planned_at(&plan.horizontal, j + i, ts, self.p.extrapolation)
+            else {
+                break;
+            };
+            let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
+            let u = track(ff, &x_plan, &x, &cp.usv_gains, &self.p.usv);
+            x = PlanarState::from_axes(model.step(x.axis(0), u[0]), model.step(x.axis(1), u[1]));
+        }
+        x
+    }
+
+    /// The boat's side of the token exchange (see `UavController::token_exchange`): it
+    /// re-plans only on a drone plan it has not answered yet, keeping its published inputs
+    /// over the link's delay, and otherwise tracks its committed plan.
+    fn token_exchange(
+        &mut self,
+        now_s: f64,
+        state: &PlanarState,
+        report: &mut UsvReport,
+    ) -> [f64; 2] {
+        let ts = self.p.ts;
+        let Some(drone_plan) = self.drone_plan.clone() else {
+            report.mode = UsvMode::WaitingForPeer;
+            self.announce_state(now_s, state);
+            return [0.0, 0.0];
+        };
+        report.peer_age_steps = Some(drone_plan.age_steps(now_s, ts));
+        let off_plan = self.plan.as_ref().is_some_and(|p| {
+            let j = age_steps(p.t0_s, now_s, ts);
+            super::tracking_error_m(&p.horizontal, j, state, ts, self.p.extrapolation)
+                > self.p.replan_error_m
+        });
+        if self.plan.is_none() || drone_plan.revision != self.book.answered || off_plan {
+            match self.replan_frozen(now_s, state, &drone_plan) {
+                Ok(plan) => {
+                    report.mode = UsvMode::Planned;
+                    report.info = Some(plan.info);
+                    self.commit(plan);
+                }
+                Err(e) => {
+                    self.failures += 1;
+                    report.failure = Some(e.to_string());
+                }
+            }
+        }
+        let Some(plan) = &self.plan else {
+            report.mode = UsvMode::WaitingForPeer;
+            self.announce_state(now_s, state);
+            return [0.0, 0.0];
+        };
+        let j = age_steps(plan.t0_s, now_s, ts);
+        let Some((x_plan, ff)) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation) else {
+            report.mode = UsvMode::Idle;
+            return [0.0, 0.0];
+        };
+        if report.mode != UsvMode::Planned {
+            report.mode = if report.failure.is_some() {
+                UsvMode::Fallback
+            } else {
+                UsvMode::Tracking
+            };
+        }
+        let cp = &self.p.cascading;
+        let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
+        track(ff, &x_plan, state, &cp.usv_gains, &self.p.usv)
+    }
+
+    /// A new plan from now whose first F inputs are the committed plan's (F: the link's
+    /// delay, at most `max_frozen_steps`); the rest is solved against the drone's plan.
+    fn replan_frozen(
+        &mut self,
+        now_s: f64,
+        state: &PlanarState,
+        drone_plan: &TimedPlan,
+    ) -> Result<UsvPlan, super::planner::PlanError> {
+        let ts = self.p.ts;
+        let (frozen, j) = match &self.plan {
+            Some(plan) => (self.frozen_steps(now_s), age_steps(plan.t0_s, now_s, ts)),
+            None => (0, 0),
+        };
+        let committed: &[[f64; 2]] = self
+            .plan
+            .as_ref()
+            .map_or(&[], |p| p.horizontal.inputs.as_slice());
+        let usv = &self.p.models.usv;
+        let (prefix, used) = super::roll_forward(state, committed, j, frozen, [usv, usv]);
+        let start = *prefix.last().unwrap_or(state);
+        let t_start = now_s + frozen as f64 * ts;
+        let reference = drone_plan
+            .window(
+                drone_plan.age_steps(t_start, ts),
+                self.p.horizon + 1,
+                ts,
+                self.p.extrapolation,
+            )
+            .ok_or(super::planner::PlanError::NoReference)?;
+        let planner = self
+            .planner
+            .as_mut()
+            .ok_or(super::planner::PlanError::NoReference)?;
+        let solved = planner.plan(t_start, &start, &reference)?;
+        let mut states = prefix;
+        states.extend(solved.horizontal.states.iter().skip(1));
+        let mut inputs = used;
+        inputs.extend(solved.horizontal.inputs.iter());
+        Ok(UsvPlan {
+            t0_s: now_s,
+            horizontal: crate::plan::PlanarTrajectory { states, inputs },
+            info: solved.info,
+        })
     }
 
     fn sanitise(&self, u: [f64; 2]) -> [f64; 2] {

@@ -187,6 +187,7 @@ impl Flight {
                 t_s: self.t,
                 state: PlanarState::new(0.0, 0.0, 0.0, 0.0),
                 applied: [0.0, 0.0],
+                following_t0_s: None,
             });
         }
         if self.k.is_multiple_of(10) {

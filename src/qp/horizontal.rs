@@ -160,7 +160,18 @@ pub struct CentralisedAxisQp {
     /// Δu weights `[uav, usv]` and the first inputs of the last solved plan.
     rd: [f64; 2],
     previous: [f64; 2],
+    /// The boat's first input, when it is known (the boat is already applying it): held
+    /// there by a weight of [`PIN_WEIGHT`] on its distance from the value.
+    pin: Option<f64>,
+    /// The boat's input weight r (for the first input's quadratic term).
+    usv_r: f64,
 }
+
+/// Weight [cost/(m/s²)²] that holds a pinned input at its value: against the problem's own
+/// gradients (at most ~10² here) it leaves the input within ~10⁻⁴ m/s² of the pin, and it
+/// changes only the first stage's input weight and linear term, so the Riccati structure
+/// and the sparsity pattern stay.
+pub const PIN_WEIGHT: f64 = 1e6;
 
 #[derive(Debug)]
 enum CentralisedBackend {
@@ -223,6 +234,8 @@ impl CentralisedAxisQp {
                 },
                 rd: [uav.rd, usv.rd],
                 previous: [0.0; 2],
+                pin: None,
+                usv_r: usv.r,
             });
         }
         let len = Block::len(n);
@@ -242,7 +255,14 @@ impl CentralisedAxisQp {
             },
             rd: [uav.rd, usv.rd],
             previous: [0.0; 2],
+            pin: None,
+            usv_r: usv.r,
         })
+    }
+
+    /// Holds the boat's first input at `pin` in the solves that follow (`None`: free).
+    pub fn pin_usv_input(&mut self, pin: Option<f64>) {
+        self.pin = pin.filter(|u| u.is_finite());
     }
 
     /// Solves from the measured `[p, v]` of each vehicle.
@@ -262,10 +282,18 @@ impl CentralisedAxisQp {
                 uav_x0,
                 usv_x0,
             } => {
+                let (w, at) = self.pin.map_or((0.0, 0.0), |u| (PIN_WEIGHT, u));
                 let q = qp.q_mut();
                 q[ub.u(0)] = -2.0 * self.rd[0] * self.previous[0];
-                q[bb.u(0)] = -2.0 * self.rd[1] * self.previous[1];
+                q[bb.u(0)] = -2.0 * self.rd[1] * self.previous[1] - 2.0 * w * at;
                 qp.push_q()?;
+                if let Some(k) = qp.p_index(bb.u(0), bb.u(0)) {
+                    let v = 2.0 * (self.usv_r + self.rd[1] + w);
+                    if qp.p_values_mut()[k] != v {
+                        qp.p_values_mut()[k] = v;
+                        qp.push_p()?;
+                    }
+                }
                 let b = qp.b_mut();
                 for c in 0..2 {
                     b[uav_x0[c]] = uav[c];
@@ -274,10 +302,12 @@ impl CentralisedAxisQp {
                 qp.push_b()
             }
             CentralisedBackend::Riccati { data, .. } => {
+                let (w, at) = self.pin.map_or((0.0, 0.0), |u| (PIN_WEIGHT, u));
                 data.x0 = Vector4::new(uav[0], uav[1], usv[0], usv[1]);
+                data.r0 = Matrix2::new(2.0 * self.rd[0], 0.0, 0.0, 2.0 * (self.rd[1] + w));
                 data.rl0 = Vector2::new(
                     -2.0 * self.rd[0] * self.previous[0],
-                    -2.0 * self.rd[1] * self.previous[1],
+                    -2.0 * self.rd[1] * self.previous[1] - 2.0 * w * at,
                 );
                 data.check()
             }
@@ -599,6 +629,13 @@ impl CentralisedHorizontal {
         Ok(Self {
             axes: [axis(0)?, axis(1)?],
         })
+    }
+
+    /// Holds the boat's first input at `pin` (`[east, north]`) in the solves that follow.
+    pub fn pin_usv_input(&mut self, pin: Option<[f64; 2]>) {
+        for (a, axis) in self.axes.iter_mut().enumerate() {
+            axis.pin_usv_input(pin.map(|p| p[a]));
+        }
     }
 
     /// Plans both vehicles from their measured states; returns (drone, boat, report).

@@ -79,6 +79,7 @@ pub fn model_hash(config: &Config) -> u64 {
         &config.weights,
         &config.mpc,
         &config.cascading,
+        &config.distributed,
     ))
     .unwrap_or_default();
     text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
@@ -157,10 +158,12 @@ impl PeerSession {
                 t_s,
                 state,
                 applied,
+                following_t0_s,
             } => Body::BoatState {
                 t_us: us(*t_s),
                 state: (*state).into(),
                 applied: [applied[0] as f32, applied[1] as f32],
+                following_t0_us: following_t0_s.map(us),
             },
             PeerMessage::UsvInputs { t0_s, inputs } => Body::BoatInputs {
                 t0_us: us(*t0_s),
@@ -172,6 +175,10 @@ impl PeerSession {
             },
             PeerMessage::Plan(p) => Body::Plan {
                 t0_us: us(p.t0_s),
+                sent_us: us(p.sent_s),
+                committed_until_us: us(p.committed_until_s),
+                revision: p.revision,
+                answers: p.answers,
                 states: p
                     .states
                     .iter()
@@ -354,17 +361,33 @@ fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<Pee
             t_us,
             state,
             applied,
+            following_t0_us,
         } => PeerMessage::UsvState {
             t_s: local(t_us)?,
             state: state.into(),
             applied: [applied[0].into(), applied[1].into()],
+            following_t0_s: match following_t0_us {
+                Some(t) => Some(local(t)?),
+                None => None,
+            },
         },
         Body::BoatInputs { t0_us, inputs } => PeerMessage::UsvInputs {
             t0_s: local(t0_us)?,
             inputs: inputs.iter().map(|u| [u[0].into(), u[1].into()]).collect(),
         },
-        Body::Plan { t0_us, states } => PeerMessage::Plan(TimedPlan {
+        Body::Plan {
+            t0_us,
+            sent_us,
+            committed_until_us,
+            revision,
+            answers,
+            states,
+        } => PeerMessage::Plan(TimedPlan {
             t0_s: local(t0_us)?,
+            sent_s: local(sent_us)?,
+            committed_until_s: local(committed_until_us)?,
+            revision,
+            answers,
             states: states
                 .into_iter()
                 .map(PlanarState::from)
