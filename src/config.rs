@@ -303,6 +303,9 @@ pub struct Cascading {
     pub c: usize,
     pub inner_poles: [f64; 2],
     pub feedforward: bool,
+    /// Drone: boat data that took longer than this [s] to arrive count as a lost link
+    /// (cascading's own, tighter than `failsafe.max_link_delay_s`).
+    pub max_link_delay_s: f64,
 }
 
 /// How the distributed algorithm's two vehicles take turns (docs/design.md, "The plan
@@ -605,6 +608,7 @@ impl Config {
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
         positive("failsafe.max_link_delay_s", c.failsafe.max_link_delay_s)?;
+        positive("cascading.max_link_delay_s", c.cascading.max_link_delay_s)?;
         non_negative(
             "distributed.frozen_prefix_max_s",
             c.distributed.frozen_prefix_max_s,

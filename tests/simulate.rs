@@ -293,18 +293,39 @@ fn the_token_exchange_lands_through_a_one_second_delay_and_the_thesis_exchange_d
     assert!(thesis_exchange.max_safety_violation_m <= SAFE_M);
 }
 
-/// Issue 14 §2: cascading lands through a 1 s one-way delay, and the randomised landing that
-/// used to cycle for good (`bench landing`, seed 0, k = 10) lands.
+/// Issue 14 §2: cascading lands through a 0.5 s one-way delay; beyond its own link-delay
+/// limit (`cascading.max_link_delay_s`) it takes the link for lost and holds at hs, safely;
+/// and the randomised landing that used to cycle for good (`bench landing`, seed 0, k = 10)
+/// lands.
 #[test]
-fn cascading_lands_through_a_one_second_delay_and_the_cycling_randomised_case() {
+fn cascading_lands_through_half_a_second_of_delay_holds_beyond_and_the_cycling_case_lands() {
     let (c, o) = thesis(Algorithm::Cascading, 260, 1000);
     let mut delayed = o.clone();
-    delayed.delay_steps = 20;
+    delayed.delay_steps = 10;
     let (s, rows) = fly(&c, &delayed);
-    assert_safe_landing(&s, &rows, "cascading, delay 20 steps");
+    assert_safe_landing(&s, &rows, "cascading, delay 10 steps");
     assert_eq!(
         s.peer_lost_steps, 0,
-        "a steady 1 s delay is not a lost link"
+        "a steady 0.5 s delay is not a lost link"
+    );
+
+    delayed.delay_steps = 20;
+    let (s, rows) = fly(&c, &delayed);
+    assert!(!s.landed, "cascading at 1 s was expected to hold, not land");
+    assert!(
+        s.max_safety_violation_m <= SAFE_M,
+        "{}",
+        s.max_safety_violation_m
+    );
+    assert!(
+        s.peer_lost_steps > 900,
+        "lost-link steps {}",
+        s.peer_lost_steps
+    );
+    let hs = c.safety.hs_m;
+    assert!(
+        rows.iter().skip(100).all(|r| r.uav_h > hs - 0.1),
+        "the drone holds at hs"
     );
 
     let r = rendezvous::bench::randomised(&c, 0, 10);

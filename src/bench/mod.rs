@@ -278,6 +278,14 @@ pub struct LandingRow {
     pub median_landing_time_s: Option<f64>,
     pub max_landing_time_s: Option<f64>,
     pub max_safety_violation_m: f64,
+    /// The one-way link delay flown [s] (both ways; `bench landing --delay-s`).
+    pub delay_s: f64,
+    /// Farthest touchdown from the deck centre [m], and the slowest and fastest touchdown
+    /// climb rates [m/s] (negative: descending), over the landings.
+    pub max_touchdown_distance_m: Option<f64>,
+    pub touchdown_speed_range_mps: Option<[f64; 2]>,
+    /// Smallest margin [m/s] of the climb rate over the touchdown limits (≥ 0: within).
+    pub min_touchdown_speed_margin_mps: f64,
     /// Table 5.2's mean, for comparison.
     pub thesis_mean_landing_time_s: f64,
 }
@@ -286,7 +294,12 @@ pub struct LandingRow {
 /// one bound, `safety::SAFE_VIOLATION_M`).
 pub use crate::safety::SAFE_VIOLATION_M;
 
-fn landing_row(algorithm: Algorithm, scenario: &str, results: &[SimSummary]) -> LandingRow {
+fn landing_row(
+    algorithm: Algorithm,
+    scenario: &str,
+    results: &[SimSummary],
+    ts: f64,
+) -> LandingRow {
     let ok: Vec<&SimSummary> = results
         .iter()
         .filter(|s| s.landed && s.max_safety_violation_m <= SAFE_VIOLATION_M)
@@ -306,6 +319,21 @@ fn landing_row(algorithm: Algorithm, scenario: &str, results: &[SimSummary]) -> 
             .iter()
             .map(|s| s.max_safety_violation_m)
             .fold(0.0, f64::max),
+        delay_s: results.first().map_or(0.0, |s| s.delay_steps as f64 * ts),
+        max_touchdown_distance_m: results
+            .iter()
+            .filter_map(|s| s.touchdown_distance_m)
+            .reduce(f64::max),
+        touchdown_speed_range_mps: results
+            .iter()
+            .filter_map(|s| s.touchdown_speed_mps)
+            .fold(None, |r: Option<[f64; 2]>, w| {
+                Some(r.map_or([w, w], |[lo, hi]| [lo.min(w), hi.max(w)]))
+            }),
+        min_touchdown_speed_margin_mps: results
+            .iter()
+            .map(|s| s.min_touchdown_speed_margin_mps)
+            .fold(f64::INFINITY, f64::min),
         thesis_mean_landing_time_s: thesis_landing_time_s(algorithm),
     }
 }
@@ -356,8 +384,8 @@ pub fn landing(
             .into_par_iter()
             .map(|k| fly(&randomised(&base, seed, k)))
             .collect();
-        rows.push(landing_row(a, "thesis", &[thesis]));
-        rows.push(landing_row(a, "randomised", &random?));
+        rows.push(landing_row(a, "thesis", &[thesis], config.ts()));
+        rows.push(landing_row(a, "randomised", &random?, config.ts()));
     }
     Ok(rows)
 }

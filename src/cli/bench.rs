@@ -62,6 +62,10 @@ enum BenchWhat {
         /// Seed of the randomised scenarios.
         #[arg(long, value_name = "X", default_value_t = 0)]
         seed: u64,
+        /// One-way link delay [s], both ways, for every landing (rounded to whole steps): the
+        /// algorithms compared on the same seeds through the same link.
+        #[arg(long, value_name = "D", default_value_t = 0.0)]
+        delay_s: f64,
     },
     /// Landing and safety against link delay (0–1 s), loss (0–50 %) and a dropout from
     /// step 80 to 130, for each algorithm.
@@ -298,7 +302,16 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                 }
             }
         }
-        BenchWhat::Landing { runs, seed } => {
+        BenchWhat::Landing {
+            runs,
+            seed,
+            delay_s,
+        } => {
+            if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {
+                anyhow::bail!("--delay-s {delay_s}: must be between 0 and 5 s");
+            }
+            let mut config = config.clone();
+            config.scenario.delay_steps = (delay_s / config.ts()).round() as usize;
             let bar = progress_bar((all.len() * (runs + 1)) as u64, "landings");
             let rows = bench::landing(&config, &all, runs, seed, &|| bar.inc(1))?;
             bar.finish_and_clear();
@@ -306,12 +319,12 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                 println!("{}", serde_json::json!({ "rows": rows }));
             } else {
                 println!(
-                    "algorithm    scenario    runs  success  mean     median   max      worst violation  thesis mean"
+                    "algorithm    scenario    runs  success  mean     median   max      worst violation  touchdown: farthest  speeds             margin   thesis mean"
                 );
                 let t = |v: Option<f64>| v.map_or("    -  ".into(), |v| format!("{v:6.2} s"));
                 for r in &rows {
                     println!(
-                        "{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:.2} s",
+                        "{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:<19} {:<18} {:>+6.3}   {:.2} s",
                         r.algorithm.to_string(),
                         r.scenario,
                         r.runs,
@@ -320,6 +333,11 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                         t(r.median_landing_time_s),
                         t(r.max_landing_time_s),
                         r.max_safety_violation_m,
+                        r.max_touchdown_distance_m
+                            .map_or("-".into(), |d| format!("{d:.3} m")),
+                        r.touchdown_speed_range_mps
+                            .map_or("-".into(), |[a, b]| format!("{a:+.2}…{b:+.2} m/s")),
+                        r.min_touchdown_speed_margin_mps,
                         r.thesis_mean_landing_time_s
                     );
                 }

@@ -251,7 +251,13 @@ impl ControlParams {
             cascading,
             boat_input_hold_s: config.failsafe.boat_input_hold_s,
             peer_lost_after_s: config.failsafe.peer_lost_after_s,
-            max_link_delay_s: config.failsafe.max_link_delay_s,
+            max_link_delay_s: match algorithm {
+                Algorithm::Cascading => config
+                    .failsafe
+                    .max_link_delay_s
+                    .min(config.cascading.max_link_delay_s),
+                _ => config.failsafe.max_link_delay_s,
+            },
             exchange: config.distributed.exchange,
             max_frozen_steps: (config.distributed.frozen_prefix_max_s / ts).round() as usize,
             replan_error_m: config.distributed.replan_error_m,
