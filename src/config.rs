@@ -321,6 +321,16 @@ pub enum Exchange {
     EveryStep,
 }
 
+impl Exchange {
+    /// The snake_case name, as in configuration files and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Token => "token",
+            Self::EveryStep => "every_step",
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Distributed {

@@ -356,13 +356,7 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                     "algorithm    exchange    delay   direction  loss   dropout   landed  time      violation  touchdown  margin     lost-link steps"
                 );
                 for r in &rows {
-                    let exchange = match r.exchange {
-                        Some(e) => serde_json::to_value(e)
-                            .ok()
-                            .and_then(|v| v.as_str().map(str::to_owned))
-                            .unwrap_or_default(),
-                        None => "-".into(),
-                    };
+                    let exchange = r.exchange.map_or("-", |e| e.name());
                     println!(
                         "{:<12} {:<11} {:>4.2} s {:<10} {:>4.0} %  {:<9} {:<7} {:<9} {:>7.3} m  {:<10} {:>+6.3}     {}",
                         r.algorithm.to_string(),

@@ -312,15 +312,17 @@ pub(crate) fn planned_at(
     Some((state, ff))
 }
 
-/// `x` moved on `steps` steps by `model` per axis with `inputs[from..]` (zero past their end):
-/// the states visited, `x` first (`steps + 1` of them), and the inputs used.
+/// The frozen prefix of a re-plan: `x` moved on `steps` steps by `model` per axis with
+/// `inputs[from..]` (zero past their end) — the states visited, `x` first (`steps + 1` of
+/// them), and the inputs used. The re-plan is solved from its last state and appended with
+/// [`splice`].
 pub(crate) fn roll_forward(
     x: &PlanarState,
     inputs: &[[f64; 2]],
     from: usize,
     steps: usize,
     models: [&AxisModel; 2],
-) -> (Vec<PlanarState>, Vec<[f64; 2]>) {
+) -> PlanarTrajectory {
     let mut states = Vec::with_capacity(steps + 1);
     let mut used = Vec::with_capacity(steps);
     let (mut ex, mut ny) = (x.axis(0), x.axis(1));
@@ -332,7 +334,17 @@ pub(crate) fn roll_forward(
         states.push(PlanarState::from_axes(ex, ny));
         used.push(u);
     }
-    (states, used)
+    PlanarTrajectory {
+        states,
+        inputs: used,
+    }
+}
+
+/// `prefix` continued by `tail`, a trajectory that starts at the prefix's last state.
+pub(crate) fn splice(mut prefix: PlanarTrajectory, tail: &PlanarTrajectory) -> PlanarTrajectory {
+    prefix.states.extend(tail.states.iter().skip(1));
+    prefix.inputs.extend(tail.inputs.iter());
+    prefix
 }
 
 /// How far [m] the position of `actual` is from where `trajectory` has it at step `j`

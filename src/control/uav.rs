@@ -218,21 +218,18 @@ impl UavController {
     /// Solves one representative problem and forgets it, so that the first real step does
     /// not pay for first-touch memory and caches (it can otherwise exceed its time limit).
     pub fn warm_up(&mut self) {
+        let boat = PlanarState::new(10.0, 5.0, 0.0, 0.0);
+        let knowledge = match self.p.algorithm {
+            Algorithm::Centralised => BoatKnowledge::State(boat),
+            _ => BoatKnowledge::Plan(vec![boat; self.p.horizon + 1]),
+        };
+        let start = UavMeasurement {
+            vertical: VerticalState { h: 5.0, w: 0.0 },
+            ..UavMeasurement::default()
+        };
+        let input = self.plan_input(0.0, &start, knowledge);
         if let Some(planner) = self.planner.as_mut() {
-            let n = self.p.horizon;
-            let boat = PlanarState::new(10.0, 5.0, 0.0, 0.0);
-            let knowledge = match self.p.algorithm {
-                Algorithm::Centralised => BoatKnowledge::State(boat),
-                _ => BoatKnowledge::Plan(vec![boat; n + 1]),
-            };
-            let _ = planner.plan(&UavPlanInput {
-                t0_s: 0.0,
-                planar: PlanarState::default(),
-                horizontal_lead_steps: self.p.attitude_delay_steps,
-                vertical: VerticalState { h: 5.0, w: 0.0 },
-                vertical_lead_steps: self.p.climb_delay_steps,
-                boat: knowledge,
-            });
+            let _ = planner.plan(&input);
         }
     }
 
@@ -435,17 +432,14 @@ impl UavController {
     /// For how long [s] the boat may have strayed from what the drone knows of it: since
     /// its report (centralised), or since the end of what its plan is committed to.
     fn stray_age_s(&self, now_s: f64) -> f64 {
-        let since = match (self.p.algorithm, self.p.exchange) {
-            (Algorithm::Centralised, _) => self.boat_state.map(|b| b.t_s),
-            (Algorithm::Distributed, Exchange::EveryStep) => {
-                self.boat_plan.as_ref().map(|p| p.sent_s)
+        match (self.p.algorithm, self.p.exchange) {
+            (Algorithm::Distributed, Exchange::Token) | (Algorithm::Cascading, _) => {
+                self.boat_plan.as_ref().map_or(0.0, |p| {
+                    (now_s - p.committed_until_s.max(p.sent_s)).max(0.0)
+                })
             }
-            _ => self
-                .boat_plan
-                .as_ref()
-                .map(|p| p.committed_until_s.max(p.sent_s)),
-        };
-        since.map_or(0.0, |t| (now_s - t).max(0.0))
+            _ => self.link_age_s(now_s).unwrap_or(0.0),
+        }
     }
 
     /// Centralised: the input the boat applies at `t_s`, from the newest of the drone's
@@ -678,14 +672,7 @@ impl UavController {
             BoatKnowledge::State(s) => Some(*s),
             BoatKnowledge::Plan(p) => p.first().copied(),
         };
-        let input = UavPlanInput {
-            t0_s: now_s,
-            planar: m.planar,
-            horizontal_lead_steps: self.p.attitude_delay_steps,
-            vertical: m.vertical,
-            vertical_lead_steps: self.p.climb_delay_steps,
-            boat,
-        };
+        let input = self.plan_input(now_s, m, boat);
         // Centralised: the boat's first planned input is the one it will really apply then —
         // an older plan's, when the new one reaches it only later (issue 14 §3).
         let pin = self.boat_input_pinned(now_s);
@@ -873,8 +860,9 @@ impl UavController {
         let Some(plan) = &self.plan else {
             return self.hover(m);
         };
-        // Out of turn because the solves fail: as `follow_previous`, the plan is kept
-        // relative to the boat, moved by where the boat is now against where it expected it.
+        // The descent solve failed (a failed horizontal re-plan returned above): as
+        // `follow_previous`, the plan is kept relative to the boat, moved by where the boat is
+        // now against where it expected it.
         let shift = report
             .failure
             .as_ref()
@@ -928,14 +916,14 @@ impl UavController {
             .as_ref()
             .map_or(&[], |p| p.horizontal.inputs.as_slice());
         let models = &self.p.models;
-        let (prefix, used) = super::roll_forward(
+        let prefix = super::roll_forward(
             &m.planar,
             committed,
             j,
             frozen,
             [&models.uav_x, &models.uav_y],
         );
-        let start = *prefix.last().unwrap_or(&m.planar);
+        let start = *prefix.states.last().unwrap_or(&m.planar);
         let n = self.p.horizon;
         let l = boat_plan.age_steps(now_s + (lead_h + frozen) as f64 * ts, ts);
         let window = boat_plan
@@ -943,15 +931,13 @@ impl UavController {
             .ok_or(PlanError::NoReference)?;
         let planner = self.planner.as_mut().ok_or(PlanError::NoReference)?;
         let solved = planner.plan_horizontal(&start, &BoatKnowledge::Plan(window))?;
-        let mut states = prefix;
-        states.extend(solved.trajectory.states.iter().skip(1));
-        let mut inputs = used;
-        inputs.extend(solved.trajectory.inputs.iter());
+        let horizontal = super::splice(prefix, &solved.trajectory);
         let l0 = boat_plan.age_steps(now_s + lead_h as f64 * ts, ts);
         let boat = boat_plan
-            .window(l0, states.len(), ts, self.p.extrapolation)
+            .window(l0, horizontal.states.len(), ts, self.p.extrapolation)
             .ok_or(PlanError::NoReference)?;
-        let distances: Vec<f64> = states
+        let distances: Vec<f64> = horizontal
+            .states
             .iter()
             .zip(&boat)
             .map(|(d, b)| d.distance(b))
@@ -960,7 +946,7 @@ impl UavController {
             UavPlan {
                 t0_s: now_s,
                 horizontal_lead_steps: lead_h,
-                horizontal: crate::plan::PlanarTrajectory { states, inputs },
+                horizontal,
                 vertical: crate::plan::VerticalTrajectory::default(),
                 boat,
                 boat_inputs: None,
@@ -1008,23 +994,9 @@ impl UavController {
                         let boat_then = self
                             .boat_knowledge(t0_s + lead, &mut UavReport::new(report.k))
                             .unwrap_or(boat);
-                        UavPlanInput {
-                            t0_s,
-                            planar: then.planar,
-                            horizontal_lead_steps: self.p.attitude_delay_steps,
-                            vertical: then.vertical,
-                            vertical_lead_steps: self.p.climb_delay_steps,
-                            boat: boat_then,
-                        }
+                        self.plan_input(t0_s, &then, boat_then)
                     }
-                    None => UavPlanInput {
-                        t0_s: now_s,
-                        planar: m.planar,
-                        horizontal_lead_steps: self.p.attitude_delay_steps,
-                        vertical: m.vertical,
-                        vertical_lead_steps: self.p.climb_delay_steps,
-                        boat,
-                    },
+                    None => self.plan_input(now_s, m, boat),
                 };
                 self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
             }
@@ -1047,6 +1019,19 @@ impl UavController {
                 report.mode = UavMode::Hover;
                 self.hover(m)
             }
+        }
+    }
+
+    /// The inputs of a plan made for `t0_s` from `m` (its states predicted over the attitude
+    /// and climb delays) against `boat`.
+    fn plan_input(&self, t0_s: f64, m: &UavMeasurement, boat: BoatKnowledge) -> UavPlanInput {
+        UavPlanInput {
+            t0_s,
+            planar: m.planar,
+            horizontal_lead_steps: self.p.attitude_delay_steps,
+            vertical: m.vertical,
+            vertical_lead_steps: self.p.climb_delay_steps,
+            boat,
         }
     }
 

@@ -381,15 +381,12 @@ impl UsvController {
             return [0.0, 0.0];
         };
         let j = age_steps(plan.t0_s, now_s, self.p.ts);
-        let Some((x_plan, ff)) = planned_at(&plan.horizontal, j, self.p.ts, self.p.extrapolation)
-        else {
+        let Some(u) = self.track_plan(plan, j, state) else {
             report.mode = UsvMode::Idle;
             return [0.0, 0.0];
         };
         report.mode = UsvMode::Tracking;
-        let cp = &self.p.cascading;
-        let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
-        track(ff, &x_plan, state, &cp.usv_gains, &self.p.usv)
+        u
     }
 
     /// `state` moved on `steps` steps by the boat's model under the inner feedback on `plan`
@@ -401,18 +398,13 @@ impl UsvController {
         state: &PlanarState,
         steps: usize,
     ) -> PlanarState {
-        let ts = self.p.ts;
-        let j = age_steps(plan.t0_s, now_s, ts);
-        let cp = &self.p.cascading;
+        let j = age_steps(plan.t0_s, now_s, self.p.ts);
         let model = &self.p.models.usv;
         let mut x = *state;
         for i in 0..steps {
-            let Some((x_plan, ff)) = planned_at(&plan.horizontal, j + i, ts, self.p.extrapolation)
-            else {
+            let Some(u) = self.track_plan(plan, j + i, &x) else {
                 break;
             };
-            let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
-            let u = track(ff, &x_plan, &x, &cp.usv_gains, &self.p.usv);
             x = PlanarState::from_axes(model.step(x.axis(0), u[0]), model.step(x.axis(1), u[1]));
         }
         x
@@ -458,7 +450,7 @@ impl UsvController {
             return [0.0, 0.0];
         };
         let j = age_steps(plan.t0_s, now_s, ts);
-        let Some((x_plan, ff)) = planned_at(&plan.horizontal, j, ts, self.p.extrapolation) else {
+        let Some(u) = self.track_plan(plan, j, state) else {
             report.mode = UsvMode::Idle;
             return [0.0, 0.0];
         };
@@ -469,9 +461,17 @@ impl UsvController {
                 UsvMode::Tracking
             };
         }
+        u
+    }
+
+    /// Cascading's inner law on `plan` at its step `j` from `state`: the planned input as
+    /// feedforward (if configured) plus gains on the error to the planned state; `None` for
+    /// an empty plan.
+    fn track_plan(&self, plan: &UsvPlan, j: usize, state: &PlanarState) -> Option<[f64; 2]> {
+        let (x_plan, ff) = planned_at(&plan.horizontal, j, self.p.ts, self.p.extrapolation)?;
         let cp = &self.p.cascading;
         let ff = if cp.feedforward { ff } else { [0.0, 0.0] };
-        track(ff, &x_plan, state, &cp.usv_gains, &self.p.usv)
+        Some(track(ff, &x_plan, state, &cp.usv_gains, &self.p.usv))
     }
 
     /// A new plan from now whose first F inputs are the committed plan's (F: the link's
@@ -492,8 +492,8 @@ impl UsvController {
             .as_ref()
             .map_or(&[], |p| p.horizontal.inputs.as_slice());
         let usv = &self.p.models.usv;
-        let (prefix, used) = super::roll_forward(state, committed, j, frozen, [usv, usv]);
-        let start = *prefix.last().unwrap_or(state);
+        let prefix = super::roll_forward(state, committed, j, frozen, [usv, usv]);
+        let start = *prefix.states.last().unwrap_or(state);
         let t_start = now_s + frozen as f64 * ts;
         let reference = drone_plan
             .window(
@@ -508,13 +508,9 @@ impl UsvController {
             .as_mut()
             .ok_or(super::planner::PlanError::NoReference)?;
         let solved = planner.plan(t_start, &start, &reference)?;
-        let mut states = prefix;
-        states.extend(solved.horizontal.states.iter().skip(1));
-        let mut inputs = used;
-        inputs.extend(solved.horizontal.inputs.iter());
         Ok(UsvPlan {
             t0_s: now_s,
-            horizontal: crate::plan::PlanarTrajectory { states, inputs },
+            horizontal: super::splice(prefix, &solved.horizontal),
             info: solved.info,
         })
     }
