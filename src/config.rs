@@ -204,6 +204,10 @@ pub struct UsvParams {
     pub kdb_per_s: f64,
     pub vmax_mps: f64,
     pub amax_mps2: f64,
+    /// The boat's own mission while it helps the landing: keep this velocity (ENU [m/s]) with
+    /// weight `course_weight` [s²/m²] on the squared error at every stage (0: off, the thesis).
+    pub course_mps: [f64; 2],
+    pub course_weight: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -369,6 +373,10 @@ pub struct BoatAutopilot {
     /// Time constant of the autopilot's velocity loop [s]: an acceleration command a is sent
     /// as the velocity setpoint v + a·τ.
     pub velocity_tau_s: f64,
+    /// Estimate the deck's heave from the boat autopilot's LOCAL_POSITION_NED height and
+    /// send it to the drone. Off by default: an EKF altitude is a poor heave sensor (on
+    /// land it wanders by centimetres, which the estimator would take for a heave).
+    pub heave_from_telemetry: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -385,6 +393,23 @@ pub struct Scenario {
     pub loss: f64,
     pub accel_noise_mps2: f64,
     pub seed: u64,
+    /// The deck's heave: amplitude [m] (0: a flat deck), period [s], phase at t = 0 [rad].
+    pub heave_amplitude_m: f64,
+    pub heave_period_s: f64,
+    pub heave_phase_rad: f64,
+    /// Whether the boat sends its deck estimate (false: the drone plans for a flat deck).
+    pub heave_estimate: bool,
+}
+
+impl Scenario {
+    /// The deck's heave, `None` for a flat deck.
+    pub fn heave(&self) -> Option<crate::heave::Heave> {
+        (self.heave_amplitude_m > 0.0).then_some(crate::heave::Heave {
+            amplitude_m: self.heave_amplitude_m,
+            period_s: self.heave_period_s,
+            phase_rad: self.heave_phase_rad,
+        })
+    }
 }
 
 impl Default for Config {
@@ -524,6 +549,18 @@ impl Config {
         non_negative("usv.kdb_per_s", c.usv.kdb_per_s)?;
         positive("usv.vmax_mps", c.usv.vmax_mps)?;
         positive("usv.amax_mps2", c.usv.amax_mps2)?;
+        non_negative("usv.course_weight", c.usv.course_weight)?;
+        for (i, v) in c.usv.course_mps.iter().enumerate() {
+            finite(&format!("usv.course_mps[{i}]"), *v)?;
+        }
+        let box_mps = c.usv.vmax_mps / std::f64::consts::SQRT_2;
+        if c.usv.course_mps.iter().any(|v| v.abs() > box_mps) {
+            return invalid(
+                "usv.course_mps",
+                format!("{:?}", c.usv.course_mps),
+                "each component must be within the boat's per-axis speed box, usv.vmax_mps/√2",
+            );
+        }
 
         let s = &c.safety;
         positive("safety.hs_m", s.hs_m)?;
@@ -665,6 +702,9 @@ impl Config {
             return invalid("scenario.loss", sc.loss, "must be in [0, 1)");
         }
         non_negative("scenario.accel_noise_mps2", sc.accel_noise_mps2)?;
+        non_negative("scenario.heave_amplitude_m", sc.heave_amplitude_m)?;
+        positive("scenario.heave_period_s", sc.heave_period_s)?;
+        finite("scenario.heave_phase_rad", sc.heave_phase_rad)?;
         Ok(())
     }
 }

@@ -15,6 +15,7 @@ pub mod bench;
 pub mod config;
 pub mod control;
 pub mod feedback;
+pub mod heave;
 pub mod identify;
 pub mod logsink;
 pub mod mav;

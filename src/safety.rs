@@ -106,6 +106,13 @@ impl SafetyGeometry {
     pub fn touchdown_margin(&self, h: f64, w: f64) -> f64 {
         w - self.min_climb(h)
     }
+
+    /// The same over a moving deck: the descent limit `wmin` bounds the drone's own climb
+    /// rate `w`, the touchdown cone its height `h_rel` and climb rate `w_rel` relative to
+    /// the deck. Equal to [`Self::touchdown_margin`] on a still deck.
+    pub fn touchdown_margin_on_deck(&self, h_rel: f64, w_rel: f64, w: f64) -> f64 {
+        (w - self.wmin).min(w_rel - (-self.k1 * h_rel + self.wmin_land))
+    }
 }
 
 #[cfg(test)]

@@ -47,6 +47,11 @@ pub struct SimOptions {
     pub dropout_steps: Option<(usize, usize)>,
     /// Apply the solvers' wall-time limits (off by default: results then depend on load).
     pub solver_time_limit: bool,
+    /// The deck's heave (`None`: flat, the thesis).
+    pub heave: Option<crate::heave::Heave>,
+    /// Whether the boat sends its deck estimate (false: the drone plans for a flat deck,
+    /// the thesis's design, for comparison).
+    pub heave_estimate: bool,
 }
 
 impl SimOptions {
@@ -63,6 +68,8 @@ impl SimOptions {
             seed: s.seed,
             dropout_steps: None,
             solver_time_limit: false,
+            heave: s.heave(),
+            heave_estimate: s.heave_estimate,
         }
     }
 }
@@ -84,9 +91,14 @@ pub struct SimSummary {
     pub max_vertical_violation_m: f64,
     /// Smallest margin [m/s] of the climb rate over the touchdown limits (negative = violated).
     pub min_touchdown_speed_margin_mps: f64,
-    /// Climb rate [m/s] and horizontal distance [m] to the boat at landing.
+    /// Climb rate [m/s] relative to the deck and horizontal distance [m] to the boat at
+    /// landing.
     pub touchdown_speed_mps: Option<f64>,
     pub touchdown_distance_m: Option<f64>,
+    /// Climb rate [m/s] relative to the deck at contact: after the landed height the drone
+    /// descends at `CONTACT_DESCENT_MPS` relative to the deck as it predicts it (the
+    /// daemon's touchdown phase) until it meets the true deck.
+    pub contact_speed_mps: Option<f64>,
     /// The drone's control step, wall time [ms] (for cascading: the inner step only).
     pub median_step_ms: f64,
     pub max_step_ms: f64,
@@ -155,6 +167,9 @@ pub struct TraceRow {
     /// Wall time [ms] of each vehicle's control step.
     pub uav_step_ms: f64,
     pub usv_step_ms: f64,
+    /// The deck's true height above nominal [m] and its rate [m/s] (0 on a flat deck).
+    pub deck_z_m: f64,
+    pub deck_vz_mps: f64,
 }
 
 impl TraceRow {
@@ -190,6 +205,8 @@ impl TraceRow {
         "usv_solve_ms",
         "uav_step_ms",
         "usv_step_ms",
+        "deck_z_m",
+        "deck_vz_mps",
     ];
 
     /// The row as CSV fields, in [`TraceRow::COLUMNS`] order.
@@ -228,9 +245,19 @@ impl TraceRow {
             f(self.usv_solve_ms),
             f(self.uav_step_ms),
             f(self.usv_step_ms),
+            f(self.deck_z_m),
+            f(self.deck_vz_mps),
         ]
     }
 }
+
+/// The touchdown phase's descent [m/s] relative to the deck (as the daemon's), and how long
+/// [s] it may take.
+pub const CONTACT_DESCENT_MPS: f64 = -0.15;
+pub const CONTACT_TIMEOUT_S: f64 = 3.0;
+
+/// How long [s] the boat's heave estimator has watched the deck when a simulation starts.
+pub const HEAVE_WARM_UP_S: f64 = 30.0;
 
 /// A datagram in flight.
 struct InFlight {
@@ -375,9 +402,30 @@ pub fn run(
     let mut uav_times = Vec::with_capacity(options.max_steps);
     let mut usv_times = Vec::with_capacity(options.max_steps);
     let mut outer_max: Option<f64> = None;
-    let mut max_violation = geometry.penetration(drone.distance(&boat), vertical.h);
-    let mut max_vertical = geometry.violation(drone.distance(&boat), vertical.h);
-    let mut min_margin = geometry.touchdown_margin(vertical.h, vertical.w);
+    // The deck's heave; the boat has been at sea before the drone arrives, so its estimator
+    // has watched HEAVE_WARM_UP_S of it.
+    let deck_at = |t: f64| options.heave.map_or((0.0, 0.0), |h| h.at(t));
+    if options.heave.is_some() && options.heave_estimate {
+        let warm = (HEAVE_WARM_UP_S / ts).round() as usize;
+        for i in (1..=warm).rev() {
+            let t = -(i as f64) * ts;
+            let (z, v) = deck_at(t);
+            usv.observe_deck(t, z, v);
+        }
+        while usv.poll_transmit().is_some() {}
+    }
+    // Heights and climb rates relative to the deck, for the scoring.
+    let relative = |t: f64, v: &VerticalState| {
+        let (z, vz) = deck_at(t);
+        VerticalState {
+            h: v.h - z,
+            w: v.w - vz,
+        }
+    };
+    let r0 = relative(0.0, &vertical);
+    let mut max_violation = geometry.penetration(drone.distance(&boat), r0.h);
+    let mut max_vertical = geometry.violation(drone.distance(&boat), r0.h);
+    let mut min_margin = geometry.touchdown_margin_on_deck(r0.h, r0.w, vertical.w);
     let mut fallback_steps = 0u64;
     let mut peer_lost_steps = 0u64;
     let mut landing: Option<(f64, f64, f64)> = None;
@@ -396,6 +444,10 @@ pub fn run(
 
         for msg in to_usv.deliver(k) {
             usv.handle_peer(msg);
+        }
+        let (deck_z, deck_vz) = deck_at(now);
+        if options.heave.is_some() && options.heave_estimate {
+            usv.observe_deck(now, deck_z, deck_vz);
         }
         let t = Instant::now();
         let UsvStep {
@@ -484,8 +536,8 @@ pub fn run(
             roll_deg: attitude.roll_rad.to_degrees(),
             pitch_deg: attitude.pitch_rad.to_degrees(),
             d_m: drone.distance(&boat),
-            min_safe_height_m: geometry.min_height(drone.distance(&boat)),
-            safety_violation_m: geometry.penetration(drone.distance(&boat), vertical.h),
+            min_safe_height_m: geometry.min_height(drone.distance(&boat)) + deck_z,
+            safety_violation_m: geometry.penetration(drone.distance(&boat), vertical.h - deck_z),
             b_stages: report.stages_in_zone,
             plan_age_steps: report.peer_age_steps,
             uav_mode: report.mode,
@@ -498,6 +550,8 @@ pub fn run(
             usv_solve_ms: usv_report.info.map_or(0.0, |i| i.solve_time_s * 1e3),
             uav_step_ms: uav_ms,
             usv_step_ms: usv_ms,
+            deck_z_m: deck_z,
+            deck_vz_mps: deck_vz,
         };
         on_step(&row);
 
@@ -521,12 +575,30 @@ pub fn run(
 
         steps = k + 1;
         let d = drone.distance(&boat);
-        max_violation = max_violation.max(geometry.penetration(d, vertical.h));
-        max_vertical = max_vertical.max(geometry.violation(d, vertical.h));
-        min_margin = min_margin.min(geometry.touchdown_margin(vertical.h, vertical.w));
-        if vertical.h <= config.safety.landed_height_m {
-            landing = Some((steps as f64 * ts, vertical.w, d));
+        let r = relative(steps as f64 * ts, &vertical);
+        max_violation = max_violation.max(geometry.penetration(d, r.h));
+        max_vertical = max_vertical.max(geometry.violation(d, r.h));
+        min_margin = min_margin.min(geometry.touchdown_margin_on_deck(r.h, r.w, vertical.w));
+        if r.h <= config.safety.landed_height_m {
+            landing = Some((steps as f64 * ts, r.w, d));
             break;
+        }
+    }
+    // The touchdown phase: the last centimetres at a fixed descent relative to the deck.
+    let mut contact = None;
+    if landing.is_some() {
+        let mut t = steps as f64 * ts;
+        for _ in 0..(CONTACT_TIMEOUT_S / ts) as usize {
+            let deck = uav.deck_at(t).unwrap_or_default();
+            let w_des = deck.vz_mps + CONTACT_DESCENT_MPS;
+            let v = models.uav_v.step(vertical.as_array(), w_des);
+            vertical = VerticalState { h: v[0], w: v[1] };
+            t += ts;
+            let r = relative(t, &vertical);
+            if r.h <= 0.0 {
+                contact = Some(r.w);
+                break;
+            }
         }
     }
     // Outer solves still running are joined so no thread outlives the run.
@@ -551,6 +623,7 @@ pub fn run(
         min_touchdown_speed_margin_mps: min_margin,
         touchdown_speed_mps: landing.map(|l| l.1),
         touchdown_distance_m: landing.map(|l| l.2),
+        contact_speed_mps: contact,
         median_step_ms: median,
         max_step_ms: max,
         usv_median_step_ms: usv_median,

@@ -32,7 +32,7 @@ pub enum Role {
 }
 
 /// Current wire version.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 const MAGIC: [u8; 2] = *b"RZ";
 const HEADER_LEN: usize = 14;
 /// Bytes of the truncated HMAC tag.
@@ -91,6 +91,17 @@ pub enum Body {
         lat_e7: i32,
         lon_e7: i32,
         alt_mm: i32,
+    },
+    /// Boat → drone: the boat's estimate of its deck's heave at `t_us` (heights above the
+    /// nominal deck, up positive; see `heave::DeckMotion`). Sent every step once the
+    /// estimator has converged.
+    Deck {
+        t_us: i64,
+        mean_m: f32,
+        z_m: f32,
+        vz_mps: f32,
+        omega_rps: f32,
+        sigma_m: f32,
     },
 }
 
@@ -274,6 +285,23 @@ fn check_finite(body: &Body) -> Result<(), WireError> {
         }
         Body::Plan { states, .. } if !states.iter().all(|s| ok(&s.0)) => {
             return Err(WireError::NonFinite("plan"));
+        }
+        Body::Deck {
+            mean_m,
+            z_m,
+            vz_mps,
+            omega_rps,
+            sigma_m,
+            ..
+        } => {
+            if !ok(&[*mean_m, *z_m, *vz_mps, *omega_rps, *sigma_m]) {
+                return Err(WireError::NonFinite("deck"));
+            }
+            if *omega_rps < 0.0 || *sigma_m < 0.0 {
+                return Err(WireError::Body(format!(
+                    "deck: omega {omega_rps} and sigma {sigma_m} must not be negative"
+                )));
+            }
         }
         _ => {}
     }

@@ -508,3 +508,173 @@ fn a_pinned_boat_input_is_planned_at_its_value_by_both_backends() {
         );
     }
 }
+
+/// The deck predicted by a heave estimate at the vertical stages (0.5 m, 8 s).
+fn heaving_deck(p: &ControlParams, n: usize, phase: f64) -> rendezvous::qp::vertical::DeckProfile {
+    let w = std::f64::consts::TAU / 8.0;
+    let deck = rendezvous::heave::DeckMotion {
+        t_s: 0.0,
+        mean_m: 0.0,
+        z_m: 0.5 * phase.sin(),
+        vz_mps: 0.5 * w * phase.cos(),
+        omega_rps: w,
+        sigma_m: 0.01,
+    };
+    rendezvous::control::planner::deck_profile(Some(&deck), 0.0, p.ts, n).unwrap()
+}
+
+#[test]
+fn a_vertical_plan_on_a_heaving_deck_keeps_its_bounds_relative_to_the_deck() {
+    let p = params();
+    let n = 68;
+    let g = p.geometry;
+    // Over the deck for the whole horizon, from 0.8 m above the nominal deck.
+    let d = vec![0.2; n + 1];
+    let x0 = VerticalState { h: 0.8, w: 0.0 };
+    for phase in [0.0, 1.6, 3.1, 4.7] {
+        let deck = heaving_deck(&p, n, phase);
+        let mut qp = vertical(&p, n, soft(&p));
+        qp.set_deck(Some(deck.clone()));
+        let sol = qp.solve(x0, &d).unwrap();
+        assert_kkt(
+            qp.qp().unwrap(),
+            &format!("heaving vertical, phase {phase}"),
+        );
+        for (i, (s, z)) in sol
+            .trajectory
+            .states
+            .iter()
+            .zip(&deck.points)
+            .enumerate()
+            .skip(1)
+        {
+            let (h_rel, w_rel) = (s.h - z.z_m, s.w - z.vz_mps);
+            assert!(
+                w_rel >= -g.k1 * h_rel + g.wmin_land - 1e-6,
+                "phase {phase} stage {i}: relative climb {w_rel:.3} at {h_rel:.3} m breaks the cone"
+            );
+            assert!(s.w >= g.wmin - 1e-6, "stage {i}: w {} below wmin", s.w);
+        }
+        // It ends on the deck, moving with it.
+        let last = sol.trajectory.states[n];
+        let z = deck.points[n];
+        assert!(
+            (last.h - z.z_m).abs() < 0.1,
+            "phase {phase}: ends {:.3} m off the deck",
+            last.h - z.z_m
+        );
+        // The flat problem plans to h = 0 instead: the deck changes the plan.
+        let mut flat = vertical(&p, n, soft(&p));
+        let f = flat.solve(x0, &d).unwrap();
+        let gap = (f.trajectory.states[n].h - last.h).abs();
+        assert!(
+            (gap - z.z_m.abs()).abs() < 0.1,
+            "phase {phase}: flat and heaving plans {gap:.3} m apart, deck at {:.3}",
+            z.z_m
+        );
+    }
+}
+
+#[test]
+fn a_still_deck_profile_is_the_flat_problem_and_a_bad_one_is_refused() {
+    let p = params();
+    let n = 40;
+    let d: Vec<f64> = (0..=n).map(|i| (4.0 - 0.1 * i as f64).max(0.0)).collect();
+    let x0 = VerticalState { h: 5.0, w: 0.0 };
+    let mut flat = vertical(&p, n, soft(&p));
+    let a = flat.solve(x0, &d).unwrap();
+    let mut still = vertical(&p, n, soft(&p));
+    still.set_deck(Some(rendezvous::qp::vertical::DeckProfile {
+        points: vec![rendezvous::heave::DeckPoint::default(); n + 1],
+        crest_m: 0.0,
+    }));
+    let b = still.solve(x0, &d).unwrap();
+    for (x, y) in a.trajectory.states.iter().zip(&b.trajectory.states) {
+        assert!((x.h - y.h).abs() < 1e-6 && (x.w - y.w).abs() < 1e-6);
+    }
+    still.set_deck(Some(rendezvous::qp::vertical::DeckProfile {
+        points: vec![rendezvous::heave::DeckPoint::default(); n],
+        crest_m: 0.0,
+    }));
+    assert!(matches!(still.solve(x0, &d), Err(QpError::Update(_))));
+    let mut nan = vec![rendezvous::heave::DeckPoint::default(); n + 1];
+    nan[3].z_m = f64::NAN;
+    still.set_deck(Some(rendezvous::qp::vertical::DeckProfile {
+        points: nan,
+        crest_m: 0.0,
+    }));
+    assert!(matches!(
+        still.solve(x0, &d),
+        Err(QpError::NonFiniteInput(_))
+    ));
+}
+
+#[test]
+fn the_boats_course_objective_is_in_both_boat_problems_with_small_kkt_residuals() {
+    let mut config = Config::default();
+    config.mpc.solver = rendezvous::qp::SolverKind::Clarabel;
+    config.usv.course_mps = [1.0, 0.0];
+    config.usv.course_weight = 5.0;
+    config.validate().unwrap();
+    let p = ControlParams::new(
+        &config,
+        DriverOptions {
+            solver_time_limit: false,
+        },
+    )
+    .unwrap();
+    let free = params();
+    let n = 60;
+    // The boat's own problem (distributed): a drone holding still 5 m ahead.
+    let reference = vec![[5.0, 0.0]; n + 1];
+    let mut with =
+        TrackingAxisQp::new(n, &p.usv.axes[0], &p.usv_weights[0], soft(&p), p.solver).unwrap();
+    with.solve([0.0, 1.0], &reference).unwrap();
+    assert_kkt(with.qp().unwrap(), "tracking with course");
+    let mut without = TrackingAxisQp::new(
+        n,
+        &free.usv.axes[0],
+        &free.usv_weights[0],
+        soft(&free),
+        free.solver,
+    )
+    .unwrap();
+    without.solve([0.0, 1.0], &reference).unwrap();
+    // Keeping its course, the boat's planned velocity stays closer to 1 m/s.
+    let off_course =
+        |s: &[[f64; 2]]| s.iter().map(|x| (x[1] - 1.0).abs()).sum::<f64>() / s.len() as f64;
+    assert!(
+        off_course(&with.states()) < 0.7 * off_course(&without.states()),
+        "off course by {:.3} m/s on average vs {:.3} m/s free",
+        off_course(&with.states()),
+        off_course(&without.states())
+    );
+    // Centralised: the drone plans the boat with the same term.
+    let mut central = CentralisedAxisQp::new(
+        n,
+        &p.uav.axes[0],
+        &p.usv.axes[0],
+        &p.centralised_weights[0],
+        soft(&p),
+        p.solver,
+    )
+    .unwrap();
+    central.solve([0.0, 0.0], [20.0, 1.0]).unwrap();
+    assert_kkt(central.qp().unwrap(), "centralised with course");
+    let mut central_free = CentralisedAxisQp::new(
+        n,
+        &free.uav.axes[0],
+        &free.usv.axes[0],
+        &free.centralised_weights[0],
+        soft(&free),
+        free.solver,
+    )
+    .unwrap();
+    central_free.solve([0.0, 0.0], [20.0, 1.0]).unwrap();
+    assert!(
+        off_course(&central.usv_states()) < 0.7 * off_course(&central_free.usv_states()),
+        "centralised: off course by {:.3} m/s vs {:.3} m/s free",
+        off_course(&central.usv_states()),
+        off_course(&central_free.usv_states())
+    );
+}

@@ -176,6 +176,95 @@ fn vertical_problems_agree_with_clarabel() {
 }
 
 #[test]
+fn vertical_problems_on_a_heaving_deck_agree_with_clarabel() {
+    let p = params();
+    let w = std::f64::consts::TAU / 8.0;
+    for n in [20, 68] {
+        for (trial, phase) in [0.0, 1.0, 2.5, 4.0, 5.5].into_iter().enumerate() {
+            let deck = rendezvous::heave::DeckMotion {
+                t_s: 0.0,
+                mean_m: 0.0,
+                z_m: 0.5 * f64::sin(phase),
+                vz_mps: 0.5 * w * f64::cos(phase),
+                omega_rps: w,
+                sigma_m: 0.02,
+            };
+            let profile = rendezvous::control::planner::deck_profile(Some(&deck), 0.0, p.ts, n);
+            let make = |kind| {
+                let mut q = vertical_qp(&p, n, kind);
+                q.set_deck(profile.clone());
+                q
+            };
+            let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+            let d: Vec<f64> = (0..=n).map(|i| (3.0 - 0.08 * i as f64).abs()).collect();
+            let x0 = VerticalState {
+                h: 2.0 + 0.3 * trial as f64,
+                w: -0.2,
+            };
+            let a = fast.solve(x0, &d).unwrap();
+            let b = reference.solve(x0, &d).unwrap();
+            agree(
+                &format!("heaving vertical N={n} phase {phase}"),
+                &a.info,
+                &b.info,
+                a.trajectory.inputs[0],
+                b.trajectory.inputs[0],
+            );
+        }
+    }
+}
+
+#[test]
+fn the_boats_course_objective_agrees_with_clarabel() {
+    let mut config = Config::default();
+    config.usv.course_mps = [1.0, -0.5];
+    config.usv.course_weight = 2.0;
+    config.validate().unwrap();
+    let p = ControlParams::new(
+        &config,
+        DriverOptions {
+            solver_time_limit: false,
+        },
+    )
+    .unwrap();
+    let n = 68;
+    for axis in 0..2 {
+        let make = |kind| {
+            TrackingAxisQp::new(
+                n,
+                &p.usv.axes[axis],
+                &p.usv_weights[axis],
+                p.constraints,
+                settings(&p, kind),
+            )
+            .unwrap()
+        };
+        let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+        let r: Vec<[f64; 2]> = (0..=n).map(|i| [3.0 - 0.02 * i as f64, -0.4]).collect();
+        let a = fast.solve([0.0, 0.5], &r).unwrap();
+        let b = reference.solve([0.0, 0.5], &r).unwrap();
+        agree(
+            &format!("boat tracking with course, axis {axis}"),
+            &a,
+            &b,
+            fast.inputs()[0],
+            reference.inputs()[0],
+        );
+        let make = |kind| centralised_qp(&p, n, axis, kind);
+        let (mut fast, mut reference) = (make(SolverKind::Riccati), make(SolverKind::Clarabel));
+        let a = fast.solve([0.0, 0.0], [25.0, 0.8]).unwrap();
+        let b = reference.solve([0.0, 0.0], [25.0, 0.8]).unwrap();
+        agree(
+            &format!("centralised with course, axis {axis}"),
+            &a,
+            &b,
+            fast.usv_inputs()[0],
+            reference.usv_inputs()[0],
+        );
+    }
+}
+
+#[test]
 fn the_thesis_start_agrees_at_long_horizons() {
     let p = params();
     for n in [300, 1000] {

@@ -335,3 +335,88 @@ fn cascading_lands_through_half_a_second_of_delay_holds_beyond_and_the_cycling_c
     assert_safe_landing(&s, &rows, "cascading, randomised seed 0 k 10");
     assert!(s.landing_time_s.unwrap() < 20.0, "{:?}", s.landing_time_s);
 }
+
+/// A deck heaving 0.5 m with an 8 s period, from 8 phases: with the boat's heave estimate
+/// every algorithm meets the deck within the touchdown limit, relative to the deck; the
+/// thesis's flat-deck design breaks it in most phases (the test can fail).
+#[test]
+fn a_heaving_deck_is_met_within_the_limit_in_every_phase() {
+    let c = Config::default();
+    let rows = rendezvous::bench::heave(&c, &Algorithm::ALL, 8, 0.5, 8.0, &|| {}).unwrap();
+    let limit = c.uav.wmin_land_mps;
+    for r in &rows {
+        let what = format!("{} {:?} phase {:.2}", r.algorithm, r.design, r.phase_rad);
+        match r.design {
+            rendezvous::bench::DeckDesign::HeaveAware => {
+                assert!(r.landed, "{what}: did not land");
+                assert!(
+                    r.max_safety_violation_m <= SAFE_M,
+                    "{what}: violation {}",
+                    r.max_safety_violation_m
+                );
+                let w = r.contact_speed_mps.expect("a contact");
+                assert!((limit..=0.0).contains(&w), "{what}: contact at {w:+.3} m/s");
+                assert!(r.within_limits, "{what}");
+                assert!(
+                    r.touchdown_distance_m.is_some_and(|d| d <= 0.05),
+                    "{what}: {:?} m off",
+                    r.touchdown_distance_m
+                );
+            }
+            rendezvous::bench::DeckDesign::FlatDeck => {}
+        }
+    }
+    for a in Algorithm::ALL {
+        let broken = rows
+            .iter()
+            .filter(|r| r.algorithm == a && r.design == rendezvous::bench::DeckDesign::FlatDeck)
+            .filter(|r| !r.within_limits)
+            .count();
+        assert!(
+            broken >= 5,
+            "{a}: the flat-deck design broke the limit in only {broken} of 8 phases"
+        );
+    }
+}
+
+/// The boat's own objective (issue 14 §5): the more the boat weights its course, the less it
+/// leaves it and the longer the drone takes; every landing stays safe.
+#[test]
+fn the_boats_course_trades_landing_time_for_staying_on_course() {
+    let c = Config::default();
+    let rows =
+        rendezvous::bench::course(&c, &Algorithm::ALL, &[0.0, 1000.0], [1.0, 0.0], &|| {}).unwrap();
+    for a in Algorithm::ALL {
+        let of = |w: f64| {
+            rows.iter()
+                .find(|r| r.algorithm == a && r.course_weight == w)
+                .unwrap()
+        };
+        let (free, keen) = (of(0.0), of(1000.0));
+        for r in [free, keen] {
+            assert!(r.landed, "{a} weight {}: did not land", r.course_weight);
+            assert!(
+                r.max_safety_violation_m <= SAFE_M,
+                "{a}: violation {}",
+                r.max_safety_violation_m
+            );
+            assert!(
+                r.touchdown_distance_m.is_some_and(|d| d <= 0.1),
+                "{a}: {:?}",
+                r.touchdown_distance_m
+            );
+        }
+        assert!(
+            keen.course_position_error_m < 0.5 * free.course_position_error_m,
+            "{a}: off course {:.2} m keen vs {:.2} m free",
+            keen.course_position_error_m,
+            free.course_position_error_m
+        );
+        assert!(
+            keen.course_speed_error_rms_mps < free.course_speed_error_rms_mps,
+            "{a}: speed error {:.3} vs {:.3}",
+            keen.course_speed_error_rms_mps,
+            free.course_speed_error_rms_mps
+        );
+    }
+}

@@ -232,6 +232,68 @@ fn sitl_on_the_simulated_clock_is_deterministic() {
 }
 
 #[test]
+fn sitl_heaving_deck_is_met_within_the_touchdown_limit_in_every_phase() {
+    // The deck rises and falls 0.5 m every 8 s; the boat estimates it from its own height
+    // and the drone lands on the predicted deck, from 8 heave phases (`bench heave
+    // --scenario`). Without the estimate (the thesis's flat deck) it breaks the limit.
+    let config = Config::default();
+    let limit = config.uav.wmin_land_mps;
+    for (file, what) in [
+        ("heaving-deck.toml", "heaving deck"),
+        (
+            "heaving-deck-moving-boat.toml",
+            "heaving deck, boat under way, wind, 0.2 s link",
+        ),
+    ] {
+        let sea = scenario(file);
+        assert_eq!(
+            (sea.boat.heave_amplitude_m, sea.boat.heave_period_s),
+            (0.5, 8.0)
+        );
+        let rows =
+            rendezvous::bench::heave_sitl(&config, &sea, &Algorithm::ALL, 8, &|| {}).unwrap();
+        for r in &rows {
+            let what = format!(
+                "{what}: {} {:?} phase {:.2}",
+                r.algorithm, r.design, r.phase_rad
+            );
+            eprintln!(
+                "{what}: {:?} s, contact {:?} m/s, violation {:.3} m",
+                r.landing_time_s, r.contact_speed_mps, r.max_safety_violation_m
+            );
+            if r.design == rendezvous::bench::DeckDesign::HeaveAware {
+                assert!(r.landed, "{what}: did not land");
+                assert!(
+                    r.max_safety_violation_m <= 0.05,
+                    "{what}: violation {}",
+                    r.max_safety_violation_m
+                );
+                let w = r.contact_speed_mps.expect("a contact");
+                assert!(
+                    (limit..=0.0).contains(&w),
+                    "{what}: met the deck at {w:+.3} m/s relative"
+                );
+                assert!(
+                    r.touchdown_distance_m.is_some_and(|d| d <= 1.0),
+                    "{what}: off the platform"
+                );
+            }
+        }
+        for a in Algorithm::ALL {
+            let broken = rows
+                .iter()
+                .filter(|r| r.algorithm == a && r.design == rendezvous::bench::DeckDesign::FlatDeck)
+                .filter(|r| !r.within_limits)
+                .count();
+            assert!(
+                broken >= 5,
+                "{what}, {a}: the flat-deck design broke the limit in only {broken} of 8 phases"
+            );
+        }
+    }
+}
+
+#[test]
 fn scenario_files_parse_and_bad_values_are_named() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl");
     for f in std::fs::read_dir(&dir).unwrap() {
@@ -250,6 +312,22 @@ fn scenario_files_parse_and_bad_values_are_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("betaflight") || e.contains("autopilot"), "{e}");
+    let heave = rendezvous::runtime::sitl::THESIS_SCENARIO.replace(
+        "heading_deg = 0.0           # [deg] ENU yaw of the hull",
+        "heading_deg = 0.0\nheave_period_s = -8.0",
+    );
+    let e = Scenario::from_toml_str(&heave, "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("boat.heave_period_s"), "{e}");
+    let rover = rendezvous::runtime::sitl::THESIS_SCENARIO.replace(
+        "heading_deg = 0.0           # [deg] ENU yaw of the hull",
+        "heading_deg = 0.0\nautopilot = true\nheave_amplitude_m = 0.5",
+    );
+    let e = Scenario::from_toml_str(&rover, "bad.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("built-in hull"), "{e}");
 }
 
 /// The built-in SITL's ArduCopter-like climb response catches what only the real ArduCopter

@@ -141,7 +141,7 @@ fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
         boat.handle_datagram(0, b"RZ\x07\x01garbage-garbage-garbage-garbage"),
         Err(WireError::Version(7))
     ));
-    // A datagram from a build that speaks the previous version (no plan revisions).
+    // A datagram from a build that speaks an older version (no plan revisions).
     let mut v1 = d.clone();
     v1[2] = 1;
     assert!(matches!(
@@ -238,4 +238,46 @@ fn the_shared_origin_arrives_and_an_implausible_one_is_rejected() {
     drone.send_origin(o);
     let d: Vec<_> = drone.drain().collect();
     assert!(boat.handle_datagram(3_200_000, &d[0]).is_ok());
+}
+
+#[test]
+fn a_deck_estimate_crosses_the_link_and_a_bad_one_is_rejected() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let deck = rendezvous::heave::DeckMotion {
+        t_s: 1.0,
+        mean_m: 0.05,
+        z_m: 0.2,
+        vz_mps: 0.1,
+        omega_rps: 0.78,
+        sigma_m: 0.01,
+    };
+    boat.send(&PeerMessage::Deck(deck));
+    let d: Vec<_> = boat.drain().collect();
+    assert_eq!(d.len(), 1);
+    match drone.handle_datagram(2_000_000, &d[0]) {
+        Ok(Incoming::Control(PeerMessage::Deck(got))) => {
+            assert!((got.z_m - 0.2).abs() < 1e-6 && (got.omega_rps - 0.78).abs() < 1e-6);
+            // In the drone's time: the boat's clock runs 4 ms ahead in `pair`.
+            assert!((got.t_s - deck.t_s).abs() < 0.01, "{got:?}");
+        }
+        other => panic!("expected a deck estimate, got {other:?}"),
+    }
+    let bad = |z_m: f32, omega_rps: f32| Body::Deck {
+        t_us: 5,
+        mean_m: 0.0,
+        z_m,
+        vz_mps: 0.1,
+        omega_rps,
+        sigma_m: 0.01,
+    };
+    let nan = wire::encode(&key(), Role::Boat, u64::MAX / 2, &bad(f32::NAN, 0.78)).unwrap();
+    assert_eq!(
+        drone.handle_datagram(0, &nan),
+        Err(WireError::NonFinite("deck"))
+    );
+    let negative = wire::encode(&key(), Role::Boat, u64::MAX / 2 + 1, &bad(0.2, -0.78)).unwrap();
+    assert!(matches!(
+        drone.handle_datagram(0, &negative),
+        Err(WireError::Body(m)) if m.contains("negative")
+    ));
 }

@@ -538,6 +538,224 @@ pub fn delay(
         .collect()
 }
 
+/// Which vertical design a heave row flies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeckDesign {
+    /// The boat sends its deck estimate and the drone plans against the predicted deck.
+    HeaveAware,
+    /// The thesis's design: the drone plans for a flat deck at nominal height.
+    FlatDeck,
+}
+
+impl DeckDesign {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::HeaveAware => "heave-aware",
+            Self::FlatDeck => "flat deck",
+        }
+    }
+}
+
+/// One landing on a heaving deck.
+#[derive(Clone, Debug, Serialize)]
+pub struct HeaveRow {
+    pub algorithm: Algorithm,
+    pub design: DeckDesign,
+    /// The heave's phase at t = 0 [rad], amplitude [m] and period [s].
+    pub phase_rad: f64,
+    pub amplitude_m: f64,
+    pub period_s: f64,
+    pub landed: bool,
+    pub landing_time_s: Option<f64>,
+    pub max_safety_violation_m: f64,
+    /// Climb rate relative to the deck [m/s] at the landed height and at contact.
+    pub touchdown_speed_mps: Option<f64>,
+    pub contact_speed_mps: Option<f64>,
+    pub touchdown_distance_m: Option<f64>,
+    /// Landed, no violation over `safety::SAFE_VIOLATION_M`, and met the deck at a relative
+    /// speed in [`uav.wmin_land_mps`, 0].
+    pub within_limits: bool,
+}
+
+/// Every algorithm, with both designs, on a deck heaving at `amplitude_m` and `period_s`
+/// from `phases` phases spread evenly over a period, over the cores.
+pub fn heave(
+    config: &Config,
+    algorithms: &[Algorithm],
+    phases: usize,
+    amplitude_m: f64,
+    period_s: f64,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<HeaveRow>, SimError> {
+    let cases: Vec<(Algorithm, DeckDesign, usize)> = algorithms
+        .iter()
+        .flat_map(|&a| {
+            [DeckDesign::HeaveAware, DeckDesign::FlatDeck]
+                .into_iter()
+                .flat_map(move |d| (0..phases).map(move |i| (a, d, i)))
+        })
+        .collect();
+    let wmin_land = config.uav.wmin_land_mps;
+    cases
+        .into_par_iter()
+        .map(|(a, design, i)| {
+            let phase_rad = std::f64::consts::TAU * i as f64 / phases as f64;
+            let mut c = config.clone();
+            c.mpc.algorithm = a;
+            c.scenario.heave_amplitude_m = amplitude_m;
+            c.scenario.heave_period_s = period_s;
+            c.scenario.heave_phase_rad = phase_rad;
+            c.scenario.heave_estimate = design == DeckDesign::HeaveAware;
+            let o = SimOptions::from_config(&c);
+            let s = sim::run(&c, &o, |_| {})?;
+            progress();
+            let within_limits = s.landed
+                && s.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
+                && s.contact_speed_mps
+                    .is_some_and(|w| (wmin_land..=0.0).contains(&w));
+            Ok(HeaveRow {
+                algorithm: a,
+                design,
+                phase_rad,
+                amplitude_m,
+                period_s,
+                landed: s.landed,
+                landing_time_s: s.landing_time_s,
+                max_safety_violation_m: s.max_safety_violation_m,
+                touchdown_speed_mps: s.touchdown_speed_mps,
+                contact_speed_mps: s.contact_speed_mps,
+                touchdown_distance_m: s.touchdown_distance_m,
+                within_limits,
+            })
+        })
+        .collect()
+}
+
+/// [`heave`] in the built-in SITL (real sockets, simulated clock): `scenario` flown from
+/// `phases` heave phases with each algorithm and both designs. The scenario's heave must be
+/// on (`[boat] heave_amplitude_m` > 0).
+pub fn heave_sitl(
+    config: &Config,
+    scenario: &crate::runtime::sitl::Scenario,
+    algorithms: &[Algorithm],
+    phases: usize,
+    progress: &(dyn Fn() + Sync),
+) -> anyhow::Result<Vec<HeaveRow>> {
+    use crate::runtime::sitl::{Clock, SitlOptions, fly};
+    let cases: Vec<(Algorithm, DeckDesign, usize)> = algorithms
+        .iter()
+        .flat_map(|&a| {
+            [DeckDesign::HeaveAware, DeckDesign::FlatDeck]
+                .into_iter()
+                .flat_map(move |d| (0..phases).map(move |i| (a, d, i)))
+        })
+        .collect();
+    let wmin_land = config.uav.wmin_land_mps;
+    cases
+        .into_par_iter()
+        .map(|(a, design, i)| {
+            let phase_rad = std::f64::consts::TAU * i as f64 / phases as f64;
+            let mut c = config.clone();
+            c.mpc.algorithm = a;
+            let mut sc = scenario.clone();
+            sc.boat.heave_phase_rad = phase_rad;
+            sc.boat.heave_estimate = design == DeckDesign::HeaveAware;
+            let options = SitlOptions {
+                clock: Clock::Sim,
+                log_dir: None,
+                peer_flood_hz: None,
+            };
+            let s = fly(c, sc, options).map_err(|e| anyhow::anyhow!("phase {i} ({a}): {e}"))?;
+            progress();
+            let within_limits = s.landed
+                && s.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
+                && s.contact_speed_mps
+                    .is_some_and(|w| (wmin_land..=0.0).contains(&w));
+            Ok(HeaveRow {
+                algorithm: a,
+                design,
+                phase_rad,
+                amplitude_m: scenario.boat.heave_amplitude_m,
+                period_s: scenario.boat.heave_period_s,
+                landed: s.landed,
+                landing_time_s: s.landing_time_s.filter(|_| s.landed),
+                max_safety_violation_m: s.max_safety_violation_m,
+                touchdown_speed_mps: s.touchdown_speed_mps,
+                contact_speed_mps: s.contact_speed_mps,
+                touchdown_distance_m: s.touchdown_distance_m,
+                within_limits,
+            })
+        })
+        .collect()
+}
+
+/// One landing with the boat keeping its own course (`[usv] course_*`).
+#[derive(Clone, Debug, Serialize)]
+pub struct CourseRow {
+    pub algorithm: Algorithm,
+    pub course_weight: f64,
+    pub course_mps: [f64; 2],
+    pub landed: bool,
+    pub landing_time_s: Option<f64>,
+    pub max_safety_violation_m: f64,
+    pub touchdown_distance_m: Option<f64>,
+    /// RMS of the boat's velocity error from its course over the flight [m/s].
+    pub course_speed_error_rms_mps: f64,
+    /// How far the boat is, when the flight ends, from where keeping its course from the
+    /// start would have put it [m].
+    pub course_position_error_m: f64,
+}
+
+/// The trade-off of the boat's own objective: each algorithm in the thesis scenario with the
+/// boat under way at `course_mps` from the start and weighting its course by each of
+/// `weights`, over the cores.
+pub fn course(
+    config: &Config,
+    algorithms: &[Algorithm],
+    weights: &[f64],
+    course_mps: [f64; 2],
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<CourseRow>, SimError> {
+    let cases: Vec<(Algorithm, f64)> = algorithms
+        .iter()
+        .flat_map(|&a| weights.iter().map(move |&w| (a, w)))
+        .collect();
+    cases
+        .into_par_iter()
+        .map(|(a, w)| {
+            let mut c = config.clone();
+            c.mpc.algorithm = a;
+            c.usv.course_mps = course_mps;
+            c.usv.course_weight = w;
+            c.scenario.usv_velocity_mps = course_mps;
+            let o = SimOptions::from_config(&c);
+            let start = c.scenario.usv_position_m;
+            let (mut sq, mut n, mut last) = (0.0, 0usize, None);
+            let s = sim::run(&c, &o, |r| {
+                sq += (r.usv_vx - course_mps[0]).powi(2) + (r.usv_vy - course_mps[1]).powi(2);
+                n += 1;
+                last = Some((r.t_s, r.usv_px, r.usv_py));
+            })?;
+            progress();
+            let course_position_error_m = last.map_or(0.0, |(t, px, py)| {
+                (px - (start[0] + course_mps[0] * t)).hypot(py - (start[1] + course_mps[1] * t))
+            });
+            Ok(CourseRow {
+                algorithm: a,
+                course_weight: w,
+                course_mps,
+                landed: s.landed,
+                landing_time_s: s.landing_time_s,
+                max_safety_violation_m: s.max_safety_violation_m,
+                touchdown_distance_m: s.touchdown_distance_m,
+                course_speed_error_rms_mps: (sq / n.max(1) as f64).sqrt(),
+                course_position_error_m,
+            })
+        })
+        .collect()
+}
+
 /// How a fault scenario ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

@@ -70,6 +70,50 @@ enum BenchWhat {
     /// Landing and safety against link delay (0–1 s), loss (0–50 %) and a dropout from
     /// step 80 to 130, for each algorithm.
     Delay,
+    /// Landing on a heaving deck: each algorithm from P heave phases, with the heave-aware
+    /// design and with the flat-deck design for comparison. Exit status 0 when every
+    /// heave-aware row lands within the limits (contact speed relative to the deck in
+    /// [uav.wmin_land_mps, 0], violation ≤ 0.05 m), 3 otherwise.
+    Heave {
+        /// Heave phases, spread evenly over a period.
+        #[arg(long, value_name = "P", default_value_t = 8)]
+        phases: usize,
+        /// Heave amplitude [m] (default 0.5, or the scenario's).
+        #[arg(long, value_name = "A")]
+        amplitude_m: Option<f64>,
+        /// Heave period [s] (default 8, or the scenario's).
+        #[arg(long, value_name = "T")]
+        period_s: Option<f64>,
+        /// One-way link delay [s], both ways (local: rounded to whole steps; with
+        /// `--scenario`: replaces its `[link] delay_ms`).
+        #[arg(long, value_name = "D")]
+        delay_s: Option<f64>,
+        /// Fly this SITL scenario (built-in SITL, simulated clock) instead of the local
+        /// simulation: its heave phase is varied (`[boat] heave_phase_rad`).
+        #[arg(long, value_name = "F")]
+        scenario: Option<PathBuf>,
+    },
+    /// The boat's own objective against the landing: each algorithm with the boat under way
+    /// at --course-mps from the start, weighting its course (`[usv] course_weight`) by each
+    /// of --weights; landing time against the boat's deviation from its course.
+    Course {
+        /// Course weights [s²/m²] to fly (0: the thesis's boat, which only helps the landing).
+        #[arg(
+            long,
+            value_name = "W,…",
+            value_delimiter = ',',
+            default_value = "0,10,100,1000"
+        )]
+        weights: Vec<f64>,
+        /// The boat's course velocity, east,north [m/s].
+        #[arg(
+            long,
+            value_name = "VX,VY",
+            value_delimiter = ',',
+            default_value = "1,0"
+        )]
+        course_mps: Vec<f64>,
+    },
     /// Every fault scenario (link, autopilot, environment) flown in the SITL on the
     /// simulated clock with each algorithm: landed / aborted_safely / unsafe per row.
     /// Exit status 0 when no row is unsafe, 3 otherwise.
@@ -372,6 +416,144 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                             .map_or("-".into(), |w| format!("{w:+.2} m/s")),
                         r.min_touchdown_speed_margin_mps,
                         r.peer_lost_steps
+                    );
+                }
+            }
+        }
+        BenchWhat::Heave {
+            phases,
+            amplitude_m,
+            period_s,
+            delay_s,
+            scenario,
+        } => {
+            if phases == 0 {
+                anyhow::bail!("--phases 0: at least one heave phase");
+            }
+            if let Some(a) = amplitude_m
+                && !(a.is_finite() && (0.0..=5.0).contains(&a))
+            {
+                anyhow::bail!("--amplitude-m {a}: must be between 0 and 5 m");
+            }
+            if let Some(t) = period_s
+                && !(t.is_finite() && t > 0.0)
+            {
+                anyhow::bail!("--period-s {t}: must be positive");
+            }
+            if let Some(d) = delay_s
+                && !(d.is_finite() && (0.0..=5.0).contains(&d))
+            {
+                anyhow::bail!("--delay-s {d}: must be between 0 and 5 s");
+            }
+            let bar = progress_bar((2 * phases * all.len()) as u64, "heave landings");
+            let (rows, delay) = match &scenario {
+                None => {
+                    let mut config = config.clone();
+                    let d = delay_s.unwrap_or(0.0);
+                    config.scenario.delay_steps = (d / config.ts()).round() as usize;
+                    let (a, t) = (amplitude_m.unwrap_or(0.5), period_s.unwrap_or(8.0));
+                    (
+                        bench::heave(&config, &all, phases, a, t, &|| bar.inc(1))?,
+                        d,
+                    )
+                }
+                Some(path) => {
+                    let mut sc = rendezvous::runtime::sitl::Scenario::load(path)?;
+                    if let Some(a) = amplitude_m {
+                        sc.boat.heave_amplitude_m = a;
+                    }
+                    if let Some(t) = period_s {
+                        sc.boat.heave_period_s = t;
+                    }
+                    if let Some(d) = delay_s {
+                        sc.link.delay_ms = 1e3 * d;
+                    }
+                    if sc.boat.heave_amplitude_m <= 0.0 || sc.boat.autopilot {
+                        anyhow::bail!(
+                            "{}: the scenario's deck does not heave (set [boat] heave_amplitude_m, built-in hull), or pass --amplitude-m",
+                            path.display()
+                        );
+                    }
+                    let d = 1e-3 * sc.link.delay_ms;
+                    (
+                        bench::heave_sitl(&config, &sc, &all, phases, &|| bar.inc(1))?,
+                        d,
+                    )
+                }
+            };
+            bar.finish_and_clear();
+            let delay_s = delay;
+            let failing = rows
+                .iter()
+                .filter(|r| r.design == bench::DeckDesign::HeaveAware && !r.within_limits)
+                .count();
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({ "delay_s": delay_s, "rows": rows })
+                );
+            } else {
+                println!(
+                    "algorithm    design       phase     landed  time      violation  at 0.1 m    contact     within"
+                );
+                let w = |v: Option<f64>| v.map_or("-".into(), |w| format!("{w:+.3} m/s"));
+                for r in &rows {
+                    println!(
+                        "{:<12} {:<12} {:>4.2} rad  {:<7} {:<9} {:>7.3} m  {:<11} {:<11} {}",
+                        r.algorithm.to_string(),
+                        r.design.name(),
+                        r.phase_rad,
+                        r.landed,
+                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
+                        r.max_safety_violation_m,
+                        w(r.touchdown_speed_mps),
+                        w(r.contact_speed_mps),
+                        r.within_limits
+                    );
+                }
+                println!(
+                    "{} rows; heave-aware rows outside the limits: {failing}",
+                    rows.len()
+                );
+            }
+            if failing > 0 {
+                return Ok(ExitCode::from(3));
+            }
+        }
+        BenchWhat::Course {
+            weights,
+            course_mps,
+        } => {
+            let [vx, vy] = course_mps[..] else {
+                anyhow::bail!("--course-mps takes two numbers, east,north");
+            };
+            if weights.is_empty() || weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
+                anyhow::bail!("--weights {weights:?}: finite numbers >= 0");
+            }
+            let mut probe = config.clone();
+            probe.usv.course_mps = [vx, vy];
+            probe.validate()?;
+            let bar = progress_bar((weights.len() * all.len()) as u64, "course landings");
+            let rows = bench::course(&config, &all, &weights, [vx, vy], &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            if args.json {
+                println!("{}", serde_json::json!({ "rows": rows }));
+            } else {
+                println!(
+                    "algorithm    weight   landed  time      violation  touchdown  boat speed error (rms)  off its course"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<12} {:>6.2}   {:<7} {:<9} {:>7.3} m  {:<10} {:>6.3} m/s              {:>6.2} m",
+                        r.algorithm.to_string(),
+                        r.course_weight,
+                        r.landed,
+                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
+                        r.max_safety_violation_m,
+                        r.touchdown_distance_m
+                            .map_or("-".into(), |d| format!("{d:.3} m")),
+                        r.course_speed_error_rms_mps,
+                        r.course_position_error_m
                     );
                 }
             }

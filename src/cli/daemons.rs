@@ -168,6 +168,8 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         },
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,
+        heave: None,
+        heave_estimate: true,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {

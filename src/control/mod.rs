@@ -47,6 +47,8 @@ pub enum PeerMessage {
     UsvInputs { t0_s: f64, inputs: Vec<[f64; 2]> },
     /// Either way, distributed and cascading: the sender's predicted trajectory.
     Plan(TimedPlan),
+    /// Boat → drone, every algorithm: the boat's estimate of its deck motion.
+    Deck(crate::heave::DeckMotion),
 }
 
 /// Errors building a controller from a configuration.
@@ -154,6 +156,8 @@ impl ControlParams {
                         amax: amax / sqrt2,
                         r: r[a][a],
                         rd,
+                        course_weight: 0.0,
+                        course_mps: 0.0,
                     }),
                 }
             };
@@ -164,13 +168,18 @@ impl ControlParams {
             &w.rh,
             w.rdh,
         );
-        let usv = vehicle(
+        let mut usv = vehicle(
             [&models.usv, &models.usv],
             config.usv.vmax_mps,
             config.usv.amax_mps2,
             &w.rb,
             w.rdb,
         );
+        // The boat's own objective, in every algorithm's boat problem.
+        for (a, axis) in usv.axes.iter_mut().enumerate() {
+            axis.course_weight = config.usv.course_weight;
+            axis.course_mps = config.usv.course_mps[a];
+        }
         let weights = |q, p| {
             let (qb, pb) = (axis_blocks(q), axis_blocks(p));
             [0, 1].map(|a| AxisWeights { q: qb[a], p: pb[a] })

@@ -6,9 +6,10 @@ use thiserror::Error;
 
 use super::{ControlError, ControlParams};
 use crate::config::Algorithm;
+use crate::heave::DeckMotion;
 use crate::plan::{PlanarState, PlanarTrajectory, VerticalState, VerticalTrajectory};
 use crate::qp::horizontal::{CentralisedHorizontal, TrackingHorizontal};
-use crate::qp::vertical::{VerticalQp, VerticalSolution};
+use crate::qp::vertical::{DeckProfile, VerticalQp, VerticalSolution};
 use crate::qp::{QpError, SolveInfo};
 
 /// Which problem of a plan failed.
@@ -70,6 +71,17 @@ pub struct UavPlanInput {
     pub vertical: VerticalState,
     pub vertical_lead_steps: usize,
     pub boat: BoatKnowledge,
+    /// The boat's newest deck-motion estimate (`None`: a flat deck at nominal height).
+    pub deck: Option<DeckMotion>,
+}
+
+/// The deck predicted at the vertical stages i = 0…N, stage 0 at `t_s`, `ts` apart.
+pub fn deck_profile(deck: Option<&DeckMotion>, t_s: f64, ts: f64, n: usize) -> Option<DeckProfile> {
+    let deck = deck?;
+    Some(DeckProfile {
+        points: (0..=n).map(|i| deck.predict(t_s + i as f64 * ts)).collect(),
+        crest_m: deck.crest_m(),
+    })
 }
 
 impl UavPlan {
@@ -119,6 +131,7 @@ pub struct HorizontalPlan {
 pub struct UavPlanner {
     horizontal: UavHorizontal,
     vertical: VerticalQp,
+    ts: f64,
 }
 
 impl UavPlanner {
@@ -154,6 +167,7 @@ impl UavPlanner {
         Ok(Self {
             horizontal,
             vertical,
+            ts: p.ts,
         })
     }
 
@@ -212,7 +226,9 @@ impl UavPlanner {
         &mut self,
         vertical: VerticalState,
         distances: &[f64],
+        deck: Option<DeckProfile>,
     ) -> Result<VerticalSolution, PlanError> {
+        self.vertical.set_deck(deck);
         self.vertical
             .solve(vertical, distances)
             .map_err(PlanError::Vertical)
@@ -243,6 +259,10 @@ impl UavPlanner {
                 .collect::<Vec<f64>>();
             &shifted
         };
+        let n = self.vertical.horizon();
+        let t_vertical = input.t0_s + input.vertical_lead_steps as f64 * self.ts;
+        self.vertical
+            .set_deck(deck_profile(input.deck.as_ref(), t_vertical, self.ts, n));
         let v = self
             .vertical
             .solve(input.vertical, vertical_distances)

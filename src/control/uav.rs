@@ -10,11 +10,12 @@ use std::collections::VecDeque;
 use serde::Serialize;
 
 use super::planner::{
-    BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner,
+    BoatKnowledge, PlanError, UavJob, UavJobDone, UavPlan, UavPlanInput, UavPlanner, deck_profile,
 };
 use super::{ControlError, ControlParams, PeerMessage, PlanBook, brake, planned_at, track};
 use crate::attitude::{AttitudeCommand, command_angles};
 use crate::config::{Algorithm, Exchange};
+use crate::heave::{DeckMotion, DeckPoint};
 use crate::plan::{PlanarState, TimedPlan, VerticalState, age_steps, state_at};
 use crate::qp::SolveInfo;
 
@@ -167,6 +168,8 @@ pub struct UavController {
     pending: Option<UavPlan>,
     /// Centralised: the boat input plans sent, oldest first (`t0_s`, inputs).
     sent_inputs: VecDeque<(f64, Vec<[f64; 2]>)>,
+    /// The boat's newest deck-motion estimate (`None`: a flat deck at nominal height).
+    deck: Option<DeckMotion>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -206,6 +209,7 @@ impl UavController {
             descent: None,
             pending: None,
             sent_inputs: VecDeque::new(),
+            deck: None,
         })
     }
 
@@ -270,9 +274,31 @@ impl UavController {
                 }
             }
             PeerMessage::Plan(plan) => self.book.receive(&mut self.boat_plan, plan),
+            PeerMessage::Deck(deck) => {
+                if deck.invalid_field().is_none() && self.deck.is_none_or(|d| deck.t_s > d.t_s) {
+                    self.deck = Some(deck);
+                }
+            }
             // The drone never receives boat inputs; drop it.
             PeerMessage::UsvInputs { .. } => {}
         }
+    }
+
+    /// The deck predicted at `t_s` from the boat's newest estimate (`None`: none received;
+    /// the deck is then flat at nominal height).
+    pub fn deck_at(&self, t_s: f64) -> Option<DeckPoint> {
+        self.deck.map(|d| d.predict(t_s))
+    }
+
+    /// The boat's newest deck-motion estimate.
+    pub fn deck(&self) -> Option<&DeckMotion> {
+        self.deck.as_ref()
+    }
+
+    /// How high [m] the deck can come, with its margin (0 without an estimate): away from
+    /// the boat the drone keeps hs above that.
+    fn deck_crest(&self) -> f64 {
+        self.deck.map_or(0.0, |d| d.crest_m().max(0.0))
     }
 
     /// A message for the boat, if one is due.
@@ -592,12 +618,27 @@ impl UavController {
         // failed, a gust): a plan may descend on distances it predicts to close, but not
         // before they have (with the attitude lag predicted, 1 of 57 fault rows descended
         // 0.17 m into the region right after 1.5 s of solver time-outs).
-        let inside = boat_now
-            .is_some_and(|b| m.vertical.h < self.p.geometry.min_height(m.planar.distance(&b)));
+        // Over a heaving deck the guard and the climbs work on the height above the deck
+        // where it will be when the climb command acts.
+        let t_vertical = now_s + self.p.climb_delay_steps as f64 * self.p.ts;
+        let deck = self.deck_at(t_vertical).unwrap_or_default();
+        let relative = UavMeasurement {
+            vertical: VerticalState {
+                h: m.vertical.h - deck.z_m,
+                w: m.vertical.w - deck.vz_mps,
+            },
+            ..*m
+        };
+        let inside = boat_now.is_some_and(|b| {
+            relative.vertical.h < self.p.geometry.min_height(m.planar.distance(&b))
+        });
         if (self.p.algorithm == Algorithm::Cascading || stale || open_loop || inside)
             && let Some(b) = boat_now
         {
-            report.guarded = self.guard_descent(&mut command, m, &b, self.stray_age_s(now_s));
+            command.w_des -= deck.vz_mps;
+            report.guarded =
+                self.guard_descent(&mut command, &relative, &b, self.stray_age_s(now_s));
+            command.w_des += deck.vz_mps;
         }
         if self.link_lost(now_s) {
             report.peer_lost = true;
@@ -837,7 +878,11 @@ impl UavController {
             .collect();
         let vertical = match (distances, self.planner.as_mut(), self.fault) {
             (_, _, Some(fault)) => Err(fault.error()),
-            (Some(d), Some(planner), None) => planner.plan_vertical(m.vertical, &d),
+            (Some(d), Some(planner), None) => {
+                let t_vertical = now_s + lead_v as f64 * ts;
+                let deck = deck_profile(self.deck.as_ref(), t_vertical, ts, self.p.horizon);
+                planner.plan_vertical(m.vertical, &d, deck)
+            }
             _ => Err(PlanError::NoReference),
         };
         let w_des = match vertical {
@@ -1032,6 +1077,7 @@ impl UavController {
             vertical: m.vertical,
             vertical_lead_steps: self.p.climb_delay_steps,
             boat,
+            deck: self.deck,
         }
     }
 
@@ -1140,13 +1186,15 @@ impl UavController {
         }
     }
 
-    /// Lost link: never descend; climb to the safe height hs with a 1 s time constant.
+    /// Lost link: never descend; climb to the safe height hs (above the deck's crest when it
+    /// heaves) with a 1 s time constant.
     fn climb_to_safe_height(&self, m: &UavMeasurement) -> f64 {
         const CLIMB_TIME_S: f64 = 1.0;
         if !m.vertical.h.is_finite() {
             return 0.0;
         }
-        ((self.p.geometry.hs - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
+        let target = self.p.geometry.hs + self.deck_crest();
+        ((target - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
     }
 
     /// Brake horizontally, hold altitude — or climb back to the plans' lowest height away
@@ -1155,7 +1203,7 @@ impl UavController {
     fn hover(&self, m: &UavMeasurement) -> UavCommand {
         const CLIMB_TIME_S: f64 = 1.0;
         let [ax, ay] = brake(&m.planar, &self.p.uav);
-        let floor = self.p.geometry.hs + self.p.geometry.plan_margin;
+        let floor = self.p.geometry.hs + self.p.geometry.plan_margin + self.deck_crest();
         let w_des = if m.vertical.h.is_finite() && m.vertical.h < floor {
             ((floor - m.vertical.h) / CLIMB_TIME_S).clamp(0.0, self.p.wmax)
         } else {

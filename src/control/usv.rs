@@ -81,6 +81,8 @@ pub struct UsvController {
     drone_plan: Option<TimedPlan>,
     k: u64,
     outbox: VecDeque<PeerMessage>,
+    /// The deck's heave estimate from the boat's own height telemetry.
+    heave: crate::heave::HeaveEstimator,
     job: Option<UsvJob>,
     failures: u64,
     delivered: Option<(Option<SolveInfo>, Option<String>)>,
@@ -104,6 +106,7 @@ impl UsvController {
             drone_plan: None,
             k: 0,
             outbox: VecDeque::new(),
+            heave: crate::heave::HeaveEstimator::new(),
             job: None,
             failures: 0,
             delivered: None,
@@ -136,8 +139,25 @@ impl UsvController {
                 }
             }
             PeerMessage::Plan(plan) => self.book.receive(&mut self.drone_plan, plan),
-            PeerMessage::UsvState { .. } => {}
+            PeerMessage::UsvState { .. } | PeerMessage::Deck(_) => {}
         }
+    }
+
+    /// One sample of the deck's height above nominal [m] and its rate [m/s] at `t_s`, from
+    /// the boat's own telemetry. Once the heave estimator has converged, its estimate goes
+    /// out with this step's messages.
+    pub fn observe_deck(&mut self, t_s: f64, z_m: f64, vz_mps: f64) {
+        self.heave.observe(t_s, z_m, vz_mps);
+        if let Some(deck) = self.heave.estimate() {
+            // Only the newest estimate waits to go out.
+            self.outbox.retain(|m| !matches!(m, PeerMessage::Deck(_)));
+            self.outbox.push_back(PeerMessage::Deck(deck));
+        }
+    }
+
+    /// The heave estimator's newest estimate, if it has converged.
+    pub fn deck_estimate(&self) -> Option<crate::heave::DeckMotion> {
+        self.heave.estimate()
     }
 
     pub fn poll_transmit(&mut self) -> Option<PeerMessage> {

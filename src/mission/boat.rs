@@ -127,6 +127,8 @@ pub struct BoatMission {
     ts_s: f64,
     drag_per_s: f64,
     velocity_tau_s: f64,
+    /// Feed the autopilot's height to the heave estimator (`boat_autopilot.heave_from_telemetry`).
+    heave_from_telemetry: bool,
     vmax_mps: f64,
     usv: UsvController,
     tel: BoatTelemetry,
@@ -163,6 +165,7 @@ impl BoatMission {
             ts_s: config.timing.ts_s,
             drag_per_s: config.usv.kdb_per_s,
             velocity_tau_s: config.boat_autopilot.velocity_tau_s,
+            heave_from_telemetry: config.boat_autopilot.heave_from_telemetry,
             vmax_mps: config.usv.vmax_mps,
             usv,
             tel: BoatTelemetry::default(),
@@ -210,6 +213,15 @@ impl BoatMission {
     /// A simulated hull's state now (before the tick that uses it), in the shared frame.
     pub fn handle_hull_state(&mut self, state: PlanarState) {
         self.hull = Some(state);
+    }
+
+    /// The deck's height above nominal [m, up] and its rate [m/s] at `now_s` (a simulated
+    /// hull's heave; with an autopilot, its LOCAL_POSITION_NED when
+    /// `boat_autopilot.heave_from_telemetry` is on): the heave estimator's samples.
+    pub fn handle_deck_height(&mut self, now_s: f64, z_m: f64, vz_mps: f64) {
+        if self.exit.is_none() {
+            self.usv.observe_deck(now_s, z_m, vz_mps);
+        }
     }
 
     /// The shared frame's origin, from the drone.
@@ -293,6 +305,9 @@ impl BoatMission {
                 let s = [pos[0], pos[1], vel[0], vel[1]];
                 if s.iter().all(|v| v.is_finite()) {
                     self.tel.position = Some((now_s, s));
+                }
+                if self.heave_from_telemetry {
+                    self.handle_deck_height(now_s, pos[2], vel[2]);
                 }
             }
             MavMessage::GPS_GLOBAL_ORIGIN(o) => {

@@ -611,10 +611,14 @@ impl DroneMission {
             .attitude
             .as_ref()
             .map_or((0.0, 0.0), |(_, a)| (a.roll.into(), a.pitch.into()));
-        m.vertical.h = self
-            .tel
-            .deck_height
-            .correct(t, m.vertical.h, roll, pitch, self.over_deck);
+        // The rangefinder measures the height above the deck where it is now: the
+        // correction works on the height relative to the predicted deck.
+        let deck_z = self.uav.deck_at(t).map_or(0.0, |d| d.z_m);
+        m.vertical.h = deck_z
+            + self
+                .tel
+                .deck_height
+                .correct(t, m.vertical.h - deck_z, roll, pitch, self.over_deck);
         self.last_height_m = Some(m.vertical.h);
         if self.phase == Phase::WaitingTelemetry {
             self.set_phase(Phase::Streaming, t);
@@ -700,7 +704,7 @@ impl DroneMission {
             self.last_mode_request_s = t;
             self.mavlink(Mode::Land.request(self.opts.autopilot, sys));
         }
-        let landing_over = self.facts(m);
+        let landing_over = self.facts(t, m);
         if phase::decide(self.phase, &landing_over, &self.limits) == Decision::Done {
             info!("autopilot reports the vehicle on the deck");
             if self.tel.armed && self.opts.allow_arm {
@@ -727,11 +731,29 @@ impl DroneMission {
             self.replace_command(&mut step, c, &m);
         }
         // The last decimetre: the controller's horizontal commands, and a constant gentle
-        // descent (half the touchdown limit) that no guard holds up, so the deck is met well
-        // within the touchdown limit.
+        // descent (half the touchdown limit) relative to the deck, that no guard holds up, so
+        // the deck is met well within the touchdown limit (a heaving deck is followed, not
+        // handed to the autopilot's LAND).
+        // On a heaving deck the descent is relative to the deck: the deck's rate when the
+        // command acts (the climb delay ahead; adding the identified time constant as well,
+        // which the jerk-shaped ArduCopter loop does not show on small demands, met the deck
+        // at up to −0.68 m/s in the heave SITL scenarios, −0.15…−0.25 m/s without), and the
+        // height above it then closed at TOUCHDOWN_GAIN_PER_S, until the autopilot says it is
+        // down.
         if self.phase == Phase::Touchdown {
+            let p = self.uav.params();
+            let lead_s = p.climb_delay_steps as f64 * p.ts;
+            let w_des = match (self.uav.deck_at(t), self.uav.deck_at(t + lead_s)) {
+                (Some(now), Some(ahead)) if self.uav.deck().is_some_and(|d| d.omega_rps > 0.0) => {
+                    // The height above the deck when the command acts, at today's
+                    // relative climb rate.
+                    let h_rel = m.vertical.h - now.z_m + (m.vertical.w - now.vz_mps) * lead_s;
+                    ahead.vz_mps + 0.5 * self.wmin_land_mps - TOUCHDOWN_GAIN_PER_S * h_rel.max(0.0)
+                }
+                _ => 0.5 * self.wmin_land_mps,
+            };
             let c = UavCommand {
-                w_des: 0.5 * self.wmin_land_mps,
+                w_des,
                 ..step.command
             };
             self.replace_command(&mut step, c, &m);
@@ -817,7 +839,7 @@ impl DroneMission {
         let now_known = Facts {
             boat: boat_distance.zip(boat_fresh),
             touchdown_for_s: self.report.landing_time_s.map_or(0.0, |since| t - since),
-            ..self.facts(m)
+            ..self.facts(t, m)
         };
         let mut decision = phase::decide(self.phase, &now_known, &self.limits);
         // Nothing is flown before the parameters the thrust mapping depends on are read (or
@@ -1031,17 +1053,21 @@ impl DroneMission {
     }
 
     /// What the phase rules need, from the telemetry and the measurement (no boat yet).
-    fn facts(&self, m: &UavMeasurement) -> Facts {
+    /// Height and climb rate are relative to the deck (predicted from the boat's heave
+    /// estimate when it heaves).
+    fn facts(&self, t: f64, m: &UavMeasurement) -> Facts {
+        let deck = self.uav.deck_at(t).unwrap_or_default();
         Facts {
             mode: self.tel.mode,
             armed: self.tel.armed,
             on_ground: self.tel.on_ground,
             airborne: self.airborne,
             seen_disarmed: self.seen_disarmed,
-            h_m: m.vertical.h,
-            w_mps: m.vertical.w,
+            h_m: m.vertical.h - deck.z_m,
+            w_mps: m.vertical.w - deck.vz_mps,
             boat: None,
             touchdown_for_s: 0.0,
+            deck_heaves: self.uav.deck().is_some_and(|d| d.omega_rps > 0.0),
         }
     }
 
@@ -1111,6 +1137,7 @@ impl DroneMission {
         self.log(|me| {
             let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
             let a = &step.attitude;
+            let deck = me.uav.deck_at(t);
             DroneDecision {
                 k: me.report.steps,
                 t_s: t,
@@ -1124,14 +1151,22 @@ impl DroneMission {
                     tilt_limited: a.tilt_limited,
                 }),
                 distance_m: distance,
-                safety_margin_m: distance.map(|d| m.vertical.h - me.geometry.min_height(d)),
+                safety_margin_m: distance.map(|d| {
+                    m.vertical.h - deck.map_or(0.0, |p| p.z_m) - me.geometry.min_height(d)
+                }),
                 step_ms: started.elapsed().as_secs_f64() * 1e3,
+                deck_z_m: deck.map(|p| p.z_m),
+                deck_vz_mps: deck.map(|p| p.vz_mps),
                 ..DroneDecision::default()
             }
             .with_step(step)
         });
     }
 }
+
+/// On a heaving deck, the touchdown descent closes the predicted height above the deck with
+/// this gain [1/s] besides its constant rate.
+const TOUCHDOWN_GAIN_PER_S: f64 = 1.0;
 
 /// The measured state as the decision log has it.
 fn drone_state(m: &UavMeasurement) -> flightlog::DroneState {

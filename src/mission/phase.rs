@@ -103,6 +103,9 @@ pub struct Facts {
     pub boat: Option<(f64, f64)>,
     /// Time in the touchdown phase so far [s].
     pub touchdown_for_s: f64,
+    /// The boat reports a heaving deck: the height above it is a prediction, not a
+    /// measurement, so only the autopilot's landed state (or the timeout) is contact.
+    pub deck_heaves: bool,
 }
 
 /// What the rules decide at a step.
@@ -157,7 +160,7 @@ pub fn decide(phase: Phase, f: &Facts, l: &Limits) -> Decision {
         Phase::Touchdown => {
             let evidence = if f.on_ground {
                 Some("autopilot_landed_state")
-            } else if f.h_m <= CONTACT_HEIGHT_M && f.w_mps > STOPPED_CLIMB_MPS {
+            } else if !f.deck_heaves && f.h_m <= CONTACT_HEIGHT_M && f.w_mps > STOPPED_CLIMB_MPS {
                 Some("stopped_at_deck")
             } else if f.touchdown_for_s > TOUCHDOWN_TIMEOUT_S {
                 Some("timeout")
@@ -199,6 +202,7 @@ mod tests {
             w_mps: 0.0,
             boat: Some((20.0, 0.05)),
             touchdown_for_s: 0.0,
+            deck_heaves: false,
         }
     }
 
@@ -233,6 +237,7 @@ mod tests {
                                             w_mps,
                                             boat,
                                             touchdown_for_s: 0.0,
+                                            deck_heaves: false,
                                         };
                                         check(phase, &f);
                                         cases += 1;

@@ -31,6 +31,21 @@ pub struct AxisVehicle {
     /// Weight rd in rd·(a_0 − ā)² on the change of the first input from the one the previous
     /// solve chose, ā (0 before any): smooths the command from step to step.
     pub rd: f64,
+    /// The vehicle's own objective (the boat keeping its course): weight wc in
+    /// wc·(v_i − v_c)² at every stage on this axis's velocity (0: none, the thesis), and v_c.
+    pub course_weight: f64,
+    pub course_mps: f64,
+}
+
+impl AxisVehicle {
+    /// The course term's weight and linear coefficient on the velocity of a stage, in the
+    /// ½zᵀPz + qᵀz convention: (2·wc, −2·wc·v_c).
+    fn course_terms(&self) -> (f64, f64) {
+        (
+            2.0 * self.course_weight,
+            -2.0 * self.course_weight * self.course_mps,
+        )
+    }
 }
 
 /// Error weights on `[position, velocity]` of one axis.
@@ -117,6 +132,13 @@ fn add_vehicle(
     if n > 0 {
         // The Δu cost's quadratic part; its linear part is loaded each solve.
         b.add_p(blk.u(0), blk.u(0), 2.0 * v.rd);
+    }
+    if v.course_weight > 0.0 {
+        let (p, q) = v.course_terms();
+        for i in 0..=n {
+            b.add_p(blk.x(i, 1), blk.x(i, 1), p);
+            b.add_q(blk.x(i, 1), q);
+        }
     }
     x0
 }
@@ -213,6 +235,12 @@ impl CentralisedAxisQp {
                 q.fixed_view_mut::<2, 2>(2, 2).copy_from(&w);
                 q.fixed_view_mut::<2, 2>(0, 2).copy_from(&(-w));
                 q.fixed_view_mut::<2, 2>(2, 0).copy_from(&(-w));
+                // The boat's own course on its velocity (state 3).
+                let (cp, cq) = usv.course_terms();
+                q[(3, 3)] += cp;
+                data.ql[i][3] = cq;
+                q[(1, 1)] += uav.course_terms().0;
+                data.ql[i][1] = uav.course_terms().1;
                 data.q[i] = q;
                 data.d[i] = Vector4::new(uav.vmax, uav.vmax, usv.vmax, usv.vmax);
             }
@@ -398,6 +426,8 @@ pub struct TrackingAxisQp {
     backend: TrackingBackend,
     n: usize,
     weights: AxisWeights,
+    /// The course term's linear coefficient on each stage's velocity (0: none).
+    course_q: f64,
     /// Δu weight and the first input of the last solved plan.
     rd: f64,
     previous: f64,
@@ -428,6 +458,7 @@ impl TrackingAxisQp {
             let mut data = OcpData::new(n, vehicle.model.a, vehicle.model.b);
             for i in 0..=n {
                 data.q[i] = mat2(if i < n { &weights.q } else { &weights.p }) * 2.0;
+                data.q[i][(1, 1)] += vehicle.course_terms().0;
                 data.d[i] = Vector2::new(vehicle.vmax, vehicle.vmax);
             }
             data.r = nalgebra::Matrix1::new(2.0 * vehicle.r);
@@ -443,6 +474,7 @@ impl TrackingAxisQp {
                 },
                 n,
                 weights: *weights,
+                course_q: vehicle.course_terms().1,
                 rd: vehicle.rd,
                 previous: 0.0,
             });
@@ -459,6 +491,7 @@ impl TrackingAxisQp {
             },
             n,
             weights: *weights,
+            course_q: vehicle.course_terms().1,
             rd: vehicle.rd,
             previous: 0.0,
         })
@@ -496,6 +529,7 @@ impl TrackingAxisQp {
                         // Linear term of (x - r)ᵀW(x - r): -2·W·r.
                         q[blk.x(i, row)] = -2.0 * (m[row][0] * r[0] + m[row][1] * r[1]);
                     }
+                    q[blk.x(i, 1)] += self.course_q;
                 }
                 q[blk.u(0)] = -2.0 * self.rd * self.previous;
                 qp.push_q()?;
@@ -508,6 +542,7 @@ impl TrackingAxisQp {
                 for (i, r) in reference.iter().enumerate() {
                     let m = mat2(if i < n { &w.q } else { &w.p });
                     data.ql[i] = -2.0 * (m * Vector2::new(r[0], r[1]));
+                    data.ql[i][1] += self.course_q;
                 }
                 data.x0 = Vector2::new(x0[0], x0[1]);
                 data.rl0 = nalgebra::Vector1::new(-2.0 * self.rd * self.previous);

@@ -13,6 +13,7 @@ use super::horizontal::StateConstraints;
 use super::riccati::{OcpData, OcpSolver};
 use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
 use crate::config::Mat2;
+use crate::heave::DeckPoint;
 use crate::model::AxisModel;
 use crate::plan::{VerticalState, VerticalTrajectory};
 use crate::safety::SafetyGeometry;
@@ -39,6 +40,19 @@ pub struct VerticalQp {
     in_zone: usize,
     /// The first climb command of the last solved plan (the Δu cost's reference).
     previous: f64,
+    /// The predicted deck for the next solves (`None`: flat, at nominal height).
+    deck: Option<DeckProfile>,
+}
+
+/// The deck predicted at the vertical problem's stages i = 0…N, and its crest: the drone
+/// then works in absolute height above the nominal deck. Each stage's cost, safety and
+/// touchdown rows are taken relative to the predicted deck (see [`VerticalQp::set_deck`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DeckProfile {
+    pub points: Vec<DeckPoint>,
+    /// The highest the deck gets [m], with its margin: outside the landing zone the drone
+    /// stays `hs` above it.
+    pub crest_m: f64,
 }
 
 #[derive(Debug)]
@@ -48,6 +62,8 @@ enum Backend {
         x0: [Row; 2],
         /// Row of `-h_i - σ_i ≤ -h_min(d_i)` for i = 1…N (index i-1).
         safety: Vec<Row>,
+        /// Row of `−k1·h_i − w_i − σ_i ≤ −wmin_land` for i = 1…N (index i-1).
+        touchdown: Vec<Row>,
         /// Stored P indices of (h,h), (h,w), (w,w) at each stage i = 0…N.
         weight_entries: Vec<[usize; 3]>,
     },
@@ -105,6 +121,7 @@ impl VerticalQp {
                 weights: *weights,
                 in_zone: 0,
                 previous: 0.0,
+                deck: None,
             });
         }
         let x = |i: usize, c: usize| 2 * i + c;
@@ -127,13 +144,14 @@ impl VerticalQp {
             }
         }
         let mut safety = Vec::with_capacity(n);
+        let mut touchdown = Vec::with_capacity(n);
         for i in 1..=n {
             safety.push(b.le(&[(x(i, 0), -1.0), (sl(i, 0), -1.0)], -g.hs));
             b.le(&[(x(i, 1), -1.0), (sl(i, 1), -1.0)], -g.wmin);
-            b.le(
+            touchdown.push(b.le(
                 &[(x(i, 1), -1.0), (x(i, 0), -g.k1), (sl(i, 2), -1.0)],
                 -g.wmin_land,
-            );
+            ));
             for k in 0..3 {
                 b.le(&[(sl(i, k), -1.0)], 0.0);
                 match constraints {
@@ -172,6 +190,7 @@ impl VerticalQp {
                 qp: Box::new(qp),
                 x0,
                 safety,
+                touchdown,
                 weight_entries,
             },
             n,
@@ -179,6 +198,7 @@ impl VerticalQp {
             weights: *weights,
             in_zone: 0,
             previous: 0.0,
+            deck: None,
         })
     }
 
@@ -196,6 +216,18 @@ impl VerticalQp {
     /// with), e.g. for a problem that takes over from another.
     pub fn set_previous_input(&mut self, w: f64) {
         self.previous = w;
+    }
+
+    /// Sets the deck the next solves plan against (`None`: flat at nominal height, the
+    /// thesis's problem). With a deck profile ẑ_i, v̂_i, ε_i the stage cost is
+    /// `b_i·(x_i − (ẑ_i, v̂_i))ᵀ Qv (x_i − (ẑ_i, v̂_i))`; the safety row inside the zone is
+    /// `h_i ≥ ẑ_i + h_min(d_i) + margin + ε_i` (and `h_i ≥ ẑ_i + ε_i` inside the platform
+    /// radius), outside it `h_i ≥ crest + hs + margin`; the touchdown row is
+    /// `w_i − v̂_i ≥ −k1·(h_i − ẑ_i) + wmin_land`; `w ≥ wmin` stays absolute. Only linear
+    /// terms and right-hand sides change, so both backends keep their structure. A profile
+    /// of the wrong length or with non-finite values is refused by the next load.
+    pub fn set_deck(&mut self, deck: Option<DeckProfile>) {
+        self.deck = deck;
     }
 
     /// Solves from `x0` with the predicted horizontal distances `d` (N+1 values, d_0 first).
@@ -218,8 +250,23 @@ impl VerticalQp {
         if d.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NonFiniteInput("predicted distances"));
         }
+        if let Some(deck) = &self.deck {
+            if deck.points.len() != n + 1 {
+                return Err(QpError::Update(format!(
+                    "deck profile has {} values, the horizon needs {}",
+                    deck.points.len(),
+                    n + 1
+                )));
+            }
+            let finite =
+                |p: &DeckPoint| p.z_m.is_finite() && p.vz_mps.is_finite() && p.margin_m.is_finite();
+            if !deck.crest_m.is_finite() || !deck.points.iter().all(finite) {
+                return Err(QpError::NonFiniteInput("predicted deck"));
+            }
+        }
         let g = self.geometry;
         let w = self.weights;
+        let deck = self.deck.as_ref();
         self.in_zone = d.iter().filter(|&&di| g.in_landing_zone(di)).count();
         // Stage weight b_i·Q (P = 2·that) and the safety bound backed off by the plan
         // margin, so that model mismatch eats the margin, not safety.
@@ -228,12 +275,32 @@ impl VerticalQp {
             let s = if g.in_landing_zone(d[i]) { 2.0 } else { 0.0 };
             [s * m[0][0], s * m[0][1], s * m[1][1]]
         };
-        let bound = |i: usize| -(g.min_height(d[i]) + g.plan_margin);
+        let point = |i: usize| deck.map_or(DeckPoint::default(), |p| p.points[i]);
+        let bound = |i: usize| match deck {
+            None => -(g.min_height(d[i]) + g.plan_margin),
+            Some(p) if !g.in_landing_zone(d[i]) => -(p.crest_m + g.hs + g.plan_margin),
+            Some(_) => {
+                let z = point(i);
+                let cone = g.min_height(d[i]) + g.plan_margin;
+                -(z.z_m + z.margin_m + cone)
+            }
+        };
+        // The touchdown row's right-hand side and the stage cost's linear term −P·r.
+        let touchdown = |i: usize| {
+            let z = point(i);
+            -g.wmin_land - z.vz_mps - g.k1 * z.z_m
+        };
+        let linear = |i: usize| {
+            let [a, b, c] = stage_weight(i);
+            let z = point(i);
+            [-(a * z.z_m + b * z.vz_mps), -(b * z.z_m + c * z.vz_mps)]
+        };
         match &mut self.backend {
             Backend::Clarabel {
                 qp,
                 x0: rows,
                 safety,
+                touchdown: touchdown_rows,
                 weight_entries,
             } => {
                 let p = qp.p_values_mut();
@@ -245,6 +312,11 @@ impl VerticalQp {
                 }
                 qp.push_p()?;
                 let q = qp.q_mut();
+                for i in 0..=n {
+                    let [l0, l1] = linear(i);
+                    q[2 * i] = l0;
+                    q[2 * i + 1] = l1;
+                }
                 q[2 * (n + 1)] = -2.0 * w.rdv * self.previous;
                 qp.push_q()?;
                 let b = qp.b_mut();
@@ -253,13 +325,19 @@ impl VerticalQp {
                 for (i, &row) in safety.iter().enumerate() {
                     b[row] = bound(i + 1);
                 }
+                for (i, &row) in touchdown_rows.iter().enumerate() {
+                    b[row] = touchdown(i + 1);
+                }
                 qp.push_b()
             }
             Backend::Riccati { data, .. } => {
                 for i in 0..=n {
                     let [a, b, c] = stage_weight(i);
                     data.q[i] = nalgebra::Matrix2::new(a, b, b, c);
+                    let [l0, l1] = linear(i);
+                    data.ql[i] = Vector2::new(l0, l1);
                     data.d[i][0] = bound(i);
+                    data.d[i][2] = touchdown(i);
                 }
                 data.x0 = Vector2::new(x0.h, x0.w);
                 data.rl0 = nalgebra::Vector1::new(-2.0 * w.rdv * self.previous);

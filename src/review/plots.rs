@@ -3,7 +3,7 @@
 //!
 //! | file | shows |
 //! |---|---|
-//! | `altitude` | height above the deck vs time, with the safe height hs and the lowest safe height h_min(d) at the current distance (the cone) |
+//! | `altitude` | height above the deck vs time, with the safe height hs and the lowest safe height h_min(d) at the current distance (the cone); over a heaving deck, the deck's predicted height beside the drone's, and the cone above the deck |
 //! | `top_view` | both tracks seen from above (east/north), start and end marked |
 //! | `setpoints` | tilt and thrust of every SET_ATTITUDE_TARGET vs time |
 //! | `distance_age` | horizontal distance to the boat, and the age of the boat data used |
@@ -90,11 +90,18 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
     // Altitude with the safety envelope.
     if !with_own.is_empty() {
         let h: Vec<_> = with_own.iter().map(|(d, o)| (d.t_s, o.h)).collect();
+        // A heaving deck: the heights are above its mean, the cone rides on the deck.
+        let deck_z = |d: &crate::runtime::flightlog::DroneDecision| d.deck_z_m.unwrap_or(0.0);
+        let deck: Vec<_> = with_own
+            .iter()
+            .filter_map(|(d, _)| d.deck_z_m.map(|z| (d.t_s, z)))
+            .collect();
+        let heaves = deck.iter().any(|(_, z)| z.abs() > 1e-3);
         let envelope: Vec<_> = with_own
             .iter()
             .filter_map(|(d, _)| {
                 d.distance_m
-                    .map(|dist| (d.t_s, geometry.min_height(dist).max(0.0)))
+                    .map(|dist| (d.t_s, geometry.min_height(dist).max(0.0) + deck_z(d)))
             })
             .collect();
         let t_end = h.last().map_or(0.0, |p| p.0);
@@ -106,7 +113,11 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
             panels: vec![Panel {
                 title: String::new(),
                 x_label: "time [s]",
-                y_label: "height above deck [m]",
+                y_label: if heaves {
+                    "height above the deck's mean [m]"
+                } else {
+                    "height above deck [m]"
+                },
                 series: vec![
                     series("drone height h", h, DRONE, Style::Line),
                     series(
@@ -121,7 +132,17 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
                         LIMIT,
                         Style::Dashed,
                     ),
-                ],
+                ]
+                .into_iter()
+                .chain(heaves.then(|| {
+                    series(
+                        "deck height (the boat's heave estimate, predicted)",
+                        deck.clone(),
+                        ACCENT,
+                        Style::Line,
+                    )
+                }))
+                .collect(),
                 equal: false,
             }],
         });

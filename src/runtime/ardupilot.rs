@@ -294,6 +294,9 @@ pub async fn run(
             mavlink: boat_mavlink.clone(),
             allow_arm: true,
             signing: None,
+            // The real simulators' deck is the ground: it does not heave.
+            heave: None,
+            heave_estimate: true,
         },
         boat_socket,
         boat_mavlink.is_none().then_some(hull_tx),

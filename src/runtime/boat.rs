@@ -74,6 +74,11 @@ pub struct BoatOptions {
     pub allow_arm: bool,
     /// With `mavlink`: MAVLink 2 signing on the boat autopilot link; `None`: unsigned.
     pub signing: Option<crate::signing::LinkSigning>,
+    /// The simulated hull's deck heave (`None`: flat; ignored with `mavlink`).
+    pub heave: Option<crate::heave::Heave>,
+    /// Estimate the simulated hull's heave and send it to the drone (false: the drone plans
+    /// for a flat deck; for comparison).
+    pub heave_estimate: bool,
 }
 
 /// A simulated hull, integrated by the driver between control steps.
@@ -137,7 +142,7 @@ pub async fn run(
     let mut buf = vec![0u8; 65_536];
     let mut peer_socket_errors = 0;
     if let Some(h) = &hull {
-        publish(h.deck.as_ref(), &h.hull, &opts);
+        publish(h.deck.as_ref(), &h.hull, &opts, 0.0);
     }
     let mut io = BoatIo {
         mav,
@@ -159,7 +164,11 @@ pub async fn run(
                 let t = now_s();
                 if let Some(h) = hull.as_mut() {
                     mission.handle_hull_state(h.advance(t, mission.command()));
-                    publish(h.deck.as_ref(), &h.hull, &opts);
+                    publish(h.deck.as_ref(), &h.hull, &opts, t);
+                    if let Some(heave) = opts.heave.filter(|_| opts.heave_estimate) {
+                        let (z, vz) = heave.at(t);
+                        mission.handle_deck_height(t, z, vz);
+                    }
                 }
                 mission.handle_tick(t, io.link.ready());
             }
@@ -316,11 +325,13 @@ impl Hull {
     }
 }
 
-fn publish(deck: Option<&watch::Sender<Surface>>, hull: &HullState, opts: &BoatOptions) {
+/// Publishes the simulated hull's deck at time `t` [s] (heaving, if it does).
+fn publish(deck: Option<&watch::Sender<Surface>>, hull: &HullState, opts: &BoatOptions, t: f64) {
     if let Some(tx) = deck {
+        let (z, vz) = opts.heave.map_or((0.0, 0.0), |h| h.at(t));
         tx.send_replace(Surface {
-            deck_ned: Vector3::new(hull.pos.x, hull.pos.y, -opts.deck_height_m),
-            deck_vel: hull.vel,
+            deck_ned: Vector3::new(hull.pos.x, hull.pos.y, -(opts.deck_height_m + z)),
+            deck_vel: Vector3::new(hull.vel.x, hull.vel.y, -vz),
             radius_m: opts.deck_radius_m,
         });
     }

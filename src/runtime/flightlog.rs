@@ -179,6 +179,12 @@ pub struct DroneDecision {
     pub stages_in_zone: usize,
     /// Wall time of the whole control step [ms].
     pub step_ms: f64,
+    /// The deck's height above its mean [m] and its rate [m/s] at this step, predicted
+    /// from the boat's heave estimate; `null` before any estimate.
+    #[serde(default)]
+    pub deck_z_m: Option<f64>,
+    #[serde(default)]
+    pub deck_vz_mps: Option<f64>,
 }
 
 impl DroneDecision {

@@ -186,6 +186,14 @@ impl PeerSession {
                     .map(|s| (*s).into())
                     .collect(),
             },
+            PeerMessage::Deck(d) => Body::Deck {
+                t_us: us(d.t_s),
+                mean_m: d.mean_m as f32,
+                z_m: d.z_m as f32,
+                vz_mps: d.vz_mps as f32,
+                omega_rps: d.omega_rps as f32,
+                sigma_m: d.sigma_m as f32,
+            },
         };
         self.push(&body);
     }
@@ -392,6 +400,21 @@ fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<Pee
                 .into_iter()
                 .map(PlanarState::from)
                 .collect::<Vec<_>>(),
+        }),
+        Body::Deck {
+            t_us,
+            mean_m,
+            z_m,
+            vz_mps,
+            omega_rps,
+            sigma_m,
+        } => PeerMessage::Deck(crate::heave::DeckMotion {
+            t_s: local(t_us)?,
+            mean_m: mean_m.into(),
+            z_m: z_m.into(),
+            vz_mps: vz_mps.into(),
+            omega_rps: omega_rps.into(),
+            sigma_m: sigma_m.into(),
         }),
         _ => return None,
     })

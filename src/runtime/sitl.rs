@@ -114,6 +114,37 @@ pub struct BoatStart {
     /// after GUIDED was entered (the boat daemon must let go).
     #[serde(default)]
     pub pilot_hold_after_s: Option<f64>,
+    /// The deck's heave, `A sin(2πt/T + φ)` [m] above the deck height (built-in hull only):
+    /// amplitude [m] (0: a flat deck), period [s], phase at the boat daemon's start [rad].
+    #[serde(default)]
+    pub heave_amplitude_m: f64,
+    #[serde(default = "default_heave_period_s")]
+    pub heave_period_s: f64,
+    #[serde(default)]
+    pub heave_phase_rad: f64,
+    /// Whether the boat daemon estimates its heave and sends it (false: the drone plans for
+    /// a flat deck, the thesis's design, for comparison).
+    #[serde(default = "default_true")]
+    pub heave_estimate: bool,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_heave_period_s() -> f64 {
+    8.0
+}
+
+impl BoatStart {
+    /// The deck's heave, `None` for a flat deck.
+    pub fn heave(&self) -> Option<crate::heave::Heave> {
+        (self.heave_amplitude_m > 0.0).then_some(crate::heave::Heave {
+            amplitude_m: self.heave_amplitude_m,
+            period_s: self.heave_period_s,
+            phase_rad: self.heave_phase_rad,
+        })
+    }
 }
 
 /// The drone autopilot's frame origin in every SITL flight (a lake near KTH, Stockholm).
@@ -174,6 +205,30 @@ impl Scenario {
         }
         if let Some((key, v)) = finite.iter().find(|(_, v)| !v.is_finite()) {
             return Err(bad(key, *v, "must be a finite number"));
+        }
+        let heave = crate::heave::Heave {
+            amplitude_m: b.heave_amplitude_m,
+            period_s: b.heave_period_s,
+            phase_rad: b.heave_phase_rad,
+        };
+        if let Some(field) = heave.invalid_field() {
+            let v = match field {
+                "heave_amplitude_m" => b.heave_amplitude_m,
+                "heave_period_s" => b.heave_period_s,
+                _ => b.heave_phase_rad,
+            };
+            return Err(bad(
+                &format!("boat.{field}"),
+                v,
+                "must be finite (amplitude >= 0, period > 0)",
+            ));
+        }
+        if b.autopilot && b.heave_amplitude_m > 0.0 {
+            return Err(bad(
+                "boat.heave_amplitude_m",
+                b.heave_amplitude_m,
+                "a heaving deck needs the built-in hull (boat.autopilot = false)",
+            ));
         }
         if let Some(v) = b.pilot_hold_after_s
             && !(v.is_finite() && v >= 0.0)
@@ -548,6 +603,8 @@ pub async fn run(
         mavlink: boat_mavlink,
         allow_arm: true,
         signing: boat_signing,
+        heave: scenario.boat.heave(),
+        heave_estimate: scenario.boat.heave_estimate,
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,
@@ -635,18 +692,20 @@ pub async fn run(
                 if t.drone.on_surface {
                     contact = last_airborne_w;
                 } else {
-                    last_airborne_w = Some(-t.drone.vel.z);
+                    last_airborne_w = Some(deck.deck_vel.z - t.drone.vel.z);
                 }
             }
             if touchdown.is_some() {
                 continue;
             }
-            let h = -t.drone.pos.z - scenario.deck_height_m;
+            // Height and climb rate relative to the deck (which may heave).
+            let h = deck.deck_ned.z - t.drone.pos.z;
+            let w = deck.deck_vel.z - t.drone.vel.z;
             let d = (t.drone.pos.xy() - deck.deck_ned.xy()).norm();
             max_violation = max_violation.max(geometry.penetration(d, h));
             max_vertical = max_vertical.max(geometry.violation(d, h));
             if h <= landed_height {
-                touchdown = Some((t.t_s, -t.drone.vel.z, d));
+                touchdown = Some((t.t_s, w, d));
             }
         }
     };
