@@ -578,6 +578,62 @@ pub struct HeaveRow {
     pub within_limits: bool,
 }
 
+/// Every algorithm with both designs from `phases` heave phases spread evenly over a period:
+/// (algorithm, design, phase [rad]).
+fn heave_cases(algorithms: &[Algorithm], phases: usize) -> Vec<(Algorithm, DeckDesign, f64)> {
+    algorithms
+        .iter()
+        .flat_map(|&a| {
+            [DeckDesign::HeaveAware, DeckDesign::FlatDeck]
+                .into_iter()
+                .flat_map(move |d| {
+                    (0..phases)
+                        .map(move |i| (a, d, std::f64::consts::TAU * i as f64 / phases as f64))
+                })
+        })
+        .collect()
+}
+
+/// What a heave landing's summary says, local or SITL.
+struct HeaveOutcome {
+    landed: bool,
+    landing_time_s: Option<f64>,
+    max_safety_violation_m: f64,
+    touchdown_speed_mps: Option<f64>,
+    contact_speed_mps: Option<f64>,
+    touchdown_distance_m: Option<f64>,
+}
+
+impl HeaveRow {
+    /// The row of one case; within the limits when landed, no violation over
+    /// `safety::SAFE_VIOLATION_M` and the contact speed in [`wmin_land`, 0].
+    fn of(
+        (algorithm, design, phase_rad): (Algorithm, DeckDesign, f64),
+        (amplitude_m, period_s): (f64, f64),
+        o: HeaveOutcome,
+        wmin_land: f64,
+    ) -> Self {
+        let within_limits = o.landed
+            && o.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
+            && o.contact_speed_mps
+                .is_some_and(|w| (wmin_land..=0.0).contains(&w));
+        Self {
+            algorithm,
+            design,
+            phase_rad,
+            amplitude_m,
+            period_s,
+            landed: o.landed,
+            landing_time_s: o.landing_time_s,
+            max_safety_violation_m: o.max_safety_violation_m,
+            touchdown_speed_mps: o.touchdown_speed_mps,
+            contact_speed_mps: o.contact_speed_mps,
+            touchdown_distance_m: o.touchdown_distance_m,
+            within_limits,
+        }
+    }
+}
+
 /// Every algorithm, with both designs, on a deck heaving at `amplitude_m` and `period_s`
 /// from `phases` phases spread evenly over a period, over the cores.
 pub fn heave(
@@ -588,19 +644,11 @@ pub fn heave(
     period_s: f64,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<HeaveRow>, SimError> {
-    let cases: Vec<(Algorithm, DeckDesign, usize)> = algorithms
-        .iter()
-        .flat_map(|&a| {
-            [DeckDesign::HeaveAware, DeckDesign::FlatDeck]
-                .into_iter()
-                .flat_map(move |d| (0..phases).map(move |i| (a, d, i)))
-        })
-        .collect();
     let wmin_land = config.uav.wmin_land_mps;
-    cases
+    heave_cases(algorithms, phases)
         .into_par_iter()
-        .map(|(a, design, i)| {
-            let phase_rad = std::f64::consts::TAU * i as f64 / phases as f64;
+        .map(|case| {
+            let (a, design, phase_rad) = case;
             let mut c = config.clone();
             c.mpc.algorithm = a;
             c.scenario.heave_amplitude_m = amplitude_m;
@@ -610,24 +658,20 @@ pub fn heave(
             let o = SimOptions::from_config(&c);
             let s = sim::run(&c, &o, |_| {})?;
             progress();
-            let within_limits = s.landed
-                && s.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
-                && s.contact_speed_mps
-                    .is_some_and(|w| (wmin_land..=0.0).contains(&w));
-            Ok(HeaveRow {
-                algorithm: a,
-                design,
-                phase_rad,
-                amplitude_m,
-                period_s,
+            let outcome = HeaveOutcome {
                 landed: s.landed,
                 landing_time_s: s.landing_time_s,
                 max_safety_violation_m: s.max_safety_violation_m,
                 touchdown_speed_mps: s.touchdown_speed_mps,
                 contact_speed_mps: s.contact_speed_mps,
                 touchdown_distance_m: s.touchdown_distance_m,
-                within_limits,
-            })
+            };
+            Ok(HeaveRow::of(
+                case,
+                (amplitude_m, period_s),
+                outcome,
+                wmin_land,
+            ))
         })
         .collect()
 }
@@ -643,19 +687,15 @@ pub fn heave_sitl(
     progress: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Vec<HeaveRow>> {
     use crate::runtime::sitl::{Clock, SitlOptions, fly};
-    let cases: Vec<(Algorithm, DeckDesign, usize)> = algorithms
-        .iter()
-        .flat_map(|&a| {
-            [DeckDesign::HeaveAware, DeckDesign::FlatDeck]
-                .into_iter()
-                .flat_map(move |d| (0..phases).map(move |i| (a, d, i)))
-        })
-        .collect();
     let wmin_land = config.uav.wmin_land_mps;
-    cases
+    let heave = (
+        scenario.boat.heave_amplitude_m,
+        scenario.boat.heave_period_s,
+    );
+    heave_cases(algorithms, phases)
         .into_par_iter()
-        .map(|(a, design, i)| {
-            let phase_rad = std::f64::consts::TAU * i as f64 / phases as f64;
+        .map(|case| {
+            let (a, design, phase_rad) = case;
             let mut c = config.clone();
             c.mpc.algorithm = a;
             let mut sc = scenario.clone();
@@ -666,26 +706,18 @@ pub fn heave_sitl(
                 log_dir: None,
                 peer_flood_hz: None,
             };
-            let s = fly(c, sc, options).map_err(|e| anyhow::anyhow!("phase {i} ({a}): {e}"))?;
+            let s = fly(c, sc, options)
+                .map_err(|e| anyhow::anyhow!("phase {phase_rad:.2} rad ({a}): {e}"))?;
             progress();
-            let within_limits = s.landed
-                && s.max_safety_violation_m <= crate::safety::SAFE_VIOLATION_M
-                && s.contact_speed_mps
-                    .is_some_and(|w| (wmin_land..=0.0).contains(&w));
-            Ok(HeaveRow {
-                algorithm: a,
-                design,
-                phase_rad,
-                amplitude_m: scenario.boat.heave_amplitude_m,
-                period_s: scenario.boat.heave_period_s,
+            let outcome = HeaveOutcome {
                 landed: s.landed,
                 landing_time_s: s.landing_time_s.filter(|_| s.landed),
                 max_safety_violation_m: s.max_safety_violation_m,
                 touchdown_speed_mps: s.touchdown_speed_mps,
                 contact_speed_mps: s.contact_speed_mps,
                 touchdown_distance_m: s.touchdown_distance_m,
-                within_limits,
-            })
+            };
+            Ok(HeaveRow::of(case, heave, outcome, wmin_land))
         })
         .collect()
 }
