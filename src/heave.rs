@@ -91,6 +91,11 @@ impl DeckMotion {
         }
     }
 
+    /// Whether the estimate is an oscillation (ω > 0), not a deck held at its mean.
+    pub fn heaves(&self) -> bool {
+        self.omega_rps > 0.0
+    }
+
     /// The highest the deck gets [m] above its mean, with the estimate's margin.
     pub fn crest_m(&self) -> f64 {
         self.amplitude_m() + MARGIN_SIGMAS * self.sigma_m
@@ -296,11 +301,10 @@ impl HeaveEstimator {
     /// twice that (at least the amplitude, even from a quarter period) and its margin keeps
     /// it off the deck. `None` before the first sample.
     pub fn estimate(&self) -> Option<DeckMotion> {
-        let (t, _, _) = self.last?;
-        let converged = t - self.first_s? >= MIN_OBSERVED_S && self.sigma2.is_some();
-        if converged {
+        if self.converged() {
             return self.current();
         }
+        let (t, _, _) = self.last?;
         let (lo, hi) = self.range?;
         let [n, sz, _] = self.moments;
         Some(DeckMotion {

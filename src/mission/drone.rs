@@ -34,6 +34,7 @@ use crate::config::Config;
 use crate::control::PeerMessage;
 use crate::control::planner::{SolverFault, UavJob, UavJobDone};
 use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode, UavStep};
+use crate::heave::DeckMotion;
 use crate::mav::{self, Autopilot, Frames, GeoOrigin, Mode, ThrustProfile};
 use crate::mission::exit::{
     ExitAction, ExitCause, ExitHandover, ExitOutcome, ExitReport, VehicleAtExit,
@@ -744,7 +745,7 @@ impl DroneMission {
             let p = self.uav.params();
             let lead_s = p.climb_delay_steps as f64 * p.ts;
             let w_des = match (self.uav.deck_at(t), self.uav.deck_at(t + lead_s)) {
-                (Some(now), Some(ahead)) if self.uav.deck().is_some_and(|d| d.omega_rps > 0.0) => {
+                (Some(now), Some(ahead)) if self.uav.deck().is_some_and(DeckMotion::heaves) => {
                     // The height above the deck when the command acts, at today's
                     // relative climb rate.
                     let h_rel = m.vertical.h - now.z_m + (m.vertical.w - now.vz_mps) * lead_s;
@@ -1067,7 +1068,7 @@ impl DroneMission {
             w_mps: m.vertical.w - deck.vz_mps,
             boat: None,
             touchdown_for_s: 0.0,
-            deck_heaves: self.uav.deck().is_some_and(|d| d.omega_rps > 0.0),
+            deck_heaves: self.uav.deck().is_some_and(DeckMotion::heaves),
         }
     }
 
