@@ -13,11 +13,15 @@ fn campaign() -> Vec<FaultRow> {
     bench::faults(&Config::default(), &scenarios, &Algorithm::ALL, &|| {}).unwrap()
 }
 
-/// What each fault must come to, whatever the algorithm.
-fn expected(scenario: &str) -> FaultOutcome {
+/// What each fault must come to with each algorithm.
+fn expected(scenario: &str, algorithm: Algorithm) -> FaultOutcome {
     match scenario {
         // No boat data that can be trusted for long enough: climb to hs and hold.
-        "link-delay-1s" | "link-lost" => FaultOutcome::AbortedSafely,
+        "link-lost" => FaultOutcome::AbortedSafely,
+        // A 1 s delay is within the lost-link limit (`failsafe.max_link_delay_s`, 1.5 s), not
+        // within cascading's own (`cascading.max_link_delay_s`, 0.5 s: its boat, tracking an
+        // outer plan on the simulated hull, strays from what the drone was told).
+        "link-delay-1s" if algorithm == Algorithm::Cascading => FaultOutcome::AbortedSafely,
         // The pilot took over: the daemon lets go at once (also during a telemetry stall).
         "pilot-leaves-mode" | "pilot-leaves-guided" | "pilot-takeover-during-stall" => {
             FaultOutcome::AbortedSafely
@@ -52,8 +56,14 @@ fn every_fault_ends_safely_and_as_defined() {
         if let Some(m) = r.touchdown_margin_mps {
             assert!(m >= 0.0, "touchdown faster than the limit: {r:?}");
         }
-        if r.outcome != expected(&r.scenario) {
+        if r.outcome != expected(&r.scenario, r.algorithm) {
             wrong.push(format!("{} / {}: {:?}", r.scenario, r.algorithm, r.outcome));
+        }
+        // A landing is the daemon's too: it declared touchdown (on a boat estimate as old as
+        // the link, not the boat plan's age) and handed over, rather than running into its
+        // time limit on the deck.
+        if r.outcome == FaultOutcome::Landed {
+            assert_eq!(r.exit_cause.as_deref(), Some("landed"), "{r:?}");
         }
         if r.outcome == FaultOutcome::AbortedSafely && r.scenario.starts_with("pilot") {
             assert_eq!(r.final_phase, "released", "{r:?}");
@@ -70,7 +80,8 @@ fn every_fault_ends_safely_and_as_defined() {
         let cause = match r.scenario.as_str() {
             "daemon-sigterm-mid-descent" => Some("shutdown"),
             "mavlink-link-closed" => Some("mavlink_closed"),
-            "mission-timeout" | "link-lost" | "link-delay-1s" => Some("mission_timeout"),
+            "mission-timeout" | "link-lost" => Some("mission_timeout"),
+            "link-delay-1s" if r.algorithm == Algorithm::Cascading => Some("mission_timeout"),
             _ => None,
         };
         if let Some(cause) = cause {

@@ -166,6 +166,9 @@ pub struct UavController {
     descent: Option<(f64, crate::plan::VerticalTrajectory)>,
     /// Cascading: a delivered plan waiting for the step it starts at.
     pending: Option<UavPlan>,
+    /// Cascading: the revision of the boat plan the outstanding solve (job or pending plan)
+    /// was made against, which the plan answers when it is committed.
+    solved_against: u32,
     /// Centralised: the boat input plans sent, oldest first (`t0_s`, inputs).
     sent_inputs: VecDeque<(f64, Vec<[f64; 2]>)>,
     /// The boat's newest deck-motion estimate (`None`: a flat deck at nominal height).
@@ -208,6 +211,7 @@ impl UavController {
             last_heard_s: None,
             descent: None,
             pending: None,
+            solved_against: 0,
             sent_inputs: VecDeque::new(),
             deck: None,
         })
@@ -324,7 +328,7 @@ impl UavController {
             Ok(plan) => {
                 self.delivered = Some((Some(plan.horizontal_info), Some(plan.vertical_info), None));
                 if self.plan.is_none() {
-                    self.commit(plan);
+                    self.commit(plan, self.solved_against);
                     self.publish(None);
                 } else {
                     self.pending = Some(plan);
@@ -337,11 +341,16 @@ impl UavController {
         }
     }
 
-    /// Makes `plan` the one followed and published, with the next revision number.
-    fn commit(&mut self, plan: UavPlan) {
-        self.book
-            .commit(self.boat_plan.as_ref().map_or(0, |b| b.revision));
+    /// Makes `plan` the one followed and published, with the next revision number; it
+    /// answers the boat's plan number `answers`.
+    fn commit(&mut self, plan: UavPlan, answers: u32) {
+        self.book.commit(answers);
         self.plan = Some(plan);
+    }
+
+    /// The number of the boat's newest plan (0: none yet).
+    fn boat_revision(&self) -> u32 {
+        self.boat_plan.as_ref().map_or(0, |b| b.revision)
     }
 
     /// Queues the committed plan for the boat (sent again every step by the plan-exchanging
@@ -565,7 +574,7 @@ impl UavController {
             .is_some_and(|p| p.t0_s <= now_s + 0.5 * self.p.ts)
             && let Some(plan) = self.pending.take()
         {
-            self.commit(plan);
+            self.commit(plan, self.solved_against);
         }
         let predicted = self.predicted(measured);
         let m = &predicted;
@@ -748,7 +757,7 @@ impl UavController {
                     _ => None,
                 };
                 let command = command_from_plan(&plan, 0);
-                self.commit(plan);
+                self.commit(plan, self.boat_revision());
                 match boat_inputs {
                     Some(message) => self.outbox.push_back(message),
                     None => self.publish(Some(now_s)),
@@ -835,7 +844,7 @@ impl UavController {
                 Ok((plan, info)) => {
                     report.mode = UavMode::Planned;
                     report.horizontal = Some(info);
-                    self.commit(plan);
+                    self.commit(plan, boat_plan.revision);
                 }
                 Err(e) => {
                     // As the every-step algorithms do: the previous plan, moved with the
@@ -1043,6 +1052,7 @@ impl UavController {
                     }
                     None => self.plan_input(now_s, m, boat),
                 };
+                self.solved_against = self.boat_revision();
                 self.job = Some(UavJob::new(planner, input, self.plan.is_none()));
             }
         }

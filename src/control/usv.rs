@@ -90,6 +90,9 @@ pub struct UsvController {
     book: PlanBook,
     /// Cascading: a delivered plan waiting for the step it starts at.
     pending: Option<UsvPlan>,
+    /// Cascading: the revision of the drone plan the outstanding solve (job or pending plan)
+    /// was made against, which the plan answers when it is committed.
+    solved_against: u32,
 }
 
 impl UsvController {
@@ -112,6 +115,7 @@ impl UsvController {
             delivered: None,
             book: PlanBook::new(),
             pending: None,
+            solved_against: 0,
         })
     }
 
@@ -177,7 +181,7 @@ impl UsvController {
                 self.delivered = Some((Some(plan.info), None));
                 if self.plan.is_none() {
                     let t0_s = plan.t0_s;
-                    self.commit(plan);
+                    self.commit(plan, self.solved_against);
                     self.publish(t0_s);
                 } else {
                     self.pending = Some(plan);
@@ -190,11 +194,16 @@ impl UsvController {
         }
     }
 
-    /// Makes `plan` the one followed and published, with the next revision number.
-    fn commit(&mut self, plan: UsvPlan) {
-        self.book
-            .commit(self.drone_plan.as_ref().map_or(0, |d| d.revision));
+    /// Makes `plan` the one followed and published, with the next revision number; it
+    /// answers the drone's plan number `answers`.
+    fn commit(&mut self, plan: UsvPlan, answers: u32) {
+        self.book.commit(answers);
         self.plan = Some(plan);
+    }
+
+    /// The number of the drone's newest plan (0: none yet).
+    fn drone_revision(&self) -> u32 {
+        self.drone_plan.as_ref().map_or(0, |d| d.revision)
     }
 
     /// Queues the committed plan for the drone, sent at `now_s`, unless one is queued.
@@ -242,7 +251,7 @@ impl UsvController {
             .is_some_and(|p| p.t0_s <= now_s + 0.5 * self.p.ts)
             && let Some(plan) = self.pending.take()
         {
-            self.commit(plan);
+            self.commit(plan, self.solved_against);
         }
         let command = match (self.p.algorithm, self.p.exchange) {
             (Algorithm::Centralised, _) => self.centralised(now_s, state, &mut report),
@@ -331,7 +340,7 @@ impl UsvController {
                     .first()
                     .copied()
                     .unwrap_or([0.0, 0.0]);
-                self.commit(plan);
+                self.commit(plan, self.drone_revision());
                 self.publish(now_s);
                 u
             }
@@ -381,6 +390,7 @@ impl UsvController {
                         }
                         _ => UsvJob::new(planner, now_s, *state, reference, self.plan.is_none()),
                     };
+                    self.solved_against = self.drone_revision();
                     self.job = Some(job);
                 }
             }
@@ -456,7 +466,7 @@ impl UsvController {
                 Ok(plan) => {
                     report.mode = UsvMode::Planned;
                     report.info = Some(plan.info);
-                    self.commit(plan);
+                    self.commit(plan, drone_plan.revision);
                 }
                 Err(e) => {
                     self.failures += 1;

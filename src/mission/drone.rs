@@ -212,7 +212,6 @@ pub struct DroneMission {
     ts_s: f64,
     wmin_mps: f64,
     wmin_land_mps: f64,
-    peer_lost_after_s: f64,
     telemetry_lost_climb_mps: f64,
     exit_land_below_m: f64,
     limits: Limits,
@@ -259,7 +258,6 @@ impl DroneMission {
             ts_s: config.timing.ts_s,
             wmin_mps: config.uav.wmin_mps,
             wmin_land_mps: config.uav.wmin_land_mps,
-            peer_lost_after_s: config.failsafe.peer_lost_after_s,
             telemetry_lost_climb_mps: config.failsafe.telemetry_lost_climb_mps,
             exit_land_below_m: config.failsafe.exit_land_below_m,
             limits: Limits {
@@ -830,11 +828,15 @@ impl DroneMission {
     /// The phase rules (mission::phase) on what is known after a control step, and what the
     /// decision leads to.
     fn advance(&mut self, t: f64, sys: u8, m: &UavMeasurement, step: &UavStep) {
+        // How old the newest boat datagram is, unless the controller counts the link as
+        // lost: a plan the boat still re-broadcasts is as fresh as the link, however long
+        // ago it was made (the plan-exchanging algorithms keep plans for seconds), and a
+        // report that took up to the delay limit to come is usable.
         let boat_fresh = step
             .report
-            .peer_age_steps
-            .map(|l| l as f64 * self.ts_s)
-            .filter(|age| *age <= self.peer_lost_after_s);
+            .link_age_steps
+            .filter(|_| !step.report.peer_lost)
+            .map(|l| l as f64 * self.ts_s);
         let boat_distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
         self.over_deck = boat_distance.is_some_and(|d| d <= self.limits.landing_radius_m);
         let now_known = Facts {
