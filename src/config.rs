@@ -308,8 +308,11 @@ pub struct Cascading {
     pub inner_poles: [f64; 2],
     pub feedforward: bool,
     /// Drone: boat data that took longer than this [s] to arrive count as a lost link
-    /// (cascading's own, tighter than `failsafe.max_link_delay_s`).
+    /// (cascading's own; the tighter of the two applies).
     pub max_link_delay_s: f64,
+    /// Boat: the least weight [s²/m²] on its course error (`usv.course_weight`) in its outer
+    /// problem.
+    pub boat_course_weight: f64,
 }
 
 /// How the distributed algorithm's two vehicles take turns (docs/design.md, "The plan
@@ -656,6 +659,10 @@ impl Config {
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
         positive("failsafe.max_link_delay_s", c.failsafe.max_link_delay_s)?;
         positive("cascading.max_link_delay_s", c.cascading.max_link_delay_s)?;
+        non_negative(
+            "cascading.boat_course_weight",
+            c.cascading.boat_course_weight,
+        )?;
         non_negative(
             "distributed.frozen_prefix_max_s",
             c.distributed.frozen_prefix_max_s,

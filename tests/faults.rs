@@ -13,15 +13,12 @@ fn campaign() -> Vec<FaultRow> {
     bench::faults(&Config::default(), &scenarios, &Algorithm::ALL, &|| {}).unwrap()
 }
 
-/// What each fault must come to with each algorithm.
-fn expected(scenario: &str, algorithm: Algorithm) -> FaultOutcome {
+/// What each fault must come to, whatever the algorithm.
+fn expected(scenario: &str) -> FaultOutcome {
     match scenario {
         // No boat data that can be trusted for long enough: climb to hs and hold.
+        // (A 1 s delay is within the lost-link limits, 1.5 s: `link-delay-1s` lands.)
         "link-lost" => FaultOutcome::AbortedSafely,
-        // A 1 s delay is within the lost-link limit (`failsafe.max_link_delay_s`, 1.5 s), not
-        // within cascading's own (`cascading.max_link_delay_s`, 0.5 s: its boat, tracking an
-        // outer plan on the simulated hull, strays from what the drone was told).
-        "link-delay-1s" if algorithm == Algorithm::Cascading => FaultOutcome::AbortedSafely,
         // The pilot took over: the daemon lets go at once (also during a telemetry stall).
         "pilot-leaves-mode" | "pilot-leaves-guided" | "pilot-takeover-during-stall" => {
             FaultOutcome::AbortedSafely
@@ -56,7 +53,7 @@ fn every_fault_ends_safely_and_as_defined() {
         if let Some(m) = r.touchdown_margin_mps {
             assert!(m >= 0.0, "touchdown faster than the limit: {r:?}");
         }
-        if r.outcome != expected(&r.scenario, r.algorithm) {
+        if r.outcome != expected(&r.scenario) {
             wrong.push(format!("{} / {}: {:?}", r.scenario, r.algorithm, r.outcome));
         }
         // A landing is the daemon's too: it declared touchdown (on a boat estimate as old as
@@ -81,7 +78,6 @@ fn every_fault_ends_safely_and_as_defined() {
             "daemon-sigterm-mid-descent" => Some("shutdown"),
             "mavlink-link-closed" => Some("mavlink_closed"),
             "mission-timeout" | "link-lost" => Some("mission_timeout"),
-            "link-delay-1s" if r.algorithm == Algorithm::Cascading => Some("mission_timeout"),
             _ => None,
         };
         if let Some(cause) = cause {

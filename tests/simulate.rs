@@ -293,40 +293,53 @@ fn the_token_exchange_lands_through_a_one_second_delay_and_the_thesis_exchange_d
     assert!(thesis_exchange.max_safety_violation_m <= SAFE_M);
 }
 
-/// Issue 14 §2: cascading lands through a 0.5 s one-way delay; beyond its own link-delay
-/// limit (`cascading.max_link_delay_s`) it takes the link for lost and holds at hs, safely;
-/// and the randomised landing that used to cycle for good (`bench landing`, seed 0, k = 10)
-/// lands.
+/// Issue 14 §2: cascading lands through 0.5 s and 1 s of one-way delay, the boat taking turns
+/// (it starts an outer solve only on a drone plan that answers its own newest): far fewer
+/// boat solves than one every c steps, no lost-link step, within 25 % of its zero-delay
+/// landing time; also in randomised scenarios with a drifting boat and a disturbance at 1 s,
+/// where both vehicles re-planning every c steps swung into the unsafe region. And the
+/// randomised landing that used to cycle for good (`bench landing`, seed 0, k = 10) lands.
 #[test]
-fn cascading_lands_through_half_a_second_of_delay_holds_beyond_and_the_cycling_case_lands() {
+fn cascading_takes_turns_through_one_second_of_delay_and_the_cycling_case_lands() {
     let (c, o) = thesis(Algorithm::Cascading, 260, 1000);
-    let mut delayed = o.clone();
-    delayed.delay_steps = 10;
-    let (s, rows) = fly(&c, &delayed);
-    assert_safe_landing(&s, &rows, "cascading, delay 10 steps");
-    assert_eq!(
-        s.peer_lost_steps, 0,
-        "a steady 0.5 s delay is not a lost link"
-    );
-
-    delayed.delay_steps = 20;
-    let (s, rows) = fly(&c, &delayed);
-    assert!(!s.landed, "cascading at 1 s was expected to hold, not land");
-    assert!(
-        s.max_safety_violation_m <= SAFE_M,
-        "{}",
-        s.max_safety_violation_m
-    );
-    assert!(
-        s.peer_lost_steps > 900,
-        "lost-link steps {}",
-        s.peer_lost_steps
-    );
-    let hs = c.safety.hs_m;
-    assert!(
-        rows.iter().skip(100).all(|r| r.uav_h > hs - 0.1),
-        "the drone holds at hs"
-    );
+    let (base, _) = fly(&c, &o);
+    for steps in [10, 20] {
+        let mut delayed = o.clone();
+        delayed.delay_steps = steps;
+        let (s, rows) = fly(&c, &delayed);
+        let what = format!("cascading, delay {steps} steps");
+        assert_safe_landing(&s, &rows, &what);
+        assert_eq!(
+            s.peer_lost_steps, 0,
+            "{what}: a steady delay is not a lost link"
+        );
+        let ratio = s.landing_time_s.unwrap() / base.landing_time_s.unwrap();
+        assert!(
+            ratio <= 1.25,
+            "{what}: {ratio:.3}× the zero-delay landing time"
+        );
+        let boat_solves = rows.iter().filter(|r| r.usv_solve_ms > 0.0).count();
+        let every_c = rows.len() / c.cascading.c;
+        assert!(
+            boat_solves * 2 < every_c,
+            "{what}: the boat solved {boat_solves} times in {} steps (every c: {every_c})",
+            rows.len()
+        );
+    }
+    for k in 0..6 {
+        let r = rendezvous::bench::randomised(&c, 0, k);
+        let mut o = SimOptions::from_config(&r);
+        o.max_steps = 1000;
+        o.delay_steps = 20;
+        let (s, _) = fly(&r, &o);
+        let what = format!("cascading, 1 s delay, randomised k {k}");
+        assert!(s.landed, "{what}: did not land");
+        assert!(s.max_safety_violation_m <= SAFE_M, "{what}: {s:?}");
+        // The touchdown cone is a soft constraint of plans 1 s behind a disturbed boat:
+        // `bench landing --delay-s 1.0` measures −0.054 m/s at worst over 100 runs.
+        assert!(s.min_touchdown_speed_margin_mps >= -0.06, "{what}: {s:?}");
+        assert!(s.touchdown_distance_m.unwrap() < 0.5, "{what}: {s:?}");
+    }
 
     let r = rendezvous::bench::randomised(&c, 0, 10);
     let mut o = SimOptions::from_config(&r);

@@ -191,6 +191,15 @@ impl ControlParams {
         for a in 0..2 {
             uav_d.axes[a].r = d.r_uav[a][a];
             usv_d.axes[a].r = d.r_usv[a][a];
+            // Cascading: the boat keeps its course (at rest by default) with at least this
+            // weight. A drift of both vehicles together costs neither one's relative cost,
+            // and the two long outer plans carried the pair back to the boat's start after
+            // they met, a turn at 2 m/s that a hull cannot fly as planned (issue 14).
+            if algorithm == Algorithm::Cascading {
+                usv_d.axes[a].course_weight = usv_d.axes[a]
+                    .course_weight
+                    .max(config.cascading.boat_course_weight);
+            }
         }
         let horizon = config.horizon();
         let c = config.cascading.c;
@@ -383,6 +392,9 @@ pub(crate) struct PlanBook {
     pub heard: bool,
     /// The link's one-way delay [s]: the newest datagram's age when it arrived.
     pub link_delay_s: Option<f64>,
+    /// Cascading: a plan solved now takes over c steps on, whatever the link's delay (the
+    /// boat); otherwise after the frozen prefix when that is longer (the drone).
+    pub hand_over_after_c: bool,
 }
 
 impl PlanBook {
@@ -393,6 +405,7 @@ impl PlanBook {
             promised_until_s: f64::NEG_INFINITY,
             heard: false,
             link_delay_s: None,
+            hand_over_after_c: false,
         }
     }
 
@@ -461,7 +474,12 @@ impl PlanBook {
         let until = match (p.algorithm, p.exchange) {
             (Algorithm::Distributed, Exchange::Token) => sent_s + frozen as f64 * p.ts,
             (Algorithm::Cascading, _) => {
-                pending_t0_s.unwrap_or(sent_s + frozen.max(p.cascading.c) as f64 * p.ts)
+                let lead = if self.hand_over_after_c {
+                    p.cascading.c
+                } else {
+                    frozen.max(p.cascading.c)
+                };
+                pending_t0_s.unwrap_or(sent_s + lead as f64 * p.ts)
             }
             _ => sent_s,
         }

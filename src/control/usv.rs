@@ -113,7 +113,10 @@ impl UsvController {
             job: None,
             failures: 0,
             delivered: None,
-            book: PlanBook::new(),
+            book: PlanBook {
+                hand_over_after_c: true,
+                ..PlanBook::new()
+            },
             pending: None,
             solved_against: 0,
         })
@@ -369,17 +372,21 @@ impl UsvController {
         let c = self.p.cascading.c as u64;
         match reference {
             Some(reference) => {
-                let due = self.plan.is_none() || report.k.is_multiple_of(c);
+                let due = self.plan.is_none()
+                    || (report.k.is_multiple_of(c) && self.cascading_turn(now_s, state));
                 if due
                     && self.job.is_none()
                     && self.pending.is_none()
                     && let Some(planner) = self.planner.take()
                 {
                     // As the drone's: a plan solved now takes over c steps on, from where the
-                    // boat will be then under the plan it replaces.
+                    // boat will be then under the plan it replaces. Not later, whatever the
+                    // link's delay: the drone learns of the plan a delay later in any case,
+                    // and a hull's state predicted by the model a second ahead was metres off
+                    // (the plan then started off the boat and its tracking circled).
                     let job = match (&self.plan, &self.drone_plan) {
                         (Some(plan), Some(drone)) => {
-                            let lead = self.frozen_steps(now_s).max(self.p.cascading.c);
+                            let lead = self.p.cascading.c;
                             let t0_s = now_s + lead as f64 * self.p.ts;
                             let then = self.predicted_under_plan(plan, now_s, state, lead);
                             let l = drone.age_steps(t0_s, self.p.ts);
@@ -417,6 +424,27 @@ impl UsvController {
         };
         report.mode = UsvMode::Tracking;
         u
+    }
+
+    /// Cascading: whether the boat may start an outer solve now. It takes turns with the
+    /// drone, as the token exchange does: only once the drone's newest plan answers the
+    /// boat's own newest, so that the two never re-plan at once on each other's old plans
+    /// (with a drifting boat and 0.6 s of delay those swung into the unsafe region); or out
+    /// of turn when it is `replan_error_m` off its plan or the plan is running out.
+    fn cascading_turn(&self, now_s: f64, state: &PlanarState) -> bool {
+        let Some(plan) = &self.plan else { return true };
+        let ts = self.p.ts;
+        let j = age_steps(plan.t0_s, now_s, ts);
+        let answered = self
+            .drone_plan
+            .as_ref()
+            .is_some_and(|d| d.answers == self.book.revision);
+        let off_plan =
+            super::tracking_error_m(&plan.horizontal, j, state, ts, self.p.extrapolation)
+                > self.p.replan_error_m;
+        let ran_out =
+            j + self.p.max_frozen_steps + self.p.cascading.c >= plan.horizontal.inputs.len();
+        answered || off_plan || ran_out
     }
 
     /// `state` moved on `steps` steps by the boat's model under the inner feedback on `plan`
