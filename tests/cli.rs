@@ -362,10 +362,10 @@ fn bench_landing_and_delay_rows() {
         assert!(r["max_safety_violation_m"].as_f64().unwrap() <= 0.05);
         assert_eq!(r["thesis_mean_landing_time_s"], 15.41);
     }
-    let v = json_of(&["bench", "delay", "--algorithm", "distributed", "--json"]);
+    let v = json_of(&["bench", "delay", "--json"]);
     let rows = v["rows"].as_array().unwrap();
-    // 18 link conditions, distributed flown with both exchanges.
-    assert_eq!(rows.len(), 36);
+    // 18 link conditions; distributed flown with both exchanges.
+    assert_eq!(rows.len(), 18 * 4);
     assert!(
         rows.iter()
             .any(|r| r["dropout"] == serde_json::json!([80, 130]))
@@ -373,21 +373,35 @@ fn bench_landing_and_delay_rows() {
     let clean = &rows[0];
     assert_eq!(clean["delay_s"], 0.0);
     assert_eq!(clean["landed"], true);
-    for d in [0.5, 0.75, 1.0] {
-        for dir in ["both", "to_boat", "to_drone"] {
-            let token = rows
-                .iter()
-                .find(|r| r["exchange"] == "token" && r["delay_s"] == d && r["direction"] == dir)
-                .unwrap_or_else(|| panic!("no token row at {d} s {dir}"));
-            assert_eq!(token["landed"], true, "{token}");
-            assert!(
-                token["max_safety_violation_m"].as_f64().unwrap() <= 0.05,
-                "{token}"
-            );
-            assert!(
-                token["min_touchdown_speed_margin_mps"].as_f64().unwrap() >= -1e-3,
-                "{token}"
-            );
+    // Issue 14: every algorithm (distributed with its default, the token exchange) lands
+    // through 0.5, 0.75 and 1 s of delay, both ways and each way alone, safely.
+    for (algorithm, exchange) in [
+        ("centralised", None),
+        ("distributed", Some("token")),
+        ("cascading", None),
+    ] {
+        for d in [0.5, 0.75, 1.0] {
+            for dir in ["both", "to_boat", "to_drone"] {
+                let row = rows
+                    .iter()
+                    .find(|r| {
+                        r["algorithm"] == algorithm
+                            && exchange.is_none_or(|e| r["exchange"] == e)
+                            && r["delay_s"] == d
+                            && r["direction"] == dir
+                            && r["loss"] == 0.0
+                    })
+                    .unwrap_or_else(|| panic!("no {algorithm} row at {d} s {dir}"));
+                assert_eq!(row["landed"], true, "{row}");
+                assert!(
+                    row["max_safety_violation_m"].as_f64().unwrap() <= 0.05,
+                    "{row}"
+                );
+                assert!(
+                    row["min_touchdown_speed_margin_mps"].as_f64().unwrap() >= -1e-3,
+                    "{row}"
+                );
+            }
         }
     }
 }
