@@ -52,6 +52,10 @@ pub struct SimOptions {
     /// Whether the boat sends its deck estimate (false: the drone plans for a flat deck,
     /// the thesis's design, for comparison).
     pub heave_estimate: bool,
+    /// The drone receives the boat's heave estimate with its frequency off by this fraction
+    /// (0: as sent): how the heave-aware design stands a wrong ω (`bench heave
+    /// --omega-error`).
+    pub deck_omega_error: f64,
 }
 
 impl SimOptions {
@@ -70,6 +74,7 @@ impl SimOptions {
             solver_time_limit: false,
             heave: s.heave(),
             heave_estimate: s.heave_estimate,
+            deck_omega_error: 0.0,
         }
     }
 }
@@ -476,6 +481,13 @@ pub fn run(
         }
 
         for msg in to_uav.deliver(k) {
+            let msg = match msg {
+                PeerMessage::Deck(mut d) if options.deck_omega_error != 0.0 => {
+                    d.omega_rps *= 1.0 + options.deck_omega_error;
+                    PeerMessage::Deck(d)
+                }
+                m => m,
+            };
             uav.handle_peer(msg);
         }
         let meas = UavMeasurement {

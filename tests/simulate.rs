@@ -355,7 +355,7 @@ fn cascading_takes_turns_through_one_second_of_delay_and_the_cycling_case_lands(
 #[test]
 fn a_heaving_deck_is_met_within_the_limit_in_every_phase() {
     let c = Config::default();
-    let rows = rendezvous::bench::heave(&c, &Algorithm::ALL, 8, 0.5, 8.0, &|| {}).unwrap();
+    let rows = rendezvous::bench::heave(&c, &Algorithm::ALL, 8, 0.5, 8.0, 0.0, &|| {}).unwrap();
     let limit = c.uav.wmin_land_mps;
     for r in &rows {
         let what = format!("{} {:?} phase {:.2}", r.algorithm, r.design, r.phase_rad);
@@ -389,6 +389,21 @@ fn a_heaving_deck_is_met_within_the_limit_in_every_phase() {
             broken >= 5,
             "{a}: the flat-deck design broke the limit in only {broken} of 8 phases"
         );
+    }
+    // The same with the drone told a heave frequency 5 % off either way (issue 14 §4: "ω off
+    // by 5 %"): still within the limit in every phase.
+    for omega_error in [0.05, -0.05] {
+        let rows = rendezvous::bench::heave(&c, &Algorithm::ALL, 8, 0.5, 8.0, omega_error, &|| {})
+            .unwrap();
+        for r in rows
+            .iter()
+            .filter(|r| r.design == rendezvous::bench::DeckDesign::HeaveAware)
+        {
+            assert!(
+                r.within_limits && r.max_safety_violation_m <= SAFE_M,
+                "ω off by {omega_error}: {r:?}"
+            );
+        }
     }
 }
 

@@ -635,13 +635,15 @@ impl HeaveRow {
 }
 
 /// Every algorithm, with both designs, on a deck heaving at `amplitude_m` and `period_s`
-/// from `phases` phases spread evenly over a period, over the cores.
+/// from `phases` phases spread evenly over a period, over the cores; the drone receives the
+/// boat's heave frequency off by the fraction `omega_error` (0: as estimated).
 pub fn heave(
     config: &Config,
     algorithms: &[Algorithm],
     phases: usize,
     amplitude_m: f64,
     period_s: f64,
+    omega_error: f64,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<HeaveRow>, SimError> {
     let wmin_land = config.uav.wmin_land_mps;
@@ -655,7 +657,8 @@ pub fn heave(
             c.scenario.heave_period_s = period_s;
             c.scenario.heave_phase_rad = phase_rad;
             c.scenario.heave_estimate = design == DeckDesign::HeaveAware;
-            let o = SimOptions::from_config(&c);
+            let mut o = SimOptions::from_config(&c);
+            o.deck_omega_error = omega_error;
             let s = sim::run(&c, &o, |_| {})?;
             progress();
             let outcome = HeaveOutcome {

@@ -92,6 +92,15 @@ enum BenchWhat {
         /// simulation: its heave phase is varied (`[boat] heave_phase_rad`).
         #[arg(long, value_name = "F")]
         scenario: Option<PathBuf>,
+        /// Local only: the drone receives the boat's heave frequency off by this fraction
+        /// (0.05: 5 % too high, −0.05: too low), to show how a wrong ω costs the contact.
+        #[arg(
+            long,
+            value_name = "F",
+            default_value_t = 0.0,
+            allow_hyphen_values = true
+        )]
+        omega_error: f64,
     },
     /// The boat's own objective against the landing: each algorithm with the boat under way
     /// at --course-mps from the start, weighting its course (`[usv] course_weight`) by each
@@ -426,7 +435,14 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             period_s,
             delay_s,
             scenario,
+            omega_error,
         } => {
+            if !(omega_error.is_finite() && omega_error.abs() <= 0.5) {
+                anyhow::bail!("--omega-error {omega_error}: must be between -0.5 and 0.5");
+            }
+            if omega_error != 0.0 && scenario.is_some() {
+                anyhow::bail!("--omega-error: local simulation only, not with --scenario");
+            }
             if phases == 0 {
                 anyhow::bail!("--phases 0: at least one heave phase");
             }
@@ -453,7 +469,7 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                     config.scenario.delay_steps = (d / config.ts()).round() as usize;
                     let (a, t) = (amplitude_m.unwrap_or(0.5), period_s.unwrap_or(8.0));
                     (
-                        bench::heave(&config, &all, phases, a, t, &|| bar.inc(1))?,
+                        bench::heave(&config, &all, phases, a, t, omega_error, &|| bar.inc(1))?,
                         d,
                     )
                 }
@@ -490,7 +506,7 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             if args.json {
                 println!(
                     "{}",
-                    serde_json::json!({ "delay_s": delay_s, "rows": rows })
+                    serde_json::json!({ "delay_s": delay_s, "omega_error": omega_error, "rows": rows })
                 );
             } else {
                 println!(
