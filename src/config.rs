@@ -367,6 +367,8 @@ pub struct Failsafe {
     /// Drone: keep asking for the external mode after the autopilot refused it or the pilot
     /// chose another mode (always so with `--allow-arm`).
     pub keep_requesting_external_mode: bool,
+    /// Both daemons: peer times more than this [s] in the future are refused.
+    pub peer_time_margin_s: f64,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).
@@ -658,6 +660,7 @@ impl Config {
         non_negative("failsafe.boat_input_hold_s", c.failsafe.boat_input_hold_s)?;
         positive("failsafe.peer_lost_after_s", c.failsafe.peer_lost_after_s)?;
         positive("failsafe.max_link_delay_s", c.failsafe.max_link_delay_s)?;
+        positive("failsafe.peer_time_margin_s", c.failsafe.peer_time_margin_s)?;
         positive("cascading.max_link_delay_s", c.cascading.max_link_delay_s)?;
         non_negative(
             "cascading.boat_course_weight",

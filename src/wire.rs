@@ -166,6 +166,9 @@ pub enum WireError {
     ShortKey(usize),
     #[error("non-finite number in {0}")]
     NonFinite(&'static str),
+    /// A peer time, mapped to our clock, lies too far in the future or the past.
+    #[error("peer time {field} is {offset_ms:+} ms from now, outside the accepted window")]
+    Time { field: &'static str, offset_ms: i64 },
 }
 
 /// A pre-shared key, never printed.

@@ -87,9 +87,10 @@ fn tampered_or_wrong_key_datagrams_are_rejected() {
     .unwrap();
     assert_eq!(boat.handle_datagram(0, &spoofed), Err(WireError::BadMac));
     assert!(boat.stats.rejected_mac >= 1);
-    // The genuine one still goes through afterwards.
+    // The genuine one still goes through afterwards (at its own time: a plan 1 s in the
+    // future is refused, `peer_times_far_in_the_future_or_past_are_refused`).
     assert!(matches!(
-        boat.handle_datagram(0, &d),
+        boat.handle_datagram(1_000_000, &d),
         Ok(Incoming::Control(_))
     ));
 }
@@ -98,9 +99,9 @@ fn tampered_or_wrong_key_datagrams_are_rejected() {
 fn replays_are_rejected() {
     let (mut drone, mut boat) = pair(&Config::default());
     let d = one_plan(&mut drone);
-    assert!(boat.handle_datagram(0, &d).is_ok());
+    assert!(boat.handle_datagram(1_000_000, &d).is_ok());
     assert!(matches!(
-        boat.handle_datagram(0, &d),
+        boat.handle_datagram(1_000_000, &d),
         Err(WireError::Replay(_))
     ));
     assert_eq!(boat.stats.rejected_replay, 1);
@@ -280,4 +281,65 @@ fn a_deck_estimate_crosses_the_link_and_a_bad_one_is_rejected() {
         drone.handle_datagram(0, &negative),
         Err(WireError::Body(m)) if m.contains("negative")
     ));
+}
+
+/// Issue 16: nothing but the handshake is acted on before it. A `Finished` (or an origin)
+/// recorded in an earlier flight and replayed at a daemon that has not agreed with its peer
+/// is refused and counted; after the handshake the same message is taken.
+#[test]
+fn finished_and_origin_before_the_handshake_are_refused() {
+    let config = Config::default();
+    let mut drone = PeerSession::new(key(), Role::Drone, &config, 1_000);
+    let mut boat = PeerSession::new(key(), Role::Boat, &config, 5_000);
+    drone.send_finished(true);
+    drone.send_origin(rendezvous::mav::GeoOrigin {
+        lat_e7: 593_497_000,
+        lon_e7: 180_788_000,
+        alt_mm: 1_500,
+    });
+    let early: Vec<_> = drone.drain().collect();
+    assert_eq!(early.len(), 2);
+    for d in &early {
+        assert!(
+            matches!(boat.handle_datagram(0, d), Err(WireError::Body(_))),
+            "acted on before the handshake"
+        );
+    }
+    assert_eq!(boat.stats.rejected_handshake, 2);
+
+    let (mut drone, mut boat) = pair(&config);
+    drone.send_finished(true);
+    let d: Vec<_> = drone.drain().collect();
+    assert_eq!(
+        boat.handle_datagram(3_000_000, &d[0]).unwrap(),
+        Incoming::Finished { landed: true }
+    );
+}
+
+/// Issue 16: peer times are clamped at the edge. A plan stamped 10 s in our future (it froze
+/// the drone's "strictly newer" rule) or 1000 s in the past (its age drove shift loops) is
+/// refused with a counted reason; one stamped now is taken.
+#[test]
+fn peer_times_far_in_the_future_or_past_are_refused() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let now_us = 2_000_000;
+    for (t0_s, field) in [(12.0, "t0"), (-998.0, "t0")] {
+        drone.send(&PeerMessage::Plan(TimedPlan::new(
+            t0_s,
+            vec![PlanarState::new(1.0, 2.0, 0.5, -0.5); 5],
+        )));
+        let d: Vec<_> = drone.drain().collect();
+        match boat.handle_datagram(now_us, &d[0]) {
+            Err(WireError::Time { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("plan at {t0_s} s taken at 2 s: {other:?}"),
+        }
+    }
+    assert_eq!(boat.stats.rejected_time, 2);
+    // The margin (0.5 s by default) leaves room for the clock offset's error.
+    let d = one_plan(&mut drone);
+    assert!(matches!(
+        boat.handle_datagram(now_us, &d),
+        Ok(Incoming::Control(PeerMessage::Plan(_)))
+    ));
+    assert_eq!(boat.stats.rejected_time, 2);
 }

@@ -26,6 +26,8 @@ pub struct LinkStats {
     pub rejected_replay: u64,
     pub rejected_role: u64,
     pub rejected_handshake: u64,
+    /// Peer times too far in our future or past (`failsafe.peer_time_margin_s`).
+    pub rejected_time: u64,
 }
 
 impl LinkStats {
@@ -38,6 +40,7 @@ impl LinkStats {
             + self.rejected_replay
             + self.rejected_role
             + self.rejected_handshake
+            + self.rejected_time
     }
 }
 
@@ -66,6 +69,10 @@ pub struct PeerSession {
     clock: ClockOffset,
     pub stats: LinkStats,
     outbox: Vec<Vec<u8>>,
+    /// Peer times more than this [µs] ahead of ours are refused (`failsafe.peer_time_margin_s`).
+    future_margin_us: i64,
+    /// Peer times older than this [µs] are refused: the longest plan plus the lost-link limits.
+    max_age_us: i64,
 }
 
 /// A hash of everything both vehicles' controllers must agree on (models, limits, geometry,
@@ -105,6 +112,13 @@ impl PeerSession {
             clock: ClockOffset::default(),
             stats: LinkStats::default(),
             outbox: Vec::new(),
+            future_margin_us: (config.failsafe.peer_time_margin_s * 1e6).round() as i64,
+            max_age_us: ((config.horizon() as f64 * config.ts()
+                + config.failsafe.max_link_delay_s
+                + config.failsafe.peer_lost_after_s
+                + config.failsafe.peer_time_margin_s)
+                * 1e6)
+                .round() as i64,
         }
     }
 
@@ -299,6 +313,14 @@ impl PeerSession {
                 self.clock.add(t1_us, t2_us, t3_us, now_us);
                 Ok(Incoming::Internal)
             }
+            // Nothing but the handshake and the clock probes is acted on before the
+            // handshake: a recorded `Finished` replayed into a new flight stopped the boat.
+            Body::Finished { .. } | Body::Origin { .. } if !self.agreed => {
+                self.stats.rejected_handshake += 1;
+                Err(WireError::Body(
+                    "mission message before the handshake".into(),
+                ))
+            }
             Body::Finished { landed } => Ok(Incoming::Finished { landed }),
             Body::Origin {
                 lat_e7,
@@ -322,12 +344,60 @@ impl PeerSession {
                     self.stats.rejected_handshake += 1;
                     return Err(WireError::Body("control data before the handshake".into()));
                 }
+                if let Some(o) = offset
+                    && let Err(e) = self.check_times(&body, now_us + o)
+                {
+                    self.stats.rejected_time += 1;
+                    return Err(e);
+                }
                 let Some(msg) = control_message(body, local) else {
                     // No clock offset yet: the data's age is unknown, so it is not used.
                     return Ok(Incoming::Internal);
                 };
                 Ok(Incoming::Control(msg))
             }
+        }
+    }
+
+    /// Every time in a control body against `now_peer_us` (our time now on the peer's
+    /// clock): none more than the margin ahead, none older than the longest plan plus the
+    /// lost-link limits (a commitment may lie ahead by that much). A time in the future froze
+    /// the drone's "newer than" rule on it; a huge age made shift loops run for ever.
+    fn check_times(&self, body: &Body, now_peer_us: i64) -> Result<(), WireError> {
+        let (future, age) = (self.future_margin_us, self.max_age_us);
+        let check = |field: &'static str, t_us: i64, ahead_us: i64| {
+            let d = t_us.saturating_sub(now_peer_us);
+            if d > ahead_us || d < -age {
+                Err(WireError::Time {
+                    field,
+                    offset_ms: d / 1000,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        match body {
+            Body::BoatState {
+                t_us,
+                following_t0_us,
+                ..
+            } => {
+                check("t", *t_us, future)?;
+                following_t0_us.map_or(Ok(()), |t| check("following_t0", t, future))
+            }
+            Body::BoatInputs { t0_us, .. } => check("t0", *t0_us, future),
+            Body::Plan {
+                t0_us,
+                sent_us,
+                committed_until_us,
+                ..
+            } => {
+                check("t0", *t0_us, future)?;
+                check("sent", *sent_us, future)?;
+                check("committed_until", *committed_until_us, age)
+            }
+            Body::Deck { t_us, .. } => check("t", *t_us, future),
+            _ => Ok(()),
         }
     }
 
