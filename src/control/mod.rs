@@ -365,16 +365,19 @@ pub(crate) fn splice(mut prefix: PlanarTrajectory, tail: &PlanarTrajectory) -> P
     prefix
 }
 
-/// How far [m] the position of `actual` is from where `trajectory` has it at step `j`
-/// (0 without a planned state there).
-pub(crate) fn tracking_error_m(
+/// Whether `actual` is farther than `replan_error_m` from where `trajectory`, which starts at
+/// `t0_s`, has it at `now_s` (never without a planned state there): the plan-exchanging
+/// vehicles then re-plan out of turn.
+pub(crate) fn off_plan(
     trajectory: &PlanarTrajectory,
-    j: usize,
+    t0_s: f64,
+    now_s: f64,
     actual: &PlanarState,
-    ts: f64,
-    extrapolation: Extrapolation,
-) -> f64 {
-    state_at(&trajectory.states, j, ts, extrapolation).map_or(0.0, |p| p.distance(actual))
+    p: &ControlParams,
+) -> bool {
+    let j = age_steps(t0_s, now_s, p.ts);
+    state_at(&trajectory.states, j, p.ts, p.extrapolation)
+        .is_some_and(|s| s.distance(actual) > p.replan_error_m)
 }
 
 /// One vehicle's bookkeeping of the plan exchange (docs/design.md, "The plan exchange"): its
@@ -465,6 +468,17 @@ impl PlanBook {
         link.max(promised).min(max_steps)
     }
 
+    /// Cascading: how many steps after `now_s` an outer plan solved now takes over — c for
+    /// the boat (`hand_over_after_c`); for the drone the frozen prefix when that is longer.
+    pub fn hand_over_steps(&self, now_s: f64, p: &ControlParams) -> usize {
+        if self.hand_over_after_c {
+            p.cascading.c
+        } else {
+            self.frozen_steps(now_s, p.ts, p.max_frozen_steps)
+                .max(p.cascading.c)
+        }
+    }
+
     /// Until when [s] a vehicle that publishes at `sent_s` is committed to its plan, given
     /// the hand-over time of a plan already waiting (`pending_t0_s`), and records the promise:
     /// the token exchange keeps the frozen prefix; cascading at least c steps (a solve
@@ -474,12 +488,7 @@ impl PlanBook {
         let until = match (p.algorithm, p.exchange) {
             (Algorithm::Distributed, Exchange::Token) => sent_s + frozen as f64 * p.ts,
             (Algorithm::Cascading, _) => {
-                let lead = if self.hand_over_after_c {
-                    p.cascading.c
-                } else {
-                    frozen.max(p.cascading.c)
-                };
-                pending_t0_s.unwrap_or(sent_s + lead as f64 * p.ts)
+                pending_t0_s.unwrap_or(sent_s + self.hand_over_steps(sent_s, p) as f64 * p.ts)
             }
             _ => sent_s,
         }

@@ -828,11 +828,10 @@ impl UavController {
             report.mode = UavMode::WaitingForPeer;
             return self.hover(m);
         };
-        let off_plan = self.plan.as_ref().is_some_and(|p| {
-            let j = age_steps(p.t0_s, now_s, ts);
-            super::tracking_error_m(&p.horizontal, j, &m.planar, ts, self.p.extrapolation)
-                > self.p.replan_error_m
-        });
+        let off_plan = self
+            .plan
+            .as_ref()
+            .is_some_and(|p| super::off_plan(&p.horizontal, p.t0_s, now_s, &m.planar, &self.p));
         // A committed plan that has run out is re-planned whoever's turn it is.
         let ran_out = self.plan.as_ref().is_some_and(|p| {
             age_steps(p.t0_s, now_s, ts) + self.p.max_frozen_steps >= p.horizontal.inputs.len()
@@ -1041,7 +1040,7 @@ impl UavController {
                 let input = match &self.plan {
                     Some(plan) => {
                         let j = age_steps(plan.t0_s, now_s, self.p.ts);
-                        let lead_steps = self.frozen_steps(now_s).max(c);
+                        let lead_steps = self.book.hand_over_steps(now_s, &self.p);
                         let then = self.predicted_under_plan(plan, j, m, lead_steps);
                         let t0_s = now_s + lead_steps as f64 * self.p.ts;
                         let lead = self.p.attitude_delay_steps as f64 * self.p.ts;

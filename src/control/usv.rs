@@ -386,7 +386,7 @@ impl UsvController {
                     // (the plan then started off the boat and its tracking circled).
                     let job = match (&self.plan, &self.drone_plan) {
                         (Some(plan), Some(drone)) => {
-                            let lead = self.p.cascading.c;
+                            let lead = self.book.hand_over_steps(now_s, &self.p);
                             let t0_s = now_s + lead as f64 * self.p.ts;
                             let then = self.predicted_under_plan(plan, now_s, state, lead);
                             let l = drone.age_steps(t0_s, self.p.ts);
@@ -433,15 +433,12 @@ impl UsvController {
     /// of turn when it is `replan_error_m` off its plan or the plan is running out.
     fn cascading_turn(&self, now_s: f64, state: &PlanarState) -> bool {
         let Some(plan) = &self.plan else { return true };
-        let ts = self.p.ts;
-        let j = age_steps(plan.t0_s, now_s, ts);
+        let j = age_steps(plan.t0_s, now_s, self.p.ts);
         let answered = self
             .drone_plan
             .as_ref()
             .is_some_and(|d| d.answers == self.book.revision);
-        let off_plan =
-            super::tracking_error_m(&plan.horizontal, j, state, ts, self.p.extrapolation)
-                > self.p.replan_error_m;
+        let off_plan = super::off_plan(&plan.horizontal, plan.t0_s, now_s, state, &self.p);
         let ran_out =
             j + self.p.max_frozen_steps + self.p.cascading.c >= plan.horizontal.inputs.len();
         answered || off_plan || ran_out
@@ -484,11 +481,10 @@ impl UsvController {
             return [0.0, 0.0];
         };
         report.peer_age_steps = Some(drone_plan.age_steps(now_s, ts));
-        let off_plan = self.plan.as_ref().is_some_and(|p| {
-            let j = age_steps(p.t0_s, now_s, ts);
-            super::tracking_error_m(&p.horizontal, j, state, ts, self.p.extrapolation)
-                > self.p.replan_error_m
-        });
+        let off_plan = self
+            .plan
+            .as_ref()
+            .is_some_and(|p| super::off_plan(&p.horizontal, p.t0_s, now_s, state, &self.p));
         if self.plan.is_none() || drone_plan.revision != self.book.answered || off_plan {
             match self.replan_frozen(now_s, state, &drone_plan) {
                 Ok(plan) => {

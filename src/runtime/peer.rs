@@ -314,11 +314,12 @@ impl PeerSession {
                 Ok(Incoming::Internal)
             }
             // Nothing but the handshake and the clock probes is acted on before the
-            // handshake: a recorded `Finished` replayed into a new flight stopped the boat.
-            Body::Finished { .. } | Body::Origin { .. } if !self.agreed => {
+            // handshake: neither control data nor a mission message (a recorded `Finished`
+            // replayed into a new flight stopped the boat).
+            _ if !self.agreed => {
                 self.stats.rejected_handshake += 1;
                 Err(WireError::Body(
-                    "mission message before the handshake".into(),
+                    "mission or control data before the handshake".into(),
                 ))
             }
             Body::Finished { landed } => Ok(Incoming::Finished { landed }),
@@ -340,10 +341,6 @@ impl PeerSession {
                 }
             }
             body => {
-                if !self.agreed {
-                    self.stats.rejected_handshake += 1;
-                    return Err(WireError::Body("control data before the handshake".into()));
-                }
                 if let Some(o) = offset
                     && let Err(e) = self.check_times(&body, now_us + o)
                 {
