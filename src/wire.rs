@@ -5,17 +5,22 @@
 //! ```text
 //! offset  size  field
 //! 0       2     magic "RZ"
-//! 2       1     version (2)
+//! 2       1     version (4)
 //! 3       1     sender role (1 = drone, 2 = boat)
-//! 4       8     sequence number: sender's Unix time in µs at start-up, +1 per datagram
-//! 12      2     body length B
-//! 14      B     body: postcard encoding of [`Body`]
-//! 14+B    16    HMAC-SHA256 over bytes 0..14+B with the pre-shared key, first 16 bytes
+//! 4       8     session id (0: a handshake datagram, under the handshake key)
+//! 12      8     sequence number: 0 for the session's first datagram, +1 per datagram
+//! 20      2     body length B
+//! 22      B     body: postcard encoding of [`Body`]
+//! 22+B    16    HMAC-SHA256 over bytes 0..22+B, first 16 bytes: under the handshake key
+//!               for session 0, else under that session's key
 //! ```
 //!
-//! Pure: encoding, decoding and the replay window take bytes and numbers, never a socket or
-//! a clock. Every rejection is a typed [`WireError`] so the runtime can count it.
+//! The keys ([`Key::handshake`], [`Key::session`]) are derived from the pre-shared key with
+//! HKDF-SHA256; a session's from both sides' fresh nonces (`runtime::peer` runs the
+//! handshake). Pure: encoding, decoding and the replay window take bytes and numbers, never
+//! a socket or a clock. Every rejection is a typed [`WireError`] so the runtime can count it.
 
+use hkdf::Hkdf;
 use hmac::{Hmac, KeyInit, Mac};
 use serde::{Deserialize, Serialize};
 use sha2::Sha256;
@@ -32,9 +37,15 @@ pub enum Role {
 }
 
 /// Current wire version.
-pub const VERSION: u8 = 3;
+pub const VERSION: u8 = 4;
 const MAGIC: [u8; 2] = *b"RZ";
-const HEADER_LEN: usize = 14;
+const HEADER_LEN: usize = 22;
+/// The session id of handshake datagrams (a real session's id is never 0).
+pub const HANDSHAKE_SESSION: u64 = 0;
+/// Bytes of a handshake nonce.
+pub const NONCE_LEN: usize = 16;
+/// A handshake nonce: fresh randomness, one per handshake attempt of each side.
+pub type Nonce = [u8; NONCE_LEN];
 /// Bytes of the truncated HMAC tag.
 pub const TAG_LEN: usize = 16;
 /// Largest datagram sent or accepted; larger ones are dropped unread.
@@ -49,11 +60,18 @@ pub const MIN_KEY_LEN: usize = 16;
 /// its own with the estimated offset.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Body {
-    /// Handshake: what the sender runs. Repeated until answered.
-    Hello(Hello),
-    /// Handshake answer: whether the receiver agrees, and if not why.
+    /// Handshake: what the sender runs, its nonce for this attempt, and the newest nonce it
+    /// has heard from the receiver (`None`: none yet). Repeated until a session stands.
+    Hello {
+        hello: Hello,
+        nonce: Nonce,
+        echo: Option<Nonce>,
+    },
+    /// Handshake answer: the same, and whether the receiver agrees, and if not why.
     HelloAck {
         hello: Hello,
+        nonce: Nonce,
+        echo: Option<Nonce>,
         accepted: bool,
         reason: String,
     },
@@ -137,8 +155,18 @@ impl From<WireState> for PlanarState {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Datagram {
     pub role: Role,
+    /// The session it belongs to ([`HANDSHAKE_SESSION`]: a handshake datagram).
+    pub session: u64,
     pub seq: u64,
     pub body: Body,
+}
+
+/// The unauthenticated header of a datagram: which key to check it with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Header {
+    pub role: Role,
+    pub session: u64,
+    pub seq: u64,
 }
 
 /// Why a datagram was rejected.
@@ -160,6 +188,13 @@ pub enum WireError {
     BadMac,
     #[error("replayed or too old sequence number {0}")]
     Replay(u64),
+    /// The handshake refused (configurations differ), or a handshake datagram out of place.
+    #[error("handshake: {0}")]
+    Handshake(String),
+    /// A datagram of a session that is not (or no longer) this link's: an earlier flight, a
+    /// peer before its restart, or a forgery.
+    #[error("datagram of unknown session {0:016x}")]
+    Session(u64),
     #[error("malformed body: {0}")]
     Body(String),
     #[error("pre-shared key is {0} bytes; at least {MIN_KEY_LEN} are required")]
@@ -193,39 +228,68 @@ impl Key {
         // Invariant: HMAC accepts keys of any length.
         <Hmac<Sha256> as KeyInit>::new_from_slice(&self.0).expect("HMAC takes any key length")
     }
+
+    /// HKDF-SHA256 from this (pre-shared) key: extract with `salt`, expand into `out` for
+    /// each `(info, out)`.
+    fn expand(&self, salt: &[u8], outputs: &mut [(&[u8], &mut [u8])]) {
+        let hk = Hkdf::<Sha256>::new(Some(salt), &self.0);
+        for (info, out) in outputs.iter_mut() {
+            // Invariant: HKDF-SHA256 expands to up to 8160 bytes; these are 8 and 32.
+            hk.expand(info, out).expect("HKDF output within 255 blocks");
+        }
+    }
+
+    /// The key handshake datagrams are signed with (session 0).
+    pub fn handshake(&self) -> Key {
+        let mut k = vec![0u8; 32];
+        self.expand(KDF_SALT, &mut [(b"handshake mac", &mut k)]);
+        Key(k)
+    }
+
+    /// The key and id of the session the drone's nonce `drone` and the boat's `boat` open.
+    /// The id is never [`HANDSHAKE_SESSION`].
+    pub fn session(&self, drone: &Nonce, boat: &Nonce) -> (Key, u64) {
+        let salt = [KDF_SALT, drone, boat].concat();
+        let (mut k, mut id) = (vec![0u8; 32], [0u8; 8]);
+        self.expand(
+            &salt,
+            &mut [(b"session mac", &mut k), (b"session id", &mut id)],
+        );
+        (Key(k), u64::from_le_bytes(id).max(1))
+    }
 }
 
-/// Encodes and signs a datagram.
-pub fn encode(key: &Key, role: Role, seq: u64, body: &Body) -> Result<Vec<u8>, WireError> {
+/// HKDF's salt prefix: binds every derived key to this protocol and version.
+const KDF_SALT: &[u8] = b"rendezvous wire v4";
+
+/// Encodes and signs a datagram of `session` with `key` (the handshake key for session 0).
+pub fn encode(
+    key: &Key,
+    role: Role,
+    session: u64,
+    seq: u64,
+    body: &Body,
+) -> Result<Vec<u8>, WireError> {
     let payload = postcard::to_stdvec(body).map_err(|e| WireError::Body(e.to_string()))?;
     let total = HEADER_LEN + payload.len() + TAG_LEN;
     if total > MAX_DATAGRAM {
         return Err(WireError::Oversized(total));
     }
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(&MAGIC);
-    out.push(VERSION);
-    out.push(role as u8);
-    out.extend_from_slice(&seq.to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u16).to_le_bytes());
-    out.extend_from_slice(&payload);
-    let mut mac = key.mac();
-    mac.update(&out);
-    let tag = mac.finalize().into_bytes();
-    out.extend_from_slice(&tag[..TAG_LEN]);
-    Ok(out)
+    Ok(seal_raw(key, role as u8, session, seq, &payload))
 }
 
 /// Signs arbitrary payload bytes as a datagram of `role_byte` — for fuzzing what lies behind
 /// the MAC (the body decoder and everything after it); real senders use [`encode`].
 #[doc(hidden)]
-pub fn seal_raw(key: &Key, role_byte: u8, seq: u64, payload: &[u8]) -> Vec<u8> {
+pub fn seal_raw(key: &Key, role_byte: u8, session: u64, seq: u64, payload: &[u8]) -> Vec<u8> {
+    let payload = &payload[..payload.len().min(u16::MAX as usize)];
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len() + TAG_LEN);
     out.extend_from_slice(&MAGIC);
     out.push(VERSION);
     out.push(role_byte);
+    out.extend_from_slice(&session.to_le_bytes());
     out.extend_from_slice(&seq.to_le_bytes());
-    out.extend_from_slice(&(payload.len().min(u16::MAX as usize) as u16).to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u16).to_le_bytes());
     out.extend_from_slice(payload);
     let mut mac = key.mac();
     mac.update(&out);
@@ -234,8 +298,9 @@ pub fn seal_raw(key: &Key, role_byte: u8, seq: u64, payload: &[u8]) -> Vec<u8> {
     out
 }
 
-/// Checks and decodes a datagram. Does not check replay: see [`ReplayWindow`].
-pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
+/// Reads a datagram's header without authenticating it: size, magic, version, role and
+/// length are checked; the session id says which key [`decode`] must be given.
+pub fn header(bytes: &[u8]) -> Result<Header, WireError> {
     if bytes.len() > MAX_DATAGRAM {
         return Err(WireError::Oversized(bytes.len()));
     }
@@ -254,14 +319,28 @@ pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
         2 => Role::Boat,
         r => return Err(WireError::Role(r)),
     };
-    let mut seq = [0u8; 8];
-    seq.copy_from_slice(&bytes[4..12]);
-    let seq = u64::from_le_bytes(seq);
-    let declared = u16::from_le_bytes([bytes[12], bytes[13]]) as usize;
+    let word = |at: usize| {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&bytes[at..at + 8]);
+        u64::from_le_bytes(w)
+    };
+    let declared = u16::from_le_bytes([bytes[20], bytes[21]]) as usize;
     let actual = bytes.len() - HEADER_LEN - TAG_LEN;
     if declared != actual {
         return Err(WireError::Length { declared, actual });
     }
+    Ok(Header {
+        role,
+        session: word(4),
+        seq: word(12),
+    })
+}
+
+/// Checks and decodes a datagram with the key of its session (see [`header`]). Does not
+/// check replay: see [`ReplayWindow`].
+pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
+    let Header { role, session, seq } = header(bytes)?;
+    let declared = bytes.len() - HEADER_LEN - TAG_LEN;
     let signed = &bytes[..HEADER_LEN + declared];
     let mut mac = key.mac();
     mac.update(signed);
@@ -274,7 +353,12 @@ pub fn decode(key: &Key, bytes: &[u8]) -> Result<Datagram, WireError> {
         return Err(WireError::Body(format!("{} trailing bytes", rest.len())));
     }
     check_finite(&body)?;
-    Ok(Datagram { role, seq, body })
+    Ok(Datagram {
+        role,
+        session,
+        seq,
+        body,
+    })
 }
 
 fn check_finite(body: &Body) -> Result<(), WireError> {
@@ -404,16 +488,35 @@ mod tests {
             answers: 3,
             states: vec![WireState([1.0, 2.0, 3.0, 4.0]); 3],
         };
-        let bytes = encode(&key(), Role::Boat, 77, &body).unwrap();
+        let bytes = encode(&key(), Role::Boat, 9, 77, &body).unwrap();
         let d = decode(&key(), &bytes).unwrap();
         assert_eq!(
             d,
             Datagram {
                 role: Role::Boat,
+                session: 9,
                 seq: 77,
                 body
             }
         );
+    }
+
+    #[test]
+    fn derived_keys_differ_by_purpose_and_by_nonce() {
+        let psk = key();
+        let (a, id_a) = psk.session(&[1; NONCE_LEN], &[2; NONCE_LEN]);
+        let (b, id_b) = psk.session(&[1; NONCE_LEN], &[3; NONCE_LEN]);
+        let (a2, id_a2) = psk.session(&[1; NONCE_LEN], &[2; NONCE_LEN]);
+        assert_eq!(
+            (a.0.clone(), id_a),
+            (a2.0, id_a2),
+            "both sides derive the same"
+        );
+        assert_ne!(a.0, b.0);
+        assert_ne!(id_a, id_b);
+        assert_ne!(a.0, psk.handshake().0);
+        assert_ne!(psk.handshake().0, psk.0);
+        assert_ne!(id_a, HANDSHAKE_SESSION);
     }
 
     #[test]

@@ -2,13 +2,6 @@
 //! same entry points as the fuzz targets on the stable toolchain: every input the fuzzers kept
 //! — any crash they found would be kept too — stays a regression test. Nothing may panic.
 
-use rendezvous::config::{Algorithm, Config};
-use rendezvous::control::uav::UavController;
-use rendezvous::control::usv::UsvController;
-use rendezvous::control::{ControlParams, DriverOptions};
-use rendezvous::runtime::peer::{Incoming, PeerSession};
-use rendezvous::wire::{self, Key, Role};
-
 fn corpus(target: &str) -> Vec<Vec<u8>> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("fuzz/corpus")
@@ -22,47 +15,70 @@ fn corpus(target: &str) -> Vec<Vec<u8>> {
     files.iter().map(|p| std::fs::read(p).unwrap()).collect()
 }
 
+/// Every corpus input runs in a fresh world (`runtime::peer_fuzz`), and enough of them get
+/// through each layer: a change that stopped inputs reaching the body decoder, the session
+/// or the controllers (a wrong key in the target, a format change without a new corpus)
+/// fails here rather than leaving the fuzzer knocking at the MAC.
 #[test]
-fn the_peer_datagram_corpus_is_handled_without_panics() {
-    let mut config = Config::default();
-    config.mpc.algorithm = Algorithm::Distributed;
-    let params = || {
-        ControlParams::new(
-            &config,
-            DriverOptions {
-                solver_time_limit: false,
-            },
-        )
-        .unwrap()
-    };
-    let key = Key::new(&[7u8; 32]).unwrap();
-    let mut drone_link = PeerSession::new(key.clone(), Role::Drone, &config, 1);
-    let mut boat_link = PeerSession::new(key.clone(), Role::Boat, &config, 1);
-    let mut uav = UavController::new(params()).unwrap();
-    let mut usv = UsvController::new(params()).unwrap();
+fn the_peer_datagram_corpus_is_handled_and_reaches_every_layer() {
+    use rendezvous::runtime::peer_fuzz::{self, Coverage};
     let inputs = corpus("peer_datagram");
-    let mut accepted = 0;
+    let mut total = Coverage::default();
+    let (mut authenticated, mut session, mut controllers) = (0, 0, 0);
     for data in &inputs {
-        let Some((&mode, rest)) = data.split_first() else {
-            continue;
-        };
-        let bytes = if mode & 1 == 0 || rest.len() < 9 {
-            rest.to_vec()
-        } else {
-            let mut seq = [0u8; 8];
-            seq.copy_from_slice(&rest[1..9]);
-            wire::seal_raw(&key, rest[0], u64::from_le_bytes(seq), &rest[9..])
-        };
-        if let Ok(Incoming::Control(m)) = drone_link.handle_datagram(1_000_000, &bytes) {
-            uav.handle_peer(m);
-            accepted += 1;
-        }
-        if let Ok(Incoming::Control(m)) = boat_link.handle_datagram(1_000_000, &bytes) {
-            usv.handle_peer(m);
-            accepted += 1;
-        }
+        let c = peer_fuzz::run(data);
+        authenticated += usize::from(c.authenticated > 0);
+        session += usize::from(c.session > 0);
+        controllers += usize::from(c.controllers > 0);
+        total += c;
     }
-    eprintln!("{} inputs, {accepted} reached a controller", inputs.len());
+    let n = inputs.len();
+    eprintln!(
+        "{n} inputs: {authenticated} reach the body decoder, {session} the session, \
+         {controllers} a controller; {total:?}"
+    );
+    assert!(n >= 100, "a corpus of {n} inputs");
+    assert!(
+        authenticated * 2 >= n,
+        "{authenticated} of {n} reach the body decoder"
+    );
+    assert!(session * 3 >= n, "{session} of {n} reach the session");
+    assert!(
+        controllers * 5 >= n,
+        "{controllers} of {n} reach a controller"
+    );
+    assert!(
+        total.datagrams > total.authenticated,
+        "no input is refused at the MAC"
+    );
+}
+
+/// The seed inputs (one genuine body of each kind) each get as far as they should: a
+/// signed plan, state, inputs or deck estimate to a controller, the handshake bodies into
+/// the session.
+#[test]
+fn the_peer_datagram_seeds_reach_their_layer() {
+    use rendezvous::runtime::peer_fuzz;
+    let seeds = peer_fuzz::seeds();
+    let reached: Vec<_> = seeds.iter().map(|s| peer_fuzz::run(s)).collect();
+    for (i, c) in reached.iter().enumerate() {
+        assert_eq!(c.datagrams, 1);
+        assert_eq!((c.authenticated, c.session), (1, 1), "seed {i}: {c:?}");
+    }
+    let to_controllers = reached.iter().filter(|c| c.controllers == 1).count();
+    assert_eq!(to_controllers, 5, "{reached:?}");
+}
+
+/// Writes the seeds into `fuzz/corpus/peer_datagram` (run once when the input format
+/// changes: `cargo test --release --test fuzz_corpus -- --ignored`).
+#[test]
+#[ignore]
+fn write_the_peer_datagram_seeds() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/peer_datagram");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (i, s) in rendezvous::runtime::peer_fuzz::seeds().iter().enumerate() {
+        std::fs::write(dir.join(format!("seed-{i:02}")), s).unwrap();
+    }
 }
 
 #[test]

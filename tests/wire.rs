@@ -8,14 +8,21 @@ use rendezvous::plan::{PlanarState, TimedPlan};
 use rendezvous::runtime::peer::{Incoming, PeerSession};
 use rendezvous::wire::{self, Body, Key, MAX_DATAGRAM, Role, WireError};
 
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+fn rng(seed: u64) -> StdRng {
+    StdRng::seed_from_u64(seed)
+}
+
 fn key() -> Key {
     Key::new(b"a pre-shared key of 32 bytes....").unwrap()
 }
 
 /// Two sessions that have completed the handshake and one clock exchange.
 fn pair(config: &Config) -> (PeerSession, PeerSession) {
-    let mut drone = PeerSession::new(key(), Role::Drone, config, 1_000);
-    let mut boat = PeerSession::new(key(), Role::Boat, config, 5_000);
+    let mut drone = PeerSession::new(key(), Role::Drone, config, rng(1));
+    let mut boat = PeerSession::new(key(), Role::Boat, config, rng(2));
     for round in 0..3 {
         let t = 10_000 * round;
         drone.handle_timer(t);
@@ -81,6 +88,7 @@ fn tampered_or_wrong_key_datagrams_are_rejected() {
     let spoofed = wire::encode(
         &other,
         Role::Drone,
+        boat.session_id().unwrap(),
         u64::MAX / 2,
         &Body::Finished { landed: true },
     )
@@ -111,13 +119,8 @@ fn replays_are_rejected() {
 fn own_role_datagrams_are_rejected() {
     // A boat's datagram reflected back at the boat.
     let (_drone, mut boat) = pair(&Config::default());
-    let mirrored = wire::encode(
-        &key(),
-        Role::Boat,
-        u64::MAX / 2,
-        &Body::Finished { landed: true },
-    )
-    .unwrap();
+    boat.push_body(&Body::Finished { landed: true });
+    let mirrored = boat.drain().next().unwrap();
     assert!(matches!(
         boat.handle_datagram(0, &mirrored),
         Err(WireError::Role(2))
@@ -139,7 +142,7 @@ fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
         Err(WireError::Oversized(_))
     ));
     assert!(matches!(
-        boat.handle_datagram(0, b"RZ\x07\x01garbage-garbage-garbage-garbage"),
+        boat.handle_datagram(0, b"RZ\x07\x01garbage-garbage-garbage-garbage-garbage"),
         Err(WireError::Version(7))
     ));
     // A datagram from a build that speaks an older version (no plan revisions).
@@ -154,7 +157,7 @@ fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
 
 #[test]
 fn non_finite_payloads_are_rejected_even_when_signed() {
-    let (_drone, mut boat) = pair(&Config::default());
+    let (mut drone, mut boat) = pair(&Config::default());
     let body = Body::Plan {
         t0_us: 0,
         sent_us: 0,
@@ -163,7 +166,8 @@ fn non_finite_payloads_are_rejected_even_when_signed() {
         answers: 0,
         states: vec![wire::WireState([f32::NAN, 0.0, 0.0, 0.0])],
     };
-    let d = wire::encode(&key(), Role::Drone, u64::MAX / 2, &body).unwrap();
+    drone.push_body(&body);
+    let d = drone.drain().next().unwrap();
     assert_eq!(
         boat.handle_datagram(0, &d),
         Err(WireError::NonFinite("plan"))
@@ -175,8 +179,8 @@ fn a_peer_with_another_configuration_is_refused() {
     let a = Config::default();
     let mut b = Config::default();
     b.mpc.algorithm = Algorithm::Distributed;
-    let mut drone = PeerSession::new(key(), Role::Drone, &a, 1);
-    let mut boat = PeerSession::new(key(), Role::Boat, &b, 1);
+    let mut drone = PeerSession::new(key(), Role::Drone, &a, rng(1));
+    let mut boat = PeerSession::new(key(), Role::Boat, &b, rng(2));
     for t in 0..3 {
         drone.handle_timer(t);
         for d in drone.drain().collect::<Vec<_>>() {
@@ -271,37 +275,51 @@ fn a_deck_estimate_crosses_the_link_and_a_bad_one_is_rejected() {
         omega_rps,
         sigma_m: 0.01,
     };
-    let nan = wire::encode(&key(), Role::Boat, u64::MAX / 2, &bad(f32::NAN, 0.78)).unwrap();
+    boat.push_body(&bad(f32::NAN, 0.78));
+    let nan = boat.drain().next().unwrap();
     assert_eq!(
         drone.handle_datagram(0, &nan),
         Err(WireError::NonFinite("deck"))
     );
-    let negative = wire::encode(&key(), Role::Boat, u64::MAX / 2 + 1, &bad(0.2, -0.78)).unwrap();
+    boat.push_body(&bad(0.2, -0.78));
+    let negative = boat.drain().next().unwrap();
     assert!(matches!(
         drone.handle_datagram(0, &negative),
         Err(WireError::Body(m)) if m.contains("negative")
     ));
 }
 
-/// Issue 16: nothing but the handshake is acted on before it. A `Finished` (or an origin)
-/// recorded in an earlier flight and replayed at a daemon that has not agreed with its peer
-/// is refused and counted; after the handshake the same message is taken.
+/// Issue 16: nothing but the handshake is acted on before it. A session-less link sends no
+/// mission message, and a `Finished` (or an origin) signed under the handshake key — by a
+/// key holder, or a bug — is refused and counted; in a session the same message is taken.
 #[test]
 fn finished_and_origin_before_the_handshake_are_refused() {
     let config = Config::default();
-    let mut drone = PeerSession::new(key(), Role::Drone, &config, 1_000);
-    let mut boat = PeerSession::new(key(), Role::Boat, &config, 5_000);
-    drone.send_finished(true);
-    drone.send_origin(rendezvous::mav::GeoOrigin {
+    let mut drone = PeerSession::new(key(), Role::Drone, &config, rng(1));
+    let mut boat = PeerSession::new(key(), Role::Boat, &config, rng(2));
+    let origin = rendezvous::mav::GeoOrigin {
         lat_e7: 593_497_000,
         lon_e7: 180_788_000,
         alt_mm: 1_500,
-    });
-    let early: Vec<_> = drone.drain().collect();
-    assert_eq!(early.len(), 2);
-    for d in &early {
+    };
+    drone.send_finished(true);
+    drone.send_origin(origin);
+    assert_eq!(drone.drain().count(), 0, "sent before the handshake");
+    for body in [
+        Body::Finished { landed: true },
+        Body::Origin {
+            lat_e7: origin.lat_e7,
+            lon_e7: origin.lon_e7,
+            alt_mm: origin.alt_mm,
+        },
+    ] {
+        let d = drone.seal_raw(
+            Role::Drone as u8,
+            None,
+            &postcard::to_stdvec(&body).unwrap(),
+        );
         assert!(
-            matches!(boat.handle_datagram(0, d), Err(WireError::Body(_))),
+            matches!(boat.handle_datagram(0, &d), Err(WireError::Handshake(_))),
             "acted on before the handshake"
         );
     }

@@ -161,6 +161,9 @@ pub struct UavController {
     book: PlanBook,
     /// When a boat message last arrived (at step granularity).
     last_heard_s: Option<f64>,
+    /// The boat's link session was replaced (its daemon restarted) and nothing has come in
+    /// the new one yet: the link counts as lost.
+    awaiting_restarted_peer: bool,
     /// Token exchange: the newest descent plan and when it was made (the vertical problem is
     /// solved every step on the committed horizontal plan).
     descent: Option<(f64, crate::plan::VerticalTrajectory)>,
@@ -209,6 +212,7 @@ impl UavController {
             dead_reckoned: None,
             book: PlanBook::new(),
             last_heard_s: None,
+            awaiting_restarted_peer: false,
             descent: None,
             pending: None,
             solved_against: 0,
@@ -286,6 +290,15 @@ impl UavController {
             // The drone never receives boat inputs; drop it.
             PeerMessage::UsvInputs { .. } => {}
         }
+    }
+
+    /// The boat's link session was replaced: its daemon restarted, so the plan numbers it
+    /// answered belong to another process. What it sent before stays the best knowledge of
+    /// where the boat is (the descent guard uses it), but the link counts as lost — the
+    /// drone climbs to hs — until data of the new session arrive.
+    pub fn handle_peer_restart(&mut self) {
+        self.awaiting_restarted_peer = true;
+        self.book.answered = 0;
     }
 
     /// The deck predicted at `t_s` from the boat's newest estimate (`None`: none received;
@@ -531,7 +544,7 @@ impl UavController {
         let late = self
             .link_age_s(now_s)
             .is_some_and(|a| a > self.p.max_link_delay_s + 1e-9);
-        silent || late
+        silent || late || self.awaiting_restarted_peer
     }
 
     /// `m` with its vertical state moved on over the climb delay by the vertical model and
@@ -567,6 +580,7 @@ impl UavController {
         self.dead_reckoned = None;
         if self.book.on_step(self.link_age_s(now_s)) {
             self.last_heard_s = Some(now_s);
+            self.awaiting_restarted_peer = false;
         }
         if self
             .pending

@@ -150,6 +150,15 @@ impl UsvController {
         }
     }
 
+    /// The drone's link session was replaced: its daemon restarted, so its input and plan
+    /// were another process's. They are dropped; the boat goes on as before any drone data
+    /// (its own course) until the new session's arrive.
+    pub fn handle_peer_restart(&mut self) {
+        self.inputs = None;
+        self.drone_plan = None;
+        self.book.answered = 0;
+    }
+
     /// One sample of the deck's height above nominal [m] and its rate [m/s] at `t_s`, from
     /// the boat's own telemetry. Once the heave estimator has converged, its estimate goes
     /// out with this step's messages.

@@ -239,6 +239,12 @@ impl BoatMission {
         }
     }
 
+    /// The link to the drone opened a new session in place of the old: the drone daemon
+    /// restarted, and its plan is dropped until the new session's arrives.
+    pub fn handle_peer_restart(&mut self) {
+        self.usv.handle_peer_restart();
+    }
+
     /// The drone has finished (landed or not): the boat's part is over.
     pub fn handle_finished(&mut self, now_s: f64, landed: bool) {
         info!(landed, "drone finished");

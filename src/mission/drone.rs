@@ -418,6 +418,12 @@ impl DroneMission {
         }
     }
 
+    /// The link to the boat opened a new session in place of the old: the boat daemon
+    /// restarted. The controller counts the link lost until the new session's data arrive.
+    pub fn handle_peer_restart(&mut self) {
+        self.uav.handle_peer_restart();
+    }
+
     /// An outer solve handed out by [`Action::Solve`] has finished.
     pub fn handle_job_result(&mut self, done: UavJobDone) {
         self.uav.handle_job_result(done);

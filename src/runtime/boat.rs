@@ -135,7 +135,7 @@ pub async fn run(
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;
-    let link = PeerSession::new(opts.key.clone(), Role::Boat, config, clock.now_us());
+    let link = PeerSession::new(opts.key.clone(), Role::Boat, config, super::peer::os_rng()?);
     let mut control = tokio::time::interval(Duration::from_secs_f64(config.timing.ts_s));
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut housekeeping = tokio::time::interval(Duration::from_secs_f64(HOUSEKEEPING_PERIOD_S));
@@ -214,13 +214,20 @@ pub async fn run(
                 }
             },
             r = io.socket.recv_from(&mut buf) => match r {
-                Ok((n, _)) => match io.link.handle_datagram(now_us(), &buf[..n]) {
-                    Ok(Incoming::Control(m)) => mission.handle_peer(m),
-                    Ok(Incoming::Finished { landed }) => mission.handle_finished(now_s(), landed),
-                    Ok(Incoming::Origin(o)) => mission.handle_origin(o),
-                    Ok(Incoming::Internal) => {}
-                    Err(e) => debug!(error = %e, "peer datagram rejected"),
-                },
+                Ok((n, _)) => {
+                    let incoming = io.link.handle_datagram(now_us(), &buf[..n]);
+                    // A new session in place of the old comes before its first data.
+                    if io.link.take_peer_restart() {
+                        mission.handle_peer_restart();
+                    }
+                    match incoming {
+                        Ok(Incoming::Control(m)) => mission.handle_peer(m),
+                        Ok(Incoming::Finished { landed }) => mission.handle_finished(now_s(), landed),
+                        Ok(Incoming::Origin(o)) => mission.handle_origin(o),
+                        Ok(Incoming::Internal) => {}
+                        Err(e) => debug!(error = %e, "peer datagram rejected"),
+                    }
+                }
                 Err(e) => super::note_peer_socket_error(&mut peer_socket_errors, &e),
             },
         }

@@ -99,7 +99,12 @@ pub async fn run(
     let component = mav::ONBOARD_COMPUTER_COMPONENT;
     let mav = MavIo::connect(&opts.mavlink, 1, component, tlog, clock, signer).await?;
     // The link agrees on the shared configuration, not on the drone's model of its autopilot.
-    let link = PeerSession::new(opts.key.clone(), Role::Drone, &opts.config, clock.now_us());
+    let link = PeerSession::new(
+        opts.key.clone(),
+        Role::Drone,
+        &opts.config,
+        super::peer::os_rng()?,
+    );
     let mut mission = DroneMission::new(
         config,
         uav,
@@ -182,11 +187,18 @@ pub async fn run(
                 }
             },
             r = io.socket.recv_from(&mut buf) => match r {
-                Ok((n, _)) => match io.link.handle_datagram(now_us(), &buf[..n]) {
-                    Ok(Incoming::Control(m)) => mission.handle_peer(m),
-                    Ok(_) => {}
-                    Err(e) => debug!(error = %e, "peer datagram rejected"),
-                },
+                Ok((n, _)) => {
+                    let incoming = io.link.handle_datagram(now_us(), &buf[..n]);
+                    // A new session in place of the old comes before its first data.
+                    if io.link.take_peer_restart() {
+                        mission.handle_peer_restart();
+                    }
+                    match incoming {
+                        Ok(Incoming::Control(m)) => mission.handle_peer(m),
+                        Ok(_) => {}
+                        Err(e) => debug!(error = %e, "peer datagram rejected"),
+                    }
+                }
                 Err(e) => super::note_peer_socket_error(&mut peer_socket_errors, &e),
             },
         }

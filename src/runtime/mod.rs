@@ -7,6 +7,8 @@ pub mod drone;
 pub mod flightlog;
 pub mod mavio;
 pub mod peer;
+#[doc(hidden)]
+pub mod peer_fuzz;
 pub mod sitl;
 
 /// A failed read of the peer socket (an ICMP unreachable from a peer not up yet, a full

@@ -1,9 +1,26 @@
-//! The drone–boat link over UDP: handshake, clock offset, authentication, and the mapping
-//! between the core's [`PeerMessage`] (local seconds) and the wire's [`Body`] (sender µs).
+//! The drone–boat link over UDP: the session handshake, clock offset, authentication, and
+//! the mapping between the core's [`PeerMessage`] (local seconds) and the wire's [`Body`]
+//! (sender µs).
 //!
-//! [`PeerSession`] is the pure part (bytes in, bytes and messages out); the daemons own the
-//! socket and pass what it reads to [`PeerSession::handle_datagram`].
+//! [`PeerSession`] is the pure part (bytes in, bytes and messages out, times given); the
+//! daemons own the socket and pass what it reads to [`PeerSession::handle_datagram`].
+//!
+//! # Sessions (docs/wire.md, "Sessions")
+//!
+//! Each side offers a fresh random nonce in its `Hello` and echoes the newest nonce it has
+//! heard from the other. A side holds a session once it has both nonces and proof that the
+//! other has seen its own: a handshake datagram echoing its current nonce, or a datagram
+//! that checks under the session key the two nonces give (HKDF-SHA256 from the pre-shared
+//! key). Sequence numbers, the replay window and the clock offset belong to the session and
+//! start afresh with it. A nonce that has opened a session is never offered again, so
+//! nothing recorded in an earlier session or flight checks under a later one. A session is
+//! only replaced when a new one is proven, so a replayed `Hello` changes nothing; the
+//! replacement is reported (`take_peer_restart`) and the controllers treat it as a lost link.
 
+use std::collections::VecDeque;
+
+use rand::RngCore;
+use rand::rngs::StdRng;
 use serde::Serialize;
 use tracing::{info, warn};
 
@@ -11,10 +28,11 @@ use crate::config::Config;
 use crate::control::PeerMessage;
 use crate::plan::{PlanarState, TimedPlan};
 use crate::wire::{
-    self, Body, ClockOffset, Hello, Key, MAX_PLAN_STATES, ReplayWindow, Role, WireError,
+    self, Body, ClockOffset, HANDSHAKE_SESSION, Hello, Key, MAX_PLAN_STATES, Nonce, ReplayWindow,
+    Role, WireError,
 };
 
-/// Counters of what the link dropped, by reason.
+/// Counters of what the link dropped, by reason, and of its sessions.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct LinkStats {
     pub received: u64,
@@ -28,6 +46,13 @@ pub struct LinkStats {
     pub rejected_handshake: u64,
     /// Peer times too far in our future or past (`failsafe.peer_time_margin_s`).
     pub rejected_time: u64,
+    /// Datagrams of a session that is not this link's (an earlier flight, a peer before its
+    /// restart, a stale handshake answer).
+    pub rejected_session: u64,
+    /// Sessions established, the first included.
+    pub sessions: u64,
+    /// Sessions that replaced an earlier one: the peer restarted (or lost its session).
+    pub peer_restarts: u64,
 }
 
 impl LinkStats {
@@ -41,6 +66,7 @@ impl LinkStats {
             + self.rejected_role
             + self.rejected_handshake
             + self.rejected_time
+            + self.rejected_session
     }
 }
 
@@ -57,16 +83,45 @@ pub enum Incoming {
     Internal,
 }
 
-/// One end of the link.
-#[derive(Debug)]
-pub struct PeerSession {
+/// An established session: its keys, numbering, replay window and clock.
+#[derive(Clone, Debug)]
+struct Session {
+    own: Nonce,
+    peer: Nonce,
     key: Key,
-    role: Role,
+    id: u64,
+    /// The next sequence number to send.
     seq: u64,
-    hello: Hello,
-    agreed: bool,
     replay: ReplayWindow,
     clock: ClockOffset,
+}
+
+/// A session candidate: a peer nonce heard with our current offer, not yet proven.
+#[derive(Clone, Debug)]
+struct Candidate {
+    peer: Nonce,
+    key: Key,
+    id: u64,
+}
+
+/// How many peer nonces the current offer keeps candidates for: a replayed `Hello` of an
+/// earlier flight does not push out the peer's genuine one.
+const CANDIDATES: usize = 4;
+
+/// One end of the link.
+#[derive(Clone, Debug)]
+pub struct PeerSession {
+    psk: Key,
+    handshake_key: Key,
+    role: Role,
+    hello: Hello,
+    rng: StdRng,
+    /// The nonce this side offers now: fresh, never part of an established session.
+    offer: Nonce,
+    /// Peer nonces heard with `offer`, newest last.
+    candidates: VecDeque<Candidate>,
+    session: Option<Session>,
+    restarted: bool,
     pub stats: LinkStats,
     outbox: Vec<Vec<u8>>,
     /// Peer times more than this [µs] ahead of ours are refused (`failsafe.peer_time_margin_s`).
@@ -95,21 +150,25 @@ pub fn model_hash(config: &Config) -> u64 {
 }
 
 impl PeerSession {
-    /// `first_seq` should grow across restarts (the daemon passes its Unix time in µs).
-    pub fn new(key: Key, role: Role, config: &Config, first_seq: u64) -> Self {
+    /// `rng` draws the handshake nonces: the daemons seed it from the operating system
+    /// (`StdRng::try_from_os_rng`), tests from a number.
+    pub fn new(key: Key, role: Role, config: &Config, mut rng: StdRng) -> Self {
+        let offer = nonce(&mut rng);
         Self {
-            key,
+            handshake_key: key.handshake(),
+            psk: key,
             role,
-            seq: first_seq,
             hello: Hello {
                 algorithm: config.mpc.algorithm,
                 horizon: config.horizon() as u32,
                 ts_us: (config.ts() * 1e6).round() as u32,
                 model_hash: model_hash(config),
             },
-            agreed: false,
-            replay: ReplayWindow::default(),
-            clock: ClockOffset::default(),
+            rng,
+            offer,
+            candidates: VecDeque::new(),
+            session: None,
+            restarted: false,
             stats: LinkStats::default(),
             outbox: Vec::new(),
             future_margin_us: (config.failsafe.peer_time_margin_s * 1e6).round() as i64,
@@ -122,28 +181,50 @@ impl PeerSession {
         }
     }
 
-    /// Whether the handshake has succeeded and a clock offset is known.
+    /// Whether a session stands and its clock offset is known.
     pub fn ready(&self) -> bool {
-        self.agreed && self.clock.offset_us().is_some()
+        self.session
+            .as_ref()
+            .is_some_and(|s| s.clock.offset_us().is_some())
     }
 
+    /// Whether a session stands (the handshake has succeeded).
     pub fn agreed(&self) -> bool {
-        self.agreed
+        self.session.is_some()
+    }
+
+    /// The current session's id, if one stands.
+    pub fn session_id(&self) -> Option<u64> {
+        self.session.as_ref().map(|s| s.id)
     }
 
     /// Peer clock minus ours [µs].
     pub fn offset_us(&self) -> Option<i64> {
-        self.clock.offset_us()
+        self.session.as_ref().and_then(|s| s.clock.offset_us())
     }
 
     /// One-way delay estimate [µs].
     pub fn one_way_delay_us(&self) -> Option<i64> {
-        self.clock.one_way_delay_us()
+        self.session
+            .as_ref()
+            .and_then(|s| s.clock.one_way_delay_us())
     }
 
+    /// Whether a new session has replaced an earlier one since the last call: the peer
+    /// restarted (or lost its session), and what it sent before is of another process.
+    pub fn take_peer_restart(&mut self) -> bool {
+        std::mem::take(&mut self.restarted)
+    }
+
+    /// Queues `body` in the current session (nothing without one): the controllers' and
+    /// the mission's messages, and the clock probes.
     fn push(&mut self, body: &Body) {
-        self.seq += 1;
-        match wire::encode(&self.key, self.role, self.seq, body) {
+        let Some(s) = self.session.as_mut() else {
+            return;
+        };
+        let seq = s.seq;
+        s.seq += 1;
+        match wire::encode(&s.key, self.role, s.id, seq, body) {
             Ok(bytes) => {
                 self.stats.sent += 1;
                 self.outbox.push(bytes);
@@ -152,18 +233,130 @@ impl PeerSession {
         }
     }
 
-    /// Periodic housekeeping at local time `now_us`: hello until agreed, then a clock ping.
-    pub fn handle_timer(&mut self, now_us: i64) {
-        if !self.agreed {
-            let hello = self.hello.clone();
-            self.push(&Body::Hello(hello));
+    /// Queues a handshake datagram (under the handshake key, session 0).
+    fn push_handshake(&mut self, body: &Body) {
+        match wire::encode(&self.handshake_key, self.role, HANDSHAKE_SESSION, 0, body) {
+            Ok(bytes) => {
+                self.stats.sent += 1;
+                self.outbox.push(bytes);
+            }
+            Err(e) => warn!(error = %e, "cannot encode a handshake datagram; not sent"),
         }
+    }
+
+    /// Queues an arbitrary body in the current session, as a buggy or hostile key holder
+    /// might send it (tests of what the receiver refuses).
+    #[doc(hidden)]
+    pub fn push_body(&mut self, body: &Body) {
+        self.push(body);
+    }
+
+    /// Signs raw payload bytes in the current session (handshake key without one) with the
+    /// next sequence number unless `seq` is given: for fuzzing what lies behind the MAC.
+    #[doc(hidden)]
+    pub fn seal_raw(&mut self, role_byte: u8, seq: Option<u64>, payload: &[u8]) -> Vec<u8> {
+        match self.session.as_mut() {
+            Some(s) => {
+                let n = seq.unwrap_or(s.seq);
+                s.seq = s.seq.max(n.saturating_add(1));
+                wire::seal_raw(&s.key, role_byte, s.id, n, payload)
+            }
+            None => wire::seal_raw(
+                &self.handshake_key,
+                role_byte,
+                HANDSHAKE_SESSION,
+                seq.unwrap_or(0),
+                payload,
+            ),
+        }
+    }
+
+    /// Periodic housekeeping at local time `now_us`: hello until a session stands, then a
+    /// clock ping.
+    pub fn handle_timer(&mut self, now_us: i64) {
+        if self.session.is_none() {
+            let hello = self.hello_body(false, String::new(), None);
+            self.push_handshake(&hello);
+        }
+        self.push(&Body::Ping { t1_us: now_us });
+    }
+
+    /// Our handshake datagram: a `Hello`, or an answer (`ack`) to the peer nonce `to`.
+    fn hello_body(&self, ack: bool, reason: String, to: Option<Nonce>) -> Body {
+        let (nonce, echo) = match (&self.session, to) {
+            // The peer's nonce is the session's: it has not heard our answer yet.
+            (Some(s), Some(to)) if to == s.peer => (s.own, Some(to)),
+            (_, Some(to)) => (self.offer, Some(to)),
+            (_, None) => (self.offer, self.candidates.back().map(|c| c.peer)),
+        };
+        let hello = self.hello.clone();
+        if ack {
+            Body::HelloAck {
+                hello,
+                nonce,
+                echo,
+                accepted: reason.is_empty(),
+                reason,
+            }
+        } else {
+            Body::Hello { hello, nonce, echo }
+        }
+    }
+
+    /// The drone's and the boat's nonce, in that order, from ours and the peer's.
+    fn ordered<'a>(&self, own: &'a Nonce, peer: &'a Nonce) -> (&'a Nonce, &'a Nonce) {
+        match self.role {
+            Role::Drone => (own, peer),
+            Role::Boat => (peer, own),
+        }
+    }
+
+    /// Remembers `peer` as a candidate for our current offer; its index.
+    fn add_candidate(&mut self, peer: Nonce) -> usize {
+        if let Some(i) = self.candidates.iter().position(|c| c.peer == peer) {
+            return i;
+        }
+        let (drone, boat) = self.ordered(&self.offer, &peer);
+        let (key, id) = self.psk.session(drone, boat);
+        if self.candidates.len() == CANDIDATES {
+            self.candidates.pop_front();
+        }
+        self.candidates.push_back(Candidate { peer, key, id });
+        self.candidates.len() - 1
+    }
+
+    /// Makes the candidate at `index` the session at local time `now_us`: the peer has shown
+    /// it knows our offer. A fresh nonce is drawn for any later handshake; the first ping
+    /// goes out at once (the peer's proof, and the clock offset one round trip on).
+    fn establish(&mut self, index: usize, now_us: i64) {
+        let Some(c) = self.candidates.remove(index) else {
+            return;
+        };
+        if self.session.is_some() {
+            warn!(session = %format!("{:016x}", c.id), "the peer opened a new session: it restarted");
+            self.restarted = true;
+            self.stats.peer_restarts += 1;
+        } else {
+            info!(session = %format!("{:016x}", c.id), "peer session established");
+        }
+        self.stats.sessions += 1;
+        self.session = Some(Session {
+            own: self.offer,
+            peer: c.peer,
+            key: c.key,
+            id: c.id,
+            seq: 0,
+            replay: ReplayWindow::default(),
+            clock: ClockOffset::default(),
+        });
+        self.offer = nonce(&mut self.rng);
+        self.candidates.clear();
         self.push(&Body::Ping { t1_us: now_us });
     }
 
     /// Queues a control message from the controller (local time → our wire time).
     pub fn send(&mut self, msg: &PeerMessage) {
-        if !self.agreed {
+        if self.session.is_none() {
             return;
         }
         let us = |t: f64| (t * 1e6).round() as i64;
@@ -244,59 +437,99 @@ impl PeerSession {
     /// Takes one received datagram at local time `now_us`. Rejections are counted, logged at
     /// debug level by the caller if wanted, and never stop the session.
     pub fn handle_datagram(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
-        let d = match wire::decode(&self.key, bytes) {
-            Ok(d) => d,
-            Err(e) => {
-                self.count(&e);
-                return Err(e);
-            }
+        let result = self.open(now_us, bytes);
+        if let Err(e) = &result {
+            self.count(e);
+        }
+        result
+    }
+
+    /// Authenticates `bytes` under the key its header names, then acts on it.
+    fn open(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
+        let header = wire::header(bytes)?;
+        if header.role == self.role {
+            return Err(WireError::Role(header.role as u8));
+        }
+        if header.session == HANDSHAKE_SESSION {
+            let d = wire::decode(&self.handshake_key, bytes)?;
+            self.stats.received += 1;
+            return self.handshake(now_us, d.body);
+        }
+        // The current session's, or a candidate's: that proves the peer holds our offer.
+        if self.session.as_ref().is_none_or(|s| s.id != header.session) {
+            let Some(i) = self.candidates.iter().position(|c| c.id == header.session) else {
+                return Err(WireError::Session(header.session));
+            };
+            wire::decode(&self.candidates[i].key, bytes)?;
+            self.establish(i, now_us);
+        }
+        let Some(s) = self.session.as_mut() else {
+            return Err(WireError::Session(header.session));
         };
-        if d.role == self.role {
-            self.stats.rejected_role += 1;
-            return Err(WireError::Role(d.role as u8));
-        }
-        if let Err(e) = self.replay.accept(d.seq) {
-            self.stats.rejected_replay += 1;
-            return Err(e);
-        }
+        let d = wire::decode(&s.key, bytes)?;
+        s.replay.accept(d.seq)?;
         self.stats.received += 1;
-        let offset = self.clock.offset_us();
-        // Peer µs → our seconds.
-        let local = |t_us: i64| offset.map(|o| (t_us - o) as f64 * 1e-6);
-        match d.body {
-            Body::Hello(h) => {
-                let (accepted, reason) = self.compare(&h);
-                if accepted && !self.agreed {
-                    info!(?h, "peer handshake agreed");
-                    self.agreed = true;
-                }
-                let hello = self.hello.clone();
-                self.push(&Body::HelloAck {
-                    hello,
-                    accepted,
-                    reason,
-                });
-                Ok(Incoming::Internal)
-            }
+        self.act(now_us, d.body)
+    }
+
+    /// A handshake datagram (authenticated under the handshake key).
+    fn handshake(&mut self, now_us: i64, body: Body) -> Result<Incoming, WireError> {
+        let (hello, nonce, echo, answer) = match body {
+            Body::Hello { hello, nonce, echo } => (hello, nonce, echo, None),
             Body::HelloAck {
                 hello,
+                nonce,
+                echo,
                 accepted,
                 reason,
-            } => {
-                let (ours, why) = self.compare(&hello);
-                if accepted && ours {
-                    if !self.agreed {
-                        info!("peer handshake agreed");
-                    }
-                    self.agreed = true;
-                    Ok(Incoming::Internal)
-                } else {
-                    self.stats.rejected_handshake += 1;
-                    let reason = if accepted { why } else { reason };
-                    warn!(%reason, "peer refused the handshake: configurations differ");
-                    Err(WireError::Body(format!("handshake refused: {reason}")))
-                }
+            } => (hello, nonce, echo, Some((accepted, reason))),
+            _ => {
+                return Err(WireError::Handshake(
+                    "mission or control data outside a session".into(),
+                ));
             }
+        };
+        let (ours, why) = self.compare(&hello);
+        let refused = match &answer {
+            _ if !ours => Some(why.clone()),
+            Some((false, reason)) => Some(reason.clone()),
+            _ => None,
+        };
+        if answer.is_none() {
+            // Every hello is answered, a refusal with its reason.
+            let ack = self.hello_body(true, if ours { String::new() } else { why }, Some(nonce));
+            self.push_handshake(&ack);
+        }
+        if let Some(reason) = refused {
+            warn!(%reason, "peer handshake refused: configurations differ");
+            return Err(WireError::Handshake(reason));
+        }
+        if self.session.as_ref().is_some_and(|s| s.peer == nonce) {
+            // The peer's nonce is the session's: a repeat, answered above if need be.
+            return Ok(Incoming::Internal);
+        }
+        let i = self.add_candidate(nonce);
+        if echo == Some(self.offer) {
+            self.establish(i, now_us);
+        } else if answer.is_some() && self.session.is_none() {
+            // An answer to an offer we no longer make (or never made): a stale or replayed one.
+            return Err(WireError::Session(HANDSHAKE_SESSION));
+        }
+        Ok(Incoming::Internal)
+    }
+
+    /// A datagram of the current session.
+    fn act(&mut self, now_us: i64, body: Body) -> Result<Incoming, WireError> {
+        let Some(s) = self.session.as_mut() else {
+            return Err(WireError::Handshake("no session".into()));
+        };
+        let offset = s.clock.offset_us();
+        // Peer µs → our seconds.
+        let local = |t_us: i64| offset.map(|o| (t_us - o) as f64 * 1e-6);
+        match body {
+            Body::Hello { .. } | Body::HelloAck { .. } => Err(WireError::Handshake(
+                "a handshake datagram inside a session".into(),
+            )),
             Body::Ping { t1_us } => {
                 self.push(&Body::Pong {
                     t1_us,
@@ -310,17 +543,8 @@ impl PeerSession {
                 t2_us,
                 t3_us,
             } => {
-                self.clock.add(t1_us, t2_us, t3_us, now_us);
+                s.clock.add(t1_us, t2_us, t3_us, now_us);
                 Ok(Incoming::Internal)
-            }
-            // Nothing but the handshake and the clock probes is acted on before the
-            // handshake: neither control data nor a mission message (a recorded `Finished`
-            // replayed into a new flight stopped the boat).
-            _ if !self.agreed => {
-                self.stats.rejected_handshake += 1;
-                Err(WireError::Body(
-                    "mission or control data before the handshake".into(),
-                ))
             }
             Body::Finished { landed } => Ok(Incoming::Finished { landed }),
             Body::Origin {
@@ -336,16 +560,12 @@ impl PeerSession {
                 if o.is_valid() {
                     Ok(Incoming::Origin(o))
                 } else {
-                    self.stats.rejected_malformed += 1;
                     Err(WireError::Body(format!("implausible origin {o:?}")))
                 }
             }
             body => {
-                if let Some(o) = offset
-                    && let Err(e) = self.check_times(&body, now_us + o)
-                {
-                    self.stats.rejected_time += 1;
-                    return Err(e);
+                if let Some(o) = offset {
+                    self.check_times(&body, now_us + o)?;
                 }
                 let Some(msg) = control_message(body, local) else {
                     // No clock offset yet: the data's age is unknown, so it is not used.
@@ -425,9 +645,32 @@ impl PeerSession {
             WireError::BadMac => s.rejected_mac += 1,
             WireError::Replay(_) => s.rejected_replay += 1,
             WireError::Role(_) => s.rejected_role += 1,
-            _ => s.rejected_malformed += 1,
+            WireError::Handshake(_) => s.rejected_handshake += 1,
+            WireError::Time { .. } => s.rejected_time += 1,
+            WireError::Session(_) => s.rejected_session += 1,
+            WireError::Truncated(_)
+            | WireError::BadMagic(_)
+            | WireError::Length { .. }
+            | WireError::Body(_)
+            | WireError::ShortKey(_)
+            | WireError::NonFinite(_) => s.rejected_malformed += 1,
         }
     }
+}
+
+/// The daemons' nonce generator, seeded from the operating system's randomness.
+pub fn os_rng() -> anyhow::Result<StdRng> {
+    use anyhow::Context;
+    use rand::SeedableRng;
+    StdRng::try_from_os_rng()
+        .context("no randomness from the operating system for the link's handshake nonces")
+}
+
+/// A fresh handshake nonce.
+fn nonce(rng: &mut StdRng) -> Nonce {
+    let mut n = Nonce::default();
+    rng.fill_bytes(&mut n);
+    n
 }
 
 fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<PeerMessage> {

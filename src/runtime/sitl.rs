@@ -857,7 +857,7 @@ impl Flood {
                         let body: Vec<u8> = (0..rng.random_range(8..200))
                             .map(|_| rng.random())
                             .collect();
-                        crate::wire::seal_raw(&wrong, crate::wire::Role::Boat as u8, i, &body)
+                        crate::wire::seal_raw(&wrong, crate::wire::Role::Boat as u8, 1, i, &body)
                     }
                     _ => (0..1400).map(|_| rng.random()).collect(),
                 })
