@@ -60,20 +60,25 @@ pub const MIN_KEY_LEN: usize = 16;
 /// its own with the estimated offset.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Body {
-    /// Handshake: what the sender runs, its nonce for this attempt, and the newest nonce it
-    /// has heard from the receiver (`None`: none yet). Repeated until a session stands.
+    /// Handshake: what the sender runs, its nonce for this attempt, the newest nonce it has
+    /// heard from the receiver (`None`: none yet), and its transmit time (a clock probe, as
+    /// `Ping`). Repeated until a session stands.
     Hello {
         hello: Hello,
         nonce: Nonce,
         echo: Option<Nonce>,
+        t1_us: i64,
     },
-    /// Handshake answer: the same, and whether the receiver agrees, and if not why.
+    /// Handshake answer: the same, whether the receiver agrees and if not why, and the
+    /// answer to the hello's clock probe (`[t1, t2, t3]` as in `Pong`; `None` when the
+    /// answer is not to a hello).
     HelloAck {
         hello: Hello,
         nonce: Nonce,
         echo: Option<Nonce>,
         accepted: bool,
         reason: String,
+        pong_us: Option<[i64; 3]>,
     },
     /// Clock probe: the sender's transmit time t1.
     Ping { t1_us: i64 },

@@ -324,8 +324,11 @@ impl Pair {
             .push((self.now_us, self.net.order, to, bytes));
     }
 
+    /// Both links ready, in the same session.
     fn ready(&self) -> bool {
-        self.drone.link.ready() && self.boat.link.ready()
+        self.drone.link.ready()
+            && self.boat.link.ready()
+            && session_of(&self.drone.link) == session_of(&self.boat.link)
     }
 }
 
@@ -376,21 +379,24 @@ fn an_earlier_flight(config: &Config, seed: u64) -> Vec<(To, Vec<u8>)> {
 // ---------------------------------------------------------------------------------------
 // The link alone.
 
-/// The handshake costs at most one round trip more than the old hello-and-ping: with
-/// 40 ms each way, both links are ready within 2 round trips of starting together, and a
-/// drone daemon that starts while the boat's has long been running is ready 2 round trips
-/// after its start (the boat's answer, then the session's first ping).
+/// The handshake costs no round trip more than the old hello-and-ping: its answer carries
+/// the answer to the hello's clock probe, and the first datagram of the session answers the
+/// answer. With 40 ms each way both links are ready one round trip after starting together;
+/// a drone daemon that starts while the boat's has long been running is ready one round
+/// trip after its start and the boat half a round trip later, and the first plan each way
+/// is taken.
 #[test]
-fn the_handshake_adds_at_most_one_round_trip() {
+fn the_handshake_adds_no_round_trip_before_the_first_plan() {
+    const D: i64 = 40_000;
     let config = Config::default();
     let mut p = Pair::new(&config, 1);
-    p.net.delay_us = (40_000, 40_000);
+    p.net.delay_us = (D, D);
     assert!(p.run_until(1_000_000, Pair::ready));
-    assert!(p.now_us <= 4 * 40_000 + TICK_US, "ready at {} µs", p.now_us);
+    assert!(p.now_us <= 2 * D + TICK_US, "ready at {} µs", p.now_us);
 
     // The boat has been up for 3 s with nobody listening; then the drone daemon starts.
     let mut p = Pair::new(&config, 2);
-    p.net.delay_us = (40_000, 40_000);
+    p.net.delay_us = (D, D);
     p.drone.alive = false;
     p.run_for(3_000_000);
     assert!(!p.boat.link.agreed());
@@ -398,15 +404,24 @@ fn the_handshake_adds_at_most_one_round_trip() {
     let start = p.now_us;
     assert!(p.run_until(1_000_000, |p| p.drone.link.ready()));
     assert!(
-        p.now_us - start <= 4 * 40_000 + TICK_US,
-        "drone ready {} µs after its start",
+        p.now_us - start <= 2 * D + TICK_US,
+        "drone ready after {} µs",
         p.now_us - start
     );
-    // The first plan then flows.
+    // Its first plan, sent now, is taken by the boat, and the boat's by the drone.
     let t = p.local_us(To::Drone) as f64 * 1e-6;
     p.drone.link.send(&plan_at(t, 7.0));
-    p.run_for(100_000);
+    assert!(p.run_until(1_000_000, |p| p.boat.link.ready()));
+    assert!(
+        p.now_us - start <= 3 * D + TICK_US,
+        "boat ready after {} µs",
+        p.now_us - start
+    );
+    let t = p.local_us(To::Boat) as f64 * 1e-6;
+    p.boat.link.send(&plan_at(t, 8.0));
+    p.run_for(2 * D);
     assert_eq!(plans_received(&p.boat), vec![7.0]);
+    assert_eq!(plans_received(&p.drone), vec![8.0]);
 }
 
 /// A companion computer without a real-time clock (a Raspberry Pi after a power cut)
@@ -625,6 +640,8 @@ struct StepLog {
     landed: bool,
     /// The drone's link reported a new session in place of the old this step.
     restart_seen: bool,
+    /// Boat control data reached the drone's controller this step.
+    boat_data: bool,
 }
 
 impl Flight {
@@ -672,13 +689,17 @@ impl Flight {
             }
         }
         let mut restart_seen = false;
+        let mut boat_data = false;
         for e in self.pair.drone.inbox.drain(..) {
             match e {
                 Event::Restart => {
                     restart_seen = true;
                     tell_uav_restart(&mut self.uav);
                 }
-                Event::Accepted(Incoming::Control(m)) => self.uav.handle_peer(m),
+                Event::Accepted(Incoming::Control(m)) => {
+                    boat_data = true;
+                    self.uav.handle_peer(m);
+                }
                 _ => {}
             }
         }
@@ -718,15 +739,17 @@ impl Flight {
             penetration: self.geometry.penetration(d, self.vertical.h),
             landed: self.vertical.h <= self.landed_height_m,
             restart_seen,
+            boat_data,
         }
     }
 }
 
-/// The boat daemon restarts in the middle of the drone's descent (dead for 0.3 s, then a
-/// new process with a new clock). The drone's link sees a new session, not a continuation;
-/// from then until the new boat's data arrive the drone counts the link lost and does not
-/// descend; then it lands, never in the unsafe region — every algorithm, on a network that
-/// loses and reorders.
+/// The boat daemon restarts in the middle of the drone's descent: dead for 0.3 s (shorter
+/// than the lost-link limit) or 1.5 s (longer), then a new process with a new clock. The
+/// drone's link sees a new session, not a continuation. The drone counts the link lost from
+/// the restart until the new boat's first data (and, after the long outage, from the limit
+/// on), and does not descend meanwhile; then it lands, never in the unsafe region — every
+/// algorithm, on a network that loses and reorders.
 #[test]
 fn a_boat_restart_mid_descent_is_a_lost_link_then_a_new_session() {
     for algorithm in [
@@ -734,67 +757,82 @@ fn a_boat_restart_mid_descent_is_a_lost_link_then_a_new_session() {
         Algorithm::Distributed,
         Algorithm::Cascading,
     ] {
-        let mut config = Config::default();
-        config.mpc.algorithm = algorithm;
-        let mut f = Flight::new(&config, 10);
-        f.pair.net.loss = 0.05;
-        f.pair.net.delay_us = (10_000, 40_000);
-        let hs = config.safety.hs_m;
-        let mut log = Vec::new();
-        // Fly until the drone is descending below hs, near the boat.
-        while f.pair.now_us < 60_000_000 {
-            let s = f.step();
-            let low = s.h < hs - 1.0;
-            log.push(s);
-            if low {
-                break;
-            }
+        for outage_steps in [6, 30] {
+            boat_restart_mid_descent(algorithm, outage_steps);
         }
-        assert!(
-            log.last().unwrap().h < hs - 1.0,
-            "{algorithm}: never descended"
-        );
-        let killed_at = log.len();
-        f.pair.boat.alive = false;
-        f.usv = None;
-        for _ in 0..6 {
-            log.push(f.step());
-        }
-        f.pair.restart(To::Boat, 1234, 1_700_000_100_000_000);
-        f.usv = Some(UsvController::new(f.params.clone()).unwrap());
-        let mut landed = false;
-        while f.pair.now_us < 90_000_000 && !landed {
-            let s = f.step();
-            landed = s.landed;
-            log.push(s);
-        }
-        assert!(landed, "{algorithm}: did not land after the restart");
-        assert_eq!(f.pair.drone.restarts(), 1, "{algorithm}: restart not seen");
-        // From the new session until the new boat's data: the link counts as lost, no
-        // descent.
-        let restart_step = killed_at + 6;
-        let seen = log.iter().position(|s| s.restart_seen).unwrap();
-        assert!(seen >= restart_step);
-        let lost: Vec<_> = log[seen..].iter().take_while(|s| s.peer_lost).collect();
-        assert!(
-            !lost.is_empty(),
-            "{algorithm}: the restart was not a lost link"
-        );
-        assert!(
-            lost.iter().all(|s| s.w_des >= -1e-9 || s.h > hs),
-            "{algorithm}: descended on a restarted boat's old data"
-        );
-        let worst = log.iter().map(|s| s.penetration).fold(0.0, f64::max);
-        assert!(
-            worst <= SAFE_VIOLATION_M,
-            "{algorithm}: {worst:.3} m into the unsafe region"
-        );
-        eprintln!(
-            "{algorithm}: restart at {:.2} s, new session at {:.2} s, then the link lost for {} steps; landed at {:.2} s",
-            log[restart_step].t_s,
-            log[seen].t_s,
-            lost.len(),
-            log.last().unwrap().t_s
-        );
     }
+}
+
+fn boat_restart_mid_descent(algorithm: Algorithm, outage_steps: usize) {
+    let mut config = Config::default();
+    config.mpc.algorithm = algorithm;
+    let mut f = Flight::new(&config, 10);
+    f.pair.net.loss = 0.05;
+    f.pair.net.delay_us = (10_000, 40_000);
+    let hs = config.safety.hs_m;
+    let mut log = Vec::new();
+    // Fly until the drone is descending below hs, near the boat.
+    while f.pair.now_us < 60_000_000 {
+        let s = f.step();
+        let low = s.h < hs - 1.0;
+        log.push(s);
+        if low {
+            break;
+        }
+    }
+    let case = format!("{algorithm}, {outage_steps}-step outage");
+    assert!(log.last().unwrap().h < hs - 1.0, "{case}: never descended");
+    let killed_at = log.len();
+    f.pair.boat.alive = false;
+    f.usv = None;
+    for _ in 0..outage_steps {
+        log.push(f.step());
+    }
+    f.pair.restart(To::Boat, 1234, 1_700_000_100_000_000);
+    f.usv = Some(UsvController::new(f.params.clone()).unwrap());
+    let mut landed = false;
+    while f.pair.now_us < 90_000_000 && !landed {
+        let s = f.step();
+        landed = s.landed;
+        log.push(s);
+    }
+    assert!(landed, "{case}: did not land after the restart");
+    assert_eq!(f.pair.drone.restarts(), 1, "{case}: restart not seen");
+    let seen = log.iter().position(|s| s.restart_seen).unwrap();
+    assert!(seen >= killed_at + outage_steps);
+    // From the restart until the first step with the new boat's data: lost.
+    let first_data = seen + log[seen..].iter().position(|s| s.boat_data).unwrap();
+    assert!(
+        log[seen..first_data].iter().all(|s| s.peer_lost),
+        "{case}: the restart was not a lost link"
+    );
+    // During the outage: lost once the old data are older than the limit.
+    let limit_steps = (config.failsafe.peer_lost_after_s / config.ts()).round() as usize;
+    assert!(
+        log.get(killed_at + limit_steps + 1..seen)
+            .unwrap_or_default()
+            .iter()
+            .all(|s| s.peer_lost),
+        "{case}: a silent boat was not a lost link"
+    );
+    // Never a descent while lost (below hs).
+    assert!(
+        log.iter()
+            .all(|s| !s.peer_lost || s.w_des >= -1e-9 || s.h > hs),
+        "{case}: descended on a lost link"
+    );
+    let worst = log.iter().map(|s| s.penetration).fold(0.0, f64::max);
+    assert!(
+        worst <= SAFE_VIOLATION_M,
+        "{case}: {worst:.3} m into the unsafe region"
+    );
+    let lost = log[killed_at..].iter().filter(|s| s.peer_lost).count();
+    eprintln!(
+        "{case}: boat dead at {:.2} s, new session at {:.2} s, its data at {:.2} s; \
+         {lost} steps lost; landed at {:.2} s",
+        log[killed_at].t_s,
+        log[seen].t_s,
+        log[first_data].t_s,
+        log.last().unwrap().t_s
+    );
 }

@@ -275,14 +275,15 @@ impl PeerSession {
     /// clock ping.
     pub fn handle_timer(&mut self, now_us: i64) {
         if self.session.is_none() {
-            let hello = self.hello_body(false, String::new(), None);
+            let hello = self.hello_body(Answer::None(now_us), None);
             self.push_handshake(&hello);
         }
         self.push(&Body::Ping { t1_us: now_us });
     }
 
-    /// Our handshake datagram: a `Hello`, or an answer (`ack`) to the peer nonce `to`.
-    fn hello_body(&self, ack: bool, reason: String, to: Option<Nonce>) -> Body {
+    /// Our handshake datagram: a `Hello` probing the clock at `Answer::None`'s time, or an
+    /// answer to the peer nonce `to`.
+    fn hello_body(&self, answer: Answer, to: Option<Nonce>) -> Body {
         let (nonce, echo) = match (&self.session, to) {
             // The peer's nonce is the session's: it has not heard our answer yet.
             (Some(s), Some(to)) if to == s.peer => (s.own, Some(to)),
@@ -290,16 +291,21 @@ impl PeerSession {
             (_, None) => (self.offer, self.candidates.back().map(|c| c.peer)),
         };
         let hello = self.hello.clone();
-        if ack {
-            Body::HelloAck {
+        match answer {
+            Answer::None(t1_us) => Body::Hello {
+                hello,
+                nonce,
+                echo,
+                t1_us,
+            },
+            Answer::To { reason, pong_us } => Body::HelloAck {
                 hello,
                 nonce,
                 echo,
                 accepted: reason.is_empty(),
                 reason,
-            }
-        } else {
-            Body::Hello { hello, nonce, echo }
+                pong_us: Some(pong_us),
+            },
         }
     }
 
@@ -474,15 +480,21 @@ impl PeerSession {
 
     /// A handshake datagram (authenticated under the handshake key).
     fn handshake(&mut self, now_us: i64, body: Body) -> Result<Incoming, WireError> {
-        let (hello, nonce, echo, answer) = match body {
-            Body::Hello { hello, nonce, echo } => (hello, nonce, echo, None),
+        let (hello, nonce, echo, answer, probe) = match body {
+            Body::Hello {
+                hello,
+                nonce,
+                echo,
+                t1_us,
+            } => (hello, nonce, echo, None, Some(t1_us)),
             Body::HelloAck {
                 hello,
                 nonce,
                 echo,
                 accepted,
                 reason,
-            } => (hello, nonce, echo, Some((accepted, reason))),
+                pong_us,
+            } => (hello, nonce, echo, Some((accepted, reason, pong_us)), None),
             _ => {
                 return Err(WireError::Handshake(
                     "mission or control data outside a session".into(),
@@ -492,12 +504,14 @@ impl PeerSession {
         let (ours, why) = self.compare(&hello);
         let refused = match &answer {
             _ if !ours => Some(why.clone()),
-            Some((false, reason)) => Some(reason.clone()),
+            Some((false, reason, _)) => Some(reason.clone()),
             _ => None,
         };
-        if answer.is_none() {
-            // Every hello is answered, a refusal with its reason.
-            let ack = self.hello_body(true, if ours { String::new() } else { why }, Some(nonce));
+        if let Some(t1_us) = probe {
+            // Every hello is answered, a refusal with its reason, and its clock probe too.
+            let reason = if ours { String::new() } else { why };
+            let pong_us = [t1_us, now_us, now_us];
+            let ack = self.hello_body(Answer::To { reason, pong_us }, Some(nonce));
             self.push_handshake(&ack);
         }
         if let Some(reason) = refused {
@@ -511,6 +525,20 @@ impl PeerSession {
         let i = self.add_candidate(nonce);
         if echo == Some(self.offer) {
             self.establish(i, now_us);
+            // An answer echoing our offer answers one of its hellos: its clock probe is
+            // fresh, so the session is ready at once. Our first datagram in it answers the
+            // answer as a pong (the answer's transmit time as t1), which gives the peer its
+            // clock sample with its proof: both ready without a further round trip.
+            if let Some((_, _, Some([t1, t2, t3]))) = answer
+                && let Some(s) = self.session.as_mut()
+            {
+                s.clock.add(t1, t2, t3, now_us);
+                self.push(&Body::Pong {
+                    t1_us: t3,
+                    t2_us: now_us,
+                    t3_us: now_us,
+                });
+            }
         } else if answer.is_some() && self.session.is_none() {
             // An answer to an offer we no longer make (or never made): a stale or replayed one.
             return Err(WireError::Session(HANDSHAKE_SESSION));
@@ -664,6 +692,13 @@ pub fn os_rng() -> anyhow::Result<StdRng> {
     use rand::SeedableRng;
     StdRng::try_from_os_rng()
         .context("no randomness from the operating system for the link's handshake nonces")
+}
+
+/// What a handshake datagram is: a hello (its clock probe's transmit time), or an answer
+/// (the refusal's reason, empty if accepted; the answered probe).
+enum Answer {
+    None(i64),
+    To { reason: String, pong_us: [i64; 3] },
 }
 
 /// A fresh handshake nonce.

@@ -318,6 +318,7 @@ pub fn seeds() -> Vec<Vec<u8>> {
                 hello: hello.clone(),
                 nonce: [9; 16],
                 echo: None,
+                t1_us: 400_000,
             },
         ),
         (
@@ -328,6 +329,7 @@ pub fn seeds() -> Vec<Vec<u8>> {
                 echo: Some([9; 16]),
                 accepted: true,
                 reason: String::new(),
+                pong_us: Some([0, 400_000, 400_000]),
             },
         ),
     ];
