@@ -66,6 +66,10 @@ fn every_fault_ends_safely_and_as_defined() {
             assert_eq!(r.final_phase, "released", "{r:?}");
             assert_eq!(r.exit_cause.as_deref(), Some("pilot_took_over"), "{r:?}");
         }
+        // The boat daemon's restart is a new session on the drone's link, seen once; no
+        // other fault makes one (a delay, a loss or an outage is not a restart).
+        let restarts = u64::from(r.scenario == "boat-restart-mid-descent");
+        assert_eq!(r.peer_restarts, restarts, "{r:?}");
         // Every row ends with the autopilot flying itself: landing, holding, or the pilot's.
         let final_mode = r.final_autopilot_mode.as_deref().unwrap_or("-");
         assert!(

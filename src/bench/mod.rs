@@ -828,6 +828,8 @@ pub struct FaultRow {
     pub final_autopilot_mode: Option<String>,
     /// Why the drone daemon stopped (`drone.exit.cause`).
     pub exit_cause: Option<String>,
+    /// Sessions of the drone's link that replaced another: the boat daemon restarted.
+    pub peer_restarts: u64,
 }
 
 /// Scores one SITL flight.
@@ -927,6 +929,7 @@ pub fn faults(
                 final_phase: s.final_phase.name().to_string(),
                 final_autopilot_mode: s.autopilot_final_mode.clone(),
                 exit_cause: s.drone.exit.as_ref().map(|e| e.cause.name().to_string()),
+                peer_restarts: s.drone.link.peer_restarts,
             })
         })
         .collect()

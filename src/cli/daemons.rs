@@ -170,6 +170,7 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         allow_arm: args.allow_arm,
         heave: None,
         heave_estimate: true,
+        restart_at_s: None,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {

@@ -239,6 +239,12 @@ impl BoatMission {
         }
     }
 
+    /// A fresh controller in place of the old (SITL fault `boat_restart_at_s`: the boat's
+    /// companion computer restarted).
+    pub fn replace_controller(&mut self, usv: UsvController) {
+        self.usv = usv;
+    }
+
     /// The link to the drone opened a new session in place of the old: the drone daemon
     /// restarted, and its plan is dropped until the new session's arrives.
     pub fn handle_peer_restart(&mut self) {

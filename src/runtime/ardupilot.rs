@@ -297,6 +297,7 @@ pub async fn run(
             // The real simulators' deck is the ground: it does not heave.
             heave: None,
             heave_estimate: true,
+            restart_at_s: None,
         },
         boat_socket,
         boat_mavlink.is_none().then_some(hull_tx),

@@ -30,7 +30,7 @@ use nalgebra::Vector3;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
-use tracing::{debug, error, info};
+use tracing::{debug, error, info, warn};
 
 use super::flightlog::{self, JsonLog};
 use super::mavio::{Inbound, MavIo, REOPEN_WINDOW_S, UnixClock};
@@ -79,6 +79,9 @@ pub struct BoatOptions {
     /// Estimate the simulated hull's heave and send it to the drone (false: the drone plans
     /// for a flat deck; for comparison).
     pub heave_estimate: bool,
+    /// SITL fault `boat_restart_at_s`: at this time the link and the controller start
+    /// afresh, as after a restart of the companion computer (the hull keeps its state).
+    pub restart_at_s: Option<f64>,
 }
 
 /// A simulated hull, integrated by the driver between control steps.
@@ -153,12 +156,31 @@ pub async fn run(
         job: None,
         inline_solves: opts.inline_solves,
     };
+    let restart = async {
+        match opts.restart_at_s {
+            Some(t) => tokio::time::sleep_until(start + Duration::from_secs_f64(t)).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(restart);
+    let mut restarted = false;
     while !mission.exiting() {
         tokio::select! {
             biased;
             _ = shutdown.cancelled() => {
                 info!("shutdown requested");
                 mission.handle_exit(now_s(), ExitCause::Shutdown);
+            }
+            _ = &mut restart, if !restarted => {
+                restarted = true;
+                warn!("fault: the boat's link and controller restart");
+                let mut usv = UsvController::new(ControlParams::new(config, driver)?)?;
+                usv.warm_up();
+                mission.replace_controller(usv);
+                let mut link = PeerSession::new(opts.key.clone(), Role::Boat, config, super::peer::os_rng()?);
+                // The old session's counts stay in the report.
+                link.stats = io.link.stats.clone();
+                io.link = link;
             }
             _ = control.tick() => {
                 let t = now_s();

@@ -298,6 +298,7 @@ impl Scenario {
             ("faults.pilot_hold_at_s", f.pilot_hold_at_s),
             ("faults.reboot_at_s", f.reboot_at_s),
             ("faults.daemon_stop_at_s", f.daemon_stop_at_s),
+            ("faults.boat_restart_at_s", f.boat_restart_at_s),
             ("faults.mavlink_closed_at_s", f.mavlink_closed_at_s),
         ] {
             if let Some(v) = v
@@ -605,6 +606,7 @@ pub async fn run(
         signing: boat_signing,
         heave: scenario.boat.heave(),
         heave_estimate: scenario.boat.heave_estimate,
+        restart_at_s: scenario.faults.boat_restart_at_s,
     };
     let boat = tokio::spawn(boat::run(
         boat_opts,

@@ -130,6 +130,11 @@ pub struct AutopilotFaults {
     /// Not the autopilot's: the drone daemon is told to stop at this time, as by SIGTERM or
     /// Ctrl-C (its exit hand-over is what is under test).
     pub daemon_stop_at_s: Option<f64>,
+    /// Not the autopilot's: the boat daemon restarts its link and controller at this time,
+    /// as after a restart of the boat's companion computer (a new link session, a fresh
+    /// controller; the simulated hull keeps its state). The drone must see a new session and
+    /// count the interval as a lost link.
+    pub boat_restart_at_s: Option<f64>,
     /// The daemon reaches the autopilot over TCP (a SITL/router endpoint, `sitl::tcp`) and
     /// the endpoint hangs up at this time, taking the next connection as the first.
     pub mavlink_closed_at_s: Option<f64>,
