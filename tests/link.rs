@@ -402,21 +402,23 @@ fn the_handshake_adds_no_round_trip_before_the_first_plan() {
     assert!(!p.boat.link.agreed());
     p.restart(To::Drone, 99, 1_700_000_003_000_000);
     let start = p.now_us;
-    assert!(p.run_until(1_000_000, |p| p.drone.link.ready()));
-    assert!(
-        p.now_us - start <= 2 * D + TICK_US,
-        "drone ready after {} µs",
-        p.now_us - start
-    );
+    // How long after the drone's start `who`'s link is ready, at most `bound` µs.
+    let ready_within = |p: &mut Pair, who: To, bound: i64| {
+        assert!(p.run_until(1_000_000, |p| match who {
+            To::Drone => p.drone.link.ready(),
+            To::Boat => p.boat.link.ready(),
+        }));
+        let after = p.now_us - start;
+        assert!(
+            after <= bound + TICK_US,
+            "{who:?} ready {after} µs after the start"
+        );
+    };
+    ready_within(&mut p, To::Drone, 2 * D);
     // Its first plan, sent now, is taken by the boat, and the boat's by the drone.
     let t = p.local_us(To::Drone) as f64 * 1e-6;
     p.drone.link.send(&plan_at(t, 7.0));
-    assert!(p.run_until(1_000_000, |p| p.boat.link.ready()));
-    assert!(
-        p.now_us - start <= 3 * D + TICK_US,
-        "boat ready after {} µs",
-        p.now_us - start
-    );
+    ready_within(&mut p, To::Boat, 3 * D);
     let t = p.local_us(To::Boat) as f64 * 1e-6;
     p.boat.link.send(&plan_at(t, 8.0));
     p.run_for(2 * D);

@@ -237,11 +237,9 @@ pub async fn run(
             },
             r = io.socket.recv_from(&mut buf) => match r {
                 Ok((n, _)) => {
-                    let incoming = io.link.handle_datagram(now_us(), &buf[..n]);
-                    // A new session in place of the old comes before its first data.
-                    if io.link.take_peer_restart() {
-                        mission.handle_peer_restart();
-                    }
+                    let incoming = super::take_peer_datagram(&mut io.link, now_us(), &buf[..n], || {
+                        mission.handle_peer_restart()
+                    });
                     match incoming {
                         Ok(Incoming::Control(m)) => mission.handle_peer(m),
                         Ok(Incoming::Finished { landed }) => mission.handle_finished(now_s(), landed),

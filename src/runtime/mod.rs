@@ -11,6 +11,22 @@ pub mod peer;
 pub mod peer_fuzz;
 pub mod sitl;
 
+/// Takes one peer datagram at local time `now_us`: when it opened a new session in place of
+/// the old (the peer restarted), `on_restart` runs first, before the new session's first
+/// data reach the mission.
+pub(crate) fn take_peer_datagram(
+    link: &mut peer::PeerSession,
+    now_us: i64,
+    bytes: &[u8],
+    on_restart: impl FnOnce(),
+) -> Result<peer::Incoming, crate::wire::WireError> {
+    let incoming = link.handle_datagram(now_us, bytes);
+    if link.take_peer_restart() {
+        on_restart();
+    }
+    incoming
+}
+
 /// A failed read of the peer socket (an ICMP unreachable from a peer not up yet, a full
 /// buffer): counted in `count`, logged at the first and every 100th, never fatal — the peer's
 /// staleness is the failsafe.

@@ -252,29 +252,17 @@ pub fn seeds() -> Vec<Vec<u8>> {
         model_hash: super::peer::model_hash(config),
     };
     let state = WireState([1.0, 2.0, 0.5, -0.5]);
+    let plan = Body::Plan {
+        t0_us: 500_000,
+        sent_us: 500_000,
+        committed_until_us: 600_000,
+        revision: 1,
+        answers: 0,
+        states: vec![state; 8],
+    };
     let bodies = [
-        (
-            0u8,
-            Body::Plan {
-                t0_us: 500_000,
-                sent_us: 500_000,
-                committed_until_us: 600_000,
-                revision: 1,
-                answers: 0,
-                states: vec![state; 8],
-            },
-        ),
-        (
-            1,
-            Body::Plan {
-                t0_us: 500_000,
-                sent_us: 500_000,
-                committed_until_us: 600_000,
-                revision: 1,
-                answers: 0,
-                states: vec![state; 8],
-            },
-        ),
+        (0u8, plan.clone()),
+        (1, plan.clone()),
         (
             0,
             Body::BoatState {
