@@ -600,8 +600,8 @@ fn a_future_timestamp_is_refused_and_does_not_freeze_later_plans() {
         p.drone.link.send(&plan_at(t, i as f64));
         p.run_for(50_000);
     }
-    assert_eq!(refused_as_mistimed(&p.boat.link), 1);
     assert_eq!(plans_received(&p.boat), vec![0.0, 1.0, 2.0]);
+    assert_eq!(refused_as_mistimed(&p.boat.link), 1);
 }
 
 // ---------------------------------------------------------------------------------------
