@@ -573,6 +573,7 @@ fn a_man_in_the_middle_flipping_bits_gets_nothing_through() {
         "a forged plan got through"
     );
     let mut unique = got.clone();
+    unique.sort_by(f64::total_cmp);
     unique.dedup();
     assert_eq!(unique.len(), got.len(), "a duplicate was taken twice");
     let refused = p.boat.link.stats.rejected() + p.drone.link.stats.rejected();
