@@ -833,8 +833,8 @@ impl DaemonLink {
 }
 
 /// A thread sending junk datagrams to one address at a fixed rate, in 1 ms bursts: a third
-/// of them random bytes, a third well-formed boat datagrams sealed with a wrong key (each
-/// costs the receiver an HMAC), a third random datagrams of 1400 bytes (a full Ethernet frame).
+/// of them random bytes, a third well-formed boat handshake datagrams sealed with a wrong key
+/// (each costs the receiver an HMAC under its handshake key), a third random datagrams of 1400 bytes (a full Ethernet frame).
 struct Flood {
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
     thread: std::thread::JoinHandle<u64>,
@@ -859,7 +859,13 @@ impl Flood {
                         let body: Vec<u8> = (0..rng.random_range(8..200))
                             .map(|_| rng.random())
                             .collect();
-                        crate::wire::seal_raw(&wrong, crate::wire::Role::Boat as u8, 1, i, &body)
+                        crate::wire::seal_raw(
+                            &wrong,
+                            crate::wire::Role::Boat as u8,
+                            crate::wire::HANDSHAKE_SESSION,
+                            i,
+                            &body,
+                        )
                     }
                     _ => (0..1400).map(|_| rng.random()).collect(),
                 })
