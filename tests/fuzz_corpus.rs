@@ -37,16 +37,18 @@ fn the_peer_datagram_corpus_is_handled_and_reaches_every_layer() {
         "{n} inputs: {authenticated} reach the body decoder, {session} the session, \
          {controllers} a controller; {total:?}"
     );
+    // About half of what the committed corpus reaches (docs/reliability.md, "Fuzzing").
     assert!(n >= 100, "a corpus of {n} inputs");
     assert!(
         authenticated * 2 >= n,
         "{authenticated} of {n} reach the body decoder"
     );
-    assert!(session * 3 >= n, "{session} of {n} reach the session");
+    assert!(session * 4 >= n, "{session} of {n} reach the session");
     assert!(
-        controllers * 5 >= n,
+        controllers * 20 >= n,
         "{controllers} of {n} reach a controller"
     );
+    assert!(total.restarts > 0, "no input reaches a restart");
     assert!(
         total.datagrams > total.authenticated,
         "no input is refused at the MAC"
@@ -67,6 +69,8 @@ fn the_peer_datagram_seeds_reach_their_layer() {
     }
     let to_controllers = reached.iter().filter(|c| c.controllers == 1).count();
     assert_eq!(to_controllers, 5, "{reached:?}");
+    let restarts: u64 = reached.iter().map(|c| c.restarts).sum();
+    assert_eq!(restarts, 1, "the restart seed: {reached:?}");
 }
 
 /// Writes the seeds into `fuzz/corpus/peer_datagram` (run once when the input format

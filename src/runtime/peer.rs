@@ -210,6 +210,12 @@ impl PeerSession {
             .and_then(|s| s.clock.one_way_delay_us())
     }
 
+    /// The nonce this side offers now (for tests and fuzz seeds that prove a candidate).
+    #[doc(hidden)]
+    pub fn offer(&self) -> Nonce {
+        self.offer
+    }
+
     /// Whether a new session has replaced an earlier one since the last call: the peer
     /// restarted (or lost its session), and what it sent before is of another process.
     pub fn take_peer_restart(&mut self) -> bool {

@@ -240,8 +240,9 @@ pub fn run(data: &[u8]) -> Coverage {
     w.coverage
 }
 
-/// Seed inputs: one genuine body of each kind, signed each way (the corpus starts from
-/// these; `tests/fuzz_corpus.rs` writes them with `--ignored`).
+/// Seed inputs: one genuine body of each kind, signed each way, and a hello that proves a
+/// new candidate to the boat (a drone restart). The corpus starts from these;
+/// `tests/fuzz_corpus.rs` writes them with `--ignored`.
 pub fn seeds() -> Vec<Vec<u8>> {
     use crate::wire::{Body, Hello, WireState};
     let config = config();
@@ -312,12 +313,22 @@ pub fn seeds() -> Vec<Vec<u8>> {
         (
             0,
             Body::HelloAck {
-                hello,
+                hello: hello.clone(),
                 nonce: [8; 16],
                 echo: Some([9; 16]),
                 accepted: true,
                 reason: String::new(),
                 pong_us: Some([0, 400_000, 400_000]),
+            },
+        ),
+        // A restarted drone's hello that echoes the boat's current offer: a new session.
+        (
+            1,
+            Body::Hello {
+                hello,
+                nonce: [5; 16],
+                echo: Some(World::new().links[BOAT].offer()),
+                t1_us: 400_000,
             },
         ),
     ];
