@@ -451,12 +451,13 @@ impl ClockOffset {
 
     /// Adds one exchange: t1 local send, t2 peer receive, t3 peer send, t4 local receive [µs].
     /// Returns the sample's (offset, delay). Samples with a negative delay are discarded.
+    /// Times that overflow the arithmetic (only a forged probe has them) are discarded too.
     pub fn add(&mut self, t1: i64, t2: i64, t3: i64, t4: i64) -> Option<(i64, i64)> {
-        let delay = (t4 - t1) - (t3 - t2);
+        let delay = t4.checked_sub(t1)?.checked_sub(t3.checked_sub(t2)?)?;
         if delay < 0 {
             return None;
         }
-        let offset = ((t2 - t1) + (t3 - t4)) / 2;
+        let offset = t2.checked_sub(t1)?.checked_add(t3.checked_sub(t4)?)? / 2;
         if self.samples.len() == Self::KEEP {
             self.samples.pop_front();
         }

@@ -229,7 +229,9 @@ impl PeerSession {
             return;
         };
         let seq = s.seq;
-        s.seq += 1;
+        // Saturating: a session never sends 2⁶⁴ datagrams, but if one did, the repeated last
+        // number would be refused as a replay — a lost link, not an overflow.
+        s.seq = s.seq.saturating_add(1);
         match wire::encode(&s.key, self.role, s.id, seq, body) {
             Ok(bytes) => {
                 self.stats.sent += 1;
@@ -559,7 +561,7 @@ impl PeerSession {
         };
         let offset = s.clock.offset_us();
         // Peer µs → our seconds.
-        let local = |t_us: i64| offset.map(|o| (t_us - o) as f64 * 1e-6);
+        let local = |t_us: i64| offset.map(|o| t_us.saturating_sub(o) as f64 * 1e-6);
         match body {
             Body::Hello { .. } | Body::HelloAck { .. } => Err(WireError::Handshake(
                 "a handshake datagram inside a session".into(),
@@ -599,7 +601,7 @@ impl PeerSession {
             }
             body => {
                 if let Some(o) = offset {
-                    self.check_times(&body, now_us + o)?;
+                    self.check_times(&body, now_us.saturating_add(o))?;
                 }
                 let Some(msg) = control_message(body, local) else {
                     // No clock offset yet: the data's age is unknown, so it is not used.
