@@ -832,7 +832,7 @@ fn boat_restart_mid_descent(algorithm: Algorithm, outage_steps: usize) {
     let lost = log[killed_at..].iter().filter(|s| s.peer_lost).count();
     eprintln!(
         "{case}: boat dead at {:.2} s, new session at {:.2} s, its data at {:.2} s; \
-         {lost} steps lost; landed at {:.2} s",
+         {lost} steps lost; landed at {:.2} s, {worst:.3} m into the unsafe region",
         log[killed_at].t_s,
         log[seen].t_s,
         log[first_data].t_s,
