@@ -264,7 +264,7 @@ impl Pair {
             match r {
                 Ok(i) => {
                     if i != Incoming::Internal {
-                        end.log.push(Event::Accepted(clone_incoming(&i)));
+                        end.log.push(Event::Accepted(i.clone()));
                         end.inbox.push_back(Event::Accepted(i));
                     }
                 }
@@ -329,15 +329,6 @@ impl Pair {
         self.drone.link.ready()
             && self.boat.link.ready()
             && session_of(&self.drone.link) == session_of(&self.boat.link)
-    }
-}
-
-fn clone_incoming(i: &Incoming) -> Incoming {
-    match i {
-        Incoming::Control(m) => Incoming::Control(m.clone()),
-        Incoming::Finished { landed } => Incoming::Finished { landed: *landed },
-        Incoming::Origin(o) => Incoming::Origin(*o),
-        Incoming::Internal => Incoming::Internal,
     }
 }
 

@@ -104,8 +104,21 @@ pub async fn run(
     let driver = DriverOptions {
         solver_time_limit: opts.solver_time_limit,
     };
-    let mut usv = UsvController::new(ControlParams::new(config, driver)?)?;
-    usv.warm_up();
+    // The controller and the link, at start and after the fault `restart_at_s`.
+    let new_controller = || -> anyhow::Result<UsvController> {
+        let mut usv = UsvController::new(ControlParams::new(config, driver)?)?;
+        usv.warm_up();
+        Ok(usv)
+    };
+    let new_link = || -> anyhow::Result<PeerSession> {
+        Ok(PeerSession::new(
+            opts.key.clone(),
+            Role::Boat,
+            config,
+            super::peer::os_rng()?,
+        ))
+    };
+    let usv = new_controller()?;
     let clock = UnixClock::new();
     let (mut hull, mav, plant) = match &opts.mavlink {
         None => {
@@ -138,7 +151,7 @@ pub async fn run(
     let start = tokio::time::Instant::now();
     let now_s = move || start.elapsed().as_secs_f64();
     let now_us = move || start.elapsed().as_micros() as i64;
-    let link = PeerSession::new(opts.key.clone(), Role::Boat, config, super::peer::os_rng()?);
+    let link = new_link()?;
     let mut control = tokio::time::interval(Duration::from_secs_f64(config.timing.ts_s));
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut housekeeping = tokio::time::interval(Duration::from_secs_f64(HOUSEKEEPING_PERIOD_S));
@@ -174,10 +187,8 @@ pub async fn run(
             _ = &mut restart, if !restarted => {
                 restarted = true;
                 warn!("fault: the boat's link and controller restart");
-                let mut usv = UsvController::new(ControlParams::new(config, driver)?)?;
-                usv.warm_up();
-                mission.replace_controller(usv);
-                let mut link = PeerSession::new(opts.key.clone(), Role::Boat, config, super::peer::os_rng()?);
+                mission.replace_controller(new_controller()?);
+                let mut link = new_link()?;
                 // The old session's counts stay in the report.
                 link.stats = io.link.stats.clone();
                 io.link = link;

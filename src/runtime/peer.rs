@@ -71,7 +71,7 @@ impl LinkStats {
 }
 
 /// What one accepted datagram meant to the daemon.
-#[derive(Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Incoming {
     /// Control data for the controller, already in local time.
     Control(PeerMessage),
@@ -232,23 +232,25 @@ impl PeerSession {
         // Saturating: a session never sends 2⁶⁴ datagrams, but if one did, the repeated last
         // number would be refused as a replay — a lost link, not an overflow.
         s.seq = s.seq.saturating_add(1);
-        match wire::encode(&s.key, self.role, s.id, seq, body) {
+        let encoded = wire::encode(&s.key, self.role, s.id, seq, body);
+        self.queue(encoded);
+    }
+
+    /// Queues a handshake datagram (under the handshake key, session 0).
+    fn push_handshake(&mut self, body: &Body) {
+        let encoded = wire::encode(&self.handshake_key, self.role, HANDSHAKE_SESSION, 0, body);
+        self.queue(encoded);
+    }
+
+    /// Puts an encoded datagram in the outbox (a body that cannot be encoded is logged and
+    /// not sent).
+    fn queue(&mut self, encoded: Result<Vec<u8>, WireError>) {
+        match encoded {
             Ok(bytes) => {
                 self.stats.sent += 1;
                 self.outbox.push(bytes);
             }
             Err(e) => warn!(error = %e, "cannot encode a datagram; not sent"),
-        }
-    }
-
-    /// Queues a handshake datagram (under the handshake key, session 0).
-    fn push_handshake(&mut self, body: &Body) {
-        match wire::encode(&self.handshake_key, self.role, HANDSHAKE_SESSION, 0, body) {
-            Ok(bytes) => {
-                self.stats.sent += 1;
-                self.outbox.push(bytes);
-            }
-            Err(e) => warn!(error = %e, "cannot encode a handshake datagram; not sent"),
         }
     }
 
@@ -470,17 +472,20 @@ impl PeerSession {
             return self.handshake(now_us, d.body);
         }
         // The current session's, or a candidate's: that proves the peer holds our offer.
-        if self.session.as_ref().is_none_or(|s| s.id != header.session) {
-            let Some(i) = self.candidates.iter().position(|c| c.id == header.session) else {
-                return Err(WireError::Session(header.session));
-            };
-            wire::decode(&self.candidates[i].key, bytes)?;
-            self.establish(i, now_us);
-        }
+        let d = match self.session.as_ref().filter(|s| s.id == header.session) {
+            Some(s) => wire::decode(&s.key, bytes)?,
+            None => {
+                let Some(i) = self.candidates.iter().position(|c| c.id == header.session) else {
+                    return Err(WireError::Session(header.session));
+                };
+                let d = wire::decode(&self.candidates[i].key, bytes)?;
+                self.establish(i, now_us);
+                d
+            }
+        };
         let Some(s) = self.session.as_mut() else {
             return Err(WireError::Session(header.session));
         };
-        let d = wire::decode(&s.key, bytes)?;
         s.replay.accept(d.seq)?;
         self.stats.received += 1;
         self.act(now_us, d.body)

@@ -201,6 +201,12 @@ fn key() -> Key {
     Key::new(&[7u8; 32]).expect("32-byte key")
 }
 
+/// The handshake key derived from [`key`] (once: HKDF is not free per record).
+fn handshake_key() -> &'static Key {
+    static KEY: OnceLock<Key> = OnceLock::new();
+    KEY.get_or_init(|| key().handshake())
+}
+
 /// Runs one fuzz input in a fresh world: never panics, whatever the bytes.
 pub fn run(data: &[u8]) -> Coverage {
     let mut w = World::new();
@@ -221,7 +227,7 @@ pub fn run(data: &[u8]) -> Coverage {
             0 => payload.to_vec(),
             1 => w.links[from].seal_raw(role, None, payload),
             2 => crate::wire::seal_raw(
-                &key().handshake(),
+                handshake_key(),
                 role,
                 crate::wire::HANDSHAKE_SESSION,
                 0,
