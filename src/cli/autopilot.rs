@@ -12,9 +12,19 @@ use super::*;
 
 #[derive(clap::Args, Debug)]
 pub struct AutopilotArgs {
-    /// UDP address to listen on; replies go to whoever spoke last.
-    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14550")]
+    /// UDP address to listen on. Every address that sends it a valid MAVLink frame becomes a
+    /// client with a telemetry stream of its own; replies go to the client that asked.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14580")]
     listen: std::net::SocketAddr,
+    /// Also send to udp:HOST:PORT from the start, before it says anything (as
+    /// `sim_vehicle.py --out` and PX4's 14550 link do): how a ground station that listens, such
+    /// as QGroundControl or MAVSDK on udpin://:14550, finds the vehicle. May be repeated.
+    #[arg(long = "out", value_name = "udp:HOST:PORT", value_parser = parse_out)]
+    out: Vec<std::net::SocketAddr>,
+    /// Start on the ground at the scenario's start position, disarmed, instead of hovering
+    /// armed at its start height (for a ground station's arm and take-off).
+    #[arg(long)]
+    on_ground: bool,
     /// Scenario file for the drone's start, wind and noise [default: built-in thesis scenario].
     #[arg(long, value_name = "F")]
     scenario: Option<PathBuf>,
@@ -34,6 +44,22 @@ pub struct AutopilotArgs {
     json: bool,
     #[command(flatten)]
     signing: SigningArgs,
+}
+
+/// `--out udp:HOST:PORT` (also `udpout:` or a bare `HOST:PORT`), resolved once.
+fn parse_out(s: &str) -> Result<std::net::SocketAddr, String> {
+    use std::net::ToSocketAddrs;
+    let addr = s
+        .strip_prefix("udp:")
+        .or_else(|| s.strip_prefix("udpout:"))
+        .unwrap_or(s);
+    if addr.starts_with("tcp") || addr.starts_with("serial") {
+        return Err(format!("{s}: only UDP outputs are supported (udp:HOST:PORT)"));
+    }
+    addr.to_socket_addrs()
+        .map_err(|e| format!("{s}: not a UDP address HOST:PORT ({e})"))?
+        .next()
+        .ok_or_else(|| format!("{s}: {addr} resolves to no address"))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -76,8 +102,17 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
             return anyhow::Ok(());
         }
         eprintln!("simulated autopilot listening on {}", socket.local_addr()?);
+        for out in &args.out {
+            eprintln!("sending to {out}");
+        }
         let (mut setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
         setup.signing = signing;
+        setup.outputs = args.out.clone();
+        if args.on_ground {
+            setup.start.pos.z = 0.0;
+            setup.start.on_surface = true;
+            setup.armed = false;
+        }
         let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
         let (truth_tx, _truth_rx) =
             tokio::sync::watch::channel(rendezvous::sitl::autopilot::Truth {

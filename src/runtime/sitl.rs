@@ -1006,6 +1006,7 @@ pub fn autopilot_setup(config: &Config, scenario: &Scenario) -> (AutopilotSetup,
         arducopter_climb: scenario.autopilot == Autopilot::Ardupilot
             && scenario.drone.climb_response == ClimbResponse::Arducopter,
         autopilot_params: params,
+        outputs: Vec::new(),
     };
     let boat = enu_to_ned([
         scenario.boat.position_m[0],

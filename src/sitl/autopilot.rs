@@ -4,14 +4,23 @@
 //! MAV_CMD_SET_MESSAGE_INTERVAL, mode changes, arming, COMMAND_ACK, SET_ATTITUDE_TARGET with
 //! the profile's thrust semantics, and the profile's loss-of-setpoint behaviour.
 
+// Ground stations still send the superseded REQUEST_DATA_STREAM, SET_MODE and
+// MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, and the real autopilots still answer them.
+#![allow(deprecated)]
+
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::{
-    ATTITUDE_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavLandedState, MavMessage, MavModeFlag,
-    MavResult, MavState, MavType, MavVtolState,
+    ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, AttitudeTargetTypemask,
+    BATTERY_STATUS_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
+    GPS_RAW_INT_DATA, GpsFixType, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA,
+    MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState, MavBatteryFunction,
+    MavBatteryType, MavCmd, MavDataStream, MavFrame, MavLandedState, MavMessage, MavModeFlag,
+    MavParamType, MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor,
+    MavType, MavVtolState, PARAM_VALUE_DATA, PROTOCOL_VERSION_DATA, SYS_STATUS_DATA,
+    SYSTEM_TIME_DATA, VFR_HUD_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
@@ -23,6 +32,8 @@ use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, info, warn};
 
+use super::flight::{FlightMode, Guidance, Limits, ModeRefusal};
+use super::gcs;
 use super::plant::{DroneCommand, DroneParams, DroneState, Surface, ThrustCommand};
 use crate::mav::{Autopilot, Mode, ThrustProfile, euler_of};
 
@@ -56,24 +67,59 @@ pub struct AutopilotSetup {
     /// simulation has the behaviour (`default_params`, laid over by the scenario's
     /// `[autopilot_params]`). `thrust` must be made from them ([`thrust_of`]).
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
+    /// Fixed outputs (`rendezvous autopilot --out`): sent to from the start, as
+    /// `sim_vehicle.py --out` and PX4's ground-station link do, beside every address that
+    /// speaks to the socket.
+    pub outputs: Vec<SocketAddr>,
 }
 
 /// This simulated autopilot's own parameter values (ArduCopter 4.6's and PX4's defaults),
 /// kept apart from the daemon's assumptions in `mav::ThrustProfile::new` so that a mismatch
 /// between the two can fail a test.
 pub fn default_params(a: Autopilot) -> std::collections::BTreeMap<String, f32> {
-    let table: &[(&str, f32)] = match a {
+    param_table(a)
+        .iter()
+        .map(|(k, v, _)| (k.to_string(), *v))
+        .collect()
+}
+
+/// Name, default and MAVLink type of each parameter: those the profile's simulated
+/// behaviour obeys (thrust semantics, setpoint timeouts, climb shaping, take-off, return and
+/// landing speeds and heights), with the real autopilots' defaults and types.
+fn param_table(a: Autopilot) -> &'static [(&'static str, f32, MavParamType)] {
+    const R: MavParamType = MavParamType::MAV_PARAM_TYPE_REAL32;
+    const I32: MavParamType = MavParamType::MAV_PARAM_TYPE_INT32;
+    const I16: MavParamType = MavParamType::MAV_PARAM_TYPE_INT16;
+    match a {
         Autopilot::Ardupilot => &[
-            ("WPNAV_SPEED_UP", 250.0),
-            ("WPNAV_SPEED_DN", 150.0),
-            ("WPNAV_ACCEL_Z", 100.0),
-            ("PSC_JERK_Z", 5.0),
-            ("GUID_OPTIONS", 0.0),
-            ("GUID_TIMEOUT", 3.0),
+            ("WPNAV_SPEED_UP", 250.0, R),
+            ("WPNAV_SPEED_DN", 150.0, R),
+            ("WPNAV_ACCEL_Z", 100.0, R),
+            ("WPNAV_SPEED", 1000.0, R),
+            ("PSC_JERK_Z", 5.0, R),
+            ("GUID_OPTIONS", 0.0, I32),
+            ("GUID_TIMEOUT", 3.0, R),
+            ("RTL_ALT", 1500.0, I32),
+            ("LAND_SPEED", 50.0, I16),
         ],
-        Autopilot::Px4 => &[("MPC_THR_HOVER", 0.5), ("COM_OF_LOSS_T", 1.0)],
-    };
-    table.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+        Autopilot::Px4 => &[
+            ("MPC_THR_HOVER", 0.5, R),
+            ("COM_OF_LOSS_T", 1.0, R),
+            ("COM_DISARM_LAND", 2.0, R),
+            ("MIS_TAKEOFF_ALT", 2.5, R),
+            ("MPC_TKO_SPEED", 1.5, R),
+            ("MPC_LAND_SPEED", 0.7, R),
+            ("MPC_XY_CRUISE", 5.0, R),
+            ("MPC_Z_VEL_MAX_UP", 3.0, R),
+            ("MPC_Z_VEL_MAX_DN", 1.5, R),
+            ("RTL_RETURN_ALT", 60.0, R),
+        ],
+    }
+}
+
+/// The MAVLink types of `a`'s parameters.
+fn param_types(a: Autopilot) -> Vec<(&'static str, MavParamType)> {
+    param_table(a).iter().map(|(k, _, t)| (*k, *t)).collect()
 }
 
 /// How this autopilot reads the thrust field, from its parameters.
@@ -147,16 +193,6 @@ fn within(window: Option<[f64; 2]>, t: f64) -> bool {
     window.is_some_and(|[a, b]| t >= a && t < b)
 }
 
-impl AutopilotSetup {
-    /// ArduPilot GUID_TIMEOUT 3 s; PX4 COM_OF_LOSS_T 1 s.
-    pub fn setpoint_timeout_s(&self) -> f64 {
-        match self.autopilot {
-            Autopilot::Ardupilot => 3.0,
-            Autopilot::Px4 => 1.0,
-        }
-    }
-}
-
 /// What the autopilot knows, shared with the orchestrator for scoring.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Truth {
@@ -192,6 +228,11 @@ pub struct StreamStats {
     pub statustext: Vec<String>,
     /// With signing: what the autopilot signed, accepted and refused.
     pub signing: Option<crate::signing::SigningStats>,
+    /// Every command received, by name (REQUEST_MESSAGE and SET_MESSAGE_INTERVAL with the
+    /// message id, e.g. `MAV_CMD_REQUEST_MESSAGE(148)`): how often a client asked.
+    pub commands: std::collections::BTreeMap<String, u64>,
+    /// MAVLink 1 frames taken.
+    pub mavlink1_frames: u64,
 }
 
 impl StreamStats {
@@ -215,7 +256,17 @@ impl StreamStats {
         if sp.type_mask != crate::mav::setpoint_type_mask() {
             self.wrong_type_mask += 1;
         }
-        let usable = sp.q.iter().all(|v| v.is_finite()) && sp.thrust.is_finite() && norm >= 0.5;
+        let mask = sp.type_mask;
+        let attitude_ok = mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+            || (sp.q.iter().all(|v| v.is_finite()) && norm >= 0.5);
+        let thrust_ok = mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+            || sp.thrust.is_finite();
+        let rates_ok = [sp.body_roll_rate, sp.body_pitch_rate, sp.body_yaw_rate]
+            .iter()
+            .all(|r| r.is_finite());
+        let usable = attitude_ok && thrust_ok && rates_ok;
         if !usable {
             self.unusable_setpoints += 1;
         }
@@ -263,13 +314,92 @@ pub struct SetpointGap {
     pub missed: u64,
 }
 
-struct Rates {
-    position_interval_s: f64,
-    attitude_interval_s: f64,
-    next_position: f64,
-    next_attitude: f64,
-    next_heartbeat: f64,
-    next_ext: f64,
+/// Where a reply goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Dest {
+    /// The client whose frame it answers.
+    Sender,
+    /// Every client (a parameter changed, a STATUSTEXT, home moved).
+    All,
+}
+
+/// What SET_ATTITUDE_TARGET asks for, after its type_mask.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Setpoint {
+    /// Roll, pitch, yaw [rad], unless the mask ignores the attitude.
+    attitude: Option<(f64, f64, f64)>,
+    /// Body rates [rad/s] the mask does not ignore.
+    rates: [Option<f64>; 3],
+    /// Unless the mask ignores the thrust.
+    thrust: Option<ThrustCommand>,
+}
+
+/// The attitude the autopilot is holding for the external setpoints: the last attitude given,
+/// moved on by the body rates given (small angles: body rates as Euler rates).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Held {
+    angles: Vector3<f64>,
+    thrust: ThrustCommand,
+}
+
+/// A command as COMMAND_LONG or COMMAND_INT carry it.
+#[derive(Clone, Copy, Debug)]
+struct Command {
+    command: MavCmd,
+    /// param1..param7 (COMMAND_INT: x and y as integers in [`Command::xy_e7`], z as param7).
+    p: [f32; 7],
+    /// COMMAND_INT's x and y [degE7].
+    xy_e7: Option<(i32, i32)>,
+    frame: Option<MavFrame>,
+}
+
+impl Command {
+    /// Latitude and longitude [degE7] of params 5 and 6, unless NaN (COMMAND_LONG) or
+    /// INT32_MAX (COMMAND_INT: "not set").
+    fn lat_lon_e7(&self) -> Option<(i32, i32)> {
+        match self.xy_e7 {
+            Some((x, y)) if x != i32::MAX && y != i32::MAX && !(x == 0 && y == 0) => Some((x, y)),
+            Some(_) => None,
+            None if self.p[4].is_finite() && self.p[5].is_finite() => Some((
+                (f64::from(self.p[4]) * 1e7).round() as i32,
+                (f64::from(self.p[5]) * 1e7).round() as i32,
+            )),
+            None => None,
+        }
+    }
+}
+
+/// ArduPilot's DISARM magic: disarm even in flight.
+const FORCE_DISARM: f32 = 21196.0;
+/// The battery: 4S LiPo, 5.2 Ah.
+const BATTERY_MAH: f64 = 5200.0;
+
+/// The simulated autopilot's whole state.
+struct Sim {
+    setup: AutopilotSetup,
+    params: gcs::Params,
+    thrust: ThrustProfile,
+    climb_shaper: super::plant::ArducopterClimb,
+    state: DroneState,
+    guidance: Guidance,
+    armed: bool,
+    /// Home, NED [m] in the autopilot's frame.
+    home: Vector3<f64>,
+    last_setpoint: Option<(f64, Setpoint)>,
+    held: Option<Held>,
+    clients: gcs::Clients,
+    stats: StreamStats,
+    seq: u8,
+    second_seq: u8,
+    rng: ChaCha8Rng,
+    gust: Vector3<f64>,
+    /// The position/velocity error of the estimate, drawn with every LOCAL_POSITION_NED
+    /// and held between (so that every message of a tick tells the same estimate).
+    noise: [f64; 6],
+    on_surface_since: Option<f64>,
+    battery_used_mah: f64,
+    /// time_boot_ms counts from here (moves on a reboot).
+    boot_t: f64,
 }
 
 /// Runs the autopilot until `shutdown`. `deck` gives the boat deck's state for contact.
@@ -283,53 +413,14 @@ pub async fn run(
     let socket = Arc::new(socket);
     let start = tokio::time::Instant::now();
     let now_s = || start.elapsed().as_secs_f64();
-    let mut state = setup.start;
-    let mut mode = setup.start_mode;
-    let mut armed = setup.armed;
-    let mut peer: Option<SocketAddr> = None;
-    let mut last_setpoint: Option<(f64, DroneCommand)> = None;
-    // The shaping limits from this autopilot's own table (cm/s² and m/s³, as ArduCopter).
-    let table = |n: &str, default: f64| {
-        setup
-            .autopilot_params
-            .get(n)
-            .map_or(default, |v| f64::from(*v))
-    };
-    let mut climb_shaper = super::plant::ArducopterClimb::with_limits(
-        -setup.start.vel.z,
-        table("WPNAV_ACCEL_Z", 100.0) / 100.0,
-        table("PSC_JERK_Z", super::plant::ArducopterClimb::JERK_MAX_MPS3),
-    );
-    let mut stats = StreamStats {
-        min_thrust: f32::MAX,
-        max_thrust: f32::MIN,
-        started: Some(start.into_std()),
-        ..Default::default()
-    };
-    let mut seq: u8 = 0;
-    let mut second_seq: u8 = 0;
-    let mut rng = ChaCha8Rng::seed_from_u64(setup.seed);
-    let mut gust = Vector3::zeros();
-    let mut on_surface_since: Option<f64> = None;
-    let mut rates = Rates {
-        position_interval_s: 0.25,
-        attitude_interval_s: 0.25,
-        next_position: 0.0,
-        next_attitude: 0.0,
-        next_heartbeat: 0.0,
-        next_ext: 0.0,
-    };
-    let mut signer = setup.signing.as_ref().map(|s| s.signer());
+    let mut sim = Sim::new(setup, start.into_std());
+    let mut signer = sim.setup.signing.as_ref().map(|s| s.signer());
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_millis(2));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut sim_t = 0.0;
-    let timeout = setup.setpoint_timeout_s();
-    let home_yaw = setup.start.angles.z;
-    let faults = setup.faults.clone();
+    let faults = sim.setup.faults.clone();
     let (mut pilot_done, mut reboot_done) = (false, false);
-    // time_boot_ms counts from here (moves on a reboot).
-    let mut boot_t = 0.0;
 
     loop {
         tokio::select! {
@@ -337,260 +428,1120 @@ pub async fn run(
             _ = shutdown.cancelled() => break,
             _ = tick.tick() => {
                 let t = now_s();
+                let mut out: Vec<(SocketAddr, MavMessage)> = Vec::new();
                 if let Some(at) = faults.pilot_hold_at_s.filter(|at| !pilot_done && t >= *at) {
                     warn!(at, "SITL fault: the pilot switches to position hold");
-                    mode = Mode::Hold;
+                    sim.guidance = Guidance::enter(FlightMode::Hold, &sim.state);
                     pilot_done = true;
                 }
                 if let Some(at) = faults.reboot_at_s.filter(|at| !reboot_done && t >= *at) {
                     warn!(at, "SITL fault: autopilot MAVLink restart");
-                    seq = 0;
-                    boot_t = t;
-                    rates = Rates {
-                        position_interval_s: 0.25,
-                        attitude_interval_s: 0.25,
-                        next_position: t,
-                        next_attitude: t,
-                        next_heartbeat: t,
-                        next_ext: t,
-                    };
+                    sim.seq = 0;
+                    sim.boot_t = t;
+                    sim.clients.reset(sim.setup.autopilot, t);
                     reboot_done = true;
                 }
-                // Loss of setpoints while in the external mode: the profile's failsafe.
-                let fresh = last_setpoint.filter(|(ts, _)| t - ts <= timeout);
-                if mode == Mode::External && fresh.is_none() && last_setpoint.is_some() {
-                    match setup.autopilot {
-                        Autopilot::Px4 => {
-                            warn!("SITL(PX4): offboard setpoints lost for {timeout} s, switching to Hold");
-                            mode = Mode::Hold;
-                        }
-                        Autopilot::Ardupilot => {}
-                    }
-                }
                 let deck_now = *deck.borrow();
-                while sim_t + 1e-3 <= t {
-                    let mut cmd = command_for(mode, armed, fresh.map(|f| f.1), &state, home_yaw, &setup);
-                    // ArduCopter's position controller between the climb demand and the
-                    // vehicle, when the scenario asks for it.
-                    if let (true, ThrustCommand::ClimbRate(w)) = (setup.arducopter_climb, cmd.thrust) {
-                        cmd.thrust = ThrustCommand::ClimbRate(climb_shaper.step(w, 1e-3));
+                let texts = sim.fly(t, &mut sim_t, &deck_now);
+                for text in texts {
+                    for c in &sim.clients.list {
+                        out.push((c.addr, text.clone()));
                     }
-                    let w = wind(&setup, &mut gust, &mut rng);
-                    state.step(&setup.params, &cmd, w, &deck_now, 1e-3);
-                    sim_t += 1e-3;
                 }
-                if state.on_surface {
-                    let since = *on_surface_since.get_or_insert(t);
-                    if armed && mode == Mode::Land && t - since > 1.0 {
-                        info!("SITL: landed, disarming");
-                        armed = false;
+                truth.send_replace(Truth {
+                    t_s: t,
+                    drone: sim.state,
+                    mode: Mode::of(sim.setup.autopilot, sim.guidance.mode.custom_mode(sim.setup.autopilot)),
+                    armed: sim.armed,
+                });
+                for (to, msg, from_second) in sim.telemetry(t) {
+                    if from_second {
+                        send(&socket, to, SECOND_VEHICLE_SYSTEM_ID, &mut sim.second_seq, &msg, None).await;
+                        sim.stats.second_vehicle_frames += 1;
+                    } else {
+                        out.push((to, msg));
                     }
-                } else {
-                    on_surface_since = None;
                 }
-                truth.send_replace(Truth { t_s: t, drone: state, mode, armed });
-                if let Some(to) = peer {
-                    let spoofing = within(faults.spoofed_position_s, t);
-                    let second = within(faults.second_vehicle_s, t);
-                    for msg in telemetry(t, boot_t, &mut rates, &state, mode, armed, &setup, &mut rng) {
-                        send(&socket, to, setup.system_id, &mut seq, &msg, signer.as_mut()).await;
-                        if second {
-                            let other = match &msg {
-                                MavMessage::HEARTBEAT(h) => Some(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                                    custom_mode: Mode::Hold.custom_mode(setup.autopilot),
-                                    base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                    ..*h
-                                })),
-                                MavMessage::LOCAL_POSITION_NED(p) => Some(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                                    y: p.y + 10.0,
-                                    vx: 0.0,
-                                    vy: 0.0,
-                                    vz: 0.0,
-                                    ..*p
-                                })),
-                                MavMessage::ATTITUDE(a) => Some(MavMessage::ATTITUDE(ATTITUDE_DATA { yaw: a.yaw + 1.0, ..*a })),
-                                _ => None,
-                            };
-                            if let Some(other) = other {
-                                send(&socket, to, SECOND_VEHICLE_SYSTEM_ID, &mut second_seq, &other, None).await;
-                                stats.second_vehicle_frames += 1;
-                            }
-                        }
-                        if let (true, MavMessage::LOCAL_POSITION_NED(p)) = (spoofing, &msg) {
-                            let spoof = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                                x: p.x + 3.0,
-                                ..*p
-                            });
-                            send(&socket, to, setup.system_id, &mut seq, &spoof, None).await;
-                            stats.spoofed_frames += 1;
-                        }
+                for (to, msg) in out {
+                    let spoof = matches!(msg, MavMessage::LOCAL_POSITION_NED(_)) && within(faults.spoofed_position_s, t);
+                    send(&socket, to, sim.setup.system_id, &mut sim.seq, &msg, signer.as_mut()).await;
+                    if let (true, MavMessage::LOCAL_POSITION_NED(p)) = (spoof, &msg) {
+                        let spoofed = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA { x: p.x + 3.0, ..*p });
+                        send(&socket, to, sim.setup.system_id, &mut sim.seq, &spoofed, None).await;
+                        sim.stats.spoofed_frames += 1;
                     }
                 }
             }
             r = socket.recv_from(&mut buf) => {
                 let (n, from) = r?;
-                peer = Some(from);
+                let t = now_s();
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                let mut replies = Vec::new();
                 loop {
-                    let parsed = read_checked(&mut reader, signer.as_mut());
-                    match parsed {
+                    match read_frame(&mut reader, signer.as_mut()) {
                         Ok(None) => {}
-                        Ok(Some(msg)) => {
-                            let reply = handle(
-                                msg,
-                                &setup,
-                                now_s(),
-                                &mut mode,
-                                &mut armed,
-                                &mut last_setpoint,
-                                &mut rates,
-                                &mut stats,
-                            );
-                            if let Some(reply) = reply {
-                                send(&socket, from, setup.system_id, &mut seq, &reply, signer.as_mut()).await;
+                        Ok(Some((header, msg, version))) => {
+                            sim.clients.heard(sim.setup.autopilot, from, t);
+                            if version == MavlinkVersion::V1 {
+                                sim.stats.mavlink1_frames += 1;
+                            }
+                            for (dest, reply) in sim.handle(header, msg, from, t) {
+                                match dest {
+                                    Dest::Sender => replies.push((from, reply)),
+                                    Dest::All => replies.extend(sim.clients.list.iter().map(|c| (c.addr, reply.clone()))),
+                                }
                             }
                         }
                         Err(mavlink::error::MessageReadError::Io(_)) => break,
                         Err(e) => {
-                            stats.parse_errors += 1;
+                            sim.stats.parse_errors += 1;
                             debug!(error = %e, "unparsable MAVLink input");
                             break;
                         }
                     }
                 }
+                for (to, reply) in replies {
+                    send(&socket, to, sim.setup.system_id, &mut sim.seq, &reply, signer.as_mut()).await;
+                }
             }
         }
     }
-    stats.signing = signer.map(|s| s.stats());
-    Ok(stats)
+    sim.stats.signing = signer.map(|s| s.stats());
+    Ok(sim.stats)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn handle(
-    msg: MavMessage,
-    setup: &AutopilotSetup,
-    t: f64,
-    mode: &mut Mode,
-    armed: &mut bool,
-    last_setpoint: &mut Option<(f64, DroneCommand)>,
-    rates: &mut Rates,
-    stats: &mut StreamStats,
-) -> Option<MavMessage> {
-    match msg {
-        MavMessage::STATUSTEXT(st) => {
-            if stats.statustext.len() < 200 {
-                stats.statustext.push(crate::mav::statustext_text(&st));
-            }
-            None
+impl Sim {
+    fn new(setup: AutopilotSetup, started: std::time::Instant) -> Self {
+        let a = setup.autopilot;
+        let params = gcs::Params::new(a, &setup.autopilot_params, &param_types(a));
+        let get = |n: &str, d: f64| params.get(n).unwrap_or(d);
+        let climb_shaper = super::plant::ArducopterClimb::with_limits(
+            -setup.start.vel.z,
+            get("WPNAV_ACCEL_Z", 100.0) / 100.0,
+            get("PSC_JERK_Z", super::plant::ArducopterClimb::JERK_MAX_MPS3),
+        );
+        let mode = match setup.start_mode {
+            Mode::External => FlightMode::Attitude,
+            Mode::Land => FlightMode::Land,
+            Mode::Hold | Mode::Other(_) => FlightMode::Hold,
+        };
+        Self {
+            thrust: setup.thrust,
+            climb_shaper,
+            state: setup.start,
+            guidance: Guidance::enter(mode, &setup.start),
+            armed: setup.armed,
+            home: setup.start.pos,
+            last_setpoint: None,
+            held: None,
+            clients: gcs::Clients::new(a, &setup.outputs, 0.0),
+            stats: StreamStats {
+                min_thrust: f32::MAX,
+                max_thrust: f32::MIN,
+                started: Some(started),
+                ..Default::default()
+            },
+            seq: 0,
+            second_seq: 0,
+            rng: ChaCha8Rng::seed_from_u64(setup.seed),
+            gust: Vector3::zeros(),
+            noise: [0.0; 6],
+            on_surface_since: None,
+            battery_used_mah: 0.0,
+            boot_t: 0.0,
+            params,
+            setup,
         }
-        MavMessage::SET_ATTITUDE_TARGET(sp) => {
-            if sp.target_system != setup.system_id {
-                return None;
+    }
+
+    fn param(&self, name: &str, default: f64) -> f64 {
+        self.params.get(name).unwrap_or(default)
+    }
+
+    /// How long without an attitude target before the profile's failsafe [s]: ArduPilot
+    /// GUID_TIMEOUT, PX4 COM_OF_LOSS_T.
+    fn setpoint_timeout_s(&self) -> f64 {
+        match self.setup.autopilot {
+            Autopilot::Ardupilot => self.param("GUID_TIMEOUT", 3.0),
+            Autopilot::Px4 => self.param("COM_OF_LOSS_T", 1.0),
+        }
+    }
+
+    fn limits(&self) -> Limits {
+        match self.setup.autopilot {
+            Autopilot::Ardupilot => Limits {
+                speed_xy_mps: self.param("WPNAV_SPEED", 1000.0) / 100.0,
+                speed_up_mps: self.param("WPNAV_SPEED_UP", 250.0) / 100.0,
+                speed_dn_mps: self.param("WPNAV_SPEED_DN", 150.0) / 100.0,
+                land_mps: self.param("LAND_SPEED", 50.0) / 100.0,
+                takeoff_mps: self.param("WPNAV_SPEED_UP", 250.0) / 100.0,
+                rtl_alt_m: self.param("RTL_ALT", 1500.0) / 100.0,
+            },
+            Autopilot::Px4 => Limits {
+                speed_xy_mps: self.param("MPC_XY_CRUISE", 5.0),
+                speed_up_mps: self.param("MPC_Z_VEL_MAX_UP", 3.0),
+                speed_dn_mps: self.param("MPC_Z_VEL_MAX_DN", 1.5),
+                land_mps: self.param("MPC_LAND_SPEED", 0.7),
+                takeoff_mps: self.param("MPC_TKO_SPEED", 1.5),
+                rtl_alt_m: self.param("RTL_RETURN_ALT", 60.0),
+            },
+        }
+    }
+
+    /// Flies the physics up to `t` (1 ms steps from `sim_t`); STATUSTEXTs of what happened.
+    fn fly(&mut self, t: f64, sim_t: &mut f64, deck: &Surface) -> Vec<MavMessage> {
+        let mut texts = Vec::new();
+        let a = self.setup.autopilot;
+        let timeout = self.setpoint_timeout_s();
+        let fresh = self.last_setpoint.filter(|(ts, _)| t - ts <= timeout);
+        // Loss of setpoints while in the external mode: the profile's failsafe.
+        if self.guidance.mode == FlightMode::Attitude
+            && fresh.is_none()
+            && self.last_setpoint.is_some()
+            && a == Autopilot::Px4
+        {
+            warn!("SITL(PX4): offboard setpoints lost for {timeout} s, switching to Hold");
+            self.guidance = Guidance::enter(FlightMode::Hold, &self.state);
+            texts.push(text(MavSeverity::MAV_SEVERITY_WARNING, "Failsafe: offboard lost, Hold"));
+        }
+        let limits = self.limits();
+        let g = self.setup.params.g;
+        while *sim_t + 1e-3 <= t {
+            let mut cmd = self.command(fresh.is_some(), &limits);
+            // ArduCopter's position controller between the climb demand and the vehicle,
+            // when the scenario asks for it.
+            if let (true, ThrustCommand::ClimbRate(w)) = (self.setup.arducopter_climb, cmd.thrust) {
+                cmd.thrust = ThrustCommand::ClimbRate(self.climb_shaper.step(w, 1e-3));
             }
-            if !stats.record_setpoint(t, &sp) {
-                return None;
+            let w = wind(&self.setup, &mut self.gust, &mut self.rng);
+            self.state.step(&self.setup.params, &cmd, w, deck, 1e-3);
+            *sim_t += 1e-3;
+            let current_a = match (self.armed, self.state.on_surface) {
+                (false, _) => 0.5,
+                (true, true) => 3.0,
+                (true, false) => 18.0,
+            };
+            self.battery_used_mah += current_a * 1e3 / 3600.0 * 1e-3;
+        }
+        if self.state.on_surface {
+            let since = *self.on_surface_since.get_or_insert(t);
+            let delay = match a {
+                Autopilot::Ardupilot => 1.0,
+                Autopilot::Px4 => self.param("COM_DISARM_LAND", 2.0),
+            };
+            if self.armed && self.guidance.landing() && t - since > delay {
+                info!("SITL: landed, disarming");
+                self.armed = false;
+                texts.push(text(MavSeverity::MAV_SEVERITY_INFO, "Landed, disarmed"));
             }
-            let (roll, pitch, yaw) = euler_of(sp.q);
-            let raw_thrust = setup
-                .autopilot_params
-                .get("GUID_OPTIONS")
-                .is_some_and(|v| (*v as u32) & crate::mav::GUID_OPTIONS_RAW_THRUST != 0);
-            let thrust = match setup.autopilot {
+        } else {
+            self.on_surface_since = None;
+        }
+        let _ = g;
+        texts
+    }
+
+    /// The autopilot's own flying for its mode, this 1 ms step.
+    fn command(&mut self, fresh: bool, limits: &Limits) -> DroneCommand {
+        let s = self.state;
+        if !self.armed {
+            return DroneCommand {
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: s.angles.z,
+                thrust: ThrustCommand::Normalised {
+                    thrust: 0.0,
+                    hover: 0.5,
+                },
+            };
+        }
+        let a = self.setup.autopilot;
+        let external = self.guidance.mode.takes_attitude(a)
+            && (self.guidance.mode == FlightMode::Attitude || self.guidance.guided_angle);
+        if external {
+            return match (fresh, self.last_setpoint, self.held.as_mut()) {
+                (true, Some((_, sp)), Some(held)) => {
+                    for (i, r) in sp.rates.iter().enumerate() {
+                        // Rates move an axis the attitude does not give (the yaw, when the
+                        // yaw rate is given beside an attitude).
+                        let given = sp.attitude.is_some() && i < 2;
+                        if let (Some(r), false) = (r, given) {
+                            held.angles[i] += r * 1e-3;
+                        }
+                    }
+                    DroneCommand {
+                        roll: held.angles.x,
+                        pitch: held.angles.y,
+                        yaw: held.angles.z,
+                        thrust: held.thrust,
+                    }
+                }
+                // ArduPilot after GUID_TIMEOUT (PX4 has left for Hold): level, hold altitude.
+                _ => DroneCommand {
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: s.angles.z,
+                    thrust: ThrustCommand::ClimbRate(0.0),
+                },
+            };
+        }
+        let (cmd, next) = self
+            .guidance
+            .command(&s, self.home, limits, self.setup.params.g);
+        if let Some(m) = next {
+            self.guidance = Guidance::enter(m, &s);
+        }
+        cmd
+    }
+
+    /// Arms or disarms; `Err` with the profile's result when refused.
+    fn arm(&mut self, arm: bool, force: bool) -> Result<Vec<(Dest, MavMessage)>, MavResult> {
+        let a = self.setup.autopilot;
+        if arm == self.armed {
+            return Ok(Vec::new());
+        }
+        if arm {
+            if matches!(self.guidance.mode, FlightMode::Land | FlightMode::Rtl) && !force {
+                return Err(refused(a));
+            }
+            self.armed = true;
+            self.home = self.state.pos;
+            info!("SITL: armed");
+            return Ok(vec![
+                (Dest::All, text(MavSeverity::MAV_SEVERITY_INFO, "Armed")),
+                (Dest::All, self.home_position()),
+            ]);
+        }
+        if !self.state.on_surface && !force {
+            return Err(refused(a));
+        }
+        self.armed = false;
+        info!("SITL: disarmed");
+        Ok(vec![(Dest::All, text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed"))])
+    }
+
+    /// Enters `mode`, or says why not.
+    fn set_mode(&mut self, mode: FlightMode, t: f64) -> Result<(), MavResult> {
+        let a = self.setup.autopilot;
+        let streaming = self.last_setpoint.is_some_and(|(ts, _)| t - ts < 0.5);
+        // PX4 refuses OFFBOARD without a setpoint stream.
+        if mode == FlightMode::Attitude && a == Autopilot::Px4 && !streaming {
+            return Err(MavResult::MAV_RESULT_DENIED);
+        }
+        if mode == self.guidance.mode {
+            return Ok(());
+        }
+        info!(mode = mode.name(a), "SITL: mode change");
+        self.guidance = Guidance::enter(mode, &self.state);
+        if mode == FlightMode::Takeoff {
+            self.guidance.target.z = self.state.pos.z - self.param("MIS_TAKEOFF_ALT", 2.5);
+        }
+        Ok(())
+    }
+
+    fn handle(
+        &mut self,
+        header: MavHeader,
+        msg: MavMessage,
+        from: SocketAddr,
+        t: f64,
+    ) -> Vec<(Dest, MavMessage)> {
+        let ours = |target: u8| target == self.setup.system_id || target == 0;
+        let a = self.setup.autopilot;
+        match msg {
+            MavMessage::STATUSTEXT(st) => {
+                if self.stats.statustext.len() < 200 {
+                    self.stats.statustext.push(crate::mav::statustext_text(&st));
+                }
+                Vec::new()
+            }
+            MavMessage::SET_ATTITUDE_TARGET(sp) if ours(sp.target_system) => {
+                self.take_setpoint(t, &sp);
+                Vec::new()
+            }
+            MavMessage::PARAM_REQUEST_READ(r) if ours(r.target_system) => {
+                let name = if r.param_index >= 0 {
+                    self.params.name_at(r.param_index).map(str::to_string)
+                } else {
+                    Some(crate::mav::param_name(&r.param_id.to_vec()))
+                };
+                name.and_then(|n| self.param_value(&n))
+                    .map(|m| vec![(Dest::Sender, m)])
+                    .unwrap_or_default()
+            }
+            MavMessage::PARAM_REQUEST_LIST(r) if ours(r.target_system) => {
+                let names: Vec<String> = self.params.table.keys().cloned().collect();
+                names
+                    .iter()
+                    .filter_map(|n| self.param_value(n))
+                    .map(|m| (Dest::Sender, m))
+                    .collect()
+            }
+            MavMessage::PARAM_SET(p) if ours(p.target_system) => {
+                let name = crate::mav::param_name(&p.param_id.to_vec());
+                match self.params.set(&name, p.param_value, p.param_type) {
+                    gcs::ParamSet::Unknown => Vec::new(),
+                    gcs::ParamSet::Set => {
+                        info!(%name, value = ?self.params.get(&name), "SITL: parameter set");
+                        self.params_changed();
+                        self.param_value(&name)
+                            .map(|m| vec![(Dest::All, m)])
+                            .unwrap_or_default()
+                    }
+                }
+            }
+            MavMessage::REQUEST_DATA_STREAM(r) if ours(r.target_system) => {
+                // ArduPilot's stream groups; PX4 ignores the (deprecated) message.
+                if a == Autopilot::Ardupilot
+                    && let Some(c) = self.clients.get_mut(from)
+                {
+                    let interval_us = if r.start_stop == 0 || r.req_message_rate == 0 {
+                        -1.0
+                    } else {
+                        1e6 / f32::from(r.req_message_rate)
+                    };
+                    for id in stream_group(r.req_stream_id) {
+                        c.streams.set(*id, interval_us, t);
+                    }
+                }
+                Vec::new()
+            }
+            MavMessage::SET_MODE(m) if ours(m.target_system) => {
+                let (p2, p3) = match a {
+                    Autopilot::Ardupilot => (m.custom_mode as f32, 0.0),
+                    Autopilot::Px4 => (
+                        ((m.custom_mode >> 16) & 0xff) as f32,
+                        ((m.custom_mode >> 24) & 0xff) as f32,
+                    ),
+                };
+                let result = self.mode_command(p2, p3, t);
+                vec![(Dest::Sender, ack(MavCmd::MAV_CMD_DO_SET_MODE, result, header))]
+            }
+            MavMessage::COMMAND_LONG(c) if ours(c.target_system) && component_ours(c.target_component) => {
+                let cmd = Command {
+                    command: c.command,
+                    p: [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
+                    xy_e7: None,
+                    frame: None,
+                };
+                self.command_reply(cmd, header, from, t)
+            }
+            MavMessage::COMMAND_INT(c) if ours(c.target_system) && component_ours(c.target_component) => {
+                let cmd = Command {
+                    command: c.command,
+                    p: [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z],
+                    xy_e7: Some((c.x, c.y)),
+                    frame: Some(c.frame),
+                };
+                self.command_reply(cmd, header, from, t)
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    fn take_setpoint(
+        &mut self,
+        t: f64,
+        sp: &mavlink::dialects::ardupilotmega::SET_ATTITUDE_TARGET_DATA,
+    ) {
+        if !self.stats.record_setpoint(t, sp) {
+            return;
+        }
+        let mask = sp.type_mask;
+        let attitude = (!mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE))
+            .then(|| euler_of(sp.q));
+        let rate_bits = [
+            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, sp.body_roll_rate),
+            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE, sp.body_pitch_rate),
+            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, sp.body_yaw_rate),
+        ];
+        let rates = rate_bits.map(|(bit, r)| (!mask.contains(bit)).then_some(f64::from(r)));
+        let raw_thrust = self
+            .params
+            .get("GUID_OPTIONS")
+            .is_some_and(|v| (v as u32) & crate::mav::GUID_OPTIONS_RAW_THRUST != 0);
+        let thrust = (!mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE))
+            .then(|| match self.setup.autopilot {
                 // GUID_OPTIONS bit 3: the thrust field is thrust (hover at 0.5).
                 Autopilot::Ardupilot if raw_thrust => ThrustCommand::Normalised {
                     thrust: f64::from(sp.thrust),
                     hover: 0.5,
                 },
-                Autopilot::Ardupilot => {
-                    ThrustCommand::ClimbRate(setup.thrust.climb_rate_of(sp.thrust))
-                }
+                Autopilot::Ardupilot => ThrustCommand::ClimbRate(self.thrust.climb_rate_of(sp.thrust)),
                 Autopilot::Px4 => ThrustCommand::Normalised {
                     thrust: f64::from(sp.thrust),
-                    hover: setup.thrust.hover_thrust,
+                    hover: self.thrust.hover_thrust,
                 },
-            };
-            *last_setpoint = Some((
-                t,
-                DroneCommand {
-                    roll,
-                    pitch,
-                    yaw,
-                    thrust,
-                },
-            ));
-            None
-        }
-        MavMessage::PARAM_REQUEST_READ(r) => {
-            if r.target_system != setup.system_id {
-                return None;
+            });
+        let setpoint = Setpoint {
+            attitude,
+            rates,
+            thrust,
+        };
+        let fresh = self
+            .last_setpoint
+            .is_some_and(|(ts, _)| t - ts <= self.setpoint_timeout_s());
+        let mut held = match (self.held, fresh) {
+            (Some(h), true) => h,
+            _ => Held {
+                angles: self.state.angles,
+                thrust: ThrustCommand::ClimbRate(0.0),
+            },
+        };
+        if let Some((r, p, y)) = attitude {
+            held.angles.x = r;
+            held.angles.y = p;
+            if rates[2].is_none() {
+                held.angles.z = y;
             }
-            let name = crate::mav::param_name(&r.param_id.to_vec());
-            let index = setup.autopilot_params.keys().position(|k| *k == name)?;
-            Some(MavMessage::PARAM_VALUE(
-                mavlink::dialects::ardupilotmega::PARAM_VALUE_DATA {
-                    param_value: setup.autopilot_params[&name],
-                    param_count: setup.autopilot_params.len() as u16,
-                    param_index: index as u16,
-                    param_id: name.as_str().into(),
-                    param_type:
-                        mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_REAL32,
-                },
-            ))
         }
-        MavMessage::COMMAND_LONG(c) => {
-            if c.target_system != setup.system_id {
-                return None;
+        if let Some(th) = thrust {
+            held.thrust = th;
+        }
+        self.held = Some(held);
+        self.last_setpoint = Some((t, setpoint));
+        if self.guidance.mode == FlightMode::Guided {
+            self.guidance.guided_angle = true;
+        }
+    }
+
+    /// A DO_SET_MODE's answer.
+    fn mode_command(&mut self, p2: f32, p3: f32, t: f64) -> MavResult {
+        let a = self.setup.autopilot;
+        match FlightMode::requested(a, p2, p3) {
+            Ok(mode) => match self.set_mode(mode, t) {
+                Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
+                Err(r) => r,
+            },
+            Err(ModeRefusal::NotSimulated) => MavResult::MAV_RESULT_UNSUPPORTED,
+            // What the real ones answered (tests/data/command_results.json): ArduCopter
+            // FAILED; PX4 accepts an unknown main mode and stays where it is — here refused,
+            // as PX4 refuses a mode it cannot enter.
+            Err(ModeRefusal::Unknown) => match a {
+                Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
+                Autopilot::Px4 => MavResult::MAV_RESULT_DENIED,
+            },
+        }
+    }
+
+    /// COMMAND_ACK (and whatever the command asks for) for a command to this autopilot.
+    fn command_reply(
+        &mut self,
+        c: Command,
+        header: MavHeader,
+        from: SocketAddr,
+        t: f64,
+    ) -> Vec<(Dest, MavMessage)> {
+        let a = self.setup.autopilot;
+        let name = match c.command {
+            MavCmd::MAV_CMD_REQUEST_MESSAGE | MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                format!("{:?}({})", c.command, c.p[0] as u32)
             }
-            let result = match c.command {
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                    let interval_s = f64::from(c.param2) * 1e-6;
-                    let id = c.param1 as u32;
-                    if interval_s > 0.0 {
-                        match id {
-                            32 => rates.position_interval_s = interval_s,
-                            30 => rates.attitude_interval_s = interval_s,
-                            _ => {}
-                        }
-                    }
+            other => format!("{other:?}"),
+        };
+        *self.stats.commands.entry(name).or_default() += 1;
+        let mut out = Vec::new();
+        let result = match c.command {
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = c.p[0] as u32;
+                let ok = self
+                    .clients
+                    .get_mut(from)
+                    .is_some_and(|cl| cl.streams.set(id, c.p[1], t));
+                match (ok, a) {
+                    (true, _) => MavResult::MAV_RESULT_ACCEPTED,
+                    (false, Autopilot::Ardupilot) => MavResult::MAV_RESULT_DENIED,
+                    (false, Autopilot::Px4) => MavResult::MAV_RESULT_FAILED,
+                }
+            }
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                let id = c.p[0] as u32;
+                let interval_us = self
+                    .clients
+                    .get_mut(from)
+                    .map_or(0, |cl| cl.streams.interval_us(id));
+                out.push((
+                    Dest::Sender,
+                    MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                        interval_us,
+                        message_id: id as u16,
+                    }),
+                ));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => match self.message(c.p[0] as u32, t) {
+                Some(m) => {
+                    out.push((Dest::Sender, m));
                     MavResult::MAV_RESULT_ACCEPTED
                 }
-                MavCmd::MAV_CMD_DO_SET_MODE => {
-                    let custom = match setup.autopilot {
-                        Autopilot::Ardupilot => c.param2 as u32,
-                        Autopilot::Px4 => ((c.param2 as u32) << 16) | ((c.param3 as u32) << 24),
-                    };
-                    let requested = Mode::of(setup.autopilot, custom);
-                    // PX4 refuses OFFBOARD without a setpoint stream.
-                    let streaming = last_setpoint.is_some_and(|(ts, _)| t - ts < 0.5);
-                    if requested == Mode::External
-                        && setup.autopilot == Autopilot::Px4
-                        && !streaming
-                    {
-                        MavResult::MAV_RESULT_DENIED
-                    } else {
-                        info!(?requested, "SITL: mode change");
-                        *mode = requested;
+                None => match a {
+                    Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
+                    Autopilot::Px4 => MavResult::MAV_RESULT_DENIED,
+                },
+            },
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                out.push((Dest::Sender, self.autopilot_version()));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION => {
+                out.push((Dest::Sender, protocol_version()));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => self.mode_command(c.p[1], c.p[2], t),
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                match self.arm(c.p[0] > 0.5, c.p[1] == FORCE_DISARM) {
+                    Ok(msgs) => {
+                        out.extend(msgs);
                         MavResult::MAV_RESULT_ACCEPTED
                     }
+                    Err(r) => {
+                        let what = if c.p[0] > 0.5 { "Arming" } else { "Disarming" };
+                        out.push((
+                            Dest::Sender,
+                            text(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("{what} refused")),
+                        ));
+                        r
+                    }
                 }
-                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                    *armed = c.param1 > 0.5;
-                    MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(c.p[6], &mut out),
+            MavCmd::MAV_CMD_NAV_LAND => match self.set_mode(FlightMode::Land, t) {
+                Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
+                Err(r) => r,
+            },
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
+                if !self.armed || self.state.on_surface {
+                    refused(a)
+                } else {
+                    match self.set_mode(FlightMode::Rtl, t) {
+                        Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
+                        Err(r) => r,
+                    }
                 }
-                MavCmd::MAV_CMD_REQUEST_MESSAGE
-                    if c.param1 as u32 == crate::mav::GPS_GLOBAL_ORIGIN_ID =>
-                {
-                    return Some(origin_message(&setup.origin, t));
+            }
+            MavCmd::MAV_CMD_DO_REPOSITION => self.reposition(&c, t),
+            MavCmd::MAV_CMD_DO_SET_HOME => {
+                if c.p[0] >= 0.5 {
+                    self.home = self.state.pos;
+                } else if let Some((lat, lon)) = c.lat_lon_e7() {
+                    let alt = if c.p[6].is_finite() { f64::from(c.p[6]) } else { self.origin_alt_m() - self.home.z };
+                    self.home = self.local_of(lat, lon, alt);
+                } else {
+                    return vec![(Dest::Sender, ack(c.command, MavResult::MAV_RESULT_DENIED, header))];
                 }
-                _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                out.push((Dest::All, self.home_position()));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        };
+        // The ACK first, then what was asked for (as ArduPilot orders them).
+        let mut replies = vec![(Dest::Sender, ack(c.command, result, header))];
+        replies.extend(out);
+        replies
+    }
+
+    /// MAV_CMD_NAV_TAKEOFF to `alt` [m] (ArduCopter: above home; PX4: AMSL, or NaN for
+    /// MIS_TAKEOFF_ALT above home).
+    fn takeoff(&mut self, alt: f32, out: &mut Vec<(Dest, MavMessage)>) -> MavResult {
+        let a = self.setup.autopilot;
+        match a {
+            Autopilot::Ardupilot => {
+                if !self.armed || self.guidance.mode != FlightMode::Guided || !self.state.on_surface {
+                    return MavResult::MAV_RESULT_FAILED;
+                }
+                let alt = f64::from(alt);
+                if !(alt.is_finite() && alt > 0.0) {
+                    return MavResult::MAV_RESULT_FAILED;
+                }
+                self.guidance.guided_angle = false;
+                self.guidance.target = Vector3::new(self.state.pos.x, self.state.pos.y, self.home.z - alt);
+            }
+            Autopilot::Px4 => {
+                // PX4 takes the command disarmed too: it waits in TAKEOFF for the arming.
+                let above_home = if alt.is_finite() {
+                    f64::from(alt) - (self.origin_alt_m() - self.home.z)
+                } else {
+                    self.param("MIS_TAKEOFF_ALT", 2.5)
+                };
+                self.guidance = Guidance::enter(FlightMode::Takeoff, &self.state);
+                self.guidance.target.z = self.home.z - above_home.max(1.0);
+            }
+        }
+        out.push((
+            Dest::All,
+            text(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Takeoff to {:.1} m", self.home.z - self.guidance.target.z),
+            ),
+        ));
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// MAV_CMD_DO_REPOSITION: fly to a place and hold there (PX4: in Hold; ArduCopter: in
+    /// GUIDED, switching to it if param2's bit 0 says so).
+    fn reposition(&mut self, c: &Command, t: f64) -> MavResult {
+        let a = self.setup.autopilot;
+        if !self.armed || self.state.on_surface {
+            return refused(a);
+        }
+        let mode = match a {
+            Autopilot::Ardupilot if self.guidance.mode == FlightMode::Guided => FlightMode::Guided,
+            Autopilot::Ardupilot if (c.p[1] as u32) & 1 != 0 => FlightMode::Guided,
+            Autopilot::Ardupilot => return MavResult::MAV_RESULT_FAILED,
+            Autopilot::Px4 => FlightMode::Hold,
+        };
+        if let Err(r) = self.set_mode(mode, t) {
+            return r;
+        }
+        let mut target = self.state.pos;
+        if let Some((lat, lon)) = c.lat_lon_e7() {
+            let p = self.local_of(lat, lon, 0.0);
+            target.x = p.x;
+            target.y = p.y;
+        }
+        if c.p[6].is_finite() {
+            let relative = matches!(
+                c.frame,
+                Some(MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            );
+            target.z = if relative {
+                self.home.z - f64::from(c.p[6])
+            } else {
+                self.origin_alt_m() - f64::from(c.p[6])
             };
-            Some(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                command: c.command,
-                result,
-                ..Default::default()
+        }
+        self.guidance.guided_angle = false;
+        self.guidance.target = target;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// Parameters changed: what depends on them.
+    fn params_changed(&mut self) {
+        self.setup.autopilot_params = self.params.values();
+        self.thrust = thrust_of(self.setup.autopilot, &self.setup.autopilot_params, self.setup.params.g);
+        self.climb_shaper.set_limits(
+            self.param("WPNAV_ACCEL_Z", 100.0) / 100.0,
+            self.param("PSC_JERK_Z", super::plant::ArducopterClimb::JERK_MAX_MPS3),
+        );
+    }
+
+    fn param_value(&self, name: &str) -> Option<MavMessage> {
+        let p = self.params.table.get(name)?;
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.params.encode(p),
+            param_count: self.params.table.len() as u16,
+            param_index: self.params.index_of(name)?,
+            param_id: name.into(),
+            param_type: p.kind,
+        }))
+    }
+
+    fn origin_alt_m(&self) -> f64 {
+        f64::from(self.setup.origin.alt_mm) * 1e-3
+    }
+
+    /// A geodetic position [degE7, m AMSL] in the autopilot's NED frame.
+    fn local_of(&self, lat_e7: i32, lon_e7: i32, alt_m: f64) -> Vector3<f64> {
+        let o = &self.setup.origin;
+        let lat0 = (f64::from(o.lat_e7) * 1e-7).to_radians();
+        let r = 6_371_000.0;
+        let n = (f64::from(lat_e7 - o.lat_e7) * 1e-7).to_radians() * r;
+        let e = (f64::from(lon_e7 - o.lon_e7) * 1e-7).to_radians() * r * lat0.cos();
+        Vector3::new(n, e, self.origin_alt_m() - alt_m)
+    }
+
+    /// A NED position of the autopilot's frame as latitude, longitude [degE7] and altitude [mm].
+    fn geo_of(&self, ned: Vector3<f64>) -> crate::mav::GeoOrigin {
+        self.setup.origin.offset_by([ned.y, ned.x, -ned.z])
+    }
+
+    fn home_position(&self) -> MavMessage {
+        let h = self.geo_of(self.home);
+        MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: h.lat_e7,
+            longitude: h.lon_e7,
+            altitude: h.alt_mm,
+            x: self.home.x as f32,
+            y: self.home.y as f32,
+            z: self.home.z as f32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        })
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        let (version, encoding) = match self.setup.autopilot {
+            // ArduCopter 4.6.0-dev; PX4 1.16.0-dev (FIRMWARE_VERSION_TYPE_DEV = 0).
+            Autopilot::Ardupilot => (
+                (4 << 24) | (6 << 16),
+                MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+            ),
+            Autopilot::Px4 => (
+                (1 << 24) | (16 << 16),
+                MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+            ),
+        };
+        #[allow(deprecated)]
+        let capabilities = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | encoding;
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities,
+            uid: 0x5244_5653_0000_0000 | u64::from(self.setup.system_id),
+            flight_sw_version: version,
+            flight_custom_version: *b"rdvsitl\0",
+            ..Default::default()
+        })
+    }
+
+    /// The message `id` now, for MAV_CMD_REQUEST_MESSAGE and the streams; `None` for one
+    /// this autopilot does not have.
+    fn message(&mut self, id: u32, t: f64) -> Option<MavMessage> {
+        let s = self.state;
+        let a = self.setup.autopilot;
+        let ms = ((t - self.boot_t).max(0.0) * 1e3) as u32;
+        let f = &self.setup.faults;
+        let nan = within(f.nan_telemetry_s, t);
+        let absurd = within(f.absurd_telemetry_s, t);
+        let est_pos = s.pos + Vector3::new(self.noise[0], self.noise[1], self.noise[2]);
+        let est_vel = s.vel + Vector3::new(self.noise[3], self.noise[4], self.noise[5]);
+        let geo = self.geo_of(est_pos);
+        let yaw_cd = (s.angles.z.to_degrees().rem_euclid(360.0) * 100.0) as u16;
+        Some(match id {
+            gcs::HEARTBEAT => {
+                let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                if self.armed {
+                    base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                }
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: self.guidance.mode.custom_mode(a),
+                    mavtype: MavType::MAV_TYPE_QUADROTOR,
+                    autopilot: match a {
+                        Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                    },
+                    base_mode: base,
+                    system_status: if self.armed {
+                        MavState::MAV_STATE_ACTIVE
+                    } else {
+                        MavState::MAV_STATE_STANDBY
+                    },
+                    mavlink_version: 3,
+                })
+            }
+            gcs::EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: if s.on_surface {
+                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
+                } else if self.guidance.mode == FlightMode::Takeoff {
+                    MavLandedState::MAV_LANDED_STATE_TAKEOFF
+                } else if self.guidance.landing() {
+                    MavLandedState::MAV_LANDED_STATE_LANDING
+                } else {
+                    MavLandedState::MAV_LANDED_STATE_IN_AIR
+                },
+            }),
+            gcs::LOCAL_POSITION_NED => {
+                // A fresh estimate error with every LOCAL_POSITION_NED (the draws in the
+                // order the simulation has always drawn them).
+                let pn = self.setup.position_noise_m;
+                let vn = self.setup.velocity_noise_mps;
+                let rng = &mut self.rng;
+                let x = if nan {
+                    f32::NAN
+                } else if absurd {
+                    (s.pos.x + 10_000.0) as f32
+                } else {
+                    self.noise[0] = pn * crate::sim::gaussian(rng);
+                    (s.pos.x + self.noise[0]) as f32
+                };
+                self.noise[1] = pn * crate::sim::gaussian(rng);
+                self.noise[2] = pn * crate::sim::gaussian(rng);
+                self.noise[3] = vn * crate::sim::gaussian(rng);
+                self.noise[4] = vn * crate::sim::gaussian(rng);
+                self.noise[5] = vn * crate::sim::gaussian(rng);
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: ms,
+                    x,
+                    y: (s.pos.y + self.noise[1]) as f32,
+                    z: (s.pos.z + self.noise[2]) as f32,
+                    vx: (s.vel.x + self.noise[3]) as f32,
+                    vy: (s.vel.y + self.noise[4]) as f32,
+                    vz: (s.vel.z + self.noise[5]) as f32,
+                })
+            }
+            gcs::ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms,
+                roll: if nan { f32::NAN } else { s.angles.x as f32 },
+                pitch: s.angles.y as f32,
+                yaw: s.angles.z as f32,
+                rollspeed: s.rates.x as f32,
+                pitchspeed: s.rates.y as f32,
+                yawspeed: s.rates.z as f32,
+            }),
+            gcs::ATTITUDE_QUATERNION => {
+                let q = nalgebra::UnitQuaternion::from_euler_angles(s.angles.x, s.angles.y, s.angles.z);
+                MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: ms,
+                    q1: q.w as f32,
+                    q2: q.i as f32,
+                    q3: q.j as f32,
+                    q4: q.k as f32,
+                    rollspeed: s.rates.x as f32,
+                    pitchspeed: s.rates.y as f32,
+                    yawspeed: s.rates.z as f32,
+                    repr_offset_q: [0.0; 4],
+                })
+            }
+            gcs::GLOBAL_POSITION_INT => MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: ms,
+                lat: geo.lat_e7,
+                lon: geo.lon_e7,
+                alt: geo.alt_mm,
+                relative_alt: ((self.home.z - est_pos.z) * 1e3) as i32,
+                vx: (est_vel.x * 100.0) as i16,
+                vy: (est_vel.y * 100.0) as i16,
+                vz: (est_vel.z * 100.0) as i16,
+                hdg: yaw_cd,
+            }),
+            gcs::GPS_RAW_INT => {
+                let ground = est_vel.xy().norm();
+                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                    time_usec: ((t - self.boot_t).max(0.0) * 1e6) as u64,
+                    lat: geo.lat_e7,
+                    lon: geo.lon_e7,
+                    alt: geo.alt_mm,
+                    eph: 80,
+                    epv: 120,
+                    vel: (ground * 100.0) as u16,
+                    cog: (est_vel.y.atan2(est_vel.x).to_degrees().rem_euclid(360.0) * 100.0) as u16,
+                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                    satellites_visible: 12,
+                    alt_ellipsoid: geo.alt_mm,
+                    h_acc: 300,
+                    v_acc: 500,
+                    ..Default::default()
+                })
+            }
+            gcs::VFR_HUD => MavMessage::VFR_HUD(VFR_HUD_DATA {
+                airspeed: (est_vel - self.setup.wind_ned).xy().norm() as f32,
+                groundspeed: est_vel.xy().norm() as f32,
+                alt: (f64::from(geo.alt_mm) * 1e-3) as f32,
+                climb: -est_vel.z as f32,
+                heading: (yaw_cd / 100) as i16,
+                throttle: if self.armed { 50 } else { 0 },
+            }),
+            gcs::SYS_STATUS => {
+                let (volts, amps, remaining) = self.battery();
+                let sensors = sensors();
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: sensors,
+                    onboard_control_sensors_enabled: sensors,
+                    onboard_control_sensors_health: sensors,
+                    load: 200,
+                    voltage_battery: (volts * 1e3) as u16,
+                    current_battery: (amps * 100.0) as i16,
+                    battery_remaining: remaining,
+                    ..Default::default()
+                })
+            }
+            gcs::BATTERY_STATUS => {
+                let (volts, amps, remaining) = self.battery();
+                let mut voltages = [u16::MAX; 10];
+                for v in voltages.iter_mut().take(4) {
+                    *v = (volts / 4.0 * 1e3) as u16;
+                }
+                MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                    current_consumed: self.battery_used_mah as i32,
+                    energy_consumed: -1,
+                    temperature: i16::MAX,
+                    voltages,
+                    current_battery: (amps * 100.0) as i16,
+                    id: 0,
+                    battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+                    mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+                    battery_remaining: remaining,
+                    time_remaining: 0,
+                    charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+                    ..Default::default()
+                })
+            }
+            gcs::SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64),
+                time_boot_ms: ms,
+            }),
+            gcs::HOME_POSITION => self.home_position(),
+            gcs::GPS_GLOBAL_ORIGIN => origin_message(&self.setup.origin, t),
+            gcs::AUTOPILOT_VERSION => self.autopilot_version(),
+            gcs::PROTOCOL_VERSION => protocol_version(),
+            _ => return None,
+        })
+    }
+
+    /// Voltage [V], current [A] and charge left [%].
+    fn battery(&self) -> (f64, f64, i8) {
+        let left = (1.0 - self.battery_used_mah / BATTERY_MAH).clamp(0.0, 1.0);
+        let amps = match (self.armed, self.state.on_surface) {
+            (false, _) => 0.5,
+            (true, true) => 3.0,
+            (true, false) => 18.0,
+        };
+        (14.0 + 2.8 * left - 0.01 * amps, amps, (left * 100.0).round() as i8)
+    }
+
+    /// The telemetry due now for every client: (to, message, from the fault's second vehicle).
+    fn telemetry(&mut self, t: f64) -> Vec<(SocketAddr, MavMessage, bool)> {
+        let f = self.setup.faults.clone();
+        let stalled = within(f.telemetry_stall_s, t);
+        let second = within(f.second_vehicle_s, t);
+        let min_interval = f.telemetry_rate_hz.map_or(0.0, |hz| 1.0 / hz);
+        let state_message = |id: u32| {
+            matches!(
+                id,
+                gcs::LOCAL_POSITION_NED
+                    | gcs::ATTITUDE
+                    | gcs::GLOBAL_POSITION_INT
+                    | gcs::ATTITUDE_QUATERNION
+            )
+        };
+        let floor = |id: u32| if state_message(id) { min_interval } else { 0.0 };
+        let mut out = Vec::new();
+        // Built once a tick, whoever asks: one estimate, one noise draw.
+        let mut built: Vec<(u32, MavMessage)> = Vec::new();
+        for i in 0..self.clients.list.len() {
+            let due = self.clients.list[i].streams.due(t, floor);
+            let to = self.clients.list[i].addr;
+            for id in due {
+                if stalled && state_message(id) {
+                    continue;
+                }
+                let msg = match built.iter().find(|(b, _)| *b == id) {
+                    Some((_, m)) => m.clone(),
+                    None => {
+                        let Some(m) = self.message(id, t) else { continue };
+                        built.push((id, m.clone()));
+                        m
+                    }
+                };
+                if second && let Some(other) = second_vehicle(&msg, self.setup.autopilot) {
+                    out.push((to, msg.clone(), false));
+                    out.push((to, other, true));
+                    continue;
+                }
+                out.push((to, msg, false));
+            }
+        }
+        out
+    }
+}
+
+/// The second vehicle's version of one of the autopilot's frames (fault `second_vehicle_s`).
+fn second_vehicle(msg: &MavMessage, a: Autopilot) -> Option<MavMessage> {
+    match msg {
+        MavMessage::HEARTBEAT(h) => Some(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: FlightMode::Hold.custom_mode(a),
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            ..*h
+        })),
+        MavMessage::LOCAL_POSITION_NED(p) => {
+            Some(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                y: p.y + 10.0,
+                vx: 0.0,
+                vy: 0.0,
+                vz: 0.0,
+                ..*p
             }))
         }
+        MavMessage::ATTITUDE(at) => Some(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            yaw: at.yaw + 1.0,
+            ..*at
+        })),
         _ => None,
+    }
+}
+
+/// What both profiles answer to an arm, disarm or command refused for the vehicle's state
+/// (tests/data/command_results.json: ArduCopter FAILED, PX4 TEMPORARILY_REJECTED).
+fn refused(a: Autopilot) -> MavResult {
+    match a {
+        Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
+        Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+    }
+}
+
+/// Commands for component 0 (all) or 1 (the autopilot) are ours.
+fn component_ours(c: u8) -> bool {
+    c == 0 || c == 1
+}
+
+/// COMMAND_ACK addressed to the sender of `header`.
+fn ack(command: MavCmd, result: MavResult, header: MavHeader) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        target_system: u8::try_from(header.system_id).unwrap_or(0),
+        target_component: header.component_id,
+        ..Default::default()
+    })
+}
+
+fn text(severity: MavSeverity, s: &str) -> MavMessage {
+    crate::mav::statustext(severity, s)
+}
+
+fn protocol_version() -> MavMessage {
+    MavMessage::PROTOCOL_VERSION(PROTOCOL_VERSION_DATA {
+        version: 200,
+        min_version: 100,
+        max_version: 200,
+        ..Default::default()
+    })
+}
+
+/// SYS_STATUS's sensors: all present, enabled and healthy, pre-arm checks passing.
+fn sensors() -> MavSysStatusSensor {
+    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        | MavSysStatusSensor::MAV_SYS_STATUS_AHRS
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_BATTERY
+        | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK
+}
+
+/// The messages of one of ArduPilot's REQUEST_DATA_STREAM groups (of those simulated).
+fn stream_group(s: MavDataStream) -> &'static [u32] {
+    match s {
+        MavDataStream::MAV_DATA_STREAM_ALL => &[
+            gcs::SYS_STATUS,
+            gcs::GPS_RAW_INT,
+            gcs::GLOBAL_POSITION_INT,
+            gcs::LOCAL_POSITION_NED,
+            gcs::ATTITUDE,
+            gcs::VFR_HUD,
+            gcs::SYSTEM_TIME,
+            gcs::BATTERY_STATUS,
+            gcs::EXTENDED_SYS_STATE,
+        ],
+        MavDataStream::MAV_DATA_STREAM_EXTENDED_STATUS => {
+            &[gcs::SYS_STATUS, gcs::GPS_RAW_INT, gcs::EXTENDED_SYS_STATE]
+        }
+        MavDataStream::MAV_DATA_STREAM_POSITION => {
+            &[gcs::GLOBAL_POSITION_INT, gcs::LOCAL_POSITION_NED]
+        }
+        MavDataStream::MAV_DATA_STREAM_EXTRA1 => &[gcs::ATTITUDE],
+        MavDataStream::MAV_DATA_STREAM_EXTRA2 => &[gcs::VFR_HUD],
+        MavDataStream::MAV_DATA_STREAM_EXTRA3 => &[gcs::SYSTEM_TIME, gcs::BATTERY_STATUS],
+        _ => &[],
     }
 }
 
@@ -602,55 +1553,6 @@ pub(crate) fn origin_message(origin: &crate::mav::GeoOrigin, t: f64) -> MavMessa
         altitude: origin.alt_mm,
         time_usec: (t * 1e6) as u64,
     })
-}
-
-/// The autopilot's own flying for each mode.
-fn command_for(
-    mode: Mode,
-    armed: bool,
-    setpoint: Option<DroneCommand>,
-    s: &DroneState,
-    home_yaw: f64,
-    setup: &AutopilotSetup,
-) -> DroneCommand {
-    let g = setup.params.g;
-    if !armed {
-        return DroneCommand {
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: s.angles.z,
-            thrust: ThrustCommand::Normalised {
-                thrust: 0.0,
-                hover: 0.5,
-            },
-        };
-    }
-    let brake = |climb: f64| {
-        // Brake horizontal velocity with a 1 s time constant, level otherwise.
-        let a_n = -s.vel.x;
-        let a_e = -s.vel.y;
-        let (sy, cy) = home_yaw.sin_cos();
-        let fwd = cy * a_n + sy * a_e;
-        let right = -sy * a_n + cy * a_e;
-        DroneCommand {
-            roll: (right / g).atan().clamp(-0.3, 0.3),
-            pitch: (-fwd / g).atan().clamp(-0.3, 0.3),
-            yaw: home_yaw,
-            thrust: ThrustCommand::ClimbRate(climb),
-        }
-    };
-    match (mode, setpoint) {
-        (Mode::External, Some(c)) => c,
-        // ArduPilot GUIDED_NOGPS after GUID_TIMEOUT: level, hold altitude.
-        (Mode::External, None) => DroneCommand {
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: s.angles.z,
-            thrust: ThrustCommand::ClimbRate(0.0),
-        },
-        (Mode::Land, _) => brake(-0.5),
-        _ => brake(0.0),
-    }
 }
 
 fn wind(setup: &AutopilotSetup, gust: &mut Vector3<f64>, rng: &mut ChaCha8Rng) -> Vector3<f64> {
@@ -665,94 +1567,8 @@ fn wind(setup: &AutopilotSetup, gust: &mut Vector3<f64>, rng: &mut ChaCha8Rng) -
     setup.wind_ned + *gust
 }
 
-#[allow(clippy::too_many_arguments)]
-fn telemetry(
-    t: f64,
-    boot_t: f64,
-    r: &mut Rates,
-    s: &DroneState,
-    mode: Mode,
-    armed: bool,
-    setup: &AutopilotSetup,
-    rng: &mut ChaCha8Rng,
-) -> Vec<MavMessage> {
-    let mut out = Vec::new();
-    let ms = ((t - boot_t).max(0.0) * 1e3) as u32;
-    let f = &setup.faults;
-    let stalled = within(f.telemetry_stall_s, t);
-    let nan = within(f.nan_telemetry_s, t);
-    let absurd = within(f.absurd_telemetry_s, t);
-    let min_interval = f.telemetry_rate_hz.map_or(0.0, |hz| 1.0 / hz);
-    if t >= r.next_heartbeat {
-        r.next_heartbeat = t + 1.0;
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        if armed {
-            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: mode.custom_mode(setup.autopilot),
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: match setup.autopilot {
-                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-            },
-            base_mode: base,
-            system_status: if armed {
-                MavState::MAV_STATE_ACTIVE
-            } else {
-                MavState::MAV_STATE_STANDBY
-            },
-            mavlink_version: 3,
-        }));
-    }
-    if t >= r.next_ext {
-        r.next_ext = t + 1.0;
-        out.push(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-            vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-            landed_state: if s.on_surface {
-                MavLandedState::MAV_LANDED_STATE_ON_GROUND
-            } else {
-                MavLandedState::MAV_LANDED_STATE_IN_AIR
-            },
-        }));
-    }
-    if t >= r.next_position && !stalled {
-        r.next_position = (r.next_position + r.position_interval_s.max(min_interval)).max(t);
-        let pn = |rng: &mut ChaCha8Rng| setup.position_noise_m * crate::sim::gaussian(rng);
-        let vn = |rng: &mut ChaCha8Rng| setup.velocity_noise_mps * crate::sim::gaussian(rng);
-        out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: ms,
-            x: if nan {
-                f32::NAN
-            } else if absurd {
-                (s.pos.x + 10_000.0) as f32
-            } else {
-                (s.pos.x + pn(rng)) as f32
-            },
-            y: (s.pos.y + pn(rng)) as f32,
-            z: (s.pos.z + pn(rng)) as f32,
-            vx: (s.vel.x + vn(rng)) as f32,
-            vy: (s.vel.y + vn(rng)) as f32,
-            vz: (s.vel.z + vn(rng)) as f32,
-        }));
-    }
-    if t >= r.next_attitude && !stalled {
-        r.next_attitude = (r.next_attitude + r.attitude_interval_s.max(min_interval)).max(t);
-        out.push(MavMessage::ATTITUDE(ATTITUDE_DATA {
-            time_boot_ms: ms,
-            roll: if nan { f32::NAN } else { s.angles.x as f32 },
-            pitch: s.angles.y as f32,
-            yaw: s.angles.z as f32,
-            rollspeed: s.rates.x as f32,
-            pitchspeed: s.rates.y as f32,
-            yawspeed: s.rates.z as f32,
-        }));
-    }
-    out
-}
-
 /// Reads the next MAVLink 2 frame of a datagram and parses it, unless `signer` refuses it
-/// (`Ok(None)`, logged): how the simulated autopilots take their input.
+/// (`Ok(None)`, logged): how the simulated boat autopilot takes its input.
 pub(crate) fn read_checked(
     reader: &mut mavlink::MavlinkReader<&[u8]>,
     signer: Option<&mut crate::signing::Signer>,
@@ -764,6 +1580,28 @@ pub(crate) fn read_checked(
     }
     MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
         .map(Some)
+        .map_err(Into::into)
+}
+
+/// Reads the next MAVLink 1 or 2 frame of a datagram (both autopilots take either) with its
+/// sender, unless `signer` refuses it (`Ok(None)`, logged; a MAVLink 1 frame cannot be
+/// signed, so it is refused where signing is required).
+fn read_frame(
+    reader: &mut mavlink::MavlinkReader<&[u8]>,
+    signer: Option<&mut crate::signing::Signer>,
+) -> Result<Option<(MavHeader, MavMessage, MavlinkVersion)>, mavlink::error::MessageReadError> {
+    let raw = reader.read_any_raw_message::<MavMessage>()?;
+    if let Some(Err(reason)) = signer.map(|s| s.check(&raw)) {
+        debug!(%reason, "SITL: MAVLink frame refused by signing");
+        return Ok(None);
+    }
+    let header = MavHeader {
+        system_id: u32::from(raw.system_id()),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
+        .map(|m| Some((header, m, raw.version())))
         .map_err(Into::into)
 }
 

@@ -291,6 +291,13 @@ impl ArducopterClimb {
         }
     }
 
+    /// New limits (a parameter changed), keeping the present climb and acceleration.
+    pub fn set_limits(&mut self, accel_max_mps2: f64, jerk_max_mps3: f64) {
+        let fresh = Self::with_limits(self.vel, accel_max_mps2, jerk_max_mps3);
+        self.accel_max = fresh.accel_max;
+        self.jerk_max = fresh.jerk_max;
+    }
+
     /// The shaped climb-rate target after `dt` [s] with `demand` [m/s] just arrived.
     pub fn step(&mut self, demand: f64, dt: f64) -> f64 {
         let kpa = self.jerk_max / self.accel_max;
