@@ -529,7 +529,7 @@ impl Sim {
             thrust: setup.thrust,
             climb_shaper,
             state: setup.start,
-            guidance: Guidance::enter(mode, &setup.start),
+            guidance: Guidance::start(mode, &setup.start),
             armed: setup.armed,
             home: setup.start.pos,
             last_setpoint: None,

@@ -167,6 +167,10 @@ pub struct Guidance {
     pub rtl: RtlPhase,
     /// ArduCopter GUIDED: flying attitude targets (angle sub-mode) rather than a position.
     pub guided_angle: bool,
+    /// Whether the position target is held; `false` only for the scenario's start, where
+    /// the hover only brakes (level, climb rate 0, no pull back against the wind): the drift
+    /// before the daemon takes over that every landing figure was measured with.
+    pub hold_position: bool,
 }
 
 impl Guidance {
@@ -178,6 +182,15 @@ impl Guidance {
             yaw: s.angles.z,
             rtl: RtlPhase::Climb,
             guided_angle: false,
+            hold_position: true,
+        }
+    }
+
+    /// The scenario's start in `mode`: a brake, not a position hold (see `hold_position`).
+    pub fn start(mode: FlightMode, s: &DroneState) -> Self {
+        Self {
+            hold_position: false,
+            ..Self::enter(mode, s)
         }
     }
 
@@ -229,6 +242,8 @@ impl Guidance {
                     }
                 }
             }
+            // A brake: no speed wanted anywhere, climb rate 0.
+            _ if !self.hold_position => hold_xy(s, s.pos, self.yaw, l.speed_xy_mps, g),
             _ => position(s, self.target, self.yaw, l.speed_xy_mps, climb_up, climb_dn, g),
         };
         (cmd, next)

@@ -101,6 +101,7 @@ impl Streams {
             return false;
         };
         let us = f64::from(interval_us);
+        let was_off = s.interval_s.is_none();
         s.interval_s = if us == -1.0 {
             None
         } else if us == 0.0 {
@@ -110,7 +111,11 @@ impl Streams {
         } else {
             return false;
         };
-        s.next_s = t;
+        // A stream that was off starts now; one that was on keeps its next time (the
+        // new interval applies from there).
+        if was_off {
+            s.next_s = t;
+        }
         true
     }
 
@@ -196,6 +201,7 @@ impl Clients {
                 {
                     self.list.remove(oldest);
                 }
+                tracing::debug!(%addr, t, "SITL: new MAVLink client");
                 self.list.push(Client {
                     addr,
                     fixed: false,
