@@ -480,7 +480,7 @@ pub async fn run(
                 loop {
                     match read_frame(&mut reader, signer.as_mut()) {
                         Ok(None) => {}
-                        Ok(Some((header, msg, version))) => {
+                        Ok(Some(Frame::Message(header, msg, version))) => {
                             sim.clients.heard(sim.setup.autopilot, from, t);
                             if version == MavlinkVersion::V1 {
                                 sim.stats.mavlink1_frames += 1;
@@ -489,6 +489,19 @@ pub async fn run(
                                 match dest {
                                     Dest::Sender => replies.push((from, reply)),
                                     Dest::All => replies.extend(sim.clients.list.iter().map(|c| (c.addr, reply.clone()))),
+                                }
+                            }
+                        }
+                        Ok(Some(Frame::UnknownCommand { header, command, target_system, target_component })) => {
+                            sim.clients.heard(sim.setup.autopilot, from, t);
+                            *sim.stats.commands.entry(format!("unknown({command})")).or_default() += 1;
+                            let ours = (target_system == sim.setup.system_id || target_system == 0) && component_ours(target_component);
+                            if ours && signer.is_none() {
+                                let me = MavHeader { system_id: sim.setup.system_id.into(), component_id: 1, sequence: sim.seq };
+                                sim.seq = sim.seq.wrapping_add(1);
+                                let raw = unknown_command_ack(command, header, me);
+                                if let Err(e) = socket.send_to(raw.raw_bytes(), from).await {
+                                    debug!(error = %e, "SITL: send failed");
                                 }
                             }
                         }
@@ -1583,13 +1596,26 @@ pub(crate) fn read_checked(
         .map_err(Into::into)
 }
 
+/// A frame the autopilot took.
+enum Frame {
+    Message(MavHeader, MavMessage, MavlinkVersion),
+    /// COMMAND_LONG or COMMAND_INT with a command this dialect does not know: the real
+    /// autopilots answer MAV_RESULT_UNSUPPORTED.
+    UnknownCommand {
+        header: MavHeader,
+        command: u16,
+        target_system: u8,
+        target_component: u8,
+    },
+}
+
 /// Reads the next MAVLink 1 or 2 frame of a datagram (both autopilots take either) with its
 /// sender, unless `signer` refuses it (`Ok(None)`, logged; a MAVLink 1 frame cannot be
 /// signed, so it is refused where signing is required).
 fn read_frame(
     reader: &mut mavlink::MavlinkReader<&[u8]>,
     signer: Option<&mut crate::signing::Signer>,
-) -> Result<Option<(MavHeader, MavMessage, MavlinkVersion)>, mavlink::error::MessageReadError> {
+) -> Result<Option<Frame>, mavlink::error::MessageReadError> {
     let raw = reader.read_any_raw_message::<MavMessage>()?;
     if let Some(Err(reason)) = signer.map(|s| s.check(&raw)) {
         debug!(%reason, "SITL: MAVLink frame refused by signing");
@@ -1600,9 +1626,54 @@ fn read_frame(
         component_id: raw.component_id(),
         sequence: raw.sequence(),
     };
-    MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
-        .map(|m| Some((header, m, raw.version())))
-        .map_err(Into::into)
+    match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+        Ok(m) => Ok(Some(Frame::Message(header, m, raw.version()))),
+        Err(e) => {
+            // COMMAND_INT (75) and COMMAND_LONG (76) both carry the command at byte 28 and
+            // the target at 30..32 (MAVLink 2 trims trailing zeros: pad them back).
+            if matches!(raw.message_id(), 75 | 76) {
+                let mut p = [0u8; 32];
+                let n = raw.payload().len().min(32);
+                p[..n].copy_from_slice(&raw.payload()[..n]);
+                return Ok(Some(Frame::UnknownCommand {
+                    header,
+                    command: u16::from_le_bytes([p[28], p[29]]),
+                    target_system: p[30],
+                    target_component: p[31],
+                }));
+            }
+            Err(e.into())
+        }
+    }
+}
+
+/// COMMAND_ACK MAV_RESULT_UNSUPPORTED for a command id the dialect has no name for (so
+/// that `COMMAND_ACK_DATA` cannot carry it): a COMMAND_ACK frame with the id written in and
+/// its checksum made again. Unsigned: not sent where the link is signed.
+fn unknown_command_ack(command: u16, to: MavHeader, from: MavHeader) -> MAVLinkV2MessageRaw {
+    const COMMAND_ACK_CRC_EXTRA: u8 = 143;
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(
+        from,
+        &ack(MavCmd::MAV_CMD_NAV_WAYPOINT, MavResult::MAV_RESULT_UNSUPPORTED, to),
+    );
+    let len = usize::from(raw.payload_length());
+    let bytes = raw.as_mut_slice();
+    bytes[10..12].copy_from_slice(&command.to_le_bytes());
+    let crc = x25(&bytes[1..10 + len], COMMAND_ACK_CRC_EXTRA);
+    bytes[10 + len..12 + len].copy_from_slice(&crc.to_le_bytes());
+    raw
+}
+
+/// MAVLink's checksum (CRC-16/MCRF4XX) of `data` and the message's CRC extra byte.
+fn x25(data: &[u8], extra: u8) -> u16 {
+    let mut crc: u16 = 0xffff;
+    for &b in data.iter().chain(std::iter::once(&extra)) {
+        let mut t = b ^ (crc as u8);
+        t ^= t << 4;
+        crc = (crc >> 8) ^ (u16::from(t) << 8) ^ (u16::from(t) << 3) ^ (u16::from(t) >> 4);
+    }
+    crc
 }
 
 /// Sends `msg` from the autopilot component of `system_id` to `to`, signed by `signer`
@@ -1631,5 +1702,41 @@ pub(crate) async fn send(
     };
     if let Err(e) = socket.send_to(raw.raw_bytes(), to).await {
         debug!(error = %e, "SITL: send failed");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_commands_ack_is_a_valid_command_ack() {
+        let to = MavHeader {
+            system_id: 245,
+            component_id: 190,
+            sequence: 0,
+        };
+        let from = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 7,
+        };
+        // With a command the dialect knows, the patched frame is the ordinary one.
+        let takeoff = MavCmd::MAV_CMD_NAV_TAKEOFF as u16;
+        let mut ordinary = MAVLinkV2MessageRaw::new();
+        ordinary.serialize_message(
+            from,
+            &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_UNSUPPORTED, to),
+        );
+        assert_eq!(
+            unknown_command_ack(takeoff, to, from).raw_bytes(),
+            ordinary.raw_bytes()
+        );
+        // An unknown one checks, and carries its id.
+        let raw = unknown_command_ack(31_999, to, from);
+        let mut reader = mavlink::MavlinkReader::new(raw.raw_bytes());
+        let parsed = reader.read_any_raw_message::<MavMessage>().unwrap();
+        assert_eq!(parsed.message_id(), 77);
+        assert_eq!(&parsed.payload()[..3], &[0xff, 0x7c, 3]);
     }
 }
