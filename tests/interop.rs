@@ -200,3 +200,204 @@ fn pymavlink_checks_the_boat_daemons_velocity_targets() {
     );
     assert!(v["counts"]["GPS_GLOBAL_ORIGIN"].as_u64().unwrap() >= 1);
 }
+
+/// Whether `module` imports under the test interpreter; a missing one fails the test (the
+/// install is broken) unless `RENDEZVOUS_SKIP_INTEROP=1`.
+fn have(module: &str) -> bool {
+    let ok = Command::new(python())
+        .args(["-c", &format!("import {module}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var_os("RENDEZVOUS_SKIP_INTEROP").is_some(),
+            "{module} is not importable by {} — run .ci/run (it installs it into .venv) or set \
+             RENDEZVOUS_SKIP_INTEROP=1 to skip",
+            python().display()
+        );
+        eprintln!("skipped: no {module}");
+    }
+    ok
+}
+
+/// Runs tests/interop/SCRIPT with `args` for each profile at once; the last JSON line of each.
+fn per_profile(
+    script: &str,
+    args: impl Fn(&str) -> Vec<String>,
+) -> Vec<(String, serde_json::Value)> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/interop")
+        .join(script);
+    let runs: Vec<_> = ["ardupilot", "px4"]
+        .into_iter()
+        .map(|profile| {
+            let (script, args) = (script.clone(), args(profile));
+            std::thread::spawn(move || {
+                let out = Command::new(python())
+                    .arg(&script)
+                    .args(&args)
+                    .output()
+                    .unwrap();
+                let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+                let last = stdout.trim().lines().last().unwrap_or("").to_string();
+                let v = serde_json::from_str(&last).unwrap_or_else(|e| {
+                    panic!(
+                        "{profile}: no JSON from {} ({e}): {stdout}\nstderr: {}",
+                        script.display(),
+                        String::from_utf8_lossy(&out.stderr)
+                    )
+                });
+                (profile.to_string(), v)
+            })
+        })
+        .collect();
+    runs.into_iter().map(|r| r.join().unwrap()).collect()
+}
+
+/// MAVSDK (the native library) discovers `rendezvous autopilot --out`, reads its telemetry
+/// and parameters, arms, takes off, flies attitude targets (PX4: Offboard; ArduPilot:
+/// GUIDED_NOGPS through MAVLink passthrough), lands and disarms, in both profiles, each step
+/// checked by value in tests/interop/mavsdk_client.py; and asks for nothing again and again.
+#[test]
+fn mavsdk_flies_the_built_in_autopilot_in_both_profiles() {
+    if !have("mavsdk") {
+        return;
+    }
+    let binary = env!("CARGO_BIN_EXE_rendezvous");
+    for (profile, v) in per_profile("mavsdk_client.py", |p| vec![binary.into(), p.into()]) {
+        eprintln!("{profile}: {v}");
+        assert_eq!(v["failures"], serde_json::json!([]), "{profile}: {v}");
+        let roll = v["figures"]["attitude_roll_deg"].as_f64().unwrap();
+        assert!((roll - 10.0).abs() < 1.0, "{profile}: roll {roll}");
+        // Over the whole flight (about 35 s) MAVSDK asked for each thing a few times at most:
+        // nothing was left unanswered and asked for again every few seconds.
+        let commands = v["autopilot"]["commands"].as_object().unwrap();
+        assert!(!commands.is_empty(), "{profile}: {v}");
+        for (name, n) in commands {
+            assert!(
+                n.as_u64().unwrap() <= 4,
+                "{profile}: {name} sent {n} times: {v}"
+            );
+        }
+    }
+}
+
+/// The same questions put to the real ArduCopter and PX4 (their answers recorded in
+/// tests/data/command_results.json) get the same MAV_RESULT from the built-in autopilot,
+/// addressed to the sender, except where it deliberately differs (listed here).
+#[test]
+fn the_built_in_autopilot_answers_commands_as_the_real_ones_do() {
+    if !have("pymavlink") {
+        return;
+    }
+    let real: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/command_results.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    // (profile, probe, our answer, why)
+    let differs = [
+        // No mission protocol here: AUTO is refused as not simulated rather than entered.
+        (
+            "ardupilot",
+            "set_mode_auto_without_mission",
+            "MAV_RESULT_UNSUPPORTED",
+        ),
+        (
+            "px4",
+            "set_mode_auto_without_mission",
+            "MAV_RESULT_UNSUPPORTED",
+        ),
+        // The real PX4 ACKs an unknown main mode and stays where it is; here it is refused.
+        ("px4", "set_mode_made_up", "MAV_RESULT_DENIED"),
+        // The real PX4 does not answer a REQUEST_MESSAGE to system 0; here it is answered.
+        (
+            "px4",
+            "request_autopilot_version_broadcast",
+            "MAV_RESULT_ACCEPTED",
+        ),
+        (
+            "px4",
+            "request_autopilot_version_broadcast_late",
+            "MAV_RESULT_ACCEPTED",
+        ),
+    ];
+    let binary = env!("CARGO_BIN_EXE_rendezvous").to_string();
+    let ours = per_profile("command_probe.py", |p| {
+        // The probe listens; the autopilot sends to it first (--out).
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let sitl = Command::new(&binary)
+            .args([
+                "autopilot",
+                "--listen",
+                "127.0.0.1:0",
+                "--on-ground",
+                "--timeout",
+                "100",
+            ])
+            .args(["--out", &format!("udp:127.0.0.1:{port}"), "--autopilot", p])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::mem::forget(sitl); // stops itself after --timeout
+        vec![
+            format!("udpin:127.0.0.1:{port}"),
+            p.to_string(),
+            "--fly".into(),
+        ]
+    });
+    for (profile, v) in ours {
+        let probes = v["probes"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{profile}: {v}"));
+        let expected = real[&profile].as_object().unwrap();
+        for (name, want) in expected {
+            let got = &probes[name]["result"];
+            let want = differs
+                .iter()
+                .find(|(p, n, _)| *p == profile && n == name)
+                .map_or(want.clone(), |(_, _, ours)| serde_json::json!(ours));
+            assert_eq!(got, &want, "{profile} {name}: {}", probes[name]);
+            if !got.is_null() {
+                assert_eq!(
+                    probes[name]["ack_target"],
+                    serde_json::json!([245, 190]),
+                    "{profile} {name}"
+                );
+            }
+        }
+        // What the probe measured beside the answers.
+        let p = &probes;
+        assert!(
+            (p["set_interval_global_position_5hz"]["rate_hz"]
+                .as_f64()
+                .unwrap()
+                - 5.0)
+                .abs()
+                <= 0.6,
+            "{profile}: {v}"
+        );
+        assert_eq!(
+            p["set_interval_global_position_off"]["rate_hz"].as_f64(),
+            Some(0.0),
+            "{profile}"
+        );
+        assert_eq!(p["disarm_in_flight"]["still_armed"], true, "{profile}");
+        assert!(
+            p["takeoff"]["reached_m"].as_f64().unwrap() > 2.0,
+            "{profile}: {v}"
+        );
+        assert_eq!(
+            p["land"]["armed_at_end"], false,
+            "{profile}: landed and disarmed"
+        );
+        assert_eq!(p["param_read_unknown"]["answered"], false, "{profile}");
+    }
+}

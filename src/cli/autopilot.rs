@@ -54,7 +54,9 @@ fn parse_out(s: &str) -> Result<std::net::SocketAddr, String> {
         .or_else(|| s.strip_prefix("udpout:"))
         .unwrap_or(s);
     if addr.starts_with("tcp") || addr.starts_with("serial") {
-        return Err(format!("{s}: only UDP outputs are supported (udp:HOST:PORT)"));
+        return Err(format!(
+            "{s}: only UDP outputs are supported (udp:HOST:PORT)"
+        ));
     }
     addr.to_socket_addrs()
         .map_err(|e| format!("{s}: not a UDP address HOST:PORT ({e})"))?

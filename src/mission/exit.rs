@@ -213,7 +213,7 @@ impl ExitHandover {
             self.requests += 1;
             return Some(ExitAction::RequestMode(target));
         }
-        if self.mode == Some(Mode::External) && now_s + DUE_SLACK_S >= self.next_setpoint_s {
+        if self.holds() && now_s + DUE_SLACK_S >= self.next_setpoint_s {
             self.next_setpoint_s = now_s + self.period_s;
             return Some(ExitAction::HoldSetpoint);
         }
@@ -226,10 +226,19 @@ impl ExitHandover {
             return None;
         }
         let mut next = self.next_request_s.min(self.started_s + EXIT_DEADLINE_S);
-        if self.mode == Some(Mode::External) {
+        if self.holds() {
             next = next.min(self.next_setpoint_s);
         }
         Some(next)
+    }
+
+    /// Whether level-hold setpoints go out while the mode is asked for: while the external
+    /// mode still shows, except after a landing (on the deck, contact confirmed, the
+    /// autopilot's LAND already asked for: a hold setpoint would only keep the motors up
+    /// and delay its disarm — and a HEARTBEAT that has not yet shown LAND says nothing
+    /// against that).
+    fn holds(&self) -> bool {
+        self.mode == Some(Mode::External) && self.cause != ExitCause::Landed
     }
 
     fn expire(&mut self, now_s: f64) {

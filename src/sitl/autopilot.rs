@@ -16,11 +16,11 @@ use mavlink::dialects::ardupilotmega::{
     ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, AttitudeTargetTypemask,
     BATTERY_STATUS_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
     GPS_RAW_INT_DATA, GpsFixType, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA,
-    MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState, MavBatteryFunction,
-    MavBatteryType, MavCmd, MavDataStream, MavFrame, MavLandedState, MavMessage, MavModeFlag,
-    MavParamType, MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor,
-    MavType, MavVtolState, PARAM_VALUE_DATA, PROTOCOL_VERSION_DATA, SYS_STATUS_DATA,
-    SYSTEM_TIME_DATA, VFR_HUD_DATA,
+    MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState, MavBatteryFunction, MavBatteryType,
+    MavCmd, MavDataStream, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavParamType,
+    MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType,
+    MavVtolState, PARAM_VALUE_DATA, PROTOCOL_VERSION_DATA, SYS_STATUS_DATA, SYSTEM_TIME_DATA,
+    VFR_HUD_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
@@ -615,7 +615,10 @@ impl Sim {
         {
             warn!("SITL(PX4): offboard setpoints lost for {timeout} s, switching to Hold");
             self.guidance = Guidance::enter(FlightMode::Hold, &self.state);
-            texts.push(text(MavSeverity::MAV_SEVERITY_WARNING, "Failsafe: offboard lost, Hold"));
+            texts.push(text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Failsafe: offboard lost, Hold",
+            ));
         }
         let limits = self.limits();
         let g = self.setup.params.g;
@@ -730,7 +733,10 @@ impl Sim {
         }
         self.armed = false;
         info!("SITL: disarmed");
-        Ok(vec![(Dest::All, text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed"))])
+        Ok(vec![(
+            Dest::All,
+            text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed"),
+        )])
     }
 
     /// Enters `mode`, or says why not.
@@ -828,21 +834,32 @@ impl Sim {
                     ),
                 };
                 let result = self.mode_command(p2, p3, t);
-                vec![(Dest::Sender, ack(MavCmd::MAV_CMD_DO_SET_MODE, result, header))]
+                vec![(
+                    Dest::Sender,
+                    ack(MavCmd::MAV_CMD_DO_SET_MODE, result, header),
+                )]
             }
-            MavMessage::COMMAND_LONG(c) if ours(c.target_system) && component_ours(c.target_component) => {
+            MavMessage::COMMAND_LONG(c)
+                if ours(c.target_system) && component_ours(c.target_component) =>
+            {
                 let cmd = Command {
                     command: c.command,
-                    p: [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                    ],
                     xy_e7: None,
                     frame: None,
                 };
                 self.command_reply(cmd, header, from, t)
             }
-            MavMessage::COMMAND_INT(c) if ours(c.target_system) && component_ours(c.target_component) => {
+            MavMessage::COMMAND_INT(c)
+                if ours(c.target_system) && component_ours(c.target_component) =>
+            {
                 let cmd = Command {
                     command: c.command,
-                    p: [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z],
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                    ],
                     xy_e7: Some((c.x, c.y)),
                     frame: Some(c.frame),
                 };
@@ -861,31 +878,42 @@ impl Sim {
             return;
         }
         let mask = sp.type_mask;
-        let attitude = (!mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE))
-            .then(|| euler_of(sp.q));
+        let attitude = (!mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE))
+        .then(|| euler_of(sp.q));
         let rate_bits = [
-            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, sp.body_roll_rate),
-            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE, sp.body_pitch_rate),
-            (AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, sp.body_yaw_rate),
+            (
+                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+                sp.body_roll_rate,
+            ),
+            (
+                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+                sp.body_pitch_rate,
+            ),
+            (
+                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+                sp.body_yaw_rate,
+            ),
         ];
         let rates = rate_bits.map(|(bit, r)| (!mask.contains(bit)).then_some(f64::from(r)));
         let raw_thrust = self
             .params
             .get("GUID_OPTIONS")
             .is_some_and(|v| (v as u32) & crate::mav::GUID_OPTIONS_RAW_THRUST != 0);
-        let thrust = (!mask.contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE))
-            .then(|| match self.setup.autopilot {
-                // GUID_OPTIONS bit 3: the thrust field is thrust (hover at 0.5).
-                Autopilot::Ardupilot if raw_thrust => ThrustCommand::Normalised {
-                    thrust: f64::from(sp.thrust),
-                    hover: 0.5,
-                },
-                Autopilot::Ardupilot => ThrustCommand::ClimbRate(self.thrust.climb_rate_of(sp.thrust)),
-                Autopilot::Px4 => ThrustCommand::Normalised {
-                    thrust: f64::from(sp.thrust),
-                    hover: self.thrust.hover_thrust,
-                },
-            });
+        let thrust = (!mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE))
+        .then(|| match self.setup.autopilot {
+            // GUID_OPTIONS bit 3: the thrust field is thrust (hover at 0.5).
+            Autopilot::Ardupilot if raw_thrust => ThrustCommand::Normalised {
+                thrust: f64::from(sp.thrust),
+                hover: 0.5,
+            },
+            Autopilot::Ardupilot => ThrustCommand::ClimbRate(self.thrust.climb_rate_of(sp.thrust)),
+            Autopilot::Px4 => ThrustCommand::Normalised {
+                thrust: f64::from(sp.thrust),
+                hover: self.thrust.hover_thrust,
+            },
+        });
         let setpoint = Setpoint {
             attitude,
             rates,
@@ -1011,7 +1039,10 @@ impl Sim {
                         let what = if c.p[0] > 0.5 { "Arming" } else { "Disarming" };
                         out.push((
                             Dest::Sender,
-                            text(MavSeverity::MAV_SEVERITY_CRITICAL, &format!("{what} refused")),
+                            text(
+                                MavSeverity::MAV_SEVERITY_CRITICAL,
+                                &format!("{what} refused"),
+                            ),
                         ));
                         r
                     }
@@ -1037,10 +1068,17 @@ impl Sim {
                 if c.p[0] >= 0.5 {
                     self.home = self.state.pos;
                 } else if let Some((lat, lon)) = c.lat_lon_e7() {
-                    let alt = if c.p[6].is_finite() { f64::from(c.p[6]) } else { self.origin_alt_m() - self.home.z };
+                    let alt = if c.p[6].is_finite() {
+                        f64::from(c.p[6])
+                    } else {
+                        self.origin_alt_m() - self.home.z
+                    };
                     self.home = self.local_of(lat, lon, alt);
                 } else {
-                    return vec![(Dest::Sender, ack(c.command, MavResult::MAV_RESULT_DENIED, header))];
+                    return vec![(
+                        Dest::Sender,
+                        ack(c.command, MavResult::MAV_RESULT_DENIED, header),
+                    )];
                 }
                 out.push((Dest::All, self.home_position()));
                 MavResult::MAV_RESULT_ACCEPTED
@@ -1059,7 +1097,8 @@ impl Sim {
         let a = self.setup.autopilot;
         match a {
             Autopilot::Ardupilot => {
-                if !self.armed || self.guidance.mode != FlightMode::Guided || !self.state.on_surface {
+                if !self.armed || self.guidance.mode != FlightMode::Guided || !self.state.on_surface
+                {
                     return MavResult::MAV_RESULT_FAILED;
                 }
                 let alt = f64::from(alt);
@@ -1067,7 +1106,8 @@ impl Sim {
                     return MavResult::MAV_RESULT_FAILED;
                 }
                 self.guidance.guided_angle = false;
-                self.guidance.target = Vector3::new(self.state.pos.x, self.state.pos.y, self.home.z - alt);
+                self.guidance.target =
+                    Vector3::new(self.state.pos.x, self.state.pos.y, self.home.z - alt);
             }
             Autopilot::Px4 => {
                 // PX4 takes the command disarmed too: it waits in TAKEOFF for the arming.
@@ -1115,7 +1155,10 @@ impl Sim {
         if c.p[6].is_finite() {
             let relative = matches!(
                 c.frame,
-                Some(MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+                Some(
+                    MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                        | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                )
             );
             target.z = if relative {
                 self.home.z - f64::from(c.p[6])
@@ -1131,7 +1174,11 @@ impl Sim {
     /// Parameters changed: what depends on them.
     fn params_changed(&mut self) {
         self.setup.autopilot_params = self.params.values();
-        self.thrust = thrust_of(self.setup.autopilot, &self.setup.autopilot_params, self.setup.params.g);
+        self.thrust = thrust_of(
+            self.setup.autopilot,
+            &self.setup.autopilot_params,
+            self.setup.params.g,
+        );
         self.climb_shaper.set_limits(
             self.param("WPNAV_ACCEL_Z", 100.0) / 100.0,
             self.param("PSC_JERK_Z", super::plant::ArducopterClimb::JERK_MAX_MPS3),
@@ -1295,7 +1342,8 @@ impl Sim {
                 yawspeed: s.rates.z as f32,
             }),
             gcs::ATTITUDE_QUATERNION => {
-                let q = nalgebra::UnitQuaternion::from_euler_angles(s.angles.x, s.angles.y, s.angles.z);
+                let q =
+                    nalgebra::UnitQuaternion::from_euler_angles(s.angles.x, s.angles.y, s.angles.z);
                 MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
                     time_boot_ms: ms,
                     q1: q.w as f32,
@@ -1382,7 +1430,9 @@ impl Sim {
                 })
             }
             gcs::SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64),
+                time_unix_usec: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_micros() as u64),
                 time_boot_ms: ms,
             }),
             gcs::HOME_POSITION => self.home_position(),
@@ -1401,7 +1451,11 @@ impl Sim {
             (true, true) => 3.0,
             (true, false) => 18.0,
         };
-        (14.0 + 2.8 * left - 0.01 * amps, amps, (left * 100.0).round() as i8)
+        (
+            14.0 + 2.8 * left - 0.01 * amps,
+            amps,
+            (left * 100.0).round() as i8,
+        )
     }
 
     /// The telemetry due now for every client: (to, message, from the fault's second vehicle).
@@ -1433,7 +1487,9 @@ impl Sim {
                 let msg = match built.iter().find(|(b, _)| *b == id) {
                     Some((_, m)) => m.clone(),
                     None => {
-                        let Some(m) = self.message(id, t) else { continue };
+                        let Some(m) = self.message(id, t) else {
+                            continue;
+                        };
                         built.push((id, m.clone()));
                         m
                     }
@@ -1655,7 +1711,11 @@ fn unknown_command_ack(command: u16, to: MavHeader, from: MavHeader) -> MAVLinkV
     let mut raw = MAVLinkV2MessageRaw::new();
     raw.serialize_message(
         from,
-        &ack(MavCmd::MAV_CMD_NAV_WAYPOINT, MavResult::MAV_RESULT_UNSUPPORTED, to),
+        &ack(
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavResult::MAV_RESULT_UNSUPPORTED,
+            to,
+        ),
     );
     let len = usize::from(raw.payload_length());
     let bytes = raw.as_mut_slice();
@@ -1726,7 +1786,11 @@ mod tests {
         let mut ordinary = MAVLinkV2MessageRaw::new();
         ordinary.serialize_message(
             from,
-            &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_UNSUPPORTED, to),
+            &ack(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavResult::MAV_RESULT_UNSUPPORTED,
+                to,
+            ),
         );
         assert_eq!(
             unknown_command_ack(takeoff, to, from).raw_bytes(),

@@ -216,7 +216,15 @@ impl Guidance {
                 if reached {
                     next = Some(FlightMode::Hold);
                 }
-                position(s, self.target, self.yaw, l.speed_xy_mps, l.takeoff_mps, climb_dn, g)
+                position(
+                    s,
+                    self.target,
+                    self.yaw,
+                    l.speed_xy_mps,
+                    l.takeoff_mps,
+                    climb_dn,
+                    g,
+                )
             }
             FlightMode::Rtl => {
                 let return_z = (home.z - l.rtl_alt_m).min(s.pos.z.min(self.target.z));
@@ -227,13 +235,29 @@ impl Guidance {
                             self.rtl = RtlPhase::Return;
                             self.target = Vector3::new(home.x, home.y, return_z);
                         }
-                        position(s, self.target, self.yaw, l.speed_xy_mps, climb_up, climb_dn, g)
+                        position(
+                            s,
+                            self.target,
+                            self.yaw,
+                            l.speed_xy_mps,
+                            climb_up,
+                            climb_dn,
+                            g,
+                        )
                     }
                     RtlPhase::Return => {
                         if (s.pos.xy() - home.xy()).norm() < 0.5 && s.vel.xy().norm() < 0.3 {
                             self.rtl = RtlPhase::Descend;
                         }
-                        position(s, self.target, self.yaw, l.speed_xy_mps, climb_up, climb_dn, g)
+                        position(
+                            s,
+                            self.target,
+                            self.yaw,
+                            l.speed_xy_mps,
+                            climb_up,
+                            climb_dn,
+                            g,
+                        )
                     }
                     RtlPhase::Descend => {
                         let mut c = hold_xy(s, self.target, self.yaw, l.speed_xy_mps, g);
@@ -244,7 +268,15 @@ impl Guidance {
             }
             // A brake: no speed wanted anywhere, climb rate 0.
             _ if !self.hold_position => hold_xy(s, s.pos, self.yaw, l.speed_xy_mps, g),
-            _ => position(s, self.target, self.yaw, l.speed_xy_mps, climb_up, climb_dn, g),
+            _ => position(
+                s,
+                self.target,
+                self.yaw,
+                l.speed_xy_mps,
+                climb_up,
+                climb_dn,
+                g,
+            ),
         };
         (cmd, next)
     }
@@ -388,6 +420,10 @@ mod tests {
         let mut g = Guidance::enter(FlightMode::Hold, &s);
         s.vel = Vector3::new(3.0, 0.0, 0.0);
         fly(&mut g, &mut s, Vector3::zeros(), 20.0);
-        assert!((s.pos - Vector3::new(0.0, 0.0, -10.0)).norm() < 0.2, "{:?}", s.pos);
+        assert!(
+            (s.pos - Vector3::new(0.0, 0.0, -10.0)).norm() < 0.2,
+            "{:?}",
+            s.pos
+        );
     }
 }

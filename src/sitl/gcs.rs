@@ -277,7 +277,10 @@ impl Params {
 
     /// The values alone.
     pub fn values(&self) -> BTreeMap<String, f32> {
-        self.table.iter().map(|(k, p)| (k.clone(), p.value)).collect()
+        self.table
+            .iter()
+            .map(|(k, p)| (k.clone(), p.value))
+            .collect()
     }
 
     /// The name at `index`.
@@ -318,7 +321,8 @@ impl Params {
         if current.kind != MavParamType::MAV_PARAM_TYPE_REAL32 {
             value = value.round();
         }
-        self.table.insert(name.to_string(), Param { value, ..current });
+        self.table
+            .insert(name.to_string(), Param { value, ..current });
         ParamSet::Set
     }
 
@@ -380,7 +384,10 @@ mod tests {
             ParamSet::Set
         );
         assert_eq!(px4.get("N"), Some(9.0));
-        assert_eq!(px4.set("NOPE", 1.0, MavParamType::MAV_PARAM_TYPE_REAL32), ParamSet::Unknown);
+        assert_eq!(
+            px4.set("NOPE", 1.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+            ParamSet::Unknown
+        );
         let ap = Params::new(Autopilot::Ardupilot, &values, &types);
         assert_eq!(ap.encode(&ap.table["N"]), 7.0);
         assert_eq!(ap.name_at(0), Some("F"));

@@ -3,9 +3,9 @@
 //! [`plant`] is the physics (pure). [`autopilot`] is the MAVLink endpoint around it.
 
 pub mod ardupilot;
+pub mod autopilot;
 pub mod flight;
 pub mod gcs;
-pub mod autopilot;
 pub mod plant;
 pub mod px4;
 pub mod rover;

@@ -160,7 +160,7 @@ def main():
              and not msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         out["probes"]["land"]["disarmed_after_s"] = round(time.time() - t0, 1)
         out["probes"]["land"]["armed_at_end"] = bool(last_hb["msg"].base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-    print(json.dumps(out, indent=1, sort_keys=True))
+    print(json.dumps(out, sort_keys=True))
 
 
 if __name__ == "__main__":
