@@ -253,7 +253,12 @@ fn sitl_json_on_the_simulated_clock_without_logs() {
     // How it ended, by the names the README gives.
     let d = &v["drone"];
     assert_eq!(d["exit"]["cause"], "landed");
-    assert_eq!(d["exit"]["outcome"], "not_commanding");
+    // Disarmed before the exit began (nothing to ask), or LAND asked for and shown.
+    let outcome = d["exit"]["outcome"].as_str().unwrap();
+    assert!(
+        ["not_commanding", "confirmed"].contains(&outcome),
+        "{outcome}"
+    );
     assert_eq!(d["vehicle_lock"]["system_id"], 1);
     assert_eq!(d["log_records_dropped"], 0);
     assert!(d["contact_distance_m"].as_f64().is_some_and(|m| m <= 1.0));

@@ -14,13 +14,13 @@ use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::{
     ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, AUTOPILOT_VERSION_DATA, AttitudeTargetTypemask,
-    BATTERY_STATUS_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_RAW_INT_DATA, GpsFixType, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA,
-    MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState, MavBatteryFunction, MavBatteryType,
-    MavCmd, MavDataStream, MavFrame, MavLandedState, MavMessage, MavModeFlag, MavParamType,
-    MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType,
-    MavVtolState, PARAM_VALUE_DATA, PROTOCOL_VERSION_DATA, SYS_STATUS_DATA, SYSTEM_TIME_DATA,
-    VFR_HUD_DATA,
+    BATTERY_STATUS_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, FILE_TRANSFER_PROTOCOL_DATA,
+    GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, GpsFixType, HEARTBEAT_DATA, HOME_POSITION_DATA,
+    LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA, MavAutopilot, MavBatteryChargeState,
+    MavBatteryFunction, MavBatteryType, MavCmd, MavDataStream, MavFrame, MavLandedState,
+    MavMessage, MavModeFlag, MavParamType, MavProtocolCapability, MavResult, MavSeverity, MavState,
+    MavSysStatusSensor, MavType, MavVtolState, PARAM_VALUE_DATA, PROTOCOL_VERSION_DATA,
+    SYS_STATUS_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA,
 };
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
@@ -368,6 +368,10 @@ impl Command {
         }
     }
 }
+
+/// MAVFTP's NAK opcode and its "unknown command" error.
+const FTP_NAK: u8 = 129;
+const FTP_ERR_UNKNOWN_COMMAND: u8 = 7;
 
 /// ArduPilot's DISARM magic: disarm even in flight.
 const FORCE_DISARM: f32 = 21196.0;
@@ -824,6 +828,28 @@ impl Sim {
                     }
                 }
                 Vec::new()
+            }
+            MavMessage::FILE_TRANSFER_PROTOCOL(f) if ours(f.target_system) => {
+                // No MAVFTP here: every request gets a NAK (UnknownCommand), so that a ground
+                // station falls back to the parameter protocol at once instead of timing out.
+                let req = &f.payload;
+                let mut payload = [0u8; 251];
+                let seq = u16::from_le_bytes([req[0], req[1]]).wrapping_add(1);
+                payload[0..2].copy_from_slice(&seq.to_le_bytes());
+                payload[2] = req[2]; // session
+                payload[3] = FTP_NAK;
+                payload[4] = 1; // size: the error code
+                payload[5] = req[3]; // the request's opcode
+                payload[12] = FTP_ERR_UNKNOWN_COMMAND;
+                vec![(
+                    Dest::Sender,
+                    MavMessage::FILE_TRANSFER_PROTOCOL(FILE_TRANSFER_PROTOCOL_DATA {
+                        target_network: 0,
+                        target_system: u8::try_from(header.system_id).unwrap_or(0),
+                        target_component: header.component_id,
+                        payload,
+                    }),
+                )]
             }
             MavMessage::SET_MODE(m) if ours(m.target_system) => {
                 let (p2, p3) = match a {
@@ -1653,6 +1679,7 @@ pub(crate) fn read_checked(
 }
 
 /// A frame the autopilot took.
+#[allow(clippy::large_enum_variant)] // one a frame, read and dropped at once
 enum Frame {
     Message(MavHeader, MavMessage, MavlinkVersion),
     /// COMMAND_LONG or COMMAND_INT with a command this dialect does not know: the real
@@ -1678,7 +1705,7 @@ fn read_frame(
         return Ok(None);
     }
     let header = MavHeader {
-        system_id: u32::from(raw.system_id()),
+        system_id: raw.system_id(),
         component_id: raw.component_id(),
         sequence: raw.sequence(),
     };
