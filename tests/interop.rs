@@ -401,3 +401,137 @@ fn the_built_in_autopilot_answers_commands_as_the_real_ones_do() {
         assert_eq!(p["param_read_unknown"]["answered"], false, "{profile}");
     }
 }
+
+/// A loopback UDP port free a moment ago (the processes must know each other's ports).
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Kills the child on drop (a failed assertion leaves nothing running).
+struct Child(std::process::Child);
+
+impl Drop for Child {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// MAVProxy (1.8.75, as a user runs it on a companion computer) routes between
+/// `rendezvous autopilot` and `rendezvous uav`: the autopilot sends to MAVProxy (`--out`),
+/// MAVProxy forwards to the daemon, and the daemon lands the drone on the boat through it.
+#[test]
+fn mavproxy_routes_a_landing_between_the_autopilot_and_the_drone_daemon() {
+    if !have("MAVProxy") {
+        return;
+    }
+    let binary = env!("CARGO_BIN_EXE_rendezvous");
+    let dir = scratch_dir("mavproxy");
+    let key = dir.join("key");
+    std::fs::write(&key, [0x5au8; 32]).unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let (to_proxy, to_daemon, drone, boat) = (free_port(), free_port(), free_port(), free_port());
+    let null = std::process::Stdio::null;
+    let autopilot = Child(
+        Command::new(binary)
+            .args([
+                "autopilot",
+                "--listen",
+                "127.0.0.1:0",
+                "--timeout",
+                "90",
+                "--json",
+            ])
+            .args(["--out", &format!("udp:127.0.0.1:{to_proxy}")])
+            .stdout(std::process::Stdio::piped())
+            .stderr(null())
+            .spawn()
+            .unwrap(),
+    );
+    let _proxy = Child(
+        Command::new(python())
+            .args(["-m", "MAVProxy.mavproxy", "--daemon", "--non-interactive"])
+            .arg(format!("--master=udpin:127.0.0.1:{to_proxy}"))
+            .arg(format!("--out=udp:127.0.0.1:{to_daemon}"))
+            // Leave the stream rates to the daemon (MAVProxy would otherwise ask for 4 Hz).
+            .arg("--streamrate=-1")
+            .arg(format!("--state-basedir={}", dir.display()))
+            .current_dir(&dir)
+            .stdout(null())
+            .stderr(null())
+            .spawn()
+            .unwrap(),
+    );
+    let key = key.to_str().unwrap();
+    let _boat = Child(
+        Command::new(binary)
+            .args([
+                "usv",
+                "--simulated-hull",
+                "--no-log",
+                "--timeout",
+                "60",
+                "--key-file",
+                key,
+            ])
+            .args(["--peer", &format!("127.0.0.1:{drone}")])
+            .args(["--listen", &format!("127.0.0.1:{boat}")])
+            .stdout(null())
+            .stderr(null())
+            .spawn()
+            .unwrap(),
+    );
+    let uav = Command::new(binary)
+        .args([
+            "uav",
+            "--allow-arm",
+            "--no-log",
+            "--json",
+            "--timeout",
+            "60",
+            "--key-file",
+            key,
+        ])
+        .args(["--mavlink", &format!("udpin:127.0.0.1:{to_daemon}")])
+        .args(["--peer", &format!("127.0.0.1:{boat}")])
+        .args(["--listen", &format!("127.0.0.1:{drone}")])
+        .output()
+        .unwrap();
+    let r: serde_json::Value = serde_json::from_slice(&uav.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&uav.stdout)));
+    eprintln!("uav through MAVProxy: {r}");
+    assert_eq!(r["landed"], true, "{r}");
+    assert_eq!(r["vehicle_lock"]["system_id"], 1, "{r}");
+    // MAVProxy's own HEARTBEATs (system 255) reach the daemon too: dropped by its lock.
+    assert_eq!(r["vehicle_lock"]["refused_heartbeats"], 0, "{r}");
+    // The autopilot's own count of what came through MAVProxy.
+    let ok = Command::new("sh")
+        .args(["-c", &format!("kill -TERM {}", autopilot.0.id())])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let mut autopilot = autopilot;
+    let mut out = String::new();
+    std::io::Read::read_to_string(autopilot.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let a: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap())
+        .unwrap_or_else(|e| panic!("{e}: {out}"));
+    let sent = r["setpoints_sent"].as_u64().unwrap();
+    let received = a["setpoints"].as_u64().unwrap();
+    assert!(sent > 200, "{r}");
+    assert!(
+        received <= sent && received * 100 >= sent * 98,
+        "{received} of {sent} setpoints through MAVProxy"
+    );
+    assert!(
+        a["commands"]["MAV_CMD_SET_MESSAGE_INTERVAL(32)"].as_u64() >= Some(1),
+        "the daemon's stream request reached the autopilot: {a}"
+    );
+}
