@@ -198,6 +198,36 @@ async def fly(profile, port):
             await action.arm()
             await action.disarm()
             check(await first(telemetry.subscribe_armed(), 5, lambda a: not a) is not None, "disarm() did not disarm")
+        # A second flight: take off, go somewhere, return to launch (it lands there itself).
+        if profile == "px4":
+            await param.set_param_float("RTL_RETURN_ALT", 8.0)
+            await action.hold()
+        else:
+            await param.set_param_int("RTL_ALT", 800)
+        # Arming sets home where it stands (both autopilots do).
+        home = await telemetry.position()
+        await action.arm()
+        await asyncio.sleep(1)
+        new_home = await telemetry.home()
+        check(abs(new_home.latitude_deg - home.latitude_deg) * 111_320.0 < 0.5
+              and abs(new_home.longitude_deg - home.longitude_deg) * 56_700.0 < 0.5,
+              f"home after arming {new_home.latitude_deg}, {new_home.longitude_deg}, not where it stood")
+        await action.takeoff()
+        await first(telemetry.subscribe_position(), 20, lambda p: p.relative_altitude_m > 4.5)
+        north = home.latitude_deg + 10.0 / 111_320.0
+        await action.goto_location(north, home.longitude_deg, home.absolute_altitude_m + 6.0, 0.0)
+        there = await first(telemetry.subscribe_position(), 25,
+                            lambda p: abs(p.latitude_deg - north) * 111_320.0 < 1.0)
+        check(there is not None, "goto_location 10 m north did not get there in 25 s")
+        await action.return_to_launch()
+        back = await first(telemetry.subscribe_landed_state(), 60, lambda s: s == LandedState.ON_GROUND)
+        check(back is not None, "return_to_launch did not land in 60 s")
+        pos = await telemetry.position()
+        off_m = math.hypot((pos.latitude_deg - home.latitude_deg) * 111_320.0,
+                           (pos.longitude_deg - home.longitude_deg) * 111_320.0 * math.cos(math.radians(home.latitude_deg)))
+        figures["rtl_landed_off_home_m"] = round(off_m, 2)
+        check(off_m < 1.5, f"return_to_launch landed {off_m:.1f} m from home")
+        check(await first(telemetry.subscribe_armed(), 10, lambda a: not a) is not None, "not disarmed after RTL")
         figures["flight_s"] = round(time.time() - t0, 1)
         figures["homes"] = len(homes)
         home_task.cancel()
@@ -210,11 +240,11 @@ def main():
     port = free_port()
     sitl = subprocess.Popen(
         [binary, "autopilot", "--listen", "127.0.0.1:0", "--out", f"udp:127.0.0.1:{port}",
-         "--on-ground", "--autopilot", profile, "--timeout", "150", "--json"],
+         "--on-ground", "--autopilot", profile, "--timeout", "240", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     report = {}
     try:
-        asyncio.run(asyncio.wait_for(fly(profile, port), 140))
+        asyncio.run(asyncio.wait_for(fly(profile, port), 220))
     except Exception as e:  # a MAVSDK call that failed: say which
         failures.append(f"{type(e).__name__}: {e}")
     finally:
