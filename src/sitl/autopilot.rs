@@ -625,7 +625,6 @@ impl Sim {
             ));
         }
         let limits = self.limits();
-        let g = self.setup.params.g;
         while *sim_t + 1e-3 <= t {
             let mut cmd = self.command(fresh.is_some(), &limits);
             // ArduCopter's position controller between the climb demand and the vehicle,
@@ -657,7 +656,6 @@ impl Sim {
         } else {
             self.on_surface_since = None;
         }
-        let _ = g;
         texts
     }
 
