@@ -192,16 +192,16 @@ async def fly(profile, port):
         check(down is not None, "not on the ground 30 s after land()")
         disarmed = await first(telemetry.subscribe_armed(), 10, lambda a: not a)
         check(disarmed is not None, "not disarmed after landing")
-        # Arm and disarm on the ground: the disarm() call itself.
-        if profile == "px4":
-            await action.hold()
-            await action.arm()
-            await action.disarm()
-            check(await first(telemetry.subscribe_armed(), 5, lambda a: not a) is not None, "disarm() did not disarm")
+        # Arm and disarm on the ground: the disarm() call itself (out of LAND first: neither
+        # autopilot arms in it).
+        await action.hold()
+        await action.arm()
+        check(await first(telemetry.subscribe_armed(), 5, lambda a: a) is not None, "arm() on the ground")
+        await action.disarm()
+        check(await first(telemetry.subscribe_armed(), 5, lambda a: not a) is not None, "disarm() did not disarm")
         # A second flight: take off, go somewhere, return to launch (it lands there itself).
         if profile == "px4":
             await param.set_param_float("RTL_RETURN_ALT", 8.0)
-            await action.hold()
         else:
             await param.set_param_int("RTL_ALT", 800)
         # Arming sets home where it stands (both autopilots do).
