@@ -16,6 +16,9 @@ use serde::Serialize;
 pub const MAX_PER_WINDOW: usize = 5;
 /// The rate limit's window [s].
 pub const WINDOW_S: f64 = 1.0;
+
+/// A due time counts as reached this close before it [s] (as in `mission::exit`).
+const DUE_SLACK_S: f64 = 1e-3;
 /// At most this many waiting; beyond, the least severe is dropped.
 pub const MAX_QUEUED: usize = 20;
 /// What every text starts with, so that the operator knows it is the landing daemon's.
@@ -73,7 +76,14 @@ impl StatusTexts {
 
     /// The next text to send at `now_s`, if the rate limit allows one.
     pub fn poll(&mut self, now_s: f64) -> Option<(MavSeverity, String)> {
-        while self.sent_at.front().is_some_and(|t| now_s - t >= WINDOW_S) {
+        // The same sum as `poll_timeout`'s, with the driver's timer slack: woken at the time
+        // it named, the text must go (a difference `now − t` can fall a rounding short of
+        // the window, and a driver would spin on a time that never comes).
+        while self
+            .sent_at
+            .front()
+            .is_some_and(|t| now_s + DUE_SLACK_S >= t + WINDOW_S)
+        {
             self.sent_at.pop_front();
         }
         if self.sent_at.len() >= MAX_PER_WINDOW {
@@ -105,6 +115,22 @@ impl StatusTexts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_text_waiting_for_the_window_goes_at_the_time_poll_timeout_names() {
+        // 15.4 + 1.0 − 15.4 is a rounding short of 1.0: woken at 16.4, the text must go.
+        let mut s = StatusTexts::default();
+        for _ in 0..=MAX_PER_WINDOW {
+            s.say(MavSeverity::MAV_SEVERITY_INFO, "x");
+        }
+        for _ in 0..MAX_PER_WINDOW {
+            assert!(s.poll(15.4).is_some());
+        }
+        assert!(s.poll(15.4).is_none());
+        let at = s.poll_timeout().unwrap();
+        assert!(s.poll(at).is_some(), "not sent at {at}, the time it named");
+        assert_eq!(s.poll_timeout(), None);
+    }
 
     #[test]
     fn texts_are_prefixed_and_cut_at_fifty_bytes_on_a_character_boundary() {
