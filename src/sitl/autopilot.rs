@@ -1502,12 +1502,11 @@ impl Sim {
         // Built once a tick, whoever asks: one estimate, one noise draw.
         let mut built: Vec<(u32, MavMessage)> = Vec::new();
         for i in 0..self.clients.list.len() {
-            let due = self.clients.list[i].streams.due(t, floor);
+            let due = self.clients.list[i]
+                .streams
+                .due(t, floor, |id| stalled && state_message(id));
             let to = self.clients.list[i].addr;
             for id in due {
-                if stalled && state_message(id) {
-                    continue;
-                }
                 let msg = match built.iter().find(|(b, _)| *b == id) {
                     Some((_, m)) => m.clone(),
                     None => {

@@ -131,12 +131,19 @@ impl Streams {
         }
     }
 
-    /// The messages due at `t`, each moved on by its interval (at least `floor_s(id)`).
-    pub fn due(&mut self, t: f64, floor_s: impl Fn(u32) -> f64) -> Vec<u32> {
+    /// The messages due at `t`, each moved on by its interval (at least `floor_s(id)`); a
+    /// message `held(id)` (a stalled sensor) is neither sent nor moved on: it goes as soon as
+    /// the hold ends.
+    pub fn due(
+        &mut self,
+        t: f64,
+        floor_s: impl Fn(u32) -> f64,
+        held: impl Fn(u32) -> bool,
+    ) -> Vec<u32> {
         let mut out = Vec::new();
         for s in &mut self.streams {
             let Some(i) = s.interval_s else { continue };
-            if t >= s.next_s {
+            if t >= s.next_s && !held(s.id) {
                 s.next_s = (s.next_s + i.max(floor_s(s.id))).max(t);
                 out.push(s.id);
             }
@@ -364,7 +371,7 @@ mod tests {
         let mut s = Streams::new(Autopilot::Px4, 0.0);
         assert!(s.set(GLOBAL_POSITION_INT, -1.0, 0.0));
         assert_eq!(s.interval_us(GLOBAL_POSITION_INT), -1);
-        assert!(!s.due(1.0, |_| 0.0).contains(&GLOBAL_POSITION_INT));
+        assert!(!s.due(1.0, |_| 0.0, |_| false).contains(&GLOBAL_POSITION_INT));
         assert!(s.set(GLOBAL_POSITION_INT, 0.0, 0.0));
         assert_eq!(s.interval_us(GLOBAL_POSITION_INT), 250_000);
         assert!(!s.set(60_000, 100_000.0, 0.0), "no such message");
