@@ -371,7 +371,10 @@ mod tests {
         let mut s = Streams::new(Autopilot::Px4, 0.0);
         assert!(s.set(GLOBAL_POSITION_INT, -1.0, 0.0));
         assert_eq!(s.interval_us(GLOBAL_POSITION_INT), -1);
-        assert!(!s.due(1.0, |_| 0.0, |_| false).contains(&GLOBAL_POSITION_INT));
+        assert!(
+            !s.due(1.0, |_| 0.0, |_| false)
+                .contains(&GLOBAL_POSITION_INT)
+        );
         assert!(s.set(GLOBAL_POSITION_INT, 0.0, 0.0));
         assert_eq!(s.interval_us(GLOBAL_POSITION_INT), 250_000);
         assert!(!s.set(60_000, 100_000.0, 0.0), "no such message");
