@@ -1819,19 +1819,7 @@ mod tests {
         t: f64,
     ) -> Vec<(Dest, MavMessage)> {
         sim.clients.heard(sim.setup.autopilot, gcs(), t);
-        let msg = MavMessage::COMMAND_LONG(mavlink::dialects::ardupilotmega::COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: target,
-            target_component: 1,
-            confirmation: 0,
-        });
+        let msg = crate::mav::command(target, command, p);
         sim.handle(GCS, msg, gcs(), t)
     }
 

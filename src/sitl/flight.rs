@@ -228,42 +228,32 @@ impl Guidance {
             }
             FlightMode::Rtl => {
                 let return_z = (home.z - l.rtl_alt_m).min(s.pos.z.min(self.target.z));
-                match self.rtl {
-                    RtlPhase::Climb => {
-                        self.target = Vector3::new(s.pos.x, s.pos.y, return_z);
-                        if s.pos.z <= return_z + 0.2 {
-                            self.rtl = RtlPhase::Return;
-                            self.target = Vector3::new(home.x, home.y, return_z);
-                        }
-                        position(
-                            s,
-                            self.target,
-                            self.yaw,
-                            l.speed_xy_mps,
-                            climb_up,
-                            climb_dn,
-                            g,
-                        )
+                if self.rtl == RtlPhase::Climb {
+                    self.target = Vector3::new(s.pos.x, s.pos.y, return_z);
+                    if s.pos.z <= return_z + 0.2 {
+                        self.rtl = RtlPhase::Return;
+                        self.target = Vector3::new(home.x, home.y, return_z);
                     }
-                    RtlPhase::Return => {
-                        if (s.pos.xy() - home.xy()).norm() < 0.5 && s.vel.xy().norm() < 0.3 {
-                            self.rtl = RtlPhase::Descend;
-                        }
-                        position(
-                            s,
-                            self.target,
-                            self.yaw,
-                            l.speed_xy_mps,
-                            climb_up,
-                            climb_dn,
-                            g,
-                        )
-                    }
-                    RtlPhase::Descend => {
-                        let mut c = hold_xy(s, self.target, self.yaw, l.speed_xy_mps, g);
-                        c.thrust = ThrustCommand::ClimbRate(-l.land_mps);
-                        c
-                    }
+                } else if self.rtl == RtlPhase::Return
+                    && (s.pos.xy() - home.xy()).norm() < 0.5
+                    && s.vel.xy().norm() < 0.3
+                {
+                    self.rtl = RtlPhase::Descend;
+                }
+                if self.rtl == RtlPhase::Descend {
+                    let mut c = hold_xy(s, self.target, self.yaw, l.speed_xy_mps, g);
+                    c.thrust = ThrustCommand::ClimbRate(-l.land_mps);
+                    c
+                } else {
+                    position(
+                        s,
+                        self.target,
+                        self.yaw,
+                        l.speed_xy_mps,
+                        climb_up,
+                        climb_dn,
+                        g,
+                    )
                 }
             }
             // A brake: no speed wanted anywhere, climb rate 0.
