@@ -269,15 +269,22 @@ fn mavsdk_flies_the_built_in_autopilot_in_both_profiles() {
         assert_eq!(v["failures"], serde_json::json!([]), "{profile}: {v}");
         let roll = v["figures"]["attitude_roll_deg"].as_f64().unwrap();
         assert!((roll - 10.0).abs() < 1.0, "{profile}: roll {roll}");
-        // Over the whole flight (about 35 s) MAVSDK asked for each thing a few times at most:
-        // nothing was left unanswered and asked for again every few seconds.
+        assert!(
+            v["figures"]["rtl_landed_off_home_m"].as_f64().unwrap() < 1.5,
+            "{profile}: {v}"
+        );
+        // Over the two flights (about a minute) MAVSDK asked for each message and rate once
+        // or twice: nothing was left unanswered and asked for again every few seconds (as
+        // before, when it asked for AUTOPILOT_VERSION and HOME_POSITION every 2 s for ever).
+        // Mode changes, arming and take-offs are the flights' own.
         let commands = v["autopilot"]["commands"].as_object().unwrap();
         assert!(!commands.is_empty(), "{profile}: {v}");
         for (name, n) in commands {
-            assert!(
-                n.as_u64().unwrap() <= 4,
-                "{profile}: {name} sent {n} times: {v}"
-            );
+            let n = n.as_u64().unwrap();
+            let request = name.starts_with("MAV_CMD_REQUEST_MESSAGE")
+                || name.starts_with("MAV_CMD_SET_MESSAGE_INTERVAL");
+            assert!(!request || n <= 3, "{profile}: {name} sent {n} times: {v}");
+            assert!(!name.starts_with("unknown"), "{profile}: {name}: {v}");
         }
     }
 }
