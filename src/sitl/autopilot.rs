@@ -635,12 +635,7 @@ impl Sim {
             let w = wind(&self.setup, &mut self.gust, &mut self.rng);
             self.state.step(&self.setup.params, &cmd, w, deck, 1e-3);
             *sim_t += 1e-3;
-            let current_a = match (self.armed, self.state.on_surface) {
-                (false, _) => 0.5,
-                (true, true) => 3.0,
-                (true, false) => 18.0,
-            };
-            self.battery_used_mah += current_a * 1e3 / 3600.0 * 1e-3;
+            self.battery_used_mah += self.current_a() * 1e3 / 3600.0 * 1e-3;
         }
         if self.state.on_surface {
             let since = *self.on_surface_since.get_or_insert(t);
@@ -1467,14 +1462,19 @@ impl Sim {
         })
     }
 
-    /// Voltage [V], current [A] and charge left [%].
-    fn battery(&self) -> (f64, f64, i8) {
-        let left = (1.0 - self.battery_used_mah / BATTERY_MAH).clamp(0.0, 1.0);
-        let amps = match (self.armed, self.state.on_surface) {
+    /// The battery current [A]: idle disarmed, motors at idle on the ground, hover aloft.
+    fn current_a(&self) -> f64 {
+        match (self.armed, self.state.on_surface) {
             (false, _) => 0.5,
             (true, true) => 3.0,
             (true, false) => 18.0,
-        };
+        }
+    }
+
+    /// Voltage [V], current [A] and charge left [%].
+    fn battery(&self) -> (f64, f64, i8) {
+        let left = (1.0 - self.battery_used_mah / BATTERY_MAH).clamp(0.0, 1.0);
+        let amps = self.current_a();
         (
             14.0 + 2.8 * left - 0.01 * amps,
             amps,
@@ -1484,7 +1484,7 @@ impl Sim {
 
     /// The telemetry due now for every client: (to, message, from the fault's second vehicle).
     fn telemetry(&mut self, t: f64) -> Vec<(SocketAddr, MavMessage, bool)> {
-        let f = self.setup.faults.clone();
+        let f = &self.setup.faults;
         let stalled = within(f.telemetry_stall_s, t);
         let second = within(f.second_vehicle_s, t);
         let min_interval = f.telemetry_rate_hz.map_or(0.0, |hz| 1.0 / hz);

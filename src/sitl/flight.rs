@@ -206,11 +206,7 @@ impl Guidance {
         let mut next = None;
         let (climb_up, climb_dn) = (l.speed_up_mps, l.speed_dn_mps);
         let cmd = match self.mode {
-            FlightMode::Land => {
-                let mut c = hold_xy(s, self.target, self.yaw, l.speed_xy_mps, g);
-                c.thrust = ThrustCommand::ClimbRate(-l.land_mps);
-                c
-            }
+            FlightMode::Land => descend(s, self.target, self.yaw, l, g),
             FlightMode::Takeoff => {
                 let reached = s.pos.z <= self.target.z + 0.1;
                 if reached {
@@ -241,9 +237,7 @@ impl Guidance {
                     self.rtl = RtlPhase::Descend;
                 }
                 if self.rtl == RtlPhase::Descend {
-                    let mut c = hold_xy(s, self.target, self.yaw, l.speed_xy_mps, g);
-                    c.thrust = ThrustCommand::ClimbRate(-l.land_mps);
-                    c
+                    descend(s, self.target, self.yaw, l, g)
                 } else {
                     position(
                         s,
@@ -298,6 +292,14 @@ fn position(
     let climb = (KP_Z * (s.pos.z - target.z)).clamp(-dn, up);
     c.thrust = ThrustCommand::ClimbRate(climb);
     c
+}
+
+/// Holding `target` horizontally, descending at the landing speed.
+fn descend(s: &DroneState, target: Vector3<f64>, yaw: f64, l: &Limits, g: f64) -> DroneCommand {
+    DroneCommand {
+        thrust: ThrustCommand::ClimbRate(-l.land_mps),
+        ..hold_xy(s, target, yaw, l.speed_xy_mps, g)
+    }
 }
 
 /// Level flight toward `target` horizontally, holding `yaw`; climb rate 0.
