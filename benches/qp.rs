@@ -4,12 +4,12 @@
 //! is a cold start (warm starts need a receding horizon: `rendezvous bench step` times them).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use rendezvous::config::Config;
-use rendezvous::control::{ControlParams, DriverOptions};
-use rendezvous::plan::VerticalState;
-use rendezvous::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
-use rendezvous::qp::vertical::VerticalQp;
-use rendezvous::qp::{QpSettings, SolverKind};
+use rendezvous_core::config::Config;
+use rendezvous_core::control::{ControlParams, DriverOptions};
+use rendezvous_core::plan::VerticalState;
+use rendezvous_core::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
+use rendezvous_core::qp::vertical::VerticalQp;
+use rendezvous_core::qp::{QpSettings, SolverKind};
 
 const HORIZONS: [usize; 4] = [68, 260, 1000, 5000];
 

@@ -5,5 +5,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    rendezvous::runtime::drone::fuzz_mavlink_input(data);
+    rendezvous_core::fuzzing::mavlink::run(data);
 });

@@ -1,7 +1,7 @@
 //! The drone–boat datagram path: decoding (magic, version, role, session, length, HMAC,
 //! postcard body, finiteness), the session (handshake, candidates, replay window, clock
 //! offset, time window, restart) and the controllers' `handle_peer`. Each input is a
-//! sequence of datagrams into a fresh world (`rendezvous::runtime::peer_fuzz`): raw bytes,
+//! sequence of datagrams into a fresh world (`rendezvous_core::fuzzing::peer`): raw bytes,
 //! or payloads signed in the session or under the handshake key, so the fuzzer reaches
 //! what lies behind the MAC — the part a key holder, or a bug in our own sender, could feed.
 #![no_main]
@@ -9,5 +9,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    rendezvous::runtime::peer_fuzz::run(data);
+    rendezvous_core::fuzzing::peer::run(data);
 });

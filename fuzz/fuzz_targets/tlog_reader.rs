@@ -5,7 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let r = rendezvous::tlog::read_tlog(data);
+    let r = rendezvous_review::tlog::read_tlog(data);
     assert!(r.records.len() * 8 <= data.len());
     assert!(r.skipped_bytes <= data.len());
 });

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 
-use rendezvous::config::Config;
+use rendezvous_core::config::Config;
 
 use super::*;
 
@@ -30,7 +30,7 @@ pub struct AutopilotArgs {
     scenario: Option<PathBuf>,
     /// Autopilot profile, overriding the scenario's.
     #[arg(long, value_name = "P")]
-    autopilot: Option<rendezvous::mav::Autopilot>,
+    autopilot: Option<rendezvous_core::mavlink::Autopilot>,
     /// Stop after this long [s].
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     timeout: f64,
@@ -88,14 +88,12 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         });
         if args.vehicle == SimulatedVehicle::Boat {
             eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
-            let mut setup = rendezvous::runtime::sitl::rover_setup(&config, &scenario);
+            let mut setup = rendezvous_sitl::builtin::rover_setup(&config, &scenario);
             setup.signing = signing;
-            let (deck_tx, _deck_rx) = tokio::sync::watch::channel(rendezvous::sitl::plant::Surface {
-                deck_ned: nalgebra::Vector3::zeros(),
-                deck_vel: nalgebra::Vector3::zeros(),
-                radius_m: scenario.deck_radius_m,
-            });
-            let run = rendezvous::sitl::rover::run(socket, setup, deck_tx, shutdown.clone());
+            let (deck_tx, _deck_rx) = tokio::sync::watch::channel(
+                rendezvous_sitl::vehicle::plant::Surface::at_origin(scenario.deck_radius_m),
+            );
+            let run = rendezvous_sitl::vehicle::rover::run(socket, setup, deck_tx, shutdown.clone());
             let stats = until_signal(shutdown, run).await?;
             eprintln!("{} velocity targets received; final mode {}", stats.targets, stats.final_mode);
             if args.json {
@@ -107,7 +105,7 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         for out in &args.out {
             eprintln!("sending to {out}");
         }
-        let (mut setup, deck) = rendezvous::runtime::sitl::autopilot_setup(&config, &scenario);
+        let (mut setup, deck) = rendezvous_sitl::builtin::autopilot_setup(&config, &scenario);
         setup.signing = signing;
         setup.outputs = args.out.clone();
         if args.on_ground {
@@ -117,7 +115,7 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         }
         let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
         let (truth_tx, _truth_rx) =
-            tokio::sync::watch::channel(rendezvous::sitl::autopilot::Truth {
+            tokio::sync::watch::channel(rendezvous_sitl::vehicle::autopilot::Truth {
                 t_s: 0.0,
                 drone: setup.start,
                 mode: setup.start_mode,
@@ -125,7 +123,7 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
             });
         let stats = until_signal(
             shutdown.clone(),
-            rendezvous::sitl::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
+            rendezvous_sitl::vehicle::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
         )
         .await?;
         eprintln!(

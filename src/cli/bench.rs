@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Subcommand;
 
-use rendezvous::config::Algorithm;
+use rendezvous_core::config::Algorithm;
 
 use super::*;
 
@@ -169,7 +169,7 @@ enum BenchWhat {
 }
 
 pub fn bench(args: BenchArgs) -> Result<ExitCode> {
-    use rendezvous::bench;
+    use rendezvous_bench as bench;
     let config = load_config(&args.config)?;
     let all = match args.algorithm {
         Some(a) => vec![a],
@@ -474,7 +474,7 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                     )
                 }
                 Some(path) => {
-                    let mut sc = rendezvous::runtime::sitl::Scenario::load(path)?;
+                    let mut sc = rendezvous_sitl::builtin::Scenario::load(path)?;
                     if let Some(a) = amplitude_m {
                         sc.boat.heave_amplitude_m = a;
                     }

@@ -20,7 +20,7 @@ pub struct UavArgs {
     listen: std::net::SocketAddr,
     /// Autopilot profile: px4 or ardupilot [default: ardupilot].
     #[arg(long, value_name = "P", default_value = "ardupilot")]
-    autopilot: rendezvous::mav::Autopilot,
+    autopilot: rendezvous_core::mavlink::Autopilot,
     /// Configuration file laid over the built-in defaults.
     #[arg(long, value_name = "F")]
     config: Option<PathBuf>,
@@ -92,7 +92,7 @@ pub struct UsvArgs {
 }
 
 pub fn uav(args: UavArgs) -> Result<ExitCode> {
-    use rendezvous::runtime::drone;
+    use rendezvous_daemon::drone;
     let config = load_config(&args.config)?;
     let key = read_key(&args.key_file)?;
     let opts = drone::DroneOptions {
@@ -103,7 +103,7 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
         key,
         allow_arm: args.allow_arm,
         takeoff_height_m: args.takeoff_height,
-        frames: rendezvous::mav::Frames {
+        frames: rendezvous_core::mavlink::Frames {
             origin_enu_m: [0.0; 3],
             deck_height_m: args.deck_height,
         },
@@ -143,18 +143,13 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
 }
 
 pub fn usv(args: UsvArgs) -> Result<ExitCode> {
-    use rendezvous::runtime::boat;
+    use rendezvous_daemon::boat;
     let config = load_config(&args.config)?;
     let key = read_key(&args.key_file)?;
     let opts = boat::BoatOptions {
         peer: args.peer,
         config,
         key,
-        position_m: [args.position.0, args.position.1],
-        velocity_mps: [0.0, 0.0],
-        heading_enu_rad: 0.0,
-        deck_height_m: 0.0,
-        deck_radius_m: 1.0,
         timeout_s: args.timeout,
         solver_time_limit: true,
         inline_solves: false,
@@ -168,15 +163,30 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         },
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,
-        heave: None,
-        heave_estimate: true,
         restart_at_s: None,
     };
+    // Without a boat autopilot, the simulated hull (which `--simulated-hull` asked for).
+    let hull = opts.mavlink.is_none().then(|| {
+        let start = rendezvous_sitl::vehicle::hull::HullStart {
+            position_m: [args.position.0, args.position.1],
+            velocity_mps: [0.0, 0.0],
+            heading_enu_rad: 0.0,
+            deck_height_m: 0.0,
+            deck_radius_m: 1.0,
+            heave: None,
+            heave_measured: true,
+        };
+        Box::new(rendezvous_sitl::vehicle::hull::Hull::new(
+            &opts.config,
+            start,
+            None,
+        )) as Box<dyn boat::SimulatedHull>
+    });
     let rt = runtime()?;
     let report = rt.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         let shutdown = tokio_util::sync::CancellationToken::new();
-        until_signal(shutdown.clone(), boat::run(opts, socket, None, shutdown)).await
+        until_signal(shutdown.clone(), boat::run(opts, socket, hull, shutdown)).await
     })?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

@@ -8,8 +8,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
-use rendezvous::config::Algorithm;
-use rendezvous::sim::{self, SimOptions, SimSummary, TraceRow};
+use rendezvous_core::config::Algorithm;
+use rendezvous_sitl::local::{self as sim, SimOptions, SimSummary, TraceRow};
 
 use super::*;
 
@@ -22,11 +22,11 @@ pub struct SitlArgs {
     control: ControlArgs,
     /// Autopilot profile, overriding the scenario's: px4 or ardupilot.
     #[arg(long, value_name = "P")]
-    autopilot: Option<rendezvous::mav::Autopilot>,
+    autopilot: Option<rendezvous_core::mavlink::Autopilot>,
     /// wall: real time. sim: one simulated clock for every task, as fast as the CPU allows
     /// (solves then take no simulated time and have no wall-time limit).
-    #[arg(long, value_name = "C", value_enum, default_value_t = rendezvous::runtime::sitl::Clock::Wall)]
-    clock: rendezvous::runtime::sitl::Clock,
+    #[arg(long, value_name = "C", default_value = "wall", value_parser = one_of::<rendezvous_sitl::builtin::Clock>(&["wall", "sim"]))]
+    clock: rendezvous_sitl::builtin::Clock,
     /// Fly the real ArduCopter SITL in DIR (bin/arducopter, bin/ardurover, params/ — as in
     /// ../shared/ardupilot/, or an ArduPilot build/sitl) instead of the built-in autopilot:
     /// it starts on the ground and the drone daemon takes off itself. Real time only.
@@ -41,8 +41,8 @@ pub struct SitlArgs {
     /// With --ardupilot: what flies as the boat: hull (the boat daemon's simulated hull) or
     /// ardurover (the real ArduRover SITL, commanded over MAVLink) [default: the scenario's
     /// boat.autopilot, else hull].
-    #[arg(long, value_name = "B", value_enum, requires = "ardupilot")]
-    boat: Option<rendezvous::runtime::ardupilot::BoatVehicle>,
+    #[arg(long, value_name = "B", requires = "ardupilot", value_parser = one_of::<rendezvous_sitl::real::BoatVehicle>(&["hull", "ardurover"]))]
+    boat: Option<rendezvous_sitl::real::BoatVehicle>,
     #[command(flatten)]
     log: LogArgs,
     /// Print exactly one JSON object on stdout instead of the summary.
@@ -158,13 +158,13 @@ pub fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 }
 
 pub fn sitl(args: SitlArgs) -> Result<ExitCode> {
-    use rendezvous::runtime::sitl as sitl_run;
+    use rendezvous_sitl::builtin as sitl_run;
     let config = args.control.config()?;
     config.validate().context("invalid command-line override")?;
     let mut scenario = scenario_or_thesis(&args.scenario)?;
     let real = match (&args.ardupilot, &args.px4) {
-        (Some(dir), _) => Some(rendezvous::runtime::ardupilot::RealDrone::Ardupilot(dir)),
-        (None, Some(dir)) => Some(rendezvous::runtime::ardupilot::RealDrone::Px4(dir)),
+        (Some(dir), _) => Some(rendezvous_sitl::real::RealDrone::Ardupilot(dir)),
+        (None, Some(dir)) => Some(rendezvous_sitl::real::RealDrone::Px4(dir)),
         (None, None) => None,
     };
     // A real autopilot sets the profile; an explicit --autopilot that contradicts it is refused
@@ -192,8 +192,7 @@ pub fn sitl(args: SitlArgs) -> Result<ExitCode> {
             match real {
                 Some(drone) => {
                     let boat = args.boat.unwrap_or_default();
-                    rendezvous::runtime::ardupilot::run(config, scenario, options, drone, boat)
-                        .await
+                    rendezvous_sitl::real::run(config, scenario, options, drone, boat).await
                 }
                 None => sitl_run::run(config, scenario, options).await,
             }

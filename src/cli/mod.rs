@@ -12,7 +12,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 
-use rendezvous::config::{Algorithm, Config};
+use rendezvous_core::config::{Algorithm, Config};
 
 /// MAVLink 2 signing of the autopilot link; shared by `uav`, `usv` and `autopilot`.
 #[derive(clap::Args, Debug)]
@@ -29,12 +29,12 @@ struct SigningArgs {
 }
 
 impl SigningArgs {
-    fn load(&self) -> Result<Option<rendezvous::signing::LinkSigning>> {
+    fn load(&self) -> Result<Option<rendezvous_core::mavlink::signing::LinkSigning>> {
         let Some(path) = &self.mavlink_key else {
             return Ok(None);
         };
-        Ok(Some(rendezvous::signing::LinkSigning {
-            key: rendezvous::signing::SigningKey::load(path)?,
+        Ok(Some(rendezvous_core::mavlink::signing::LinkSigning {
+            key: rendezvous_daemon::keys::signing_key(path)?,
             link_id: 0,
             require: !self.mavlink_accept_unsigned,
         }))
@@ -64,7 +64,7 @@ impl LogArgs {
         let Some(root) = self.root() else {
             return Ok(None);
         };
-        let dir = rendezvous::runtime::flightlog::create_flight_dir(&root, role)
+        let dir = rendezvous_daemon::logs::create_flight_dir(&root, role)
             .with_context(|| format!("cannot create a flight folder under {}", root.display()))?;
         eprintln!("logging to {}", dir.display());
         Ok(Some(dir))
@@ -72,15 +72,13 @@ impl LogArgs {
 }
 
 /// Reads the pre-shared key, refusing files others can read.
-fn read_key(path: &std::path::Path) -> Result<rendezvous::wire::Key> {
-    let bytes = rendezvous::signing::read_secret_file(path)?;
-    let trimmed = bytes.strip_suffix(b"\n").unwrap_or(&bytes);
-    rendezvous::wire::Key::new(trimmed).with_context(|| format!("key file {}", path.display()))
+fn read_key(path: &std::path::Path) -> Result<rendezvous_core::link::wire::Key> {
+    Ok(rendezvous_daemon::keys::link_key(path)?)
 }
 
 /// The scenario file at `path`, or the built-in thesis scenario.
-fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous::runtime::sitl::Scenario> {
-    use rendezvous::runtime::sitl::Scenario;
+fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous_sitl::builtin::Scenario> {
+    use rendezvous_sitl::builtin::Scenario;
     Ok(match path {
         Some(p) => Scenario::load(p)?,
         None => Scenario::thesis(),
@@ -89,7 +87,7 @@ fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous::runtime::sit
 
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
     Ok(match path {
-        Some(p) => Config::load(p)?,
+        Some(p) => rendezvous_daemon::files::load_config(p)?,
         None => Config::default(),
     })
 }
@@ -163,6 +161,16 @@ impl ControlArgs {
         }
         Ok(config)
     }
+}
+
+/// A parser for a library enum that takes one of `names` (listed in `--help` as clap lists a
+/// value enum's) and parses it with its `FromStr`.
+fn one_of<T>(names: &'static [&'static str]) -> impl clap::builder::TypedValueParser<Value = T>
+where
+    T: std::str::FromStr<Err = String> + Clone + Send + Sync + 'static,
+{
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(names).try_map(|s| s.parse::<T>())
 }
 
 fn parse_algorithm(s: &str) -> Result<Algorithm, String> {

@@ -31,7 +31,7 @@ pub struct IdentifyArgs {
     paths: Vec<PathBuf>,
     /// Autopilot profile the log was flown with: ardupilot or px4 [default: ardupilot].
     #[arg(long, value_name = "P", default_value = "ardupilot")]
-    autopilot: rendezvous::mav::Autopilot,
+    autopilot: rendezvous_core::mavlink::Autopilot,
     /// Print one JSON object on stdout instead of the text report.
     #[arg(long)]
     json: bool,
@@ -41,24 +41,24 @@ pub fn identify(args: IdentifyArgs) -> Result<ExitCode> {
     let mut logs = Vec::new();
     for p in &args.paths {
         let path = if p.is_dir() {
-            p.join(rendezvous::runtime::flightlog::DRONE_TLOG)
+            p.join(rendezvous_daemon::logs::DRONE_TLOG)
         } else {
             p.clone()
         };
-        let log = rendezvous::tlog::read_tlog_file(&path)
+        let log = rendezvous_review::tlog::read_tlog_file(&path)
             .with_context(|| format!("cannot read {}", path.display()))?;
         logs.push((path, log));
     }
-    let records: Vec<&[rendezvous::tlog::TlogRecord]> =
+    let records: Vec<&[rendezvous_review::tlog::TlogRecord]> =
         logs.iter().map(|(_, l)| l.records.as_slice()).collect();
-    let id = rendezvous::identify::identify_many(&records, args.autopilot);
+    let id = rendezvous_review::identify::identify_many(&records, args.autopilot);
     if args.json {
         println!("{}", serde_json::to_string(&id)?);
     } else {
         for (path, log) in &logs {
             println!("{}: {} records", path.display(), log.records.len());
         }
-        let show = |name: &str, unit: &str, f: &Option<rendezvous::identify::Fit>| {
+        let show = |name: &str, unit: &str, f: &Option<rendezvous_review::identify::Fit>| {
             if let Some(f) = f {
                 println!(
                     "{name}: tau {:.3} s, delay {:.3} s, gain {:.3}; residual RMS {:.4} {unit} (signal RMS {:.4}), {} samples over {:.1} s",
@@ -69,7 +69,7 @@ pub fn identify(args: IdentifyArgs) -> Result<ExitCode> {
         show("vertical (climb rate to demand)", "m/s", &id.vertical);
         show("roll", "rad", &id.roll);
         show("pitch", "rad", &id.pitch);
-        if args.autopilot == rendezvous::mav::Autopilot::Ardupilot {
+        if args.autopilot == rendezvous_core::mavlink::Autopilot::Ardupilot {
             println!(
                 "thrust read as climb rate with WPNAV_SPEED_UP {:.2} m/s, WPNAV_SPEED_DN {:.2} m/s ({})",
                 id.speed_up_mps,
@@ -95,7 +95,7 @@ pub fn identify(args: IdentifyArgs) -> Result<ExitCode> {
 }
 
 pub fn review(args: ReviewArgs) -> Result<ExitCode> {
-    use rendezvous::review;
+    use rendezvous_review as review;
     let config = load_config(&args.config)?;
     let logs = review::load(&args.path)?;
     let mut report = review::review(&args.path, &logs, &config);

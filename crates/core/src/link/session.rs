@@ -1,0 +1,762 @@
+//! The drone–boat link over UDP: the session handshake, clock offset, authentication, and
+//! the mapping between the core's [`PeerMessage`] (local seconds) and the wire's [`Body`]
+//! (sender µs).
+//!
+//! [`PeerSession`] is pure (bytes in, bytes and messages out, times given): the daemons own
+//! the socket, pass what it reads to [`PeerSession::handle_datagram`] and send what
+//! [`PeerSession::drain`] gives out.
+//!
+//! # Sessions (docs/wire.md, "Sessions")
+//!
+//! Each side offers a fresh random nonce in its `Hello` and echoes the newest nonce it has
+//! heard from the other. A side holds a session once it has both nonces and proof that the
+//! other has seen its own: a handshake datagram echoing its current nonce, or a datagram
+//! that checks under the session key the two nonces give (HKDF-SHA256 from the pre-shared
+//! key). Sequence numbers, the replay window and the clock offset belong to the session and
+//! start afresh with it. A nonce that has opened a session is never offered again, so
+//! nothing recorded in an earlier session or flight checks under a later one. A session is
+//! only replaced when a new one is proven, so a replayed `Hello` changes nothing; the
+//! replacement is reported (`take_peer_restart`) and the controllers treat it as a lost link.
+
+use std::collections::VecDeque;
+
+use rand::RngCore;
+use rand::rngs::StdRng;
+use serde::Serialize;
+use tracing::{info, warn};
+
+use crate::config::Config;
+use crate::control::PeerMessage;
+use crate::link::wire::{
+    self, Body, ClockOffset, HANDSHAKE_SESSION, Hello, Key, MAX_PLAN_STATES, Nonce, ReplayWindow,
+    Role, WireError,
+};
+use crate::plan::{PlanarState, TimedPlan};
+
+/// Counters of what the link dropped, by reason, and of its sessions.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct LinkStats {
+    pub received: u64,
+    pub sent: u64,
+    pub rejected_oversized: u64,
+    pub rejected_malformed: u64,
+    pub rejected_version: u64,
+    pub rejected_mac: u64,
+    pub rejected_replay: u64,
+    pub rejected_role: u64,
+    pub rejected_handshake: u64,
+    /// Peer times too far in our future or past (`failsafe.peer_time_margin_s`).
+    pub rejected_time: u64,
+    /// Datagrams of a session that is not this link's (an earlier flight, a peer before its
+    /// restart, a stale handshake answer).
+    pub rejected_session: u64,
+    /// Sessions established, the first included.
+    pub sessions: u64,
+    /// Sessions that replaced an earlier one: the peer restarted (or lost its session).
+    pub peer_restarts: u64,
+}
+
+impl LinkStats {
+    /// All datagrams dropped for any reason.
+    pub fn rejected(&self) -> u64 {
+        self.rejected_oversized
+            + self.rejected_malformed
+            + self.rejected_version
+            + self.rejected_mac
+            + self.rejected_replay
+            + self.rejected_role
+            + self.rejected_handshake
+            + self.rejected_time
+            + self.rejected_session
+    }
+}
+
+/// What one accepted datagram meant to the daemon.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Incoming {
+    /// Control data for the controller, already in local time.
+    Control(PeerMessage),
+    /// The drone says it is done.
+    Finished { landed: bool },
+    /// The drone's frame origin (the shared frame), checked for plausibility.
+    Origin(crate::mavlink::GeoOrigin),
+    /// Handshake or clock traffic, handled inside the session.
+    Internal,
+}
+
+/// An established session: its keys, numbering, replay window and clock.
+#[derive(Clone, Debug)]
+struct Session {
+    own: Nonce,
+    peer: Nonce,
+    key: Key,
+    id: u64,
+    /// The next sequence number to send.
+    seq: u64,
+    replay: ReplayWindow,
+    clock: ClockOffset,
+}
+
+/// A session candidate: a peer nonce heard with our current offer, not yet proven.
+#[derive(Clone, Debug)]
+struct Candidate {
+    peer: Nonce,
+    key: Key,
+    id: u64,
+}
+
+/// How many peer nonces the current offer keeps candidates for: a replayed `Hello` of an
+/// earlier flight does not push out the peer's genuine one.
+const CANDIDATES: usize = 4;
+
+/// One end of the link.
+#[derive(Clone, Debug)]
+pub struct PeerSession {
+    psk: Key,
+    handshake_key: Key,
+    role: Role,
+    hello: Hello,
+    rng: StdRng,
+    /// The nonce this side offers now: fresh, never part of an established session.
+    offer: Nonce,
+    /// Peer nonces heard with `offer`, newest last.
+    candidates: VecDeque<Candidate>,
+    session: Option<Session>,
+    restarted: bool,
+    pub stats: LinkStats,
+    outbox: Vec<Vec<u8>>,
+    /// Peer times more than this [µs] ahead of ours are refused (`failsafe.peer_time_margin_s`).
+    future_margin_us: i64,
+    /// Peer times older than this [µs] are refused: the longest plan plus the lost-link limits.
+    max_age_us: i64,
+}
+
+/// A hash of everything both vehicles' controllers must agree on (models, limits, geometry,
+/// weights): FNV-1a over their canonical JSON.
+pub fn model_hash(config: &Config) -> u64 {
+    let text = serde_json::to_string(&(
+        &config.timing,
+        &config.uav,
+        &config.usv,
+        &config.safety,
+        &config.weights,
+        &config.mpc,
+        &config.cascading,
+        &config.distributed,
+    ))
+    .unwrap_or_default();
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+impl PeerSession {
+    /// `rng` draws the handshake nonces: the daemons seed it from the operating system
+    /// (`rendezvous_daemon::peer::os_rng`), tests from a number.
+    pub fn new(key: Key, role: Role, config: &Config, mut rng: StdRng) -> Self {
+        let offer = nonce(&mut rng);
+        Self {
+            handshake_key: key.handshake(),
+            psk: key,
+            role,
+            hello: Hello {
+                algorithm: config.mpc.algorithm,
+                horizon: config.horizon() as u32,
+                ts_us: (config.ts() * 1e6).round() as u32,
+                model_hash: model_hash(config),
+            },
+            rng,
+            offer,
+            candidates: VecDeque::new(),
+            session: None,
+            restarted: false,
+            stats: LinkStats::default(),
+            outbox: Vec::new(),
+            future_margin_us: (config.failsafe.peer_time_margin_s * 1e6).round() as i64,
+            max_age_us: ((config.horizon() as f64 * config.ts()
+                + config.failsafe.max_link_delay_s
+                + config.failsafe.peer_lost_after_s
+                + config.failsafe.peer_time_margin_s)
+                * 1e6)
+                .round() as i64,
+        }
+    }
+
+    /// Whether a session stands and its clock offset is known.
+    pub fn ready(&self) -> bool {
+        self.session
+            .as_ref()
+            .is_some_and(|s| s.clock.offset_us().is_some())
+    }
+
+    /// Whether a session stands (the handshake has succeeded).
+    pub fn agreed(&self) -> bool {
+        self.session.is_some()
+    }
+
+    /// The current session's id, if one stands.
+    pub fn session_id(&self) -> Option<u64> {
+        self.session.as_ref().map(|s| s.id)
+    }
+
+    /// Peer clock minus ours [µs].
+    pub fn offset_us(&self) -> Option<i64> {
+        self.session.as_ref().and_then(|s| s.clock.offset_us())
+    }
+
+    /// One-way delay estimate [µs].
+    pub fn one_way_delay_us(&self) -> Option<i64> {
+        self.session
+            .as_ref()
+            .and_then(|s| s.clock.one_way_delay_us())
+    }
+
+    /// The nonce this side offers now (for tests and fuzz seeds that prove a candidate).
+    #[cfg(feature = "fuzzing")]
+    pub fn offer(&self) -> Nonce {
+        self.offer
+    }
+
+    /// Whether a new session has replaced an earlier one since the last call: the peer
+    /// restarted (or lost its session), and what it sent before is of another process.
+    pub fn take_peer_restart(&mut self) -> bool {
+        std::mem::take(&mut self.restarted)
+    }
+
+    /// Queues `body` in the current session (nothing without one): the controllers' and
+    /// the mission's messages, and the clock probes.
+    fn push(&mut self, body: &Body) {
+        let Some(s) = self.session.as_mut() else {
+            return;
+        };
+        let seq = s.seq;
+        // Saturating: a session never sends 2⁶⁴ datagrams, but if one did, the repeated last
+        // number would be refused as a replay — a lost link, not an overflow.
+        s.seq = s.seq.saturating_add(1);
+        let encoded = wire::encode(&s.key, self.role, s.id, seq, body);
+        self.queue(encoded);
+    }
+
+    /// Queues a handshake datagram (under the handshake key, session 0).
+    fn push_handshake(&mut self, body: &Body) {
+        let encoded = wire::encode(&self.handshake_key, self.role, HANDSHAKE_SESSION, 0, body);
+        self.queue(encoded);
+    }
+
+    /// Puts an encoded datagram in the outbox (a body that cannot be encoded is logged and
+    /// not sent).
+    fn queue(&mut self, encoded: Result<Vec<u8>, WireError>) {
+        match encoded {
+            Ok(bytes) => {
+                self.stats.sent += 1;
+                self.outbox.push(bytes);
+            }
+            Err(e) => warn!(error = %e, "cannot encode a datagram; not sent"),
+        }
+    }
+
+    /// Queues an arbitrary body in the current session, as a buggy or hostile key holder
+    /// might send it (tests of what the receiver refuses).
+    #[cfg(feature = "fuzzing")]
+    pub fn push_body(&mut self, body: &Body) {
+        self.push(body);
+    }
+
+    /// Signs raw payload bytes in the current session (handshake key without one) with the
+    /// next sequence number unless `seq` is given: for fuzzing what lies behind the MAC.
+    #[cfg(feature = "fuzzing")]
+    pub fn seal_raw(&mut self, role_byte: u8, seq: Option<u64>, payload: &[u8]) -> Vec<u8> {
+        match self.session.as_mut() {
+            Some(s) => {
+                let n = seq.unwrap_or(s.seq);
+                s.seq = s.seq.max(n.saturating_add(1));
+                wire::seal_raw(&s.key, role_byte, s.id, n, payload)
+            }
+            None => wire::seal_raw(
+                &self.handshake_key,
+                role_byte,
+                HANDSHAKE_SESSION,
+                seq.unwrap_or(0),
+                payload,
+            ),
+        }
+    }
+
+    /// Periodic housekeeping at local time `now_us`: hello until a session stands, then a
+    /// clock ping.
+    pub fn handle_timer(&mut self, now_us: i64) {
+        if self.session.is_none() {
+            let hello = self.hello_body(Answer::None(now_us), None);
+            self.push_handshake(&hello);
+        }
+        self.push(&Body::Ping { t1_us: now_us });
+    }
+
+    /// Our handshake datagram: a `Hello` probing the clock at `Answer::None`'s time, or an
+    /// answer to the peer nonce `to`.
+    fn hello_body(&self, answer: Answer, to: Option<Nonce>) -> Body {
+        let (nonce, echo) = match (&self.session, to) {
+            // The peer's nonce is the session's: it has not heard our answer yet.
+            (Some(s), Some(to)) if to == s.peer => (s.own, Some(to)),
+            (_, Some(to)) => (self.offer, Some(to)),
+            (_, None) => (self.offer, self.candidates.back().map(|c| c.peer)),
+        };
+        let hello = self.hello.clone();
+        match answer {
+            Answer::None(t1_us) => Body::Hello {
+                hello,
+                nonce,
+                echo,
+                t1_us,
+            },
+            Answer::To { reason, pong_us } => Body::HelloAck {
+                hello,
+                nonce,
+                echo,
+                accepted: reason.is_empty(),
+                reason,
+                pong_us: Some(pong_us),
+            },
+        }
+    }
+
+    /// The drone's and the boat's nonce, in that order, from ours and the peer's.
+    fn ordered<'a>(&self, own: &'a Nonce, peer: &'a Nonce) -> (&'a Nonce, &'a Nonce) {
+        match self.role {
+            Role::Drone => (own, peer),
+            Role::Boat => (peer, own),
+        }
+    }
+
+    /// Remembers `peer` as a candidate for our current offer; its index.
+    fn add_candidate(&mut self, peer: Nonce) -> usize {
+        if let Some(i) = self.candidates.iter().position(|c| c.peer == peer) {
+            return i;
+        }
+        let (drone, boat) = self.ordered(&self.offer, &peer);
+        let (key, id) = self.psk.session(drone, boat);
+        if self.candidates.len() == CANDIDATES {
+            self.candidates.pop_front();
+        }
+        self.candidates.push_back(Candidate { peer, key, id });
+        self.candidates.len() - 1
+    }
+
+    /// Makes the candidate at `index` the session at local time `now_us`: the peer has shown
+    /// it knows our offer. A fresh nonce is drawn for any later handshake; the first ping
+    /// goes out at once (the peer's proof, and the clock offset one round trip on).
+    fn establish(&mut self, index: usize, now_us: i64) {
+        let Some(c) = self.candidates.remove(index) else {
+            return;
+        };
+        if self.session.is_some() {
+            warn!(session = %format!("{:016x}", c.id), "the peer opened a new session: it restarted");
+            self.restarted = true;
+            self.stats.peer_restarts += 1;
+        } else {
+            info!(session = %format!("{:016x}", c.id), "peer session established");
+        }
+        self.stats.sessions += 1;
+        self.session = Some(Session {
+            own: self.offer,
+            peer: c.peer,
+            key: c.key,
+            id: c.id,
+            seq: 0,
+            replay: ReplayWindow::default(),
+            clock: ClockOffset::default(),
+        });
+        self.offer = nonce(&mut self.rng);
+        self.candidates.clear();
+        self.push(&Body::Ping { t1_us: now_us });
+    }
+
+    /// Queues a control message from the controller (local time → our wire time).
+    pub fn send(&mut self, msg: &PeerMessage) {
+        if self.session.is_none() {
+            return;
+        }
+        let us = |t: f64| (t * 1e6).round() as i64;
+        let body = match msg {
+            PeerMessage::UsvState {
+                t_s,
+                state,
+                applied,
+                following_t0_s,
+            } => Body::BoatState {
+                t_us: us(*t_s),
+                state: (*state).into(),
+                applied: [applied[0] as f32, applied[1] as f32],
+                following_t0_us: following_t0_s.map(us),
+            },
+            PeerMessage::UsvInputs { t0_s, inputs } => Body::BoatInputs {
+                t0_us: us(*t0_s),
+                inputs: inputs
+                    .iter()
+                    .take(MAX_PLAN_STATES)
+                    .map(|u| [u[0] as f32, u[1] as f32])
+                    .collect(),
+            },
+            PeerMessage::Plan(p) => Body::Plan {
+                t0_us: us(p.t0_s),
+                sent_us: us(p.sent_s),
+                committed_until_us: us(p.committed_until_s),
+                revision: p.revision,
+                answers: p.answers,
+                states: p
+                    .states
+                    .iter()
+                    .take(MAX_PLAN_STATES)
+                    .map(|s| (*s).into())
+                    .collect(),
+            },
+            PeerMessage::Deck(d) => Body::Deck {
+                t_us: us(d.t_s),
+                mean_m: d.mean_m as f32,
+                z_m: d.z_m as f32,
+                vz_mps: d.vz_mps as f32,
+                omega_rps: d.omega_rps as f32,
+                sigma_m: d.sigma_m as f32,
+            },
+        };
+        self.push(&body);
+    }
+
+    /// Queues the shared frame's origin (the drone's local-frame origin).
+    pub fn send_origin(&mut self, o: crate::mavlink::GeoOrigin) {
+        self.push(&Body::Origin {
+            lat_e7: o.lat_e7,
+            lon_e7: o.lon_e7,
+            alt_mm: o.alt_mm,
+        });
+    }
+
+    /// Queues the end-of-mission notice.
+    pub fn send_finished(&mut self, landed: bool) {
+        self.push(&Body::Finished { landed });
+    }
+
+    /// Datagrams to put on the socket.
+    pub fn drain(&mut self) -> std::vec::Drain<'_, Vec<u8>> {
+        self.outbox.drain(..)
+    }
+
+    /// Takes one received datagram at local time `now_us`. Rejections are counted, logged at
+    /// debug level by the caller if wanted, and never stop the session.
+    pub fn handle_datagram(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
+        let result = self.open(now_us, bytes);
+        if let Err(e) = &result {
+            self.count(e);
+        }
+        result
+    }
+
+    /// Authenticates `bytes` under the key its header names, then acts on it.
+    fn open(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
+        let header = wire::header(bytes)?;
+        if header.role == self.role {
+            return Err(WireError::Role(header.role as u8));
+        }
+        if header.session == HANDSHAKE_SESSION {
+            let d = wire::decode(&self.handshake_key, bytes)?;
+            self.stats.received += 1;
+            return self.handshake(now_us, d.body);
+        }
+        // The current session's, or a candidate's: that proves the peer holds our offer.
+        let d = match self.session.as_ref().filter(|s| s.id == header.session) {
+            Some(s) => wire::decode(&s.key, bytes)?,
+            None => {
+                let Some(i) = self.candidates.iter().position(|c| c.id == header.session) else {
+                    return Err(WireError::Session(header.session));
+                };
+                let d = wire::decode(&self.candidates[i].key, bytes)?;
+                self.establish(i, now_us);
+                d
+            }
+        };
+        let Some(s) = self.session.as_mut() else {
+            return Err(WireError::Session(header.session));
+        };
+        s.replay.accept(d.seq)?;
+        self.stats.received += 1;
+        self.act(now_us, d.body)
+    }
+
+    /// A handshake datagram (authenticated under the handshake key).
+    fn handshake(&mut self, now_us: i64, body: Body) -> Result<Incoming, WireError> {
+        let (hello, nonce, echo, answer, probe) = match body {
+            Body::Hello {
+                hello,
+                nonce,
+                echo,
+                t1_us,
+            } => (hello, nonce, echo, None, Some(t1_us)),
+            Body::HelloAck {
+                hello,
+                nonce,
+                echo,
+                accepted,
+                reason,
+                pong_us,
+            } => (hello, nonce, echo, Some((accepted, reason, pong_us)), None),
+            _ => {
+                return Err(WireError::Handshake(
+                    "mission or control data outside a session".into(),
+                ));
+            }
+        };
+        let (ours, why) = self.compare(&hello);
+        let refused = match &answer {
+            _ if !ours => Some(why.clone()),
+            Some((false, reason, _)) => Some(reason.clone()),
+            _ => None,
+        };
+        if let Some(t1_us) = probe {
+            // Every hello is answered, a refusal with its reason, and its clock probe too.
+            let reason = if ours { String::new() } else { why };
+            let pong_us = [t1_us, now_us, now_us];
+            let ack = self.hello_body(Answer::To { reason, pong_us }, Some(nonce));
+            self.push_handshake(&ack);
+        }
+        if let Some(reason) = refused {
+            warn!(%reason, "peer handshake refused: configurations differ");
+            return Err(WireError::Handshake(reason));
+        }
+        if self.session.as_ref().is_some_and(|s| s.peer == nonce) {
+            // The peer's nonce is the session's: a repeat, answered above if need be.
+            return Ok(Incoming::Internal);
+        }
+        let i = self.add_candidate(nonce);
+        if echo == Some(self.offer) {
+            self.establish(i, now_us);
+            // An answer echoing our offer answers one of its hellos: its clock probe is
+            // fresh, so the session is ready at once. Our first datagram in it answers the
+            // answer as a pong (the answer's transmit time as t1), which gives the peer its
+            // clock sample with its proof: both ready without a further round trip.
+            if let Some((_, _, Some([t1, t2, t3]))) = answer
+                && let Some(s) = self.session.as_mut()
+            {
+                s.clock.add(t1, t2, t3, now_us);
+                self.push(&Body::Pong {
+                    t1_us: t3,
+                    t2_us: now_us,
+                    t3_us: now_us,
+                });
+            }
+        } else if answer.is_some() && self.session.is_none() {
+            // An answer to an offer we no longer make (or never made): a stale or replayed one.
+            return Err(WireError::Session(HANDSHAKE_SESSION));
+        }
+        Ok(Incoming::Internal)
+    }
+
+    /// A datagram of the current session.
+    fn act(&mut self, now_us: i64, body: Body) -> Result<Incoming, WireError> {
+        let Some(s) = self.session.as_mut() else {
+            return Err(WireError::Handshake("no session".into()));
+        };
+        let offset = s.clock.offset_us();
+        // Peer µs → our seconds.
+        let local = |t_us: i64| offset.map(|o| t_us.saturating_sub(o) as f64 * 1e-6);
+        match body {
+            Body::Hello { .. } | Body::HelloAck { .. } => Err(WireError::Handshake(
+                "a handshake datagram inside a session".into(),
+            )),
+            Body::Ping { t1_us } => {
+                self.push(&Body::Pong {
+                    t1_us,
+                    t2_us: now_us,
+                    t3_us: now_us,
+                });
+                Ok(Incoming::Internal)
+            }
+            Body::Pong {
+                t1_us,
+                t2_us,
+                t3_us,
+            } => {
+                s.clock.add(t1_us, t2_us, t3_us, now_us);
+                Ok(Incoming::Internal)
+            }
+            Body::Finished { landed } => Ok(Incoming::Finished { landed }),
+            Body::Origin {
+                lat_e7,
+                lon_e7,
+                alt_mm,
+            } => {
+                let o = crate::mavlink::GeoOrigin {
+                    lat_e7,
+                    lon_e7,
+                    alt_mm,
+                };
+                if o.is_valid() {
+                    Ok(Incoming::Origin(o))
+                } else {
+                    Err(WireError::Body(format!("implausible origin {o:?}")))
+                }
+            }
+            body => {
+                if let Some(o) = offset {
+                    self.check_times(&body, now_us.saturating_add(o))?;
+                }
+                let Some(msg) = control_message(body, local) else {
+                    // No clock offset yet: the data's age is unknown, so it is not used.
+                    return Ok(Incoming::Internal);
+                };
+                Ok(Incoming::Control(msg))
+            }
+        }
+    }
+
+    /// Every time in a control body against `now_peer_us` (our time now on the peer's
+    /// clock): none more than the margin ahead, none older than the longest plan plus the
+    /// lost-link limits (a commitment may lie ahead by that much). A time in the future froze
+    /// the drone's "newer than" rule on it; a huge age made shift loops run for ever.
+    fn check_times(&self, body: &Body, now_peer_us: i64) -> Result<(), WireError> {
+        let (future, age) = (self.future_margin_us, self.max_age_us);
+        let check = |field: &'static str, t_us: i64, ahead_us: i64| {
+            let d = t_us.saturating_sub(now_peer_us);
+            if d > ahead_us || d < -age {
+                Err(WireError::Time {
+                    field,
+                    offset_ms: d / 1000,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        match body {
+            Body::BoatState {
+                t_us,
+                following_t0_us,
+                ..
+            } => {
+                check("t", *t_us, future)?;
+                following_t0_us.map_or(Ok(()), |t| check("following_t0", t, future))
+            }
+            Body::BoatInputs { t0_us, .. } => check("t0", *t0_us, future),
+            Body::Plan {
+                t0_us,
+                sent_us,
+                committed_until_us,
+                ..
+            } => {
+                check("t0", *t0_us, future)?;
+                check("sent", *sent_us, future)?;
+                check("committed_until", *committed_until_us, age)
+            }
+            Body::Deck { t_us, .. } => check("t", *t_us, future),
+            _ => Ok(()),
+        }
+    }
+
+    fn compare(&self, h: &Hello) -> (bool, String) {
+        let o = &self.hello;
+        let reason = if h.algorithm != o.algorithm {
+            format!("algorithm {} here, {} there", o.algorithm, h.algorithm)
+        } else if h.horizon != o.horizon {
+            format!("horizon {} here, {} there", o.horizon, h.horizon)
+        } else if h.ts_us != o.ts_us {
+            format!("sampling time {} µs here, {} µs there", o.ts_us, h.ts_us)
+        } else if h.model_hash != o.model_hash {
+            format!(
+                "model parameters differ (hash {:016x} here, {:016x} there)",
+                o.model_hash, h.model_hash
+            )
+        } else {
+            return (true, String::new());
+        };
+        (false, reason)
+    }
+
+    fn count(&mut self, e: &WireError) {
+        let s = &mut self.stats;
+        match e {
+            WireError::Oversized(_) => s.rejected_oversized += 1,
+            WireError::Version(_) => s.rejected_version += 1,
+            WireError::BadMac => s.rejected_mac += 1,
+            WireError::Replay(_) => s.rejected_replay += 1,
+            WireError::Role(_) => s.rejected_role += 1,
+            WireError::Handshake(_) => s.rejected_handshake += 1,
+            WireError::Time { .. } => s.rejected_time += 1,
+            WireError::Session(_) => s.rejected_session += 1,
+            WireError::Truncated(_)
+            | WireError::BadMagic(_)
+            | WireError::Length { .. }
+            | WireError::Body(_)
+            | WireError::ShortKey(_)
+            | WireError::NonFinite(_) => s.rejected_malformed += 1,
+        }
+    }
+}
+
+/// What a handshake datagram is: a hello (its clock probe's transmit time), or an answer
+/// (the refusal's reason, empty if accepted; the answered probe).
+enum Answer {
+    None(i64),
+    To { reason: String, pong_us: [i64; 3] },
+}
+
+/// A fresh handshake nonce.
+fn nonce(rng: &mut StdRng) -> Nonce {
+    let mut n = Nonce::default();
+    rng.fill_bytes(&mut n);
+    n
+}
+
+fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<PeerMessage> {
+    Some(match body {
+        Body::BoatState {
+            t_us,
+            state,
+            applied,
+            following_t0_us,
+        } => PeerMessage::UsvState {
+            t_s: local(t_us)?,
+            state: state.into(),
+            applied: [applied[0].into(), applied[1].into()],
+            following_t0_s: match following_t0_us {
+                Some(t) => Some(local(t)?),
+                None => None,
+            },
+        },
+        Body::BoatInputs { t0_us, inputs } => PeerMessage::UsvInputs {
+            t0_s: local(t0_us)?,
+            inputs: inputs.iter().map(|u| [u[0].into(), u[1].into()]).collect(),
+        },
+        Body::Plan {
+            t0_us,
+            sent_us,
+            committed_until_us,
+            revision,
+            answers,
+            states,
+        } => PeerMessage::Plan(TimedPlan {
+            t0_s: local(t0_us)?,
+            sent_s: local(sent_us)?,
+            committed_until_s: local(committed_until_us)?,
+            revision,
+            answers,
+            states: states
+                .into_iter()
+                .map(PlanarState::from)
+                .collect::<Vec<_>>(),
+        }),
+        Body::Deck {
+            t_us,
+            mean_m,
+            z_m,
+            vz_mps,
+            omega_rps,
+            sigma_m,
+        } => PeerMessage::Deck(crate::heave::DeckMotion {
+            t_s: local(t_us)?,
+            mean_m: mean_m.into(),
+            z_m: z_m.into(),
+            vz_mps: vz_mps.into(),
+            omega_rps: omega_rps.into(),
+            sigma_m: sigma_m.into(),
+        }),
+        _ => return None,
+    })
+}

@@ -1,0 +1,573 @@
+//! The boat daemon's supervisor, sans-IO: the boat's half of the landing control, and with a
+//! boat autopilot (`usv --mavlink`, ArduRover) everything the daemon decides about it.
+//!
+//! The plant is either a **simulated hull**, whose state the driver integrates and hands in
+//! ([`BoatMission::handle_hull_state`]), or a **boat autopilot**, whose frames come through
+//! [`BoatMission::handle_mavlink`]: one ArduPilot boat or rover, locked
+//! ([`VehicleLock`], [`VehicleClass::SurfaceVehicle`]); LOCAL_POSITION_NED older than
+//! [`TELEMETRY_STALE_AFTER_S`] or not finite is no state. Its positions are shifted into the
+//! shared frame (the drone autopilot's, whose origin comes over the link:
+//! [`BoatMission::handle_origin`]); until both origins are known the boat takes no part.
+//!
+//! Mode policy with an autopilot: the daemon arms and asks for GUIDED only with `allow_arm`;
+//! otherwise it waits for the pilot. While the autopilot is in GUIDED and armed the daemon
+//! commands it (velocity targets `v + (a − kdb·v)·τ`, speed-limited); once it has, the pilot
+//! leaving GUIDED releases the boat for good — no more targets, but the boat keeps sending
+//! its state and plans, so the drone can still land on a boat steered by hand. Every exit
+//! while commanding (the drone finished, shutdown, the mission timeout, a failed task) asks
+//! for HOLD every [`EXIT_REQUEST_EVERY_S`] with stop targets meanwhile, until a HEARTBEAT shows
+//! HOLD or [`EXIT_DEADLINE_S`] passes ([`ExitHandover`]); a closed link gets nothing.
+
+use std::collections::VecDeque;
+
+use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag};
+use serde::Serialize;
+use tracing::{debug, info, warn};
+
+use crate::config::Config;
+use crate::control::PeerMessage;
+use crate::control::planner::{UsvJob, UsvJobDone};
+use crate::control::usv::UsvController;
+use crate::mavlink::{self as mav, ARDUROVER, GeoOrigin, Mode, ned_to_enu};
+pub use crate::mission::exit::{EXIT_DEADLINE_S, EXIT_REQUEST_EVERY_S};
+use crate::mission::exit::{
+    ExitAction, ExitCause, ExitHandover, ExitOutcome, ExitReport, VehicleAtExit,
+};
+use crate::mission::lock::{self, LockStats, VehicleLock};
+use crate::mission::record::BoatDecision;
+use crate::plan::PlanarState;
+
+/// Boat telemetry older than this stops the velocity targets [s].
+pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
+/// Telemetry rate asked of the boat autopilot [Hz].
+pub const TELEMETRY_RATE_HZ: f64 = 20.0;
+/// How often the driver calls [`BoatMission::handle_housekeeping`] [s].
+pub const HOUSEKEEPING_PERIOD_S: f64 = 0.5;
+/// The onboard HEARTBEAT's period, and that of the stream and origin requests [s].
+pub const HEARTBEAT_PERIOD_S: f64 = 1.0;
+/// With `allow_arm`, the arm and GUIDED requests repeat this often until shown [s].
+pub const COMMAND_REPEAT_S: f64 = 1.0;
+
+/// Where the boat's state comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Plant {
+    /// A simulated hull: the driver hands its state in.
+    Hull,
+    /// A boat autopilot over MAVLink.
+    Autopilot,
+}
+
+/// What the supervisor asks of the driver, in order.
+#[derive(Debug)]
+pub enum BoatAction {
+    /// A frame for the boat autopilot.
+    Mavlink(MavMessage),
+    /// The autopilot locked onto: address the link's commands to this system.
+    Target(u8),
+    /// A control message for the drone.
+    Peer(PeerMessage),
+    /// A cascading outer solve to run off the control path.
+    Solve(UsvJob),
+    /// A decision record for the flight log.
+    Log(Box<BoatDecision>),
+}
+
+/// What the daemon did. Field names are a stable interface (`usv --json`).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BoatReport {
+    pub steps: u64,
+    pub solver_failures: u64,
+    pub finished: bool,
+    /// With `--mavlink`: velocity targets sent (the exit's stop targets included), steps
+    /// without fresh telemetry, whether the pilot took the boat back.
+    pub targets_sent: u64,
+    pub stale_telemetry_steps: u64,
+    pub released: bool,
+    pub mavlink_parse_errors: u64,
+    /// With `--mavlink` and signing: what it signed, accepted and refused.
+    pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
+    pub link: crate::link::session::LinkStats,
+    /// Errors reading the peer socket (counted; the drone's staleness is the failsafe).
+    pub peer_socket_errors: u64,
+    /// Decision records (and with `--mavlink`, `.tlog` frames) dropped because a log's writer
+    /// thread fell behind (`crate::logsink`).
+    pub log_records_dropped: u64,
+    /// Why the daemon stopped (`peer_finished`, `shutdown`, `mission_timeout`,
+    /// `mavlink_closed`, `failure`).
+    pub exit_cause: Option<ExitCause>,
+    /// How the exit went: with `--mavlink`, a boat the daemon was driving is left in HOLD
+    /// (`mode_requested`, `requests`, `outcome`, `after_s`, as for the drone).
+    pub exit: Option<ExitReport>,
+    /// With `--mavlink`: the boat autopilot locked onto, and the frames dropped as not its.
+    pub vehicle_lock: LockStats,
+}
+
+/// What the boat autopilot told us.
+#[derive(Default)]
+struct BoatTelemetry {
+    system_id: Option<u8>,
+    position: Option<(f64, [f64; 4])>,
+    origin: Option<GeoOrigin>,
+    mode: Option<u32>,
+    armed: bool,
+}
+
+impl BoatTelemetry {
+    fn guided(&self) -> bool {
+        self.mode.map(|m| ARDUROVER.mode(m)) == Some(Mode::External)
+    }
+}
+
+/// The boat daemon's supervisor (module docs).
+pub struct BoatMission {
+    plant: Plant,
+    allow_arm: bool,
+    timeout_s: f64,
+    log_decisions: bool,
+    ts_s: f64,
+    drag_per_s: f64,
+    velocity_tau_s: f64,
+    /// Feed the autopilot's height to the heave estimator (`boat_autopilot.heave_from_telemetry`).
+    heave_from_telemetry: bool,
+    vmax_mps: f64,
+    usv: UsvController,
+    tel: BoatTelemetry,
+    lock: VehicleLock,
+    /// The shared frame's origin (the drone's), from the link.
+    shared_origin: Option<GeoOrigin>,
+    /// A simulated hull's state, as the driver last handed it in.
+    hull: Option<PlanarState>,
+    command: [f64; 2],
+    commanding: bool,
+    released: bool,
+    last_request_s: f64,
+    last_heartbeat_s: f64,
+    report: BoatReport,
+    exit: Option<ExitHandover>,
+    actions: VecDeque<BoatAction>,
+}
+
+impl BoatMission {
+    /// `log_decisions`: whether the driver keeps a decision log (else no records are built).
+    pub fn new(
+        config: &Config,
+        usv: UsvController,
+        plant: Plant,
+        allow_arm: bool,
+        timeout_s: f64,
+        log_decisions: bool,
+    ) -> Self {
+        Self {
+            plant,
+            allow_arm,
+            timeout_s,
+            log_decisions,
+            ts_s: config.timing.ts_s,
+            drag_per_s: config.usv.kdb_per_s,
+            velocity_tau_s: config.boat_autopilot.velocity_tau_s,
+            heave_from_telemetry: config.boat_autopilot.heave_from_telemetry,
+            vmax_mps: config.usv.vmax_mps,
+            usv,
+            tel: BoatTelemetry::default(),
+            lock: VehicleLock::new(&ARDUROVER),
+            shared_origin: None,
+            hull: None,
+            command: [0.0; 2],
+            commanding: false,
+            released: false,
+            last_request_s: f64::NEG_INFINITY,
+            last_heartbeat_s: f64::NEG_INFINITY,
+            report: BoatReport::default(),
+            exit: None,
+            actions: VecDeque::new(),
+        }
+    }
+
+    /// The acceleration command of the last step [m/s², ENU] (a simulated hull's input).
+    pub fn command(&self) -> [f64; 2] {
+        self.command
+    }
+
+    pub fn exiting(&self) -> bool {
+        self.exit.is_some()
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.exit.as_ref().is_some_and(|e| e.is_done())
+    }
+
+    pub fn exit_cause(&self) -> Option<ExitCause> {
+        self.exit.as_ref().map(|e| e.cause())
+    }
+
+    pub fn poll_action(&mut self) -> Option<BoatAction> {
+        self.actions.pop_front()
+    }
+
+    /// The next instant [s] at which [`Self::handle_timeout`] has something to do (during
+    /// the exit hand-over); `None` otherwise.
+    pub fn poll_timeout(&self) -> Option<f64> {
+        self.exit.as_ref()?.poll_timeout()
+    }
+
+    /// A simulated hull's state now (before the tick that uses it), in the shared frame.
+    pub fn handle_hull_state(&mut self, state: PlanarState) {
+        self.hull = Some(state);
+    }
+
+    /// The deck's height above nominal [m, up] and its rate [m/s] at `now_s` (a simulated
+    /// hull's heave; with an autopilot, its LOCAL_POSITION_NED when
+    /// `boat_autopilot.heave_from_telemetry` is on): the heave estimator's samples.
+    pub fn handle_deck_height(&mut self, now_s: f64, z_m: f64, vz_mps: f64) {
+        if self.exit.is_none() {
+            self.usv.observe_deck(now_s, z_m, vz_mps);
+        }
+    }
+
+    /// The shared frame's origin, from the drone.
+    pub fn handle_origin(&mut self, o: GeoOrigin) {
+        if self.shared_origin != Some(o) {
+            info!(?o, "shared frame origin (the drone's)");
+        }
+        self.shared_origin = Some(o);
+    }
+
+    /// A control message from the drone.
+    pub fn handle_peer(&mut self, message: PeerMessage) {
+        if self.exit.is_none() {
+            self.usv.handle_peer(message);
+        }
+    }
+
+    /// A fresh controller in place of the old (SITL fault `boat_restart_at_s`: the boat's
+    /// companion computer restarted).
+    pub fn replace_controller(&mut self, usv: UsvController) {
+        self.usv = usv;
+    }
+
+    /// The link to the drone opened a new session in place of the old: the drone daemon
+    /// restarted, and its plan is dropped until the new session's arrives.
+    pub fn handle_peer_restart(&mut self) {
+        self.usv.handle_peer_restart();
+    }
+
+    /// The drone has finished (landed or not): the boat's part is over.
+    pub fn handle_finished(&mut self, now_s: f64, landed: bool) {
+        info!(landed, "drone finished");
+        self.report.finished = true;
+        self.handle_exit(now_s, ExitCause::PeerFinished);
+    }
+
+    pub fn handle_job_result(&mut self, done: UsvJobDone) {
+        self.usv.handle_job_result(done);
+        self.transmit();
+    }
+
+    pub fn handle_mavlink_error(&mut self) {
+        self.report.mavlink_parse_errors += 1;
+    }
+
+    /// One frame from the boat autopilot link.
+    pub fn handle_mavlink(
+        &mut self,
+        now_s: f64,
+        system_id: u32,
+        component_id: u8,
+        msg: &MavMessage,
+    ) {
+        match self.lock.check(system_id, component_id, msg) {
+            lock::Verdict::Take => {}
+            lock::Verdict::Locked(id) => {
+                info!(system_id = id, "locked onto the boat autopilot");
+                self.actions.push_back(BoatAction::Target(id));
+            }
+            lock::Verdict::Foreign => return,
+            lock::Verdict::Refused(why) => {
+                let n = self.lock.stats().refused_heartbeats;
+                if n == 1 || n.is_multiple_of(30) {
+                    warn!(system_id, reason = ?why, count = n, "HEARTBEAT from a vehicle the boat daemon cannot drive: ignored");
+                }
+                return;
+            }
+        }
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                let Ok(id) = u8::try_from(system_id) else {
+                    return;
+                };
+                if self.tel.system_id.is_none() {
+                    info!("boat autopilot heartbeat received");
+                }
+                self.tel.system_id = Some(id);
+                self.tel.mode = Some(h.custom_mode);
+                self.tel.armed = h
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                if let Some(exit) = self.exit.as_mut() {
+                    let was_done = exit.is_done();
+                    exit.handle_heartbeat(now_s, Some(ARDUROVER.mode(h.custom_mode)));
+                    if !was_done && exit.is_done() {
+                        self.handle_timeout(now_s);
+                    }
+                }
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                let pos = ned_to_enu([p.x.into(), p.y.into(), p.z.into()]);
+                let vel = ned_to_enu([p.vx.into(), p.vy.into(), p.vz.into()]);
+                let s = [pos[0], pos[1], vel[0], vel[1]];
+                if s.iter().all(|v| v.is_finite()) {
+                    self.tel.position = Some((now_s, s));
+                }
+                if self.heave_from_telemetry {
+                    self.handle_deck_height(now_s, pos[2], vel[2]);
+                }
+            }
+            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+                let origin = GeoOrigin {
+                    lat_e7: o.latitude,
+                    lon_e7: o.longitude,
+                    alt_mm: o.altitude,
+                };
+                if origin.is_valid() && self.tel.origin != Some(origin) {
+                    info!(?origin, "boat autopilot frame origin");
+                    self.tel.origin = Some(origin);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Every [`HOUSEKEEPING_PERIOD_S`]: the onboard HEARTBEAT, stream and origin requests,
+    /// and the mission timeout.
+    pub fn handle_housekeeping(&mut self, now_s: f64) {
+        if self.exit.is_some() {
+            return;
+        }
+        if self.plant == Plant::Autopilot && now_s - self.last_heartbeat_s >= HEARTBEAT_PERIOD_S {
+            self.last_heartbeat_s = now_s;
+            self.mavlink(mav::onboard_heartbeat());
+            if let Some(sys) = self.tel.system_id {
+                let slow = self
+                    .tel
+                    .position
+                    .as_ref()
+                    .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
+                if slow {
+                    self.mavlink(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
+                }
+                if self.tel.origin.is_none() {
+                    self.mavlink(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
+                }
+            }
+        }
+        if now_s > self.timeout_s {
+            warn!("mission timeout after {now_s:.1} s");
+            self.handle_exit(now_s, ExitCause::MissionTimeout);
+        }
+    }
+
+    /// The control period at `now_s`; `link_ready`: the link to the drone has agreed.
+    pub fn handle_tick(&mut self, now_s: f64, link_ready: bool) {
+        if self.exit.is_some() {
+            return;
+        }
+        let t = now_s;
+        self.report.steps += 1;
+        let Some(own) = self.own_state(t).filter(|_| link_ready) else {
+            return;
+        };
+        let step_started = std::time::Instant::now();
+        let step = self.usv.step(t, &own);
+        self.command = step.command;
+        if let Some(why) = &step.report.failure {
+            warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
+        }
+        let step_ms = step_started.elapsed().as_secs_f64() * 1e3;
+        let velocity_setpoint = self.drive(t, &own);
+        if self.report.steps.is_multiple_of(20) {
+            debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
+                ax = self.command[0], ay = self.command[1], mode = ?step.report.mode, "boat control");
+        }
+        if self.log_decisions {
+            let mut record = BoatDecision::of(t, own, &step, step_ms);
+            record.velocity_setpoint = velocity_setpoint;
+            self.actions.push_back(BoatAction::Log(Box::new(record)));
+        }
+        self.transmit();
+        if let Some(j) = self.usv.poll_job() {
+            self.actions.push_back(BoatAction::Solve(j));
+        }
+    }
+
+    /// The boat's state in the shared frame, if it can be known at `t`.
+    fn own_state(&mut self, t: f64) -> Option<PlanarState> {
+        if self.plant == Plant::Hull {
+            return self.hull;
+        }
+        let fresh = self
+            .tel
+            .position
+            .filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+        match (fresh, self.tel.origin, self.shared_origin) {
+            (Some((_, [px, py, vx, vy])), Some(own_origin), Some(shared)) => {
+                let off = shared.enu_of(&own_origin);
+                Some(PlanarState::new(px + off[0], py + off[1], vx, vy))
+            }
+            (None, ..) if self.tel.position.is_some() => {
+                self.report.stale_telemetry_steps += 1;
+                let n = self.report.stale_telemetry_steps;
+                if n == 1 || n.is_multiple_of(20) {
+                    warn!("boat telemetry stale: not commanding, not reporting");
+                }
+                None
+            }
+            _ => None, // no telemetry yet, or an origin still unknown
+        }
+    }
+
+    /// The boat autopilot's part of a step: release, the velocity target, or the requests
+    /// that put it in GUIDED. The target sent, if one was.
+    fn drive(&mut self, t: f64, own: &PlanarState) -> Option<[f64; 2]> {
+        let sys = self
+            .tel
+            .system_id
+            .filter(|_| self.plant == Plant::Autopilot)?;
+        if self.commanding && !self.tel.guided() && !self.released {
+            warn!("boat autopilot left GUIDED: releasing the boat to its pilot");
+            self.released = true;
+            self.report.released = true;
+        }
+        if self.released {
+            return None;
+        }
+        if self.tel.guided() && self.tel.armed {
+            self.commanding = true;
+            let v = self.velocity_target(own);
+            self.mavlink(mav::velocity_target(v, sys, ms(t)));
+            self.report.targets_sent += 1;
+            return Some(v);
+        }
+        if self.allow_arm && t - self.last_request_s > COMMAND_REPEAT_S {
+            self.last_request_s = t;
+            if !self.tel.armed {
+                self.mavlink(mav::arm(sys, true));
+            }
+            self.request_mode(Mode::External, sys);
+        }
+        None
+    }
+
+    /// The velocity the command leads to through the autopilot's velocity loop, limited to
+    /// the boat's speed.
+    fn velocity_target(&self, own: &PlanarState) -> [f64; 2] {
+        let mut v = [0, 1].map(|a| {
+            let vel = [own.vx, own.vy][a];
+            vel + (self.command[a] - self.drag_per_s * vel) * self.velocity_tau_s
+        });
+        let speed = v[0].hypot(v[1]);
+        if speed > self.vmax_mps {
+            v = v.map(|x| x * self.vmax_mps / speed);
+        }
+        v
+    }
+
+    /// A way out at `now_s`; the first wins.
+    pub fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
+        self.begin_exit(now_s, cause, cause != ExitCause::MavlinkClosed);
+    }
+
+    /// The boat autopilot's connection closed; `reopened`: the driver opened it again.
+    pub fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
+        self.begin_exit(now_s, ExitCause::MavlinkClosed, reopened);
+    }
+
+    fn begin_exit(&mut self, now_s: f64, cause: ExitCause, link_open: bool) {
+        if self.exit.is_some() {
+            return;
+        }
+        let driving = self.plant == Plant::Autopilot && self.commanding && !self.released;
+        let vehicle = VehicleAtExit {
+            mode: (driving && self.tel.guided()).then_some(Mode::External),
+            armed: self.tel.armed,
+            over_deck: false,
+            height_m: None,
+        };
+        let exit = ExitHandover::new(cause, &vehicle, 0.0, self.ts_s, link_open, now_s);
+        if !exit.is_done() {
+            warn!(
+                cause = cause.name(),
+                "leaving the boat to its autopilot: HOLD"
+            );
+        }
+        self.report.exit_cause = Some(cause);
+        self.exit = Some(exit);
+        self.handle_timeout(now_s);
+    }
+
+    /// The instant [`Self::poll_timeout`] named has come.
+    pub fn handle_timeout(&mut self, now_s: f64) {
+        let Some(mut exit) = self.exit.take() else {
+            return;
+        };
+        while let Some(action) = exit.poll_action(now_s) {
+            let Some(sys) = self.tel.system_id else { break };
+            match action {
+                ExitAction::RequestMode(m) => self.request_mode(m, sys),
+                // GUIDED still: stop where it is.
+                ExitAction::HoldSetpoint => {
+                    self.mavlink(mav::velocity_target([0.0, 0.0], sys, ms(now_s)));
+                    self.report.targets_sent += 1;
+                }
+            }
+        }
+        let finished = exit.is_done();
+        self.exit = Some(exit);
+        if finished {
+            let report = self.exit_report();
+            match report.as_ref().map(|r| r.outcome) {
+                Some(ExitOutcome::Confirmed) => info!("the boat autopilot holds"),
+                Some(ExitOutcome::Unconfirmed) => {
+                    tracing::error!("the boat autopilot did not show HOLD")
+                }
+                _ => {}
+            }
+        }
+    }
+
+    fn exit_report(&self) -> Option<ExitReport> {
+        Some(self.exit.as_ref()?.report(&ARDUROVER))
+    }
+
+    /// The report (the driver adds its link, log and signing figures).
+    pub fn into_report(mut self) -> BoatReport {
+        self.report.exit = self.exit_report();
+        self.report.vehicle_lock = self.lock.stats().clone();
+        self.report.solver_failures = self.usv.failures();
+        self.report
+    }
+
+    fn transmit(&mut self) {
+        while let Some(msg) = self.usv.poll_transmit() {
+            self.actions.push_back(BoatAction::Peer(msg));
+        }
+    }
+
+    fn mavlink(&mut self, message: MavMessage) {
+        self.actions.push_back(BoatAction::Mavlink(message));
+    }
+
+    /// MAV_CMD_DO_SET_MODE for `mode` in ArduRover's numbers.
+    fn request_mode(&mut self, mode: Mode, sys: u8) {
+        if let Some(request) = ARDUROVER.mode_request(mode, sys) {
+            self.mavlink(request);
+        }
+    }
+}
+
+fn ms(t_s: f64) -> u32 {
+    (t_s * 1e3) as u32
+}
+
+#[cfg(test)]
+#[path = "boat_table.rs"]
+mod table;

@@ -1,0 +1,684 @@
+//! The thesis's local setup: both vehicles on their exact linear models in one process,
+//! a simulated link between their controllers, and the scoring of the true trajectory.
+//!
+//! This is a driver, not core: it owns the simulated clock, runs cascading outer solves on
+//! worker threads and measures wall time per step. Results do not depend on wall time:
+//! outer solves are delivered at exactly c steps after they start, and solver time limits
+//! are off unless asked for.
+//!
+//! Order within step k (time k·Ts): finished outer solves due at k are delivered; the boat
+//! takes the messages due at k and steps; then the drone does. A message sent at step k
+//! with delay L is due at k + L, so with L = 0 the boat's message reaches the drone in the
+//! same step and the drone's reaches the boat at the next step (the boat has already moved).
+
+use std::collections::VecDeque;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use rendezvous_core::config::{Algorithm, Config};
+use rendezvous_core::control::planner::{UavJob, UavJobDone, UsvJob, UsvJobDone};
+use rendezvous_core::control::uav::{UavController, UavMeasurement, UavMode, UavStep};
+use rendezvous_core::control::usv::{UsvController, UsvMode, UsvStep};
+use rendezvous_core::control::{ControlError, ControlParams, DriverOptions, PeerMessage};
+use rendezvous_core::plan::{PlanarState, VerticalState};
+use rendezvous_core::safety::SafetyGeometry;
+
+/// How a simulation runs, beyond the vehicles' configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimOptions {
+    /// Give up after this many steps.
+    pub max_steps: usize,
+    /// Extra one-way link delay [steps], both directions.
+    pub delay_steps: usize,
+    /// The delay one way only [steps], replacing `delay_steps` there: drone → boat.
+    pub delay_to_boat_steps: Option<usize>,
+    /// Boat → drone, likewise.
+    pub delay_to_drone_steps: Option<usize>,
+    /// Probability that a datagram is lost, each direction.
+    pub loss: f64,
+    /// Standard deviation of a white acceleration disturbance on both plants [m/s²].
+    pub accel_noise_mps2: f64,
+    pub seed: u64,
+    /// Steps [from, to) during which every datagram, both ways, is lost (a link outage).
+    pub dropout_steps: Option<(usize, usize)>,
+    /// Apply the solvers' wall-time limits (off by default: results then depend on load).
+    pub solver_time_limit: bool,
+    /// The deck's heave (`None`: flat, the thesis).
+    pub heave: Option<rendezvous_core::heave::Heave>,
+    /// Whether the boat sends its deck estimate (false: the drone plans for a flat deck,
+    /// the thesis's design, for comparison).
+    pub heave_estimate: bool,
+    /// The drone receives the boat's heave estimate with its frequency off by this fraction
+    /// (0: as sent): how the heave-aware design stands a wrong ω (`bench heave
+    /// --omega-error`).
+    pub deck_omega_error: f64,
+}
+
+impl SimOptions {
+    /// The options of the configuration's `[scenario]`.
+    pub fn from_config(config: &Config) -> Self {
+        let s = &config.scenario;
+        Self {
+            max_steps: s.max_steps,
+            delay_steps: s.delay_steps,
+            delay_to_boat_steps: None,
+            delay_to_drone_steps: None,
+            loss: s.loss,
+            accel_noise_mps2: s.accel_noise_mps2,
+            seed: s.seed,
+            dropout_steps: None,
+            solver_time_limit: false,
+            heave: s.heave(),
+            heave_estimate: s.heave_estimate,
+            deck_omega_error: 0.0,
+        }
+    }
+}
+
+/// The outcome of one simulated landing. Field names are a stable interface (`--json`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SimSummary {
+    pub algorithm: Algorithm,
+    pub horizon: usize,
+    pub delay_steps: usize,
+    pub landed: bool,
+    /// Time [s] at which the drone first came within the landed height of the deck.
+    pub landing_time_s: Option<f64>,
+    pub steps: usize,
+    /// Deepest entry [m] of the true trajectory into the unsafe region (0 if never): the
+    /// largest Euclidean distance, in the (distance, height) plane, to the safe set.
+    pub max_safety_violation_m: f64,
+    /// The same measured straight down: how far below the lowest safe height (≥ the above).
+    pub max_vertical_violation_m: f64,
+    /// Smallest margin [m/s] of the climb rate over the touchdown limits (negative = violated).
+    pub min_touchdown_speed_margin_mps: f64,
+    /// Climb rate [m/s] relative to the deck and horizontal distance [m] to the boat at
+    /// landing.
+    pub touchdown_speed_mps: Option<f64>,
+    pub touchdown_distance_m: Option<f64>,
+    /// Climb rate [m/s] relative to the deck at contact: after the landed height the drone
+    /// descends at `CONTACT_DESCENT_MPS` relative to the deck as it predicts it (the
+    /// daemon's touchdown phase) until it meets the true deck.
+    pub contact_speed_mps: Option<f64>,
+    /// The drone's control step, wall time [ms] (for cascading: the inner step only).
+    pub median_step_ms: f64,
+    pub max_step_ms: f64,
+    /// The boat's control step, wall time [ms].
+    pub usv_median_step_ms: f64,
+    pub usv_max_step_ms: f64,
+    /// Cascading: longest outer solve [ms], and its budget c·Ts [ms].
+    pub max_outer_solve_ms: Option<f64>,
+    pub outer_budget_ms: Option<f64>,
+    /// Solves that failed, both vehicles.
+    pub solver_failures: u64,
+    /// Drone steps that followed a previous plan or hovered after having had a plan.
+    pub fallback_steps: u64,
+    /// Drone steps in the lost-link failsafe (boat data older than `peer_lost_after_s`).
+    pub peer_lost_steps: u64,
+    pub datagrams_sent: u64,
+    pub datagrams_lost: u64,
+    pub seed: u64,
+}
+
+impl SimSummary {
+    /// The `simulate` verdict (exit status 0): landed, no entry into the unsafe region over
+    /// `safety::SAFE_VIOLATION_M`, and no solver failure.
+    pub fn passes(&self) -> bool {
+        self.landed
+            && self.max_safety_violation_m <= rendezvous_core::safety::SAFE_VIOLATION_M
+            && self.solver_failures == 0
+    }
+}
+
+/// One row of the trace: both vehicles' states and inputs at step k.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TraceRow {
+    pub k: usize,
+    pub t_s: f64,
+    pub uav_px: f64,
+    pub uav_py: f64,
+    pub uav_vx: f64,
+    pub uav_vy: f64,
+    pub uav_h: f64,
+    pub uav_w: f64,
+    pub usv_px: f64,
+    pub usv_py: f64,
+    pub usv_vx: f64,
+    pub usv_vy: f64,
+    pub ax: f64,
+    pub ay: f64,
+    pub w_des: f64,
+    pub axb: f64,
+    pub ayb: f64,
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    /// True horizontal distance [m] and the safe-height bound there [m].
+    pub d_m: f64,
+    pub min_safe_height_m: f64,
+    /// Distance [m] inside the unsafe region (0 when safe), as `max_safety_violation_m`.
+    pub safety_violation_m: f64,
+    /// Stages of the drone's plan inside the landing zone (b = 1).
+    pub b_stages: usize,
+    pub plan_age_steps: Option<usize>,
+    pub uav_mode: UavMode,
+    pub usv_mode: UsvMode,
+    /// Solver-reported time [ms] of this step's solves (cascading: of the delivered plan).
+    pub uav_solve_ms: f64,
+    pub usv_solve_ms: f64,
+    /// Wall time [ms] of each vehicle's control step.
+    pub uav_step_ms: f64,
+    pub usv_step_ms: f64,
+    /// The deck's true height above nominal [m] and its rate [m/s] (0 on a flat deck).
+    pub deck_z_m: f64,
+    pub deck_vz_mps: f64,
+}
+
+impl TraceRow {
+    /// Column names, in field order, for CSV headers.
+    pub const COLUMNS: &'static [&'static str] = &[
+        "k",
+        "t_s",
+        "uav_px",
+        "uav_py",
+        "uav_vx",
+        "uav_vy",
+        "uav_h",
+        "uav_w",
+        "usv_px",
+        "usv_py",
+        "usv_vx",
+        "usv_vy",
+        "ax",
+        "ay",
+        "w_des",
+        "axb",
+        "ayb",
+        "roll_deg",
+        "pitch_deg",
+        "d_m",
+        "min_safe_height_m",
+        "safety_violation_m",
+        "b_stages",
+        "plan_age_steps",
+        "uav_mode",
+        "usv_mode",
+        "uav_solve_ms",
+        "usv_solve_ms",
+        "uav_step_ms",
+        "usv_step_ms",
+        "deck_z_m",
+        "deck_vz_mps",
+    ];
+
+    /// The row as CSV fields, in [`TraceRow::COLUMNS`] order.
+    pub fn csv_fields(&self) -> Vec<String> {
+        let f = |v: f64| format!("{v:.6}");
+        vec![
+            self.k.to_string(),
+            f(self.t_s),
+            f(self.uav_px),
+            f(self.uav_py),
+            f(self.uav_vx),
+            f(self.uav_vy),
+            f(self.uav_h),
+            f(self.uav_w),
+            f(self.usv_px),
+            f(self.usv_py),
+            f(self.usv_vx),
+            f(self.usv_vy),
+            f(self.ax),
+            f(self.ay),
+            f(self.w_des),
+            f(self.axb),
+            f(self.ayb),
+            f(self.roll_deg),
+            f(self.pitch_deg),
+            f(self.d_m),
+            f(self.min_safe_height_m),
+            f(self.safety_violation_m),
+            self.b_stages.to_string(),
+            self.plan_age_steps
+                .map(|a| a.to_string())
+                .unwrap_or_default(),
+            self.uav_mode.name().to_string(),
+            self.usv_mode.name().to_string(),
+            f(self.uav_solve_ms),
+            f(self.usv_solve_ms),
+            f(self.uav_step_ms),
+            f(self.usv_step_ms),
+            f(self.deck_z_m),
+            f(self.deck_vz_mps),
+        ]
+    }
+}
+
+/// The touchdown phase's descent [m/s] relative to the deck (as the daemon's), and how long
+/// [s] it may take.
+pub const CONTACT_DESCENT_MPS: f64 = -0.15;
+pub const CONTACT_TIMEOUT_S: f64 = 3.0;
+
+/// How long [s] the boat's heave estimator has watched the deck when a simulation starts.
+pub const HEAVE_WARM_UP_S: f64 = 30.0;
+
+/// A datagram in flight.
+struct InFlight {
+    due: usize,
+    msg: PeerMessage,
+}
+
+/// One direction of the simulated link: fixed delay, random loss.
+struct Link {
+    queue: VecDeque<InFlight>,
+    delay: usize,
+    loss: f64,
+    dropout: Option<(usize, usize)>,
+    sent: u64,
+    lost: u64,
+}
+
+impl Link {
+    fn new(delay: usize, loss: f64, dropout: Option<(usize, usize)>) -> Self {
+        Self {
+            queue: VecDeque::new(),
+            delay,
+            loss,
+            dropout,
+            sent: 0,
+            lost: 0,
+        }
+    }
+
+    fn send(&mut self, k: usize, msg: PeerMessage, rng: &mut ChaCha8Rng) {
+        self.sent += 1;
+        let out = self.dropout.is_some_and(|(a, b)| (a..b).contains(&k));
+        if out || (self.loss > 0.0 && rng.random::<f64>() < self.loss) {
+            self.lost += 1;
+            return;
+        }
+        self.queue.push_back(InFlight {
+            due: k + self.delay,
+            msg,
+        });
+    }
+
+    /// Messages due at or before step k, in sending order (the delay is constant).
+    fn deliver(&mut self, k: usize) -> impl Iterator<Item = PeerMessage> + '_ {
+        let n = self.queue.iter().take_while(|m| m.due <= k).count();
+        self.queue.drain(..n).map(|m| m.msg)
+    }
+}
+
+/// An outer solve running on a worker thread, due back at a fixed step.
+struct Running<T> {
+    due: usize,
+    handle: JoinHandle<(T, Duration)>,
+}
+
+fn spawn<J: Send + 'static, T: Send + 'static>(job: J, run: fn(J) -> T, due: usize) -> Running<T> {
+    Running {
+        due,
+        handle: std::thread::spawn(move || {
+            let start = Instant::now();
+            let out = run(job);
+            (out, start.elapsed())
+        }),
+    }
+}
+
+/// Errors that stop a simulation.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    /// A worker thread running an outer solve panicked.
+    #[error("an outer solve's worker thread panicked")]
+    Worker,
+}
+
+/// A standard normal draw.
+pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+    // Box–Muller; 1 − u keeps the logarithm finite.
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+fn median_and_max(mut v: Vec<f64>) -> (f64, f64) {
+    if v.is_empty() {
+        return (0.0, 0.0);
+    }
+    v.sort_by(f64::total_cmp);
+    (v[v.len() / 2], v[v.len() - 1])
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// Flies one landing. `on_step` sees every trace row as it is made.
+pub fn run(
+    config: &Config,
+    options: &SimOptions,
+    mut on_step: impl FnMut(&TraceRow),
+) -> Result<SimSummary, SimError> {
+    let driver = DriverOptions {
+        solver_time_limit: options.solver_time_limit,
+    };
+    let params = ControlParams::new(config, driver)?;
+    let models = params.models.clone();
+    let geometry = SafetyGeometry::new(config);
+    let algorithm = params.algorithm;
+    let ts = params.ts;
+    let c = params.cascading.c;
+    let horizon = params.horizon;
+    let mut uav = UavController::new(params.clone())?;
+    let mut usv = UsvController::new(params)?;
+
+    let sc = &config.scenario;
+    let mut drone = PlanarState::new(
+        sc.uav_position_m[0],
+        sc.uav_position_m[1],
+        sc.uav_velocity_mps[0],
+        sc.uav_velocity_mps[1],
+    );
+    let mut vertical = VerticalState {
+        h: sc.uav_height_m,
+        w: sc.uav_climb_mps,
+    };
+    let mut boat = PlanarState::new(
+        sc.usv_position_m[0],
+        sc.usv_position_m[1],
+        sc.usv_velocity_mps[0],
+        sc.usv_velocity_mps[1],
+    );
+
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let to_boat = options.delay_to_boat_steps.unwrap_or(options.delay_steps);
+    let to_drone = options.delay_to_drone_steps.unwrap_or(options.delay_steps);
+    let mut to_usv = Link::new(to_boat, options.loss, options.dropout_steps);
+    let mut to_uav = Link::new(to_drone, options.loss, options.dropout_steps);
+    let mut uav_job: Option<Running<UavJobDone>> = None;
+    let mut usv_job: Option<Running<UsvJobDone>> = None;
+
+    let mut uav_times = Vec::with_capacity(options.max_steps);
+    let mut usv_times = Vec::with_capacity(options.max_steps);
+    let mut outer_max: Option<f64> = None;
+    // The deck's heave; the boat has been at sea before the drone arrives, so its estimator
+    // has watched HEAVE_WARM_UP_S of it.
+    let deck_at = |t: f64| options.heave.map_or((0.0, 0.0), |h| h.at(t));
+    if options.heave.is_some() && options.heave_estimate {
+        let warm = (HEAVE_WARM_UP_S / ts).round() as usize;
+        for i in (1..=warm).rev() {
+            let t = -(i as f64) * ts;
+            let (z, v) = deck_at(t);
+            usv.observe_deck(t, z, v);
+        }
+        while usv.poll_transmit().is_some() {}
+    }
+    // Heights and climb rates relative to the deck, for the scoring.
+    let relative = |t: f64, v: &VerticalState| {
+        let (z, vz) = deck_at(t);
+        VerticalState {
+            h: v.h - z,
+            w: v.w - vz,
+        }
+    };
+    let r0 = relative(0.0, &vertical);
+    let mut max_violation = geometry.penetration(drone.distance(&boat), r0.h);
+    let mut max_vertical = geometry.violation(drone.distance(&boat), r0.h);
+    let mut min_margin = geometry.touchdown_margin_on_deck(r0.h, r0.w, vertical.w);
+    let mut fallback_steps = 0u64;
+    let mut peer_lost_steps = 0u64;
+    let mut landing: Option<(f64, f64, f64)> = None;
+    let mut steps = 0;
+
+    for k in 0..options.max_steps {
+        let now = k as f64 * ts;
+        if let Some(done) = take_due(&mut uav_job, k)? {
+            outer_max = Some(outer_max.unwrap_or(0.0).max(ms(done.1)));
+            uav.handle_job_result(done.0);
+        }
+        if let Some(done) = take_due(&mut usv_job, k)? {
+            outer_max = Some(outer_max.unwrap_or(0.0).max(ms(done.1)));
+            usv.handle_job_result(done.0);
+        }
+
+        for msg in to_usv.deliver(k) {
+            usv.handle_peer(msg);
+        }
+        let (deck_z, deck_vz) = deck_at(now);
+        if options.heave.is_some() && options.heave_estimate {
+            usv.observe_deck(now, deck_z, deck_vz);
+        }
+        let t = Instant::now();
+        let UsvStep {
+            command: ub,
+            report: usv_report,
+        } = usv.step(now, &boat);
+        let usv_ms = ms(t.elapsed());
+        usv_times.push(usv_ms);
+        while let Some(msg) = usv.poll_transmit() {
+            to_uav.send(k, msg, &mut rng);
+        }
+        if let Some(job) = usv.poll_job() {
+            let blocking = job.blocking;
+            usv_job = start(
+                job,
+                blocking,
+                k + c,
+                UsvJob::run,
+                |done| usv.handle_job_result(done),
+                &mut outer_max,
+            );
+            // A blocking job was delivered inline; its plan goes out now.
+            while let Some(msg) = usv.poll_transmit() {
+                to_uav.send(k, msg, &mut rng);
+            }
+        }
+
+        for msg in to_uav.deliver(k) {
+            let msg = match msg {
+                PeerMessage::Deck(mut d) if options.deck_omega_error != 0.0 => {
+                    d.omega_rps *= 1.0 + options.deck_omega_error;
+                    PeerMessage::Deck(d)
+                }
+                m => m,
+            };
+            uav.handle_peer(msg);
+        }
+        let meas = UavMeasurement {
+            planar: drone,
+            vertical,
+            heading_enu_rad: 0.0,
+        };
+        let t = Instant::now();
+        let UavStep {
+            command,
+            attitude,
+            report,
+        } = uav.step(now, &meas);
+        let uav_ms = ms(t.elapsed());
+        uav_times.push(uav_ms);
+        if matches!(report.mode, UavMode::Fallback)
+            || (matches!(report.mode, UavMode::Hover) && uav.plan().is_some())
+        {
+            fallback_steps += 1;
+        }
+        peer_lost_steps += u64::from(report.peer_lost);
+        while let Some(msg) = uav.poll_transmit() {
+            to_usv.send(k, msg, &mut rng);
+        }
+        if let Some(job) = uav.poll_job() {
+            let blocking = job.blocking;
+            uav_job = start(
+                job,
+                blocking,
+                k + c,
+                UavJob::run,
+                |done| uav.handle_job_result(done),
+                &mut outer_max,
+            );
+            while let Some(msg) = uav.poll_transmit() {
+                to_usv.send(k, msg, &mut rng);
+            }
+        }
+
+        let row = TraceRow {
+            k,
+            t_s: now,
+            uav_px: drone.px,
+            uav_py: drone.py,
+            uav_vx: drone.vx,
+            uav_vy: drone.vy,
+            uav_h: vertical.h,
+            uav_w: vertical.w,
+            usv_px: boat.px,
+            usv_py: boat.py,
+            usv_vx: boat.vx,
+            usv_vy: boat.vy,
+            ax: command.ax,
+            ay: command.ay,
+            w_des: command.w_des,
+            axb: ub[0],
+            ayb: ub[1],
+            roll_deg: attitude.roll_rad.to_degrees(),
+            pitch_deg: attitude.pitch_rad.to_degrees(),
+            d_m: drone.distance(&boat),
+            min_safe_height_m: geometry.min_height(drone.distance(&boat)) + deck_z,
+            safety_violation_m: geometry.penetration(drone.distance(&boat), vertical.h - deck_z),
+            b_stages: report.stages_in_zone,
+            plan_age_steps: report.peer_age_steps,
+            uav_mode: report.mode,
+            usv_mode: usv_report.mode,
+            uav_solve_ms: [report.horizontal, report.vertical]
+                .iter()
+                .flatten()
+                .map(|i| i.solve_time_s * 1e3)
+                .sum(),
+            usv_solve_ms: usv_report.info.map_or(0.0, |i| i.solve_time_s * 1e3),
+            uav_step_ms: uav_ms,
+            usv_step_ms: usv_ms,
+            deck_z_m: deck_z,
+            deck_vz_mps: deck_vz,
+        };
+        on_step(&row);
+
+        // Plants: exact discretisations of the linear models, plus the disturbance.
+        let mut noise = || {
+            if options.accel_noise_mps2 > 0.0 {
+                options.accel_noise_mps2 * gaussian(&mut rng)
+            } else {
+                0.0
+            }
+        };
+        let (nx, ny, bx, by) = (noise(), noise(), noise(), noise());
+        let x = models.uav_x.step(drone.axis(0), command.ax + nx);
+        let y = models.uav_y.step(drone.axis(1), command.ay + ny);
+        drone = PlanarState::from_axes(x, y);
+        let v = models.uav_v.step(vertical.as_array(), command.w_des);
+        vertical = VerticalState { h: v[0], w: v[1] };
+        let x = models.usv.step(boat.axis(0), ub[0] + bx);
+        let y = models.usv.step(boat.axis(1), ub[1] + by);
+        boat = PlanarState::from_axes(x, y);
+
+        steps = k + 1;
+        let d = drone.distance(&boat);
+        let r = relative(steps as f64 * ts, &vertical);
+        max_violation = max_violation.max(geometry.penetration(d, r.h));
+        max_vertical = max_vertical.max(geometry.violation(d, r.h));
+        min_margin = min_margin.min(geometry.touchdown_margin_on_deck(r.h, r.w, vertical.w));
+        if r.h <= config.safety.landed_height_m {
+            landing = Some((steps as f64 * ts, r.w, d));
+            break;
+        }
+    }
+    // The touchdown phase: the last centimetres at a fixed descent relative to the deck.
+    let mut contact = None;
+    if landing.is_some() {
+        let mut t = steps as f64 * ts;
+        for _ in 0..(CONTACT_TIMEOUT_S / ts) as usize {
+            let deck = uav.deck_at(t).unwrap_or_default();
+            let w_des = deck.vz_mps + CONTACT_DESCENT_MPS;
+            let v = models.uav_v.step(vertical.as_array(), w_des);
+            vertical = VerticalState { h: v[0], w: v[1] };
+            t += ts;
+            let r = relative(t, &vertical);
+            if r.h <= 0.0 {
+                contact = Some(r.w);
+                break;
+            }
+        }
+    }
+    // Outer solves still running are joined so no thread outlives the run.
+    if let Some(r) = uav_job.take() {
+        r.handle.join().map_err(|_| SimError::Worker)?;
+    }
+    if let Some(r) = usv_job.take() {
+        r.handle.join().map_err(|_| SimError::Worker)?;
+    }
+
+    let (median, max) = median_and_max(uav_times);
+    let (usv_median, usv_max) = median_and_max(usv_times);
+    Ok(SimSummary {
+        algorithm,
+        horizon,
+        delay_steps: options.delay_steps,
+        landed: landing.is_some(),
+        landing_time_s: landing.map(|l| l.0),
+        steps,
+        max_safety_violation_m: max_violation,
+        max_vertical_violation_m: max_vertical,
+        min_touchdown_speed_margin_mps: min_margin,
+        touchdown_speed_mps: landing.map(|l| l.1),
+        touchdown_distance_m: landing.map(|l| l.2),
+        contact_speed_mps: contact,
+        median_step_ms: median,
+        max_step_ms: max,
+        usv_median_step_ms: usv_median,
+        usv_max_step_ms: usv_max,
+        max_outer_solve_ms: outer_max,
+        outer_budget_ms: (algorithm == Algorithm::Cascading).then_some(c as f64 * ts * 1e3),
+        solver_failures: uav.failures() + usv.failures(),
+        fallback_steps,
+        peer_lost_steps,
+        datagrams_sent: to_usv.sent + to_uav.sent,
+        datagrams_lost: to_usv.lost + to_uav.lost,
+        seed: options.seed,
+    })
+}
+
+fn take_due<T>(slot: &mut Option<Running<T>>, k: usize) -> Result<Option<(T, Duration)>, SimError> {
+    match slot {
+        Some(r) if r.due <= k => {
+            // Invariant: the match arm just saw `Some`.
+            let r = slot.take().ok_or(SimError::Worker)?;
+            r.handle.join().map(Some).map_err(|_| SimError::Worker)
+        }
+        _ => Ok(None),
+    }
+}
+
+/// Starts an outer solve on a worker thread, due back at step `due`. A blocking one (the
+/// vehicle has no plan yet) runs here and is delivered at once, as Algorithm 4 solves before
+/// its loop; then nothing is left running.
+fn start<J: Send + 'static, T: Send + 'static>(
+    job: J,
+    blocking: bool,
+    due: usize,
+    run: fn(J) -> T,
+    deliver: impl FnOnce(T),
+    outer_max: &mut Option<f64>,
+) -> Option<Running<T>> {
+    if blocking {
+        let t = Instant::now();
+        let done = run(job);
+        *outer_max = Some(outer_max.unwrap_or(0.0).max(ms(t.elapsed())));
+        deliver(done);
+        return None;
+    }
+    Some(spawn(job, run, due))
+}

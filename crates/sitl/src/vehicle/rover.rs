@@ -1,0 +1,304 @@
+//! A simulated boat autopilot (ArduRover) on a real UDP socket, for `usv --mavlink`.
+//!
+//! Toward the boat daemon it behaves like ArduRover does: HEARTBEAT (MAV_TYPE_SURFACE_BOAT,
+//! mode, armed flag), LOCAL_POSITION_NED at the rate MAV_CMD_SET_MESSAGE_INTERVAL asks,
+//! GPS_GLOBAL_ORIGIN on MAV_CMD_REQUEST_MESSAGE, mode changes (GUIDED 15, HOLD 4), arming,
+//! and SET_POSITION_TARGET_LOCAL_NED velocity targets in GUIDED. A target that does not mask
+//! out acceleration, or is not in MAV_FRAME_LOCAL_NED, is refused (counted), as Rover does;
+//! with no target for 3 s in GUIDED the boat stops (Rover's guided timeout). With
+//! [`RoverSetup::signing`] it signs what it sends and refuses frames that are unsigned,
+//! wrongly signed or replayed, as Rover does with a signing key installed.
+//!
+//! Physics: [`HullState`] (heading dynamics, thrust along the heading) driven by a velocity
+//! loop `a = (v_target − v)/τ` limited to the hull's acceleration. The hull lives in the
+//! rover's own local frame, whose origin may differ from the drone autopilot's; the deck
+//! published for the drone's simulator is in the drone autopilot's frame.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::{
+    COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame,
+    MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
+};
+use nalgebra::Vector3;
+use serde::Serialize;
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+use tracing::{debug, info};
+
+use super::autopilot::{origin_message, read_checked, send};
+use super::plant::{HullParams, HullState, Surface};
+use rendezvous_core::mavlink::GeoOrigin;
+
+/// ArduRover's GUIDED and HOLD as the firmware numbers them (`Rover/mode.h`): the simulated
+/// rover's own numbers, not the daemon's table.
+const ROVER_GUIDED: u32 = 15;
+const ROVER_HOLD: u32 = 4;
+
+/// ArduRover's guided-mode command timeout [s].
+pub const GUIDED_TIMEOUT_S: f64 = 3.0;
+
+/// How the simulated boat autopilot is set up.
+#[derive(Clone, Debug)]
+pub struct RoverSetup {
+    pub system_id: u8,
+    pub hull: HullParams,
+    /// Start state in the rover's local NED frame.
+    pub start: HullState,
+    pub armed: bool,
+    /// The rover's frame origin, and where it lies in the drone autopilot's frame (NED [m]).
+    pub origin: GeoOrigin,
+    pub origin_in_drone_ned: Vector3<f64>,
+    pub deck_height_m: f64,
+    pub deck_radius_m: f64,
+    /// Velocity-loop time constant [s].
+    pub velocity_tau_s: f64,
+    /// Fault injection: the pilot switches to HOLD this long [s] after GUIDED was entered.
+    pub pilot_hold_after_s: Option<f64>,
+    /// MAVLink 2 signing of the boat autopilot link; `None`: unsigned.
+    pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
+}
+
+/// What the boat autopilot saw of its velocity targets.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RoverStats {
+    /// Targets taken (in GUIDED).
+    pub targets: u64,
+    /// Well-formed targets that came outside GUIDED, ignored as Rover does (the boat daemon's
+    /// stop targets after HOLD was entered, before its HEARTBEAT showed it).
+    pub targets_outside_guided: u64,
+    /// Targets refused: acceleration not masked, wrong frame, non-finite.
+    pub refused_targets: u64,
+    /// Largest gap between accepted targets while in GUIDED [ms].
+    pub max_target_gap_ms: f64,
+    pub parse_errors: u64,
+    /// With signing: what the rover signed, accepted and refused.
+    pub signing: Option<rendezvous_core::mavlink::signing::SigningStats>,
+    /// Every mode change, by request or the pilot's (`t_s` since start, `unix_s` on the
+    /// machine's clock, so that another process can time it), and the mode at the end.
+    pub mode_changes: Vec<RoverModeChange>,
+    pub final_mode: String,
+}
+
+/// One mode change of the simulated boat autopilot.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RoverModeChange {
+    pub t_s: f64,
+    pub unix_s: f64,
+    pub mode: String,
+}
+
+/// ArduRover's name of a mode number (the ones this autopilot knows).
+pub fn rover_mode_name(mode: u32) -> String {
+    match mode {
+        0 => "MANUAL".into(),
+        ROVER_HOLD => "HOLD".into(),
+        ROVER_GUIDED => "GUIDED".into(),
+        m => format!("MODE_{m}"),
+    }
+}
+
+fn record_mode(stats: &mut RoverStats, t_s: f64, mode: u32) {
+    stats.mode_changes.push(RoverModeChange {
+        t_s,
+        unix_s: rendezvous_daemon::logs::tlog::unix_now_us() as f64 * 1e-6,
+        mode: rover_mode_name(mode),
+    });
+}
+
+/// Runs the boat autopilot until `shutdown`, publishing the deck on `deck`.
+pub async fn run(
+    socket: UdpSocket,
+    setup: RoverSetup,
+    deck: watch::Sender<Surface>,
+    shutdown: CancellationToken,
+) -> std::io::Result<RoverStats> {
+    let start = tokio::time::Instant::now();
+    let now_s = || start.elapsed().as_secs_f64();
+    let mut hull = setup.start;
+    let mut mode = ROVER_HOLD;
+    let mut armed = setup.armed;
+    let mut target: Option<(f64, [f64; 2])> = None;
+    let mut stats = RoverStats::default();
+    let mut peer: Option<SocketAddr> = None;
+    let mut seq = 0u8;
+    let mut position_interval_s = 0.25;
+    let (mut next_position, mut next_heartbeat) = (0.0, 0.0);
+    let mut sim_t = 0.0;
+    let mut guided_since: Option<f64> = None;
+    let mut signer = setup
+        .signing
+        .as_ref()
+        .map(super::signing::ClockedSigner::new);
+    let mut buf = vec![0u8; 2048];
+    let mut tick = tokio::time::interval(Duration::from_millis(2));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let publish = |hull: &HullState| {
+        let p = hull.pos + setup.origin_in_drone_ned;
+        deck.send_replace(Surface {
+            deck_ned: Vector3::new(p.x, p.y, -setup.deck_height_m),
+            deck_vel: hull.vel,
+            radius_m: setup.deck_radius_m,
+        });
+    };
+    publish(&hull);
+    loop {
+        tokio::select! {
+            biased;
+            _ = shutdown.cancelled() => break,
+            _ = tick.tick() => {
+                let t = now_s();
+                if mode == ROVER_GUIDED {
+                    let since = *guided_since.get_or_insert(t);
+                    if setup.pilot_hold_after_s.is_some_and(|after| t - since >= after) {
+                        info!("SITL rover: the pilot switches to HOLD");
+                        mode = ROVER_HOLD;
+                        record_mode(&mut stats, t, mode);
+                    }
+                }
+                let velocity = target
+                    .filter(|(at, _)| armed && mode == ROVER_GUIDED && t - at <= GUIDED_TIMEOUT_S)
+                    .map_or([0.0, 0.0], |(_, v)| v);
+                while sim_t + 1e-3 <= t {
+                    let mut a = [
+                        (velocity[0] - hull.vel.x) / setup.velocity_tau_s,
+                        (velocity[1] - hull.vel.y) / setup.velocity_tau_s,
+                    ];
+                    let norm = a[0].hypot(a[1]);
+                    if norm > setup.hull.max_accel {
+                        a = a.map(|x| x * setup.hull.max_accel / norm);
+                    }
+                    if !armed {
+                        a = [0.0, 0.0];
+                    }
+                    hull.step(&setup.hull, a, 1e-3);
+                    sim_t += 1e-3;
+                }
+                publish(&hull);
+                let Some(to) = peer else { continue };
+                if t >= next_heartbeat {
+                    next_heartbeat = t + 1.0;
+                    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+                    if armed {
+                        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                    }
+                    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                        custom_mode: mode,
+                        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+                        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                        base_mode: base,
+                        system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
+                        mavlink_version: 3,
+                    });
+                    send(&socket, to, setup.system_id, &mut seq, &hb, signer.as_mut()).await;
+                }
+                if t >= next_position {
+                    next_position = (next_position + position_interval_s).max(t);
+                    let p = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                        time_boot_ms: (t * 1e3) as u32,
+                        x: hull.pos.x as f32,
+                        y: hull.pos.y as f32,
+                        z: 0.0,
+                        vx: hull.vel.x as f32,
+                        vy: hull.vel.y as f32,
+                        vz: 0.0,
+                    });
+                    send(&socket, to, setup.system_id, &mut seq, &p, signer.as_mut()).await;
+                }
+            }
+            r = socket.recv_from(&mut buf) => {
+                let (n, from) = r?;
+                peer = Some(from);
+                let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+                loop {
+                    let parsed = read_checked(&mut reader, signer.as_mut());
+                    let msg = match parsed {
+                        Ok(Some(m)) => m,
+                        Ok(None) => continue,
+                        Err(mavlink::error::MessageReadError::Io(_)) => break,
+                        Err(e) => {
+                            stats.parse_errors += 1;
+                            debug!(error = %e, "SITL rover: unparsable MAVLink input");
+                            break;
+                        }
+                    };
+                    let t = now_s();
+                    let reply = match msg {
+                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(p) if p.target_system == setup.system_id => {
+                            let accel_masked = p.type_mask.contains(
+                                PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+                            );
+                            let ok = accel_masked
+                                && p.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED
+                                && p.vx.is_finite()
+                                && p.vy.is_finite();
+                            if ok && mode == ROVER_GUIDED {
+                                if let Some((last, _)) = target {
+                                    stats.max_target_gap_ms = stats.max_target_gap_ms.max((t - last) * 1e3);
+                                }
+                                stats.targets += 1;
+                                target = Some((t, [f64::from(p.vx), f64::from(p.vy)]));
+                            } else if !ok {
+                                stats.refused_targets += 1;
+                            } else {
+                                stats.targets_outside_guided += 1;
+                            }
+                            None
+                        }
+                        MavMessage::COMMAND_LONG(c) if c.target_system == setup.system_id => {
+                            let result = match c.command {
+                                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                                    if c.param1 as u32 == 32 && c.param2 > 0.0 {
+                                        position_interval_s = f64::from(c.param2) * 1e-6;
+                                    }
+                                    MavResult::MAV_RESULT_ACCEPTED
+                                }
+                                MavCmd::MAV_CMD_DO_SET_MODE => {
+                                    let m = c.param2 as u32;
+                                    if guided_since.is_some() && setup.pilot_hold_after_s.is_some() {
+                                        // The pilot has (or will have) the boat: requests are refused.
+                                        if m == mode { MavResult::MAV_RESULT_ACCEPTED } else { MavResult::MAV_RESULT_DENIED }
+                                    } else {
+                                        if m != mode {
+                                            info!(mode = m, "SITL rover: mode change");
+                                            record_mode(&mut stats, t, m);
+                                        }
+                                        mode = m;
+                                        MavResult::MAV_RESULT_ACCEPTED
+                                    }
+                                }
+                                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                                    armed = c.param1 > 0.5;
+                                    MavResult::MAV_RESULT_ACCEPTED
+                                }
+                                MavCmd::MAV_CMD_REQUEST_MESSAGE
+                                    if c.param1 as u32 == rendezvous_core::mavlink::GPS_GLOBAL_ORIGIN_ID =>
+                                {
+                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t), signer.as_mut()).await;
+                                    MavResult::MAV_RESULT_ACCEPTED
+                                }
+                                _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                            };
+                            Some(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                                command: c.command,
+                                result,
+                                ..Default::default()
+                            }))
+                        }
+                        _ => None,
+                    };
+                    if let Some(reply) = reply {
+                        send(&socket, from, setup.system_id, &mut seq, &reply, signer.as_mut()).await;
+                    }
+                }
+            }
+        }
+    }
+    stats.signing = signer.map(|s| s.stats());
+    stats.final_mode = rover_mode_name(mode);
+    Ok(stats)
+}

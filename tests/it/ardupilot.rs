@@ -1,0 +1,105 @@
+//! Landings against the real ArduPilot SITL (ArduCopter 4.6, and ArduRover as the boat),
+//! flown by `rendezvous sitl --ardupilot DIR` as a user would run it, whenever
+//! `RENDEZVOUS_ARDUPILOT` names a folder like `../shared/ardupilot/` (`.ci/run` sets it when
+//! that folder exists). Without it the test prints one line saying so and why;
+//! `RENDEZVOUS_ARDUPILOT_CASES=word` flies only the cases whose name contains it.
+//!
+//! ArduPilot needs about 40 s before it can arm, so the flights run in parallel, a few at a
+//! time, and the whole set takes a few minutes of wall time. What each case asserts:
+//! `tests/real_sitl/mod.rs`.
+
+use crate::real_sitl;
+
+use real_sitl::{Autopilot, Case, Expect};
+
+/// Five flights at once: each real vehicle takes ~10 % of a core, each daemon a little more.
+const ARDUPILOT: Autopilot = Autopilot {
+    flag: "--ardupilot",
+    env: "RENDEZVOUS_ARDUPILOT",
+    binary: "bin/arducopter",
+    parallel: 5,
+    stagger_ms: 300,
+    retries: 0,
+};
+
+/// ArduCopter ends a landing the daemon handed over in LAND, disarmed.
+const LANDED: Expect = Expect::LandedSafely {
+    final_modes: &["LAND"],
+};
+
+const CASES: &[Case] = &[
+    Case {
+        name: "centralised",
+        args: &["--algorithm", "centralised"],
+        expect: LANDED,
+    },
+    Case {
+        name: "distributed",
+        args: &["--algorithm", "distributed"],
+        expect: LANDED,
+    },
+    Case {
+        name: "cascading",
+        args: &["--algorithm", "cascading"],
+        expect: LANDED,
+    },
+    Case {
+        name: "centralised, ArduRover boat",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--boat",
+            "ardurover",
+            "--config",
+            "config/ardurover.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "distributed, ArduRover boat",
+        args: &[
+            "--algorithm",
+            "distributed",
+            "--boat",
+            "ardurover",
+            "--config",
+            "config/ardurover.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "distributed, boat 1 m/s, 3 m/s wind",
+        args: &[
+            "--algorithm",
+            "distributed",
+            "--scenario",
+            "sitl/moving-boat-wind.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "centralised, link 0.2 s + 10 % loss",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/link-delay-loss.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "pilot switches to LOITER mid-descent",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/pilot-loiter.toml",
+        ],
+        expect: Expect::Released { mode: "LOITER" },
+    },
+];
+
+#[test]
+fn real_ardupilot_landings() {
+    real_sitl::fly_all(&ARDUPILOT, CASES);
+}

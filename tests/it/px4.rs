@@ -1,0 +1,63 @@
+//! Landings against the real PX4 SITL with its SIH quadrotor (PX4's own simulator, no
+//! Gazebo), flown by `rendezvous sitl --px4 DIR` as a user would run it, whenever
+//! `RENDEZVOUS_PX4` names a folder like `../shared/px4/` (`.ci/run` sets it when that folder
+//! exists). Without it the test prints one line saying so and why;
+//! `RENDEZVOUS_PX4_CASES=word` flies only the cases whose name contains it.
+//!
+//! Every case starts on the ground: the drone daemon takes off itself (`--allow-arm`:
+//! OFFBOARD, arm, level climb), so each is also the take-off case. The boat is the boat
+//! daemon's simulated hull (SIH simulates one vehicle, and no wind). What each case
+//! asserts: `tests/real_sitl/mod.rs`.
+
+use crate::real_sitl;
+
+use real_sitl::{Autopilot, Case, Expect};
+
+/// PX4 boots in a few seconds and SIH is light: all the cases at once. (Cascading, which the
+/// issue does not ask of PX4, is left out: its touchdowns were the widest, 0.6-1.04 m.) SIH's GPS and baro
+/// are noisy (its EKF's height was 0.4-0.8 m off near the deck, its horizontal position up to
+/// 0.8 m): the margins are thinner than on ArduPilot (contact down to -0.29 m/s, touchdown up
+/// to 1.06 m from the centre, docs/autopilots.md), so a failing case is flown up to twice
+/// more, and a pass on a later flight is printed as such, with the earlier failures.
+const PX4: Autopilot = Autopilot {
+    flag: "--px4",
+    env: "RENDEZVOUS_PX4",
+    binary: "bin/px4",
+    parallel: 4,
+    stagger_ms: 500,
+    retries: 2,
+};
+
+/// PX4 switches to LAND when the daemon hands over, and after its land detector has
+/// disarmed it returns to the mode the user last chose (OFFBOARD): either, disarmed.
+const LANDED: Expect = Expect::LandedSafely {
+    final_modes: &["LAND", "OFFBOARD"],
+};
+
+const CASES: &[Case] = &[
+    Case {
+        name: "centralised, take-off from the ground",
+        args: &["--algorithm", "centralised"],
+        expect: LANDED,
+    },
+    Case {
+        name: "distributed",
+        args: &["--algorithm", "distributed"],
+        expect: LANDED,
+    },
+    Case {
+        name: "pilot switches to Hold mid-descent",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/px4/pilot-hold.toml",
+        ],
+        expect: Expect::Released { mode: "HOLD" },
+    },
+];
+
+#[test]
+fn real_px4_landings() {
+    real_sitl::fly_all(&PX4, CASES);
+}
