@@ -18,6 +18,7 @@ fn params() -> ControlParams {
         &Config::default(),
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .expect("default configuration is valid")

@@ -88,7 +88,7 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         });
         if args.vehicle == SimulatedVehicle::Boat {
             eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
-            let mut setup = rendezvous_sitl::builtin::rover_setup(&config, &scenario);
+            let mut setup = rendezvous_sitl::vehicle::rover::RoverSetup::for_scenario(&config, &scenario);
             setup.signing = signing;
             let (deck_tx, _deck_rx) = tokio::sync::watch::channel(
                 rendezvous_sitl::vehicle::plant::Surface::at_origin(scenario.deck_radius_m),
@@ -105,7 +105,7 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         for out in &args.out {
             eprintln!("sending to {out}");
         }
-        let (mut setup, deck) = rendezvous_sitl::builtin::autopilot_setup(&config, &scenario);
+        let (mut setup, deck) = rendezvous_sitl::vehicle::autopilot::AutopilotSetup::for_scenario(&config, &scenario);
         setup.signing = signing;
         setup.outputs = args.out.clone();
         if args.on_ground {

@@ -474,7 +474,7 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                     )
                 }
                 Some(path) => {
-                    let mut sc = rendezvous_sitl::builtin::Scenario::load(path)?;
+                    let mut sc = rendezvous_sitl::Scenario::load(path)?;
                     if let Some(a) = amplitude_m {
                         sc.boat.heave_amplitude_m = a;
                     }

@@ -25,8 +25,8 @@ pub struct SitlArgs {
     autopilot: Option<rendezvous_core::mavlink::Autopilot>,
     /// wall: real time. sim: one simulated clock for every task, as fast as the CPU allows
     /// (solves then take no simulated time and have no wall-time limit).
-    #[arg(long, value_name = "C", default_value = "wall", value_parser = one_of::<rendezvous_sitl::builtin::Clock>(&["wall", "sim"]))]
-    clock: rendezvous_sitl::builtin::Clock,
+    #[arg(long, value_name = "C", default_value = "wall", value_parser = one_of::<rendezvous_sitl::Clock>(&["wall", "sim"]))]
+    clock: rendezvous_sitl::Clock,
     /// Fly the real ArduCopter SITL in DIR (bin/arducopter, bin/ardurover, params/ — as in
     /// ../shared/ardupilot/, or an ArduPilot build/sitl) instead of the built-in autopilot:
     /// it starts on the ground and the drone daemon takes off itself. Real time only.
@@ -158,7 +158,7 @@ pub fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 }
 
 pub fn sitl(args: SitlArgs) -> Result<ExitCode> {
-    use rendezvous_sitl::builtin as sitl_run;
+    use rendezvous_sitl as sitl_run;
     let config = args.control.config()?;
     config.validate().context("invalid command-line override")?;
     let mut scenario = scenario_or_thesis(&args.scenario)?;

@@ -77,8 +77,8 @@ fn read_key(path: &std::path::Path) -> Result<rendezvous_core::link::wire::Key> 
 }
 
 /// The scenario file at `path`, or the built-in thesis scenario.
-fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous_sitl::builtin::Scenario> {
-    use rendezvous_sitl::builtin::Scenario;
+fn scenario_or_thesis(path: &Option<PathBuf>) -> Result<rendezvous_sitl::Scenario> {
+    use rendezvous_sitl::Scenario;
     Ok(match path {
         Some(p) => Scenario::load(p)?,
         None => Scenario::thesis(),

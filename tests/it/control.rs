@@ -21,6 +21,7 @@ fn params(c: &Config) -> ControlParams {
         c,
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap()

@@ -4,7 +4,7 @@
 
 use rendezvous_bench::{self as bench, FaultOutcome, FaultRow};
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_sitl::builtin::Scenario;
+use rendezvous_sitl::Scenario;
 
 fn campaign() -> Vec<FaultRow> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/faults");

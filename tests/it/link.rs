@@ -604,6 +604,7 @@ fn params(config: &Config) -> ControlParams {
         config,
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap()

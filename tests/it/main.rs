@@ -8,6 +8,7 @@ mod daemons;
 mod faults;
 mod fuzz_corpus;
 mod interop;
+mod layering;
 mod link;
 mod model;
 mod properties;

@@ -23,7 +23,7 @@ use rendezvous_core::plan::VerticalState;
 use rendezvous_core::qp::horizontal::{CentralisedAxisQp, TrackingAxisQp};
 use rendezvous_core::qp::vertical::VerticalQp;
 use rendezvous_core::qp::{DataSnapshot, QpError, QpSettings, SolveStatus, SolverKind};
-use rendezvous_sitl::builtin::Scenario;
+use rendezvous_sitl::Scenario;
 
 /// Cases per property: `default`, or `RENDEZVOUS_PROPTEST_CASES` for long runs
 /// (docs/reliability.md records them).
@@ -226,6 +226,7 @@ fn params() -> &'static ControlParams {
             &Config::default(),
             DriverOptions {
                 solver_time_limit: false,
+                stopwatch: None,
             },
         )
         .unwrap()

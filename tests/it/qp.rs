@@ -23,6 +23,7 @@ fn params() -> ControlParams {
         &config,
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap()
@@ -624,6 +625,7 @@ fn the_boats_course_objective_is_in_both_boat_problems_with_small_kkt_residuals(
         &config,
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap();

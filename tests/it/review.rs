@@ -10,7 +10,7 @@ use rendezvous_core::mission::record::{DRONE_DECISIONS, DRONE_TLOG, DroneDecisio
 use rendezvous_daemon::logs::file::LogFile;
 use rendezvous_review::tlog::{read_tlog, read_tlog_file};
 use rendezvous_review::{self as review, Verdict};
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions, SitlSummary};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions, SitlSummary};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!(

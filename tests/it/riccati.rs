@@ -20,6 +20,7 @@ fn params() -> ControlParams {
         &Config::default(),
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap()
@@ -225,6 +226,7 @@ fn the_boats_course_objective_agrees_with_clarabel() {
         &config,
         DriverOptions {
             solver_time_limit: false,
+            stopwatch: None,
         },
     )
     .unwrap();

@@ -14,8 +14,8 @@ use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_core::mavlink::signing::{LinkSigning, Signer, SigningKey};
 use rendezvous_core::mavlink::{self as mav, ThrustMapping};
 use rendezvous_daemon::logs::tlog::unix_now_us;
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions};
 use rendezvous_sitl::vehicle::autopilot::{self, Truth};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 use tokio::net::UdpSocket;
 
 fn setpoint() -> MavMessage {
@@ -40,7 +40,10 @@ fn header(seq: u8) -> MavHeader {
 async fn the_signing_autopilot_obeys_only_frames_signed_with_its_key_once() {
     let key = SigningKey::from_passphrase("autopilot test");
     let scenario = Scenario::thesis();
-    let (mut setup, deck) = sitl::autopilot_setup(&Config::default(), &scenario);
+    let (mut setup, deck) = rendezvous_sitl::vehicle::autopilot::AutopilotSetup::for_scenario(
+        &Config::default(),
+        &scenario,
+    );
     setup.signing = Some(LinkSigning {
         key: key.clone(),
         link_id: 1,

@@ -4,7 +4,7 @@
 //! these tests run in parallel. The stream's timing in real time is `tests/sitl_realtime.rs`.
 
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlSummary};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlSummary};
 
 fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSummary {
     let mut config = Config::default();
@@ -301,8 +301,7 @@ fn scenario_files_parse_and_bad_values_are_named() {
             Scenario::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
         }
     }
-    let bad =
-        rendezvous_sitl::builtin::THESIS_SCENARIO.replace("timeout_s = 60.0", "timeout_s = -1.0");
+    let bad = rendezvous_sitl::THESIS_SCENARIO.replace("timeout_s = 60.0", "timeout_s = -1.0");
     let e = Scenario::from_toml_str(&bad, "bad.toml")
         .unwrap_err()
         .to_string();
@@ -311,7 +310,7 @@ fn scenario_files_parse_and_bad_values_are_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("betaflight") || e.contains("autopilot"), "{e}");
-    let heave = rendezvous_sitl::builtin::THESIS_SCENARIO.replace(
+    let heave = rendezvous_sitl::THESIS_SCENARIO.replace(
         "heading_deg = 0.0           # [deg] ENU yaw of the hull",
         "heading_deg = 0.0\nheave_period_s = -8.0",
     );
@@ -319,7 +318,7 @@ fn scenario_files_parse_and_bad_values_are_named() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("boat.heave_period_s"), "{e}");
-    let rover = rendezvous_sitl::builtin::THESIS_SCENARIO.replace(
+    let rover = rendezvous_sitl::THESIS_SCENARIO.replace(
         "heading_deg = 0.0           # [deg] ENU yaw of the hull",
         "heading_deg = 0.0\nautopilot = true\nheave_amplitude_m = 0.5",
     );
@@ -412,7 +411,7 @@ fn climb_shaping_and_setpoint_timeout_are_checked_against_the_model() {
     let default = fly(Algorithm::Centralised, Scenario::thesis(), Clock::Sim);
     assert!(default.drone.autopilot_param_warnings.is_empty());
     let mut scenario = Scenario::thesis();
-    scenario.drone.climb_response = rendezvous_sitl::builtin::ClimbResponse::Arducopter;
+    scenario.drone.climb_response = rendezvous_sitl::scenario::ClimbResponse::Arducopter;
     let mut fast = scenario.clone();
     fast.autopilot_params.insert("WPNAV_ACCEL_Z".into(), 250.0);
     let s = fly(Algorithm::Centralised, fast, Clock::Sim);

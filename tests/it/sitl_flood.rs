@@ -7,7 +7,7 @@
 //! A test binary of its own, so that it runs alone (real time, and the flood takes a core).
 
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 
 #[test]
 fn a_junk_flood_on_the_peer_port_does_not_stop_the_landing() {

@@ -7,7 +7,7 @@
 //! flights of `tests/sitl.rs` that keep both cores busy.
 
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 
 #[test]
 fn real_time_stream_is_20_hz_without_gaps() {

@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_review::Percentiles;
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 
 /// The most a flood may delay the stream (issue 6).
 pub const MAX_DELAY_MS: f64 = 5.0;

@@ -684,12 +684,12 @@ pub fn heave(
 /// on (`[boat] heave_amplitude_m` > 0).
 pub fn heave_sitl(
     config: &Config,
-    scenario: &rendezvous_sitl::builtin::Scenario,
+    scenario: &rendezvous_sitl::Scenario,
     algorithms: &[Algorithm],
     phases: usize,
     progress: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Vec<HeaveRow>> {
-    use rendezvous_sitl::builtin::{Clock, SitlOptions, fly};
+    use rendezvous_sitl::{Clock, SitlOptions, fly};
     let wmin_land = config.uav.wmin_land_mps;
     let heave = (
         scenario.boat.heave_amplitude_m,
@@ -833,7 +833,7 @@ pub struct FaultRow {
 }
 
 /// Scores one SITL flight.
-pub fn fault_outcome(config: &Config, s: &rendezvous_sitl::builtin::SitlSummary) -> FaultOutcome {
+pub fn fault_outcome(config: &Config, s: &rendezvous_sitl::SitlSummary) -> FaultOutcome {
     let geometry = rendezvous_core::safety::SafetyGeometry::new(config);
     let too_fast = s
         .contact_speed_mps
@@ -863,8 +863,7 @@ pub fn fault_outcome(config: &Config, s: &rendezvous_sitl::builtin::SitlSummary)
 /// The scenario files of a fault campaign: every `*.toml` in `dir`, by name.
 pub fn fault_scenarios(
     dir: &std::path::Path,
-) -> Result<Vec<(String, rendezvous_sitl::builtin::Scenario)>, rendezvous_core::config::ConfigError>
-{
+) -> Result<Vec<(String, rendezvous_sitl::Scenario)>, rendezvous_core::config::ConfigError> {
     let io = |source| rendezvous_core::config::ConfigError::Io {
         path: dir.display().to_string(),
         source,
@@ -882,7 +881,7 @@ pub fn fault_scenarios(
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            rendezvous_sitl::builtin::Scenario::load(&p).map(|s| (name, s))
+            rendezvous_sitl::Scenario::load(&p).map(|s| (name, s))
         })
         .collect()
 }
@@ -891,12 +890,12 @@ pub fn fault_scenarios(
 /// sockets, both daemons, the simulated autopilot), over the cores.
 pub fn faults(
     config: &Config,
-    scenarios: &[(String, rendezvous_sitl::builtin::Scenario)],
+    scenarios: &[(String, rendezvous_sitl::Scenario)],
     algorithms: &[Algorithm],
     progress: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Vec<FaultRow>> {
-    use rendezvous_sitl::builtin::{Clock, SitlOptions, fly};
-    let cases: Vec<(&(String, rendezvous_sitl::builtin::Scenario), Algorithm)> = scenarios
+    use rendezvous_sitl::{Clock, SitlOptions, fly};
+    let cases: Vec<(&(String, rendezvous_sitl::Scenario), Algorithm)> = scenarios
         .iter()
         .flat_map(|s| algorithms.iter().map(move |&a| (s, a)))
         .collect();

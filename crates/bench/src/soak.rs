@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_sitl::builtin::{self as sitl, Clock, Scenario, SitlOptions};
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 
 /// A probe wake-up later than this [ms] is a stall.
 pub const PROBE_STALL_MS: f64 = 10.0;

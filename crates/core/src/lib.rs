@@ -30,6 +30,7 @@ pub mod plan;
 pub mod qp;
 pub mod rangefinder;
 pub mod safety;
+pub mod score;
 pub mod stats;
 
 #[cfg(feature = "fuzzing")]

@@ -99,6 +99,7 @@ pub async fn run(
     let config = &opts.config;
     let driver = DriverOptions {
         solver_time_limit: opts.solver_time_limit,
+        stopwatch: Some(crate::clock::STOPWATCH),
     };
     // The controller and the link, at start and after the fault `restart_at_s`.
     let new_controller = || -> anyhow::Result<UsvController> {
@@ -154,6 +155,7 @@ pub async fn run(
         decisions,
         job: None,
         inline_solves: opts.inline_solves,
+        step_ms: None,
     };
     let restart = async {
         match opts.restart_at_s {
@@ -188,7 +190,9 @@ pub async fn run(
                         mission.handle_deck_height(t, z, vz);
                     }
                 }
+                let started = std::time::Instant::now();
                 mission.handle_tick(t, io.link.ready());
+                io.step_ms = Some(started.elapsed().as_secs_f64() * 1e3);
             }
             _ = housekeeping.tick() => {
                 if let Some(d) = io.decisions.as_mut() {
@@ -289,11 +293,14 @@ struct BoatIo {
     /// A cascading outer solve on the blocking pool.
     job: Option<tokio::task::JoinHandle<rendezvous_core::control::planner::UsvJobDone>>,
     inline_solves: bool,
+    /// The wall time [ms] of the control step whose actions are carried out next.
+    step_ms: Option<f64>,
 }
 
 impl BoatIo {
     /// Sends what the mission asks for, in order.
     async fn carry_out(&mut self, mission: &mut BoatMission) {
+        let tick = self.step_ms.take();
         while let Some(action) = mission.poll_action() {
             match action {
                 BoatAction::Mavlink(m) => {
@@ -311,7 +318,11 @@ impl BoatIo {
                 BoatAction::Solve(j) => {
                     self.job = Some(tokio::task::spawn_blocking(move || j.run()))
                 }
-                BoatAction::Log(record) => {
+                BoatAction::Log(mut record) => {
+                    // The step's wall time, which only the driver can measure.
+                    if let Some(ms) = tick {
+                        record.step_ms = ms;
+                    }
                     if let Some(d) = self.decisions.as_mut() {
                         d.write(&*record);
                     }

@@ -84,6 +84,7 @@ pub async fn run(
     );
     let driver = DriverOptions {
         solver_time_limit: opts.solver_time_limit,
+        stopwatch: Some(crate::clock::STOPWATCH),
     };
     let mut uav = UavController::new(ControlParams::new(config, driver)?)?;
     uav.warm_up();
@@ -139,8 +140,10 @@ pub async fn run(
                 mission.handle_exit(now_s(), ExitCause::Shutdown);
             }
             tick_at = control.tick() => {
+                let started = std::time::Instant::now();
                 mission.handle_tick(now_s());
-                io.carry_out(&mut mission, Some(tick_at)).await;
+                let step_ms = started.elapsed().as_secs_f64() * 1e3;
+                io.carry_out(&mut mission, Some(Tick { at: tick_at, step_ms })).await;
             }
             _ = housekeeping.tick() => {
                 if let Some(d) = io.decisions.as_mut() {
@@ -228,6 +231,14 @@ pub async fn run(
     Ok(report)
 }
 
+/// A control tick: its scheduled instant, and the wall time the mission's step took [ms]
+/// (the core reads no clock, so the driver measures it).
+#[derive(Clone, Copy)]
+struct Tick {
+    at: tokio::time::Instant,
+    step_ms: f64,
+}
+
 /// What the driver does I/O with.
 struct DroneIo {
     mav: MavIo,
@@ -243,20 +254,16 @@ struct DroneIo {
 
 impl DroneIo {
     /// Sends what the mission asks for, in order (the boat's datagrams before the next
-    /// MAVLink frame); `tick_at`: the control tick it came from (a setpoint's latency counts
-    /// from there).
-    async fn carry_out(
-        &mut self,
-        mission: &mut DroneMission,
-        tick_at: Option<tokio::time::Instant>,
-    ) {
+    /// MAVLink frame); `tick`: the control tick it came from (a setpoint's latency counts
+    /// from its instant; the step's record gets its wall time).
+    async fn carry_out(&mut self, mission: &mut DroneMission, tick: Option<Tick>) {
         while let Some(action) = mission.poll_action() {
             match action {
                 Action::Setpoint(m) => {
                     crate::peer::flush(&mut self.link, &self.socket, self.peer).await;
                     self.mav.send(&m).await;
-                    if let Some(at) = tick_at {
-                        self.latencies_ms.push(at.elapsed().as_secs_f64() * 1e3);
+                    if let Some(t) = tick {
+                        self.latencies_ms.push(t.at.elapsed().as_secs_f64() * 1e3);
                     }
                 }
                 Action::Mavlink(m) => {
@@ -268,7 +275,11 @@ impl DroneIo {
                 Action::PeerFinished { landed } => self.link.send_finished(landed),
                 Action::Solve(j) if self.inline_solves => mission.handle_job_result(j.run()),
                 Action::Solve(j) => self.job = Some(tokio::task::spawn_blocking(move || j.run())),
-                Action::Log(record) => {
+                Action::Log(mut record) => {
+                    // The step's wall time, which only the driver can measure.
+                    if let Some(t) = tick {
+                        record.step_ms = t.step_ms;
+                    }
                     if let Some(d) = self.decisions.as_mut() {
                         d.write(&*record);
                     }

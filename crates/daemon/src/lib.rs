@@ -6,6 +6,7 @@
 //! ([`keys`], [`files`]).
 
 pub mod boat;
+pub mod clock;
 pub mod drone;
 pub mod files;
 pub mod keys;

@@ -1,4 +1,5 @@
-//! rendezvous-sitl — landings flown in simulation, each scored from the simulator's truth:
+//! rendezvous-sitl — landings flown in simulation, each scored from the simulator's truth
+//! (`rendezvous_core::score`):
 //!
 //! - [`local`]: the thesis's local setup (both vehicles on their linear models in one
 //!   process, a simulated link and clock): `rendezvous simulate`;
@@ -8,9 +9,21 @@
 //! - [`builtin`]: a landing with both daemons over real loopback sockets against those
 //!   vehicles, on the wall clock or one simulated clock: `rendezvous sitl`;
 //! - [`real`]: the same against the real ArduCopter/ArduRover and PX4 SITLs, as child
-//!   processes: `rendezvous sitl --ardupilot DIR`, `--px4 DIR`.
+//!   processes: `rendezvous sitl --ardupilot DIR`, `--px4 DIR`;
+//!
+//! and what they share: the [`scenario`] file, the daemons' [`link`] through an impairment
+//! relay, the [`tasks`] and clocks a flight runs on, and its [`summary`].
 
 pub mod builtin;
+pub mod link;
 pub mod local;
 pub mod real;
+pub mod scenario;
+pub mod summary;
+pub mod tasks;
 pub mod vehicle;
+
+pub use builtin::{fly, run};
+pub use scenario::{SITL_ORIGIN, Scenario, THESIS_SCENARIO};
+pub use summary::{RealAutopilot, SitlSummary};
+pub use tasks::{Clock, SitlOptions, runtime};

@@ -26,6 +26,7 @@ use rendezvous_core::control::usv::{UsvController, UsvMode, UsvStep};
 use rendezvous_core::control::{ControlError, ControlParams, DriverOptions, PeerMessage};
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::safety::SafetyGeometry;
+use rendezvous_core::score::{LandingScore, TruthSample};
 
 /// How a simulation runs, beyond the vehicles' configuration.
 #[derive(Clone, Debug, PartialEq)]
@@ -367,6 +368,7 @@ pub fn run(
 ) -> Result<SimSummary, SimError> {
     let driver = DriverOptions {
         solver_time_limit: options.solver_time_limit,
+        stopwatch: Some(rendezvous_daemon::clock::STOPWATCH),
     };
     let params = ControlParams::new(config, driver)?;
     let models = params.models.clone();
@@ -427,13 +429,22 @@ pub fn run(
             w: v.w - vz,
         }
     };
-    let r0 = relative(0.0, &vertical);
-    let mut max_violation = geometry.penetration(drone.distance(&boat), r0.h);
-    let mut max_vertical = geometry.violation(drone.distance(&boat), r0.h);
-    let mut min_margin = geometry.touchdown_margin_on_deck(r0.h, r0.w, vertical.w);
+    // The truth as the scorer takes it: relative to the deck, in contact at or below it.
+    let truth = |t: f64, drone: &PlanarState, boat: &PlanarState, v: &VerticalState| {
+        let r = relative(t, v);
+        TruthSample {
+            t_s: t,
+            distance_m: Some(drone.distance(boat)),
+            height_m: r.h,
+            climb_mps: r.w,
+            absolute_climb_mps: v.w,
+            in_contact: r.h <= 0.0,
+        }
+    };
+    let mut score = LandingScore::new(config);
+    score.sample(&truth(0.0, &drone, &boat, &vertical));
     let mut fallback_steps = 0u64;
     let mut peer_lost_steps = 0u64;
-    let mut landing: Option<(f64, f64, f64)> = None;
     let mut steps = 0;
 
     for k in 0..options.max_steps {
@@ -586,19 +597,14 @@ pub fn run(
         boat = PlanarState::from_axes(x, y);
 
         steps = k + 1;
-        let d = drone.distance(&boat);
-        let r = relative(steps as f64 * ts, &vertical);
-        max_violation = max_violation.max(geometry.penetration(d, r.h));
-        max_vertical = max_vertical.max(geometry.violation(d, r.h));
-        min_margin = min_margin.min(geometry.touchdown_margin_on_deck(r.h, r.w, vertical.w));
-        if r.h <= config.safety.landed_height_m {
-            landing = Some((steps as f64 * ts, r.w, d));
+        score.sample(&truth(steps as f64 * ts, &drone, &boat, &vertical));
+        if score.touchdown().is_some() {
             break;
         }
     }
-    // The touchdown phase: the last centimetres at a fixed descent relative to the deck.
-    let mut contact = None;
-    if landing.is_some() {
+    // The touchdown phase: the last centimetres at a fixed descent relative to the deck,
+    // until the deck is met.
+    if score.touchdown().is_some() {
         let mut t = steps as f64 * ts;
         for _ in 0..(CONTACT_TIMEOUT_S / ts) as usize {
             let deck = uav.deck_at(t).unwrap_or_default();
@@ -606,9 +612,8 @@ pub fn run(
             let v = models.uav_v.step(vertical.as_array(), w_des);
             vertical = VerticalState { h: v[0], w: v[1] };
             t += ts;
-            let r = relative(t, &vertical);
-            if r.h <= 0.0 {
-                contact = Some(r.w);
+            score.sample(&truth(t, &drone, &boat, &vertical));
+            if score.contact_mps().is_some() {
                 break;
             }
         }
@@ -621,6 +626,7 @@ pub fn run(
         r.handle.join().map_err(|_| SimError::Worker)?;
     }
 
+    let landing = score.touchdown();
     let (median, max) = median_and_max(uav_times);
     let (usv_median, usv_max) = median_and_max(usv_times);
     Ok(SimSummary {
@@ -628,14 +634,14 @@ pub fn run(
         horizon,
         delay_steps: options.delay_steps,
         landed: landing.is_some(),
-        landing_time_s: landing.map(|l| l.0),
+        landing_time_s: landing.map(|l| l.t_s),
         steps,
-        max_safety_violation_m: max_violation,
-        max_vertical_violation_m: max_vertical,
-        min_touchdown_speed_margin_mps: min_margin,
-        touchdown_speed_mps: landing.map(|l| l.1),
-        touchdown_distance_m: landing.map(|l| l.2),
-        contact_speed_mps: contact,
+        max_safety_violation_m: score.max_violation_m(),
+        max_vertical_violation_m: score.max_vertical_violation_m(),
+        min_touchdown_speed_margin_mps: score.min_touchdown_margin_mps(),
+        touchdown_speed_mps: landing.map(|l| l.climb_mps),
+        touchdown_distance_m: landing.map(|l| l.distance_m),
+        contact_speed_mps: score.contact_mps(),
         median_step_ms: median,
         max_step_ms: max,
         usv_median_step_ms: usv_median,

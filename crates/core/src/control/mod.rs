@@ -124,19 +124,14 @@ pub struct CascadingParams {
 }
 
 /// Options the driver chooses, not the vehicle's configuration.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct DriverOptions {
     /// Give each QP a wall-time limit derived from the step budget. A driver on a simulated
     /// clock turns this off so that results do not depend on the machine's load.
     pub solver_time_limit: bool,
-}
-
-impl Default for DriverOptions {
-    fn default() -> Self {
-        Self {
-            solver_time_limit: true,
-        }
-    }
+    /// The driver's monotonic clock, lent to the solvers: it times the solves and applies
+    /// the limit (none: solves untimed and unlimited).
+    pub stopwatch: Option<crate::qp::Stopwatch>,
 }
 
 impl ControlParams {
@@ -261,6 +256,7 @@ impl ControlParams {
             solver: QpSettings {
                 max_iterations: config.mpc.solver_max_iterations,
                 time_limit_s,
+                stopwatch: options.stopwatch,
                 kind: config.mpc.solver,
                 tolerance: None,
                 warm_start: config.mpc.warm_start,

@@ -104,6 +104,7 @@ impl World {
             .get_or_init(|| {
                 let driver = DriverOptions {
                     solver_time_limit: false,
+                    stopwatch: None,
                 };
                 ControlParams::new(self.config, driver).ok()
             })

@@ -2,8 +2,8 @@
 //! rate around 0.5 (GUIDED_NOGPS, scaled by WPNAV_SPEED_UP/DN), PX4 as normalised collective
 //! thrust (hover at MPC_THR_HOVER, tilt-compensated here).
 
-use super::profile::Autopilot;
 use crate::attitude::AttitudeCommand;
+use crate::config::Autopilot;
 
 /// Profile constants the thrust mapping needs.
 #[derive(Clone, Copy, Debug, PartialEq)]

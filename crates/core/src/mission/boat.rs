@@ -376,20 +376,19 @@ impl BoatMission {
         let Some(own) = self.own_state(t).filter(|_| link_ready) else {
             return;
         };
-        let step_started = std::time::Instant::now();
         let step = self.usv.step(t, &own);
         self.command = step.command;
         if let Some(why) = &step.report.failure {
             warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
         }
-        let step_ms = step_started.elapsed().as_secs_f64() * 1e3;
         let velocity_setpoint = self.drive(t, &own);
         if self.report.steps.is_multiple_of(20) {
             debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
                 ax = self.command[0], ay = self.command[1], mode = ?step.report.mode, "boat control");
         }
         if self.log_decisions {
-            let mut record = BoatDecision::of(t, own, &step, step_ms);
+            // Its `step_ms` is the driver's to fill in: the core reads no clock.
+            let mut record = BoatDecision::of(t, own, &step, 0.0);
             record.velocity_setpoint = velocity_setpoint;
             self.actions.push_back(BoatAction::Log(Box::new(record)));
         }

@@ -696,7 +696,6 @@ impl DroneMission {
     /// Streaming, taking off, active, touching down: the controller's step, the driver's
     /// overrides, the setpoint, and the phase rules on what is known now.
     fn control_step(&mut self, t: f64, sys: u8, m: UavMeasurement) {
-        let step_started = std::time::Instant::now();
         let mut step = self.uav.step(t, &m);
         // Telemetry late (a stall beginning; it is dead-reckoned until stale): stop
         // descending now, not once it is stale — a real ArduCopter needs a second or more to
@@ -801,7 +800,7 @@ impl DroneMission {
         let setpoint = mav::attitude_target(&step.attitude, &self.thrust, sys, ms(t));
         self.actions.push_back(Action::Setpoint(setpoint));
         self.report.setpoints_sent += 1;
-        self.log_step(t, &m, &step, step_started);
+        self.log_step(t, &m, &step);
         self.advance(t, sys, &m, &step);
     }
 
@@ -1117,13 +1116,9 @@ impl DroneMission {
         }
     }
 
-    fn log_step(
-        &mut self,
-        t: f64,
-        m: &UavMeasurement,
-        step: &UavStep,
-        started: std::time::Instant,
-    ) {
+    /// The step's decision record; its `step_ms` is the driver's to fill in (the core reads
+    /// no clock).
+    fn log_step(&mut self, t: f64, m: &UavMeasurement, step: &UavStep) {
         self.log(|me| {
             let distance = step.report.boat_estimate.map(|b| b.distance(&m.planar));
             let a = &step.attitude;
@@ -1144,7 +1139,6 @@ impl DroneMission {
                 safety_margin_m: distance.map(|d| {
                     m.vertical.h - deck.map_or(0.0, |p| p.z_m) - me.geometry.min_height(d)
                 }),
-                step_ms: started.elapsed().as_secs_f64() * 1e3,
                 deck_z_m: deck.map(|p| p.z_m),
                 deck_vz_mps: deck.map(|p| p.vz_mps),
                 ..DroneDecision::default()

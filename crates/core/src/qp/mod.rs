@@ -88,12 +88,41 @@ pub struct SolveInfo {
 
 pub use crate::config::SolverKind;
 
+/// A monotonic clock [s] that the driver lends the solvers (the core reads none of its own):
+/// it times each Riccati solve (`SolveInfo::solve_time_s`) and enforces `time_limit_s`.
+/// Without one, a Riccati solve is neither timed (0 s) nor limited in time; clarabel keeps its
+/// own timer either way.
+#[derive(Clone, Copy)]
+pub struct Stopwatch(pub fn() -> f64);
+
+impl Stopwatch {
+    /// Seconds on this clock.
+    pub fn now_s(self) -> f64 {
+        (self.0)()
+    }
+}
+
+impl std::fmt::Debug for Stopwatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Stopwatch")
+    }
+}
+
+/// Settings compare by what they ask of a solve: any two clocks measure the same time.
+impl PartialEq for Stopwatch {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
 /// Limits applied to every solve, and the solver.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct QpSettings {
     pub max_iterations: u32,
-    /// Wall-time limit [s]; `f64::INFINITY` for none.
+    /// Wall-time limit [s]; `f64::INFINITY` for none (a Riccati solve needs `stopwatch`).
     pub time_limit_s: f64,
+    /// The driver's clock for the Riccati solver's timing and time limit.
+    pub stopwatch: Option<Stopwatch>,
     pub kind: SolverKind,
     /// clarabel's gap and feasibility tolerances (`None`: its defaults, 1e-8); tests
     /// tighten them to make clarabel an exact reference. The Riccati solver uses
@@ -108,6 +137,7 @@ impl Default for QpSettings {
         Self {
             max_iterations: 100,
             time_limit_s: f64::INFINITY,
+            stopwatch: None,
             kind: SolverKind::default(),
             tolerance: None,
             warm_start: false,

@@ -26,7 +26,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::{QpError, QpSettings, SolveInfo, SolveStatus};
+use super::{QpError, QpSettings, SolveInfo, SolveStatus, Stopwatch};
 
 /// `max` without NaN handling: a NaN `b` is ignored. `f64::max` is NaN-aware, which costs
 /// a compare/and/or chain in the hot loops; non-finite iterates are caught elsewhere (the
@@ -279,7 +279,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
     /// and multipliers pushed away from zero; if that start fails to converge, it retries
     /// once from the cold start, so a warm start can cost iterations but never a result.
     pub fn solve(&mut self, data: &OcpData<NX, NU, NC>) -> Result<SolveInfo, QpError> {
-        let started = std::time::Instant::now();
+        let started = self.settings.stopwatch.map(Stopwatch::now_s);
         if self.solved && self.settings.warm_start && self.x.len() == data.n + 1 {
             self.solved = false;
             let warm = self.solve_from(data, started, true);
@@ -304,10 +304,18 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         self.solve_from(data, started, false)
     }
 
+    /// Seconds since `started` on the driver's stopwatch (0 without one).
+    fn elapsed_s(&self, started: Option<f64>) -> f64 {
+        match (self.settings.stopwatch, started) {
+            (Some(clock), Some(t0)) => clock.now_s() - t0,
+            _ => 0.0,
+        }
+    }
+
     fn solve_from(
         &mut self,
         data: &OcpData<NX, NU, NC>,
-        started: std::time::Instant,
+        started: Option<f64>,
         warm: bool,
     ) -> Result<SolveInfo, QpError> {
         data.check()?;
@@ -348,7 +356,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                 return Ok(SolveInfo {
                     status: SolveStatus::Solved,
                     iterations: self.iterations,
-                    solve_time_s: started.elapsed().as_secs_f64(),
+                    solve_time_s: self.elapsed_s(started),
                     objective: self.objective,
                 });
             }
@@ -358,7 +366,7 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
                     iterations: self.iterations,
                 });
             }
-            if started.elapsed().as_secs_f64() > self.settings.time_limit_s {
+            if self.elapsed_s(started) > self.settings.time_limit_s {
                 return Err(QpError::Failed {
                     status: SolveStatus::MaxTime,
                     iterations: self.iterations,

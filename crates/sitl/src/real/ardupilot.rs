@@ -11,13 +11,13 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU16, Ordering};
 
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag};
-use serde::Serialize;
 use thiserror::Error;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::warn;
 
+pub use crate::summary::{StatusText, Vehicle};
 use crate::vehicle::autopilot::StreamStats;
 use rendezvous_core::mavlink::{self as mav, Autopilot, GeoOrigin, Mode};
 use rendezvous_daemon::mavio::{Inbound, MavIo, UnixClock};
@@ -61,14 +61,6 @@ pub enum ArdupilotError {
     /// The truth link never connected.
     #[error("cannot reach the SITL's SERIAL1 on TCP {port}: {message}")]
     TruthLink { port: u16, message: String },
-}
-
-/// Which vehicle.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Vehicle {
-    Copter,
-    Rover,
 }
 
 impl Vehicle {
@@ -372,15 +364,6 @@ pub struct VehicleTruth {
     pub armed: bool,
     /// The autopilot's EKF origin (GPS_GLOBAL_ORIGIN), once it has one.
     pub origin: Option<GeoOrigin>,
-}
-
-/// A STATUSTEXT the vehicle sent.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StatusText {
-    /// [s since the truth link started]
-    pub t_s: f64,
-    pub severity: u8,
-    pub text: String,
 }
 
 /// The truth link: a ground-station connection to the vehicle that asks for the

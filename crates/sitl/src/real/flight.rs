@@ -2,30 +2,33 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use super::ardupilot::{
-    self as real, ArdupilotDir, Launch, StatusText, TruthLink, Vehicle, VehicleProcess,
-    VehicleTruth,
+    self as real, ArdupilotDir, Launch, TruthLink, Vehicle, VehicleProcess, VehicleTruth,
 };
 use super::px4::{Px4Dir, Px4Process};
-use crate::builtin::{DaemonLink, SITL_ORIGIN, Scenario, SitlOptions, SitlSummary};
+use crate::link::DaemonLink;
+use crate::scenario::{SITL_ORIGIN, Scenario};
+use crate::summary::{BoatVehicle, RealAutopilot, SitlSummary, VehicleText};
+use crate::tasks::SitlOptions;
 use crate::vehicle::hull::{Hull, HullStart};
 use crate::vehicle::plant::Surface;
 use rendezvous_core::config::Config;
 use rendezvous_core::mavlink::{
     Autopilot, Frames, GeoOrigin, Mode, copter_mode, enu_to_ned, ned_to_enu, yaw_ned_enu,
 };
-use rendezvous_core::safety::SafetyGeometry;
+use rendezvous_core::score::{LandingScore, TruthSample};
 use rendezvous_daemon::boat::{self, BoatOptions};
 use rendezvous_daemon::drone::DroneOptions;
 
-/// Below this height above the ground [m] (truth) the copter is on it.
-const CONTACT_HEIGHT_M: f64 = 0.02;
+/// Below this height above the ground [m] (truth) the copter is on it. The scorer's, from
+/// the simulator's truth; the daemon's own `mission::phase::CONTACT_HEIGHT_M` (0.03 m) is
+/// about its estimate, which is noisier.
+const TRUTH_ON_GROUND_BELOW_M: f64 = 0.02;
 /// The copter's take-off counts as done, for scoring, this far below its target [m] ...
 const ACTIVE_BELOW_TARGET_M: f64 = 0.3;
 /// ... or, once the climb has stopped (below `CLIMB_STOPPED_MPS`), this far below [m]: the
@@ -41,38 +44,6 @@ const START_ALLOWANCE_S: f64 = 120.0;
 const SETTLE_S: f64 = 2.0;
 /// ... and, while the autopilot is landing and still armed, up to this long [s].
 const SETTLE_MAX_S: f64 = 10.0;
-
-/// What flies as the boat.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BoatVehicle {
-    /// The boat daemon's own simulated hull.
-    #[default]
-    Hull,
-    /// The real ArduRover SITL, commanded by the boat daemon over MAVLink (`usv --mavlink`).
-    Ardurover,
-}
-
-impl std::str::FromStr for BoatVehicle {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "hull" => Ok(Self::Hull),
-            "ardurover" => Ok(Self::Ardurover),
-            other => Err(format!(
-                "unknown boat `{other}` (expected hull or ardurover)"
-            )),
-        }
-    }
-}
-
-/// A vehicle's STATUSTEXT, named.
-#[derive(Clone, Debug, Serialize)]
-pub struct VehicleText {
-    pub vehicle: Vehicle,
-    #[serde(flatten)]
-    pub text: StatusText,
-}
 
 /// Which real autopilot flies as the drone, from which folder.
 #[derive(Clone, Copy, Debug)]
@@ -329,8 +300,8 @@ pub async fn run(
         signing: None,
         solver_faults: Vec::new(),
     };
-    let drone = crate::builtin::spawn_drone(
-        crate::builtin::Clock::Wall,
+    let drone = crate::tasks::spawn_drone(
+        crate::tasks::Clock::Wall,
         drone_opts,
         drone_socket,
         shutdown.clone(),
@@ -421,18 +392,17 @@ pub async fn run(
         algorithm: config.mpc.algorithm,
         autopilot,
         horizon: config.horizon(),
-        landed: score
-            .touchdown
-            .is_some_and(|(_, _, d)| d <= config.safety.dl_m),
+        landed: score.score.landed(),
         landing_time_s: score
-            .touchdown
+            .score
+            .touchdown()
             .zip(score.active_since)
-            .map(|((t, _, _), a)| t - a),
-        max_safety_violation_m: score.max_violation,
-        max_vertical_violation_m: score.max_vertical,
-        touchdown_speed_mps: score.touchdown.map(|t| t.1),
-        touchdown_distance_m: score.touchdown.map(|t| t.2),
-        contact_speed_mps: score.contact,
+            .map(|(t, a)| t.t_s - a),
+        max_safety_violation_m: score.score.max_violation_m(),
+        max_vertical_violation_m: score.score.max_vertical_violation_m(),
+        touchdown_speed_mps: score.score.touchdown().map(|t| t.climb_mps),
+        touchdown_distance_m: score.score.touchdown().map(|t| t.distance_m),
+        contact_speed_mps: score.score.contact_mps(),
         setpoints_sent: drone_report.setpoints_sent,
         setpoint_rate_hz: rate,
         max_setpoint_gap_ms: gap,
@@ -457,7 +427,7 @@ pub async fn run(
         safe_mode_after_stop_s: None,
         boat_autopilot: None,
         flight_dir: flight_dir.clone(),
-        real_autopilot: Some(crate::builtin::RealAutopilot {
+        real_autopilot: Some(RealAutopilot {
             copter_instance,
             rover_instance,
             final_mode: final_truth
@@ -492,21 +462,16 @@ fn deck_of_rover(rover: &VehicleTruth, copter_origin: Option<GeoOrigin>) -> Opti
     Some(origin.enu_of(&p))
 }
 
-/// The landing scored from the copter's truth, as the built-in SITL scores its own.
+/// The landing scored from the copter's truth (`rendezvous_core::score`), from the end of
+/// the daemon's own take-off: the deck is the ground at the boat's position.
 struct Score {
-    geometry: SafetyGeometry,
     autopilot: Autopilot,
-    landed_height: f64,
+    score: LandingScore,
     takeoff_target_m: f64,
     /// Altitude [mm] of the drone on the ground before it armed (the ground's, for it).
     ground_alt_mm: i32,
     took_off_at: Option<f64>,
     active_since: Option<f64>,
-    max_violation: f64,
-    max_vertical: f64,
-    touchdown: Option<(f64, f64, f64)>,
-    contact: Option<f64>,
-    last_airborne_w: Option<f64>,
 }
 
 impl Score {
@@ -515,18 +480,12 @@ impl Score {
     /// armed: PX4 is ready in seconds, and its truth stream starts on request).
     fn new(config: &Config, autopilot: Autopilot, takeoff_target_m: f64, home_alt_mm: i32) -> Self {
         Self {
-            geometry: SafetyGeometry::new(config),
             autopilot,
-            landed_height: config.safety.landed_height_m,
+            score: LandingScore::new(config),
             takeoff_target_m,
             ground_alt_mm: home_alt_mm,
             took_off_at: None,
             active_since: None,
-            max_violation: 0.0,
-            max_vertical: 0.0,
-            touchdown: None,
-            contact: None,
-            last_airborne_w: None,
         }
     }
 
@@ -548,7 +507,7 @@ impl Score {
         let ground = self.ground_alt_mm;
         let h = f64::from(pos.alt_mm - ground) * 1e-3;
         let w = -t.velocity_ned_mps[2];
-        if self.took_off_at.is_none() && h > CONTACT_HEIGHT_M {
+        if self.took_off_at.is_none() && h > TRUTH_ON_GROUND_BELOW_M {
             info!(
                 t_s = t.t_s,
                 ground_alt_mm = ground,
@@ -573,24 +532,18 @@ impl Score {
                 return;
             }
         }
-        if self.contact.is_none() {
-            if h <= CONTACT_HEIGHT_M {
-                self.contact = self.last_airborne_w;
-            } else {
-                self.last_airborne_w = Some(w);
-            }
-        }
-        if self.touchdown.is_some() {
-            return;
-        }
-        let Some(deck) = deck_enu else { return };
-        let p = origin.enu_of(&pos);
-        let d = (p[0] - deck[0]).hypot(p[1] - deck[1]);
-        self.max_violation = self.max_violation.max(self.geometry.penetration(d, h));
-        self.max_vertical = self.max_vertical.max(self.geometry.violation(d, h));
-        if h <= self.landed_height {
-            self.touchdown = Some((t.t_s, w, d));
-        }
+        let distance_m = deck_enu.map(|deck| {
+            let p = origin.enu_of(&pos);
+            (p[0] - deck[0]).hypot(p[1] - deck[1])
+        });
+        self.score.sample(&TruthSample {
+            t_s: t.t_s,
+            distance_m,
+            height_m: h,
+            climb_mps: w,
+            absolute_climb_mps: w,
+            in_contact: h <= TRUTH_ON_GROUND_BELOW_M,
+        });
     }
 }
 

@@ -14,4 +14,5 @@ pub mod ardupilot;
 mod flight;
 pub mod px4;
 
-pub use flight::{BoatVehicle, RealDrone, VehicleText, run};
+pub use crate::summary::{BoatVehicle, VehicleText};
+pub use flight::{RealDrone, run};

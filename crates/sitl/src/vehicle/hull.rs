@@ -3,6 +3,7 @@
 //! between control steps, its deck published for the simulated drone autopilot, and its heave
 //! reported as the boat's own telemetry would.
 
+use crate::scenario::Scenario;
 use nalgebra::Vector3;
 use rendezvous_core::config::Config;
 use rendezvous_core::heave::Heave;
@@ -27,6 +28,21 @@ pub struct HullStart {
     /// Whether the boat measures its heave and feeds it to its estimator (false: the drone
     /// plans for a flat deck, for comparison).
     pub heave_measured: bool,
+}
+
+impl HullStart {
+    /// The built-in hull's start for a scenario (the boat daemon drives it).
+    pub fn for_scenario(scenario: &Scenario) -> Self {
+        Self {
+            position_m: scenario.boat.position_m,
+            velocity_mps: scenario.boat.velocity_mps,
+            heading_enu_rad: scenario.boat.heading_deg.to_radians(),
+            deck_height_m: scenario.deck_height_m,
+            deck_radius_m: scenario.deck_radius_m,
+            heave: scenario.boat.heave(),
+            heave_measured: scenario.boat.heave_estimate,
+        }
+    }
 }
 
 /// A hull under the boat daemon's commands.

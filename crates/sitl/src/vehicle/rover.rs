@@ -30,7 +30,9 @@ use tracing::{debug, info};
 
 use super::autopilot::{origin_message, read_checked, send};
 use super::plant::{HullParams, HullState, Surface};
-use rendezvous_core::mavlink::GeoOrigin;
+use crate::scenario::{SITL_ORIGIN, Scenario};
+use rendezvous_core::config::Config;
+use rendezvous_core::mavlink::{GeoOrigin, enu_to_ned, yaw_ned_enu};
 
 /// ArduRover's GUIDED and HOLD as the firmware numbers them (`Rover/mode.h`): the simulated
 /// rover's own numbers, not the daemon's table.
@@ -59,6 +61,43 @@ pub struct RoverSetup {
     pub pilot_hold_after_s: Option<f64>,
     /// MAVLink 2 signing of the boat autopilot link; `None`: unsigned.
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
+}
+
+impl RoverSetup {
+    /// The simulated boat autopilot for a scenario with `boat.autopilot`: it starts where the
+    /// scenario puts the boat (shared frame), in its own frame whose origin is
+    /// `boat.origin_offset_m` from the drone autopilot's.
+    pub fn for_scenario(config: &Config, scenario: &Scenario) -> Self {
+        let [oe, on] = scenario.boat.origin_offset_m;
+        let local = enu_to_ned([
+            scenario.boat.position_m[0] - oe,
+            scenario.boat.position_m[1] - on,
+            0.0,
+        ]);
+        let vel = enu_to_ned([
+            scenario.boat.velocity_mps[0],
+            scenario.boat.velocity_mps[1],
+            0.0,
+        ]);
+        Self {
+            system_id: 2,
+            hull: HullParams::new(config),
+            start: HullState {
+                pos: Vector3::from(local),
+                vel: Vector3::from(vel),
+                heading: yaw_ned_enu(scenario.boat.heading_deg.to_radians()),
+                heading_rate: 0.0,
+            },
+            armed: false,
+            origin: SITL_ORIGIN.offset_by([oe, on, 0.0]),
+            origin_in_drone_ned: Vector3::from(enu_to_ned([oe, on, 0.0])),
+            deck_height_m: scenario.deck_height_m,
+            deck_radius_m: scenario.deck_radius_m,
+            velocity_tau_s: config.boat_autopilot.velocity_tau_s,
+            pilot_hold_after_s: scenario.boat.pilot_hold_after_s,
+            signing: None,
+        }
+    }
 }
 
 /// What the boat autopilot saw of its velocity targets.

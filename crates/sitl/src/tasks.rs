@@ -1,0 +1,115 @@
+//! How a SITL flight runs its tasks: on the wall clock (real time, the drone daemon on its own
+//! thread as it would be its own process) or on one simulated clock for every task (tokio's
+//! paused clock on a single thread: time jumps to the next timer when every task waits).
+
+use serde::{Deserialize, Serialize};
+use tokio::net::UdpSocket;
+use tokio_util::sync::CancellationToken;
+
+use rendezvous_daemon::drone::{self, DroneOptions, DroneReport};
+
+/// Which clock the SITL's tasks run on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Clock {
+    /// Real time: a landing takes as long as it would in flight, and solve times count.
+    #[default]
+    Wall,
+    /// One simulated clock shared by the autopilot, both daemons and the link relay: it jumps
+    /// to the next timer whenever every task is idle, so a landing runs as fast as the CPU
+    /// allows. Solves take no simulated time, and their wall-time limits are off.
+    Sim,
+}
+
+impl std::str::FromStr for Clock {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "wall" => Ok(Self::Wall),
+            "sim" => Ok(Self::Sim),
+            other => Err(format!("unknown clock `{other}` (expected wall or sim)")),
+        }
+    }
+}
+
+/// A fresh random MAVLink signing key for one flight's link (never written anywhere).
+pub fn random_signing_key() -> rendezvous_core::mavlink::signing::SigningKey {
+    rendezvous_core::mavlink::signing::SigningKey::from_bytes(rand::random())
+}
+
+/// How a SITL flight is run (not what is flown: that is the [`Scenario`]).
+#[derive(Clone, Debug, Default)]
+pub struct SitlOptions {
+    pub clock: Clock,
+    /// Where the flight folder goes (`DIR/YYYYMMDD-HHMMSS-sitl/`); `None`: no logs.
+    pub log_dir: Option<std::path::PathBuf>,
+    /// Flood the drone daemon's peer port with this many junk datagrams per second from
+    /// another thread (`bench flood`; wall clock only).
+    pub peer_flood_hz: Option<f64>,
+}
+
+/// The tokio runtime for `clock`: multi-threaded on the wall clock, single-threaded and
+/// paused on the simulated one.
+pub fn runtime(clock: Clock) -> std::io::Result<tokio::runtime::Runtime> {
+    match clock {
+        Clock::Wall => tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build(),
+        Clock::Sim => tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .start_paused(true)
+            .build(),
+    }
+}
+
+/// Starts the drone daemon. On the simulated clock it is one more task on the shared
+/// runtime (the paused clock needs every task on it). On the wall clock it gets its own
+/// thread with its own single-threaded runtime, as it would be its own process on the
+/// companion computer: the simulated autopilot, rover, boat daemon and relay then cannot
+/// hold up its control steps by queueing on the same tokio workers (the OS still shares
+/// the cores between them).
+pub(crate) fn spawn_drone(
+    clock: Clock,
+    opts: DroneOptions,
+    socket: UdpSocket,
+    shutdown: CancellationToken,
+) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<DroneReport>>> {
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    match clock {
+        Clock::Sim => {
+            let task = tokio::spawn(drone::run(opts, socket, shutdown));
+            tokio::spawn(async move {
+                let _ =
+                    tx.send(task.await.unwrap_or_else(|e| {
+                        Err(anyhow::anyhow!("the drone daemon task failed: {e}"))
+                    }));
+            });
+        }
+        Clock::Wall => {
+            // The socket moves to the new runtime's reactor.
+            let socket = socket.into_std()?;
+            std::thread::Builder::new()
+                .name("drone-daemon".into())
+                .spawn(move || {
+                    let result = tokio::runtime::Builder::new_current_thread()
+                        .enable_all()
+                        .build()
+                        .map_err(anyhow::Error::from)
+                        .and_then(|rt| {
+                            rt.block_on(async {
+                                let socket = UdpSocket::from_std(socket)?;
+                                drone::run(opts, socket, shutdown).await
+                            })
+                        });
+                    let _ = tx.send(result);
+                })?;
+        }
+    }
+    Ok(async move {
+        rx.await.unwrap_or_else(|_| {
+            Err(anyhow::anyhow!(
+                "the drone daemon thread ended without a report"
+            ))
+        })
+    })
+}
