@@ -112,7 +112,6 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
         inline_solves: false,
         log_dir: args.log.flight_dir("drone")?,
         signing: args.signing.load()?,
-        solver_faults: Vec::new(),
     };
     let rt = runtime()?;
     let report = rt.block_on(async {

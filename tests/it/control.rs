@@ -3,8 +3,11 @@
 
 use rendezvous_core::attitude::{AttitudeParams, command_angles};
 use rendezvous_core::config::{Algorithm, Config};
-use rendezvous_core::control::uav::{UavController, UavMeasurement, UavMode};
-use rendezvous_core::control::usv::{UsvController, UsvMode};
+use rendezvous_core::control::boat::{UsvController, UsvMode};
+use rendezvous_core::control::drone::{UavController, UavMeasurement, UavMode};
+use rendezvous_core::control::planner::{
+    BoatKnowledge, DronePlanning, HorizontalPlan, PlanError, UavPlan, UavPlanInput,
+};
 use rendezvous_core::control::{ControlParams, DriverOptions, PeerMessage};
 use rendezvous_core::feedback::{closed_loop_poles, place_poles};
 use rendezvous_core::model::{Models, nonlinear_horizontal_acceleration};
@@ -248,9 +251,61 @@ fn a_failed_solve_follows_the_previous_plan_shifted_then_hovers() {
 /// While solves fail, the previous plan is kept relative to the boat, not to the sea: a boat
 /// reported 0.1 m west of where the plan expected it pulls the fallback's command west by the
 /// inner loop's position gain times 0.1 m, and leaves north alone.
+/// A planner that times out once told to: the fallback is what is under test.
+#[derive(Debug)]
+struct TimesOut {
+    inner: Box<dyn DronePlanning>,
+    now: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl TimesOut {
+    fn error() -> PlanError {
+        PlanError::Horizontal(rendezvous_core::qp::QpError::Failed {
+            status: rendezvous_core::qp::SolveStatus::MaxTime,
+            iterations: 0,
+        })
+    }
+
+    fn failing(&self) -> bool {
+        self.now.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl DronePlanning for TimesOut {
+    fn plan(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError> {
+        if self.failing() {
+            return Err(Self::error());
+        }
+        self.inner.plan(input)
+    }
+    fn plan_horizontal(
+        &mut self,
+        planar: &PlanarState,
+        boat: &BoatKnowledge,
+    ) -> Result<HorizontalPlan, PlanError> {
+        if self.failing() {
+            return Err(Self::error());
+        }
+        self.inner.plan_horizontal(planar, boat)
+    }
+    fn plan_vertical(
+        &mut self,
+        vertical: VerticalState,
+        distances: &[f64],
+        deck: Option<rendezvous_core::qp::vertical::DeckProfile>,
+    ) -> Result<rendezvous_core::qp::vertical::VerticalSolution, PlanError> {
+        if self.failing() {
+            return Err(Self::error());
+        }
+        self.inner.plan_vertical(vertical, distances, deck)
+    }
+    fn pin_boat_input(&mut self, pin: Option<[f64; 2]>) {
+        self.inner.pin_boat_input(pin);
+    }
+}
+
 #[test]
 fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
-    use rendezvous_core::control::planner::SolverFault;
     let c = config(Algorithm::Centralised);
     let p = params(&c);
     let ts = p.ts;
@@ -258,7 +313,15 @@ fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
     let amax = p.uav.axes[0].amax;
     let boat = PlanarState::new(1.0, 0.5, 0.0, 0.0);
     let fly = |boat_then: PlanarState| {
-        let mut uav = UavController::new(params(&c)).unwrap();
+        let timeout = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let now = timeout.clone();
+        let mut uav = UavController::with_planner(params(&c), |planner| {
+            Box::new(TimesOut {
+                inner: Box::new(planner),
+                now,
+            })
+        })
+        .unwrap();
         uav.handle_peer(PeerMessage::UsvState {
             t_s: 0.0,
             state: boat,
@@ -269,7 +332,7 @@ fn a_failed_solve_keeps_the_previous_plan_relative_to_the_boat() {
             uav.step(0.0, &start_measurement()).report.mode,
             UavMode::Planned
         );
-        uav.inject_solver_fault(Some(SolverFault::Timeout));
+        timeout.store(true, std::sync::atomic::Ordering::Relaxed);
         uav.handle_peer(PeerMessage::UsvState {
             t_s: ts,
             state: boat_then,

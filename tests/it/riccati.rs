@@ -320,12 +320,34 @@ fn iteration_limits_are_reported_not_hidden() {
         p.constraints,
         QpSettings {
             time_limit_s: 1e-9,
+            stopwatch: Some(rendezvous_daemon::clock::STOPWATCH),
             ..settings(&p, SolverKind::Riccati)
         },
     )
     .unwrap();
     assert!(matches!(
         timed.solve([0.0, 0.0], [30.0, 0.0]),
+        Err(QpError::Failed {
+            status: SolveStatus::MaxTime,
+            ..
+        })
+    ));
+    // Without the driver's stopwatch the core has no clock: the limit cannot apply.
+    let mut untimed = CentralisedAxisQp::new(
+        2000,
+        &p.uav.axes[0],
+        &p.usv.axes[0],
+        &p.centralised_weights[0],
+        p.constraints,
+        QpSettings {
+            time_limit_s: 1e-9,
+            stopwatch: None,
+            ..settings(&p, SolverKind::Riccati)
+        },
+    )
+    .unwrap();
+    assert!(!matches!(
+        untimed.solve([0.0, 0.0], [30.0, 0.0]),
         Err(QpError::Failed {
             status: SolveStatus::MaxTime,
             ..

@@ -275,7 +275,7 @@ fn the_token_exchange_lands_through_a_one_second_delay_and_the_thesis_exchange_d
     // Between turns the drone tracks its committed plan: it does not re-plan every step.
     let planned = rows
         .iter()
-        .filter(|r| r.uav_mode == rendezvous_core::control::uav::UavMode::Planned)
+        .filter(|r| r.uav_mode == rendezvous_core::control::drone::UavMode::Planned)
         .count();
     assert!(
         planned * 10 < rows.len(),

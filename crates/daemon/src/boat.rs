@@ -33,7 +33,7 @@ use tracing::{debug, error, info, warn};
 use crate::logs::{self as flightlog, JsonLog};
 use crate::mavio::{Inbound, MavIo, REOPEN_WINDOW_S, UnixClock};
 use rendezvous_core::config::Config;
-use rendezvous_core::control::usv::UsvController;
+use rendezvous_core::control::boat::UsvController;
 use rendezvous_core::control::{ControlParams, DriverOptions};
 use rendezvous_core::link::wire::{Key, Role};
 use rendezvous_core::link::{Incoming, PeerSession};

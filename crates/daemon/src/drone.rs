@@ -23,7 +23,8 @@ use tracing::{debug, error, info, warn};
 use crate::logs::{self as flightlog, JsonLog};
 use crate::mavio::{Inbound, MavIo, REOPEN_WINDOW_S, UnixClock};
 use rendezvous_core::config::Config;
-use rendezvous_core::control::uav::UavController;
+use rendezvous_core::control::ControlError;
+use rendezvous_core::control::drone::UavController;
 use rendezvous_core::control::{ControlParams, DriverOptions};
 use rendezvous_core::link::wire::{Key, Role};
 use rendezvous_core::link::{Incoming, PeerSession};
@@ -63,14 +64,35 @@ pub struct DroneOptions {
     pub log_dir: Option<std::path::PathBuf>,
     /// MAVLink 2 signing on the autopilot link; `None`: unsigned.
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
-    /// Injected solver faults, windows [from, to) in s since start (SITL scenarios only).
-    pub solver_faults: Vec<([f64; 2], rendezvous_core::control::planner::SolverFault)>,
+}
+
+/// The controller's parameters for `opts`: its configuration with the autopilot's response
+/// model (`[profile.*]`), and the driver's clock for the solvers.
+pub fn control_params(opts: &DroneOptions) -> Result<ControlParams, ControlError> {
+    let config = &opts.config.for_autopilot(opts.autopilot);
+    let driver = DriverOptions {
+        solver_time_limit: opts.solver_time_limit,
+        stopwatch: Some(crate::clock::STOPWATCH),
+    };
+    ControlParams::new(config, driver)
 }
 
 /// Runs the drone daemon until landed, released, timed out or `shutdown`: the I/O around
 /// [`DroneMission`], which decides everything else.
 pub async fn run(
     opts: DroneOptions,
+    peer_socket: UdpSocket,
+    shutdown: CancellationToken,
+) -> anyhow::Result<DroneReport> {
+    let uav = UavController::new(control_params(&opts)?)?;
+    run_with(opts, uav, peer_socket, shutdown).await
+}
+
+/// [`run`] with a controller built by the caller (from [`control_params`]; the SITL's
+/// solver faults wrap its planner).
+pub async fn run_with(
+    opts: DroneOptions,
+    mut uav: UavController,
     peer_socket: UdpSocket,
     shutdown: CancellationToken,
 ) -> anyhow::Result<DroneReport> {
@@ -82,11 +104,6 @@ pub async fn run(
         climb_delay_s = config.uav.climb_delay_s,
         "climb response model"
     );
-    let driver = DriverOptions {
-        solver_time_limit: opts.solver_time_limit,
-        stopwatch: Some(crate::clock::STOPWATCH),
-    };
-    let mut uav = UavController::new(ControlParams::new(config, driver)?)?;
     uav.warm_up();
     let clock = UnixClock::new();
     let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::DRONE_TLOG)?;
@@ -110,7 +127,6 @@ pub async fn run(
             takeoff_height_m: opts.takeoff_height_m,
             frames: opts.frames,
             timeout_s: opts.timeout_s,
-            solver_faults: opts.solver_faults.clone(),
             log_decisions: decisions.is_some(),
         },
     );

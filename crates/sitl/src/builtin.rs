@@ -12,6 +12,7 @@ use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 
+use crate::faults::solver_faults;
 use crate::link::{DaemonLink, Flood};
 use crate::scenario::Scenario;
 use crate::summary::SitlSummary;
@@ -22,7 +23,6 @@ use crate::vehicle::hull::{Hull, HullStart};
 use crate::vehicle::plant::Surface;
 use crate::vehicle::rover::{self, RoverSetup, RoverStats};
 use rendezvous_core::config::Config;
-use rendezvous_core::control::planner::SolverFault;
 use rendezvous_core::mavlink::Frames;
 use rendezvous_core::mavlink::signing::LinkSigning;
 use rendezvous_core::score::{LandingScore, TruthSample};
@@ -98,7 +98,6 @@ pub async fn run(
         inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
         signing: vehicles.drone_signing.clone(),
-        solver_faults: solver_faults(&scenario),
     };
     // The drone daemon's own stop (fault `daemon_stop_at_s`, as SIGTERM would), beside the
     // flight's end which stops everything.
@@ -110,7 +109,14 @@ pub async fn run(
             stop.cancel();
         });
     }
-    let drone = spawn_drone(options.clock, drone_opts, link.drone_socket, drone_stop)?;
+    let faults = solver_faults(&scenario);
+    let drone = spawn_drone(
+        options.clock,
+        drone_opts,
+        faults,
+        link.drone_socket,
+        drone_stop,
+    )?;
     let flood = options
         .peer_flood_hz
         .map(|hz| Flood::start(link.drone_real, hz))
@@ -163,17 +169,6 @@ fn flight_dir(options: &SitlOptions) -> anyhow::Result<Option<PathBuf>> {
         )
     })?;
     Ok(Some(dir))
-}
-
-/// The solver faults of a scenario, as the drone daemon injects them.
-fn solver_faults(scenario: &Scenario) -> Vec<([f64; 2], SolverFault)> {
-    [
-        (scenario.faults.solver_failure_s, SolverFault::Failure),
-        (scenario.faults.solver_timeout_s, SolverFault::Timeout),
-    ]
-    .into_iter()
-    .filter_map(|(w, f)| w.map(|w| (w, f)))
-    .collect()
 }
 
 /// The drone daemon's connection string: over TCP through an endpoint that hangs up (fault

@@ -15,6 +15,7 @@
 //! relay, the [`tasks`] and clocks a flight runs on, and its [`summary`].
 
 pub mod builtin;
+pub mod faults;
 pub mod link;
 pub mod local;
 pub mod real;

@@ -20,9 +20,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use rendezvous_core::config::{Algorithm, Config};
+use rendezvous_core::control::boat::{UsvController, UsvMode, UsvStep};
+use rendezvous_core::control::drone::{UavController, UavMeasurement, UavMode, UavStep};
 use rendezvous_core::control::planner::{UavJob, UavJobDone, UsvJob, UsvJobDone};
-use rendezvous_core::control::uav::{UavController, UavMeasurement, UavMode, UavStep};
-use rendezvous_core::control::usv::{UsvController, UsvMode, UsvStep};
 use rendezvous_core::control::{ControlError, ControlParams, DriverOptions, PeerMessage};
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::safety::SafetyGeometry;

@@ -6,7 +6,10 @@ use serde::{Deserialize, Serialize};
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
 
+use rendezvous_core::control::drone::UavController;
 use rendezvous_daemon::drone::{self, DroneOptions, DroneReport};
+
+use crate::faults::{FaultyPlanner, SolverFault};
 
 /// Which clock the SITL's tasks run on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -67,17 +70,21 @@ pub fn runtime(clock: Clock) -> std::io::Result<tokio::runtime::Runtime> {
 /// thread with its own single-threaded runtime, as it would be its own process on the
 /// companion computer: the simulated autopilot, rover, boat daemon and relay then cannot
 /// hold up its control steps by queueing on the same tokio workers (the OS still shares
-/// the cores between them).
+/// the cores between them). `faults`: solver faults to inject (`faults::FaultyPlanner`).
 pub(crate) fn spawn_drone(
     clock: Clock,
     opts: DroneOptions,
+    faults: Vec<([f64; 2], SolverFault)>,
     socket: UdpSocket,
     shutdown: CancellationToken,
 ) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<DroneReport>>> {
     let (tx, rx) = tokio::sync::oneshot::channel();
     match clock {
         Clock::Sim => {
-            let task = tokio::spawn(drone::run(opts, socket, shutdown));
+            let task = tokio::spawn(async move {
+                let uav = controller(&opts, faults)?;
+                drone::run_with(opts, uav, socket, shutdown).await
+            });
             tokio::spawn(async move {
                 let _ =
                     tx.send(task.await.unwrap_or_else(|e| {
@@ -98,7 +105,8 @@ pub(crate) fn spawn_drone(
                         .and_then(|rt| {
                             rt.block_on(async {
                                 let socket = UdpSocket::from_std(socket)?;
-                                drone::run(opts, socket, shutdown).await
+                                let uav = controller(&opts, faults)?;
+                                drone::run_with(opts, uav, socket, shutdown).await
                             })
                         });
                     let _ = tx.send(result);
@@ -111,5 +119,20 @@ pub(crate) fn spawn_drone(
                 "the drone daemon thread ended without a report"
             ))
         })
+    })
+}
+
+/// The drone daemon's controller for `opts`, its planner failing in `faults`' windows.
+fn controller(
+    opts: &DroneOptions,
+    faults: Vec<([f64; 2], SolverFault)>,
+) -> anyhow::Result<UavController> {
+    let params = drone::control_params(opts)?;
+    Ok(if faults.is_empty() {
+        UavController::new(params)?
+    } else {
+        UavController::with_planner(params, |planner| {
+            Box::new(FaultyPlanner::new(Box::new(planner), faults))
+        })?
     })
 }

@@ -23,30 +23,6 @@ pub enum PlanError {
     NoReference,
 }
 
-/// A solver fault to inject (SITL fault scenarios; never set by a flight daemon): every
-/// solve reports it instead of running.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SolverFault {
-    /// The solver stops at its iteration limit.
-    Failure,
-    /// The solver runs out of its time.
-    Timeout,
-}
-
-impl SolverFault {
-    /// The error a solve would return with this fault.
-    pub fn error(self) -> PlanError {
-        let status = match self {
-            Self::Failure => crate::qp::SolveStatus::MaxIterations,
-            Self::Timeout => crate::qp::SolveStatus::MaxTime,
-        };
-        PlanError::Horizontal(QpError::Failed {
-            status,
-            iterations: 0,
-        })
-    }
-}
-
 /// What the drone knows of the boat when it plans.
 #[derive(Clone, Debug, PartialEq)]
 pub enum BoatKnowledge {
@@ -124,6 +100,63 @@ pub struct HorizontalPlan {
     pub boat: Vec<PlanarState>,
     pub boat_inputs: Option<Vec<[f64; 2]>>,
     pub info: SolveInfo,
+}
+
+/// The drone's problems as its controller solves them: [`UavPlanner`], or a wrapper around
+/// it that the caller builds (`UavController::with_planner`; the SITL's solver faults).
+pub trait DronePlanning: std::fmt::Debug + Send {
+    /// Solves the horizontal problem, then the vertical one on its predicted distances.
+    fn plan(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError>;
+
+    /// An outer solve run off the control loop ([`UavJob::run`]): as [`Self::plan`].
+    fn plan_job(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError> {
+        self.plan(input)
+    }
+
+    /// Solves the horizontal problem from `planar` against what is known of the boat.
+    fn plan_horizontal(
+        &mut self,
+        planar: &PlanarState,
+        boat: &BoatKnowledge,
+    ) -> Result<HorizontalPlan, PlanError>;
+
+    /// Solves the vertical problem from `vertical` on the distance profile `distances`.
+    fn plan_vertical(
+        &mut self,
+        vertical: VerticalState,
+        distances: &[f64],
+        deck: Option<DeckProfile>,
+    ) -> Result<VerticalSolution, PlanError>;
+
+    /// Centralised: holds the boat's first planned input at `pin` (`None`: free).
+    fn pin_boat_input(&mut self, pin: Option<[f64; 2]>);
+}
+
+impl DronePlanning for UavPlanner {
+    fn plan(&mut self, input: &UavPlanInput) -> Result<UavPlan, PlanError> {
+        UavPlanner::plan(self, input)
+    }
+
+    fn plan_horizontal(
+        &mut self,
+        planar: &PlanarState,
+        boat: &BoatKnowledge,
+    ) -> Result<HorizontalPlan, PlanError> {
+        UavPlanner::plan_horizontal(self, planar, boat)
+    }
+
+    fn plan_vertical(
+        &mut self,
+        vertical: VerticalState,
+        distances: &[f64],
+        deck: Option<DeckProfile>,
+    ) -> Result<VerticalSolution, PlanError> {
+        UavPlanner::plan_vertical(self, vertical, distances, deck)
+    }
+
+    fn pin_boat_input(&mut self, pin: Option<[f64; 2]>) {
+        UavPlanner::pin_boat_input(self, pin)
+    }
 }
 
 /// The drone's problems: horizontal (4.3 or 4.7, per axis) and vertical (4.6).
@@ -339,7 +372,7 @@ impl UsvPlanner {
 #[derive(Debug)]
 #[must_use = "a job holds the planner; run it and hand the result back"]
 pub struct UavJob {
-    planner: Box<UavPlanner>,
+    planner: Box<dyn DronePlanning>,
     pub input: UavPlanInput,
     /// The controller has no plan yet and hovers until this one is back: run it now.
     pub blocking: bool,
@@ -348,12 +381,16 @@ pub struct UavJob {
 /// A finished drone job: the planner comes back with the result.
 #[derive(Debug)]
 pub struct UavJobDone {
-    pub(crate) planner: Box<UavPlanner>,
+    pub(crate) planner: Box<dyn DronePlanning>,
     pub result: Result<UavPlan, PlanError>,
 }
 
 impl UavJob {
-    pub(crate) fn new(planner: Box<UavPlanner>, input: UavPlanInput, blocking: bool) -> Self {
+    pub(crate) fn new(
+        planner: Box<dyn DronePlanning>,
+        input: UavPlanInput,
+        blocking: bool,
+    ) -> Self {
         Self {
             planner,
             input,
@@ -363,7 +400,7 @@ impl UavJob {
 
     /// Solves; pure computation, safe to run on any thread.
     pub fn run(mut self) -> UavJobDone {
-        let result = self.planner.plan(&self.input);
+        let result = self.planner.plan_job(&self.input);
         UavJobDone {
             planner: self.planner,
             result,

@@ -20,8 +20,8 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 
 use crate::config::{Algorithm, Config};
-use crate::control::uav::UavController;
-use crate::control::usv::UsvController;
+use crate::control::boat::UsvController;
+use crate::control::drone::UavController;
 use crate::control::{ControlParams, DriverOptions, PeerMessage};
 use crate::link::wire::{Key, Role, WireError};
 use crate::link::{Incoming, PeerSession};

@@ -26,8 +26,8 @@ use tracing::{debug, info, warn};
 
 use crate::config::Config;
 use crate::control::PeerMessage;
+use crate::control::boat::UsvController;
 use crate::control::planner::{UsvJob, UsvJobDone};
-use crate::control::usv::UsvController;
 use crate::mavlink::{self as mav, ARDUROVER, GeoOrigin, Mode, ned_to_enu};
 pub use crate::mission::exit::{EXIT_DEADLINE_S, EXIT_REQUEST_EVERY_S};
 use crate::mission::exit::{

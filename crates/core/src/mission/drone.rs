@@ -29,8 +29,9 @@ use tracing::{debug, info, warn};
 
 use crate::config::Config;
 use crate::control::PeerMessage;
-use crate::control::planner::{SolverFault, UavJob, UavJobDone};
-use crate::control::uav::{UavCommand, UavController, UavMeasurement, UavMode, UavStep};
+use crate::control::drone::{UavController, UavMeasurement, UavMode, UavStep};
+use crate::control::planner::{UavJob, UavJobDone};
+use crate::control::tasks::Task;
 use crate::heave::DeckMotion;
 use crate::mavlink::{
     self as mav, Autopilot, Frames, GeoOrigin, Mode, ThrustMapping, VehicleProfile,
@@ -60,8 +61,7 @@ pub const LANDED_STATE_RATE_HZ: f64 = 5.0;
 /// At or above this height above the deck [m] the drone counts as airborne: no landing can
 /// be declared before it has been (a ground start would otherwise be "landed" at once).
 pub const AIRBORNE_HEIGHT_M: f64 = 0.5;
-/// Climb rate of the daemon's own take-off [m/s] (level, no tilt).
-pub const TAKEOFF_CLIMB_MPS: f64 = 1.0;
+pub use crate::control::tasks::TAKEOFF_CLIMB_MPS;
 /// How often the driver calls [`DroneMission::handle_housekeeping`] [s].
 pub const HOUSEKEEPING_PERIOD_S: f64 = 0.5;
 /// The onboard HEARTBEAT's period, and that of the parameter, origin and stream requests [s].
@@ -82,8 +82,6 @@ pub struct MissionOptions {
     pub frames: Frames,
     /// Stop after this long even if not landed [s].
     pub timeout_s: f64,
-    /// Injected solver faults, windows [from, to) in s since start (SITL scenarios only).
-    pub solver_faults: Vec<([f64; 2], SolverFault)>,
     /// Whether the driver keeps a decision log: without one no records are built.
     pub log_decisions: bool,
 }
@@ -192,13 +190,10 @@ pub struct DroneMission {
     uav: UavController,
     thrust: ThrustMapping,
     ts_s: f64,
-    wmin_mps: f64,
-    wmin_land_mps: f64,
     telemetry_lost_climb_mps: f64,
     exit_land_below_m: f64,
     limits: Limits,
     geometry: crate::safety::SafetyGeometry,
-    touchdown_attitude: crate::attitude::AttitudeParams,
     tel: Telemetry,
     lock: VehicleLock,
     gate: TelemetryGate,
@@ -238,8 +233,6 @@ impl DroneMission {
         Self {
             thrust: ThrustMapping::new(opts.autopilot, config.uav.g_mps2),
             ts_s: config.timing.ts_s,
-            wmin_mps: config.uav.wmin_mps,
-            wmin_land_mps: config.uav.wmin_land_mps,
             telemetry_lost_climb_mps: config.failsafe.telemetry_lost_climb_mps,
             exit_land_below_m: config.failsafe.exit_land_below_m,
             limits: Limits {
@@ -248,7 +241,6 @@ impl DroneMission {
                 takeoff_height_m,
             },
             geometry: crate::safety::SafetyGeometry::new(config),
-            touchdown_attitude: crate::attitude::AttitudeParams::new(config),
             tel: Telemetry::default(),
             lock: VehicleLock::new(opts.autopilot.copter()),
             profile: opts.autopilot.copter(),
@@ -502,15 +494,6 @@ impl DroneMission {
         let t = now_s;
         self.report.steps += 1;
         self.tell_operator(t);
-        if !self.opts.solver_faults.is_empty() {
-            let fault = self
-                .opts
-                .solver_faults
-                .iter()
-                .find(|([a, b], _)| t >= *a && t < *b)
-                .map(|(_, f)| *f);
-            self.uav.inject_solver_fault(fault);
-        }
         let Some(sys) = self.tel.system_id else {
             return;
         };
@@ -696,68 +679,12 @@ impl DroneMission {
     /// Streaming, taking off, active, touching down: the controller's step, the driver's
     /// overrides, the setpoint, and the phase rules on what is known now.
     fn control_step(&mut self, t: f64, sys: u8, m: UavMeasurement) {
-        let mut step = self.uav.step(t, &m);
         // Telemetry late (a stall beginning; it is dead-reckoned until stale): stop
         // descending now, not once it is stale — a real ArduCopter needs a second or more to
         // turn a descent into a climb.
         let telemetry_age = self.tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
-        if telemetry_age > TELEMETRY_LATE_AFTER_S && step.command.w_des < 0.0 {
-            let c = UavCommand {
-                w_des: 0.0,
-                ..step.command
-            };
-            self.replace_command(&mut step, c, &m);
-        }
-        // The last decimetre: the controller's horizontal commands, and a constant gentle
-        // descent (half the touchdown limit) relative to the deck, that no guard holds up, so
-        // the deck is met well within the touchdown limit (a heaving deck is followed, not
-        // handed to the autopilot's LAND).
-        // On a heaving deck the descent is relative to the deck: the deck's rate when the
-        // command acts (the climb delay ahead; adding the identified time constant as well,
-        // which the jerk-shaped ArduCopter loop does not show on small demands, met the deck
-        // at up to −0.68 m/s in the heave SITL scenarios, −0.15…−0.25 m/s without), and the
-        // height above it then closed at TOUCHDOWN_GAIN_PER_S, until the autopilot says it is
-        // down.
-        if self.phase == Phase::Touchdown {
-            let p = self.uav.params();
-            let lead_s = p.climb_delay_steps as f64 * p.ts;
-            let w_des = match (self.uav.deck_at(t), self.uav.deck_at(t + lead_s)) {
-                (Some(now), Some(ahead)) if self.uav.deck().is_some_and(DeckMotion::heaves) => {
-                    // The height above the deck when the command acts, at today's
-                    // relative climb rate.
-                    let h_rel = m.vertical.h - now.z_m + (m.vertical.w - now.vz_mps) * lead_s;
-                    ahead.vz_mps + 0.5 * self.wmin_land_mps - TOUCHDOWN_GAIN_PER_S * h_rel.max(0.0)
-                }
-                _ => 0.5 * self.wmin_land_mps,
-            };
-            let c = UavCommand {
-                w_des,
-                ..step.command
-            };
-            self.replace_command(&mut step, c, &m);
-        }
-        // On the ground before the take-off: level, asking to descend (nothing lifts off);
-        // during the take-off: level, climbing. The MPC's commands wait until the drone is
-        // up. In the air before the thrust mapping's parameters are read (the autopilot not
-        // yet in the external mode): level, holding height — a climb demand under an unknown
-        // mapping could mean anything.
-        let grounded = self.phase == Phase::Streaming && !self.airborne;
-        let unmapped = self.phase == Phase::Streaming && !self.params_taken;
-        if grounded || unmapped || self.phase == Phase::Takeoff {
-            let w_des = if grounded {
-                self.wmin_mps
-            } else if unmapped {
-                0.0
-            } else {
-                TAKEOFF_CLIMB_MPS
-            };
-            let c = UavCommand {
-                ax: 0.0,
-                ay: 0.0,
-                w_des,
-            };
-            self.replace_command(&mut step, c, &m);
-        }
+        let late = telemetry_age > TELEMETRY_LATE_AFTER_S;
+        let step = self.uav.step_task(t, &m, self.task(), late);
         self.transmit();
         if let Some(j) = self.uav.poll_job() {
             self.actions.push_back(Action::Solve(j));
@@ -802,6 +729,21 @@ impl DroneMission {
         self.report.setpoints_sent += 1;
         self.log_step(t, &m, &step);
         self.advance(t, sys, &m, &step);
+    }
+
+    /// What the drone flies in this phase: on the ground before the take-off, level and
+    /// asking to descend (nothing lifts off); during the take-off, a level climb; in the air
+    /// before the thrust mapping's parameters are read (the autopilot not yet in the
+    /// external mode), level and holding height; over the deck, the touchdown; else the
+    /// landing. The MPC's commands wait until the drone is up.
+    fn task(&self) -> Task {
+        match self.phase {
+            Phase::Streaming if !self.airborne => Task::Grounded,
+            Phase::Streaming if !self.params_taken => Task::Level,
+            Phase::Takeoff => Task::TakeOff,
+            Phase::Touchdown => Task::Touchdown,
+            _ => Task::Land,
+        }
     }
 
     /// The phase rules (mission::phase) on what is known after a control step, and what the
@@ -1067,22 +1009,6 @@ impl DroneMission {
         }
     }
 
-    /// The driver's own command in place of the step's (take-off, touchdown, a late
-    /// sample): the attitude recomputed for it at the step's heading, and the controller
-    /// told what is really on its way through the climb delay.
-    fn replace_command(&mut self, step: &mut UavStep, command: UavCommand, m: &UavMeasurement) {
-        step.command = command;
-        self.uav.replace_command(&command);
-        step.attitude = crate::attitude::command_angles(
-            command.ax,
-            command.ay,
-            command.w_des,
-            m.vertical.w,
-            step.attitude.heading_enu_rad,
-            &self.touchdown_attitude,
-        );
-    }
-
     /// The controller's messages for the boat.
     fn transmit(&mut self) {
         while let Some(msg) = self.uav.poll_transmit() {
@@ -1147,10 +1073,6 @@ impl DroneMission {
         });
     }
 }
-
-/// On a heaving deck, the touchdown descent closes the predicted height above the deck with
-/// this gain [1/s] besides its constant rate.
-const TOUCHDOWN_GAIN_PER_S: f64 = 1.0;
 
 /// The measured state as the decision log has it.
 fn drone_state(m: &UavMeasurement) -> flightlog::DroneState {

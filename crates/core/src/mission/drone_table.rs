@@ -113,7 +113,6 @@ impl Flight {
                     deck_height_m: 0.0,
                 },
                 timeout_s: 1e9,
-                solver_faults: Vec::new(),
                 log_decisions: true,
             },
         );

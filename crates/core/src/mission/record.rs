@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::uav::UavStep;
-use crate::control::usv::UsvStep;
+use crate::control::boat::UsvStep;
+use crate::control::drone::UavStep;
 use crate::plan::PlanarState;
 use crate::qp::SolveInfo;
 

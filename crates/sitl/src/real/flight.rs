@@ -298,11 +298,11 @@ pub async fn run(
         inline_solves: false,
         log_dir: flight_dir.clone(),
         signing: None,
-        solver_faults: Vec::new(),
     };
     let drone = crate::tasks::spawn_drone(
         crate::tasks::Clock::Wall,
         drone_opts,
+        Vec::new(),
         drone_socket,
         shutdown.clone(),
     )?;
