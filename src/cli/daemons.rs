@@ -162,7 +162,6 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         },
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,
-        restart_at_s: None,
     };
     // Without a boat autopilot, the simulated hull (which `--simulated-hull` asked for).
     let hull = opts.mavlink.is_none().then(|| {

@@ -1,12 +1,14 @@
 //! rendezvous-daemon — the daemons' I/O around the pure core: the drone's companion daemon
-//! ([`drone`]) and the boat daemon ([`boat`]), each one driver loop that owns its sockets and
-//! timers and hands what it reads to its mission (`rendezvous_core::mission`); the MAVLink
+//! ([`drone`]) and the boat daemon ([`boat`]), which open what their mission
+//! (`rendezvous_core::mission`) needs and hand it to the one driver loop ([`driver`]) that
+//! owns the sockets and the clock and sleeps until the mission's next timer; the MAVLink
 //! connection with its reader task and `.tlog` ([`mavio`]); the drone–boat link's socket
 //! ([`peer`]); the flight folders and their writer threads ([`logs`]); key and config files
 //! ([`keys`], [`files`]).
 
 pub mod boat;
 pub mod clock;
+pub mod driver;
 pub mod drone;
 pub mod files;
 pub mod keys;

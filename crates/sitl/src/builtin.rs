@@ -26,7 +26,7 @@ use rendezvous_core::config::Config;
 use rendezvous_core::mavlink::Frames;
 use rendezvous_core::mavlink::signing::LinkSigning;
 use rendezvous_core::score::{LandingScore, TruthSample};
-use rendezvous_daemon::boat::{self, BoatOptions, BoatReport, SimulatedHull};
+use rendezvous_daemon::boat::{BoatOptions, BoatReport, SimulatedHull};
 use rendezvous_daemon::drone::{DroneOptions, DroneReport};
 
 /// Builds the runtime `clock` needs and flies one landing on it.
@@ -71,13 +71,13 @@ pub async fn run(
         mavlink: vehicles.boat_mavlink.clone(),
         allow_arm: true,
         signing: vehicles.boat_signing.clone(),
-        restart_at_s: scenario.faults.boat_restart_at_s,
     };
     let hull = vehicles.hull.take();
-    let boat = tokio::spawn(boat::run(
+    let boat = tokio::spawn(crate::faults::run_boat(
         boat_opts,
         link.boat_socket,
         hull,
+        scenario.faults.boat_restart_at_s,
         shutdown.clone(),
     ));
     let drone_mavlink = drone_mavlink(&scenario, ap_addr, &shutdown).await?;

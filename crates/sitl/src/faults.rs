@@ -1,11 +1,18 @@
 //! Faults the SITL injects into the daemons themselves, through wrappers around their
 //! production types that only the SITL builds: a drone planner whose solves fail in a
-//! window ([`FaultyPlanner`], scenario `faults.solver_failure_s`, `solver_timeout_s`). The
+//! window ([`FaultyPlanner`], scenario `faults.solver_failure_s`, `solver_timeout_s`), and a
+//! boat mission whose control restarts ([`Restarting`], `faults.boat_restart_at_s`). The
 //! daemons carry no test hooks; what is under test is their fallback.
 
+use rendezvous_core::control::boat::UsvController;
 use rendezvous_core::control::planner::{
     BoatKnowledge, DronePlanning, HorizontalPlan, PlanError, UavPlan, UavPlanInput,
 };
+use rendezvous_core::link::PeerSession;
+use rendezvous_core::link::wire::WireError;
+use rendezvous_core::mission::Mission;
+use rendezvous_core::mission::boat::{BoatAction, BoatMission, BoatReport};
+use rendezvous_core::mission::exit::ExitCause;
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::qp::vertical::{DeckProfile, VerticalSolution};
 use rendezvous_core::qp::{QpError, SolveStatus};
@@ -117,4 +124,129 @@ impl DronePlanning for FaultyPlanner {
     fn pin_boat_input(&mut self, pin: Option<[f64; 2]>) {
         self.inner.pin_boat_input(pin);
     }
+}
+
+/// What a restart of the boat's control builds afresh: a controller and a link session.
+pub type Fresh = Box<dyn FnMut() -> anyhow::Result<(UsvController, PeerSession)> + Send>;
+
+/// The boat mission, whose controller and link start afresh at `at_s` as after a crash and
+/// restart of the boat's control (the hull keeps its state, the drone sees a new session).
+/// Before an exit only; otherwise it is the mission it wraps.
+pub struct Restarting {
+    inner: BoatMission,
+    at_s: f64,
+    restarted: bool,
+    fresh: Fresh,
+}
+
+impl Restarting {
+    pub fn new(inner: BoatMission, at_s: f64, fresh: Fresh) -> Self {
+        Self {
+            inner,
+            at_s,
+            restarted: false,
+            fresh,
+        }
+    }
+
+    fn restart_due(&self) -> bool {
+        !self.restarted && !self.inner.exiting()
+    }
+}
+
+impl Mission for Restarting {
+    type Job = <BoatMission as Mission>::Job;
+    type Record = <BoatMission as Mission>::Record;
+    type Report = BoatReport;
+
+    fn poll_action(&mut self) -> Option<BoatAction> {
+        self.inner.poll_action()
+    }
+
+    fn poll_timeout(&self) -> Option<f64> {
+        let inner = self.inner.poll_timeout();
+        match (self.restart_due(), inner) {
+            (true, Some(t)) => Some(t.min(self.at_s)),
+            (_, inner) => inner,
+        }
+    }
+
+    /// The restart goes before the mission's own timers due at the same instant.
+    fn handle_timeout(&mut self, now_s: f64) {
+        if !self.restart_due() || now_s < self.at_s {
+            return self.inner.handle_timeout(now_s);
+        }
+        self.restarted = true;
+        tracing::warn!("fault: the boat's link and controller restart");
+        match (self.fresh)() {
+            Ok((usv, link)) => self.inner.restart_control(usv, link),
+            Err(e) => {
+                tracing::error!(error = %e, "the boat's control could not restart");
+                self.inner.handle_exit(now_s, ExitCause::Failure);
+            }
+        }
+    }
+
+    fn handle_mavlink(
+        &mut self,
+        now_s: f64,
+        system_id: u32,
+        component_id: u8,
+        message: &mavlink::dialects::ardupilotmega::MavMessage,
+    ) {
+        self.inner
+            .handle_mavlink(now_s, system_id, component_id, message);
+    }
+
+    fn handle_mavlink_error(&mut self) {
+        self.inner.handle_mavlink_error();
+    }
+
+    fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
+        self.inner.handle_link_closed(now_s, reopened);
+    }
+
+    fn handle_datagram(&mut self, now_s: f64, bytes: &[u8]) -> Result<(), WireError> {
+        self.inner.handle_datagram(now_s, bytes)
+    }
+
+    fn handle_job_result(
+        &mut self,
+        done: <Self::Job as rendezvous_core::control::planner::OuterSolve>::Done,
+    ) {
+        self.inner.handle_job_result(done);
+    }
+
+    fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
+        self.inner.handle_exit(now_s, cause);
+    }
+
+    fn exiting(&self) -> bool {
+        self.inner.exiting()
+    }
+
+    fn into_report(self) -> BoatReport {
+        self.inner.into_report()
+    }
+}
+
+/// The boat daemon, its control restarting at `restart_at_s` if given.
+pub async fn run_boat(
+    opts: rendezvous_daemon::boat::BoatOptions,
+    socket: tokio::net::UdpSocket,
+    hull: Option<Box<dyn rendezvous_daemon::boat::SimulatedHull>>,
+    restart_at_s: Option<f64>,
+    shutdown: tokio_util::sync::CancellationToken,
+) -> anyhow::Result<BoatReport> {
+    use rendezvous_daemon::boat;
+    let Some(at_s) = restart_at_s else {
+        return boat::run(opts, socket, hull, shutdown).await;
+    };
+    let fresh_opts = opts.clone();
+    let fresh: Fresh =
+        Box::new(move || Ok((boat::controller(&fresh_opts)?, boat::link(&fresh_opts)?)));
+    boat::run_wrapped(opts, socket, hull, shutdown, |mission| {
+        Restarting::new(mission, at_s, fresh)
+    })
+    .await
 }

@@ -452,6 +452,27 @@ impl UsvJob {
     }
 }
 
+/// A solve a mission hands its driver to run off the control path: pure computation, sent
+/// to another thread and its result handed back ([`crate::mission::Mission::handle_job_result`]).
+pub trait OuterSolve: Send + 'static {
+    type Done: Send + 'static;
+    fn run(self) -> Self::Done;
+}
+
+impl OuterSolve for UavJob {
+    type Done = UavJobDone;
+    fn run(self) -> UavJobDone {
+        UavJob::run(self)
+    }
+}
+
+impl OuterSolve for UsvJob {
+    type Done = UsvJobDone;
+    fn run(self) -> UsvJobDone {
+        UsvJob::run(self)
+    }
+}
+
 // Jobs cross threads: make that a compile-time fact.
 const _: () = {
     const fn assert_send<T: Send>() {}

@@ -124,7 +124,7 @@ pub struct PeerSession {
     session: Option<Session>,
     restarted: bool,
     pub stats: LinkStats,
-    outbox: Vec<Vec<u8>>,
+    outbox: VecDeque<Vec<u8>>,
     /// Peer times more than this [µs] ahead of ours are refused (`failsafe.peer_time_margin_s`).
     future_margin_us: i64,
     /// Peer times older than this [µs] are refused: the longest plan plus the lost-link limits.
@@ -171,7 +171,7 @@ impl PeerSession {
             session: None,
             restarted: false,
             stats: LinkStats::default(),
-            outbox: Vec::new(),
+            outbox: VecDeque::new(),
             future_margin_us: (config.failsafe.peer_time_margin_s * 1e6).round() as i64,
             max_age_us: ((config.horizon() as f64 * config.ts()
                 + config.failsafe.max_link_delay_s
@@ -249,7 +249,7 @@ impl PeerSession {
         match encoded {
             Ok(bytes) => {
                 self.stats.sent += 1;
-                self.outbox.push(bytes);
+                self.outbox.push_back(bytes);
             }
             Err(e) => warn!(error = %e, "cannot encode a datagram; not sent"),
         }
@@ -436,9 +436,14 @@ impl PeerSession {
         self.push(&Body::Finished { landed });
     }
 
-    /// Datagrams to put on the socket.
-    pub fn drain(&mut self) -> std::vec::Drain<'_, Vec<u8>> {
+    /// Datagrams to put on the socket, in order.
+    pub fn drain(&mut self) -> std::collections::vec_deque::Drain<'_, Vec<u8>> {
         self.outbox.drain(..)
+    }
+
+    /// The next datagram to put on the socket, if one is queued.
+    pub fn poll_transmit(&mut self) -> Option<Vec<u8>> {
+        self.outbox.pop_front()
     }
 
     /// Takes one received datagram at local time `now_us`. Rejections are counted, logged at

@@ -275,7 +275,6 @@ pub async fn run(
             mavlink: boat_mavlink.clone(),
             allow_arm: true,
             signing: None,
-            restart_at_s: None,
         },
         boat_socket,
         hull,

@@ -181,6 +181,11 @@ impl UsvController {
         }
     }
 
+    /// The parameters it was built with.
+    pub fn params(&self) -> &ControlParams {
+        &self.core.p
+    }
+
     pub fn failures(&self) -> u64 {
         self.core.failures
     }

@@ -82,7 +82,13 @@ impl Flight {
         config.mpc.horizon.centralised = 20;
         let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
         let usv = UsvController::new(params).expect("controller");
-        let mut m = BoatMission::new(&config, usv, Plant::Autopilot, allow_arm, 1e9, true);
+        let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
+        let opts = BoatMissionOptions {
+            allow_arm,
+            timeout_s: 1e9,
+            log_decisions: true,
+        };
+        let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
         m.handle_origin(ORIGIN);
         Self {
             m,
@@ -308,7 +314,7 @@ fn case(stage: Stage, telem: Telem, pilot: Pilot, peer: Peer, exit: ExitCause) {
     let exit_from = f.sent.len();
     match exit {
         ExitCause::MissionTimeout => {
-            f.m.timeout_s = f.t - 1e-3;
+            f.m.opts.timeout_s = f.t - 1e-3;
             f.m.handle_housekeeping(f.t);
         }
         ExitCause::PeerFinished => f.m.handle_finished(f.t, true),

@@ -63,7 +63,7 @@ enum Peer {
 /// What happened, in order: (time, the action).
 struct Sent {
     t: f64,
-    action: Action,
+    action: DroneAction,
 }
 
 /// A mission flown against a scripted autopilot.
@@ -104,6 +104,7 @@ impl Flight {
         let m = DroneMission::new(
             &config,
             uav,
+            super::super::test_link(&config, crate::link::wire::Role::Drone),
             MissionOptions {
                 autopilot: AP,
                 allow_arm,
@@ -362,7 +363,7 @@ fn reach(phase: Phase) -> Flight {
     f
 }
 
-fn is_mode_request(a: &Action) -> Option<Mode> {
+fn is_mode_request(a: &DroneAction) -> Option<Mode> {
     match a {
         Action::Mavlink(MavMessage::COMMAND_LONG(c))
             if c.command == MavCmd::MAV_CMD_DO_SET_MODE =>
@@ -373,7 +374,7 @@ fn is_mode_request(a: &Action) -> Option<Mode> {
     }
 }
 
-fn is_setpoint(a: &Action) -> Option<f32> {
+fn is_setpoint(a: &DroneAction) -> Option<f32> {
     match a {
         Action::Setpoint(MavMessage::SET_ATTITUDE_TARGET(s))
         | Action::Mavlink(MavMessage::SET_ATTITUDE_TARGET(s)) => Some(s.thrust),
@@ -381,7 +382,7 @@ fn is_setpoint(a: &Action) -> Option<f32> {
     }
 }
 
-fn to_autopilot(a: &Action) -> bool {
+fn to_autopilot(a: &DroneAction) -> bool {
     matches!(a, Action::Setpoint(_) | Action::Mavlink(_))
 }
 

@@ -1,13 +1,13 @@
 //! The boat daemon's supervisor, sans-IO: the boat's half of the landing control, and with a
 //! boat autopilot (`usv --mavlink`, ArduRover) everything the daemon decides about it.
 //!
-//! The plant is either a **simulated hull**, whose state the driver integrates and hands in
-//! ([`BoatMission::handle_hull_state`]), or a **boat autopilot**, whose frames come through
-//! [`BoatMission::handle_mavlink`]: one ArduPilot boat or rover, locked
+//! The plant is either a **simulated hull** ([`SimulatedHull`]: the simulator's physics, which
+//! the mission steps with each command and reads back), or a **boat autopilot**, whose frames
+//! come through [`Mission::handle_mavlink`]: one ArduPilot boat or rover, locked
 //! ([`VehicleLock`], [`VehicleClass::SurfaceVehicle`]); LOCAL_POSITION_NED older than
 //! [`TELEMETRY_STALE_AFTER_S`] or not finite is no state. Its positions are shifted into the
-//! shared frame (the drone autopilot's, whose origin comes over the link:
-//! [`BoatMission::handle_origin`]); until both origins are known the boat takes no part.
+//! shared frame (the drone autopilot's, whose origin comes over the link); until both origins
+//! are known the boat takes no part.
 //!
 //! Mode policy with an autopilot: the daemon arms and asks for GUIDED only with `allow_arm`;
 //! otherwise it waits for the pilot. While the autopilot is in GUIDED and armed the daemon
@@ -17,6 +17,11 @@
 //! while commanding (the drone finished, shutdown, the mission timeout, a failed task) asks
 //! for HOLD every [`EXIT_REQUEST_EVERY_S`] with stop targets meanwhile, until a HEARTBEAT shows
 //! HOLD or [`EXIT_DEADLINE_S`] passes ([`ExitHandover`]); a closed link gets nothing.
+//!
+//! It is a [`Mission`] with the link session to the drone inside: datagrams in
+//! ([`Mission::handle_datagram`]: the drone's plans, its origin, its "finished"), datagrams
+//! out ([`Action::Datagram`]); its timers ([`BoatTimer`]) are the control period, the
+//! housekeeping and the exit hand-over's.
 
 use std::collections::VecDeque;
 
@@ -28,6 +33,8 @@ use crate::config::Config;
 use crate::control::PeerMessage;
 use crate::control::boat::UsvController;
 use crate::control::planner::{UsvJob, UsvJobDone};
+use crate::link::wire::WireError;
+use crate::link::{Incoming, PeerSession};
 use crate::mavlink::{self as mav, ARDUROVER, GeoOrigin, Mode, ned_to_enu};
 pub use crate::mission::exit::{EXIT_DEADLINE_S, EXIT_REQUEST_EVERY_S};
 use crate::mission::exit::{
@@ -35,7 +42,10 @@ use crate::mission::exit::{
 };
 use crate::mission::lock::{self, LockStats, VehicleLock};
 use crate::mission::record::BoatDecision;
+use crate::mission::timers::{Periodic, TimerKind, TimerTable};
+use crate::mission::{Action, Mission, link_time_us};
 use crate::plan::PlanarState;
+use crate::qp::Stopwatch;
 
 /// Boat telemetry older than this stops the velocity targets [s].
 pub const TELEMETRY_STALE_AFTER_S: f64 = 0.5;
@@ -48,28 +58,78 @@ pub const HEARTBEAT_PERIOD_S: f64 = 1.0;
 /// With `allow_arm`, the arm and GUIDED requests repeat this often until shown [s].
 pub const COMMAND_REPEAT_S: f64 = 1.0;
 
+/// A simulated hull the boat mission drives in place of a boat autopilot (`usv
+/// --simulated-hull`, the SITL). Its physics are the simulator's; the mission hands it each
+/// step's command and reads its state back before deciding the next.
+pub trait SimulatedHull: Send {
+    /// The hull moved on to `t_s` [s since the daemon started] under `command` [m/s², ENU]
+    /// since the last call: its state then, in the shared frame, and what the boat measures of
+    /// its deck's heave (`None`: nothing).
+    fn advance(&mut self, t_s: f64, command: [f64; 2]) -> HullReading;
+}
+
+/// What a [`SimulatedHull`] reports.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HullReading {
+    pub state: PlanarState,
+    /// The deck's displacement above nominal [m] and its rate [m/s].
+    pub heave: Option<(f64, f64)>,
+}
+
 /// Where the boat's state comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Plant {
-    /// A simulated hull: the driver hands its state in.
-    Hull,
+    /// A simulated hull, stepped by the mission.
+    Hull(Box<dyn SimulatedHull>),
     /// A boat autopilot over MAVLink.
     Autopilot,
 }
 
-/// What the supervisor asks of the driver, in order.
+impl Plant {
+    fn is_autopilot(&self) -> bool {
+        matches!(self, Self::Autopilot)
+    }
+}
+
+/// What the boat's supervisor asks of its driver.
+pub type BoatAction = Action<UsvJob, BoatDecision>;
+
+/// The boat mission's timers, in the order they go when due at once.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BoatTimer {
+    /// The control period: the hull moves on, one step.
+    Control,
+    /// Heartbeat, requests, the link's housekeeping, the mission timeout.
+    Housekeeping,
+    /// The exit hand-over's next request.
+    HandOver,
+}
+
+impl TimerKind for BoatTimer {
+    const ALL: &'static [Self] = &[Self::Control, Self::Housekeeping, Self::HandOver];
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// What the boat mission needs beyond the configuration.
+#[derive(Clone, Copy, Debug)]
+pub struct BoatMissionOptions {
+    /// With an autopilot: arm and ask for GUIDED without a pilot.
+    pub allow_arm: bool,
+    /// Stop after this long [s].
+    pub timeout_s: f64,
+    /// Whether the driver keeps a decision log: without one no records are built.
+    pub log_decisions: bool,
+}
+
+/// What a handler queues: an action for the driver, or a message the link seals in turn.
+// Actions (a MAVLink frame inline) are the common case: boxing them would cost an
+// allocation per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
-pub enum BoatAction {
-    /// A frame for the boat autopilot.
-    Mavlink(MavMessage),
-    /// The autopilot locked onto: address the link's commands to this system.
-    Target(u8),
-    /// A control message for the drone.
+enum Queued {
+    Do(BoatAction),
     Peer(PeerMessage),
-    /// A cascading outer solve to run off the control path.
-    Solve(UsvJob),
-    /// A decision record for the flight log.
-    Log(Box<BoatDecision>),
 }
 
 /// What the daemon did. Field names are a stable interface (`usv --json`).
@@ -121,9 +181,7 @@ impl BoatTelemetry {
 /// The boat daemon's supervisor (module docs).
 pub struct BoatMission {
     plant: Plant,
-    allow_arm: bool,
-    timeout_s: f64,
-    log_decisions: bool,
+    opts: BoatMissionOptions,
     ts_s: f64,
     drag_per_s: f64,
     velocity_tau_s: f64,
@@ -144,29 +202,44 @@ pub struct BoatMission {
     last_heartbeat_s: f64,
     report: BoatReport,
     exit: Option<ExitHandover>,
-    actions: VecDeque<BoatAction>,
+    /// The link to the drone.
+    link: PeerSession,
+    timers: TimerTable<BoatTimer>,
+    control: Periodic,
+    housekeeping: Periodic,
+    /// The driver's clock, lent for a step's wall time in its record (`step_ms`).
+    stopwatch: Option<Stopwatch>,
+    actions: VecDeque<Queued>,
 }
 
 impl BoatMission {
-    /// `log_decisions`: whether the driver keeps a decision log (else no records are built).
+    /// A supervisor for `usv` on `plant`, talking to the drone over `link`; its first step
+    /// and housekeeping are due at time 0 (a simulated hull reports its start at once, for
+    /// whoever watches it).
     pub fn new(
         config: &Config,
         usv: UsvController,
-        plant: Plant,
-        allow_arm: bool,
-        timeout_s: f64,
-        log_decisions: bool,
+        link: PeerSession,
+        mut plant: Plant,
+        opts: BoatMissionOptions,
     ) -> Self {
+        if let Plant::Hull(hull) = &mut plant {
+            let _ = hull.advance(0.0, [0.0; 2]);
+        }
+        let control = Periodic::new(config.timing.ts_s);
+        let housekeeping = Periodic::new(HOUSEKEEPING_PERIOD_S);
+        let mut timers = TimerTable::default();
+        timers.set(BoatTimer::Control, control.deadline_s());
+        timers.set(BoatTimer::Housekeeping, housekeeping.deadline_s());
         Self {
             plant,
-            allow_arm,
-            timeout_s,
-            log_decisions,
+            opts,
             ts_s: config.timing.ts_s,
             drag_per_s: config.usv.kdb_per_s,
             velocity_tau_s: config.boat_autopilot.velocity_tau_s,
             heave_from_telemetry: config.boat_autopilot.heave_from_telemetry,
             vmax_mps: config.usv.vmax_mps,
+            stopwatch: usv.params().solver.stopwatch,
             usv,
             tel: BoatTelemetry::default(),
             lock: VehicleLock::new(&ARDUROVER),
@@ -179,6 +252,10 @@ impl BoatMission {
             last_heartbeat_s: f64::NEG_INFINITY,
             report: BoatReport::default(),
             exit: None,
+            link,
+            timers,
+            control,
+            housekeeping,
             actions: VecDeque::new(),
         }
     }
@@ -188,31 +265,12 @@ impl BoatMission {
         self.command
     }
 
-    pub fn exiting(&self) -> bool {
-        self.exit.is_some()
-    }
-
     pub fn is_finished(&self) -> bool {
         self.exit.as_ref().is_some_and(|e| e.is_done())
     }
 
     pub fn exit_cause(&self) -> Option<ExitCause> {
         self.exit.as_ref().map(|e| e.cause())
-    }
-
-    pub fn poll_action(&mut self) -> Option<BoatAction> {
-        self.actions.pop_front()
-    }
-
-    /// The next instant [s] at which [`Self::handle_timeout`] has something to do (during
-    /// the exit hand-over); `None` otherwise.
-    pub fn poll_timeout(&self) -> Option<f64> {
-        self.exit.as_ref()?.poll_timeout()
-    }
-
-    /// A simulated hull's state now (before the tick that uses it), in the shared frame.
-    pub fn handle_hull_state(&mut self, state: PlanarState) {
-        self.hull = Some(state);
     }
 
     /// The deck's height above nominal [m, up] and its rate [m/s] at `now_s` (a simulated
@@ -239,10 +297,14 @@ impl BoatMission {
         }
     }
 
-    /// A fresh controller in place of the old (SITL fault `boat_restart_at_s`: the boat's
-    /// companion computer restarted).
-    pub fn replace_controller(&mut self, usv: UsvController) {
+    /// The controller and the link start afresh, as after a crash and restart of the boat's
+    /// control (the SITL's fault `boat_restart_at_s`, through its wrapper mission); what the
+    /// mission knows of the hull and the shared frame stays, and the old session's counts stay
+    /// in the report.
+    pub fn restart_control(&mut self, usv: UsvController, mut link: PeerSession) {
         self.usv = usv;
+        link.stats = self.link.stats.clone();
+        self.link = link;
     }
 
     /// The link to the drone opened a new session in place of the old: the drone daemon
@@ -258,28 +320,288 @@ impl BoatMission {
         self.handle_exit(now_s, ExitCause::PeerFinished);
     }
 
-    pub fn handle_job_result(&mut self, done: UsvJobDone) {
-        self.usv.handle_job_result(done);
-        self.transmit();
+    /// Every [`HOUSEKEEPING_PERIOD_S`]: the onboard HEARTBEAT, stream and origin requests,
+    /// and the mission timeout.
+    fn handle_housekeeping(&mut self, now_s: f64) {
+        if self.exit.is_some() {
+            return;
+        }
+        if self.plant.is_autopilot() && now_s - self.last_heartbeat_s >= HEARTBEAT_PERIOD_S {
+            self.last_heartbeat_s = now_s;
+            self.mavlink(mav::onboard_heartbeat());
+            if let Some(sys) = self.tel.system_id {
+                let slow = self
+                    .tel
+                    .position
+                    .as_ref()
+                    .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
+                if slow {
+                    self.mavlink(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
+                }
+                if self.tel.origin.is_none() {
+                    self.mavlink(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
+                }
+            }
+        }
+        if now_s > self.opts.timeout_s {
+            warn!("mission timeout after {now_s:.1} s");
+            self.handle_exit(now_s, ExitCause::MissionTimeout);
+        }
     }
 
-    pub fn handle_mavlink_error(&mut self) {
-        self.report.mavlink_parse_errors += 1;
+    /// The control period at `now_s`; `link_ready`: the link to the drone has agreed.
+    fn handle_tick(&mut self, now_s: f64, link_ready: bool) {
+        if self.exit.is_some() {
+            return;
+        }
+        let t = now_s;
+        let started_s = self.stopwatch.map(Stopwatch::now_s);
+        self.report.steps += 1;
+        let Some(own) = self.own_state(t).filter(|_| link_ready) else {
+            return;
+        };
+        let step = self.usv.step(t, &own);
+        self.command = step.command;
+        if let Some(why) = &step.report.failure {
+            warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
+        }
+        let velocity_setpoint = self.drive(t, &own);
+        if self.report.steps.is_multiple_of(20) {
+            debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
+                ax = self.command[0], ay = self.command[1], mode = ?step.report.mode, "boat control");
+        }
+        if self.opts.log_decisions {
+            // Its wall time on the driver's stopwatch (0 without one: the core reads no clock
+            // of its own).
+            let step_ms = started_s
+                .zip(self.stopwatch)
+                .map_or(0.0, |(at, clock)| (clock.now_s() - at) * 1e3);
+            let mut record = BoatDecision::of(t, own, &step, step_ms);
+            record.velocity_setpoint = velocity_setpoint;
+            self.push(Action::Log(Box::new(record)));
+        }
+        self.transmit();
+        if let Some(j) = self.usv.poll_job() {
+            self.push(Action::Solve(j));
+        }
+    }
+
+    /// The boat's state in the shared frame, if it can be known at `t`.
+    fn own_state(&mut self, t: f64) -> Option<PlanarState> {
+        if !self.plant.is_autopilot() {
+            return self.hull;
+        }
+        let fresh = self
+            .tel
+            .position
+            .filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
+        match (fresh, self.tel.origin, self.shared_origin) {
+            (Some((_, [px, py, vx, vy])), Some(own_origin), Some(shared)) => {
+                let off = shared.enu_of(&own_origin);
+                Some(PlanarState::new(px + off[0], py + off[1], vx, vy))
+            }
+            (None, ..) if self.tel.position.is_some() => {
+                self.report.stale_telemetry_steps += 1;
+                let n = self.report.stale_telemetry_steps;
+                if n == 1 || n.is_multiple_of(20) {
+                    warn!("boat telemetry stale: not commanding, not reporting");
+                }
+                None
+            }
+            _ => None, // no telemetry yet, or an origin still unknown
+        }
+    }
+
+    /// The boat autopilot's part of a step: release, the velocity target, or the requests
+    /// that put it in GUIDED. The target sent, if one was.
+    fn drive(&mut self, t: f64, own: &PlanarState) -> Option<[f64; 2]> {
+        let sys = self.tel.system_id.filter(|_| self.plant.is_autopilot())?;
+        if self.commanding && !self.tel.guided() && !self.released {
+            warn!("boat autopilot left GUIDED: releasing the boat to its pilot");
+            self.released = true;
+            self.report.released = true;
+        }
+        if self.released {
+            return None;
+        }
+        if self.tel.guided() && self.tel.armed {
+            self.commanding = true;
+            let v = self.velocity_target(own);
+            self.mavlink(mav::velocity_target(v, sys, ms(t)));
+            self.report.targets_sent += 1;
+            return Some(v);
+        }
+        if self.opts.allow_arm && t - self.last_request_s > COMMAND_REPEAT_S {
+            self.last_request_s = t;
+            if !self.tel.armed {
+                self.mavlink(mav::arm(sys, true));
+            }
+            self.request_mode(Mode::External, sys);
+        }
+        None
+    }
+
+    /// The velocity the command leads to through the autopilot's velocity loop, limited to
+    /// the boat's speed.
+    fn velocity_target(&self, own: &PlanarState) -> [f64; 2] {
+        let mut v = [0, 1].map(|a| {
+            let vel = [own.vx, own.vy][a];
+            vel + (self.command[a] - self.drag_per_s * vel) * self.velocity_tau_s
+        });
+        let speed = v[0].hypot(v[1]);
+        if speed > self.vmax_mps {
+            v = v.map(|x| x * self.vmax_mps / speed);
+        }
+        v
+    }
+
+    fn begin_exit(&mut self, now_s: f64, cause: ExitCause, link_open: bool) {
+        if self.exit.is_some() {
+            return;
+        }
+        let driving = self.plant.is_autopilot() && self.commanding && !self.released;
+        let vehicle = VehicleAtExit {
+            mode: (driving && self.tel.guided()).then_some(Mode::External),
+            armed: self.tel.armed,
+            over_deck: false,
+            height_m: None,
+        };
+        let exit = ExitHandover::new(cause, &vehicle, 0.0, self.ts_s, link_open, now_s);
+        if !exit.is_done() {
+            warn!(
+                cause = cause.name(),
+                "leaving the boat to its autopilot: HOLD"
+            );
+        }
+        self.report.exit_cause = Some(cause);
+        self.exit = Some(exit);
+        // No more steps or housekeeping: the hand-over's own timer from now on.
+        self.timers.stop(BoatTimer::Control);
+        self.timers.stop(BoatTimer::Housekeeping);
+        self.hand_over(now_s);
+    }
+
+    /// The exit hand-over's next requests due at `now_s`; then the `HandOver` timer for the
+    /// next.
+    fn hand_over(&mut self, now_s: f64) {
+        let Some(mut exit) = self.exit.take() else {
+            return;
+        };
+        while let Some(action) = exit.poll_action(now_s) {
+            let Some(sys) = self.tel.system_id else { break };
+            match action {
+                ExitAction::RequestMode(m) => self.request_mode(m, sys),
+                // GUIDED still: stop where it is.
+                ExitAction::HoldSetpoint => {
+                    self.mavlink(mav::velocity_target([0.0, 0.0], sys, ms(now_s)));
+                    self.report.targets_sent += 1;
+                }
+            }
+        }
+        let finished = exit.is_done();
+        self.exit = Some(exit);
+        if finished {
+            let report = self.exit_report();
+            match report.as_ref().map(|r| r.outcome) {
+                Some(ExitOutcome::Confirmed) => info!("the boat autopilot holds"),
+                Some(ExitOutcome::Unconfirmed) => {
+                    tracing::error!("the boat autopilot did not show HOLD")
+                }
+                _ => {}
+            }
+        }
+        match self.exit.as_ref().and_then(ExitHandover::poll_timeout) {
+            Some(at) => self.timers.set(BoatTimer::HandOver, at),
+            None => self.timers.stop(BoatTimer::HandOver),
+        }
+    }
+
+    fn exit_report(&self) -> Option<ExitReport> {
+        Some(self.exit.as_ref()?.report(&ARDUROVER))
+    }
+
+    fn transmit(&mut self) {
+        while let Some(msg) = self.usv.poll_transmit() {
+            self.actions.push_back(Queued::Peer(msg));
+        }
+    }
+
+    fn push(&mut self, action: BoatAction) {
+        self.actions.push_back(Queued::Do(action));
+    }
+
+    fn mavlink(&mut self, message: MavMessage) {
+        self.push(Action::Mavlink(message));
+    }
+
+    /// MAV_CMD_DO_SET_MODE for `mode` in ArduRover's numbers.
+    fn request_mode(&mut self, mode: Mode, sys: u8) {
+        if let Some(request) = ARDUROVER.mode_request(mode, sys) {
+            self.mavlink(request);
+        }
+    }
+}
+
+impl Mission for BoatMission {
+    type Job = UsvJob;
+    type Record = BoatDecision;
+    type Report = BoatReport;
+
+    /// The link's datagrams first (they were queued by what came before), then the queue.
+    fn poll_action(&mut self) -> Option<BoatAction> {
+        loop {
+            if let Some(datagram) = self.link.poll_transmit() {
+                return Some(Action::Datagram(datagram));
+            }
+            match self.actions.pop_front()? {
+                Queued::Do(action) => return Some(action),
+                Queued::Peer(message) => self.link.send(&message),
+            }
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<f64> {
+        self.timers.next().map(|(_, at)| at)
+    }
+
+    fn handle_timeout(&mut self, now_s: f64) {
+        match self.timers.expire(now_s) {
+            Some(BoatTimer::Control) => {
+                self.control.advance(now_s);
+                self.timers
+                    .set(BoatTimer::Control, self.control.deadline_s());
+                // A simulated hull moves on under the last command: its state now, before
+                // the step that uses it.
+                if let Plant::Hull(hull) = &mut self.plant {
+                    let reading = hull.advance(now_s, self.command);
+                    self.hull = Some(reading.state);
+                    if let Some((z, vz)) = reading.heave {
+                        self.handle_deck_height(now_s, z, vz);
+                    }
+                }
+                let ready = self.link.ready();
+                self.handle_tick(now_s, ready);
+            }
+            Some(BoatTimer::Housekeeping) => {
+                self.housekeeping.advance(now_s);
+                let next = self.housekeeping.deadline_s();
+                self.timers.set(BoatTimer::Housekeeping, next);
+                self.push(Action::FlushLogs);
+                self.link.handle_timer(link_time_us(now_s));
+                self.handle_housekeeping(now_s);
+            }
+            Some(BoatTimer::HandOver) => self.hand_over(now_s),
+            None => {}
+        }
     }
 
     /// One frame from the boat autopilot link.
-    pub fn handle_mavlink(
-        &mut self,
-        now_s: f64,
-        system_id: u32,
-        component_id: u8,
-        msg: &MavMessage,
-    ) {
+    fn handle_mavlink(&mut self, now_s: f64, system_id: u32, component_id: u8, msg: &MavMessage) {
         match self.lock.check(system_id, component_id, msg) {
             lock::Verdict::Take => {}
             lock::Verdict::Locked(id) => {
                 info!(system_id = id, "locked onto the boat autopilot");
-                self.actions.push_back(BoatAction::Target(id));
+                self.push(Action::Target(id));
             }
             lock::Verdict::Foreign => return,
             lock::Verdict::Refused(why) => {
@@ -307,7 +629,7 @@ impl BoatMission {
                     let was_done = exit.is_done();
                     exit.handle_heartbeat(now_s, Some(ARDUROVER.mode(h.custom_mode)));
                     if !was_done && exit.is_done() {
-                        self.handle_timeout(now_s);
+                        self.hand_over(now_s);
                     }
                 }
             }
@@ -337,229 +659,51 @@ impl BoatMission {
         }
     }
 
-    /// Every [`HOUSEKEEPING_PERIOD_S`]: the onboard HEARTBEAT, stream and origin requests,
-    /// and the mission timeout.
-    pub fn handle_housekeeping(&mut self, now_s: f64) {
-        if self.exit.is_some() {
-            return;
-        }
-        if self.plant == Plant::Autopilot && now_s - self.last_heartbeat_s >= HEARTBEAT_PERIOD_S {
-            self.last_heartbeat_s = now_s;
-            self.mavlink(mav::onboard_heartbeat());
-            if let Some(sys) = self.tel.system_id {
-                let slow = self
-                    .tel
-                    .position
-                    .as_ref()
-                    .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
-                if slow {
-                    self.mavlink(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
-                }
-                if self.tel.origin.is_none() {
-                    self.mavlink(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
-                }
-            }
-        }
-        if now_s > self.timeout_s {
-            warn!("mission timeout after {now_s:.1} s");
-            self.handle_exit(now_s, ExitCause::MissionTimeout);
-        }
+    fn handle_mavlink_error(&mut self) {
+        self.report.mavlink_parse_errors += 1;
     }
 
-    /// The control period at `now_s`; `link_ready`: the link to the drone has agreed.
-    pub fn handle_tick(&mut self, now_s: f64, link_ready: bool) {
-        if self.exit.is_some() {
-            return;
-        }
-        let t = now_s;
-        self.report.steps += 1;
-        let Some(own) = self.own_state(t).filter(|_| link_ready) else {
-            return;
-        };
-        let step = self.usv.step(t, &own);
-        self.command = step.command;
-        if let Some(why) = &step.report.failure {
-            warn!(t_s = t, mode = ?step.report.mode, reason = %why, "boat solve failed");
-        }
-        let velocity_setpoint = self.drive(t, &own);
-        if self.report.steps.is_multiple_of(20) {
-            debug!(t_s = t, px = own.px, py = own.py, vx = own.vx, vy = own.vy,
-                ax = self.command[0], ay = self.command[1], mode = ?step.report.mode, "boat control");
-        }
-        if self.log_decisions {
-            // Its `step_ms` is the driver's to fill in: the core reads no clock.
-            let mut record = BoatDecision::of(t, own, &step, 0.0);
-            record.velocity_setpoint = velocity_setpoint;
-            self.actions.push_back(BoatAction::Log(Box::new(record)));
-        }
-        self.transmit();
-        if let Some(j) = self.usv.poll_job() {
-            self.actions.push_back(BoatAction::Solve(j));
-        }
-    }
-
-    /// The boat's state in the shared frame, if it can be known at `t`.
-    fn own_state(&mut self, t: f64) -> Option<PlanarState> {
-        if self.plant == Plant::Hull {
-            return self.hull;
-        }
-        let fresh = self
-            .tel
-            .position
-            .filter(|(at, _)| t - at <= TELEMETRY_STALE_AFTER_S);
-        match (fresh, self.tel.origin, self.shared_origin) {
-            (Some((_, [px, py, vx, vy])), Some(own_origin), Some(shared)) => {
-                let off = shared.enu_of(&own_origin);
-                Some(PlanarState::new(px + off[0], py + off[1], vx, vy))
-            }
-            (None, ..) if self.tel.position.is_some() => {
-                self.report.stale_telemetry_steps += 1;
-                let n = self.report.stale_telemetry_steps;
-                if n == 1 || n.is_multiple_of(20) {
-                    warn!("boat telemetry stale: not commanding, not reporting");
-                }
-                None
-            }
-            _ => None, // no telemetry yet, or an origin still unknown
-        }
-    }
-
-    /// The boat autopilot's part of a step: release, the velocity target, or the requests
-    /// that put it in GUIDED. The target sent, if one was.
-    fn drive(&mut self, t: f64, own: &PlanarState) -> Option<[f64; 2]> {
-        let sys = self
-            .tel
-            .system_id
-            .filter(|_| self.plant == Plant::Autopilot)?;
-        if self.commanding && !self.tel.guided() && !self.released {
-            warn!("boat autopilot left GUIDED: releasing the boat to its pilot");
-            self.released = true;
-            self.report.released = true;
-        }
-        if self.released {
-            return None;
-        }
-        if self.tel.guided() && self.tel.armed {
-            self.commanding = true;
-            let v = self.velocity_target(own);
-            self.mavlink(mav::velocity_target(v, sys, ms(t)));
-            self.report.targets_sent += 1;
-            return Some(v);
-        }
-        if self.allow_arm && t - self.last_request_s > COMMAND_REPEAT_S {
-            self.last_request_s = t;
-            if !self.tel.armed {
-                self.mavlink(mav::arm(sys, true));
-            }
-            self.request_mode(Mode::External, sys);
-        }
-        None
-    }
-
-    /// The velocity the command leads to through the autopilot's velocity loop, limited to
-    /// the boat's speed.
-    fn velocity_target(&self, own: &PlanarState) -> [f64; 2] {
-        let mut v = [0, 1].map(|a| {
-            let vel = [own.vx, own.vy][a];
-            vel + (self.command[a] - self.drag_per_s * vel) * self.velocity_tau_s
-        });
-        let speed = v[0].hypot(v[1]);
-        if speed > self.vmax_mps {
-            v = v.map(|x| x * self.vmax_mps / speed);
-        }
-        v
-    }
-
-    /// A way out at `now_s`; the first wins.
-    pub fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
-        self.begin_exit(now_s, cause, cause != ExitCause::MavlinkClosed);
-    }
-
-    /// The boat autopilot's connection closed; `reopened`: the driver opened it again.
-    pub fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
+    fn handle_link_closed(&mut self, now_s: f64, reopened: bool) {
         self.begin_exit(now_s, ExitCause::MavlinkClosed, reopened);
     }
 
-    fn begin_exit(&mut self, now_s: f64, cause: ExitCause, link_open: bool) {
-        if self.exit.is_some() {
-            return;
+    /// The drone's plans reach the controller, its origin the shared frame, its "finished"
+    /// the exit; a new session in place of the old (the drone daemon restarted) first drops
+    /// the old session's plan.
+    fn handle_datagram(&mut self, now_s: f64, bytes: &[u8]) -> Result<(), WireError> {
+        let incoming = self.link.handle_datagram(link_time_us(now_s), bytes);
+        if self.link.take_peer_restart() {
+            self.handle_peer_restart();
         }
-        let driving = self.plant == Plant::Autopilot && self.commanding && !self.released;
-        let vehicle = VehicleAtExit {
-            mode: (driving && self.tel.guided()).then_some(Mode::External),
-            armed: self.tel.armed,
-            over_deck: false,
-            height_m: None,
-        };
-        let exit = ExitHandover::new(cause, &vehicle, 0.0, self.ts_s, link_open, now_s);
-        if !exit.is_done() {
-            warn!(
-                cause = cause.name(),
-                "leaving the boat to its autopilot: HOLD"
-            );
+        match incoming? {
+            Incoming::Control(message) => self.handle_peer(message),
+            Incoming::Finished { landed } => self.handle_finished(now_s, landed),
+            Incoming::Origin(origin) => self.handle_origin(origin),
+            Incoming::Internal => {}
         }
-        self.report.exit_cause = Some(cause);
-        self.exit = Some(exit);
-        self.handle_timeout(now_s);
+        Ok(())
     }
 
-    /// The instant [`Self::poll_timeout`] named has come.
-    pub fn handle_timeout(&mut self, now_s: f64) {
-        let Some(mut exit) = self.exit.take() else {
-            return;
-        };
-        while let Some(action) = exit.poll_action(now_s) {
-            let Some(sys) = self.tel.system_id else { break };
-            match action {
-                ExitAction::RequestMode(m) => self.request_mode(m, sys),
-                // GUIDED still: stop where it is.
-                ExitAction::HoldSetpoint => {
-                    self.mavlink(mav::velocity_target([0.0, 0.0], sys, ms(now_s)));
-                    self.report.targets_sent += 1;
-                }
-            }
-        }
-        let finished = exit.is_done();
-        self.exit = Some(exit);
-        if finished {
-            let report = self.exit_report();
-            match report.as_ref().map(|r| r.outcome) {
-                Some(ExitOutcome::Confirmed) => info!("the boat autopilot holds"),
-                Some(ExitOutcome::Unconfirmed) => {
-                    tracing::error!("the boat autopilot did not show HOLD")
-                }
-                _ => {}
-            }
-        }
+    fn handle_job_result(&mut self, done: UsvJobDone) {
+        self.usv.handle_job_result(done);
+        self.transmit();
     }
 
-    fn exit_report(&self) -> Option<ExitReport> {
-        Some(self.exit.as_ref()?.report(&ARDUROVER))
+    fn handle_exit(&mut self, now_s: f64, cause: ExitCause) {
+        self.begin_exit(now_s, cause, cause != ExitCause::MavlinkClosed);
     }
 
-    /// The report (the driver adds its link, log and signing figures).
-    pub fn into_report(mut self) -> BoatReport {
+    fn exiting(&self) -> bool {
+        self.exit.is_some()
+    }
+
+    /// The report (the driver adds its log and signing figures).
+    fn into_report(mut self) -> BoatReport {
+        self.report.link = self.link.stats.clone();
         self.report.exit = self.exit_report();
         self.report.vehicle_lock = self.lock.stats().clone();
         self.report.solver_failures = self.usv.failures();
         self.report
-    }
-
-    fn transmit(&mut self) {
-        while let Some(msg) = self.usv.poll_transmit() {
-            self.actions.push_back(BoatAction::Peer(msg));
-        }
-    }
-
-    fn mavlink(&mut self, message: MavMessage) {
-        self.actions.push_back(BoatAction::Mavlink(message));
-    }
-
-    /// MAV_CMD_DO_SET_MODE for `mode` in ArduRover's numbers.
-    fn request_mode(&mut self, mode: Mode, sys: u8) {
-        if let Some(request) = ARDUROVER.mode_request(mode, sys) {
-            self.mavlink(request);
-        }
     }
 }
 
@@ -568,5 +712,4 @@ fn ms(t_s: f64) -> u32 {
 }
 
 #[cfg(test)]
-#[path = "boat_table.rs"]
 mod table;
