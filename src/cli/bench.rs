@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Subcommand;
 
+use rendezvous_bench as bench;
 use rendezvous_core::config::Algorithm;
 
 use super::*;
@@ -169,47 +170,18 @@ enum BenchWhat {
 }
 
 pub fn bench(args: BenchArgs) -> Result<ExitCode> {
-    use rendezvous_bench as bench;
     let config = load_config(&args.config)?;
     let all = match args.algorithm {
         Some(a) => vec![a],
         None => Algorithm::ALL.to_vec(),
     };
+    let out = Output { json: args.json };
+    let one = args.algorithm.unwrap_or(Algorithm::Centralised);
     match args.what {
         BenchWhat::Flood { rate, scenario } => {
-            let scenario = scenario_or_thesis(&scenario)?;
-            let a = args.algorithm.unwrap_or(Algorithm::Centralised);
-            let r = bench::flood::flood(&config, &scenario, a, rate)?;
-            if args.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!("{a}: setpoint latency, control tick to MAVLink socket");
-                for (name, run) in [("quiet", &r.quiet), ("flooded", &r.flooded)] {
-                    let l = &run.setpoint_latency_ms;
-                    println!(
-                        "{name:<8} {:>8.0} junk/s  p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms  gap {:.1} ms  missed {}  landed {}  peer ok {} / rejected {}",
-                        run.achieved_hz,
-                        l.p50,
-                        l.p99,
-                        l.max,
-                        run.max_setpoint_gap_ms,
-                        run.missed_setpoints,
-                        run.landed,
-                        run.peer_received,
-                        run.peer_rejected
-                    );
-                }
-                println!(
-                    "flood adds {:+.3} ms at p99, {:+.3} ms at max (limit {} ms): {}",
-                    r.delay_p99_ms,
-                    r.delay_max_ms,
-                    bench::flood::MAX_DELAY_MS,
-                    if r.passed { "passed" } else { "FAILED" }
-                );
-            }
-            if !r.passed {
-                return Ok(ExitCode::from(3));
-            }
+            let r = bench::flood::flood(&config, &scenario_or_thesis(&scenario)?, one, rate)?;
+            out.print(&r)?;
+            Ok(passed(r.passed))
         }
         BenchWhat::Soak {
             duration_s,
@@ -218,142 +190,28 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             scenario,
             keep_logs,
         } => {
-            let scenario = scenario_or_thesis(&scenario)?;
             let options = bench::soak::SoakOptions {
                 duration_s,
                 warmup_s,
                 sample_s,
-                algorithms: all.clone(),
+                algorithms: all,
                 keep_logs,
             };
-            let bar = indicatif::ProgressBar::new_spinner();
-            let r = bench::soak::soak(&config, &scenario, &options, &|l| {
-                bar.set_message(format!(
-                    "landing {} ({}) {:?} at {:.0} s: RSS {} KiB, {} fds",
-                    l.index + 1,
-                    l.algorithm,
-                    l.outcome,
-                    l.end_t_s,
-                    l.rss_kb,
-                    l.fds
-                ));
-                bar.tick();
-            })?;
-            bar.finish_and_clear();
-            if args.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "{:.0} s, {} landings: {} landed, {} unsafe, {} missed setpoints, largest gap {:.1} ms, largest tick-to-socket latency {:.1} ms, {} solver failures",
-                    r.duration_s,
-                    r.landings,
-                    r.landed,
-                    r.unsafe_landings,
-                    r.missed_setpoints,
-                    r.max_setpoint_gap_ms,
-                    r.max_setpoint_latency_ms,
-                    r.solver_failures
-                );
-                println!(
-                    "memory after warm-up ({:.0} s): {} KiB, growth {} KiB (limit {}), end {} KiB, peak {} KiB",
-                    r.warmup_s,
-                    r.rss_warm_kb,
-                    r.rss_growth_kb,
-                    bench::soak::MAX_RSS_GROWTH_KB,
-                    r.rss_end_kb,
-                    r.rss_peak_kb
-                );
-                println!(
-                    "descriptors after warm-up: {}, max {}, growth {}",
-                    r.fds_warm, r.fds_max, r.fds_growth
-                );
-                println!(
-                    "machine: {} probe stalls over {:.0} ms (longest {:.1} ms), steal {}; missed setpoints during a probe stall {}, without {}",
-                    r.probe_stalls,
-                    bench::soak::PROBE_STALL_MS,
-                    r.max_probe_stall_ms,
-                    r.steal_ms
-                        .map_or("unknown".into(), |s| format!("{s:.0} ms")),
-                    r.missed_setpoints_during_probe_stalls,
-                    r.missed_setpoints_without_probe_stall
-                );
-                println!("{}", if r.passed { "passed" } else { "FAILED" });
-            }
-            if !r.passed {
-                return Ok(ExitCode::from(3));
-            }
+            let r = soak(&config, &scenario_or_thesis(&scenario)?, &options)?;
+            out.print(&r)?;
+            Ok(passed(r.passed))
         }
         BenchWhat::Horizon { runs, steps, max } => {
-            let mut results = Vec::new();
-            for &a in &all {
-                let bar = indicatif::ProgressBar::new_spinner();
-                bar.set_message(format!("{a}: searching"));
-                let r = bench::horizon(&config, a, runs, steps, max, |n, ok| {
-                    bar.set_message(format!(
-                        "{a}: N = {n} {}",
-                        if ok { "fits" } else { "too slow" }
-                    ));
-                    bar.tick();
-                })?;
-                bar.finish_and_clear();
-                results.push(r);
-            }
-            if args.json {
-                let v = if results.len() == 1 {
-                    serde_json::to_value(&results[0])?
-                } else {
-                    serde_json::json!({ "results": results })
-                };
-                println!("{v}");
-            } else {
-                println!(
-                    "algorithm    longest N  thesis N  budget   mean     median   (runs x steps)"
-                );
-                for r in &results {
-                    println!(
-                        "{:<12} {:>9}{} {:>8}  {:>5.0} ms {:>6.2} ms {:>6.2} ms ({} x {})",
-                        r.algorithm.to_string(),
-                        r.max_horizon,
-                        if r.capped { "+" } else { " " },
-                        r.thesis_max_horizon,
-                        r.budget_ms,
-                        r.mean_ms,
-                        r.median_ms,
-                        r.runs,
-                        r.steps
-                    );
-                }
-            }
+            out.print(&horizon(&config, &all, runs, steps, max)?)?;
+            Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Step {
             horizon,
             runs,
             steps,
         } => {
-            let a = args.algorithm.unwrap_or(Algorithm::Centralised);
-            let r = bench::step(&config, a, horizon, runs, steps)?;
-            if args.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "{a}, N = {horizon}, {} runs, {} steps timed",
-                    r.runs, r.drone.samples
-                );
-                println!(
-                    "drone step: median {:.3} ms, p99 {:.3} ms, max {:.3} ms (mean {:.3})",
-                    r.median_ms, r.p99_ms, r.max_ms, r.mean_ms
-                );
-                println!(
-                    "boat step:  median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
-                    r.boat.median_ms, r.boat.p99_ms, r.boat.max_ms
-                );
-                if let Some(o) = &r.outer {
-                    println!(
-                        "outer solve: median {:.3} ms, p99 {:.3} ms, max {:.3} ms ({} solves)",
-                        o.median_ms, o.p99_ms, o.max_ms, o.samples
-                    );
-                }
-            }
+            out.print(&bench::step(&config, one, horizon, runs, steps)?)?;
+            Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Landing {
             runs,
@@ -366,68 +224,19 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             let mut config = config.clone();
             config.scenario.delay_steps = (delay_s / config.ts()).round() as usize;
             let bar = progress_bar((all.len() * (runs + 1)) as u64, "landings");
-            let rows = bench::landing(&config, &all, runs, seed, &|| bar.inc(1))?;
+            let r = bench::landing(&config, &all, runs, seed, &|| bar.inc(1))?;
             bar.finish_and_clear();
-            if args.json {
-                println!("{}", serde_json::json!({ "rows": rows }));
-            } else {
-                println!(
-                    "algorithm    scenario    runs  success  mean     median   max      worst violation  touchdown: farthest  speeds             margin   thesis mean"
-                );
-                let t = |v: Option<f64>| v.map_or("    -  ".into(), |v| format!("{v:6.2} s"));
-                for r in &rows {
-                    println!(
-                        "{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:<19} {:<18} {:>+6.3}   {:.2} s",
-                        r.algorithm.to_string(),
-                        r.scenario,
-                        r.runs,
-                        100.0 * r.success_rate,
-                        t(r.mean_landing_time_s),
-                        t(r.median_landing_time_s),
-                        t(r.max_landing_time_s),
-                        r.max_safety_violation_m,
-                        r.max_touchdown_distance_m
-                            .map_or("-".into(), |d| format!("{d:.3} m")),
-                        r.touchdown_speed_range_mps
-                            .map_or("-".into(), |[a, b]| format!("{a:+.2}…{b:+.2} m/s")),
-                        r.min_touchdown_speed_margin_mps,
-                        r.thesis_mean_landing_time_s
-                    );
-                }
-            }
+            out.print(&r)?;
+            Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Delay => {
             let variants = all.len() + usize::from(all.contains(&Algorithm::Distributed));
             let n = variants * bench::delay_conditions().len();
             let bar = progress_bar(n as u64, "link conditions");
-            let rows = bench::delay(&config, &all, &|| bar.inc(1))?;
+            let r = bench::delay(&config, &all, &|| bar.inc(1))?;
             bar.finish_and_clear();
-            if args.json {
-                println!("{}", serde_json::json!({ "rows": rows }));
-            } else {
-                println!(
-                    "algorithm    exchange    delay   direction  loss   dropout   landed  time      violation  touchdown  margin     lost-link steps"
-                );
-                for r in &rows {
-                    let exchange = r.exchange.map_or("-", |e| e.name());
-                    println!(
-                        "{:<12} {:<11} {:>4.2} s {:<10} {:>4.0} %  {:<9} {:<7} {:<9} {:>7.3} m  {:<10} {:>+6.3}     {}",
-                        r.algorithm.to_string(),
-                        exchange,
-                        r.delay_s,
-                        r.direction.name(),
-                        100.0 * r.loss,
-                        r.dropout.map_or("-".into(), |(a, b)| format!("{a}-{b}")),
-                        r.landed,
-                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
-                        r.max_safety_violation_m,
-                        r.touchdown_speed_mps
-                            .map_or("-".into(), |w| format!("{w:+.2} m/s")),
-                        r.min_touchdown_speed_margin_mps,
-                        r.peer_lost_steps
-                    );
-                }
-            }
+            out.print(&r)?;
+            Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Heave {
             phases,
@@ -437,104 +246,17 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             scenario,
             omega_error,
         } => {
-            if !(omega_error.is_finite() && omega_error.abs() <= 0.5) {
-                anyhow::bail!("--omega-error {omega_error}: must be between -0.5 and 0.5");
-            }
-            if omega_error != 0.0 && scenario.is_some() {
-                anyhow::bail!("--omega-error: local simulation only, not with --scenario");
-            }
-            if phases == 0 {
-                anyhow::bail!("--phases 0: at least one heave phase");
-            }
-            if let Some(a) = amplitude_m
-                && !(a.is_finite() && (0.0..=5.0).contains(&a))
-            {
-                anyhow::bail!("--amplitude-m {a}: must be between 0 and 5 m");
-            }
-            if let Some(t) = period_s
-                && !(t.is_finite() && t > 0.0)
-            {
-                anyhow::bail!("--period-s {t}: must be positive");
-            }
-            if let Some(d) = delay_s
-                && !(d.is_finite() && (0.0..=5.0).contains(&d))
-            {
-                anyhow::bail!("--delay-s {d}: must be between 0 and 5 s");
-            }
-            let bar = progress_bar((2 * phases * all.len()) as u64, "heave landings");
-            let (rows, delay) = match &scenario {
-                None => {
-                    let mut config = config.clone();
-                    let d = delay_s.unwrap_or(0.0);
-                    config.scenario.delay_steps = (d / config.ts()).round() as usize;
-                    let (a, t) = (amplitude_m.unwrap_or(0.5), period_s.unwrap_or(8.0));
-                    (
-                        bench::heave(&config, &all, phases, a, t, omega_error, &|| bar.inc(1))?,
-                        d,
-                    )
-                }
-                Some(path) => {
-                    let mut sc = rendezvous_sitl::Scenario::load(path)?;
-                    if let Some(a) = amplitude_m {
-                        sc.boat.heave_amplitude_m = a;
-                    }
-                    if let Some(t) = period_s {
-                        sc.boat.heave_period_s = t;
-                    }
-                    if let Some(d) = delay_s {
-                        sc.link.delay_ms = 1e3 * d;
-                    }
-                    if sc.boat.heave_amplitude_m <= 0.0 || sc.boat.autopilot {
-                        anyhow::bail!(
-                            "{}: the scenario's deck does not heave (set [boat] heave_amplitude_m, built-in hull), or pass --amplitude-m",
-                            path.display()
-                        );
-                    }
-                    let d = 1e-3 * sc.link.delay_ms;
-                    (
-                        bench::heave_sitl(&config, &sc, &all, phases, &|| bar.inc(1))?,
-                        d,
-                    )
-                }
+            let heave = HeaveArgs {
+                phases,
+                amplitude_m,
+                period_s,
+                delay_s,
+                scenario,
+                omega_error,
             };
-            bar.finish_and_clear();
-            let delay_s = delay;
-            let failing = rows
-                .iter()
-                .filter(|r| r.design == bench::DeckDesign::HeaveAware && !r.within_limits)
-                .count();
-            if args.json {
-                println!(
-                    "{}",
-                    serde_json::json!({ "delay_s": delay_s, "omega_error": omega_error, "rows": rows })
-                );
-            } else {
-                println!(
-                    "algorithm    design       phase     landed  time      violation  at 0.1 m    contact     within"
-                );
-                let w = |v: Option<f64>| v.map_or("-".into(), |w| format!("{w:+.3} m/s"));
-                for r in &rows {
-                    println!(
-                        "{:<12} {:<12} {:>4.2} rad  {:<7} {:<9} {:>7.3} m  {:<11} {:<11} {}",
-                        r.algorithm.to_string(),
-                        r.design.name(),
-                        r.phase_rad,
-                        r.landed,
-                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
-                        r.max_safety_violation_m,
-                        w(r.touchdown_speed_mps),
-                        w(r.contact_speed_mps),
-                        r.within_limits
-                    );
-                }
-                println!(
-                    "{} rows; heave-aware rows outside the limits: {failing}",
-                    rows.len()
-                );
-            }
-            if failing > 0 {
-                return Ok(ExitCode::from(3));
-            }
+            let r = heave.run(&config, &all)?;
+            out.print(&r)?;
+            Ok(passed(r.failing() == 0))
         }
         BenchWhat::Course {
             weights,
@@ -550,29 +272,10 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             probe.usv.course_mps = [vx, vy];
             probe.validate()?;
             let bar = progress_bar((weights.len() * all.len()) as u64, "course landings");
-            let rows = bench::course(&config, &all, &weights, [vx, vy], &|| bar.inc(1))?;
+            let r = bench::course(&config, &all, &weights, [vx, vy], &|| bar.inc(1))?;
             bar.finish_and_clear();
-            if args.json {
-                println!("{}", serde_json::json!({ "rows": rows }));
-            } else {
-                println!(
-                    "algorithm    weight   landed  time      violation  touchdown  boat speed error (rms)  off its course"
-                );
-                for r in &rows {
-                    println!(
-                        "{:<12} {:>6.2}   {:<7} {:<9} {:>7.3} m  {:<10} {:>6.3} m/s              {:>6.2} m",
-                        r.algorithm.to_string(),
-                        r.course_weight,
-                        r.landed,
-                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
-                        r.max_safety_violation_m,
-                        r.touchdown_distance_m
-                            .map_or("-".into(), |d| format!("{d:.3} m")),
-                        r.course_speed_error_rms_mps,
-                        r.course_position_error_m
-                    );
-                }
-            }
+            out.print(&r)?;
+            Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Faults { dir } => {
             let scenarios = bench::fault_scenarios(&dir)?;
@@ -580,39 +283,185 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                 anyhow::bail!("no scenario files (*.toml) in {}", dir.display());
             }
             let bar = progress_bar((scenarios.len() * all.len()) as u64, "fault scenarios");
-            let rows = bench::faults(&config, &scenarios, &all, &|| bar.inc(1))?;
+            let r = bench::faults(&config, &scenarios, &all, &|| bar.inc(1))?;
             bar.finish_and_clear();
-            let unsafe_rows = rows
-                .iter()
-                .filter(|r| r.outcome == bench::FaultOutcome::Unsafe)
-                .count();
-            if args.json {
-                println!("{}", serde_json::json!({ "rows": rows }));
-            } else {
-                println!(
-                    "scenario                    algorithm    outcome          time      violation  touchdown      final phase  autopilot     exit"
-                );
-                for r in &rows {
-                    println!(
-                        "{:<27} {:<12} {:<16} {:<9} {:>7.3} m  {:<14} {:<12} {:<13} {}",
-                        r.scenario,
-                        r.algorithm.to_string(),
-                        serde_json::to_value(r.outcome)?.as_str().unwrap_or("?"),
-                        r.landing_time_s.map_or("-".into(), |t| format!("{t:.2} s")),
-                        r.max_safety_violation_m,
-                        r.touchdown_speed_mps
-                            .map_or("-".into(), |w| format!("{w:+.2} m/s")),
-                        r.final_phase,
-                        r.final_autopilot_mode.as_deref().unwrap_or("-"),
-                        r.exit_cause.as_deref().unwrap_or("-")
-                    );
-                }
-                println!("{} rows, {unsafe_rows} unsafe", rows.len());
-            }
-            if unsafe_rows > 0 {
-                return Ok(ExitCode::from(3));
-            }
+            out.print(&r)?;
+            Ok(passed(r.unsafe_rows() == 0))
         }
     }
-    Ok(ExitCode::SUCCESS)
+}
+
+/// Where a report goes: one JSON object on stdout, or its table.
+struct Output {
+    json: bool,
+}
+
+impl Output {
+    fn print<R: serde::Serialize + std::fmt::Display>(&self, report: &R) -> Result<()> {
+        if self.json {
+            println!("{}", serde_json::to_string(report)?);
+        } else {
+            println!("{report}");
+        }
+        Ok(())
+    }
+}
+
+/// Exit status 0 for a campaign that passed, 3 for one that did not.
+fn passed(ok: bool) -> ExitCode {
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    }
+}
+
+/// The soak, with a spinner saying where it is.
+fn soak(
+    config: &rendezvous_core::config::Config,
+    scenario: &rendezvous_sitl::Scenario,
+    options: &bench::soak::SoakOptions,
+) -> Result<bench::soak::SoakReport> {
+    let bar = indicatif::ProgressBar::new_spinner();
+    let r = bench::soak::soak(config, scenario, options, &|l| {
+        bar.set_message(format!(
+            "landing {} ({}) {:?} at {:.0} s: RSS {} KiB, {} fds",
+            l.index + 1,
+            l.algorithm,
+            l.outcome,
+            l.end_t_s,
+            l.rss_kb,
+            l.fds
+        ));
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    Ok(r)
+}
+
+/// The horizon search for each algorithm, with a spinner saying which N it tries.
+fn horizon(
+    config: &rendezvous_core::config::Config,
+    all: &[Algorithm],
+    runs: usize,
+    steps: usize,
+    max: usize,
+) -> Result<bench::HorizonReport> {
+    let mut results = Vec::new();
+    for &a in all {
+        let bar = indicatif::ProgressBar::new_spinner();
+        bar.set_message(format!("{a}: searching"));
+        let r = bench::horizon(config, a, runs, steps, max, |n, ok| {
+            bar.set_message(format!(
+                "{a}: N = {n} {}",
+                if ok { "fits" } else { "too slow" }
+            ));
+            bar.tick();
+        })?;
+        bar.finish_and_clear();
+        results.push(r);
+    }
+    Ok(bench::HorizonReport { results })
+}
+
+/// `bench heave`'s flags.
+struct HeaveArgs {
+    phases: usize,
+    amplitude_m: Option<f64>,
+    period_s: Option<f64>,
+    delay_s: Option<f64>,
+    scenario: Option<PathBuf>,
+    omega_error: f64,
+}
+
+impl HeaveArgs {
+    /// Each flag within its range, naming the one that is not.
+    fn check(&self) -> Result<()> {
+        let omega_error = self.omega_error;
+        if !(omega_error.is_finite() && omega_error.abs() <= 0.5) {
+            anyhow::bail!("--omega-error {omega_error}: must be between -0.5 and 0.5");
+        }
+        if omega_error != 0.0 && self.scenario.is_some() {
+            anyhow::bail!("--omega-error: local simulation only, not with --scenario");
+        }
+        if self.phases == 0 {
+            anyhow::bail!("--phases 0: at least one heave phase");
+        }
+        if let Some(a) = self.amplitude_m
+            && !(a.is_finite() && (0.0..=5.0).contains(&a))
+        {
+            anyhow::bail!("--amplitude-m {a}: must be between 0 and 5 m");
+        }
+        if let Some(t) = self.period_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            anyhow::bail!("--period-s {t}: must be positive");
+        }
+        if let Some(d) = self.delay_s
+            && !(d.is_finite() && (0.0..=5.0).contains(&d))
+        {
+            anyhow::bail!("--delay-s {d}: must be between 0 and 5 s");
+        }
+        Ok(())
+    }
+
+    /// The campaign, locally or (`--scenario`) in the built-in SITL.
+    fn run(
+        &self,
+        config: &rendezvous_core::config::Config,
+        all: &[Algorithm],
+    ) -> Result<bench::HeaveReport> {
+        self.check()?;
+        let bar = progress_bar((2 * self.phases * all.len()) as u64, "heave landings");
+        let progress = || bar.inc(1);
+        let (rows, delay_s) = match &self.scenario {
+            None => {
+                let mut config = config.clone();
+                let d = self.delay_s.unwrap_or(0.0);
+                config.scenario.delay_steps = (d / config.ts()).round() as usize;
+                let (a, t) = (
+                    self.amplitude_m.unwrap_or(0.5),
+                    self.period_s.unwrap_or(8.0),
+                );
+                let rows =
+                    bench::heave(&config, all, self.phases, a, t, self.omega_error, &progress)?;
+                (rows, d)
+            }
+            Some(path) => {
+                let sc = self.sea(path)?;
+                let d = 1e-3 * sc.link.delay_ms;
+                (
+                    bench::heave_sitl(config, &sc, all, self.phases, &progress)?,
+                    d,
+                )
+            }
+        };
+        bar.finish_and_clear();
+        Ok(bench::HeaveReport {
+            delay_s,
+            omega_error: self.omega_error,
+            rows,
+        })
+    }
+
+    /// The scenario at `path` with the flags laid over it; its deck must heave.
+    fn sea(&self, path: &std::path::Path) -> Result<rendezvous_sitl::Scenario> {
+        let mut sc = rendezvous_sitl::Scenario::load(path)?;
+        if let Some(a) = self.amplitude_m {
+            sc.boat.heave_amplitude_m = a;
+        }
+        if let Some(t) = self.period_s {
+            sc.boat.heave_period_s = t;
+        }
+        if let Some(d) = self.delay_s {
+            sc.link.delay_ms = 1e3 * d;
+        }
+        if sc.boat.heave_amplitude_m <= 0.0 || sc.boat.autopilot {
+            anyhow::bail!(
+                "{}: the scenario's deck does not heave (set [boat] heave_amplitude_m, built-in hull), or pass --amplitude-m",
+                path.display()
+            );
+        }
+        Ok(sc)
+    }
 }

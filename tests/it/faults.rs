@@ -10,7 +10,9 @@ fn campaign() -> Vec<FaultRow> {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/faults");
     let scenarios = bench::fault_scenarios(&dir).unwrap();
     assert!(scenarios.len() >= 16, "{} fault scenarios", scenarios.len());
-    bench::faults(&Config::default(), &scenarios, &Algorithm::ALL, &|| {}).unwrap()
+    bench::faults(&Config::default(), &scenarios, &Algorithm::ALL, &|| {})
+        .unwrap()
+        .rows
 }
 
 /// What each fault must come to, whatever the algorithm.

@@ -412,8 +412,9 @@ fn a_heaving_deck_is_met_within_the_limit_in_every_phase() {
 #[test]
 fn the_boats_course_trades_landing_time_for_staying_on_course() {
     let c = Config::default();
-    let rows =
-        rendezvous_bench::course(&c, &Algorithm::ALL, &[0.0, 1000.0], [1.0, 0.0], &|| {}).unwrap();
+    let rows = rendezvous_bench::course(&c, &Algorithm::ALL, &[0.0, 1000.0], [1.0, 0.0], &|| {})
+        .unwrap()
+        .rows;
     for a in Algorithm::ALL {
         let of = |w: f64| {
             rows.iter()

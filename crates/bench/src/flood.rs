@@ -12,6 +12,8 @@
 //! companion computer the attacker's CPU is elsewhere, but the kernel's receive work is
 //! not); the figure is therefore an upper bound of what the daemon's own handling costs.
 
+use std::fmt;
+
 use serde::Serialize;
 
 use rendezvous_core::config::{Algorithm, Config};
@@ -112,4 +114,37 @@ pub fn flood(
         delay_max_ms,
         passed,
     })
+}
+
+impl fmt::Display for FloodReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{}: setpoint latency, control tick to MAVLink socket",
+            self.algorithm
+        )?;
+        for (name, run) in [("quiet", &self.quiet), ("flooded", &self.flooded)] {
+            let l = &run.setpoint_latency_ms;
+            writeln!(
+                f,
+                "{name:<8} {:>8.0} junk/s  p50 {:.3} ms  p99 {:.3} ms  max {:.3} ms  gap {:.1} ms  missed {}  landed {}  peer ok {} / rejected {}",
+                run.achieved_hz,
+                l.p50,
+                l.p99,
+                l.max,
+                run.max_setpoint_gap_ms,
+                run.missed_setpoints,
+                run.landed,
+                run.peer_received,
+                run.peer_rejected
+            )?;
+        }
+        write!(
+            f,
+            "flood adds {:+.3} ms at p99, {:+.3} ms at max (limit {MAX_DELAY_MS} ms): {}",
+            self.delay_p99_ms,
+            self.delay_max_ms,
+            if self.passed { "passed" } else { "FAILED" }
+        )
+    }
 }

@@ -20,6 +20,7 @@
 //! running another guest: the `steal` time of `/proc/stat`, recorded too). Each gap in the
 //! setpoint stream is matched with the probe stalls that overlap it.
 
+use std::fmt;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -458,6 +459,44 @@ pub fn report(
             && fds_growth <= 0,
         runs,
         samples,
+    }
+}
+
+impl fmt::Display for SoakReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{:.0} s, {} landings: {} landed, {} unsafe, {} missed setpoints, largest gap {:.1} ms, largest tick-to-socket latency {:.1} ms, {} solver failures",
+            self.duration_s,
+            self.landings,
+            self.landed,
+            self.unsafe_landings,
+            self.missed_setpoints,
+            self.max_setpoint_gap_ms,
+            self.max_setpoint_latency_ms,
+            self.solver_failures
+        )?;
+        writeln!(
+            f,
+            "memory after warm-up ({:.0} s): {} KiB, growth {} KiB (limit {MAX_RSS_GROWTH_KB}), end {} KiB, peak {} KiB",
+            self.warmup_s, self.rss_warm_kb, self.rss_growth_kb, self.rss_end_kb, self.rss_peak_kb
+        )?;
+        writeln!(
+            f,
+            "descriptors after warm-up: {}, max {}, growth {}",
+            self.fds_warm, self.fds_max, self.fds_growth
+        )?;
+        writeln!(
+            f,
+            "machine: {} probe stalls over {PROBE_STALL_MS:.0} ms (longest {:.1} ms), steal {}; missed setpoints during a probe stall {}, without {}",
+            self.probe_stalls,
+            self.max_probe_stall_ms,
+            self.steal_ms
+                .map_or("unknown".into(), |s| format!("{s:.0} ms")),
+            self.missed_setpoints_during_probe_stalls,
+            self.missed_setpoints_without_probe_stall
+        )?;
+        write!(f, "{}", if self.passed { "passed" } else { "FAILED" })
     }
 }
 
