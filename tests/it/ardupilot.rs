@@ -6,7 +6,7 @@
 //!
 //! ArduPilot needs about 40 s before it can arm, so the flights run in parallel, a few at a
 //! time, and the whole set takes a few minutes of wall time. What each case asserts:
-//! `tests/real_sitl/mod.rs`.
+//! `tests/it/real_sitl.rs`.
 
 use crate::real_sitl;
 

@@ -331,3 +331,146 @@ fn the_cycle_finder_sees_a_loop_and_not_a_chain() {
     );
     assert!(cycles(&edges(&[("a", "b"), ("b", "c"), ("a", "c")])).is_empty());
 }
+
+/// The longest a source file may be [lines].
+const MAX_FILE_LINES: usize = 1000;
+/// The longest a function may be [lines, signature to closing brace].
+const MAX_FN_LINES: usize = 150;
+/// Functions allowed to be longer, each for a reason: (file, function, why).
+const LONG_FUNCTIONS: [(&str, &str, &str); 0] = [];
+
+/// Every function in `text` with a body: (name, first line, lines). Braces are counted
+/// outside comments, string and character literals; enough for rustfmt's layout.
+fn functions(text: &str) -> Vec<(String, usize, usize)> {
+    let bytes = text.as_bytes();
+    let line_at = |i: usize| text[..i].matches('\n').count() + 1;
+    let mut out = Vec::new();
+    let mut search = 0;
+    while let Some(found) = text[search..].find("fn ") {
+        let at = search + found;
+        search = at + 3;
+        // `fn` as a keyword at the start of an item: only `pub`, `pub(…)`, `async`, `const`,
+        // `unsafe` and whitespace before it on its line.
+        let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+        let before = text[line_start..at].trim();
+        let item = before.split_whitespace().all(|w| {
+            w == "pub" || w.starts_with("pub(") || ["async", "const", "unsafe"].contains(&w)
+        });
+        if !item {
+            continue;
+        }
+        let name: String = text[at + 3..]
+            .chars()
+            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .collect();
+        // The body opens at the first `{` outside the signature's parentheses; a `;` first
+        // is a declaration without one.
+        let mut i = at + 3;
+        let mut parens = 0i32;
+        let open = loop {
+            match bytes.get(i) {
+                None => break None,
+                Some(b'(' | b'<' | b'[') => parens += 1,
+                Some(b')' | b'>' | b']') if !text[..i].ends_with('-') => parens -= 1,
+                Some(b';') if parens <= 0 => break None,
+                Some(b'{') if parens <= 0 => break Some(i),
+                _ => {}
+            }
+            i += 1;
+        };
+        let Some(open) = open else { continue };
+        let mut depth = 0usize;
+        let mut j = open;
+        while j < bytes.len() {
+            match bytes[j] {
+                b'/' if bytes.get(j + 1) == Some(&b'/') => {
+                    j = text[j..].find('\n').map_or(bytes.len(), |k| j + k);
+                    continue;
+                }
+                b'r' if text[j..].starts_with("r#\"") || text[j..].starts_with("r\"") => {
+                    let hashes = text[j + 1..].chars().take_while(|c| *c == '#').count();
+                    let close = format!("\"{}", "#".repeat(hashes));
+                    let body = j + 2 + hashes;
+                    j = text[body..]
+                        .find(&close)
+                        .map_or(bytes.len(), |k| body + k + close.len());
+                    continue;
+                }
+                b'"' => {
+                    j += 1;
+                    while j < bytes.len() && bytes[j] != b'"' {
+                        j += if bytes[j] == b'\\' { 2 } else { 1 };
+                    }
+                }
+                // A character literal ('{', '\'', '\n'), not a lifetime.
+                b'\'' if bytes.get(j + 2) == Some(&b'\'') => j += 2,
+                b'\'' if bytes.get(j + 1) == Some(&b'\\') => {
+                    j += 2;
+                    while j < bytes.len() && bytes[j] != b'\'' {
+                        j += 1;
+                    }
+                }
+                b'{' => depth += 1,
+                b'}' => {
+                    depth -= 1;
+                    if depth == 0 {
+                        break;
+                    }
+                }
+                _ => {}
+            }
+            j += 1;
+        }
+        let first = line_at(at);
+        out.push((name, first, line_at(j.min(bytes.len() - 1)) - first + 1));
+    }
+    out
+}
+
+/// Every crate's sources, the tests' and the fuzz targets'.
+fn all_sources() -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for dir in ["src", "crates", "tests", "fuzz/fuzz_targets", "benches"] {
+        let dir = root().join(dir);
+        if dir.exists() {
+            files.extend(sources(&dir));
+        }
+    }
+    files
+}
+
+#[test]
+fn no_source_file_or_function_is_longer_than_a_reader_holds() {
+    let mut found = Vec::new();
+    for path in all_sources() {
+        let text = std::fs::read_to_string(&path).expect("a source file");
+        let rel = path.strip_prefix(root()).expect("under the root");
+        let lines = text.lines().count();
+        if lines > MAX_FILE_LINES {
+            found.push(format!("{}: {lines} lines", rel.display()));
+        }
+        for (name, line, n) in functions(&text) {
+            let allowed = LONG_FUNCTIONS
+                .iter()
+                .any(|(f, n, _)| rel == Path::new(f) && *n == name);
+            if n > MAX_FN_LINES && !allowed {
+                found.push(format!("{}:{line}: fn {name}: {n} lines", rel.display()));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "longer than {MAX_FILE_LINES} lines a file or {MAX_FN_LINES} a function:\n{}",
+        found.join("\n")
+    );
+}
+
+/// The measure sees a function's whole body, and not a brace in a string or a character.
+#[test]
+fn the_function_measure_counts_bodies_not_braces_in_literals() {
+    let text = "fn a() {\n    let s = \"}\";\n    let c = '}';\n    // }\n    if x {\n    }\n}\n\npub(crate) fn b<'a>(x: &'a str) -> Vec<u8>\nwhere\n    u8: Copy,\n{\n    vec![]\n}\n\nfn decl();\n";
+    assert_eq!(
+        functions(text),
+        vec![("a".to_string(), 1, 7), ("b".to_string(), 9, 6)]
+    );
+}

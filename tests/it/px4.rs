@@ -7,7 +7,7 @@
 //! Every case starts on the ground: the drone daemon takes off itself (`--allow-arm`:
 //! OFFBOARD, arm, level climb), so each is also the take-off case. The boat is the boat
 //! daemon's simulated hull (SIH simulates one vehicle, and no wind). What each case
-//! asserts: `tests/real_sitl/mod.rs`.
+//! asserts: `tests/it/real_sitl.rs`.
 
 use crate::real_sitl;
 

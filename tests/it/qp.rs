@@ -15,7 +15,7 @@ use rendezvous_core::qp::vertical::VerticalQp;
 use rendezvous_core::qp::{Qp, QpError, QpSettings, SolveStatus};
 
 /// These tests check the sparse formulation itself, so they run it on clarabel
-/// (`tests/riccati.rs` checks the structured solver against it).
+/// (`tests/it/riccati.rs` checks the structured solver against it).
 fn params() -> ControlParams {
     let mut config = Config::default();
     config.mpc.solver = rendezvous_core::qp::SolverKind::Clarabel;

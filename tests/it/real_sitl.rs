@@ -1,5 +1,5 @@
 //! Flights against a real autopilot's SITL (`rendezvous sitl --ardupilot DIR` or `--px4 DIR`),
-//! flown as a user would run them, shared by `tests/ardupilot.rs` and `tests/px4.rs`.
+//! flown as a user would run them, shared by `tests/it/ardupilot.rs` and `tests/it/px4.rs`.
 //!
 //! Each flight starts the vehicles as child processes (each its own SITL instance), the
 //! drone on the ground: the drone daemon takes off itself (`--allow-arm`), flies the MPC and

@@ -3,7 +3,7 @@
 //! intruder that, on an unsigned link, drives the drone into the unsafe region; key files
 //! with loose permissions or a bad format are refused by name; the boat's link to its
 //! (simulated ArduRover) autopilot is signed both ways too. pymavlink's view of our
-//! signatures is in tests/interop.rs (part 3).
+//! signatures is in tests/it/interop.rs (part 3).
 
 use std::process::Command;
 use std::time::Duration;

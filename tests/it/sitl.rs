@@ -1,7 +1,7 @@
 //! End-to-end SITL landings over real loopback sockets: the simulated autopilot (MAVLink
 //! over UDP, nonlinear rigid-body drone), the boat daemon and the drone daemon, on the
 //! shared simulated clock (`Clock::Sim`): results do not depend on the machine's load, so
-//! these tests run in parallel. The stream's timing in real time is `tests/sitl_realtime.rs`.
+//! these tests run in parallel. The stream's timing in real time is `tests/it/sitl_realtime.rs`.
 
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlSummary};
@@ -72,7 +72,7 @@ fn assert_good(s: &SitlSummary, what: &str) {
         "{what}: deck contact at {contact:.3} m/s, limit {limit}"
     );
     // Real time on a shared machine: a solve can hit its wall-time limit now and then; each
-    // such step follows the previous plan (tested in tests/control.rs). Rare, not zero.
+    // such step follows the previous plan (tested in tests/it/control.rs). Rare, not zero.
     assert!(
         s.solver_failures * 100 <= s.drone.steps.max(1),
         "{what}: {} solver failures in {} steps",

@@ -4,7 +4,7 @@
 //! (`rendezvous_daemon::logs::sink`), complete, nothing dropped.
 //!
 //! A test binary of its own, so that cargo runs it alone, not beside the simulated-clock
-//! flights of `tests/sitl.rs` that keep both cores busy.
+//! flights of `tests/it/sitl.rs` that keep both cores busy.
 
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};

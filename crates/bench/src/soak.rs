@@ -22,6 +22,7 @@
 
 use std::fmt;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -268,28 +269,7 @@ pub fn soak(
     let scratch = std::env::temp_dir().join(format!("rendezvous-soak-{}", std::process::id()));
     let log_root = options.keep_logs.clone().unwrap_or_else(|| scratch.clone());
     std::fs::create_dir_all(&log_root)?;
-
-    let samples = Arc::new(Mutex::new(Vec::new()));
-    let landings_done = Arc::new(std::sync::atomic::AtomicUsize::new(0));
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let sampler = {
-        let (samples, done, stop) = (samples.clone(), landings_done.clone(), stop.clone());
-        let period = Duration::from_secs_f64(options.sample_s.max(0.1));
-        std::thread::spawn(move || {
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                if let (Some((rss_kb, fds)), Ok(mut s)) = (process_usage(), samples.lock()) {
-                    s.push(SoakSample {
-                        t_s: start.elapsed().as_secs_f64(),
-                        rss_kb,
-                        fds,
-                        landings: done.load(std::sync::atomic::Ordering::Relaxed),
-                    });
-                }
-                std::thread::sleep(period);
-            }
-        })
-    };
-
+    let sampler = Sampler::start(start, options.sample_s);
     let probe = Probe::start()?;
     let steal_start = steal_ms();
     // One runtime for the whole soak, as a daemon has one for its whole life.
@@ -318,34 +298,9 @@ pub fn soak(
             {
                 std::fs::remove_dir_all(dir)?;
             }
-            let ended = Instant::now();
             let steal = steal_ms().zip(steal_before).map_or(0.0, |(b, a)| b - a);
-            let slack = Duration::from_millis(5);
-            let setpoint_gaps = s
-                .setpoint_gaps
-                .iter()
-                .map(|g| {
-                    let probe_stall_ms = s.autopilot_started.map_or(0.0, |t0| {
-                        let end = t0 + Duration::from_secs_f64(g.at_s);
-                        let from = end
-                            .checked_sub(Duration::from_secs_f64(g.gap_ms * 1e-3) + slack)
-                            .unwrap_or(began);
-                        probe
-                            .between(from, end + slack)
-                            .iter()
-                            .map(|st| st.late_ms)
-                            .fold(0.0, f64::max)
-                    });
-                    SoakGap {
-                        at_s: g.at_s,
-                        gap_ms: g.gap_ms,
-                        missed: g.missed,
-                        probe_stall_ms,
-                    }
-                })
-                .collect();
-            let stalls = probe.between(began, ended);
-            landings_done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let stalls = probe.between(began, Instant::now());
+            sampler.landed();
             let (rss_kb, fds) = process_usage().unwrap_or((0, 0));
             let run = SoakLanding {
                 index,
@@ -357,7 +312,7 @@ pub fn soak(
                 missed_setpoints: s.missed_setpoints,
                 setpoint_latency_ms: s.drone.setpoint_latency_ms,
                 solver_failures: s.solver_failures,
-                setpoint_gaps,
+                setpoint_gaps: gaps_with_stalls(&s, &probe, began),
                 probe_stalls: stalls.len(),
                 max_probe_stall_ms: stalls.iter().map(|st| st.late_ms).fold(0.0, f64::max),
                 steal_ms: steal,
@@ -370,13 +325,11 @@ pub fn soak(
         }
         Ok(())
     })();
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let _ = sampler.join();
+    let samples = sampler.stop();
     if options.keep_logs.is_none() {
         let _ = std::fs::remove_dir_all(&scratch);
     }
     result?;
-    let samples = samples.lock().map(|s| s.clone()).unwrap_or_default();
     let stalls = probe.all();
     drop(probe);
     let mut r = report(options, start.elapsed().as_secs_f64(), runs, samples);
@@ -384,6 +337,84 @@ pub fn soak(
     r.max_probe_stall_ms = stalls.iter().map(|st| st.late_ms).fold(0.0, f64::max);
     r.steal_ms = steal_ms().zip(steal_start).map(|(b, a)| b - a);
     Ok(r)
+}
+
+/// The landing's setpoint gaps, each with the longest probe stall that overlapped it (the
+/// machine holding the core), 5 ms of slack either side.
+fn gaps_with_stalls(s: &sitl::SitlSummary, probe: &Probe, began: Instant) -> Vec<SoakGap> {
+    let slack = Duration::from_millis(5);
+    s.setpoint_gaps
+        .iter()
+        .map(|g| {
+            let probe_stall_ms = s.autopilot_started.map_or(0.0, |t0| {
+                let end = t0 + Duration::from_secs_f64(g.at_s);
+                let from = end
+                    .checked_sub(Duration::from_secs_f64(g.gap_ms * 1e-3) + slack)
+                    .unwrap_or(began);
+                probe
+                    .between(from, end + slack)
+                    .iter()
+                    .map(|st| st.late_ms)
+                    .fold(0.0, f64::max)
+            });
+            SoakGap {
+                at_s: g.at_s,
+                gap_ms: g.gap_ms,
+                missed: g.missed,
+                probe_stall_ms,
+            }
+        })
+        .collect()
+}
+
+/// The background sampler of the process's memory and descriptors.
+struct Sampler {
+    samples: Arc<Mutex<Vec<SoakSample>>>,
+    landings_done: Arc<AtomicUsize>,
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Sampler {
+    /// Samples every `period_s` (at least 0.1 s), times from `start`.
+    fn start(start: Instant, period_s: f64) -> Self {
+        let samples = Arc::new(Mutex::new(Vec::new()));
+        let landings_done = Arc::new(AtomicUsize::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s, done, halt) = (samples.clone(), landings_done.clone(), stop.clone());
+        let period = Duration::from_secs_f64(period_s.max(0.1));
+        let thread = std::thread::spawn(move || {
+            while !halt.load(Ordering::Relaxed) {
+                if let (Some((rss_kb, fds)), Ok(mut s)) = (process_usage(), s.lock()) {
+                    s.push(SoakSample {
+                        t_s: start.elapsed().as_secs_f64(),
+                        rss_kb,
+                        fds,
+                        landings: done.load(Ordering::Relaxed),
+                    });
+                }
+                std::thread::sleep(period);
+            }
+        });
+        Self {
+            samples,
+            landings_done,
+            stop,
+            thread,
+        }
+    }
+
+    /// One more landing done (the samples say how many were done by then).
+    fn landed(&self) {
+        self.landings_done.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Stops the thread: every sample taken.
+    fn stop(self) -> Vec<SoakSample> {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.thread.join();
+        self.samples.lock().map(|s| s.clone()).unwrap_or_default()
+    }
 }
 
 /// The soak's figures from its landings and samples.

@@ -14,8 +14,11 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use mavlink::dialects::ardupilotmega::MavMessage;
+
 use crate::review::FlightLogs;
 use rendezvous_core::config::Config;
+use rendezvous_core::mission::record::DroneDecision;
 use rendezvous_core::safety::SafetyGeometry;
 
 const WIDE: (u32, u32) = (1100, 620);
@@ -77,117 +80,169 @@ const BOAT: RGBColor = RGBColor(214, 39, 40);
 const LIMIT: RGBColor = RGBColor(90, 90, 90);
 const ACCENT: RGBColor = RGBColor(255, 127, 14);
 
-/// Builds the figures the logs allow.
-fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
-    let geometry = SafetyGeometry::new(config);
-    let mut out = Vec::new();
-    let drone = &logs.drone;
-    let with_own: Vec<_> = drone.iter().filter_map(|d| d.own.map(|o| (d, o))).collect();
-    let records = logs.tlog.as_ref().map_or(&[][..], |t| &t.records[..]);
-    let t0 = records.first().map_or(0, |r| r.unix_us);
-    let secs = |us: u64| us.saturating_sub(t0) as f64 * 1e-6;
+/// What the figures are drawn from: the decision records (with the drone's own state where
+/// it had one), the `.tlog`'s frames and its clock.
+struct Sources<'a> {
+    logs: &'a FlightLogs,
+    config: &'a Config,
+    geometry: SafetyGeometry,
+    with_own: Vec<(
+        &'a DroneDecision,
+        rendezvous_core::mission::record::DroneState,
+    )>,
+    records: &'a [crate::tlog::TlogRecord],
+    t0_us: u64,
+}
 
-    // Altitude with the safety envelope.
-    if !with_own.is_empty() {
-        let h: Vec<_> = with_own.iter().map(|(d, o)| (d.t_s, o.h)).collect();
-        // A heaving deck: the heights are above its mean, the cone rides on the deck.
-        let deck_z =
-            |d: &rendezvous_core::mission::record::DroneDecision| d.deck_z_m.unwrap_or(0.0);
-        let deck: Vec<_> = with_own
-            .iter()
-            .filter_map(|(d, _)| d.deck_z_m.map(|z| (d.t_s, z)))
-            .collect();
-        let heaves = deck.iter().any(|(_, z)| z.abs() > 1e-3);
-        let envelope: Vec<_> = with_own
-            .iter()
-            .filter_map(|(d, _)| {
-                d.distance_m
-                    .map(|dist| (d.t_s, geometry.min_height(dist).max(0.0) + deck_z(d)))
-            })
-            .collect();
-        let t_end = h.last().map_or(0.0, |p| p.0);
-        let t_start = h.first().map_or(0.0, |p| p.0);
-        out.push(Figure::Panels {
-            stem: "altitude",
-            title: "Height above the deck".into(),
-            size: WIDE,
-            panels: vec![Panel {
-                title: String::new(),
-                x_label: "time [s]",
-                y_label: if heaves {
-                    "height above the deck's mean [m]"
-                } else {
-                    "height above deck [m]"
-                },
-                series: vec![
-                    series("drone height h", h, DRONE, Style::Line),
-                    series(
-                        "lowest safe height h_min(d) at the current distance",
-                        envelope,
-                        BOAT,
-                        Style::Dashed,
-                    ),
-                    series(
-                        "safe height hs",
-                        vec![(t_start, config.safety.hs_m), (t_end, config.safety.hs_m)],
-                        LIMIT,
-                        Style::Dashed,
-                    ),
-                ]
-                .into_iter()
-                .chain(heaves.then(|| {
-                    series(
-                        "deck height (the boat's heave estimate, predicted)",
-                        deck.clone(),
-                        ACCENT,
-                        Style::Line,
-                    )
-                }))
+impl<'a> Sources<'a> {
+    fn new(logs: &'a FlightLogs, config: &'a Config) -> Self {
+        let records = logs.tlog.as_ref().map_or(&[][..], |t| &t.records[..]);
+        Self {
+            logs,
+            config,
+            geometry: SafetyGeometry::new(config),
+            with_own: logs
+                .drone
+                .iter()
+                .filter_map(|d| d.own.map(|o| (d, o)))
                 .collect(),
-                equal: false,
-            }],
-        });
-    } else {
-        let alt: Vec<_> = records
-            .iter()
-            .filter_map(|r| match &r.message {
-                mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) => {
-                    Some((secs(r.unix_us), -f64::from(p.z)))
-                }
-                _ => None,
-            })
-            .collect();
-        if !alt.is_empty() {
-            out.push(Figure::Panels {
-                stem: "altitude",
-                title: "Altitude (LOCAL_POSITION_NED, above the EKF origin)".into(),
-                size: WIDE,
-                panels: vec![Panel {
-                    title: String::new(),
-                    x_label: "time [s]",
-                    y_label: "altitude [m]",
-                    series: vec![series("drone −z", alt, DRONE, Style::Line)],
-                    equal: false,
-                }],
-            });
+            records,
+            t0_us: records.first().map_or(0, |r| r.unix_us),
         }
     }
 
-    // Top view.
-    let drone_track: Vec<_> = if with_own.is_empty() {
-        records
+    /// A `.tlog` time as seconds since its first frame.
+    fn secs(&self, us: u64) -> f64 {
+        us.saturating_sub(self.t0_us) as f64 * 1e-6
+    }
+}
+
+/// Builds the figures the logs allow.
+fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
+    let src = Sources::new(logs, config);
+    [
+        altitude(&src),
+        top_view(&src),
+        setpoints(&src),
+        distance_age(&src),
+        step_times(&src),
+    ]
+    .into_iter()
+    .flatten()
+    .collect()
+}
+
+/// Height above the deck with the safety envelope (or, without decision records, the
+/// `.tlog`'s altitude).
+fn altitude(src: &Sources<'_>) -> Option<Figure> {
+    if src.with_own.is_empty() {
+        return tlog_altitude(src);
+    }
+    let (config, geometry) = (src.config, &src.geometry);
+    let h: Vec<_> = src.with_own.iter().map(|(d, o)| (d.t_s, o.h)).collect();
+    // A heaving deck: the heights are above its mean, the cone rides on the deck.
+    let deck: Vec<_> = src
+        .with_own
+        .iter()
+        .filter_map(|(d, _)| d.deck_z_m.map(|z| (d.t_s, z)))
+        .collect();
+    let heaves = deck.iter().any(|(_, z)| z.abs() > 1e-3);
+    let envelope: Vec<_> = src
+        .with_own
+        .iter()
+        .filter_map(|(d, _)| {
+            d.distance_m.map(|dist| {
+                let cone = geometry.min_height(dist).max(0.0);
+                (d.t_s, cone + d.deck_z_m.unwrap_or(0.0))
+            })
+        })
+        .collect();
+    let t_end = h.last().map_or(0.0, |p| p.0);
+    let t_start = h.first().map_or(0.0, |p| p.0);
+    let hs = config.safety.hs_m;
+    let mut lines = vec![
+        series("drone height h", h, DRONE, Style::Line),
+        series(
+            "lowest safe height h_min(d) at the current distance",
+            envelope,
+            BOAT,
+            Style::Dashed,
+        ),
+        series(
+            "safe height hs",
+            vec![(t_start, hs), (t_end, hs)],
+            LIMIT,
+            Style::Dashed,
+        ),
+    ];
+    if heaves {
+        lines.push(series(
+            "deck height (the boat's heave estimate, predicted)",
+            deck,
+            ACCENT,
+            Style::Line,
+        ));
+    }
+    Some(Figure::Panels {
+        stem: "altitude",
+        title: "Height above the deck".into(),
+        size: WIDE,
+        panels: vec![Panel {
+            title: String::new(),
+            x_label: "time [s]",
+            y_label: if heaves {
+                "height above the deck's mean [m]"
+            } else {
+                "height above deck [m]"
+            },
+            series: lines,
+            equal: false,
+        }],
+    })
+}
+
+/// The altitude of the `.tlog`'s LOCAL_POSITION_NED, when there are no decision records.
+fn tlog_altitude(src: &Sources<'_>) -> Option<Figure> {
+    let alt: Vec<_> = src
+        .records
+        .iter()
+        .filter_map(|r| match &r.message {
+            MavMessage::LOCAL_POSITION_NED(p) => Some((src.secs(r.unix_us), -f64::from(p.z))),
+            _ => None,
+        })
+        .collect();
+    if alt.is_empty() {
+        return None;
+    }
+    Some(Figure::Panels {
+        stem: "altitude",
+        title: "Altitude (LOCAL_POSITION_NED, above the EKF origin)".into(),
+        size: WIDE,
+        panels: vec![Panel {
+            title: String::new(),
+            x_label: "time [s]",
+            y_label: "altitude [m]",
+            series: vec![series("drone −z", alt, DRONE, Style::Line)],
+            equal: false,
+        }],
+    })
+}
+
+/// Both tracks from above.
+fn top_view(src: &Sources<'_>) -> Option<Figure> {
+    let drone = &src.logs.drone;
+    let drone_track: Vec<_> = if src.with_own.is_empty() {
+        src.records
             .iter()
             .filter_map(|r| match &r.message {
-                mavlink::dialects::ardupilotmega::MavMessage::LOCAL_POSITION_NED(p) => {
-                    Some((f64::from(p.y), f64::from(p.x)))
-                }
+                MavMessage::LOCAL_POSITION_NED(p) => Some((f64::from(p.y), f64::from(p.x))),
                 _ => None,
             })
             .collect()
     } else {
-        with_own.iter().map(|(_, o)| (o.px, o.py)).collect()
+        src.with_own.iter().map(|(_, o)| (o.px, o.py)).collect()
     };
-    let boat_track: Vec<_> = if logs.boat.is_empty() {
+    let boat_track: Vec<_> = if src.logs.boat.is_empty() {
         drone
             .iter()
             .filter_map(|d| d.boat.map(|b| (b.px, b.py)))
@@ -195,41 +250,43 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
     } else {
         // Up to the drone's last step (the boat runs on until the drone says it is done).
         let end = drone.last().map_or(f64::INFINITY, |d| d.t_s);
-        logs.boat
+        src.logs
+            .boat
             .iter()
             .filter(|b| b.t_s <= end)
             .map(|b| (b.own.px, b.own.py))
             .collect()
     };
-    if !drone_track.is_empty() {
-        let mut s = vec![series("drone", drone_track.clone(), DRONE, Style::Line)];
-        if !boat_track.is_empty() {
-            s.push(series("boat", boat_track.clone(), BOAT, Style::Line));
-        }
-        let mut ends = vec![drone_track[0], *drone_track.last().expect("non-empty")];
-        if let (Some(a), Some(b)) = (boat_track.first(), boat_track.last()) {
-            ends.extend([*a, *b]);
-        }
-        s.push(series("start and end points", ends, LIMIT, Style::Dots));
-        out.push(Figure::Panels {
-            stem: "top_view",
-            title: "Tracks seen from above".into(),
-            size: SQUARE,
-            panels: vec![Panel {
-                title: String::new(),
-                x_label: "east [m]",
-                y_label: "north [m]",
-                series: s,
-                equal: true,
-            }],
-        });
+    let (&first, &last) = (drone_track.first()?, drone_track.last()?);
+    let mut s = vec![series("drone", drone_track, DRONE, Style::Line)];
+    let mut ends = vec![first, last];
+    if let (Some(a), Some(b)) = (boat_track.first(), boat_track.last()) {
+        ends.extend([*a, *b]);
     }
+    if !boat_track.is_empty() {
+        s.push(series("boat", boat_track, BOAT, Style::Line));
+    }
+    s.push(series("start and end points", ends, LIMIT, Style::Dots));
+    Some(Figure::Panels {
+        stem: "top_view",
+        title: "Tracks seen from above".into(),
+        size: SQUARE,
+        panels: vec![Panel {
+            title: String::new(),
+            x_label: "east [m]",
+            y_label: "north [m]",
+            series: s,
+            equal: true,
+        }],
+    })
+}
 
-    // Setpoints: tilt and thrust.
+/// Tilt and thrust of the setpoints sent: from the `.tlog`, else from the decision records.
+fn setpoints(src: &Sources<'_>) -> Option<Figure> {
     let mut tilt = Vec::new();
     let mut thrust = Vec::new();
-    for r in records {
-        if let mavlink::dialects::ardupilotmega::MavMessage::SET_ATTITUDE_TARGET(s) = &r.message {
+    for r in src.records {
+        if let MavMessage::SET_ATTITUDE_TARGET(s) = &r.message {
             let [w, x, y, z] = s.q.map(f64::from);
             let n2 = w * w + x * x + y * y + z * z;
             let c = if n2 > 0.0 {
@@ -237,12 +294,12 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
             } else {
                 1.0
             };
-            tilt.push((secs(r.unix_us), c.clamp(-1.0, 1.0).acos().to_degrees()));
-            thrust.push((secs(r.unix_us), f64::from(s.thrust)));
+            tilt.push((src.secs(r.unix_us), c.clamp(-1.0, 1.0).acos().to_degrees()));
+            thrust.push((src.secs(r.unix_us), f64::from(s.thrust)));
         }
     }
     if tilt.is_empty() {
-        for d in drone {
+        for d in &src.logs.drone {
             if let Some(s) = d.setpoint {
                 let c = (s.roll_rad.cos() * s.pitch_rad.cos()).clamp(-1.0, 1.0);
                 tilt.push((d.t_s, c.acos().to_degrees()));
@@ -250,43 +307,42 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
             }
         }
     }
-    if !tilt.is_empty() {
-        let (t0, t1) = (tilt[0].0, tilt[tilt.len() - 1].0);
-        out.push(Figure::Panels {
-            stem: "setpoints",
-            title: "Attitude setpoints sent (SET_ATTITUDE_TARGET)".into(),
-            size: (1100, 820),
-            panels: vec![
-                Panel {
-                    title: "tilt".into(),
-                    x_label: "time [s]",
-                    y_label: "tilt [deg]",
-                    series: vec![
-                        series("tilt of the setpoint", tilt, DRONE, Style::Line),
-                        series(
-                            "tilt limit",
-                            vec![
-                                (t0, config.uav.tilt_limit_deg),
-                                (t1, config.uav.tilt_limit_deg),
-                            ],
-                            LIMIT,
-                            Style::Dashed,
-                        ),
-                    ],
-                    equal: false,
-                },
-                Panel {
-                    title: "thrust".into(),
-                    x_label: "time [s]",
-                    y_label: "thrust [0..1]",
-                    series: vec![series("thrust field", thrust, ACCENT, Style::Line)],
-                    equal: false,
-                },
-            ],
-        });
-    }
+    let (t0, t1) = (tilt.first()?.0, tilt.last()?.0);
+    let limit = src.config.uav.tilt_limit_deg;
+    Some(Figure::Panels {
+        stem: "setpoints",
+        title: "Attitude setpoints sent (SET_ATTITUDE_TARGET)".into(),
+        size: (1100, 820),
+        panels: vec![
+            Panel {
+                title: "tilt".into(),
+                x_label: "time [s]",
+                y_label: "tilt [deg]",
+                series: vec![
+                    series("tilt of the setpoint", tilt, DRONE, Style::Line),
+                    series(
+                        "tilt limit",
+                        vec![(t0, limit), (t1, limit)],
+                        LIMIT,
+                        Style::Dashed,
+                    ),
+                ],
+                equal: false,
+            },
+            Panel {
+                title: "thrust".into(),
+                x_label: "time [s]",
+                y_label: "thrust [0..1]",
+                series: vec![series("thrust field", thrust, ACCENT, Style::Line)],
+                equal: false,
+            },
+        ],
+    })
+}
 
-    // Distance and peer data age.
+/// The distance to the boat and the age of its data.
+fn distance_age(src: &Sources<'_>) -> Option<Figure> {
+    let drone = &src.logs.drone;
     let distance: Vec<_> = drone
         .iter()
         .filter_map(|d| d.distance_m.map(|x| (d.t_s, x)))
@@ -295,68 +351,68 @@ fn figures(logs: &FlightLogs, config: &Config) -> Vec<Figure> {
         .iter()
         .filter_map(|d| d.peer_age_steps.map(|a| (d.t_s, a as f64)))
         .collect();
-    if !distance.is_empty() || !age.is_empty() {
-        out.push(Figure::Panels {
-            stem: "distance_age",
-            title: "Distance to the boat and age of the boat's data".into(),
-            size: (1100, 820),
-            panels: vec![
-                Panel {
-                    title: "horizontal distance".into(),
-                    x_label: "time [s]",
-                    y_label: "distance [m]",
-                    series: vec![
-                        series("drone–boat distance d", distance, DRONE, Style::Line),
-                        series(
-                            "landing zone ds",
-                            drone
-                                .first()
-                                .zip(drone.last())
-                                .map(|(a, b)| {
-                                    vec![(a.t_s, config.safety.ds_m), (b.t_s, config.safety.ds_m)]
-                                })
-                                .unwrap_or_default(),
-                            LIMIT,
-                            Style::Dashed,
-                        ),
-                    ],
-                    equal: false,
-                },
-                Panel {
-                    title: "boat data age".into(),
-                    x_label: "time [s]",
-                    y_label: "age l [steps]",
-                    series: vec![series(
-                        "age of the boat plan/state used",
-                        age,
-                        BOAT,
-                        Style::Dots,
-                    )],
-                    equal: false,
-                },
-            ],
-        });
+    if distance.is_empty() && age.is_empty() {
+        return None;
     }
+    let ds = src.config.safety.ds_m;
+    let zone = drone
+        .first()
+        .zip(drone.last())
+        .map(|(a, b)| vec![(a.t_s, ds), (b.t_s, ds)])
+        .unwrap_or_default();
+    Some(Figure::Panels {
+        stem: "distance_age",
+        title: "Distance to the boat and age of the boat's data".into(),
+        size: (1100, 820),
+        panels: vec![
+            Panel {
+                title: "horizontal distance".into(),
+                x_label: "time [s]",
+                y_label: "distance [m]",
+                series: vec![
+                    series("drone–boat distance d", distance, DRONE, Style::Line),
+                    series("landing zone ds", zone, LIMIT, Style::Dashed),
+                ],
+                equal: false,
+            },
+            Panel {
+                title: "boat data age".into(),
+                x_label: "time [s]",
+                y_label: "age l [steps]",
+                series: vec![series(
+                    "age of the boat plan/state used",
+                    age,
+                    BOAT,
+                    Style::Dots,
+                )],
+                equal: false,
+            },
+        ],
+    })
+}
 
-    // Step-time histogram.
-    let steps: Vec<f64> = drone
+/// The histogram of the drone's control-step times.
+fn step_times(src: &Sources<'_>) -> Option<Figure> {
+    let steps: Vec<f64> = src
+        .logs
+        .drone
         .iter()
         .filter(|d| d.setpoint.is_some() && d.step_ms > 0.0)
         .map(|d| d.step_ms)
         .collect();
-    if !steps.is_empty() {
-        let p = crate::review::Percentiles::of(&steps);
-        out.push(Figure::Histogram {
-            stem: "solve_time",
-            title: format!(
-                "Drone control-step time (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
-                p.p50, p.p99, p.max
-            ),
-            x_label: "step time [ms]",
-            values: steps,
-        });
+    if steps.is_empty() {
+        return None;
     }
-    out
+    let p = crate::review::Percentiles::of(&steps);
+    Some(Figure::Histogram {
+        stem: "solve_time",
+        title: format!(
+            "Drone control-step time (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
+            p.p50, p.p99, p.max
+        ),
+        x_label: "step time [ms]",
+        values: steps,
+    })
 }
 
 /// Writes every figure the logs allow into `dir` as PNG and SVG; returns the files written

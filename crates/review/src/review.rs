@@ -297,130 +297,9 @@ impl Verdict {
 pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
     let records: &[TlogRecord] = logs.tlog.as_ref().map_or(&[], |t| &t.records);
     let t0 = records.first().map_or(0, |r| r.unix_us);
-    let secs = |us: u64| us.saturating_sub(t0) as f64 * 1e-6;
-    let tilt_limit = config.uav.tilt_limit_deg;
-
-    // The setpoint stream.
-    let mut arrivals = Vec::new();
-    let mut masks: BTreeMap<u8, usize> = BTreeMap::new();
-    let (mut qerr, mut tilts, mut thrusts) = (0.0f64, Vec::new(), Vec::new());
-    for r in records {
-        if let MavMessage::SET_ATTITUDE_TARGET(s) = &r.message {
-            arrivals.push(secs(r.unix_us));
-            *masks.entry(s.type_mask.bits()).or_default() += 1;
-            let [w, x, y, z] = s.q.map(f64::from);
-            let norm = (w * w + x * x + y * y + z * z).sqrt();
-            qerr = qerr.max((norm - 1.0).abs());
-            let cos_tilt = if norm > 0.0 {
-                1.0 - 2.0 * (x * x + y * y) / (norm * norm)
-            } else {
-                1.0
-            };
-            tilts.push(cos_tilt.clamp(-1.0, 1.0).acos().to_degrees());
-            thrusts.push(f64::from(s.thrust));
-        }
-    }
-    let intervals: Vec<f64> = arrivals.windows(2).map(|w| (w[1] - w[0]) * 1e3).collect();
-    let interval_p = Percentiles::of(&intervals);
-    let rate = match arrivals.len() {
-        n if n >= 2 && arrivals[n - 1] > arrivals[0] => {
-            (n - 1) as f64 / (arrivals[n - 1] - arrivals[0])
-        }
-        _ => 0.0,
-    };
-    let held = |i: usize| intervals.get(i).copied().unwrap_or(0.0) * 1e-3;
-    let thrust_saturated_s = (0..thrusts.len())
-        .filter(|&i| thrusts[i] <= 1e-6 || thrusts[i] >= 1.0 - 1e-6)
-        .map(held)
-        .sum::<f64>()
-        + 0.0;
-    let tilt_saturated_s = (0..tilts.len())
-        .filter(|&i| tilts[i] >= tilt_limit - 0.05)
-        .map(held)
-        .sum::<f64>()
-        + 0.0;
-    let type_mask = masks.iter().max_by_key(|(_, n)| **n).map(|(m, _)| *m);
-
-    // Telemetry from everyone but the companion computer.
-    let mut by_name: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
-    let statustext: Vec<Event> = records
-        .iter()
-        .filter(|r| r.component_id == ONBOARD_COMPUTER_COMPONENT)
-        .filter_map(|r| match &r.message {
-            MavMessage::STATUSTEXT(st) => Some(Event {
-                t_s: secs(r.unix_us),
-                value: format!(
-                    "{} {}",
-                    format!("{:?}", st.severity).trim_start_matches("MAV_SEVERITY_"),
-                    rendezvous_core::mavlink::statustext_text(st)
-                ),
-            }),
-            _ => None,
-        })
-        .collect();
-    let (mut mode_changes, mut arming, mut landed_states) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut last_mode, mut last_armed, mut last_landed) = (None, None, None);
-    for r in records {
-        if r.component_id == ONBOARD_COMPUTER_COMPONENT {
-            continue;
-        }
-        by_name
-            .entry(r.message.message_name())
-            .or_default()
-            .push(secs(r.unix_us));
-        match &r.message {
-            MavMessage::HEARTBEAT(h) if h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID => {
-                let profile = match h.autopilot {
-                    MavAutopilot::MAV_AUTOPILOT_PX4 => Autopilot::Px4,
-                    _ => Autopilot::Ardupilot,
-                };
-                let mode = mode_name(profile.copter().mode(h.custom_mode));
-                if last_mode.as_ref() != Some(&mode) {
-                    mode_changes.push(Event {
-                        t_s: secs(r.unix_us),
-                        value: mode.clone(),
-                    });
-                    last_mode = Some(mode);
-                }
-                let armed = h
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                if last_armed != Some(armed) {
-                    arming.push(Event {
-                        t_s: secs(r.unix_us),
-                        value: if armed { "armed" } else { "disarmed" }.into(),
-                    });
-                    last_armed = Some(armed);
-                }
-            }
-            MavMessage::EXTENDED_SYS_STATE(e) if last_landed != Some(e.landed_state) => {
-                landed_states.push(Event {
-                    t_s: secs(r.unix_us),
-                    value: landed_name(e.landed_state).into(),
-                });
-                last_landed = Some(e.landed_state);
-            }
-            _ => {}
-        }
-    }
-    let telemetry = by_name
-        .into_iter()
-        .map(|(name, t)| {
-            let gap = t.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
-            let span = t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0);
-            MessageRate {
-                name: name.to_string(),
-                count: t.len(),
-                rate_hz: if span > 0.0 {
-                    (t.len() - 1) as f64 / span
-                } else {
-                    0.0
-                },
-                max_gap_ms: gap * 1e3,
-            }
-        })
-        .collect();
-
+    let clock = TlogClock { t0_us: t0 };
+    let stream = SetpointStream::of(records, clock, config.uav.tilt_limit_deg);
+    let told = Told::of(records, clock);
     let geometry = SafetyGeometry::new(config);
     let decisions = (!logs.drone.is_empty() || !logs.boat.is_empty())
         .then(|| decision_figures(&logs.drone, &logs.boat, config, &geometry));
@@ -429,11 +308,9 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
         .as_ref()
         .and_then(|s| s.get("max_safety_violation_m"))
         .and_then(serde_json::Value::as_f64);
-
-    // The verdict.
-    let mut violations = Vec::new();
-    let landed_by_telemetry = landed_states.iter().any(|e| e.value == "on_ground")
-        && landed_states
+    let landed_by_telemetry = told.landed_states.iter().any(|e| e.value == "on_ground")
+        && told
+            .landed_states
             .iter()
             .any(|e| e.value == "in_air" || e.value == "landing");
     let landed = match &decisions {
@@ -444,13 +321,300 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
         || decisions
             .as_ref()
             .is_some_and(|d| d.min_safety_margin_m.is_some());
+    let mut violations = safety_violations(truth, decisions.as_ref(), config);
+    violations.extend(stream.violations(&logs.drone));
+    let verdict = match (landed, violations.is_empty()) {
+        (false, _) => Verdict::NotLanded,
+        (true, true) => Verdict::LandedSafely,
+        (true, false) => Verdict::LandedWithViolations,
+    };
+    let range = |v: &[f64], f: fn(f64, f64) -> f64, init: f64| {
+        if v.is_empty() {
+            0.0
+        } else {
+            v.iter().copied().fold(init, f)
+        }
+    };
+    let interval_p = Percentiles::of(&stream.intervals_ms);
+    Review {
+        path: path.display().to_string(),
+        tlog_records: records.len(),
+        setpoint_count: stream.arrivals.len(),
+        setpoint_rate_hz: stream.rate_hz(),
+        setpoint_interval_p50_ms: interval_p.p50,
+        setpoint_interval_p99_ms: interval_p.p99,
+        max_setpoint_gap_ms: interval_p.max,
+        type_mask: stream
+            .masks
+            .iter()
+            .max_by_key(|(_, n)| **n)
+            .map(|(m, _)| *m),
+        type_mask_consistent: stream.masks.len() <= 1,
+        max_quaternion_norm_error: stream.quaternion_error,
+        min_tilt_deg: range(&stream.tilts_deg, f64::min, f64::INFINITY),
+        max_tilt_deg: range(&stream.tilts_deg, f64::max, f64::NEG_INFINITY),
+        min_thrust: range(&stream.thrusts, f64::min, f64::INFINITY),
+        max_thrust: range(&stream.thrusts, f64::max, f64::NEG_INFINITY),
+        thrust_saturated_s: stream.thrust_saturated_s(),
+        tilt_saturated_s: stream.tilt_saturated_s(),
+        telemetry: told.rates,
+        mode_changes: told.mode_changes,
+        statustext: told.statustext,
+        arming: told.arming,
+        landed_states: told.landed_states,
+        decisions,
+        truth_max_safety_violation_m: truth,
+        safety_checked,
+        problems: logs.problems.clone(),
+        violations,
+        verdict,
+    }
+}
+
+/// A `.tlog`'s time as seconds since its first frame.
+#[derive(Clone, Copy)]
+struct TlogClock {
+    t0_us: u64,
+}
+
+impl TlogClock {
+    fn secs(self, us: u64) -> f64 {
+        us.saturating_sub(self.t0_us) as f64 * 1e-6
+    }
+}
+
+/// The SET_ATTITUDE_TARGET stream of a `.tlog`.
+struct SetpointStream {
+    /// Arrival times [s].
+    arrivals: Vec<f64>,
+    /// Between consecutive arrivals [ms].
+    intervals_ms: Vec<f64>,
+    /// How many setpoints carried each type_mask.
+    masks: BTreeMap<u8, usize>,
+    /// Largest |‖q‖ − 1|.
+    quaternion_error: f64,
+    tilts_deg: Vec<f64>,
+    thrusts: Vec<f64>,
+    tilt_limit_deg: f64,
+}
+
+impl SetpointStream {
+    fn of(records: &[TlogRecord], clock: TlogClock, tilt_limit_deg: f64) -> Self {
+        let mut stream = Self {
+            arrivals: Vec::new(),
+            intervals_ms: Vec::new(),
+            masks: BTreeMap::new(),
+            quaternion_error: 0.0,
+            tilts_deg: Vec::new(),
+            thrusts: Vec::new(),
+            tilt_limit_deg,
+        };
+        for r in records {
+            if let MavMessage::SET_ATTITUDE_TARGET(s) = &r.message {
+                stream.arrivals.push(clock.secs(r.unix_us));
+                *stream.masks.entry(s.type_mask.bits()).or_default() += 1;
+                let [w, x, y, z] = s.q.map(f64::from);
+                let norm = (w * w + x * x + y * y + z * z).sqrt();
+                stream.quaternion_error = stream.quaternion_error.max((norm - 1.0).abs());
+                let cos_tilt = if norm > 0.0 {
+                    1.0 - 2.0 * (x * x + y * y) / (norm * norm)
+                } else {
+                    1.0
+                };
+                stream
+                    .tilts_deg
+                    .push(cos_tilt.clamp(-1.0, 1.0).acos().to_degrees());
+                stream.thrusts.push(f64::from(s.thrust));
+            }
+        }
+        stream.intervals_ms = stream
+            .arrivals
+            .windows(2)
+            .map(|w| (w[1] - w[0]) * 1e3)
+            .collect();
+        stream
+    }
+
+    /// Setpoints per second over the stream.
+    fn rate_hz(&self) -> f64 {
+        let a = &self.arrivals;
+        match a.len() {
+            n if n >= 2 && a[n - 1] > a[0] => (n - 1) as f64 / (a[n - 1] - a[0]),
+            _ => 0.0,
+        }
+    }
+
+    /// How long setpoint `i` was in force [s] (until the next).
+    fn held_s(&self, i: usize) -> f64 {
+        self.intervals_ms.get(i).copied().unwrap_or(0.0) * 1e-3
+    }
+
+    /// Time [s] the thrust sat at 0 or 1.
+    fn thrust_saturated_s(&self) -> f64 {
+        (0..self.thrusts.len())
+            .filter(|&i| self.thrusts[i] <= 1e-6 || self.thrusts[i] >= 1.0 - 1e-6)
+            .map(|i| self.held_s(i))
+            .sum::<f64>()
+            + 0.0
+    }
+
+    /// Time [s] the tilt sat at its limit.
+    fn tilt_saturated_s(&self) -> f64 {
+        (0..self.tilts_deg.len())
+            .filter(|&i| self.tilts_deg[i] >= self.tilt_limit_deg - 0.05)
+            .map(|i| self.held_s(i))
+            .sum::<f64>()
+            + 0.0
+    }
+
+    /// What is wrong with the stream: a gap while in control, a quaternion off unit norm,
+    /// thrust outside [0, 1], mixed type_masks.
+    fn violations(&self, drone: &[DroneDecision]) -> Vec<String> {
+        let mut violations = Vec::new();
+        if self.arrivals.is_empty() {
+            return violations;
+        }
+        let max_gap = self.intervals_ms.iter().copied().fold(0.0, f64::max);
+        if max_gap > MAX_SAFE_GAP_MS && controlled_gap(&self.arrivals, drone) {
+            violations.push(format!(
+                "setpoint gap of {:.0} ms while in control (limit {MAX_SAFE_GAP_MS} ms)",
+                Percentiles::of(&self.intervals_ms).max
+            ));
+        }
+        let qerr = self.quaternion_error;
+        if qerr > 1e-3 {
+            violations.push(format!("quaternion norm off by {qerr:.1e}"));
+        }
+        if self.thrusts.iter().any(|t| !(0.0..=1.0).contains(t)) {
+            violations.push("thrust outside [0, 1]".into());
+        }
+        if self.masks.len() > 1 {
+            violations.push(format!(
+                "{} different type_masks in one stream",
+                self.masks.len()
+            ));
+        }
+        violations
+    }
+}
+
+/// What the autopilot's side of a `.tlog` says (everyone's but the companion computer's),
+/// and the operator's STATUSTEXT from the companion.
+struct Told {
+    rates: Vec<MessageRate>,
+    statustext: Vec<Event>,
+    mode_changes: Vec<Event>,
+    arming: Vec<Event>,
+    landed_states: Vec<Event>,
+}
+
+impl Told {
+    fn of(records: &[TlogRecord], clock: TlogClock) -> Self {
+        let statustext = records
+            .iter()
+            .filter(|r| r.component_id == ONBOARD_COMPUTER_COMPONENT)
+            .filter_map(|r| match &r.message {
+                MavMessage::STATUSTEXT(st) => Some(Event {
+                    t_s: clock.secs(r.unix_us),
+                    value: format!(
+                        "{} {}",
+                        format!("{:?}", st.severity).trim_start_matches("MAV_SEVERITY_"),
+                        rendezvous_core::mavlink::statustext_text(st)
+                    ),
+                }),
+                _ => None,
+            })
+            .collect();
+        let mut told = Self {
+            rates: Vec::new(),
+            statustext,
+            mode_changes: Vec::new(),
+            arming: Vec::new(),
+            landed_states: Vec::new(),
+        };
+        let mut by_name: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
+        let (mut last_mode, mut last_armed, mut last_landed) = (None, None, None);
+        for r in records {
+            if r.component_id == ONBOARD_COMPUTER_COMPONENT {
+                continue;
+            }
+            let t_s = clock.secs(r.unix_us);
+            by_name
+                .entry(r.message.message_name())
+                .or_default()
+                .push(t_s);
+            match &r.message {
+                MavMessage::HEARTBEAT(h) if h.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID => {
+                    let profile = match h.autopilot {
+                        MavAutopilot::MAV_AUTOPILOT_PX4 => Autopilot::Px4,
+                        _ => Autopilot::Ardupilot,
+                    };
+                    let mode = mode_name(profile.copter().mode(h.custom_mode));
+                    if last_mode.as_ref() != Some(&mode) {
+                        told.mode_changes.push(Event {
+                            t_s,
+                            value: mode.clone(),
+                        });
+                        last_mode = Some(mode);
+                    }
+                    let armed = h
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    if last_armed != Some(armed) {
+                        let value = if armed { "armed" } else { "disarmed" };
+                        told.arming.push(Event {
+                            t_s,
+                            value: value.into(),
+                        });
+                        last_armed = Some(armed);
+                    }
+                }
+                MavMessage::EXTENDED_SYS_STATE(e) if last_landed != Some(e.landed_state) => {
+                    told.landed_states.push(Event {
+                        t_s,
+                        value: landed_name(e.landed_state).into(),
+                    });
+                    last_landed = Some(e.landed_state);
+                }
+                _ => {}
+            }
+        }
+        told.rates = by_name
+            .into_iter()
+            .map(|(name, t)| {
+                let gap = t.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+                let span = t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0);
+                MessageRate {
+                    name: name.to_string(),
+                    count: t.len(),
+                    rate_hz: if span > 0.0 {
+                        (t.len() - 1) as f64 / span
+                    } else {
+                        0.0
+                    },
+                    max_gap_ms: gap * 1e3,
+                }
+            })
+            .collect();
+        told
+    }
+}
+
+/// The safety findings: the unsafe region entered (by the simulator's truth when there is
+/// one, else by the drone's estimate), a touchdown too fast or outside the landing zone.
+fn safety_violations(
+    truth: Option<f64>,
+    decisions: Option<&DecisionFigures>,
+    config: &Config,
+) -> Vec<String> {
+    let mut violations = Vec::new();
     if let Some(v) = truth {
         if v > SAFE_VIOLATION_M {
             violations.push(format!(
                 "entered the unsafe region by {v:.3} m (simulator truth; limit {SAFE_VIOLATION_M} m)"
             ));
         }
-    } else if let Some(m) = decisions.as_ref().and_then(|d| d.min_safety_margin_m)
+    } else if let Some(m) = decisions.and_then(|d| d.min_safety_margin_m)
         && m < -SAFE_VIOLATION_M
     {
         violations.push(format!(
@@ -458,7 +622,7 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
             -m
         ));
     }
-    if let Some(d) = &decisions {
+    if let Some(d) = decisions {
         if let (Some(w), Some(m)) = (d.touchdown_speed_mps, d.touchdown_speed_margin_mps)
             && m < 0.0
         {
@@ -476,67 +640,7 @@ pub fn review(path: &Path, logs: &FlightLogs, config: &Config) -> Review {
             ));
         }
     }
-    if !arrivals.is_empty() {
-        if interval_p.max > MAX_SAFE_GAP_MS && controlled_gap(&arrivals, &logs.drone) {
-            violations.push(format!(
-                "setpoint gap of {:.0} ms while in control (limit {MAX_SAFE_GAP_MS} ms)",
-                interval_p.max
-            ));
-        }
-        if qerr > 1e-3 {
-            violations.push(format!("quaternion norm off by {qerr:.1e}"));
-        }
-        if thrusts.iter().any(|t| !(0.0..=1.0).contains(t)) {
-            violations.push("thrust outside [0, 1]".into());
-        }
-        if masks.len() > 1 {
-            violations.push(format!(
-                "{} different type_masks in one stream",
-                masks.len()
-            ));
-        }
-    }
-    let verdict = match (landed, violations.is_empty()) {
-        (false, _) => Verdict::NotLanded,
-        (true, true) => Verdict::LandedSafely,
-        (true, false) => Verdict::LandedWithViolations,
-    };
-    let range = |v: &[f64], f: fn(f64, f64) -> f64, init: f64| {
-        if v.is_empty() {
-            0.0
-        } else {
-            v.iter().copied().fold(init, f)
-        }
-    };
-    Review {
-        path: path.display().to_string(),
-        tlog_records: records.len(),
-        setpoint_count: arrivals.len(),
-        setpoint_rate_hz: rate,
-        setpoint_interval_p50_ms: interval_p.p50,
-        setpoint_interval_p99_ms: interval_p.p99,
-        max_setpoint_gap_ms: interval_p.max,
-        type_mask,
-        type_mask_consistent: masks.len() <= 1,
-        max_quaternion_norm_error: qerr,
-        min_tilt_deg: range(&tilts, f64::min, f64::INFINITY),
-        max_tilt_deg: range(&tilts, f64::max, f64::NEG_INFINITY),
-        min_thrust: range(&thrusts, f64::min, f64::INFINITY),
-        max_thrust: range(&thrusts, f64::max, f64::NEG_INFINITY),
-        thrust_saturated_s,
-        tilt_saturated_s,
-        telemetry,
-        mode_changes,
-        statustext,
-        arming,
-        landed_states,
-        decisions,
-        truth_max_safety_violation_m: truth,
-        safety_checked,
-        problems: logs.problems.clone(),
-        violations,
-        verdict,
-    }
+    violations
 }
 
 /// Whether the longest setpoint gap fell while the drone was in control. Without a
@@ -744,60 +848,7 @@ pub fn render_text(r: &Review) -> String {
     s += &events("arming", &r.arming);
     s += &events("landed state", &r.landed_states);
     if let Some(d) = &r.decisions {
-        let _ = writeln!(
-            s,
-            "decisions: {} drone steps, {} boat steps",
-            d.steps, d.boat_steps
-        );
-        match d.landing_time_s {
-            Some(t) => {
-                let _ = writeln!(
-                    s,
-                    "  landed {t:.2} s after taking control: touchdown at {:.2} m/s, {:.2} m from the deck centre",
-                    d.touchdown_speed_mps.unwrap_or(f64::NAN),
-                    d.touchdown_distance_m.unwrap_or(f64::NAN)
-                );
-            }
-            None => {
-                let _ = writeln!(s, "  no landing in the decision log");
-            }
-        }
-        if let Some(m) = d.min_safety_margin_m {
-            let _ = writeln!(
-                s,
-                "  smallest safety margin {m:.3} m (drone's estimate of the boat)"
-            );
-        }
-        let _ = writeln!(
-            s,
-            "  step time p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; solver-reported time p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
-            d.step_ms.p50,
-            d.step_ms.p99,
-            d.step_ms.max,
-            d.solve_ms.p50,
-            d.solve_ms.p99,
-            d.solve_ms.max
-        );
-        let _ = writeln!(
-            s,
-            "  solver failures {} (drone) / {} (boat); peer data age mean {:.2}, max {} steps",
-            d.solver_failures,
-            d.boat_solver_failures,
-            d.mean_peer_age_steps.unwrap_or(f64::NAN),
-            d.max_peer_age_steps.map_or("-".into(), |a| a.to_string())
-        );
-        if d.failsafe_episodes.is_empty() {
-            let _ = writeln!(s, "  failsafe episodes: none");
-        } else {
-            let _ = writeln!(s, "  failsafe episodes:");
-            for e in &d.failsafe_episodes {
-                let _ = writeln!(
-                    s,
-                    "    {:<16} {:7.2}..{:7.2} s ({} steps)",
-                    e.kind, e.start_s, e.end_s, e.steps
-                );
-            }
-        }
+        render_decisions(&mut s, d);
     }
     if let Some(v) = r.truth_max_safety_violation_m {
         let _ = writeln!(
@@ -818,4 +869,58 @@ pub fn render_text(r: &Review) -> String {
     };
     let _ = writeln!(s, "verdict: {}{note}", r.verdict.sentence());
     s
+}
+
+/// The decision logs' part of the text review.
+fn render_decisions(s: &mut String, d: &DecisionFigures) {
+    use std::fmt::Write;
+    let _ = writeln!(
+        s,
+        "decisions: {} drone steps, {} boat steps",
+        d.steps, d.boat_steps
+    );
+    match d.landing_time_s {
+        Some(t) => {
+            let _ = writeln!(
+                s,
+                "  landed {t:.2} s after taking control: touchdown at {:.2} m/s, {:.2} m from the deck centre",
+                d.touchdown_speed_mps.unwrap_or(f64::NAN),
+                d.touchdown_distance_m.unwrap_or(f64::NAN)
+            );
+        }
+        None => {
+            let _ = writeln!(s, "  no landing in the decision log");
+        }
+    }
+    if let Some(m) = d.min_safety_margin_m {
+        let _ = writeln!(
+            s,
+            "  smallest safety margin {m:.3} m (drone's estimate of the boat)"
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  step time p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; solver-reported time p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        d.step_ms.p50, d.step_ms.p99, d.step_ms.max, d.solve_ms.p50, d.solve_ms.p99, d.solve_ms.max
+    );
+    let _ = writeln!(
+        s,
+        "  solver failures {} (drone) / {} (boat); peer data age mean {:.2}, max {} steps",
+        d.solver_failures,
+        d.boat_solver_failures,
+        d.mean_peer_age_steps.unwrap_or(f64::NAN),
+        d.max_peer_age_steps.map_or("-".into(), |a| a.to_string())
+    );
+    if d.failsafe_episodes.is_empty() {
+        let _ = writeln!(s, "  failsafe episodes: none");
+    } else {
+        let _ = writeln!(s, "  failsafe episodes:");
+        for e in &d.failsafe_episodes {
+            let _ = writeln!(
+                s,
+                "    {:<16} {:7.2}..{:7.2} s ({} steps)",
+                e.kind, e.start_s, e.end_s, e.steps
+            );
+        }
+    }
 }

@@ -366,179 +366,247 @@ pub fn run(
     options: &SimOptions,
     mut on_step: impl FnMut(&TraceRow),
 ) -> Result<SimSummary, SimError> {
-    let driver = DriverOptions {
-        solver_time_limit: options.solver_time_limit,
-        stopwatch: Some(rendezvous_daemon::clock::STOPWATCH),
-    };
-    let params = ControlParams::new(config, driver)?;
-    let models = params.models.clone();
-    let geometry = SafetyGeometry::new(config);
-    let algorithm = params.algorithm;
-    let ts = params.ts;
-    let c = params.cascading.c;
-    let horizon = params.horizon;
-    let mut uav = UavController::new(params.clone())?;
-    let mut usv = UsvController::new(params)?;
-
-    let sc = &config.scenario;
-    let mut drone = PlanarState::new(
-        sc.uav_position_m[0],
-        sc.uav_position_m[1],
-        sc.uav_velocity_mps[0],
-        sc.uav_velocity_mps[1],
-    );
-    let mut vertical = VerticalState {
-        h: sc.uav_height_m,
-        w: sc.uav_climb_mps,
-    };
-    let mut boat = PlanarState::new(
-        sc.usv_position_m[0],
-        sc.usv_position_m[1],
-        sc.usv_velocity_mps[0],
-        sc.usv_velocity_mps[1],
-    );
-
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let to_boat = options.delay_to_boat_steps.unwrap_or(options.delay_steps);
-    let to_drone = options.delay_to_drone_steps.unwrap_or(options.delay_steps);
-    let mut to_usv = Link::new(to_boat, options.loss, options.dropout_steps);
-    let mut to_uav = Link::new(to_drone, options.loss, options.dropout_steps);
-    let mut uav_job: Option<Running<UavJobDone>> = None;
-    let mut usv_job: Option<Running<UsvJobDone>> = None;
-
-    let mut uav_times = Vec::with_capacity(options.max_steps);
-    let mut usv_times = Vec::with_capacity(options.max_steps);
-    let mut outer_max: Option<f64> = None;
-    // The deck's heave; the boat has been at sea before the drone arrives, so its estimator
-    // has watched HEAVE_WARM_UP_S of it.
-    let deck_at = |t: f64| options.heave.map_or((0.0, 0.0), |h| h.at(t));
-    if options.heave.is_some() && options.heave_estimate {
-        let warm = (HEAVE_WARM_UP_S / ts).round() as usize;
-        for i in (1..=warm).rev() {
-            let t = -(i as f64) * ts;
-            let (z, v) = deck_at(t);
-            usv.observe_deck(t, z, v);
-        }
-        while usv.poll_transmit().is_some() {}
-    }
-    // Heights and climb rates relative to the deck, for the scoring.
-    let relative = |t: f64, v: &VerticalState| {
-        let (z, vz) = deck_at(t);
-        VerticalState {
-            h: v.h - z,
-            w: v.w - vz,
-        }
-    };
-    // The truth as the scorer takes it: relative to the deck, in contact at or below it.
-    let truth = |t: f64, drone: &PlanarState, boat: &PlanarState, v: &VerticalState| {
-        let r = relative(t, v);
-        TruthSample {
-            t_s: t,
-            distance_m: Some(drone.distance(boat)),
-            height_m: r.h,
-            climb_mps: r.w,
-            absolute_climb_mps: v.w,
-            in_contact: r.h <= 0.0,
-        }
-    };
-    let mut score = LandingScore::new(config);
-    score.sample(&truth(0.0, &drone, &boat, &vertical));
-    let mut fallback_steps = 0u64;
-    let mut peer_lost_steps = 0u64;
-    let mut steps = 0;
-
+    let mut flight = Flight::new(config, options)?;
     for k in 0..options.max_steps {
-        let now = k as f64 * ts;
-        if let Some(done) = take_due(&mut uav_job, k)? {
-            outer_max = Some(outer_max.unwrap_or(0.0).max(ms(done.1)));
-            uav.handle_job_result(done.0);
+        let row = flight.step(k)?;
+        on_step(&row);
+        flight.advance_plants(&row);
+        flight.steps = k + 1;
+        let t = flight.steps as f64 * flight.ts;
+        flight.score_at(t);
+        if flight.score.touchdown().is_some() {
+            break;
         }
-        if let Some(done) = take_due(&mut usv_job, k)? {
-            outer_max = Some(outer_max.unwrap_or(0.0).max(ms(done.1)));
-            usv.handle_job_result(done.0);
-        }
+    }
+    flight.touchdown_phase();
+    flight.finish()
+}
 
-        for msg in to_usv.deliver(k) {
-            usv.handle_peer(msg);
-        }
-        let (deck_z, deck_vz) = deck_at(now);
+/// One local landing under way: both controllers, their plants and link, the scorer.
+struct Flight<'a> {
+    options: &'a SimOptions,
+    models: rendezvous_core::model::Models,
+    geometry: SafetyGeometry,
+    algorithm: Algorithm,
+    ts: f64,
+    c: usize,
+    horizon: usize,
+    uav: UavController,
+    usv: UsvController,
+    drone: PlanarState,
+    vertical: VerticalState,
+    boat: PlanarState,
+    rng: ChaCha8Rng,
+    to_usv: Link,
+    to_uav: Link,
+    uav_job: Option<Running<UavJobDone>>,
+    usv_job: Option<Running<UsvJobDone>>,
+    uav_times: Vec<f64>,
+    usv_times: Vec<f64>,
+    outer_max: Option<f64>,
+    score: LandingScore,
+    fallback_steps: u64,
+    peer_lost_steps: u64,
+    steps: usize,
+}
+
+impl<'a> Flight<'a> {
+    /// The scenario's start; a heaving deck's boat has watched [`HEAVE_WARM_UP_S`] of it.
+    fn new(config: &Config, options: &'a SimOptions) -> Result<Self, SimError> {
+        let driver = DriverOptions {
+            solver_time_limit: options.solver_time_limit,
+            stopwatch: Some(rendezvous_daemon::clock::STOPWATCH),
+        };
+        let params = ControlParams::new(config, driver)?;
+        let sc = &config.scenario;
+        let to_boat = options.delay_to_boat_steps.unwrap_or(options.delay_steps);
+        let to_drone = options.delay_to_drone_steps.unwrap_or(options.delay_steps);
+        let mut flight = Self {
+            options,
+            models: params.models.clone(),
+            geometry: SafetyGeometry::new(config),
+            algorithm: params.algorithm,
+            ts: params.ts,
+            c: params.cascading.c,
+            horizon: params.horizon,
+            uav: UavController::new(params.clone())?,
+            usv: UsvController::new(params)?,
+            drone: PlanarState::new(
+                sc.uav_position_m[0],
+                sc.uav_position_m[1],
+                sc.uav_velocity_mps[0],
+                sc.uav_velocity_mps[1],
+            ),
+            vertical: VerticalState {
+                h: sc.uav_height_m,
+                w: sc.uav_climb_mps,
+            },
+            boat: PlanarState::new(
+                sc.usv_position_m[0],
+                sc.usv_position_m[1],
+                sc.usv_velocity_mps[0],
+                sc.usv_velocity_mps[1],
+            ),
+            rng: ChaCha8Rng::seed_from_u64(options.seed),
+            to_usv: Link::new(to_boat, options.loss, options.dropout_steps),
+            to_uav: Link::new(to_drone, options.loss, options.dropout_steps),
+            uav_job: None,
+            usv_job: None,
+            uav_times: Vec::with_capacity(options.max_steps),
+            usv_times: Vec::with_capacity(options.max_steps),
+            outer_max: None,
+            score: LandingScore::new(config),
+            fallback_steps: 0,
+            peer_lost_steps: 0,
+            steps: 0,
+        };
         if options.heave.is_some() && options.heave_estimate {
-            usv.observe_deck(now, deck_z, deck_vz);
+            let warm = (HEAVE_WARM_UP_S / flight.ts).round() as usize;
+            for i in (1..=warm).rev() {
+                let t = -(i as f64) * flight.ts;
+                let (z, v) = flight.deck_at(t);
+                flight.usv.observe_deck(t, z, v);
+            }
+            while flight.usv.poll_transmit().is_some() {}
+        }
+        flight.score_at(0.0);
+        Ok(flight)
+    }
+
+    /// The deck's heave at `t`: displacement [m] and rate [m/s].
+    fn deck_at(&self, t: f64) -> (f64, f64) {
+        self.options.heave.map_or((0.0, 0.0), |h| h.at(t))
+    }
+
+    /// The truth at `t` for the scorer: relative to the deck, in contact at or below it.
+    fn score_at(&mut self, t: f64) {
+        let (z, vz) = self.deck_at(t);
+        let (h, w) = (self.vertical.h - z, self.vertical.w - vz);
+        self.score.sample(&TruthSample {
+            t_s: t,
+            distance_m: Some(self.drone.distance(&self.boat)),
+            height_m: h,
+            climb_mps: w,
+            absolute_climb_mps: self.vertical.w,
+            in_contact: h <= 0.0,
+        });
+    }
+
+    /// Step `k` of both controllers, in the module's order: the outer solves due, the boat,
+    /// then the drone. Its trace row.
+    fn step(&mut self, k: usize) -> Result<TraceRow, SimError> {
+        let now = k as f64 * self.ts;
+        if let Some(done) = take_due(&mut self.uav_job, k)? {
+            self.outer_max = Some(self.outer_max.unwrap_or(0.0).max(ms(done.1)));
+            self.uav.handle_job_result(done.0);
+        }
+        if let Some(done) = take_due(&mut self.usv_job, k)? {
+            self.outer_max = Some(self.outer_max.unwrap_or(0.0).max(ms(done.1)));
+            self.usv.handle_job_result(done.0);
+        }
+        let (boat_step, usv_ms) = self.boat_step(k, now);
+        let (drone_step, uav_ms) = self.drone_step(k, now);
+        Ok(self.row(k, now, &drone_step, &boat_step, (uav_ms, usv_ms)))
+    }
+
+    /// The boat's step at `now`: its messages due, its deck, its step and what it sends.
+    fn boat_step(&mut self, k: usize, now: f64) -> (UsvStep, f64) {
+        for msg in self.to_usv.deliver(k) {
+            self.usv.handle_peer(msg);
+        }
+        let (deck_z, deck_vz) = self.deck_at(now);
+        if self.options.heave.is_some() && self.options.heave_estimate {
+            self.usv.observe_deck(now, deck_z, deck_vz);
         }
         let t = Instant::now();
-        let UsvStep {
-            command: ub,
-            report: usv_report,
-        } = usv.step(now, &boat);
+        let step = self.usv.step(now, &self.boat);
         let usv_ms = ms(t.elapsed());
-        usv_times.push(usv_ms);
-        while let Some(msg) = usv.poll_transmit() {
-            to_uav.send(k, msg, &mut rng);
+        self.usv_times.push(usv_ms);
+        while let Some(msg) = self.usv.poll_transmit() {
+            self.to_uav.send(k, msg, &mut self.rng);
         }
-        if let Some(job) = usv.poll_job() {
+        if let Some(job) = self.usv.poll_job() {
             let blocking = job.blocking;
-            usv_job = start(
+            let usv = &mut self.usv;
+            self.usv_job = start(
                 job,
                 blocking,
-                k + c,
+                k + self.c,
                 UsvJob::run,
                 |done| usv.handle_job_result(done),
-                &mut outer_max,
+                &mut self.outer_max,
             );
             // A blocking job was delivered inline; its plan goes out now.
-            while let Some(msg) = usv.poll_transmit() {
-                to_uav.send(k, msg, &mut rng);
+            while let Some(msg) = self.usv.poll_transmit() {
+                self.to_uav.send(k, msg, &mut self.rng);
             }
         }
+        (step, usv_ms)
+    }
 
-        for msg in to_uav.deliver(k) {
+    /// The drone's step at `now`: its messages due (the deck's frequency off by
+    /// `deck_omega_error`), its step on the true state and what it sends.
+    fn drone_step(&mut self, k: usize, now: f64) -> (UavStep, f64) {
+        for msg in self.to_uav.deliver(k) {
             let msg = match msg {
-                PeerMessage::Deck(mut d) if options.deck_omega_error != 0.0 => {
-                    d.omega_rps *= 1.0 + options.deck_omega_error;
+                PeerMessage::Deck(mut d) if self.options.deck_omega_error != 0.0 => {
+                    d.omega_rps *= 1.0 + self.options.deck_omega_error;
                     PeerMessage::Deck(d)
                 }
                 m => m,
             };
-            uav.handle_peer(msg);
+            self.uav.handle_peer(msg);
         }
         let meas = UavMeasurement {
-            planar: drone,
-            vertical,
+            planar: self.drone,
+            vertical: self.vertical,
             heading_enu_rad: 0.0,
         };
         let t = Instant::now();
-        let UavStep {
-            command,
-            attitude,
-            report,
-        } = uav.step(now, &meas);
+        let step = self.uav.step(now, &meas);
         let uav_ms = ms(t.elapsed());
-        uav_times.push(uav_ms);
+        self.uav_times.push(uav_ms);
+        let report = &step.report;
         if matches!(report.mode, UavMode::Fallback)
-            || (matches!(report.mode, UavMode::Hover) && uav.plan().is_some())
+            || (matches!(report.mode, UavMode::Hover) && self.uav.plan().is_some())
         {
-            fallback_steps += 1;
+            self.fallback_steps += 1;
         }
-        peer_lost_steps += u64::from(report.peer_lost);
-        while let Some(msg) = uav.poll_transmit() {
-            to_usv.send(k, msg, &mut rng);
+        self.peer_lost_steps += u64::from(report.peer_lost);
+        while let Some(msg) = self.uav.poll_transmit() {
+            self.to_usv.send(k, msg, &mut self.rng);
         }
-        if let Some(job) = uav.poll_job() {
+        if let Some(job) = self.uav.poll_job() {
             let blocking = job.blocking;
-            uav_job = start(
+            let uav = &mut self.uav;
+            self.uav_job = start(
                 job,
                 blocking,
-                k + c,
+                k + self.c,
                 UavJob::run,
                 |done| uav.handle_job_result(done),
-                &mut outer_max,
+                &mut self.outer_max,
             );
-            while let Some(msg) = uav.poll_transmit() {
-                to_usv.send(k, msg, &mut rng);
+            while let Some(msg) = self.uav.poll_transmit() {
+                self.to_usv.send(k, msg, &mut self.rng);
             }
         }
+        (step, uav_ms)
+    }
 
-        let row = TraceRow {
+    /// The trace row of step `k`: the states before the plants move, the commands.
+    fn row(
+        &self,
+        k: usize,
+        now: f64,
+        d: &UavStep,
+        b: &UsvStep,
+        (uav_ms, usv_ms): (f64, f64),
+    ) -> TraceRow {
+        let (drone, boat, vertical) = (&self.drone, &self.boat, &self.vertical);
+        let (deck_z, deck_vz) = self.deck_at(now);
+        let (command, attitude, report) = (&d.command, &d.attitude, &d.report);
+        TraceRow {
             k,
             t_s: now,
             uav_px: drone.px,
@@ -554,107 +622,116 @@ pub fn run(
             ax: command.ax,
             ay: command.ay,
             w_des: command.w_des,
-            axb: ub[0],
-            ayb: ub[1],
+            axb: b.command[0],
+            ayb: b.command[1],
             roll_deg: attitude.roll_rad.to_degrees(),
             pitch_deg: attitude.pitch_rad.to_degrees(),
-            d_m: drone.distance(&boat),
-            min_safe_height_m: geometry.min_height(drone.distance(&boat)) + deck_z,
-            safety_violation_m: geometry.penetration(drone.distance(&boat), vertical.h - deck_z),
+            d_m: drone.distance(boat),
+            min_safe_height_m: self.geometry.min_height(drone.distance(boat)) + deck_z,
+            safety_violation_m: self
+                .geometry
+                .penetration(drone.distance(boat), vertical.h - deck_z),
             b_stages: report.stages_in_zone,
             plan_age_steps: report.peer_age_steps,
             uav_mode: report.mode,
-            usv_mode: usv_report.mode,
+            usv_mode: b.report.mode,
             uav_solve_ms: [report.horizontal, report.vertical]
                 .iter()
                 .flatten()
                 .map(|i| i.solve_time_s * 1e3)
                 .sum(),
-            usv_solve_ms: usv_report.info.map_or(0.0, |i| i.solve_time_s * 1e3),
+            usv_solve_ms: b.report.info.map_or(0.0, |i| i.solve_time_s * 1e3),
             uav_step_ms: uav_ms,
             usv_step_ms: usv_ms,
             deck_z_m: deck_z,
             deck_vz_mps: deck_vz,
-        };
-        on_step(&row);
+        }
+    }
 
-        // Plants: exact discretisations of the linear models, plus the disturbance.
+    /// The plants over one step under the row's commands: exact discretisations of the
+    /// linear models, plus the disturbance.
+    fn advance_plants(&mut self, row: &TraceRow) {
+        let sigma = self.options.accel_noise_mps2;
+        let rng = &mut self.rng;
         let mut noise = || {
-            if options.accel_noise_mps2 > 0.0 {
-                options.accel_noise_mps2 * gaussian(&mut rng)
+            if sigma > 0.0 {
+                sigma * gaussian(rng)
             } else {
                 0.0
             }
         };
         let (nx, ny, bx, by) = (noise(), noise(), noise(), noise());
-        let x = models.uav_x.step(drone.axis(0), command.ax + nx);
-        let y = models.uav_y.step(drone.axis(1), command.ay + ny);
-        drone = PlanarState::from_axes(x, y);
-        let v = models.uav_v.step(vertical.as_array(), command.w_des);
-        vertical = VerticalState { h: v[0], w: v[1] };
-        let x = models.usv.step(boat.axis(0), ub[0] + bx);
-        let y = models.usv.step(boat.axis(1), ub[1] + by);
-        boat = PlanarState::from_axes(x, y);
-
-        steps = k + 1;
-        score.sample(&truth(steps as f64 * ts, &drone, &boat, &vertical));
-        if score.touchdown().is_some() {
-            break;
-        }
+        let m = &self.models;
+        let x = m.uav_x.step(self.drone.axis(0), row.ax + nx);
+        let y = m.uav_y.step(self.drone.axis(1), row.ay + ny);
+        self.drone = PlanarState::from_axes(x, y);
+        let v = m.uav_v.step(self.vertical.as_array(), row.w_des);
+        self.vertical = VerticalState { h: v[0], w: v[1] };
+        let x = m.usv.step(self.boat.axis(0), row.axb + bx);
+        let y = m.usv.step(self.boat.axis(1), row.ayb + by);
+        self.boat = PlanarState::from_axes(x, y);
     }
-    // The touchdown phase: the last centimetres at a fixed descent relative to the deck,
-    // until the deck is met.
-    if score.touchdown().is_some() {
-        let mut t = steps as f64 * ts;
-        for _ in 0..(CONTACT_TIMEOUT_S / ts) as usize {
-            let deck = uav.deck_at(t).unwrap_or_default();
+
+    /// After the landed height: the last centimetres at a fixed descent relative to the deck
+    /// as the drone predicts it, until the true deck is met.
+    fn touchdown_phase(&mut self) {
+        if self.score.touchdown().is_none() {
+            return;
+        }
+        let mut t = self.steps as f64 * self.ts;
+        for _ in 0..(CONTACT_TIMEOUT_S / self.ts) as usize {
+            let deck = self.uav.deck_at(t).unwrap_or_default();
             let w_des = deck.vz_mps + CONTACT_DESCENT_MPS;
-            let v = models.uav_v.step(vertical.as_array(), w_des);
-            vertical = VerticalState { h: v[0], w: v[1] };
-            t += ts;
-            score.sample(&truth(t, &drone, &boat, &vertical));
-            if score.contact_mps().is_some() {
+            let v = self.models.uav_v.step(self.vertical.as_array(), w_des);
+            self.vertical = VerticalState { h: v[0], w: v[1] };
+            t += self.ts;
+            self.score_at(t);
+            if self.score.contact_mps().is_some() {
                 break;
             }
         }
     }
-    // Outer solves still running are joined so no thread outlives the run.
-    if let Some(r) = uav_job.take() {
-        r.handle.join().map_err(|_| SimError::Worker)?;
-    }
-    if let Some(r) = usv_job.take() {
-        r.handle.join().map_err(|_| SimError::Worker)?;
-    }
 
-    let landing = score.touchdown();
-    let (median, max) = median_and_max(uav_times);
-    let (usv_median, usv_max) = median_and_max(usv_times);
-    Ok(SimSummary {
-        algorithm,
-        horizon,
-        delay_steps: options.delay_steps,
-        landed: landing.is_some(),
-        landing_time_s: landing.map(|l| l.t_s),
-        steps,
-        max_safety_violation_m: score.max_violation_m(),
-        max_vertical_violation_m: score.max_vertical_violation_m(),
-        min_touchdown_speed_margin_mps: score.min_touchdown_margin_mps(),
-        touchdown_speed_mps: landing.map(|l| l.climb_mps),
-        touchdown_distance_m: landing.map(|l| l.distance_m),
-        contact_speed_mps: score.contact_mps(),
-        median_step_ms: median,
-        max_step_ms: max,
-        usv_median_step_ms: usv_median,
-        usv_max_step_ms: usv_max,
-        max_outer_solve_ms: outer_max,
-        outer_budget_ms: (algorithm == Algorithm::Cascading).then_some(c as f64 * ts * 1e3),
-        solver_failures: uav.failures() + usv.failures(),
-        fallback_steps,
-        peer_lost_steps,
-        datagrams_sent: to_usv.sent + to_uav.sent,
-        datagrams_lost: to_usv.lost + to_uav.lost,
-        seed: options.seed,
-    })
+    /// Joins outer solves still running (no thread outlives the run): the summary.
+    fn finish(mut self) -> Result<SimSummary, SimError> {
+        if let Some(r) = self.uav_job.take() {
+            r.handle.join().map_err(|_| SimError::Worker)?;
+        }
+        if let Some(r) = self.usv_job.take() {
+            r.handle.join().map_err(|_| SimError::Worker)?;
+        }
+        let score = &self.score;
+        let landing = score.touchdown();
+        let (median, max) = median_and_max(self.uav_times);
+        let (usv_median, usv_max) = median_and_max(self.usv_times);
+        let (algorithm, c, ts) = (self.algorithm, self.c, self.ts);
+        Ok(SimSummary {
+            algorithm,
+            horizon: self.horizon,
+            delay_steps: self.options.delay_steps,
+            landed: landing.is_some(),
+            landing_time_s: landing.map(|l| l.t_s),
+            steps: self.steps,
+            max_safety_violation_m: score.max_violation_m(),
+            max_vertical_violation_m: score.max_vertical_violation_m(),
+            min_touchdown_speed_margin_mps: score.min_touchdown_margin_mps(),
+            touchdown_speed_mps: landing.map(|l| l.climb_mps),
+            touchdown_distance_m: landing.map(|l| l.distance_m),
+            contact_speed_mps: score.contact_mps(),
+            median_step_ms: median,
+            max_step_ms: max,
+            usv_median_step_ms: usv_median,
+            usv_max_step_ms: usv_max,
+            max_outer_solve_ms: self.outer_max,
+            outer_budget_ms: (algorithm == Algorithm::Cascading).then_some(c as f64 * ts * 1e3),
+            solver_failures: self.uav.failures() + self.usv.failures(),
+            fallback_steps: self.fallback_steps,
+            peer_lost_steps: self.peer_lost_steps,
+            datagrams_sent: self.to_usv.sent + self.to_uav.sent,
+            datagrams_lost: self.to_usv.lost + self.to_uav.lost,
+            seed: self.options.seed,
+        })
+    }
 }
 
 fn take_due<T>(slot: &mut Option<Running<T>>, k: usize) -> Result<Option<(T, Duration)>, SimError> {

@@ -85,106 +85,20 @@ impl ControlParams {
         let algorithm = config.mpc.algorithm;
         let models = Models::new(config);
         let ts = config.ts();
-        let sqrt2 = std::f64::consts::SQRT_2;
         let w = &config.weights;
-        let vehicle =
-            |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2], rd: f64| {
-                PlanarVehicle {
-                    axes: [0, 1].map(|a| AxisVehicle {
-                        model: *models[a],
-                        vmax: vmax / sqrt2,
-                        amax: amax / sqrt2,
-                        r: r[a][a],
-                        rd,
-                        course_weight: 0.0,
-                        course_mps: 0.0,
-                    }),
-                }
-            };
-        let uav = vehicle(
-            [&models.uav_x, &models.uav_y],
-            config.uav.vmax_mps,
-            config.uav.amax_mps2,
-            &w.rh,
-            w.rdh,
-        );
-        let mut usv = vehicle(
-            [&models.usv, &models.usv],
-            config.usv.vmax_mps,
-            config.usv.amax_mps2,
-            &w.rb,
-            w.rdb,
-        );
-        // The boat's own objective, in every algorithm's boat problem.
-        for (a, axis) in usv.axes.iter_mut().enumerate() {
-            axis.course_weight = config.usv.course_weight;
-            axis.course_mps = config.usv.course_mps[a];
-        }
+        let d = &w.distributed;
+        let (uav, usv) = vehicles(config, &models);
         let weights = |q, p| {
             let (qb, pb) = (axis_blocks(q), axis_blocks(p));
             [0, 1].map(|a| AxisWeights { q: qb[a], p: pb[a] })
         };
-        let d = &w.distributed;
-        // Distributed problems carry their own input weights.
-        let mut uav_d = uav;
-        let mut usv_d = usv;
-        for a in 0..2 {
-            uav_d.axes[a].r = d.r_uav[a][a];
-            usv_d.axes[a].r = d.r_usv[a][a];
-            // Cascading: the boat keeps its course (at rest by default) with at least this
-            // weight. A drift of both vehicles together costs neither one's relative cost,
-            // and the two long outer plans carried the pair back to the boat's start after
-            // they met, a turn at 2 m/s that a hull cannot fly as planned (issue 14).
-            if algorithm == Algorithm::Cascading {
-                usv_d.axes[a].course_weight = usv_d.axes[a]
-                    .course_weight
-                    .max(config.cascading.boat_course_weight);
-            }
-        }
-        let horizon = config.horizon();
-        let c = config.cascading.c;
-        let budget_s = match algorithm {
-            Algorithm::Cascading => ts * c as f64,
-            _ => ts,
-        };
-        // The drone solves up to three QPs per step (two axes and the vertical).
-        let time_limit_s = if options.solver_time_limit {
-            config.mpc.solver_time_fraction * budget_s / 3.0
-        } else {
-            f64::INFINITY
-        };
-        let poles = config.cascading.inner_poles;
-        let gain = |m: &AxisModel, subsystem: &'static str| {
-            place_poles(m, poles).map_err(|source| ControlError::Feedback { subsystem, source })
-        };
-        let cascading = CascadingParams {
-            c,
-            feedforward: config.cascading.feedforward,
-            uav_gains: [
-                gain(&models.uav_x, "drone east axis")?,
-                gain(&models.uav_y, "drone north axis")?,
-            ],
-            uav_vertical_gain: gain(&models.uav_v, "drone vertical axis")?,
-            usv_gains: [
-                gain(&models.usv, "boat axes")?,
-                gain(&models.usv, "boat axes")?,
-            ],
-        };
         Ok(Self {
             algorithm,
             ts,
-            horizon,
+            horizon: config.horizon(),
             geometry: SafetyGeometry::new(config),
-            uav: if algorithm == Algorithm::Centralised {
-                uav
-            } else {
-                uav_d
-            },
-            usv: if algorithm == Algorithm::Centralised {
-                usv
-            } else {
-                usv_d
-            },
+            uav,
+            usv,
             wmin: config.uav.wmin_mps,
             wmax: config.uav.wmax_mps,
             centralised_weights: weights(&w.q, &w.p),
@@ -198,16 +112,9 @@ impl ControlParams {
             },
             constraints: StateConstraints::Soft(config.mpc.soft_penalty),
             extrapolation: config.mpc.extrapolation,
-            solver: QpSettings {
-                max_iterations: config.mpc.solver_max_iterations,
-                time_limit_s,
-                stopwatch: options.stopwatch,
-                kind: config.mpc.solver,
-                tolerance: None,
-                warm_start: config.mpc.warm_start,
-            },
+            solver: solver_settings(config, options),
             attitude: crate::attitude::AttitudeParams::new(config),
-            cascading,
+            cascading: cascading(config, &models)?,
             boat_input_hold_s: config.failsafe.boat_input_hold_s,
             peer_lost_after_s: config.failsafe.peer_lost_after_s,
             max_link_delay_s: match algorithm {
@@ -226,4 +133,106 @@ impl ControlParams {
             models,
         })
     }
+}
+
+/// The drone's and the boat's horizontal problems, per axis: models, per-axis limits (the
+/// speed and acceleration boxes inscribed in the configured circles), input weights — the
+/// centralised problem's, or the distributed problems' own — and the boat's course.
+fn vehicles(config: &Config, models: &Models) -> (PlanarVehicle, PlanarVehicle) {
+    let sqrt2 = std::f64::consts::SQRT_2;
+    let w = &config.weights;
+    let vehicle =
+        |models: [&AxisModel; 2], vmax: f64, amax: f64, r: &[[f64; 2]; 2], rd: f64| PlanarVehicle {
+            axes: [0, 1].map(|a| AxisVehicle {
+                model: *models[a],
+                vmax: vmax / sqrt2,
+                amax: amax / sqrt2,
+                r: r[a][a],
+                rd,
+                course_weight: 0.0,
+                course_mps: 0.0,
+            }),
+        };
+    let mut uav = vehicle(
+        [&models.uav_x, &models.uav_y],
+        config.uav.vmax_mps,
+        config.uav.amax_mps2,
+        &w.rh,
+        w.rdh,
+    );
+    let mut usv = vehicle(
+        [&models.usv, &models.usv],
+        config.usv.vmax_mps,
+        config.usv.amax_mps2,
+        &w.rb,
+        w.rdb,
+    );
+    // The boat's own objective, in every algorithm's boat problem.
+    for (a, axis) in usv.axes.iter_mut().enumerate() {
+        axis.course_weight = config.usv.course_weight;
+        axis.course_mps = config.usv.course_mps[a];
+    }
+    let algorithm = config.mpc.algorithm;
+    if algorithm == Algorithm::Centralised {
+        return (uav, usv);
+    }
+    // Distributed problems carry their own input weights.
+    let d = &w.distributed;
+    for a in 0..2 {
+        uav.axes[a].r = d.r_uav[a][a];
+        usv.axes[a].r = d.r_usv[a][a];
+        // Cascading: the boat keeps its course (at rest by default) with at least this
+        // weight. A drift of both vehicles together costs neither one's relative cost,
+        // and the two long outer plans carried the pair back to the boat's start after
+        // they met, a turn at 2 m/s that a hull cannot fly as planned (issue 14).
+        if algorithm == Algorithm::Cascading {
+            usv.axes[a].course_weight = usv.axes[a]
+                .course_weight
+                .max(config.cascading.boat_course_weight);
+        }
+    }
+    (uav, usv)
+}
+
+/// The solvers' limits: the time limit a share of the step's budget (Ts, or c·Ts for
+/// cascading's outer solve), split over the drone's three QPs (two axes and the vertical).
+fn solver_settings(config: &Config, options: DriverOptions) -> QpSettings {
+    let budget_s = match config.mpc.algorithm {
+        Algorithm::Cascading => config.ts() * config.cascading.c as f64,
+        _ => config.ts(),
+    };
+    let time_limit_s = if options.solver_time_limit {
+        config.mpc.solver_time_fraction * budget_s / 3.0
+    } else {
+        f64::INFINITY
+    };
+    QpSettings {
+        max_iterations: config.mpc.solver_max_iterations,
+        time_limit_s,
+        stopwatch: options.stopwatch,
+        kind: config.mpc.solver,
+        tolerance: None,
+        warm_start: config.mpc.warm_start,
+    }
+}
+
+/// Cascading's period and its inner loops' gains, placed at `cascading.inner_poles`.
+fn cascading(config: &Config, models: &Models) -> Result<CascadingParams, ControlError> {
+    let poles = config.cascading.inner_poles;
+    let gain = |m: &AxisModel, subsystem: &'static str| {
+        place_poles(m, poles).map_err(|source| ControlError::Feedback { subsystem, source })
+    };
+    Ok(CascadingParams {
+        c: config.cascading.c,
+        feedforward: config.cascading.feedforward,
+        uav_gains: [
+            gain(&models.uav_x, "drone east axis")?,
+            gain(&models.uav_y, "drone north axis")?,
+        ],
+        uav_vertical_gain: gain(&models.uav_v, "drone vertical axis")?,
+        usv_gains: [
+            gain(&models.usv, "boat axes")?,
+            gain(&models.usv, "boat axes")?,
+        ],
+    })
 }

@@ -1,5 +1,5 @@
 //! The `peer_datagram` fuzz target's world (`fuzz/fuzz_targets/peer_datagram.rs`; the
-//! committed corpus is replayed by `tests/fuzz_corpus.rs`).
+//! committed corpus is replayed by `tests/it/fuzz_corpus.rs`).
 //!
 //! Each input is a sequence of datagrams into a **fresh** world — a drone and a boat link
 //! that have just completed their handshake (fixed nonces), and the two controllers behind
@@ -249,7 +249,7 @@ pub fn run(data: &[u8]) -> Coverage {
 
 /// Seed inputs: one genuine body of each kind, signed each way, and a hello that proves a
 /// new candidate to the boat (a drone restart). The corpus starts from these;
-/// `tests/fuzz_corpus.rs` writes them with `--ignored`.
+/// `tests/it/fuzz_corpus.rs` writes them with `--ignored`.
 pub fn seeds() -> Vec<Vec<u8>> {
     use crate::link::wire::{Body, Hello, WireState};
     let config = config();

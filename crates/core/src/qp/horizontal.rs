@@ -12,7 +12,7 @@ use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
 
 use super::riccati::{OcpData, OcpSolver};
 use super::{
-    DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus, SolverKind,
+    Backend, DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolveStatus,
 };
 use crate::config::Mat2;
 use crate::model::AxisModel;
@@ -220,7 +220,7 @@ impl CentralisedAxisQp {
         constraints: StateConstraints,
         settings: QpSettings,
     ) -> Result<Self, QpError> {
-        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+        if let Backend::Riccati { rho } = Backend::choose(&settings, constraints) {
             let mut a = Matrix4::zeros();
             a.fixed_view_mut::<2, 2>(0, 0).copy_from(&uav.model.a);
             a.fixed_view_mut::<2, 2>(2, 2).copy_from(&usv.model.a);
@@ -454,7 +454,7 @@ impl TrackingAxisQp {
         constraints: StateConstraints,
         settings: QpSettings,
     ) -> Result<Self, QpError> {
-        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+        if let Backend::Riccati { rho } = Backend::choose(&settings, constraints) {
             let mut data = OcpData::new(n, vehicle.model.a, vehicle.model.b);
             for i in 0..=n {
                 data.q[i] = mat2(if i < n { &weights.q } else { &weights.p }) * 2.0;

@@ -1,10 +1,17 @@
-//! Quadratic programs: one adapter to `clarabel`, and the landing problems built on it.
+//! Quadratic programs: the landing problems ([`horizontal`], [`vertical`]) on two backends,
+//! chosen in one place ([`Backend::choose`]):
 //!
-//! [`QpBuilder`] collects a problem `min ½xᵀPx + qᵀx  s.t.  Ax + s = b, s ∈ K` with K a
-//! sequence of zero cones (equalities) and nonnegative cones (`≤` rows). [`Qp`] owns the
-//! solver, built once per problem shape, and updates its data in place each step. The
-//! problem layouts themselves are in [`horizontal`] and [`vertical`]; `docs/design.md`
-//! explains them.
+//! - **Riccati** ([`riccati`]): a structured interior-point solver for the problems' optimal
+//!   control shape, one Riccati recursion per iteration, O(N) per solve. The default, and
+//!   the one the daemons fly; it takes the soft (L1-penalty) state constraints only.
+//! - **clarabel**, through the adapter here: [`QpBuilder`] collects a problem
+//!   `min ½xᵀPx + qᵀx  s.t.  Ax + s = b, s ∈ K` with K a sequence of zero cones (equalities)
+//!   and nonnegative cones (`≤` rows); [`Qp`] owns the solver, built once per problem shape,
+//!   and updates its data in place each step. The reference the tests hold Riccati to, the
+//!   backend for hard constraints, and `[mpc] solver = "clarabel"`.
+//!
+//! Each problem keeps both layouts behind its own backend enum; `docs/design.md` explains
+//! them.
 
 pub mod horizontal;
 pub mod riccati;
@@ -87,6 +94,26 @@ pub struct SolveInfo {
 }
 
 pub use crate::config::SolverKind;
+
+/// The backend a problem is built on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Backend {
+    /// The Riccati solver, with the L1 penalty `rho` on state-constraint violations.
+    Riccati { rho: f64 },
+    /// clarabel, with the constraints as given.
+    Clarabel,
+}
+
+impl Backend {
+    /// Riccati when it is asked for and the state constraints are soft (the only kind it
+    /// takes); clarabel otherwise.
+    pub fn choose(settings: &QpSettings, constraints: horizontal::StateConstraints) -> Self {
+        match (settings.kind, constraints) {
+            (SolverKind::Riccati, horizontal::StateConstraints::Soft(rho)) => Self::Riccati { rho },
+            _ => Self::Clarabel,
+        }
+    }
+}
 
 /// A monotonic clock [s] that the driver lends the solvers (the core reads none of its own):
 /// it times each Riccati solve (`SolveInfo::solve_time_s`) and enforces `time_limit_s`.
@@ -455,7 +482,7 @@ impl Qp {
 /// stored values, q, A's stored values and b; for the Riccati backend the fields of
 /// [`riccati::OcpData`]. Two problems whose snapshots agree bit for bit are the same
 /// problem, which is how the property tests check that a problem updated in place holds
-/// exactly what a fresh build would (`tests/properties.rs`).
+/// exactly what a fresh build would (`tests/it/properties.rs`).
 #[derive(Clone, Debug, Default)]
 pub struct DataSnapshot(pub Vec<f64>);
 

@@ -11,7 +11,7 @@ use nalgebra::{Vector2, Vector3};
 
 use super::horizontal::StateConstraints;
 use super::riccati::{OcpData, OcpSolver};
-use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo, SolverKind};
+use super::{DataSnapshot, Qp, QpBuilder, QpError, QpSettings, Row, SolveInfo};
 use crate::config::Mat2;
 use crate::heave::DeckPoint;
 use crate::model::AxisModel;
@@ -95,7 +95,7 @@ impl VerticalQp {
         settings: QpSettings,
     ) -> Result<Self, QpError> {
         let g = geometry;
-        if let (SolverKind::Riccati, StateConstraints::Soft(rho)) = (settings.kind, constraints) {
+        if let super::Backend::Riccati { rho } = super::Backend::choose(&settings, constraints) {
             let mut data = OcpData::new(n, model.a, model.b);
             for i in 0..=n {
                 data.d[i] = Vector3::new(-g.hs, -g.wmin, -g.wmin_land);

@@ -15,6 +15,7 @@ use crate::link::DaemonLink;
 use crate::scenario::{SITL_ORIGIN, Scenario};
 use crate::summary::{BoatVehicle, RealAutopilot, SitlSummary, VehicleText};
 use crate::tasks::SitlOptions;
+use crate::vehicle::autopilot::StreamStats;
 use crate::vehicle::hull::{Hull, HullStart};
 use crate::vehicle::plant::Surface;
 use rendezvous_core::config::Config;
@@ -108,50 +109,7 @@ pub async fn run(
     drone: RealDrone<'_>,
     boat_vehicle: BoatVehicle,
 ) -> anyhow::Result<SitlSummary> {
-    let autopilot = drone.autopilot();
-    if scenario.autopilot != autopilot {
-        anyhow::bail!(
-            "--{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
-            drone.name(),
-            scenario.autopilot
-        );
-    }
-    let boat_vehicle = if scenario.boat.autopilot {
-        BoatVehicle::Ardurover
-    } else {
-        boat_vehicle
-    };
-    // The drone's folder, checked once and used for the start.
-    let drone_dir = match drone {
-        RealDrone::Ardupilot(dir) => {
-            let dir = ArdupilotDir::new(dir);
-            dir.files(Vehicle::Copter)?;
-            DroneDir::Ardupilot(dir)
-        }
-        RealDrone::Px4(dir) => {
-            let dir = Px4Dir::new(dir);
-            dir.check()?;
-            let wind = scenario.wind.steady_mps;
-            if wind[0] != 0.0 || wind[1] != 0.0 || scenario.wind.gust_std_mps != 0.0 {
-                anyhow::bail!(
-                    "--px4: PX4's SIH simulates no wind, so the scenario's wind ({:?} m/s, gusts {} m/s) cannot be flown; use a scenario without [wind]",
-                    wind,
-                    scenario.wind.gust_std_mps
-                );
-            }
-            DroneDir::Px4(dir)
-        }
-    };
-    let rover_dir = match (boat_vehicle, &drone_dir) {
-        (BoatVehicle::Hull, _) => None,
-        (BoatVehicle::Ardurover, DroneDir::Ardupilot(dir)) => {
-            dir.files(Vehicle::Rover)?;
-            Some(dir)
-        }
-        (BoatVehicle::Ardurover, DroneDir::Px4(_)) => anyhow::bail!(
-            "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
-        ),
-    };
+    let folders = Folders::check(drone, &scenario, boat_vehicle)?;
     let shutdown = CancellationToken::new();
     let _stop_all = shutdown.clone().drop_guard();
     let flight_dir = match &options.log_dir {
@@ -163,187 +121,447 @@ pub async fn run(
     };
     // The vehicles' run folders: inside the flight folder, or a temporary one removed after.
     let scratch = TempDir::new(flight_dir.as_deref())?;
-
-    // The shared frame's zero is the copter's EKF origin, i.e. where it starts.
-    let home = SITL_ORIGIN.offset_by([
-        scenario.drone.position_m[0],
-        scenario.drone.position_m[1],
-        0.0,
-    ]);
-    let boat_shared = [
-        scenario.boat.position_m[0] - scenario.drone.position_m[0],
-        scenario.boat.position_m[1] - scenario.drone.position_m[1],
-    ];
-    let (copter, relay_socket, truth_port) = match &drone_dir {
-        DroneDir::Ardupilot(dir) => {
-            let launch = Launch {
-                vehicle: Vehicle::Copter,
-                home,
-                heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
-                params: copter_params(&scenario),
-                rundir: scratch.path().join("copter"),
-            };
-            let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
-            let copter = real::spawn(dir, &launch, relay_socket.local_addr()?.port())?;
-            info!(instance = copter.instance, "ArduCopter SITL started");
-            let port = copter.serial1_port();
-            (DroneProcess::Copter(copter), relay_socket, port)
-        }
-        DroneDir::Px4(dir) => {
-            let (px4, onboard) = super::px4::spawn(dir, home, &scratch.path().join("px4"))?;
-            info!(
-                instance = px4.instance,
-                system = px4.system_id(),
-                "PX4 SITL (SIH) started"
-            );
-            onboard.set_nonblocking(true)?;
-            let port = px4.gcs_port();
-            (DroneProcess::Px4(px4), UdpSocket::from_std(onboard)?, port)
-        }
-    };
-    let daemon_port = real::free_udp_port()?;
-    let stream = tokio::spawn(real::relay(
-        relay_socket,
-        ([127, 0, 0, 1], daemon_port).into(),
-        shutdown.clone(),
-    ));
-    let copter_truth = TruthLink::connect(autopilot, truth_port, shutdown.clone()).await?;
-
-    let (rover, rover_truth, boat_mavlink) = if let Some(dir) = rover_dir {
-        let launch = Launch {
-            vehicle: Vehicle::Rover,
-            home: home.offset_by([boat_shared[0], boat_shared[1], 0.0]),
-            heading_deg: yaw_ned_enu(scenario.boat.heading_deg.to_radians()).to_degrees(),
-            params: Vec::new(),
-            rundir: scratch.path().join("rover"),
-        };
-        let port = real::free_udp_port()?;
-        let rover = real::spawn(dir, &launch, port)?;
-        info!(instance = rover.instance, "ArduRover SITL started");
-        let truth =
-            TruthLink::connect(Autopilot::Ardupilot, rover.serial1_port(), shutdown.clone())
-                .await?;
-        (
-            Some(rover),
-            Some(truth),
-            Some(format!("udpin:127.0.0.1:{port}")),
-        )
-    } else {
-        (None, None, None)
-    };
-
-    // The daemons' link, through the scenario's impairment.
-    let DaemonLink {
-        drone_socket,
-        boat_socket,
-        drone_addr,
-        boat_addr,
-        key,
-        relay: link_relay,
-        ..
-    } = DaemonLink::start(&scenario, shutdown.clone()).await?;
-    let timeout_s = scenario.timeout_s + START_ALLOWANCE_S;
-
-    let (hull_tx, hull_rx) = watch::channel(Surface {
-        deck_ned: nalgebra::Vector3::from(enu_to_ned([boat_shared[0], boat_shared[1], 0.0])),
-        deck_vel: nalgebra::Vector3::zeros(),
-        radius_m: scenario.deck_radius_m,
-    });
-    // The real simulators' deck is the ground: it does not heave.
-    let hull = boat_mavlink.is_none().then(|| {
-        let start = HullStart {
-            position_m: boat_shared,
-            velocity_mps: scenario.boat.velocity_mps,
-            heading_enu_rad: scenario.boat.heading_deg.to_radians(),
-            deck_height_m: 0.0,
-            deck_radius_m: scenario.deck_radius_m,
-            heave: None,
-            heave_measured: true,
-        };
-        Box::new(Hull::new(&config, start, Some(hull_tx)))
-            as Box<dyn rendezvous_daemon::boat::SimulatedHull>
-    });
-    let boat = tokio::spawn(boat::run(
-        BoatOptions {
-            peer: drone_addr,
-            config: config.clone(),
-            key: key.clone(),
-            timeout_s: timeout_s + 5.0,
-            solver_time_limit: true,
-            inline_solves: false,
-            log_dir: flight_dir.clone(),
-            mavlink: boat_mavlink.clone(),
-            allow_arm: true,
-            signing: None,
-        },
-        boat_socket,
-        hull,
-        shutdown.clone(),
-    ));
-    let drone_opts = DroneOptions {
-        mavlink: format!("udpin:127.0.0.1:{daemon_port}"),
-        peer: boat_addr,
+    let frame = SharedFrame::of(&scenario);
+    let vehicles = Vehicles::start(&folders, &scenario, &frame, scratch.path(), &shutdown).await?;
+    let daemons = Daemons::start(
+        &config,
+        &scenario,
+        &frame,
+        &vehicles,
+        flight_dir.clone(),
+        &shutdown,
+    )
+    .await?;
+    let autopilot = drone.autopilot();
+    let mut score = Score::new(
+        &config,
         autopilot,
-        config: config.clone(),
-        key,
-        allow_arm: true,
-        takeoff_height_m: Some(scenario.drone.height_m),
-        frames: Frames {
-            origin_enu_m: [0.0; 3],
-            deck_height_m: 0.0,
-        },
-        timeout_s,
-        solver_time_limit: true,
-        inline_solves: false,
-        log_dir: flight_dir.clone(),
-        signing: None,
-    };
-    let drone = crate::tasks::spawn_drone(
-        crate::tasks::Clock::Wall,
-        drone_opts,
-        Vec::new(),
-        drone_socket,
-        shutdown.clone(),
-    )?;
-
-    let mut score = Score::new(&config, autopilot, scenario.drone.height_m, home.alt_mm);
-    let mut truth_rx = copter_truth.truth.clone();
-    let rover_rx = rover_truth.as_ref().map(|t| t.truth.clone());
-    let pilot_modes = copter_truth.modes.clone();
-    let pilot_hold_after_s = scenario.faults.pilot_hold_at_s;
-    let scoring = async {
-        let mut pilot_done = false;
-        while truth_rx.changed().await.is_ok() {
-            let t = *truth_rx.borrow_and_update();
-            let deck = match &rover_rx {
-                Some(rx) => deck_of_rover(&rx.borrow(), t.origin),
-                None => Some(ned_to_enu(hull_rx.borrow().deck_ned.into())),
-            };
-            score.sample(&t, deck);
-            if let (Some(after), Some(active)) = (pilot_hold_after_s, score.active_since)
-                && !pilot_done
-                && t.t_s - active >= after
-            {
-                info!(
-                    mode = autopilot.copter().name_of(Mode::Hold),
-                    "SITL fault: the pilot switches the drone to its hold mode"
-                );
-                pilot_done = true;
-                let _ = pilot_modes.send(Mode::Hold).await;
-            }
-        }
+        scenario.drone.height_m,
+        frame.home.alt_mm,
+    );
+    let deck = Deck {
+        rover: vehicles.rover_truth.as_ref().map(|t| t.truth.clone()),
+        hull: daemons.hull.clone(),
     };
     let drone_result = tokio::select! {
-        r = drone => r,
-        _ = scoring => Err(anyhow::anyhow!("the drone's truth link closed before the drone daemon finished")),
+        r = daemons.drone => r,
+        _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s) => {
+            Err(anyhow::anyhow!("the drone's truth link closed before the drone daemon finished"))
+        }
     };
-    // Let the autopilot's LAND finish what the daemon handed over, for the final mode: until
-    // it disarms (PX4 waits COM_DISARM_LAND after its land detector), at most SETTLE_MAX_S,
-    // and no longer than SETTLE_S if it is not landing.
+    settle(&mut score, &vehicles.copter_truth, &deck).await;
+    let final_truth = *vehicles.copter_truth.truth.borrow();
+    shutdown.cancel();
+    let drone_report = drone_result?;
+    let boat_report = daemons.boat.await??;
+    daemons.link_relay.await?;
+    let ended = vehicles.stop().await?;
+    let final_mode = final_truth
+        .custom_mode
+        .map(|m| autopilot.copter().mode_name(m).to_string());
+    let real = RealAutopilot {
+        copter_instance: ended.copter_instance,
+        rover_instance: ended.rover_instance,
+        final_mode: final_mode.clone(),
+        final_armed: final_truth.armed,
+        boat: folders.boat_vehicle,
+        takeoff_s: score.takeoff_s(),
+        statustext: ended.texts,
+    };
+    let summary = summary(
+        &config,
+        autopilot,
+        &score,
+        &ended.stream,
+        final_mode,
+        flight_dir,
+        real,
+        (drone_report, boat_report),
+    );
+    summary.write_to_flight_dir()?;
+    Ok(summary)
+}
+
+/// The simulator folders a flight needs, checked before anything starts.
+struct Folders {
+    drone: DroneDir,
+    /// The boat: the simulated hull, or ArduRover from the drone's ArduPilot folder.
+    boat_vehicle: BoatVehicle,
+}
+
+impl Folders {
+    /// `drone`'s folder (and, for an ArduRover boat, the rover's files in it) for
+    /// `scenario`, which must fly `drone`'s profile (and, on PX4's SIH, no wind).
+    fn check(
+        drone: RealDrone<'_>,
+        scenario: &Scenario,
+        boat_vehicle: BoatVehicle,
+    ) -> anyhow::Result<Self> {
+        let autopilot = drone.autopilot();
+        if scenario.autopilot != autopilot {
+            anyhow::bail!(
+                "--{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
+                drone.name(),
+                scenario.autopilot
+            );
+        }
+        let boat_vehicle = if scenario.boat.autopilot {
+            BoatVehicle::Ardurover
+        } else {
+            boat_vehicle
+        };
+        let drone = match drone {
+            RealDrone::Ardupilot(dir) => {
+                let dir = ArdupilotDir::new(dir);
+                dir.files(Vehicle::Copter)?;
+                DroneDir::Ardupilot(dir)
+            }
+            RealDrone::Px4(dir) => {
+                let dir = Px4Dir::new(dir);
+                dir.check()?;
+                let wind = scenario.wind.steady_mps;
+                if wind[0] != 0.0 || wind[1] != 0.0 || scenario.wind.gust_std_mps != 0.0 {
+                    anyhow::bail!(
+                        "--px4: PX4's SIH simulates no wind, so the scenario's wind ({:?} m/s, gusts {} m/s) cannot be flown; use a scenario without [wind]",
+                        wind,
+                        scenario.wind.gust_std_mps
+                    );
+                }
+                DroneDir::Px4(dir)
+            }
+        };
+        match (boat_vehicle, &drone) {
+            (BoatVehicle::Hull, _) => {}
+            (BoatVehicle::Ardurover, DroneDir::Ardupilot(dir)) => {
+                dir.files(Vehicle::Rover)?;
+            }
+            (BoatVehicle::Ardurover, DroneDir::Px4(_)) => anyhow::bail!(
+                "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
+            ),
+        }
+        Ok(Self {
+            drone,
+            boat_vehicle,
+        })
+    }
+
+    /// The ArduPilot folder to start ArduRover from, when the boat is one.
+    fn rover(&self) -> Option<&ArdupilotDir> {
+        match (&self.drone, self.boat_vehicle) {
+            (DroneDir::Ardupilot(dir), BoatVehicle::Ardurover) => Some(dir),
+            _ => None,
+        }
+    }
+}
+
+/// The shared frame: its zero is the copter's EKF origin, i.e. where it starts.
+struct SharedFrame {
+    /// The copter's start, in geodetic coordinates.
+    home: GeoOrigin,
+    /// The boat's start in the shared frame [m, ENU].
+    boat_m: [f64; 2],
+}
+
+impl SharedFrame {
+    fn of(scenario: &Scenario) -> Self {
+        let drone = scenario.drone.position_m;
+        Self {
+            home: SITL_ORIGIN.offset_by([drone[0], drone[1], 0.0]),
+            boat_m: [
+                scenario.boat.position_m[0] - drone[0],
+                scenario.boat.position_m[1] - drone[1],
+            ],
+        }
+    }
+}
+
+/// The real simulators, running: the copter (or PX4) with the relay of its setpoint stream
+/// and its truth link, and ArduRover when the boat is one.
+struct Vehicles {
+    copter: DroneProcess,
+    /// The relay between the copter's MAVLink port and the drone daemon, counting setpoints.
+    stream: tokio::task::JoinHandle<std::io::Result<StreamStats>>,
+    /// Where the drone daemon listens for the relay.
+    daemon_port: u16,
+    copter_truth: TruthLink,
+    rover: Option<VehicleProcess>,
+    rover_truth: Option<TruthLink>,
+    /// The boat daemon's connection string to ArduRover.
+    boat_mavlink: Option<String>,
+}
+
+/// What the vehicles left when stopped.
+struct Ended {
+    stream: StreamStats,
+    texts: Vec<VehicleText>,
+    copter_instance: u16,
+    rover_instance: Option<u16>,
+}
+
+impl Vehicles {
+    async fn start(
+        folders: &Folders,
+        scenario: &Scenario,
+        frame: &SharedFrame,
+        scratch: &Path,
+        shutdown: &CancellationToken,
+    ) -> anyhow::Result<Self> {
+        let autopilot = scenario.autopilot;
+        let (copter, relay_socket, truth_port) = match &folders.drone {
+            DroneDir::Ardupilot(dir) => {
+                let launch = Launch {
+                    vehicle: Vehicle::Copter,
+                    home: frame.home,
+                    heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
+                    params: copter_params(scenario),
+                    rundir: scratch.join("copter"),
+                };
+                let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
+                let copter = real::spawn(dir, &launch, relay_socket.local_addr()?.port())?;
+                info!(instance = copter.instance, "ArduCopter SITL started");
+                let port = copter.serial1_port();
+                (DroneProcess::Copter(copter), relay_socket, port)
+            }
+            DroneDir::Px4(dir) => {
+                let (px4, onboard) = super::px4::spawn(dir, frame.home, &scratch.join("px4"))?;
+                info!(
+                    instance = px4.instance,
+                    system = px4.system_id(),
+                    "PX4 SITL (SIH) started"
+                );
+                onboard.set_nonblocking(true)?;
+                let port = px4.gcs_port();
+                (DroneProcess::Px4(px4), UdpSocket::from_std(onboard)?, port)
+            }
+        };
+        let daemon_port = real::free_udp_port()?;
+        let stream = tokio::spawn(real::relay(
+            relay_socket,
+            ([127, 0, 0, 1], daemon_port).into(),
+            shutdown.clone(),
+        ));
+        let copter_truth = TruthLink::connect(autopilot, truth_port, shutdown.clone()).await?;
+        let mut vehicles = Self {
+            copter,
+            stream,
+            daemon_port,
+            copter_truth,
+            rover: None,
+            rover_truth: None,
+            boat_mavlink: None,
+        };
+        if let Some(dir) = folders.rover() {
+            let launch = Launch {
+                vehicle: Vehicle::Rover,
+                home: frame
+                    .home
+                    .offset_by([frame.boat_m[0], frame.boat_m[1], 0.0]),
+                heading_deg: yaw_ned_enu(scenario.boat.heading_deg.to_radians()).to_degrees(),
+                params: Vec::new(),
+                rundir: scratch.join("rover"),
+            };
+            let port = real::free_udp_port()?;
+            let rover = real::spawn(dir, &launch, port)?;
+            info!(instance = rover.instance, "ArduRover SITL started");
+            let truth =
+                TruthLink::connect(Autopilot::Ardupilot, rover.serial1_port(), shutdown.clone())
+                    .await?;
+            vehicles.rover = Some(rover);
+            vehicles.rover_truth = Some(truth);
+            vehicles.boat_mavlink = Some(format!("udpin:127.0.0.1:{port}"));
+        }
+        Ok(vehicles)
+    }
+
+    /// Stops the simulators (after the flight's shutdown): what they said and counted.
+    async fn stop(self) -> anyhow::Result<Ended> {
+        let stream = self.stream.await??;
+        let mut texts: Vec<VehicleText> = self
+            .copter_truth
+            .finish()
+            .await
+            .into_iter()
+            .map(|text| VehicleText {
+                vehicle: Vehicle::Copter,
+                text,
+            })
+            .collect();
+        if let Some(rt) = self.rover_truth {
+            texts.extend(rt.finish().await.into_iter().map(|text| VehicleText {
+                vehicle: Vehicle::Rover,
+                text,
+            }));
+        }
+        let copter_instance = self.copter.instance();
+        self.copter.stop().await;
+        let rover_instance = self.rover.as_ref().map(|r| r.instance);
+        if let Some(r) = self.rover {
+            r.stop().await;
+        }
+        Ok(Ended {
+            stream,
+            texts,
+            copter_instance,
+            rover_instance,
+        })
+    }
+}
+
+/// The two daemons, flying: the drone's beside the copter, the boat's on ArduRover or the
+/// simulated hull, linked through the scenario's impairment.
+struct Daemons<D> {
+    drone: D,
+    boat: tokio::task::JoinHandle<anyhow::Result<rendezvous_daemon::boat::BoatReport>>,
+    link_relay: tokio::task::JoinHandle<()>,
+    /// The simulated hull's deck, as it moves (its start, with an ArduRover boat).
+    hull: watch::Receiver<Surface>,
+}
+
+impl Daemons<()> {
+    async fn start(
+        config: &Config,
+        scenario: &Scenario,
+        frame: &SharedFrame,
+        vehicles: &Vehicles,
+        flight_dir: Option<PathBuf>,
+        shutdown: &CancellationToken,
+    ) -> anyhow::Result<
+        Daemons<
+            impl std::future::Future<Output = anyhow::Result<rendezvous_daemon::drone::DroneReport>>
+            + use<>,
+        >,
+    > {
+        let DaemonLink {
+            drone_socket,
+            boat_socket,
+            drone_addr,
+            boat_addr,
+            key,
+            relay: link_relay,
+            ..
+        } = DaemonLink::start(scenario, shutdown.clone()).await?;
+        let timeout_s = scenario.timeout_s + START_ALLOWANCE_S;
+        let (hull_tx, hull_rx) = watch::channel(Surface {
+            deck_ned: nalgebra::Vector3::from(enu_to_ned([frame.boat_m[0], frame.boat_m[1], 0.0])),
+            deck_vel: nalgebra::Vector3::zeros(),
+            radius_m: scenario.deck_radius_m,
+        });
+        // The real simulators' deck is the ground: it does not heave.
+        let hull = vehicles.boat_mavlink.is_none().then(|| {
+            let start = HullStart {
+                position_m: frame.boat_m,
+                velocity_mps: scenario.boat.velocity_mps,
+                heading_enu_rad: scenario.boat.heading_deg.to_radians(),
+                deck_height_m: 0.0,
+                deck_radius_m: scenario.deck_radius_m,
+                heave: None,
+                heave_measured: true,
+            };
+            Box::new(Hull::new(config, start, Some(hull_tx)))
+                as Box<dyn rendezvous_daemon::boat::SimulatedHull>
+        });
+        let boat = tokio::spawn(boat::run(
+            BoatOptions {
+                peer: drone_addr,
+                config: config.clone(),
+                key: key.clone(),
+                timeout_s: timeout_s + 5.0,
+                solver_time_limit: true,
+                inline_solves: false,
+                log_dir: flight_dir.clone(),
+                mavlink: vehicles.boat_mavlink.clone(),
+                allow_arm: true,
+                signing: None,
+            },
+            boat_socket,
+            hull,
+            shutdown.clone(),
+        ));
+        let drone_opts = DroneOptions {
+            mavlink: format!("udpin:127.0.0.1:{}", vehicles.daemon_port),
+            peer: boat_addr,
+            autopilot: scenario.autopilot,
+            config: config.clone(),
+            key,
+            allow_arm: true,
+            takeoff_height_m: Some(scenario.drone.height_m),
+            frames: Frames {
+                origin_enu_m: [0.0; 3],
+                deck_height_m: 0.0,
+            },
+            timeout_s,
+            solver_time_limit: true,
+            inline_solves: false,
+            log_dir: flight_dir,
+            signing: None,
+        };
+        let drone = crate::tasks::spawn_drone(
+            crate::tasks::Clock::Wall,
+            drone_opts,
+            Vec::new(),
+            drone_socket,
+            shutdown.clone(),
+        )?;
+        Ok(Daemons {
+            drone,
+            boat,
+            link_relay,
+            hull: hull_rx,
+        })
+    }
+}
+
+/// Where the deck is, by the simulators' truth: ArduRover's position, or the hull's.
+struct Deck {
+    rover: Option<watch::Receiver<VehicleTruth>>,
+    hull: watch::Receiver<Surface>,
+}
+
+impl Deck {
+    /// The deck now (ENU, shared frame), given the copter's origin; `None` until known.
+    fn at(&self, copter_origin: Option<GeoOrigin>) -> Option<[f64; 3]> {
+        match &self.rover {
+            Some(rx) => deck_of_rover(&rx.borrow(), copter_origin),
+            None => Some(ned_to_enu(self.hull.borrow().deck_ned.into())),
+        }
+    }
+}
+
+/// Scores every truth sample of the copter until its truth link closes; the scenario's
+/// pilot takes the drone to its hold mode `pilot_hold_after_s` into the MPC's flight.
+async fn score_flight(
+    score: &mut Score,
+    copter: &TruthLink,
+    deck: &Deck,
+    pilot_hold_after_s: Option<f64>,
+) {
+    let mut truth_rx = copter.truth.clone();
+    let mut pilot_done = false;
+    while truth_rx.changed().await.is_ok() {
+        let t = *truth_rx.borrow_and_update();
+        score.sample(&t, deck.at(t.origin));
+        if let (Some(after), Some(active)) = (pilot_hold_after_s, score.active_since)
+            && !pilot_done
+            && t.t_s - active >= after
+        {
+            info!(
+                mode = score.autopilot.copter().name_of(Mode::Hold),
+                "SITL fault: the pilot switches the drone to its hold mode"
+            );
+            pilot_done = true;
+            let _ = copter.modes.send(Mode::Hold).await;
+        }
+    }
+}
+
+/// Lets the autopilot's LAND finish what the daemon handed over, for the final mode: until
+/// it disarms (PX4 waits COM_DISARM_LAND after its land detector), at most SETTLE_MAX_S,
+/// and no longer than SETTLE_S if it is not landing; still scoring.
+async fn settle(score: &mut Score, copter: &TruthLink, deck: &Deck) {
     let settle_start = tokio::time::Instant::now();
     let settle_until = settle_start + std::time::Duration::from_secs_f64(SETTLE_MAX_S);
-    let land = copter_mode(autopilot, Mode::Land);
-    let mut truth_rx = copter_truth.truth.clone();
+    let land = copter_mode(score.autopilot, Mode::Land);
+    let mut truth_rx = copter.truth.clone();
     while tokio::time::timeout_at(settle_until, truth_rx.changed())
         .await
         .is_ok_and(|r| r.is_ok())
@@ -353,56 +571,43 @@ pub async fn run(
         if !landing && settle_start.elapsed().as_secs_f64() >= SETTLE_S {
             break;
         }
-        let deck = match &rover_truth {
-            Some(rt) => deck_of_rover(&rt.truth.borrow(), t.origin),
-            None => Some(ned_to_enu(hull_rx.borrow().deck_ned.into())),
-        };
-        score.sample(&t, deck);
+        score.sample(&t, deck.at(t.origin));
     }
-    let final_truth = *copter_truth.truth.borrow();
-    shutdown.cancel();
-    let drone_report = drone_result?;
-    let boat_report = boat.await??;
-    let stats = stream.await??;
-    link_relay.await?;
-    let mut texts: Vec<VehicleText> = copter_truth
-        .finish()
-        .await
-        .into_iter()
-        .map(|text| VehicleText {
-            vehicle: Vehicle::Copter,
-            text,
-        })
-        .collect();
-    if let Some(rt) = rover_truth {
-        texts.extend(rt.finish().await.into_iter().map(|text| VehicleText {
-            vehicle: Vehicle::Rover,
-            text,
-        }));
-    }
-    let copter_instance = copter.instance();
-    copter.stop().await;
-    let rover_instance = rover.as_ref().map(|r| r.instance);
-    if let Some(r) = rover {
-        r.stop().await;
-    }
+}
+
+/// The flight's summary, from the truth's score, the setpoint stream the relay saw and the
+/// daemons' reports.
+#[allow(clippy::too_many_arguments)]
+fn summary(
+    config: &Config,
+    autopilot: Autopilot,
+    score: &Score,
+    stats: &StreamStats,
+    final_mode: Option<String>,
+    flight_dir: Option<PathBuf>,
+    real: RealAutopilot,
+    (drone, boat): (
+        rendezvous_daemon::drone::DroneReport,
+        rendezvous_daemon::boat::BoatReport,
+    ),
+) -> SitlSummary {
     let (rate, gap) = stats.rate_and_gap();
-    let summary = SitlSummary {
+    let s = &score.score;
+    SitlSummary {
         algorithm: config.mpc.algorithm,
         autopilot,
         horizon: config.horizon(),
-        landed: score.score.landed(),
-        landing_time_s: score
-            .score
+        landed: s.landed(),
+        landing_time_s: s
             .touchdown()
             .zip(score.active_since)
             .map(|(t, a)| t.t_s - a),
-        max_safety_violation_m: score.score.max_violation_m(),
-        max_vertical_violation_m: score.score.max_vertical_violation_m(),
-        touchdown_speed_mps: score.score.touchdown().map(|t| t.climb_mps),
-        touchdown_distance_m: score.score.touchdown().map(|t| t.distance_m),
-        contact_speed_mps: score.score.contact_mps(),
-        setpoints_sent: drone_report.setpoints_sent,
+        max_safety_violation_m: s.max_violation_m(),
+        max_vertical_violation_m: s.max_vertical_violation_m(),
+        touchdown_speed_mps: s.touchdown().map(|t| t.climb_mps),
+        touchdown_distance_m: s.touchdown().map(|t| t.distance_m),
+        contact_speed_mps: s.contact_mps(),
+        setpoints_sent: drone.setpoints_sent,
         setpoint_rate_hz: rate,
         max_setpoint_gap_ms: gap,
         missed_setpoints: stats.missed_setpoints(config.ts()),
@@ -417,31 +622,17 @@ pub async fn run(
         spoofed_frames: 0,
         second_vehicle_frames: 0,
         autopilot_statustext: Vec::new(),
-        solver_failures: drone_report.solver_failures + boat_report.solver_failures,
+        solver_failures: drone.solver_failures + boat.solver_failures,
         flood_datagrams_sent: 0,
-        final_phase: drone_report.phase,
-        autopilot_final_mode: final_truth
-            .custom_mode
-            .map(|m| autopilot.copter().mode_name(m).to_string()),
+        final_phase: drone.phase,
+        autopilot_final_mode: final_mode,
         safe_mode_after_stop_s: None,
         boat_autopilot: None,
-        flight_dir: flight_dir.clone(),
-        real_autopilot: Some(RealAutopilot {
-            copter_instance,
-            rover_instance,
-            final_mode: final_truth
-                .custom_mode
-                .map(|m| autopilot.copter().mode_name(m).to_string()),
-            final_armed: final_truth.armed,
-            boat: boat_vehicle,
-            takeoff_s: score.takeoff_s(),
-            statustext: texts,
-        }),
-        drone: drone_report,
-        boat: boat_report,
-    };
-    summary.write_to_flight_dir()?;
-    Ok(summary)
+        flight_dir,
+        real_autopilot: Some(real),
+        drone,
+        boat,
+    }
 }
 
 /// The copter's parameters over ArduPilot's SITL defaults: the scenario's wind, and the

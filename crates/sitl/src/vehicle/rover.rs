@@ -18,8 +18,9 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::{
-    COMMAND_ACK_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame,
-    MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
+    COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot,
+    MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
+    PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -156,17 +157,9 @@ pub async fn run(
 ) -> std::io::Result<RoverStats> {
     let start = tokio::time::Instant::now();
     let now_s = || start.elapsed().as_secs_f64();
-    let mut hull = setup.start;
-    let mut mode = ROVER_HOLD;
-    let mut armed = setup.armed;
-    let mut target: Option<(f64, [f64; 2])> = None;
-    let mut stats = RoverStats::default();
+    let mut rover = Rover::new(&setup);
     let mut peer: Option<SocketAddr> = None;
     let mut seq = 0u8;
-    let mut position_interval_s = 0.25;
-    let (mut next_position, mut next_heartbeat) = (0.0, 0.0);
-    let mut sim_t = 0.0;
-    let mut guided_since: Option<f64> = None;
     let mut signer = setup
         .signing
         .as_ref()
@@ -182,69 +175,18 @@ pub async fn run(
             radius_m: setup.deck_radius_m,
         });
     };
-    publish(&hull);
+    publish(&rover.hull);
     loop {
         tokio::select! {
             biased;
             _ = shutdown.cancelled() => break,
             _ = tick.tick() => {
                 let t = now_s();
-                if mode == ROVER_GUIDED {
-                    let since = *guided_since.get_or_insert(t);
-                    if setup.pilot_hold_after_s.is_some_and(|after| t - since >= after) {
-                        info!("SITL rover: the pilot switches to HOLD");
-                        mode = ROVER_HOLD;
-                        record_mode(&mut stats, t, mode);
-                    }
-                }
-                let velocity = target
-                    .filter(|(at, _)| armed && mode == ROVER_GUIDED && t - at <= GUIDED_TIMEOUT_S)
-                    .map_or([0.0, 0.0], |(_, v)| v);
-                while sim_t + 1e-3 <= t {
-                    let mut a = [
-                        (velocity[0] - hull.vel.x) / setup.velocity_tau_s,
-                        (velocity[1] - hull.vel.y) / setup.velocity_tau_s,
-                    ];
-                    let norm = a[0].hypot(a[1]);
-                    if norm > setup.hull.max_accel {
-                        a = a.map(|x| x * setup.hull.max_accel / norm);
-                    }
-                    if !armed {
-                        a = [0.0, 0.0];
-                    }
-                    hull.step(&setup.hull, a, 1e-3);
-                    sim_t += 1e-3;
-                }
-                publish(&hull);
+                rover.advance(t);
+                publish(&rover.hull);
                 let Some(to) = peer else { continue };
-                if t >= next_heartbeat {
-                    next_heartbeat = t + 1.0;
-                    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                    if armed {
-                        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                    }
-                    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                        custom_mode: mode,
-                        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
-                        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                        base_mode: base,
-                        system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
-                        mavlink_version: 3,
-                    });
-                    send(&socket, to, setup.system_id, &mut seq, &hb, signer.as_mut()).await;
-                }
-                if t >= next_position {
-                    next_position = (next_position + position_interval_s).max(t);
-                    let p = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                        time_boot_ms: (t * 1e3) as u32,
-                        x: hull.pos.x as f32,
-                        y: hull.pos.y as f32,
-                        z: 0.0,
-                        vx: hull.vel.x as f32,
-                        vy: hull.vel.y as f32,
-                        vz: 0.0,
-                    });
-                    send(&socket, to, setup.system_id, &mut seq, &p, signer.as_mut()).await;
+                for m in rover.telemetry(t) {
+                    send(&socket, to, setup.system_id, &mut seq, &m, signer.as_mut()).await;
                 }
             }
             r = socket.recv_from(&mut buf) => {
@@ -252,92 +194,224 @@ pub async fn run(
                 peer = Some(from);
                 let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
                 loop {
-                    let parsed = read_checked(&mut reader, signer.as_mut());
-                    let msg = match parsed {
+                    let msg = match read_checked(&mut reader, signer.as_mut()) {
                         Ok(Some(m)) => m,
                         Ok(None) => continue,
                         Err(mavlink::error::MessageReadError::Io(_)) => break,
                         Err(e) => {
-                            stats.parse_errors += 1;
+                            rover.stats.parse_errors += 1;
                             debug!(error = %e, "SITL rover: unparsable MAVLink input");
                             break;
                         }
                     };
-                    let t = now_s();
-                    let reply = match msg {
-                        MavMessage::SET_POSITION_TARGET_LOCAL_NED(p) if p.target_system == setup.system_id => {
-                            let accel_masked = p.type_mask.contains(
-                                PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
-                                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
-                                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
-                            );
-                            let ok = accel_masked
-                                && p.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED
-                                && p.vx.is_finite()
-                                && p.vy.is_finite();
-                            if ok && mode == ROVER_GUIDED {
-                                if let Some((last, _)) = target {
-                                    stats.max_target_gap_ms = stats.max_target_gap_ms.max((t - last) * 1e3);
-                                }
-                                stats.targets += 1;
-                                target = Some((t, [f64::from(p.vx), f64::from(p.vy)]));
-                            } else if !ok {
-                                stats.refused_targets += 1;
-                            } else {
-                                stats.targets_outside_guided += 1;
-                            }
-                            None
-                        }
-                        MavMessage::COMMAND_LONG(c) if c.target_system == setup.system_id => {
-                            let result = match c.command {
-                                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                                    if c.param1 as u32 == 32 && c.param2 > 0.0 {
-                                        position_interval_s = f64::from(c.param2) * 1e-6;
-                                    }
-                                    MavResult::MAV_RESULT_ACCEPTED
-                                }
-                                MavCmd::MAV_CMD_DO_SET_MODE => {
-                                    let m = c.param2 as u32;
-                                    if guided_since.is_some() && setup.pilot_hold_after_s.is_some() {
-                                        // The pilot has (or will have) the boat: requests are refused.
-                                        if m == mode { MavResult::MAV_RESULT_ACCEPTED } else { MavResult::MAV_RESULT_DENIED }
-                                    } else {
-                                        if m != mode {
-                                            info!(mode = m, "SITL rover: mode change");
-                                            record_mode(&mut stats, t, m);
-                                        }
-                                        mode = m;
-                                        MavResult::MAV_RESULT_ACCEPTED
-                                    }
-                                }
-                                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                                    armed = c.param1 > 0.5;
-                                    MavResult::MAV_RESULT_ACCEPTED
-                                }
-                                MavCmd::MAV_CMD_REQUEST_MESSAGE
-                                    if c.param1 as u32 == rendezvous_core::mavlink::GPS_GLOBAL_ORIGIN_ID =>
-                                {
-                                    send(&socket, from, setup.system_id, &mut seq, &origin_message(&setup.origin, t), signer.as_mut()).await;
-                                    MavResult::MAV_RESULT_ACCEPTED
-                                }
-                                _ => MavResult::MAV_RESULT_UNSUPPORTED,
-                            };
-                            Some(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                                command: c.command,
-                                result,
-                                ..Default::default()
-                            }))
-                        }
-                        _ => None,
-                    };
-                    if let Some(reply) = reply {
+                    for reply in rover.take(now_s(), msg) {
                         send(&socket, from, setup.system_id, &mut seq, &reply, signer.as_mut()).await;
                     }
                 }
             }
         }
     }
+    let mut stats = rover.stats;
     stats.signing = signer.map(|s| s.stats());
-    stats.final_mode = rover_mode_name(mode);
+    stats.final_mode = rover_mode_name(rover.mode);
     Ok(stats)
+}
+
+/// The simulated boat autopilot's state: its hull, mode, arming and velocity target.
+struct Rover<'a> {
+    setup: &'a RoverSetup,
+    hull: HullState,
+    mode: u32,
+    armed: bool,
+    /// The last velocity target taken, and when [s].
+    target: Option<(f64, [f64; 2])>,
+    stats: RoverStats,
+    position_interval_s: f64,
+    next_position_s: f64,
+    next_heartbeat_s: f64,
+    /// The hull's own time [s], in 1 ms steps.
+    sim_t: f64,
+    guided_since: Option<f64>,
+}
+
+impl<'a> Rover<'a> {
+    fn new(setup: &'a RoverSetup) -> Self {
+        Self {
+            setup,
+            hull: setup.start,
+            mode: ROVER_HOLD,
+            armed: setup.armed,
+            target: None,
+            stats: RoverStats::default(),
+            position_interval_s: 0.25,
+            next_position_s: 0.0,
+            next_heartbeat_s: 0.0,
+            sim_t: 0.0,
+            guided_since: None,
+        }
+    }
+
+    /// The hull up to `t`, under the velocity target (while GUIDED, armed and the target
+    /// fresh) through Rover's velocity loop; the scenario's pilot taking HOLD.
+    fn advance(&mut self, t: f64) {
+        let setup = self.setup;
+        if self.mode == ROVER_GUIDED {
+            let since = *self.guided_since.get_or_insert(t);
+            if setup
+                .pilot_hold_after_s
+                .is_some_and(|after| t - since >= after)
+            {
+                info!("SITL rover: the pilot switches to HOLD");
+                self.mode = ROVER_HOLD;
+                record_mode(&mut self.stats, t, self.mode);
+            }
+        }
+        let (armed, mode) = (self.armed, self.mode);
+        let velocity = self
+            .target
+            .filter(|(at, _)| armed && mode == ROVER_GUIDED && t - at <= GUIDED_TIMEOUT_S)
+            .map_or([0.0, 0.0], |(_, v)| v);
+        while self.sim_t + 1e-3 <= t {
+            let vel = self.hull.vel;
+            let mut a = [
+                (velocity[0] - vel.x) / setup.velocity_tau_s,
+                (velocity[1] - vel.y) / setup.velocity_tau_s,
+            ];
+            let norm = a[0].hypot(a[1]);
+            if norm > setup.hull.max_accel {
+                a = a.map(|x| x * setup.hull.max_accel / norm);
+            }
+            if !armed {
+                a = [0.0, 0.0];
+            }
+            self.hull.step(&setup.hull, a, 1e-3);
+            self.sim_t += 1e-3;
+        }
+    }
+
+    /// The HEARTBEAT (1 Hz) and LOCAL_POSITION_NED (at the requested interval) due at `t`.
+    fn telemetry(&mut self, t: f64) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        if t >= self.next_heartbeat_s {
+            self.next_heartbeat_s = t + 1.0;
+            let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+            if self.armed {
+                base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+            }
+            out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: self.mode,
+                mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base_mode: base,
+                system_status: if self.armed {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                },
+                mavlink_version: 3,
+            }));
+        }
+        if t >= self.next_position_s {
+            self.next_position_s = (self.next_position_s + self.position_interval_s).max(t);
+            let hull = &self.hull;
+            out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: (t * 1e3) as u32,
+                x: hull.pos.x as f32,
+                y: hull.pos.y as f32,
+                z: 0.0,
+                vx: hull.vel.x as f32,
+                vy: hull.vel.y as f32,
+                vz: 0.0,
+            }));
+        }
+        out
+    }
+
+    /// One frame from the boat daemon at `t`: what the rover answers, in order.
+    fn take(&mut self, t: f64, msg: MavMessage) -> Vec<MavMessage> {
+        let system_id = self.setup.system_id;
+        match msg {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(p) if p.target_system == system_id => {
+                self.take_target(t, &p);
+                Vec::new()
+            }
+            MavMessage::COMMAND_LONG(c) if c.target_system == system_id => {
+                let mut out = Vec::new();
+                let result = self.command(t, &c, &mut out);
+                out.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result,
+                    ..Default::default()
+                }));
+                out
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// A velocity target: taken in GUIDED when Rover would take it (acceleration masked,
+    /// the local NED frame, finite), counted otherwise.
+    fn take_target(&mut self, t: f64, p: &SET_POSITION_TARGET_LOCAL_NED_DATA) {
+        let accel_masked = p.type_mask.contains(
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+        );
+        let ok = accel_masked
+            && p.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED
+            && p.vx.is_finite()
+            && p.vy.is_finite();
+        if ok && self.mode == ROVER_GUIDED {
+            if let Some((last, _)) = self.target {
+                self.stats.max_target_gap_ms = self.stats.max_target_gap_ms.max((t - last) * 1e3);
+            }
+            self.stats.targets += 1;
+            self.target = Some((t, [f64::from(p.vx), f64::from(p.vy)]));
+        } else if !ok {
+            self.stats.refused_targets += 1;
+        } else {
+            self.stats.targets_outside_guided += 1;
+        }
+    }
+
+    /// A COMMAND_LONG's result; what it sends besides the ACK goes into `out` first.
+    fn command(&mut self, t: f64, c: &COMMAND_LONG_DATA, out: &mut Vec<MavMessage>) -> MavResult {
+        match c.command {
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                if c.param1 as u32 == 32 && c.param2 > 0.0 {
+                    self.position_interval_s = f64::from(c.param2) * 1e-6;
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let m = c.param2 as u32;
+                if self.guided_since.is_some() && self.setup.pilot_hold_after_s.is_some() {
+                    // The pilot has (or will have) the boat: requests are refused.
+                    if m == self.mode {
+                        MavResult::MAV_RESULT_ACCEPTED
+                    } else {
+                        MavResult::MAV_RESULT_DENIED
+                    }
+                } else {
+                    if m != self.mode {
+                        info!(mode = m, "SITL rover: mode change");
+                        record_mode(&mut self.stats, t, m);
+                    }
+                    self.mode = m;
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
+            }
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                self.armed = c.param1 > 0.5;
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE
+                if c.param1 as u32 == rendezvous_core::mavlink::GPS_GLOBAL_ORIGIN_ID =>
+            {
+                out.push(origin_message(&self.setup.origin, t));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
 }

@@ -30,82 +30,18 @@ impl DroneMission {
             return self.handle_exit(t, ExitCause::PilotTookOver);
         }
         let (fresh, usable) = self.usable_measurement(t);
-        // Telemetry fault while commanding: the autopilot would fly on with the last setpoint
-        // (ArduPilot for GUID_TIMEOUT, 3 s; PX4 for COM_OF_LOSS_T), which may be a descent.
-        // Hold instead: level, the last heading, climbing at
-        // failsafe.telemetry_lost_climb_mps; after TELEMETRY_LOST_HANDOVER_S ask for the
-        // autopilot's own position hold.
-        let watched = self.watch.on_step(
-            t,
-            self.phase,
-            usable.is_some(),
-            self.tel.mode,
-            self.tel.armed,
-        );
-        match watched {
-            TelemetryAction::Fly | TelemetryAction::Wait => {}
-            TelemetryAction::HandOver => {
-                warn!(
-                    stale_s = self.watch.stale_for_s(t),
-                    "telemetry lost: handing over to the autopilot's position hold"
-                );
-                self.set_phase(Phase::Released, t);
-                return self.handle_exit(t, ExitCause::TelemetryLost);
-            }
-            TelemetryAction::Hold => {
-                let climb = self.telemetry_lost_climb_mps;
-                if let Some(hold) = self.uav.telemetry_hold(t, climb) {
-                    let setpoint = mav::attitude_target(&hold, &self.thrust, sys, ms(t));
-                    self.push(Action::Setpoint(setpoint));
-                    self.report.setpoints_sent += 1;
-                    self.report.hover_setpoints += 1;
-                }
-            }
-        }
-        if !fresh {
-            if self.phase != Phase::WaitingTelemetry {
-                self.log(|me| DroneDecision {
-                    k: me.report.steps,
-                    t_s: t,
-                    phase: me.phase.name().into(),
-                    mode: "telemetry_stale".into(),
-                    ..DroneDecision::default()
-                });
-                self.report.stale_telemetry_steps += 1;
-                let n = self.report.stale_telemetry_steps;
-                if n == 1 || n.is_multiple_of(20) {
-                    warn!("telemetry stale: holding level, climbing slowly");
-                }
-                if !self.told.stale {
-                    self.told.stale = true;
-                    self.status.say(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "telemetry stale: holding, climbing",
-                    );
-                }
-            }
+        if self.watch_telemetry(t, sys, usable.is_some()) {
             return;
         }
+        if !fresh {
+            return self.stale_step(t);
+        }
         self.told.stale = false;
-        let Some(mut m) = usable else {
+        let Some(m) = usable else {
             self.report.stale_telemetry_steps += 1;
             return;
         };
-        // Over the deck, a downward rangefinder corrects the autopilot's height.
-        let (roll, pitch) = self
-            .tel
-            .attitude
-            .as_ref()
-            .map_or((0.0, 0.0), |(_, a)| (a.roll.into(), a.pitch.into()));
-        // The rangefinder measures the height above the deck where it is now: the
-        // correction works on the height relative to the predicted deck.
-        let deck_z = self.uav.deck_at(t).map_or(0.0, |d| d.z_m);
-        m.vertical.h = deck_z
-            + self
-                .tel
-                .deck_height
-                .correct(t, m.vertical.h - deck_z, roll, pitch, self.over_deck);
-        self.last_height_m = Some(m.vertical.h);
+        let m = self.with_rangefinder(t, m);
         if self.phase == Phase::WaitingTelemetry {
             self.set_phase(Phase::Streaming, t);
         }
@@ -128,6 +64,87 @@ impl DroneMission {
             _ => {}
         }
         self.control_step(t, sys, m);
+    }
+
+    /// The telemetry watch's verdict on this step: a hold that climbs while telemetry is
+    /// unusable, and after [`crate::mission::telemetry::TELEMETRY_LOST_HANDOVER_S`] the
+    /// hand-over. Whether the step ends here (handed over).
+    fn watch_telemetry(&mut self, t: f64, sys: u8, usable: bool) -> bool {
+        // Telemetry fault while commanding: the autopilot would fly on with the last setpoint
+        // (ArduPilot for GUID_TIMEOUT, 3 s; PX4 for COM_OF_LOSS_T), which may be a descent.
+        // Hold instead: level, the last heading, climbing at
+        // failsafe.telemetry_lost_climb_mps; after TELEMETRY_LOST_HANDOVER_S ask for the
+        // autopilot's own position hold.
+        let watched = self
+            .watch
+            .on_step(t, self.phase, usable, self.tel.mode, self.tel.armed);
+        match watched {
+            TelemetryAction::Fly | TelemetryAction::Wait => {}
+            TelemetryAction::HandOver => {
+                warn!(
+                    stale_s = self.watch.stale_for_s(t),
+                    "telemetry lost: handing over to the autopilot's position hold"
+                );
+                self.set_phase(Phase::Released, t);
+                self.handle_exit(t, ExitCause::TelemetryLost);
+                return true;
+            }
+            TelemetryAction::Hold => {
+                let climb = self.telemetry_lost_climb_mps;
+                if let Some(hold) = self.uav.telemetry_hold(t, climb) {
+                    let setpoint = mav::attitude_target(&hold, &self.thrust, sys, ms(t));
+                    self.push(Action::Setpoint(setpoint));
+                    self.report.setpoints_sent += 1;
+                    self.report.hover_setpoints += 1;
+                }
+            }
+        }
+        false
+    }
+
+    /// A step without fresh telemetry (after the first): logged, counted, told once.
+    fn stale_step(&mut self, t: f64) {
+        if self.phase != Phase::WaitingTelemetry {
+            self.log(|me| DroneDecision {
+                k: me.report.steps,
+                t_s: t,
+                phase: me.phase.name().into(),
+                mode: "telemetry_stale".into(),
+                ..DroneDecision::default()
+            });
+            self.report.stale_telemetry_steps += 1;
+            let n = self.report.stale_telemetry_steps;
+            if n == 1 || n.is_multiple_of(20) {
+                warn!("telemetry stale: holding level, climbing slowly");
+            }
+            if !self.told.stale {
+                self.told.stale = true;
+                self.status.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "telemetry stale: holding, climbing",
+                );
+            }
+        }
+    }
+
+    /// `m` with its height corrected by a downward rangefinder over the deck.
+    fn with_rangefinder(&mut self, t: f64, mut m: UavMeasurement) -> UavMeasurement {
+        // Over the deck, a downward rangefinder corrects the autopilot's height.
+        let (roll, pitch) = self
+            .tel
+            .attitude
+            .as_ref()
+            .map_or((0.0, 0.0), |(_, a)| (a.roll.into(), a.pitch.into()));
+        // The rangefinder measures the height above the deck where it is now: the
+        // correction works on the height relative to the predicted deck.
+        let deck_z = self.uav.deck_at(t).map_or(0.0, |d| d.z_m);
+        m.vertical.h = deck_z
+            + self
+                .tel
+                .deck_height
+                .correct(t, m.vertical.h - deck_z, roll, pitch, self.over_deck);
+        self.last_height_m = Some(m.vertical.h);
+        m
     }
 
     /// Position and attitude both fresh (an old attitude is stale telemetry too, and a

@@ -386,15 +386,71 @@ fn to_autopilot(a: &DroneAction) -> bool {
     matches!(a, Action::Setpoint(_) | Action::Mavlink(_))
 }
 
+/// One case's conditions.
+#[derive(Clone, Copy, Debug)]
+struct Case {
+    phase: Phase,
+    telem: Telem,
+    pilot: Pilot,
+    peer: Peer,
+    exit: ExitCause,
+}
+
+/// How a case went, for the properties.
+struct Flown {
+    name: String,
+    f: Flight,
+    /// Where the condition began: the time and the first action.
+    condition_from: f64,
+    start: usize,
+    /// Where the exit began: the time and the first action after it.
+    exit_t: f64,
+    exit_from: usize,
+    /// The autopilot's mode and arming as the daemon last heard them before the exit.
+    at_exit: (Mode, bool),
+    /// The exit the mission began by itself, if it did.
+    ended_itself: Option<ExitCause>,
+    cause: ExitCause,
+    exit_report: ExitReport,
+}
+
+impl Flown {
+    fn after(&self) -> &[Sent] {
+        &self.f.sent[self.exit_from..]
+    }
+}
+
 /// One case: the condition for [`CONDITION_S`] (or until an exit begins), then the exit
 /// cause (if the mission has not ended itself), then the hand-over to its end, and the
 /// properties checked.
 fn case(phase: Phase, telem: Telem, pilot: Pilot, peer: Peer, exit: ExitCause) {
+    let c = Case {
+        phase,
+        telem,
+        pilot,
+        peer,
+        exit,
+    };
+    let flown = fly(c);
+    pilot_wins(c, &flown);
+    closed_link_gets_nothing(&flown);
+    exit_asks_for_the_hold(c, &flown);
+    nothing_descends_blind(c, &flown);
+    operator_told_of_a_lost_boat(c, &flown);
+}
+
+fn fly(c: Case) -> Flown {
+    let Case {
+        phase,
+        telem,
+        pilot,
+        peer,
+        exit,
+    } = c;
     let name =
         format!("phase {phase:?} telemetry {telem:?} mode {pilot:?} peer {peer:?} exit {exit:?}");
     let mut f = reach(phase);
     let start = f.sent.len();
-    let commanding = phase.commanding();
     f.telem = telem;
     f.peer = peer;
     match pilot {
@@ -406,9 +462,7 @@ fn case(phase: Phase, telem: Telem, pilot: Pilot, peer: Peer, exit: ExitCause) {
         Pilot::Refuses => f.refuse_modes = true,
     }
     let condition_from = f.t;
-    // Where the exit began: its time and the first action after it.
     let mut exit_at = None;
-    // The autopilot's mode and arming as the daemon last heard them before the exit.
     let mut at_exit = (f.mode, f.armed);
     while f.t < condition_from + CONDITION_S && !f.m.exiting() {
         let before = f.sent.len();
@@ -447,29 +501,47 @@ fn case(phase: Phase, telem: Telem, pilot: Pilot, peer: Peer, exit: ExitCause) {
     f.m.handle_housekeeping(f.t + TS);
     f.m.handle_timeout(f.t + TS);
     assert!(f.m.poll_action().is_none(), "{name}: acted after the end");
-    let report = f.m.into_report();
-    let exit_report = report.exit.clone().expect("exit report");
-    let after = &f.sent[exit_from..];
+    let exit_report =
+        f.m.exit
+            .as_ref()
+            .map(|e| e.report(f.m.profile))
+            .expect("exit report");
+    Flown {
+        name,
+        f,
+        condition_from,
+        start,
+        exit_t,
+        exit_from,
+        at_exit,
+        ended_itself,
+        cause,
+        exit_report,
+    }
+}
 
-    // The pilot wins: released at the first tick after the HEARTBEAT, nothing commanded after.
-    if pilot == Pilot::Takes && commanding {
-        assert_eq!(cause, ExitCause::PilotTookOver, "{name}");
+/// The pilot wins: released at the first tick after the HEARTBEAT, nothing commanded after;
+/// streaming under the pilot's mode, the external mode is not asked for again and again.
+fn pilot_wins(c: Case, o: &Flown) {
+    let name = &o.name;
+    if c.pilot == Pilot::Takes && c.phase.commanding() {
+        assert_eq!(o.cause, ExitCause::PilotTookOver, "{name}");
         assert!(
-            exit_t <= condition_from + TS + 1e-9,
-            "{name}: released at {exit_t:.2} s"
+            o.exit_t <= o.condition_from + TS + 1e-9,
+            "{name}: released at {:.2} s",
+            o.exit_t
         );
         assert!(
-            after
+            o.after()
                 .iter()
                 .all(|s| is_setpoint(&s.action).is_none() && is_mode_request(&s.action).is_none()),
             "{name}: a setpoint or mode request after the release"
         );
-        assert_eq!(exit_report.requests, 0, "{name}");
-        assert_eq!(exit_report.outcome, ExitOutcome::NotCommanding, "{name}");
+        assert_eq!(o.exit_report.requests, 0, "{name}");
+        assert_eq!(o.exit_report.outcome, ExitOutcome::NotCommanding, "{name}");
     }
-    // Streaming under the pilot's mode: the external mode is not asked for again and again.
-    if pilot == Pilot::Takes && phase == Phase::Streaming {
-        let asked = f.sent[start..]
+    if c.pilot == Pilot::Takes && c.phase == Phase::Streaming {
+        let asked = o.f.sent[o.start..]
             .iter()
             .filter(|s| is_mode_request(&s.action) == Some(Mode::External))
             .count();
@@ -478,103 +550,126 @@ fn case(phase: Phase, telem: Telem, pilot: Pilot, peer: Peer, exit: ExitCause) {
             "{name}: asked for the external mode {asked} times"
         );
     }
-    // A link that closed gets nothing more.
-    if cause == ExitCause::MavlinkClosed {
-        assert!(
-            after.iter().all(|s| !to_autopilot(&s.action)),
-            "{name}: wrote to a closed link"
-        );
-        assert!(
-            matches!(
-                exit_report.outcome,
-                ExitOutcome::LinkClosed | ExitOutcome::NotCommanding
-            ),
-            "{name}: {:?}",
-            exit_report.outcome
-        );
+}
+
+/// A link that closed gets nothing more.
+fn closed_link_gets_nothing(o: &Flown) {
+    if o.cause != ExitCause::MavlinkClosed {
+        return;
     }
-    // Every exit while commanding asks for the hold (or LAND low over the deck) until shown.
-    let was_commanding = at_exit == (Mode::External, true);
-    let link_open = cause != ExitCause::MavlinkClosed;
-    if was_commanding && link_open {
-        let asked: Vec<Mode> = after
-            .iter()
-            .filter_map(|s| is_mode_request(&s.action))
-            .collect();
-        assert!(!asked.is_empty(), "{name}: no mode request on exit");
-        let low_over_deck =
-            phase == Phase::Touchdown && telem == Telem::Fresh && peer == Peer::Fresh;
-        if low_over_deck {
-            assert!(
-                asked.iter().all(|m| *m == Mode::Land),
-                "{name}: asked {asked:?}"
-            );
-        } else {
-            assert!(
-                asked.iter().all(|m| matches!(m, Mode::Hold | Mode::Land)),
-                "{name}: asked {asked:?}"
-            );
-        }
-        if pilot == Pilot::Refuses {
-            assert_eq!(exit_report.outcome, ExitOutcome::Unconfirmed, "{name}");
-            assert!(
-                exit_report.requests >= 2,
-                "{name}: asked only once against a refusal"
-            );
-        } else {
-            assert_eq!(exit_report.outcome, ExitOutcome::Confirmed, "{name}");
-            assert_eq!(asked.len() as u32, exit_report.requests, "{name}");
-            assert_eq!(
-                Some(f.mode),
-                asked.last().copied(),
-                "{name}: left in {:?}",
-                f.mode
-            );
-        }
-    } else {
+    let name = &o.name;
+    assert!(
+        o.after().iter().all(|s| !to_autopilot(&s.action)),
+        "{name}: wrote to a closed link"
+    );
+    assert!(
+        matches!(
+            o.exit_report.outcome,
+            ExitOutcome::LinkClosed | ExitOutcome::NotCommanding
+        ),
+        "{name}: {:?}",
+        o.exit_report.outcome
+    );
+}
+
+/// Every exit while commanding asks for the hold (or LAND low over the deck) until shown;
+/// no mode request over a vehicle the daemon was not flying.
+fn exit_asks_for_the_hold(c: Case, o: &Flown) {
+    let name = &o.name;
+    let was_commanding = o.at_exit == (Mode::External, true);
+    let link_open = o.cause != ExitCause::MavlinkClosed;
+    let asked: Vec<Mode> = o
+        .after()
+        .iter()
+        .filter_map(|s| is_mode_request(&s.action))
+        .collect();
+    if !(was_commanding && link_open) {
         assert!(
-            after.iter().all(|s| is_mode_request(&s.action).is_none()),
+            asked.is_empty(),
             "{name}: a mode request over a vehicle the daemon was not flying (or a closed link)"
         );
+        return;
     }
-    // Without usable telemetry nothing descends (ArduPilot: thrust 0.5 is zero climb).
-    if telem != Telem::Fresh {
-        for s in &f.sent[start..] {
-            if s.t > condition_from + TELEMETRY_STALE_AFTER_S + TS
-                && let Some(thrust) = is_setpoint(&s.action)
-            {
-                assert!(
-                    thrust >= 0.5 - 1e-6,
-                    "{name}: thrust {thrust} at {:.2} s while blind",
-                    s.t
-                );
-            }
-        }
-        if commanding && pilot == Pilot::External {
-            assert_eq!(ended_itself, Some(ExitCause::TelemetryLost), "{name}");
-            let handed_over_after = exit_t - condition_from;
+    assert!(!asked.is_empty(), "{name}: no mode request on exit");
+    let low_over_deck =
+        c.phase == Phase::Touchdown && c.telem == Telem::Fresh && c.peer == Peer::Fresh;
+    if low_over_deck {
+        assert!(
+            asked.iter().all(|m| *m == Mode::Land),
+            "{name}: asked {asked:?}"
+        );
+    } else {
+        assert!(
+            asked.iter().all(|m| matches!(m, Mode::Hold | Mode::Land)),
+            "{name}: asked {asked:?}"
+        );
+    }
+    let report = &o.exit_report;
+    if c.pilot == Pilot::Refuses {
+        assert_eq!(report.outcome, ExitOutcome::Unconfirmed, "{name}");
+        assert!(
+            report.requests >= 2,
+            "{name}: asked only once against a refusal"
+        );
+    } else {
+        assert_eq!(report.outcome, ExitOutcome::Confirmed, "{name}");
+        assert_eq!(asked.len() as u32, report.requests, "{name}");
+        assert_eq!(
+            Some(o.f.mode),
+            asked.last().copied(),
+            "{name}: left in {:?}",
+            o.f.mode
+        );
+    }
+}
+
+/// Without usable telemetry nothing descends (ArduPilot: thrust 0.5 is zero climb), and
+/// while commanding it ends in the hand-over within its time.
+fn nothing_descends_blind(c: Case, o: &Flown) {
+    if c.telem == Telem::Fresh {
+        return;
+    }
+    let name = &o.name;
+    for s in &o.f.sent[o.start..] {
+        if s.t > o.condition_from + TELEMETRY_STALE_AFTER_S + TS
+            && let Some(thrust) = is_setpoint(&s.action)
+        {
             assert!(
-                (TELEMETRY_LOST_HANDOVER_S
-                    ..TELEMETRY_LOST_HANDOVER_S + TELEMETRY_STALE_AFTER_S + 2.0 * TS)
-                    .contains(&handed_over_after),
-                "{name}: handed over after {handed_over_after:.2} s"
+                thrust >= 0.5 - 1e-6,
+                "{name}: thrust {thrust} at {:.2} s while blind",
+                s.t
             );
         }
     }
-    // The boat lost while flying: the operator told.
-    if peer == Peer::Lost
-        && phase == Phase::Active
-        && telem == Telem::Fresh
-        && pilot != Pilot::Takes
-    {
-        let told = f.sent.iter().any(|s| {
-            matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("boat link lost"))
-        });
+    if c.phase.commanding() && c.pilot == Pilot::External {
+        assert_eq!(o.ended_itself, Some(ExitCause::TelemetryLost), "{name}");
+        let handed_over_after = o.exit_t - o.condition_from;
         assert!(
-            told,
-            "{name}: the operator was not told the boat link was lost"
+            (TELEMETRY_LOST_HANDOVER_S
+                ..TELEMETRY_LOST_HANDOVER_S + TELEMETRY_STALE_AFTER_S + 2.0 * TS)
+                .contains(&handed_over_after),
+            "{name}: handed over after {handed_over_after:.2} s"
         );
     }
+}
+
+/// The boat lost while flying: the operator told.
+fn operator_told_of_a_lost_boat(c: Case, o: &Flown) {
+    if !(c.peer == Peer::Lost
+        && c.phase == Phase::Active
+        && c.telem == Telem::Fresh
+        && c.pilot != Pilot::Takes)
+    {
+        return;
+    }
+    let told = o.f.sent.iter().any(|s| {
+        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("boat link lost"))
+    });
+    assert!(
+        told,
+        "{}: the operator was not told the boat link was lost",
+        o.name
+    );
 }
 
 const EXITS: [ExitCause; 4] = [

@@ -82,191 +82,205 @@ impl Sim {
     /// The message `id` now, for MAV_CMD_REQUEST_MESSAGE and the streams; `None` for one
     /// this autopilot does not have.
     pub(super) fn message(&mut self, id: u32, t: f64) -> Option<MavMessage> {
-        let s = self.state;
-        let a = self.setup.autopilot;
-        let ms = ((t - self.boot_t).max(0.0) * 1e3) as u32;
-        let f = &self.setup.faults;
-        let nan = within(f.nan_telemetry_s, t);
-        let absurd = within(f.absurd_telemetry_s, t);
-        let est_pos = s.pos + Vector3::new(self.noise[0], self.noise[1], self.noise[2]);
-        let est_vel = s.vel + Vector3::new(self.noise[3], self.noise[4], self.noise[5]);
-        let geo = self.geo_of(est_pos);
-        let yaw_cd = (s.angles.z.to_degrees().rem_euclid(360.0) * 100.0) as u16;
+        let now = self.estimate(t);
         Some(match id {
-            clients::HEARTBEAT => {
-                let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-                if self.armed {
-                    base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                }
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: self.guidance.mode.custom_mode(a),
-                    mavtype: MavType::MAV_TYPE_QUADROTOR,
-                    autopilot: match a {
-                        Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                        Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-                    },
-                    base_mode: base,
-                    system_status: if self.armed {
-                        MavState::MAV_STATE_ACTIVE
-                    } else {
-                        MavState::MAV_STATE_STANDBY
-                    },
-                    mavlink_version: 3,
-                })
-            }
-            clients::EXTENDED_SYS_STATE => {
-                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                    landed_state: if s.on_surface {
-                        MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                    } else if self.guidance.mode == FlightMode::Takeoff {
-                        MavLandedState::MAV_LANDED_STATE_TAKEOFF
-                    } else if self.guidance.landing() {
-                        MavLandedState::MAV_LANDED_STATE_LANDING
-                    } else {
-                        MavLandedState::MAV_LANDED_STATE_IN_AIR
-                    },
-                })
-            }
-            clients::LOCAL_POSITION_NED => {
-                // A fresh estimate error with every LOCAL_POSITION_NED (the draws in the
-                // order the simulation has always drawn them).
-                let pn = self.setup.position_noise_m;
-                let vn = self.setup.velocity_noise_mps;
-                let rng = &mut self.rng;
-                let x = if nan {
-                    f32::NAN
-                } else if absurd {
-                    (s.pos.x + 10_000.0) as f32
-                } else {
-                    self.noise[0] = pn * crate::local::gaussian(rng);
-                    (s.pos.x + self.noise[0]) as f32
-                };
-                self.noise[1] = pn * crate::local::gaussian(rng);
-                self.noise[2] = pn * crate::local::gaussian(rng);
-                self.noise[3] = vn * crate::local::gaussian(rng);
-                self.noise[4] = vn * crate::local::gaussian(rng);
-                self.noise[5] = vn * crate::local::gaussian(rng);
-                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms: ms,
-                    x,
-                    y: (s.pos.y + self.noise[1]) as f32,
-                    z: (s.pos.z + self.noise[2]) as f32,
-                    vx: (s.vel.x + self.noise[3]) as f32,
-                    vy: (s.vel.y + self.noise[4]) as f32,
-                    vz: (s.vel.z + self.noise[5]) as f32,
-                })
-            }
-            clients::ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
-                time_boot_ms: ms,
-                roll: if nan { f32::NAN } else { s.angles.x as f32 },
-                pitch: s.angles.y as f32,
-                yaw: s.angles.z as f32,
-                rollspeed: s.rates.x as f32,
-                pitchspeed: s.rates.y as f32,
-                yawspeed: s.rates.z as f32,
-            }),
-            clients::ATTITUDE_QUATERNION => {
-                let q =
-                    nalgebra::UnitQuaternion::from_euler_angles(s.angles.x, s.angles.y, s.angles.z);
-                MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                    time_boot_ms: ms,
-                    q1: q.w as f32,
-                    q2: q.i as f32,
-                    q3: q.j as f32,
-                    q4: q.k as f32,
-                    rollspeed: s.rates.x as f32,
-                    pitchspeed: s.rates.y as f32,
-                    yawspeed: s.rates.z as f32,
-                    repr_offset_q: [0.0; 4],
-                })
-            }
-            clients::GLOBAL_POSITION_INT => {
-                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: ms,
-                    lat: geo.lat_e7,
-                    lon: geo.lon_e7,
-                    alt: geo.alt_mm,
-                    relative_alt: ((self.home.z - est_pos.z) * 1e3) as i32,
-                    vx: (est_vel.x * 100.0) as i16,
-                    vy: (est_vel.y * 100.0) as i16,
-                    vz: (est_vel.z * 100.0) as i16,
-                    hdg: yaw_cd,
-                })
-            }
-            clients::GPS_RAW_INT => {
-                let ground = est_vel.xy().norm();
-                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                    time_usec: ((t - self.boot_t).max(0.0) * 1e6) as u64,
-                    lat: geo.lat_e7,
-                    lon: geo.lon_e7,
-                    alt: geo.alt_mm,
-                    eph: 80,
-                    epv: 120,
-                    vel: (ground * 100.0) as u16,
-                    cog: (est_vel.y.atan2(est_vel.x).to_degrees().rem_euclid(360.0) * 100.0) as u16,
-                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                    satellites_visible: 12,
-                    alt_ellipsoid: geo.alt_mm,
-                    h_acc: 300,
-                    v_acc: 500,
-                    ..Default::default()
-                })
-            }
+            clients::HEARTBEAT => self.heartbeat(),
+            clients::EXTENDED_SYS_STATE => self.extended_sys_state(),
+            clients::LOCAL_POSITION_NED => self.local_position(t, now.boot_ms),
+            clients::ATTITUDE => self.attitude(t, now.boot_ms),
+            clients::ATTITUDE_QUATERNION => self.attitude_quaternion(now.boot_ms),
+            clients::GLOBAL_POSITION_INT => self.global_position(&now),
+            clients::GPS_RAW_INT => gps_raw(t - self.boot_t, &now),
             clients::VFR_HUD => MavMessage::VFR_HUD(VFR_HUD_DATA {
-                airspeed: (est_vel - self.setup.wind_ned).xy().norm() as f32,
-                groundspeed: est_vel.xy().norm() as f32,
-                alt: (f64::from(geo.alt_mm) * 1e-3) as f32,
-                climb: -est_vel.z as f32,
-                heading: (yaw_cd / 100) as i16,
+                airspeed: (now.vel - self.setup.wind_ned).xy().norm() as f32,
+                groundspeed: now.vel.xy().norm() as f32,
+                alt: (f64::from(now.geo.alt_mm) * 1e-3) as f32,
+                climb: -now.vel.z as f32,
+                heading: (now.yaw_cd / 100) as i16,
                 throttle: if self.armed { 50 } else { 0 },
             }),
-            clients::SYS_STATUS => {
-                let (volts, amps, remaining) = self.battery();
-                let sensors = sensors();
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
-                    load: 200,
-                    voltage_battery: (volts * 1e3) as u16,
-                    current_battery: (amps * 100.0) as i16,
-                    battery_remaining: remaining,
-                    ..Default::default()
-                })
-            }
-            clients::BATTERY_STATUS => {
-                let (volts, amps, remaining) = self.battery();
-                let mut voltages = [u16::MAX; 10];
-                for v in voltages.iter_mut().take(4) {
-                    *v = (volts / 4.0 * 1e3) as u16;
-                }
-                MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                    current_consumed: self.battery_used_mah as i32,
-                    energy_consumed: -1,
-                    temperature: i16::MAX,
-                    voltages,
-                    current_battery: (amps * 100.0) as i16,
-                    id: 0,
-                    battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
-                    mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
-                    battery_remaining: remaining,
-                    time_remaining: 0,
-                    charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
-                    ..Default::default()
-                })
-            }
+            clients::SYS_STATUS => self.sys_status(),
+            clients::BATTERY_STATUS => self.battery_status(),
             clients::SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
                 time_unix_usec: std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
                     .map_or(0, |d| d.as_micros() as u64),
-                time_boot_ms: ms,
+                time_boot_ms: now.boot_ms,
             }),
             clients::HOME_POSITION => self.home_position(),
             clients::GPS_GLOBAL_ORIGIN => origin_message(&self.setup.origin, t),
             clients::AUTOPILOT_VERSION => self.autopilot_version(),
             clients::PROTOCOL_VERSION => protocol_version(),
             _ => return None,
+        })
+    }
+
+    /// The autopilot's estimate at `t`: the true state plus the last LOCAL_POSITION_NED's
+    /// error (the GPS and HUD messages report the same estimate).
+    fn estimate(&self, t: f64) -> Estimate {
+        let s = &self.state;
+        let pos = s.pos + Vector3::new(self.noise[0], self.noise[1], self.noise[2]);
+        Estimate {
+            boot_ms: ((t - self.boot_t).max(0.0) * 1e3) as u32,
+            pos,
+            vel: s.vel + Vector3::new(self.noise[3], self.noise[4], self.noise[5]),
+            geo: self.geo_of(pos),
+            yaw_cd: (s.angles.z.to_degrees().rem_euclid(360.0) * 100.0) as u16,
+        }
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        let a = self.setup.autopilot;
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.guidance.mode.custom_mode(a),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: match a {
+                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+            },
+            base_mode: base,
+            system_status: if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    fn extended_sys_state(&self) -> MavMessage {
+        MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+            landed_state: if self.state.on_surface {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND
+            } else if self.guidance.mode == FlightMode::Takeoff {
+                MavLandedState::MAV_LANDED_STATE_TAKEOFF
+            } else if self.guidance.landing() {
+                MavLandedState::MAV_LANDED_STATE_LANDING
+            } else {
+                MavLandedState::MAV_LANDED_STATE_IN_AIR
+            },
+        })
+    }
+
+    /// LOCAL_POSITION_NED with a fresh estimate error (the draws in the order the simulation
+    /// has always drawn them), NaN or absurd in the faults' windows.
+    fn local_position(&mut self, t: f64, boot_ms: u32) -> MavMessage {
+        let s = self.state;
+        let f = &self.setup.faults;
+        let (nan, absurd) = (
+            within(f.nan_telemetry_s, t),
+            within(f.absurd_telemetry_s, t),
+        );
+        let pn = self.setup.position_noise_m;
+        let vn = self.setup.velocity_noise_mps;
+        let rng = &mut self.rng;
+        let x = if nan {
+            f32::NAN
+        } else if absurd {
+            (s.pos.x + 10_000.0) as f32
+        } else {
+            self.noise[0] = pn * crate::local::gaussian(rng);
+            (s.pos.x + self.noise[0]) as f32
+        };
+        self.noise[1] = pn * crate::local::gaussian(rng);
+        self.noise[2] = pn * crate::local::gaussian(rng);
+        self.noise[3] = vn * crate::local::gaussian(rng);
+        self.noise[4] = vn * crate::local::gaussian(rng);
+        self.noise[5] = vn * crate::local::gaussian(rng);
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: boot_ms,
+            x,
+            y: (s.pos.y + self.noise[1]) as f32,
+            z: (s.pos.z + self.noise[2]) as f32,
+            vx: (s.vel.x + self.noise[3]) as f32,
+            vy: (s.vel.y + self.noise[4]) as f32,
+            vz: (s.vel.z + self.noise[5]) as f32,
+        })
+    }
+
+    fn attitude(&self, t: f64, boot_ms: u32) -> MavMessage {
+        let s = &self.state;
+        let nan = within(self.setup.faults.nan_telemetry_s, t);
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: boot_ms,
+            roll: if nan { f32::NAN } else { s.angles.x as f32 },
+            pitch: s.angles.y as f32,
+            yaw: s.angles.z as f32,
+            rollspeed: s.rates.x as f32,
+            pitchspeed: s.rates.y as f32,
+            yawspeed: s.rates.z as f32,
+        })
+    }
+
+    fn attitude_quaternion(&self, boot_ms: u32) -> MavMessage {
+        let s = &self.state;
+        let q = nalgebra::UnitQuaternion::from_euler_angles(s.angles.x, s.angles.y, s.angles.z);
+        MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: boot_ms,
+            q1: q.w as f32,
+            q2: q.i as f32,
+            q3: q.j as f32,
+            q4: q.k as f32,
+            rollspeed: s.rates.x as f32,
+            pitchspeed: s.rates.y as f32,
+            yawspeed: s.rates.z as f32,
+            repr_offset_q: [0.0; 4],
+        })
+    }
+
+    fn global_position(&self, now: &Estimate) -> MavMessage {
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: now.boot_ms,
+            lat: now.geo.lat_e7,
+            lon: now.geo.lon_e7,
+            alt: now.geo.alt_mm,
+            relative_alt: ((self.home.z - now.pos.z) * 1e3) as i32,
+            vx: (now.vel.x * 100.0) as i16,
+            vy: (now.vel.y * 100.0) as i16,
+            vz: (now.vel.z * 100.0) as i16,
+            hdg: now.yaw_cd,
+        })
+    }
+
+    fn sys_status(&self) -> MavMessage {
+        let (volts, amps, remaining) = self.battery();
+        let sensors = sensors();
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: sensors,
+            onboard_control_sensors_enabled: sensors,
+            onboard_control_sensors_health: sensors,
+            load: 200,
+            voltage_battery: (volts * 1e3) as u16,
+            current_battery: (amps * 100.0) as i16,
+            battery_remaining: remaining,
+            ..Default::default()
+        })
+    }
+
+    fn battery_status(&self) -> MavMessage {
+        let (volts, amps, remaining) = self.battery();
+        let mut voltages = [u16::MAX; 10];
+        for v in voltages.iter_mut().take(4) {
+            *v = (volts / 4.0 * 1e3) as u16;
+        }
+        MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+            current_consumed: self.battery_used_mah as i32,
+            energy_consumed: -1,
+            temperature: i16::MAX,
+            voltages,
+            current_battery: (amps * 100.0) as i16,
+            id: 0,
+            battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+            mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+            battery_remaining: remaining,
+            time_remaining: 0,
+            charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+            ..Default::default()
         })
     }
 
@@ -409,5 +423,38 @@ pub(crate) fn origin_message(origin: &GeoOrigin, t: f64) -> MavMessage {
         longitude: origin.lon_e7,
         altitude: origin.alt_mm,
         time_usec: (t * 1e6) as u64,
+    })
+}
+
+/// The autopilot's estimate at one instant, as its position messages report it.
+struct Estimate {
+    /// Milliseconds since boot.
+    boot_ms: u32,
+    /// Position and velocity (NED) [m, m/s].
+    pos: Vector3<f64>,
+    vel: Vector3<f64>,
+    geo: GeoOrigin,
+    /// Heading [cdeg].
+    yaw_cd: u16,
+}
+
+/// GPS_RAW_INT of the estimate, `since_boot_s` after boot.
+fn gps_raw(since_boot_s: f64, now: &Estimate) -> MavMessage {
+    let ground = now.vel.xy().norm();
+    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+        time_usec: (since_boot_s.max(0.0) * 1e6) as u64,
+        lat: now.geo.lat_e7,
+        lon: now.geo.lon_e7,
+        alt: now.geo.alt_mm,
+        eph: 80,
+        epv: 120,
+        vel: (ground * 100.0) as u16,
+        cog: (now.vel.y.atan2(now.vel.x).to_degrees().rem_euclid(360.0) * 100.0) as u16,
+        fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        satellites_visible: 12,
+        alt_ellipsoid: now.geo.alt_mm,
+        h_acc: 300,
+        v_acc: 500,
+        ..Default::default()
     })
 }
