@@ -71,12 +71,18 @@ enum SimulatedVehicle {
 }
 
 pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
+    use rendezvous_sitl::standalone::{self, Standalone};
     let mut scenario = scenario_or_thesis(&args.scenario)?;
     if let Some(a) = args.autopilot {
         scenario.autopilot = a;
     }
     let config = Config::default();
-    let signing = args.signing.load()?;
+    let options = Standalone {
+        scenario,
+        signing: args.signing.load()?,
+        outputs: args.out.clone(),
+        on_ground: args.on_ground,
+    };
     runtime()?.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         let shutdown = tokio_util::sync::CancellationToken::new();
@@ -88,14 +94,12 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         });
         if args.vehicle == SimulatedVehicle::Boat {
             eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
-            let mut setup = rendezvous_sitl::vehicle::rover::RoverSetup::for_scenario(&config, &scenario);
-            setup.signing = signing;
-            let (deck_tx, _deck_rx) = tokio::sync::watch::channel(
-                rendezvous_sitl::vehicle::plant::Surface::at_origin(scenario.deck_radius_m),
-            );
-            let run = rendezvous_sitl::vehicle::rover::run(socket, setup, deck_tx, shutdown.clone());
+            let run = standalone::boat(socket, &config, &options, shutdown.clone());
             let stats = until_signal(shutdown, run).await?;
-            eprintln!("{} velocity targets received; final mode {}", stats.targets, stats.final_mode);
+            eprintln!(
+                "{} velocity targets received; final mode {}",
+                stats.targets, stats.final_mode
+            );
             if args.json {
                 println!("{}", serde_json::to_string(&stats)?);
             }
@@ -105,27 +109,8 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         for out in &args.out {
             eprintln!("sending to {out}");
         }
-        let (mut setup, deck) = rendezvous_sitl::vehicle::autopilot::AutopilotSetup::for_scenario(&config, &scenario);
-        setup.signing = signing;
-        setup.outputs = args.out.clone();
-        if args.on_ground {
-            setup.start.pos.z = 0.0;
-            setup.start.on_surface = true;
-            setup.armed = false;
-        }
-        let (_deck_tx, deck_rx) = tokio::sync::watch::channel(deck);
-        let (truth_tx, _truth_rx) =
-            tokio::sync::watch::channel(rendezvous_sitl::vehicle::autopilot::Truth {
-                t_s: 0.0,
-                drone: setup.start,
-                mode: setup.start_mode,
-                armed: setup.armed,
-            });
-        let stats = until_signal(
-            shutdown.clone(),
-            rendezvous_sitl::vehicle::autopilot::run(socket, setup, deck_rx, truth_tx, shutdown),
-        )
-        .await?;
+        let run = standalone::copter(socket, &config, &options, shutdown.clone());
+        let stats = until_signal(shutdown, run).await?;
         eprintln!(
             "{} setpoints received{}",
             stats.setpoints,

@@ -117,7 +117,7 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
     let report = rt.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         let shutdown = tokio_util::sync::CancellationToken::new();
-        until_signal(shutdown.clone(), drone::run(opts, socket, shutdown)).await
+        anyhow::Ok(until_signal(shutdown.clone(), drone::run(opts, socket, shutdown)).await?)
     })?;
     if let Some(why) = &report.refused {
         eprintln!("rendezvous uav: refused to take control: {why}");
@@ -165,26 +165,15 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
     };
     // Without a boat autopilot, the simulated hull (which `--simulated-hull` asked for).
     let hull = opts.mavlink.is_none().then(|| {
-        let start = rendezvous_sitl::vehicle::hull::HullStart {
-            position_m: [args.position.0, args.position.1],
-            velocity_mps: [0.0, 0.0],
-            heading_enu_rad: 0.0,
-            deck_height_m: 0.0,
-            deck_radius_m: 1.0,
-            heave: None,
-            heave_measured: true,
-        };
-        Box::new(rendezvous_sitl::vehicle::hull::Hull::new(
-            &opts.config,
-            start,
-            None,
-        )) as Box<dyn boat::SimulatedHull>
+        use rendezvous_sitl::vehicle::hull::{Hull, HullStart};
+        let start = HullStart::resting_at([args.position.0, args.position.1]);
+        Box::new(Hull::new(&opts.config, start, None)) as Box<dyn boat::SimulatedHull>
     });
     let rt = runtime()?;
     let report = rt.block_on(async {
         let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         let shutdown = tokio_util::sync::CancellationToken::new();
-        until_signal(shutdown.clone(), boat::run(opts, socket, hull, shutdown)).await
+        anyhow::Ok(until_signal(shutdown.clone(), boat::run(opts, socket, hull, shutdown)).await?)
     })?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

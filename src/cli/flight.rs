@@ -198,7 +198,7 @@ pub fn sitl(args: SitlArgs) -> Result<ExitCode> {
             }
         };
         tokio::select! {
-            r = flight => r,
+            r = flight => r.map_err(anyhow::Error::from),
             _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
         }
     })?;

@@ -125,6 +125,45 @@ fn the_core_links_no_runtime_socket_plotting_or_thread_pool() {
     }
 }
 
+/// The crates `cargo tree` lists for `args` (one name each).
+fn tree(args: &[&str]) -> BTreeSet<String> {
+    let out = std::process::Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["tree", "--prefix", "none", "--locked", "--offline"])
+        .args(args)
+        .output()
+        .expect("cargo runs");
+    assert!(
+        out.status.success(),
+        "cargo tree failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .collect()
+}
+
+/// What the programs link needs no system C library beyond libc: no `-sys` crate (a
+/// binding to one), no fontconfig or FreeType for the plots' text (plotters' `ab_glyph`
+/// with the font in `crates/review/fonts/`), so that a cross-build for a companion computer
+/// needs only a linker.
+#[test]
+fn nothing_linked_needs_a_system_c_library_beyond_libc() {
+    let crates = tree(&["--workspace", "-e", "normal"]);
+    assert!(
+        crates.contains("plotters"),
+        "not the workspace's tree: {crates:?}"
+    );
+    let bindings: Vec<&String> = crates
+        .iter()
+        .filter(|c| {
+            c.ends_with("-sys") || ["font-kit", "freetype", "fontconfig"].contains(&c.as_str())
+        })
+        .collect();
+    assert!(bindings.is_empty(), "links a C library: {bindings:?}");
+}
+
 /// A module path (`mission::drone`) for a source file of a crate rooted at `src`.
 fn module_of(src: &Path, file: &Path) -> Vec<String> {
     let rel = file

@@ -112,7 +112,7 @@ pub fn faults(
     scenarios: &[(String, rendezvous_sitl::Scenario)],
     algorithms: &[Algorithm],
     progress: &(dyn Fn() + Sync),
-) -> anyhow::Result<FaultReport> {
+) -> Result<FaultReport, crate::BenchError> {
     use rendezvous_sitl::{Clock, SitlOptions, fly};
     let cases: Vec<(&(String, rendezvous_sitl::Scenario), Algorithm)> = scenarios
         .iter()
@@ -129,7 +129,7 @@ pub fn faults(
                 peer_flood_hz: None,
             };
             let s = fly(c.clone(), scenario.clone(), options)
-                .map_err(|e| anyhow::anyhow!("{name} ({a}): {e}"))?;
+                .map_err(crate::error::sitl_case(format!("{name} ({a})")))?;
             progress();
             let geometry = rendezvous_core::safety::SafetyGeometry::new(&c);
             Ok(FaultRow {
@@ -151,7 +151,7 @@ pub fn faults(
                 peer_restarts: s.drone.link.peer_restarts,
             })
         })
-        .collect::<anyhow::Result<Vec<_>>>()
+        .collect::<Result<Vec<_>, crate::BenchError>>()
         .map(|rows| FaultReport { rows })
 }
 

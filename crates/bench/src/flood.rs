@@ -16,6 +16,7 @@ use std::fmt;
 
 use serde::Serialize;
 
+use crate::BenchError;
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_review::Percentiles;
 use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
@@ -57,7 +58,7 @@ pub struct FloodReport {
     pub passed: bool,
 }
 
-fn fly(config: &Config, scenario: &Scenario, flood_hz: f64) -> anyhow::Result<FloodRun> {
+fn fly(config: &Config, scenario: &Scenario, flood_hz: f64) -> Result<FloodRun, BenchError> {
     let start = std::time::Instant::now();
     let s = sitl::fly(
         config.clone(),
@@ -67,7 +68,10 @@ fn fly(config: &Config, scenario: &Scenario, flood_hz: f64) -> anyhow::Result<Fl
             log_dir: None,
             peer_flood_hz: (flood_hz > 0.0).then_some(flood_hz),
         },
-    )?;
+    )
+    .map_err(crate::error::sitl_case(format!(
+        "landing at {flood_hz} junk/s"
+    )))?;
     let wall = start.elapsed().as_secs_f64();
     Ok(FloodRun {
         flood_hz,
@@ -90,11 +94,10 @@ pub fn flood(
     scenario: &Scenario,
     algorithm: Algorithm,
     flood_hz: f64,
-) -> anyhow::Result<FloodReport> {
-    anyhow::ensure!(
-        flood_hz.is_finite() && flood_hz > 0.0,
-        "--rate must be a positive number of datagrams per second, not {flood_hz}"
-    );
+) -> Result<FloodReport, BenchError> {
+    if !(flood_hz.is_finite() && flood_hz > 0.0) {
+        return Err(BenchError::FloodRate(flood_hz));
+    }
     let mut c = config.clone();
     c.mpc.algorithm = algorithm;
     let quiet = fly(&c, scenario, 0.0)?;

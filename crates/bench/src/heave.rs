@@ -160,7 +160,7 @@ pub fn heave_sitl(
     algorithms: &[Algorithm],
     phases: usize,
     progress: &(dyn Fn() + Sync),
-) -> anyhow::Result<Vec<HeaveRow>> {
+) -> Result<Vec<HeaveRow>, crate::BenchError> {
     use rendezvous_sitl::{Clock, SitlOptions, fly};
     let wmin_land = config.uav.wmin_land_mps;
     let heave = (
@@ -181,8 +181,9 @@ pub fn heave_sitl(
                 log_dir: None,
                 peer_flood_hz: None,
             };
-            let s = fly(c, sc, options)
-                .map_err(|e| anyhow::anyhow!("phase {phase_rad:.2} rad ({a}): {e}"))?;
+            let s = fly(c, sc, options).map_err(crate::error::sitl_case(format!(
+                "phase {phase_rad:.2} rad ({a})"
+            )))?;
             progress();
             let outcome = HeaveOutcome {
                 landed: s.landed,

@@ -26,6 +26,7 @@ use serde::Serialize;
 
 pub mod course;
 pub mod delay;
+pub mod error;
 pub mod faults;
 pub mod flood;
 pub mod heave;
@@ -36,6 +37,7 @@ pub mod step;
 
 pub use course::{CourseReport, CourseRow, course};
 pub use delay::{DelayReport, DelayRow, Direction, LinkCondition, delay, delay_conditions};
+pub use error::BenchError;
 pub use faults::{FaultOutcome, FaultReport, FaultRow, fault_outcome, fault_scenarios, faults};
 pub use heave::{DeckDesign, HeaveReport, HeaveRow, heave, heave_sitl};
 pub use horizon::{HorizonReport, HorizonResult, horizon, search};

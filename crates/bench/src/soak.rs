@@ -28,6 +28,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::BenchError;
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
 
@@ -256,15 +257,13 @@ pub fn soak(
     scenario: &Scenario,
     options: &SoakOptions,
     progress: &dyn Fn(&SoakLanding),
-) -> anyhow::Result<SoakReport> {
-    anyhow::ensure!(
-        !options.algorithms.is_empty(),
-        "a soak needs at least one algorithm"
-    );
-    anyhow::ensure!(
-        process_usage().is_some(),
-        "the soak samples /proc/self, which this system does not have"
-    );
+) -> Result<SoakReport, BenchError> {
+    if options.algorithms.is_empty() {
+        return Err(BenchError::NoAlgorithm);
+    }
+    if process_usage().is_none() {
+        return Err(BenchError::NoProcfs);
+    }
     let start = Instant::now();
     let scratch = std::env::temp_dir().join(format!("rendezvous-soak-{}", std::process::id()));
     let log_root = options.keep_logs.clone().unwrap_or_else(|| scratch.clone());
@@ -275,7 +274,7 @@ pub fn soak(
     // One runtime for the whole soak, as a daemon has one for its whole life.
     let rt = sitl::runtime(Clock::Wall)?;
     let mut runs = Vec::new();
-    let result = (|| -> anyhow::Result<()> {
+    let result = (|| -> Result<(), BenchError> {
         while start.elapsed().as_secs_f64() < options.duration_s {
             let index = runs.len();
             let algorithm = options.algorithms[index % options.algorithms.len()];
@@ -284,15 +283,17 @@ pub fn soak(
             let mut sc = scenario.clone();
             sc.seed = scenario.seed.wrapping_add(index as u64);
             let (began, steal_before) = (Instant::now(), steal_ms());
-            let s = rt.block_on(sitl::run(
-                c.clone(),
-                sc,
-                SitlOptions {
-                    clock: Clock::Wall,
-                    log_dir: Some(log_root.clone()),
-                    peer_flood_hz: None,
-                },
-            ))?;
+            let s = rt
+                .block_on(sitl::run(
+                    c.clone(),
+                    sc,
+                    SitlOptions {
+                        clock: Clock::Wall,
+                        log_dir: Some(log_root.clone()),
+                        peer_flood_hz: None,
+                    },
+                ))
+                .map_err(crate::error::sitl_case(format!("landing {}", index + 1)))?;
             if options.keep_logs.is_none()
                 && let Some(dir) = &s.flight_dir
             {

@@ -32,6 +32,7 @@ use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
 
 use crate::driver::{AutopilotLink, DriverIo, drive};
+use crate::error::{DaemonError, log_error};
 use crate::logs::{self as flightlog, JsonLog};
 use crate::mavio::{MavIo, UnixClock};
 use rendezvous_core::config::Config;
@@ -71,7 +72,7 @@ pub struct BoatOptions {
 }
 
 /// The boat controller for `opts`, warmed up (its first solve's allocations done).
-pub fn controller(opts: &BoatOptions) -> anyhow::Result<UsvController> {
+pub fn controller(opts: &BoatOptions) -> Result<UsvController, DaemonError> {
     let driver = DriverOptions {
         solver_time_limit: opts.solver_time_limit,
         stopwatch: Some(crate::clock::STOPWATCH),
@@ -82,12 +83,12 @@ pub fn controller(opts: &BoatOptions) -> anyhow::Result<UsvController> {
 }
 
 /// A link session to the drone for `opts`, its nonces from the operating system.
-pub fn link(opts: &BoatOptions) -> anyhow::Result<PeerSession> {
+pub fn link(opts: &BoatOptions) -> Result<PeerSession, DaemonError> {
     Ok(PeerSession::new(
         opts.key.clone(),
         Role::Boat,
         &opts.config,
-        crate::peer::os_rng()?,
+        crate::peer::os_rng().map_err(DaemonError::Randomness)?,
     ))
 }
 
@@ -98,7 +99,7 @@ pub async fn run(
     socket: UdpSocket,
     hull: Option<Box<dyn SimulatedHull>>,
     shutdown: CancellationToken,
-) -> anyhow::Result<BoatReport> {
+) -> Result<BoatReport, DaemonError> {
     run_wrapped(opts, socket, hull, shutdown, |mission| mission).await
 }
 
@@ -110,18 +111,18 @@ pub async fn run_wrapped<W: Mission<Report = BoatReport>>(
     hull: Option<Box<dyn SimulatedHull>>,
     shutdown: CancellationToken,
     wrap: impl FnOnce(BoatMission) -> W,
-) -> anyhow::Result<BoatReport> {
+) -> Result<BoatReport, DaemonError> {
     let config = &opts.config;
     let usv = controller(&opts)?;
     let clock = UnixClock::new();
     let (plant, autopilot) = match (&opts.mavlink, hull) {
         (None, Some(hull)) => (Plant::Hull(hull), None),
-        (None, None) => anyhow::bail!("the boat daemon needs a boat autopilot or a simulated hull"),
-        (Some(_), Some(_)) => {
-            anyhow::bail!("the boat daemon drives a boat autopilot or a simulated hull, not both")
-        }
+        (None, None) => return Err(DaemonError::NoPlant),
+        (Some(_), Some(_)) => return Err(DaemonError::TwoPlants),
         (Some(address), None) => {
-            let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::BOAT_TLOG)?;
+            let dir = opts.log_dir.as_deref();
+            let tlog = flightlog::open_tlog(dir, flightlog::BOAT_TLOG)
+                .map_err(log_error(dir, flightlog::BOAT_TLOG))?;
             let signer = opts.signing.as_ref().map(|s| s.signer());
             let component = mavlink::ONBOARD_COMPUTER_COMPONENT;
             let mav = MavIo::connect(address, 1, component, tlog, clock, signer).await?;
@@ -129,7 +130,9 @@ pub async fn run_wrapped<W: Mission<Report = BoatReport>>(
             (Plant::Autopilot, Some(AutopilotLink { mav, address }))
         }
     };
-    let decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::BOAT_DECISIONS)?;
+    let dir = opts.log_dir.as_deref();
+    let decisions = JsonLog::open(dir, flightlog::BOAT_DECISIONS)
+        .map_err(log_error(dir, flightlog::BOAT_DECISIONS))?;
     let mission_opts = BoatMissionOptions {
         allow_arm: opts.allow_arm,
         timeout_s: opts.timeout_s,

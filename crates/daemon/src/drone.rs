@@ -23,6 +23,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use crate::driver::{AutopilotLink, DriverIo, drive};
+use crate::error::{DaemonError, log_error};
 use crate::logs::{self as flightlog, JsonLog};
 use crate::mavio::{MavIo, UnixClock};
 use rendezvous_core::config::Config;
@@ -83,7 +84,7 @@ pub async fn run(
     opts: DroneOptions,
     peer_socket: UdpSocket,
     shutdown: CancellationToken,
-) -> anyhow::Result<DroneReport> {
+) -> Result<DroneReport, DaemonError> {
     let uav = UavController::new(control_params(&opts)?)?;
     run_with(opts, uav, peer_socket, shutdown).await
 }
@@ -95,7 +96,7 @@ pub async fn run_with(
     mut uav: UavController,
     peer_socket: UdpSocket,
     shutdown: CancellationToken,
-) -> anyhow::Result<DroneReport> {
+) -> Result<DroneReport, DaemonError> {
     // The controller's model of this autopilot's climb response ([profile.*]).
     let config = &opts.config.for_autopilot(opts.autopilot);
     info!(
@@ -106,8 +107,11 @@ pub async fn run_with(
     );
     uav.warm_up();
     let clock = UnixClock::new();
-    let tlog = flightlog::open_tlog(opts.log_dir.as_deref(), flightlog::DRONE_TLOG)?;
-    let decisions = JsonLog::open(opts.log_dir.as_deref(), flightlog::DRONE_DECISIONS)?;
+    let dir = opts.log_dir.as_deref();
+    let tlog = flightlog::open_tlog(dir, flightlog::DRONE_TLOG)
+        .map_err(log_error(dir, flightlog::DRONE_TLOG))?;
+    let decisions = JsonLog::open(dir, flightlog::DRONE_DECISIONS)
+        .map_err(log_error(dir, flightlog::DRONE_DECISIONS))?;
     let signer = opts.signing.as_ref().map(|s| s.signer());
     let component = mav::ONBOARD_COMPUTER_COMPONENT;
     let mav = MavIo::connect(&opts.mavlink, 1, component, tlog, clock, signer).await?;
@@ -116,7 +120,7 @@ pub async fn run_with(
         opts.key.clone(),
         Role::Drone,
         &opts.config,
-        crate::peer::os_rng()?,
+        crate::peer::os_rng().map_err(DaemonError::Randomness)?,
     );
     let mission = DroneMission::new(
         config,

@@ -4,12 +4,15 @@
 //! owns the sockets and the clock and sleeps until the mission's next timer; the MAVLink
 //! connection with its reader task and `.tlog` ([`mavio`]); the drone–boat link's socket
 //! ([`peer`]); the flight folders and their writer threads ([`logs`]); key and config files
-//! ([`keys`], [`files`]).
+//! ([`keys`], [`files`]). What stops a daemon is a [`DaemonError`].
+
+pub use error::{ConnectError, DaemonError};
 
 pub mod boat;
 pub mod clock;
 pub mod driver;
 pub mod drone;
+pub mod error;
 pub mod files;
 pub mod keys;
 pub mod logs;

@@ -20,6 +20,7 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::{error, warn};
 
+use crate::error::ConnectError;
 use crate::logs::tlog::{TlogHandle, TlogWriter};
 use rendezvous_core::mavlink::signing::{Rejection, Signer, SigningStats};
 
@@ -42,13 +43,41 @@ pub enum Inbound {
         message: MavMessage,
     },
     /// A frame or read that failed (counted, logged at debug).
-    Error(String),
+    Error(ReadError),
     /// A frame the signing layer refused (counted, the first ones logged).
     Rejected {
         system_id: u32,
         message_id: u32,
         reason: Rejection,
     },
+}
+
+/// A frame the reader could not deliver.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// A frame that passed its checksum (and signature) but whose payload does not parse as
+    /// the message its id names.
+    #[error("message id {message_id} from system {system_id}: {error}")]
+    Parse {
+        system_id: u32,
+        message_id: u32,
+        #[source]
+        error: mavlink::error::ParserError,
+    },
+    /// The connection's reader failed (a corrupt frame, an I/O error that is not the end).
+    #[error("MAVLink read failed: {0}")]
+    Read(#[source] mavlink::error::MessageReadError),
+}
+
+/// Opens a connection string.
+async fn open(address: &str) -> Result<Arc<Connection>, ConnectError> {
+    mavlink::connect_async::<MavMessage>(address)
+        .await
+        .map(Arc::new)
+        .map_err(|e| ConnectError {
+            address: address.to_string(),
+            reason: e.to_string(),
+        })
 }
 
 /// Unix time [µs] of "now" on the daemon's clock.
@@ -107,12 +136,8 @@ impl MavIo {
         tlog: Option<TlogWriter>,
         clock: UnixClock,
         signer: Option<Signer>,
-    ) -> anyhow::Result<Self> {
-        let conn: Arc<Connection> = Arc::new(
-            mavlink::connect_async::<MavMessage>(address)
-                .await
-                .map_err(|e| anyhow::anyhow!("cannot open MAVLink connection {address}: {e}"))?,
-        );
+    ) -> Result<Self, ConnectError> {
+        let conn = open(address).await?;
         let signer = signer.map(|s| Arc::new(Mutex::new(s)));
         let fail_closed = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let (tx, rx) = mpsc::channel(256);
@@ -145,12 +170,8 @@ impl MavIo {
     /// Opens `address` again after the connection closed (a TCP peer that hung up, a serial
     /// adapter that came back), keeping the `.tlog`, the signer and the sequence: a new
     /// reader on a new connection.
-    pub async fn reopen(&mut self, address: &str) -> anyhow::Result<()> {
-        let conn: Arc<Connection> = Arc::new(
-            mavlink::connect_async::<MavMessage>(address)
-                .await
-                .map_err(|e| anyhow::anyhow!("cannot reopen MAVLink connection {address}: {e}"))?,
-        );
+    pub async fn reopen(&mut self, address: &str) -> Result<(), ConnectError> {
+        let conn = open(address).await?;
         self.stop.cancel();
         let (tx, rx) = mpsc::channel(256);
         let stop = CancellationToken::new();
@@ -372,11 +393,11 @@ async fn read_loop(
                             component_id: raw.component_id(),
                             message,
                         },
-                        Err(e) => Inbound::Error(format!(
-                            "message id {} from system {}: {e}",
-                            raw.message_id(),
-                            raw.system_id()
-                        )),
+                        Err(error) => Inbound::Error(ReadError::Parse {
+                            system_id: raw.system_id(),
+                            message_id: raw.message_id(),
+                            error,
+                        }),
                     }
                 }
                 Err(mavlink::error::MessageReadError::Io(e))
@@ -388,7 +409,7 @@ async fn read_loop(
                     warn!(error = %e, "MAVLink connection closed");
                     break;
                 }
-                Err(e) => Inbound::Error(e.to_string()),
+                Err(e) => Inbound::Error(ReadError::Read(e)),
             }
         };
         if tx.send(item).await.is_err() {

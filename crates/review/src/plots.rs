@@ -23,7 +23,19 @@ use rendezvous_core::safety::SafetyGeometry;
 
 const WIDE: (u32, u32) = (1100, 620);
 const SQUARE: (u32, u32) = (820, 820);
+/// The figures' font family: the font shipped in `crates/review/fonts/` (DejaVu Sans, cut
+/// to the characters the figures use), drawn by plotters' pure-Rust `ab_glyph` renderer, so
+/// that neither fontconfig nor FreeType is linked and no system font is needed.
 const FONT: &str = "sans-serif";
+static FONT_BYTES: &[u8] = include_bytes!("../fonts/DejaVuSans-subset.ttf");
+
+/// Registers [`FONT`] once per process: whether it could be (`false`: the bytes are not a
+/// font, and no text can be drawn).
+fn font_registered() -> bool {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES).is_ok())
+}
 
 #[derive(Clone, Copy)]
 enum Style {
@@ -422,6 +434,10 @@ pub fn write_plots(logs: &FlightLogs, config: &Config, dir: &Path) -> (Vec<PathB
     let mut failed = Vec::new();
     if let Err(e) = std::fs::create_dir_all(dir) {
         failed.push(format!("cannot create {}: {e}", dir.display()));
+        return (written, failed);
+    }
+    if !font_registered() {
+        failed.push("the plots' built-in font could not be loaded: no figure drawn".into());
         return (written, failed);
     }
     for fig in figures(logs, config) {

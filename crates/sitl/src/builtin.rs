@@ -12,6 +12,7 @@ use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 
+use crate::SitlError;
 use crate::faults::solver_faults;
 use crate::link::{DaemonLink, Flood};
 use crate::scenario::Scenario;
@@ -39,7 +40,7 @@ pub fn fly(
     config: Config,
     scenario: Scenario,
     options: SitlOptions,
-) -> anyhow::Result<SitlSummary> {
+) -> Result<SitlSummary, SitlError> {
     runtime(options.clock)?.block_on(run(config, scenario, options))
 }
 
@@ -48,9 +49,9 @@ pub async fn run(
     config: Config,
     scenario: Scenario,
     options: SitlOptions,
-) -> anyhow::Result<SitlSummary> {
+) -> Result<SitlSummary, SitlError> {
     if options.peer_flood_hz.is_some() && options.clock != Clock::Wall {
-        anyhow::bail!("a peer flood runs in real time: it needs the wall clock");
+        return Err(SitlError::FloodNeedsWallClock);
     }
     let shutdown = CancellationToken::new();
     // Whatever way this returns, every task and the drone's thread stop with it.
@@ -124,11 +125,11 @@ pub async fn run(
     let mut truth = TruthScore::new(&config, &scenario);
     let drone_result = tokio::select! {
         r = drone => r,
-        _ = truth.follow(&mut vehicles.truth, &vehicles.deck) => Err(anyhow::anyhow!(
-            // The truth channel only closes when the autopilot task ends, which needs
-            // `shutdown`.
-            "the simulated autopilot stopped before the drone daemon"
-        )),
+        // The truth channel only closes when the autopilot task ends, which needs
+        // `shutdown`.
+        _ = truth.follow(&mut vehicles.truth, &vehicles.deck) => {
+            Err(SitlError::EndedEarly("simulated autopilot"))
+        }
     };
     let flood_datagrams_sent = flood.map_or(0, Flood::stop);
     let drone_report = drone_result?;
@@ -158,15 +159,15 @@ pub async fn run(
 }
 
 /// The flight folder, if the flight is logged.
-fn flight_dir(options: &SitlOptions) -> anyhow::Result<Option<PathBuf>> {
+fn flight_dir(options: &SitlOptions) -> Result<Option<PathBuf>, SitlError> {
     let Some(root) = &options.log_dir else {
         return Ok(None);
     };
-    let dir = rendezvous_daemon::logs::create_flight_dir(root, "sitl").map_err(|e| {
-        anyhow::anyhow!(
-            "cannot create a flight folder under {}: {e}",
-            root.display()
-        )
+    let dir = rendezvous_daemon::logs::create_flight_dir(root, "sitl").map_err(|source| {
+        SitlError::FlightDir {
+            root: root.clone(),
+            source,
+        }
     })?;
     Ok(Some(dir))
 }
@@ -177,7 +178,7 @@ async fn drone_mavlink(
     scenario: &Scenario,
     ap_addr: std::net::SocketAddr,
     shutdown: &CancellationToken,
-) -> anyhow::Result<String> {
+) -> std::io::Result<String> {
     Ok(match scenario.faults.mavlink_closed_at_s {
         Some(at) => {
             let endpoint = crate::vehicle::tcp::TcpEndpoint::bind(ap_addr).await?;
@@ -210,7 +211,7 @@ impl Vehicles {
         scenario: &Scenario,
         ap_socket: UdpSocket,
         shutdown: &CancellationToken,
-    ) -> anyhow::Result<Self> {
+    ) -> std::io::Result<Self> {
         let (mut setup, deck) = AutopilotSetup::for_scenario(config, scenario);
         let drone_signing = scenario.mavlink_signing.then(|| LinkSigning {
             key: random_signing_key(),

@@ -127,7 +127,8 @@ impl DronePlanning for FaultyPlanner {
 }
 
 /// What a restart of the boat's control builds afresh: a controller and a link session.
-pub type Fresh = Box<dyn FnMut() -> anyhow::Result<(UsvController, PeerSession)> + Send>;
+pub type Fresh =
+    Box<dyn FnMut() -> Result<(UsvController, PeerSession), rendezvous_daemon::DaemonError> + Send>;
 
 /// The boat mission, whose controller and link start afresh at `at_s` as after a crash and
 /// restart of the boat's control (the hull keeps its state, the drone sees a new session).
@@ -237,7 +238,7 @@ pub async fn run_boat(
     hull: Option<Box<dyn rendezvous_daemon::boat::SimulatedHull>>,
     restart_at_s: Option<f64>,
     shutdown: tokio_util::sync::CancellationToken,
-) -> anyhow::Result<BoatReport> {
+) -> Result<BoatReport, rendezvous_daemon::DaemonError> {
     use rendezvous_daemon::boat;
     let Some(at_s) = restart_at_s else {
         return boat::run(opts, socket, hull, shutdown).await;

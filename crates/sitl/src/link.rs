@@ -29,7 +29,7 @@ impl DaemonLink {
     pub(crate) async fn start(
         scenario: &Scenario,
         shutdown: CancellationToken,
-    ) -> anyhow::Result<Self> {
+    ) -> std::io::Result<Self> {
         let drone_socket = UdpSocket::bind("127.0.0.1:0").await?;
         let boat_socket = UdpSocket::bind("127.0.0.1:0").await?;
         let (drone_real, boat_real) = (drone_socket.local_addr()?, boat_socket.local_addr()?);
@@ -55,7 +55,8 @@ impl DaemonLink {
             drone_real,
             drone_addr,
             boat_addr,
-            key: Key::new(&key_bytes)?,
+            // 32 random bytes: the length a key needs, so this cannot fail.
+            key: Key::new(&key_bytes).map_err(std::io::Error::other)?,
             relay,
         })
     }

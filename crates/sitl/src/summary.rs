@@ -111,11 +111,12 @@ impl SitlSummary {
     }
 
     /// Writes the summary into its flight folder (`summary.json`), if it has one.
-    pub fn write_to_flight_dir(&self) -> anyhow::Result<()> {
+    pub fn write_to_flight_dir(&self) -> Result<(), crate::SitlError> {
         if let Some(dir) = &self.flight_dir {
             let path = dir.join(SUMMARY);
-            std::fs::write(&path, serde_json::to_vec_pretty(self)?)
-                .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+            let json = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
+            std::fs::write(&path, json)
+                .map_err(|source| crate::SitlError::Summary { path, source })?;
         }
         Ok(())
     }

@@ -9,6 +9,7 @@ use tokio_util::sync::CancellationToken;
 use rendezvous_core::control::drone::UavController;
 use rendezvous_daemon::drone::{self, DroneOptions, DroneReport};
 
+use crate::SitlError;
 use crate::faults::{FaultyPlanner, SolverFault};
 
 /// Which clock the SITL's tasks run on.
@@ -77,19 +78,16 @@ pub(crate) fn spawn_drone(
     faults: Vec<([f64; 2], SolverFault)>,
     socket: UdpSocket,
     shutdown: CancellationToken,
-) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<DroneReport>>> {
+) -> Result<impl std::future::Future<Output = Result<DroneReport, SitlError>> + use<>, SitlError> {
     let (tx, rx) = tokio::sync::oneshot::channel();
     match clock {
         Clock::Sim => {
             let task = tokio::spawn(async move {
                 let uav = controller(&opts, faults)?;
-                drone::run_with(opts, uav, socket, shutdown).await
+                Ok(drone::run_with(opts, uav, socket, shutdown).await?)
             });
             tokio::spawn(async move {
-                let _ =
-                    tx.send(task.await.unwrap_or_else(|e| {
-                        Err(anyhow::anyhow!("the drone daemon task failed: {e}"))
-                    }));
+                let _ = tx.send(task.await.unwrap_or_else(|e| Err(SitlError::Task(e))));
             });
         }
         Clock::Wall => {
@@ -101,12 +99,12 @@ pub(crate) fn spawn_drone(
                     let result = tokio::runtime::Builder::new_current_thread()
                         .enable_all()
                         .build()
-                        .map_err(anyhow::Error::from)
+                        .map_err(SitlError::from)
                         .and_then(|rt| {
                             rt.block_on(async {
                                 let socket = UdpSocket::from_std(socket)?;
                                 let uav = controller(&opts, faults)?;
-                                drone::run_with(opts, uav, socket, shutdown).await
+                                Ok(drone::run_with(opts, uav, socket, shutdown).await?)
                             })
                         });
                     let _ = tx.send(result);
@@ -114,11 +112,8 @@ pub(crate) fn spawn_drone(
         }
     }
     Ok(async move {
-        rx.await.unwrap_or_else(|_| {
-            Err(anyhow::anyhow!(
-                "the drone daemon thread ended without a report"
-            ))
-        })
+        rx.await
+            .unwrap_or(Err(SitlError::EndedEarly("drone daemon's thread")))
     })
 }
 
@@ -126,7 +121,7 @@ pub(crate) fn spawn_drone(
 fn controller(
     opts: &DroneOptions,
     faults: Vec<([f64; 2], SolverFault)>,
-) -> anyhow::Result<UavController> {
+) -> Result<UavController, SitlError> {
     let params = drone::control_params(opts)?;
     Ok(if faults.is_empty() {
         UavController::new(params)?

@@ -11,6 +11,7 @@ use super::ardupilot::{
     self as real, ArdupilotDir, Launch, TruthLink, Vehicle, VehicleProcess, VehicleTruth,
 };
 use super::px4::{Px4Dir, Px4Process};
+use crate::SitlError;
 use crate::link::DaemonLink;
 use crate::scenario::{SITL_ORIGIN, Scenario};
 use crate::summary::{BoatVehicle, RealAutopilot, SitlSummary, VehicleText};
@@ -23,6 +24,7 @@ use rendezvous_core::mavlink::{
     Autopilot, Frames, GeoOrigin, Mode, copter_mode, enu_to_ned, ned_to_enu, yaw_ned_enu,
 };
 use rendezvous_core::score::{LandingScore, TruthSample};
+use rendezvous_daemon::DaemonError;
 use rendezvous_daemon::boat::{self, BoatOptions};
 use rendezvous_daemon::drone::DroneOptions;
 
@@ -108,7 +110,7 @@ pub async fn run(
     options: SitlOptions,
     drone: RealDrone<'_>,
     boat_vehicle: BoatVehicle,
-) -> anyhow::Result<SitlSummary> {
+) -> Result<SitlSummary, SitlError> {
     let folders = Folders::check(drone, &scenario, boat_vehicle)?;
     let shutdown = CancellationToken::new();
     let _stop_all = shutdown.clone().drop_guard();
@@ -146,7 +148,7 @@ pub async fn run(
     let drone_result = tokio::select! {
         r = daemons.drone => r,
         _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s) => {
-            Err(anyhow::anyhow!("the drone's truth link closed before the drone daemon finished"))
+            Err(SitlError::EndedEarly("drone's truth link"))
         }
     };
     settle(&mut score, &vehicles.copter_truth, &deck).await;
@@ -196,14 +198,14 @@ impl Folders {
         drone: RealDrone<'_>,
         scenario: &Scenario,
         boat_vehicle: BoatVehicle,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, SitlError> {
         let autopilot = drone.autopilot();
         if scenario.autopilot != autopilot {
-            anyhow::bail!(
-                "--{} flies the {autopilot:?} profile: the scenario (or --autopilot) says {:?}",
-                drone.name(),
-                scenario.autopilot
-            );
+            return Err(SitlError::WrongProfile {
+                flag: drone.name(),
+                autopilot,
+                scenario: scenario.autopilot,
+            });
         }
         let boat_vehicle = if scenario.boat.autopilot {
             BoatVehicle::Ardurover
@@ -221,11 +223,10 @@ impl Folders {
                 dir.check()?;
                 let wind = scenario.wind.steady_mps;
                 if wind[0] != 0.0 || wind[1] != 0.0 || scenario.wind.gust_std_mps != 0.0 {
-                    anyhow::bail!(
-                        "--px4: PX4's SIH simulates no wind, so the scenario's wind ({:?} m/s, gusts {} m/s) cannot be flown; use a scenario without [wind]",
-                        wind,
-                        scenario.wind.gust_std_mps
-                    );
+                    return Err(SitlError::Px4Wind {
+                        steady_mps: wind,
+                        gust_std_mps: scenario.wind.gust_std_mps,
+                    });
                 }
                 DroneDir::Px4(dir)
             }
@@ -235,9 +236,9 @@ impl Folders {
             (BoatVehicle::Ardurover, DroneDir::Ardupilot(dir)) => {
                 dir.files(Vehicle::Rover)?;
             }
-            (BoatVehicle::Ardurover, DroneDir::Px4(_)) => anyhow::bail!(
-                "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
-            ),
+            (BoatVehicle::Ardurover, DroneDir::Px4(_)) => {
+                return Err(SitlError::RoverNeedsArdupilot);
+            }
         }
         Ok(Self {
             drone,
@@ -305,7 +306,7 @@ impl Vehicles {
         frame: &SharedFrame,
         scratch: &Path,
         shutdown: &CancellationToken,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self, SitlError> {
         let autopilot = scenario.autopilot;
         let (copter, relay_socket, truth_port) = match &folders.drone {
             DroneDir::Ardupilot(dir) => {
@@ -374,7 +375,7 @@ impl Vehicles {
     }
 
     /// Stops the simulators (after the flight's shutdown): what they said and counted.
-    async fn stop(self) -> anyhow::Result<Ended> {
+    async fn stop(self) -> Result<Ended, SitlError> {
         let stream = self.stream.await??;
         let mut texts: Vec<VehicleText> = self
             .copter_truth
@@ -411,7 +412,7 @@ impl Vehicles {
 /// simulated hull, linked through the scenario's impairment.
 struct Daemons<D> {
     drone: D,
-    boat: tokio::task::JoinHandle<anyhow::Result<rendezvous_daemon::boat::BoatReport>>,
+    boat: tokio::task::JoinHandle<Result<rendezvous_daemon::boat::BoatReport, DaemonError>>,
     link_relay: tokio::task::JoinHandle<()>,
     /// The simulated hull's deck, as it moves (its start, with an ArduRover boat).
     hull: watch::Receiver<Surface>,
@@ -425,11 +426,12 @@ impl Daemons<()> {
         vehicles: &Vehicles,
         flight_dir: Option<PathBuf>,
         shutdown: &CancellationToken,
-    ) -> anyhow::Result<
+    ) -> Result<
         Daemons<
-            impl std::future::Future<Output = anyhow::Result<rendezvous_daemon::drone::DroneReport>>
+            impl std::future::Future<Output = Result<rendezvous_daemon::drone::DroneReport, SitlError>>
             + use<>,
         >,
+        SitlError,
     > {
         let DaemonLink {
             drone_socket,

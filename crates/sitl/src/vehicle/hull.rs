@@ -31,6 +31,20 @@ pub struct HullStart {
 }
 
 impl HullStart {
+    /// At rest at `position_m` heading east, a flat 1 m deck at the shared frame's zero
+    /// (`usv --simulated-hull`).
+    pub fn resting_at(position_m: [f64; 2]) -> Self {
+        Self {
+            position_m,
+            velocity_mps: [0.0, 0.0],
+            heading_enu_rad: 0.0,
+            deck_height_m: 0.0,
+            deck_radius_m: 1.0,
+            heave: None,
+            heave_measured: true,
+        }
+    }
+
     /// The built-in hull's start for a scenario (the boat daemon drives it).
     pub fn for_scenario(scenario: &Scenario) -> Self {
         Self {
