@@ -132,7 +132,15 @@ fn signing_stops_an_intruder_that_an_unsigned_link_lets_in() {
         signed.landed, signed.landing_time_s, signed.max_safety_violation_m
     );
     assert!(signed.spoofed_frames > 100, "{}", signed.spoofed_frames);
-    assert_eq!(d.rejected_unsigned, signed.spoofed_frames);
+    // At least the intruder's frames: tests running beside this one on loopback can reuse a
+    // finished test's port, and their stray unsigned telemetry is refused here too (CI once
+    // counted 411 refused for 400 spoofed, every signed count equal to a quiet machine's).
+    assert!(
+        d.rejected_unsigned >= signed.spoofed_frames,
+        "{} refused of {} spoofed",
+        d.rejected_unsigned,
+        signed.spoofed_frames
+    );
     assert_eq!(d.rejected_bad_signature + d.rejected_replay, 0);
     assert_eq!(d.accepted_unsigned, 0);
     assert_eq!(a.rejected(), 0, "the daemon sent something unsigned: {a:?}");

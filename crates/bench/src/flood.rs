@@ -3,7 +3,7 @@
 //! Two real-time SITL landings in one run, the same scenario and algorithm: one quiet, one
 //! with another thread sending junk datagrams at the drone daemon's peer port (random
 //! bytes, boat datagrams sealed with a wrong key, 1400-byte frames; see
-//! `runtime::sitl::Flood`). The figure is the drone daemon's own setpoint latency — from each
+//! `rendezvous_sitl::link::Flood`). The figure is the drone daemon's own setpoint latency — from each
 //! control tick's scheduled instant to its setpoint handed to the MAVLink socket — and the
 //! flood's cost is the flooded landing's figure minus the quiet one's, so that what the
 //! machine adds by itself cancels out.

@@ -16,7 +16,7 @@
 //! ```
 //!
 //! The keys ([`Key::handshake`], [`Key::session`]) are derived from the pre-shared key with
-//! HKDF-SHA256; a session's from both sides' fresh nonces (`runtime::peer` runs the
+//! HKDF-SHA256; a session's from both sides' fresh nonces (`link::session` runs the
 //! handshake). Pure: encoding, decoding and the replay window take bytes and numbers, never
 //! a socket or a clock. Every rejection is a typed [`WireError`] so the runtime can count it.
 

@@ -22,7 +22,11 @@
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 
+use std::collections::VecDeque;
+
+use crate::control::PeerMessage;
 use crate::control::planner::OuterSolve;
+use crate::link::PeerSession;
 use crate::link::wire::WireError;
 use crate::mission::exit::ExitCause;
 
@@ -106,6 +110,40 @@ pub trait Mission {
     fn exiting(&self) -> bool;
     /// The report, once finished (the driver adds what only it measures).
     fn into_report(self) -> Self::Report;
+}
+
+/// What a mission's handlers queue: an action for the driver, or a message for the peer that
+/// the link seals when its turn comes (so that datagrams and frames leave in the order
+/// decided).
+// Actions (a MAVLink frame inline) are the common case: boxing them would cost an
+// allocation per frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub(crate) enum Queued<J, R> {
+    Do(Action<J, R>),
+    Peer(PeerMessage),
+    /// The drone's end-of-mission notice to the boat.
+    Finished {
+        landed: bool,
+    },
+}
+
+/// The next action of a mission: the link's datagrams first (they were queued by what came
+/// before), then the queue in order, sealing its peer messages as they come up.
+pub(crate) fn next_action<J, R>(
+    queue: &mut VecDeque<Queued<J, R>>,
+    link: &mut PeerSession,
+) -> Option<Action<J, R>> {
+    loop {
+        if let Some(datagram) = link.poll_transmit() {
+            return Some(Action::Datagram(datagram));
+        }
+        match queue.pop_front()? {
+            Queued::Do(action) => return Some(action),
+            Queued::Peer(message) => link.send(&message),
+            Queued::Finished { landed } => link.send_finished(landed),
+        }
+    }
 }
 
 /// Local time [s] as the link's microseconds (the driver's clock passes in seconds; on a

@@ -1,5 +1,5 @@
 //! The drone daemon's mission phases and the rules that move between them, as pure
-//! functions of what the daemon knows at a control step. The driver (`runtime::drone`)
+//! functions of what the daemon knows at a control step. The mission (`mission::drone`)
 //! gathers the facts, asks [`decide`] (and [`released`] before anything else), and does what
 //! the decision says: logs, STATUSTEXT, the LAND request, the boat's "finished".
 //!

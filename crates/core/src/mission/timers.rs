@@ -107,6 +107,12 @@ impl Periodic {
         self.next as f64 * self.period_s
     }
 
+    /// The tick due was handled at `now_s`: `timer` armed for the next ([`Self::advance`]).
+    pub fn rearm<T: TimerKind>(&mut self, timers: &mut TimerTable<T>, timer: T, now_s: f64) {
+        self.advance(now_s);
+        timers.set(timer, self.deadline_s());
+    }
+
     /// The tick due has been handled at `now_s`: on to the next one, skipping those missed
     /// when it was handled late ([`LATE_AFTER_S`]).
     pub fn advance(&mut self, now_s: f64) {

@@ -1,5 +1,5 @@
 //! The simulated autopilot's own flying: its flight modes (numbered as ArduCopter 4.6 and PX4
-//! number them, in a table of the SITL's own, apart from the daemon's `mav::Mode`), and the
+//! number them, in a table of the SITL's own, apart from the daemon's `mavlink::Mode`), and the
 //! position, take-off, return and landing control those modes do.
 //!
 //! The controllers are deliberately plain — a position loop (P, speed-limited) around a

@@ -17,6 +17,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
+use mavlink::MessageData;
 use mavlink::dialects::ardupilotmega::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot,
     MavCmd, MavFrame, MavMessage, MavModeFlag, MavResult, MavState, MavType,
@@ -378,7 +379,7 @@ impl<'a> Rover<'a> {
     fn command(&mut self, t: f64, c: &COMMAND_LONG_DATA, out: &mut Vec<MavMessage>) -> MavResult {
         match c.command {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                if c.param1 as u32 == 32 && c.param2 > 0.0 {
+                if c.param1 as u32 == LOCAL_POSITION_NED_DATA::ID && c.param2 > 0.0 {
                     self.position_interval_s = f64::from(c.param2) * 1e-6;
                 }
                 MavResult::MAV_RESULT_ACCEPTED

@@ -43,7 +43,7 @@ use crate::mission::exit::{
 use crate::mission::lock::{self, LockStats, VehicleLock};
 use crate::mission::record::BoatDecision;
 use crate::mission::timers::{Periodic, TimerKind, TimerTable};
-use crate::mission::{Action, Mission, link_time_us};
+use crate::mission::{Action, Mission, Queued, link_time_us, next_action};
 use crate::plan::PlanarState;
 use crate::qp::Stopwatch;
 
@@ -122,16 +122,6 @@ pub struct BoatMissionOptions {
     pub log_decisions: bool,
 }
 
-/// What a handler queues: an action for the driver, or a message the link seals in turn.
-// Actions (a MAVLink frame inline) are the common case: boxing them would cost an
-// allocation per frame.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug)]
-enum Queued {
-    Do(BoatAction),
-    Peer(PeerMessage),
-}
-
 /// What the daemon did. Field names are a stable interface (`usv --json`).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct BoatReport {
@@ -150,7 +140,7 @@ pub struct BoatReport {
     /// Errors reading the peer socket (counted; the drone's staleness is the failsafe).
     pub peer_socket_errors: u64,
     /// Decision records (and with `--mavlink`, `.tlog` frames) dropped because a log's writer
-    /// thread fell behind (`crate::logsink`).
+    /// thread fell behind (`rendezvous_daemon::logs::sink`).
     pub log_records_dropped: u64,
     /// Why the daemon stopped (`peer_finished`, `shutdown`, `mission_timeout`,
     /// `mavlink_closed`, `failure`).
@@ -209,7 +199,7 @@ pub struct BoatMission {
     housekeeping: Periodic,
     /// The driver's clock, lent for a step's wall time in its record (`step_ms`).
     stopwatch: Option<Stopwatch>,
-    actions: VecDeque<Queued>,
+    actions: VecDeque<Queued<UsvJob, BoatDecision>>,
 }
 
 impl BoatMission {
@@ -336,7 +326,11 @@ impl BoatMission {
                     .as_ref()
                     .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
                 if slow {
-                    self.mavlink(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
+                    self.mavlink(mav::set_message_interval(
+                        sys,
+                        mav::LOCAL_POSITION_NED_ID,
+                        TELEMETRY_RATE_HZ,
+                    ));
                 }
                 if self.tel.origin.is_none() {
                     self.mavlink(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
@@ -547,17 +541,8 @@ impl Mission for BoatMission {
     type Record = BoatDecision;
     type Report = BoatReport;
 
-    /// The link's datagrams first (they were queued by what came before), then the queue.
     fn poll_action(&mut self) -> Option<BoatAction> {
-        loop {
-            if let Some(datagram) = self.link.poll_transmit() {
-                return Some(Action::Datagram(datagram));
-            }
-            match self.actions.pop_front()? {
-                Queued::Do(action) => return Some(action),
-                Queued::Peer(message) => self.link.send(&message),
-            }
-        }
+        next_action(&mut self.actions, &mut self.link)
     }
 
     fn poll_timeout(&self) -> Option<f64> {
@@ -567,9 +552,8 @@ impl Mission for BoatMission {
     fn handle_timeout(&mut self, now_s: f64) {
         match self.timers.expire(now_s) {
             Some(BoatTimer::Control) => {
-                self.control.advance(now_s);
-                self.timers
-                    .set(BoatTimer::Control, self.control.deadline_s());
+                self.control
+                    .rearm(&mut self.timers, BoatTimer::Control, now_s);
                 // A simulated hull moves on under the last command: its state now, before
                 // the step that uses it.
                 if let Plant::Hull(hull) = &mut self.plant {
@@ -583,9 +567,8 @@ impl Mission for BoatMission {
                 self.handle_tick(now_s, ready);
             }
             Some(BoatTimer::Housekeeping) => {
-                self.housekeeping.advance(now_s);
-                let next = self.housekeeping.deadline_s();
-                self.timers.set(BoatTimer::Housekeeping, next);
+                self.housekeeping
+                    .rearm(&mut self.timers, BoatTimer::Housekeeping, now_s);
                 self.push(Action::FlushLogs);
                 self.link.handle_timer(link_time_us(now_s));
                 self.handle_housekeeping(now_s);

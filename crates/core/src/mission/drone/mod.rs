@@ -50,7 +50,7 @@ use crate::mission::telemetry::{
     TelemetryGate, TelemetryWatch, dead_reckoned,
 };
 use crate::mission::timers::{Periodic, TimerKind, TimerTable};
-use crate::mission::{Action, Mission, link_time_us};
+use crate::mission::{Action, Mission, Queued, link_time_us, next_action};
 use crate::qp::Stopwatch;
 
 /// Setpoints streamed before the external mode is requested.
@@ -111,18 +111,6 @@ impl TimerKind for DroneTimer {
     }
 }
 
-/// What a handler queues: an action for the driver, or a message for the boat that the link
-/// seals when its turn comes (so that datagrams and frames leave in the order decided).
-// Actions (a MAVLink frame inline) are the common case: boxing them would cost an
-// allocation per frame.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug)]
-enum Queued {
-    Do(DroneAction),
-    Peer(PeerMessage),
-    Finished { landed: bool },
-}
-
 /// What the daemon did (`uav --json`: `drone`). Field names are a stable interface.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct DroneReport {
@@ -161,7 +149,7 @@ pub struct DroneReport {
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
-    /// The autopilot parameters read at start (`mav::required_params`), as used.
+    /// The autopilot parameters read at start (the profile's `params`), as used.
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
     /// Errors reading the peer socket (counted; the link's staleness is the failsafe).
     pub peer_socket_errors: u64,
@@ -184,7 +172,7 @@ pub struct DroneReport {
     /// ([`crate::rangefinder`]); `null` when no reading was used.
     pub rangefinder: Option<crate::rangefinder::RangefinderReport>,
     /// Log records (`.tlog` frames, decision records) dropped because a log's writer thread
-    /// fell behind (`crate::logsink`): the control loop never waits for a disk.
+    /// fell behind (`rendezvous_daemon::logs::sink`): the control loop never waits for a disk.
     pub log_records_dropped: u64,
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
@@ -247,7 +235,7 @@ pub struct DroneMission {
     stopwatch: Option<Stopwatch>,
     /// When the step under way began, on the stopwatch [s].
     step_started_s: Option<f64>,
-    actions: VecDeque<Queued>,
+    actions: VecDeque<Queued<UavJob, DroneDecision>>,
 }
 
 impl DroneMission {
@@ -447,8 +435,16 @@ impl DroneMission {
                     .as_ref()
                     .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
                 if self.rate_requests <= 3 || slow {
-                    self.mavlink(mav::set_message_interval(sys, 32, TELEMETRY_RATE_HZ));
-                    self.mavlink(mav::set_message_interval(sys, 30, TELEMETRY_RATE_HZ));
+                    self.mavlink(mav::set_message_interval(
+                        sys,
+                        mav::LOCAL_POSITION_NED_ID,
+                        TELEMETRY_RATE_HZ,
+                    ));
+                    self.mavlink(mav::set_message_interval(
+                        sys,
+                        mav::ATTITUDE_ID,
+                        TELEMETRY_RATE_HZ,
+                    ));
                     self.mavlink(mav::set_message_interval(
                         sys,
                         mav::EXTENDED_SYS_STATE_ID,
@@ -561,18 +557,8 @@ impl Mission for DroneMission {
     type Record = DroneDecision;
     type Report = DroneReport;
 
-    /// The link's datagrams first (they were queued by what came before), then the queue.
     fn poll_action(&mut self) -> Option<DroneAction> {
-        loop {
-            if let Some(datagram) = self.link.poll_transmit() {
-                return Some(Action::Datagram(datagram));
-            }
-            match self.actions.pop_front()? {
-                Queued::Do(action) => return Some(action),
-                Queued::Peer(message) => self.link.send(&message),
-                Queued::Finished { landed } => self.link.send_finished(landed),
-            }
-        }
+        next_action(&mut self.actions, &mut self.link)
     }
 
     fn poll_timeout(&self) -> Option<f64> {
@@ -582,15 +568,13 @@ impl Mission for DroneMission {
     fn handle_timeout(&mut self, now_s: f64) {
         match self.timers.expire(now_s) {
             Some(DroneTimer::Control) => {
-                self.control.advance(now_s);
-                self.timers
-                    .set(DroneTimer::Control, self.control.deadline_s());
+                self.control
+                    .rearm(&mut self.timers, DroneTimer::Control, now_s);
                 self.handle_tick(now_s);
             }
             Some(DroneTimer::Housekeeping) => {
-                self.housekeeping.advance(now_s);
-                let next = self.housekeeping.deadline_s();
-                self.timers.set(DroneTimer::Housekeeping, next);
+                self.housekeeping
+                    .rearm(&mut self.timers, DroneTimer::Housekeeping, now_s);
                 self.push(Action::FlushLogs);
                 self.link.handle_timer(link_time_us(now_s));
                 if let Some(origin) = self.tel.origin {
