@@ -112,6 +112,7 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
         inline_solves: false,
         log_dir: args.log.flight_dir("drone")?,
         signing: args.signing.load()?,
+        notify: rendezvous_daemon::notify::Notifier::from_env()?,
     };
     let rt = runtime()?;
     let report = rt.block_on(async {
@@ -162,6 +163,7 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         },
         mavlink: args.mavlink,
         allow_arm: args.allow_arm,
+        notify: rendezvous_daemon::notify::Notifier::from_env()?,
     };
     // Without a boat autopilot, the simulated hull (which `--simulated-hull` asked for).
     let hull = opts.mavlink.is_none().then(|| {

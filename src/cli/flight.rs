@@ -179,6 +179,7 @@ pub fn sitl(args: SitlArgs) -> Result<ExitCode> {
         clock: args.clock,
         log_dir: args.log.root(),
         peer_flood_hz: None,
+        notify: None,
     };
     let touchdown_limit_mps = config.uav.wmin_land_mps;
     if real.is_some() && args.clock != sitl_run::Clock::Wall {

@@ -12,13 +12,13 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn rendezvous() -> Command {
+pub(crate) fn rendezvous() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rendezvous"))
 }
 
 /// A loopback UDP port free a moment ago (the daemons must know each other's address before
 /// either starts, so port 0 alone cannot do).
-fn free_port() -> u16 {
+pub(crate) fn free_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -27,7 +27,7 @@ fn free_port() -> u16 {
 }
 
 /// Kills the child on drop, so a failing assertion leaves no daemon behind.
-struct Daemon(Child);
+pub(crate) struct Daemon(pub(crate) Child);
 
 impl Drop for Daemon {
     fn drop(&mut self) {
@@ -37,7 +37,7 @@ impl Drop for Daemon {
 }
 
 /// SIGTERM through the shell's own `kill` (a builtin: no procps needed).
-fn sigterm(child: &Child) {
+pub(crate) fn sigterm(child: &Child) {
     let ok = Command::new("sh")
         .args(["-c", &format!("kill -TERM {}", child.id())])
         .status()
@@ -47,7 +47,7 @@ fn sigterm(child: &Child) {
 }
 
 /// Waits for the child to exit (at most `limit`) and parses its one JSON line.
-fn json_report(mut d: Daemon, limit: Duration) -> serde_json::Value {
+pub(crate) fn json_report(mut d: Daemon, limit: Duration) -> serde_json::Value {
     let started = Instant::now();
     loop {
         if d.0.try_wait().unwrap().is_some() {
@@ -65,7 +65,7 @@ fn json_report(mut d: Daemon, limit: Duration) -> serde_json::Value {
 }
 
 /// A key file for the link in a fresh folder (mode 0600, as the daemons require).
-fn key_file(name: &str) -> String {
+pub(crate) fn key_file(name: &str) -> String {
     let dir = std::env::temp_dir().join(format!("rendezvous-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let key = dir.join("key");
@@ -78,7 +78,7 @@ fn key_file(name: &str) -> String {
 }
 
 /// `rendezvous autopilot` with `extra` arguments, and the address it says it listens on.
-fn simulated_autopilot(extra: &[&str]) -> (Daemon, String) {
+pub(crate) fn simulated_autopilot(extra: &[&str]) -> (Daemon, String) {
     let mut autopilot = Daemon(
         rendezvous()
             .args([

@@ -35,6 +35,7 @@ fn flight() -> &'static (SitlSummary, PathBuf) {
             clock: Clock::Sim,
             log_dir: Some(scratch("flights")),
             peer_flood_hz: None,
+            notify: None,
         };
         let s = sitl::fly(config, Scenario::thesis(), options).unwrap();
         let dir = s.flight_dir.clone().expect("logging was on");

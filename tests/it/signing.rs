@@ -117,6 +117,7 @@ fn fly(signed: bool) -> sitl::SitlSummary {
             clock: Clock::Sim,
             log_dir: None,
             peer_flood_hz: None,
+            notify: None,
         },
     )
     .unwrap()
@@ -178,6 +179,7 @@ fn the_boat_autopilot_link_is_signed_both_ways() {
             clock: Clock::Sim,
             log_dir: None,
             peer_flood_hz: None,
+            notify: None,
         },
     )
     .unwrap();

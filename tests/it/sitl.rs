@@ -16,6 +16,7 @@ fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSumm
             clock,
             log_dir: None,
             peer_flood_hz: None,
+            notify: None,
         },
     )
     .unwrap()
@@ -351,6 +352,7 @@ fn the_arducopter_climb_response_needs_the_identified_model() {
             clock: Clock::Sim,
             log_dir: None,
             peer_flood_hz: None,
+            notify: None,
         },
     )
     .unwrap();

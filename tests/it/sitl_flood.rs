@@ -20,6 +20,7 @@ fn a_junk_flood_on_the_peer_port_does_not_stop_the_landing() {
             clock: Clock::Wall,
             log_dir: None,
             peer_flood_hz: Some(20_000.0),
+            notify: None,
         },
     )
     .unwrap();

@@ -21,6 +21,7 @@ fn real_time_stream_is_20_hz_without_gaps() {
             clock: Clock::Wall,
             log_dir: Some(logs.clone()),
             peer_flood_hz: None,
+            notify: None,
         },
     )
     .unwrap();

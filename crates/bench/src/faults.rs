@@ -127,6 +127,7 @@ pub fn faults(
                 clock: Clock::Sim,
                 log_dir: None,
                 peer_flood_hz: None,
+                notify: None,
             };
             let s = fly(c.clone(), scenario.clone(), options)
                 .map_err(crate::error::sitl_case(format!("{name} ({a})")))?;

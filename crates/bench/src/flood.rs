@@ -67,6 +67,7 @@ fn fly(config: &Config, scenario: &Scenario, flood_hz: f64) -> Result<FloodRun, 
             clock: Clock::Wall,
             log_dir: None,
             peer_flood_hz: (flood_hz > 0.0).then_some(flood_hz),
+            notify: None,
         },
     )
     .map_err(crate::error::sitl_case(format!(

@@ -180,6 +180,7 @@ pub fn heave_sitl(
                 clock: Clock::Sim,
                 log_dir: None,
                 peer_flood_hz: None,
+                notify: None,
             };
             let s = fly(c, sc, options).map_err(crate::error::sitl_case(format!(
                 "phase {phase_rad:.2} rad ({a})"

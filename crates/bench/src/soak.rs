@@ -291,6 +291,7 @@ pub fn soak(
                         clock: Clock::Wall,
                         log_dir: Some(log_root.clone()),
                         peer_flood_hz: None,
+                        notify: None,
                     },
                 ))
                 .map_err(crate::error::sitl_case(format!("landing {}", index + 1)))?;

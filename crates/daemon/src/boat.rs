@@ -69,6 +69,8 @@ pub struct BoatOptions {
     pub allow_arm: bool,
     /// With `mavlink`: MAVLink 2 signing on the boat autopilot link; `None`: unsigned.
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
+    /// systemd's notification socket (`READY=1`, `WATCHDOG=1`); `None`: not a service.
+    pub notify: Option<crate::notify::Notifier>,
 }
 
 /// The boat controller for `opts`, warmed up (its first solve's allocations done).
@@ -145,6 +147,7 @@ pub async fn run_wrapped<W: Mission<Report = BoatReport>>(
         peer: opts.peer,
         decisions,
         inline_solves: opts.inline_solves,
+        notify: opts.notify.clone(),
     };
     let (mut report, driven) = drive(wrap(mission), io, shutdown).await;
     report.peer_socket_errors = driven.peer_socket_errors;

@@ -54,6 +54,9 @@ pub struct DriverIo {
     /// a solve takes no time, this keeps flights deterministic (tokio's paused clock does not
     /// wait for blocking tasks).
     pub inline_solves: bool,
+    /// systemd's notifications: `READY=1` as the loop starts, `WATCHDOG=1` on its timer
+    /// wakes (a stalled loop stops them), `STOPPING=1` on a shutdown.
+    pub notify: Option<crate::notify::Notifier>,
 }
 
 /// What only the driver measures, for the daemon's report.
@@ -85,6 +88,10 @@ pub async fn drive<M: Mission>(
     let mut stats = DriverStats::default();
     let mut latencies_ms = Vec::new();
     let mut buf = vec![0u8; 65_536];
+    let mut pinged = None;
+    if let Some(n) = &io.notify {
+        n.ready("landing control running");
+    }
     while let Some(next_s) = mission.poll_timeout() {
         let deadline = start + Duration::from_micros((next_s.max(0.0) * 1e6).round() as u64);
         let running = !mission.exiting();
@@ -93,11 +100,17 @@ pub async fn drive<M: Mission>(
             biased;
             _ = shutdown.cancelled(), if running => {
                 info!("shutdown requested");
+                if let Some(n) = &io.notify {
+                    n.stopping();
+                }
                 mission.handle_exit(now_s(), ExitCause::Shutdown);
             }
             _ = tokio::time::sleep_until(deadline) => {
                 woke_for = Some(deadline);
                 mission.handle_timeout(now_s());
+                if let Some(n) = &io.notify {
+                    n.ping(&mut pinged, Instant::now());
+                }
             }
             // An outer solve finished on the blocking pool.
             done = async { job.as_mut().expect("guarded by the condition").await }, if running && job.is_some() => {

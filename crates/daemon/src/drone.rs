@@ -65,6 +65,8 @@ pub struct DroneOptions {
     pub log_dir: Option<std::path::PathBuf>,
     /// MAVLink 2 signing on the autopilot link; `None`: unsigned.
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
+    /// systemd's notification socket (`READY=1`, `WATCHDOG=1`); `None`: not a service.
+    pub notify: Option<crate::notify::Notifier>,
 }
 
 /// The controller's parameters for `opts`: its configuration with the autopilot's response
@@ -144,6 +146,7 @@ pub async fn run_with(
         peer: opts.peer,
         decisions,
         inline_solves: opts.inline_solves,
+        notify: opts.notify.clone(),
     };
     let (mut report, driven) = drive(mission, io, shutdown).await;
     report.peer_socket_errors = driven.peer_socket_errors;

@@ -4,7 +4,7 @@
 //! owns the sockets and the clock and sleeps until the mission's next timer; the MAVLink
 //! connection with its reader task and `.tlog` ([`mavio`]); the drone–boat link's socket
 //! ([`peer`]); the flight folders and their writer threads ([`logs`]); key and config files
-//! ([`keys`], [`files`]). What stops a daemon is a [`DaemonError`].
+//! ([`keys`], [`files`]); systemd's readiness and watchdog ([`notify`]). What stops a daemon is a [`DaemonError`].
 
 pub use error::{ConnectError, DaemonError};
 
@@ -17,4 +17,5 @@ pub mod files;
 pub mod keys;
 pub mod logs;
 pub mod mavio;
+pub mod notify;
 pub mod peer;

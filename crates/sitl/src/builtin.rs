@@ -72,6 +72,7 @@ pub async fn run(
         mavlink: vehicles.boat_mavlink.clone(),
         allow_arm: true,
         signing: vehicles.boat_signing.clone(),
+        notify: None,
     };
     let hull = vehicles.hull.take();
     let boat = tokio::spawn(crate::faults::run_boat(
@@ -99,6 +100,7 @@ pub async fn run(
         inline_solves: options.clock == Clock::Sim,
         log_dir: flight_dir.clone(),
         signing: vehicles.drone_signing.clone(),
+        notify: options.notify.clone(),
     };
     // The drone daemon's own stop (fault `daemon_stop_at_s`, as SIGTERM would), beside the
     // flight's end which stops everything.

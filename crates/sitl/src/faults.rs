@@ -26,6 +26,9 @@ pub enum SolverFault {
     Failure,
     /// The solver runs out of its time, as on an overloaded computer.
     Timeout,
+    /// The first solve in the window blocks its thread until the window ends, then solves:
+    /// the control loop stalls.
+    Hang,
 }
 
 impl SolverFault {
@@ -33,7 +36,7 @@ impl SolverFault {
     pub fn error(self) -> PlanError {
         let status = match self {
             Self::Failure => SolveStatus::MaxIterations,
-            Self::Timeout => SolveStatus::MaxTime,
+            Self::Timeout | Self::Hang => SolveStatus::MaxTime,
         };
         PlanError::Horizontal(QpError::Failed {
             status,
@@ -47,6 +50,7 @@ pub fn solver_faults(scenario: &Scenario) -> Vec<([f64; 2], SolverFault)> {
     [
         (scenario.faults.solver_failure_s, SolverFault::Failure),
         (scenario.faults.solver_timeout_s, SolverFault::Timeout),
+        (scenario.faults.solver_hang_s, SolverFault::Hang),
     ]
     .into_iter()
     .filter_map(|(w, f)| w.map(|w| (w, f)))
@@ -61,6 +65,8 @@ pub struct FaultyPlanner {
     inner: Box<dyn DronePlanning>,
     windows: Vec<([f64; 2], SolverFault)>,
     start: tokio::time::Instant,
+    /// A hang has been served (once per flight).
+    hung: bool,
 }
 
 impl FaultyPlanner {
@@ -69,16 +75,28 @@ impl FaultyPlanner {
             inner,
             windows,
             start: tokio::time::Instant::now(),
+            hung: false,
         }
     }
 
-    /// The fault in force now, if any.
-    fn fault(&self) -> Option<SolverFault> {
+    /// The fault in force now, if any; a hang is served here (the thread blocks until its
+    /// window ends) and then the solve goes ahead.
+    fn fault(&mut self) -> Option<SolverFault> {
         let t = self.start.elapsed().as_secs_f64();
-        self.windows
+        let (window, fault) = self
+            .windows
             .iter()
             .find(|([a, b], _)| t >= *a && t < *b)
-            .map(|(_, f)| *f)
+            .copied()?;
+        if fault != SolverFault::Hang {
+            return Some(fault);
+        }
+        if !self.hung {
+            self.hung = true;
+            tracing::warn!(seconds = window[1] - t, "fault: the solve hangs");
+            std::thread::sleep(std::time::Duration::from_secs_f64(window[1] - t));
+        }
+        None
     }
 }
 

@@ -193,6 +193,10 @@ pub struct AutopilotFaults {
     /// Not the autopilot's: every solve of the drone daemon runs out of time in [from, to)
     /// (as MaxTime), as on an overloaded computer.
     pub solver_timeout_s: Option<[f64; 2]>,
+    /// Not the autopilot's: the drone daemon's first solve in [from, to) hangs until `to`
+    /// (wall time: the thread blocks), stalling its control loop as a solver stuck in a loop
+    /// would; systemd's watchdog is what notices (`rendezvous_daemon::notify`).
+    pub solver_hang_s: Option<[f64; 2]>,
     /// Not the autopilot's: the drone daemon is told to stop at this time, as by SIGTERM or
     /// Ctrl-C (its exit hand-over is what is under test).
     pub daemon_stop_at_s: Option<f64>,
@@ -369,6 +373,7 @@ impl AutopilotFaults {
             ("faults.second_vehicle_s", f.second_vehicle_s),
             ("faults.solver_failure_s", f.solver_failure_s),
             ("faults.solver_timeout_s", f.solver_timeout_s),
+            ("faults.solver_hang_s", f.solver_hang_s),
         ] {
             if let Some([from, to]) = w
                 && !(from.is_finite() && from >= 0.0 && to > from)

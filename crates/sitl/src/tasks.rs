@@ -50,6 +50,8 @@ pub struct SitlOptions {
     /// Flood the drone daemon's peer port with this many junk datagrams per second from
     /// another thread (`bench flood`; wall clock only).
     pub peer_flood_hz: Option<f64>,
+    /// The drone daemon's systemd notifications (tests of the watchdog); `None` for the boat.
+    pub notify: Option<rendezvous_daemon::notify::Notifier>,
 }
 
 /// The tokio runtime for `clock`: multi-threaded on the wall clock, single-threaded and

@@ -474,6 +474,7 @@ impl Daemons<()> {
                 mavlink: vehicles.boat_mavlink.clone(),
                 allow_arm: true,
                 signing: None,
+                notify: None,
             },
             boat_socket,
             hull,
@@ -496,6 +497,7 @@ impl Daemons<()> {
             inline_solves: false,
             log_dir: flight_dir,
             signing: None,
+            notify: None,
         };
         let drone = crate::tasks::spawn_drone(
             crate::tasks::Clock::Wall,

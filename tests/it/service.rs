@@ -1,0 +1,216 @@
+//! The daemons as systemd services, without systemd: a test listens on the socket that
+//! `$NOTIFY_SOCKET` names and checks what arrives — `READY=1` once the daemon runs,
+//! `WATCHDOG=1` at least every half of `$WATCHDOG_USEC` from its control loop, nothing while
+//! that loop is stalled, `STOPPING=1` on SIGTERM.
+
+#![cfg(unix)]
+
+use std::os::unix::net::UnixDatagram;
+use std::path::PathBuf;
+use std::process::Stdio;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rendezvous_core::config::{Algorithm, Config};
+use rendezvous_daemon::notify::Notifier;
+use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlOptions};
+
+use crate::daemons::{
+    Daemon, free_port, json_report, key_file, rendezvous, sigterm, simulated_autopilot,
+};
+
+/// A notification socket in a fresh folder, and what arrives on it with its arrival time.
+struct Listener {
+    path: PathBuf,
+    got: Arc<Mutex<Vec<(Instant, String)>>>,
+}
+
+impl Listener {
+    fn new(name: &str) -> Self {
+        let dir =
+            std::env::temp_dir().join(format!("rendezvous-notify-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("notify.sock");
+        let _ = std::fs::remove_file(&path);
+        let socket = UnixDatagram::bind(&path).unwrap();
+        socket
+            .set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let sink = got.clone();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 512];
+            // Ends when the test's process does (the listener outlives nothing it needs).
+            loop {
+                if let Ok(n) = socket.recv(&mut buf) {
+                    let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+                    sink.lock().unwrap().push((Instant::now(), text));
+                }
+            }
+        });
+        Self { path, got }
+    }
+
+    fn messages(&self) -> Vec<(Instant, String)> {
+        self.got.lock().unwrap().clone()
+    }
+}
+
+/// The gaps between consecutive watchdog pings [s], from the first.
+fn ping_gaps(messages: &[(Instant, String)]) -> Vec<f64> {
+    let pings: Vec<Instant> = messages
+        .iter()
+        .filter(|(_, m)| m == "WATCHDOG=1\n")
+        .map(|(t, _)| *t)
+        .collect();
+    pings
+        .windows(2)
+        .map(|w| (w[1] - w[0]).as_secs_f64())
+        .collect()
+}
+
+#[test]
+fn uav_tells_systemd_it_is_ready_pings_the_watchdog_and_says_it_stops() {
+    let listener = Listener::new("uav");
+    let key = key_file("service");
+    let (_autopilot, ap_addr) = simulated_autopilot(&[]);
+    let mavlink = format!("udpout:{ap_addr}");
+    let (listen, peer) = (
+        format!("127.0.0.1:{}", free_port()),
+        format!("127.0.0.1:{}", free_port()),
+    );
+    let drone = Daemon(
+        rendezvous()
+            .args([
+                "uav",
+                "--no-log",
+                "--json",
+                "--timeout",
+                "60",
+                "--mavlink",
+                &mavlink,
+            ])
+            .args(["--peer", &peer, "--listen", &listen, "--key-file", &key])
+            .env("NOTIFY_SOCKET", &listener.path)
+            .env("WATCHDOG_USEC", "400000")
+            .env_remove("WATCHDOG_PID")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    sigterm(&drone.0);
+    let report = json_report(drone, Duration::from_secs(10));
+    assert_eq!(report["exit"]["cause"], "shutdown", "{report}");
+    std::thread::sleep(Duration::from_millis(200));
+
+    let messages = listener.messages();
+    let texts: Vec<&str> = messages.iter().map(|(_, m)| m.as_str()).collect();
+    assert!(
+        texts.first().is_some_and(|m| m.starts_with("READY=1\n")),
+        "{texts:?}"
+    );
+    assert!(texts.contains(&"STOPPING=1\n"), "{texts:?}");
+    let gaps = ping_gaps(&messages);
+    // About 3 s of pings every quarter of the 400 ms interval: the half is the bound.
+    assert!(gaps.len() >= 10, "{} pings: {texts:?}", gaps.len() + 1);
+    let worst = gaps.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        worst <= 0.2,
+        "a gap of {worst:.3} s between pings: {gaps:?}"
+    );
+}
+
+#[test]
+fn a_watchdog_for_another_process_is_not_ours() {
+    let listener = Listener::new("pid");
+    let key = key_file("service-pid");
+    let (_autopilot, ap_addr) = simulated_autopilot(&[]);
+    let mavlink = format!("udpout:{ap_addr}");
+    let (listen, peer) = (
+        format!("127.0.0.1:{}", free_port()),
+        format!("127.0.0.1:{}", free_port()),
+    );
+    let drone = Daemon(
+        rendezvous()
+            .args([
+                "uav",
+                "--no-log",
+                "--json",
+                "--timeout",
+                "60",
+                "--mavlink",
+                &mavlink,
+            ])
+            .args(["--peer", &peer, "--listen", &listen, "--key-file", &key])
+            .env("NOTIFY_SOCKET", &listener.path)
+            .env("WATCHDOG_USEC", "400000")
+            .env("WATCHDOG_PID", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    sigterm(&drone.0);
+    json_report(drone, Duration::from_secs(10));
+    let texts: Vec<String> = listener.messages().into_iter().map(|(_, m)| m).collect();
+    assert!(
+        texts.first().is_some_and(|m| m.starts_with("READY=1\n")),
+        "{texts:?}"
+    );
+    assert!(!texts.iter().any(|m| m == "WATCHDOG=1\n"), "{texts:?}");
+}
+
+#[test]
+fn a_stalled_control_loop_stops_the_watchdog_pings() {
+    let listener = Listener::new("stall");
+    let mut scenario = Scenario::thesis();
+    // The first solve after 5 s blocks the drone daemon's loop until 6.5 s.
+    scenario.faults.solver_hang_s = Some([5.0, 6.5]);
+    let mut config = Config::default();
+    config.mpc.algorithm = Algorithm::Centralised;
+    let notify = Notifier::new(
+        listener.path.to_str().unwrap(),
+        Some(Duration::from_millis(400)),
+    )
+    .unwrap();
+    let summary = sitl::fly(
+        config,
+        scenario,
+        SitlOptions {
+            clock: Clock::Wall,
+            log_dir: None,
+            peer_flood_hz: None,
+            notify: Some(notify),
+        },
+    )
+    .unwrap();
+    let messages = listener.messages();
+    let gaps = ping_gaps(&messages);
+    let stalled: Vec<f64> = gaps.iter().cloned().filter(|g| *g > 0.2).collect();
+    eprintln!(
+        "landed {} in {:?} s; {} pings, gaps over 0.2 s: {stalled:?}",
+        summary.landed,
+        summary.landing_time_s,
+        gaps.len() + 1
+    );
+    assert!(
+        messages
+            .first()
+            .is_some_and(|(_, m)| m.starts_with("READY=1\n"))
+    );
+    // One silence, as long as the hang (1.5 s less the time to the first solve in it), and
+    // pings on both sides of it.
+    assert_eq!(stalled.len(), 1, "{gaps:?}");
+    assert!(stalled[0] > 1.2 && stalled[0] < 2.0, "{stalled:?}");
+    let at = gaps.iter().position(|g| *g > 0.2).unwrap();
+    assert!(
+        at > 20 && gaps.len() - at > 20,
+        "pings before {at}, after {}",
+        gaps.len() - at
+    );
+    // The loop that comes back still lands the drone: the autopilot held the last target.
+    assert!(summary.landed, "{summary:?}");
+}
