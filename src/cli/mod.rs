@@ -58,17 +58,6 @@ impl LogArgs {
     fn root(&self) -> Option<PathBuf> {
         (!self.no_log).then(|| self.log_dir.clone())
     }
-
-    /// A fresh flight folder for `role`, announced on stderr.
-    fn flight_dir(&self, role: &str) -> Result<Option<PathBuf>> {
-        let Some(root) = self.root() else {
-            return Ok(None);
-        };
-        let dir = rendezvous_daemon::logs::create_flight_dir(&root, role)
-            .with_context(|| format!("cannot create a flight folder under {}", root.display()))?;
-        eprintln!("logging to {}", dir.display());
-        Ok(Some(dir))
-    }
 }
 
 /// Reads the pre-shared key, refusing files others can read.
@@ -129,9 +118,17 @@ async fn until_signal<T>(
 
 fn parse_height(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
-        Ok(h) if h.is_finite() && h > 0.0 && h <= 100.0 => Ok(h),
-        Ok(h) => Err(format!("{h} is not a height in (0, 100] m")),
+        Ok(h) => check_height(h),
         Err(e) => Err(format!("`{text}` is not a number: {e}")),
+    }
+}
+
+/// A take-off height: in (0, 100] m.
+fn check_height(h: f64) -> Result<f64, String> {
+    if h.is_finite() && h > 0.0 && h <= 100.0 {
+        Ok(h)
+    } else {
+        Err(format!("{h} is not a height in (0, 100] m"))
     }
 }
 

@@ -69,28 +69,64 @@ fn ping_gaps(messages: &[(Instant, String)]) -> Vec<f64> {
         .collect()
 }
 
+/// A folder under the temporary directory, fresh.
+fn fresh_dir(name: &str) -> PathBuf {
+    let dir =
+        std::env::temp_dir().join(format!("rendezvous-service-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Bytes in the files under `dir`.
+fn bytes_under(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            let p = e.path();
+            if p.is_dir() {
+                bytes_under(&p)
+            } else {
+                p.metadata().unwrap().len()
+            }
+        })
+        .sum()
+}
+
+/// `rendezvous uav --config FILE` as systemd starts it: every option from the file's
+/// `[daemon]` table (one overridden by a flag), `$NOTIFY_SOCKET` and `$WATCHDOG_USEC` set.
 #[test]
-fn uav_tells_systemd_it_is_ready_pings_the_watchdog_and_says_it_stops() {
+fn uav_from_its_config_file_tells_systemd_it_is_ready_pings_the_watchdog_and_says_it_stops() {
     let listener = Listener::new("uav");
     let key = key_file("service");
     let (_autopilot, ap_addr) = simulated_autopilot(&[]);
-    let mavlink = format!("udpout:{ap_addr}");
-    let (listen, peer) = (
-        format!("127.0.0.1:{}", free_port()),
-        format!("127.0.0.1:{}", free_port()),
-    );
+    let dir = fresh_dir("uav");
+    // Older flights than the limit allows: 3 × 0.5 MiB under a 1 MiB limit.
+    let logs = dir.join("logs");
+    for stamp in ["20261201-100000", "20261201-110000", "20261202-090000"] {
+        let flight = logs.join(format!("{stamp}-drone"));
+        std::fs::create_dir_all(&flight).unwrap();
+        std::fs::write(flight.join("drone.tlog"), vec![0u8; 512 * 1024]).unwrap();
+    }
+    let config = dir.join("uav.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[daemon]\nmavlink = \"udpout:{ap_addr}\"\npeer = \"127.0.0.1:{}\"\n\
+             listen = \"127.0.0.1:{}\"\nkey_file = \"{key}\"\nlog_dir = \"{}\"\n\
+             log_limit_mib = 1.0\n# overridden by --timeout: the daemon would stop at once\n\
+             timeout_s = 0.5\n\n[mpc]\nalgorithm = \"centralised\"\n",
+            free_port(),
+            free_port(),
+            logs.display()
+        ),
+    )
+    .unwrap();
     let drone = Daemon(
         rendezvous()
-            .args([
-                "uav",
-                "--no-log",
-                "--json",
-                "--timeout",
-                "60",
-                "--mavlink",
-                &mavlink,
-            ])
-            .args(["--peer", &peer, "--listen", &listen, "--key-file", &key])
+            .args(["uav", "--json", "--timeout", "60", "--config"])
+            .arg(&config)
             .env("NOTIFY_SOCKET", &listener.path)
             .env("WATCHDOG_USEC", "400000")
             .env_remove("WATCHDOG_PID")
@@ -119,6 +155,26 @@ fn uav_tells_systemd_it_is_ready_pings_the_watchdog_and_says_it_stops() {
     assert!(
         worst <= 0.2,
         "a gap of {worst:.3} s between pings: {gaps:?}"
+    );
+
+    // The logs: the two oldest flights went, the newest old one and this flight stayed, and
+    // together they are within the limit.
+    let mut left: Vec<String> = std::fs::read_dir(&logs)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(left.len(), 2, "{left:?}");
+    assert_eq!(left[0], "20261202-090000-drone", "{left:?}");
+    assert!(
+        left[1].ends_with("-drone") && left[1].as_str() > "20261224",
+        "{left:?}"
+    );
+    assert!(
+        bytes_under(&logs) <= 1024 * 1024,
+        "{} bytes",
+        bytes_under(&logs)
     );
 }
 

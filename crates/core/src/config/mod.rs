@@ -512,6 +512,16 @@ impl Config {
         Ok(config)
     }
 
+    /// [`Config::from_toml_str`] for a table already parsed (a daemon's file, whose
+    /// `[daemon]` table the daemon took out first).
+    pub fn from_toml_table(overlay: toml::Table, origin: &str) -> Result<Self, ConfigError> {
+        let text = toml::to_string(&overlay).map_err(|e| ConfigError::Syntax {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text, origin)
+    }
+
     /// This configuration with the controller's model of `autopilot`'s responses
     /// (`[profile.*]`) in place of the `[uav]` keys they replace.
     pub fn for_autopilot(&self, autopilot: Autopilot) -> Config {

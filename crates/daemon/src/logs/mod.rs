@@ -13,7 +13,9 @@
 //!
 //! Neither the link key nor any MAVLink signing secret is ever written. Files flush at
 //! least once a second and rotate at [`file::DEFAULT_ROTATE_BYTES`] (see [`file::LogFile`]),
-//! each behind its own writer thread ([`sink`]). `rendezvous review FOLDER` reads them.
+//! each behind its own writer thread ([`sink`]). `rendezvous review FOLDER` reads them. The
+//! daemons keep the flight folders under a total size, the oldest whole flights going first
+//! ([`retention`]).
 
 use std::path::{Path, PathBuf};
 
@@ -24,6 +26,7 @@ pub use rendezvous_core::mission::record::{
 };
 
 pub mod file;
+pub mod retention;
 pub mod sink;
 pub mod tlog;
 
