@@ -194,3 +194,22 @@ fn a_missing_file_is_an_io_error_naming_it() {
     assert!(matches!(e, ConfigError::Io { .. }));
     assert!(e.to_string().contains("/nonexistent/rendezvous.toml"));
 }
+
+/// The commented files the Debian package installs in /etc/rendezvous/ load for their role,
+/// and say what a field installation needs.
+#[test]
+fn the_shipped_daemon_files_load_for_their_roles() {
+    use rendezvous_daemon::files::{DaemonRole, load_daemon_config};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/daemon");
+    let (config, uav) = load_daemon_config(&dir.join("uav.toml"), DaemonRole::Drone).unwrap();
+    assert_eq!(config, Config::default());
+    assert!(uav.mavlink.as_deref().is_some_and(|m| m.starts_with("serial:")));
+    assert_eq!(uav.key_file.as_deref(), Some(std::path::Path::new("/etc/rendezvous/link.key")));
+    assert_eq!(uav.log_dir.as_deref(), Some(std::path::Path::new("/var/log/rendezvous/uav")));
+    assert_eq!(uav.allow_arm, Some(false));
+    let (_, usv) = load_daemon_config(&dir.join("usv.toml"), DaemonRole::Boat).unwrap();
+    assert_eq!(usv.peer.map(|p| p.port()), Some(14601));
+    assert_eq!(uav.peer.map(|p| p.port()), Some(14600));
+    // Each is refused for the other role where it holds the other's keys.
+    assert!(load_daemon_config(&dir.join("uav.toml"), DaemonRole::Boat).is_err());
+}
