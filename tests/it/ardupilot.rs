@@ -97,6 +97,29 @@ const CASES: &[Case] = &[
         ],
         expect: Expect::Released { mode: "LOITER" },
     },
+    // The companion computer on the flight controller's UART: ArduCopter's SERIAL2 at
+    // 921 600 baud through socat pty pairs and a relay pacing the line
+    // (`--mavlink serial:PTY:921600`).
+    Case {
+        name: "centralised over a 921 600 baud serial line",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/serial.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "over the serial line, the pilot switches to LOITER mid-descent",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/serial-pilot-loiter.toml",
+        ],
+        expect: Expect::Released { mode: "LOITER" },
+    },
 ];
 
 #[test]

@@ -203,9 +203,19 @@ fn the_shipped_daemon_files_load_for_their_roles() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/daemon");
     let (config, uav) = load_daemon_config(&dir.join("uav.toml"), DaemonRole::Drone).unwrap();
     assert_eq!(config, Config::default());
-    assert!(uav.mavlink.as_deref().is_some_and(|m| m.starts_with("serial:")));
-    assert_eq!(uav.key_file.as_deref(), Some(std::path::Path::new("/etc/rendezvous/link.key")));
-    assert_eq!(uav.log_dir.as_deref(), Some(std::path::Path::new("/var/log/rendezvous/uav")));
+    assert!(
+        uav.mavlink
+            .as_deref()
+            .is_some_and(|m| m.starts_with("serial:"))
+    );
+    assert_eq!(
+        uav.key_file.as_deref(),
+        Some(std::path::Path::new("/etc/rendezvous/link.key"))
+    );
+    assert_eq!(
+        uav.log_dir.as_deref(),
+        Some(std::path::Path::new("/var/log/rendezvous/uav"))
+    );
     assert_eq!(uav.allow_arm, Some(false));
     let (_, usv) = load_daemon_config(&dir.join("usv.toml"), DaemonRole::Boat).unwrap();
     assert_eq!(usv.peer.map(|p| p.port()), Some(14601));

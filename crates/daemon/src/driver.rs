@@ -73,6 +73,10 @@ pub struct DriverStats {
     pub log_records_dropped: u64,
     /// What MAVLink signing signed, accepted and refused (`None` without signing).
     pub mavlink_signing: Option<SigningStats>,
+    /// The autopilot link's bytes, read and sent (`None` without an autopilot).
+    pub mavlink_bytes: Option<(u64, u64)>,
+    /// How long the loop ran [s].
+    pub elapsed_s: f64,
 }
 
 /// Runs `mission` until it has no timer left (or the autopilot link closes during its
@@ -160,11 +164,13 @@ pub async fn drive<M: Mission>(
             .await;
     }
     let report = mission.into_report();
+    stats.elapsed_s = now_s();
     stats.setpoint_latency_ms = Percentiles::of(&latencies_ms);
     if let Some(a) = io.autopilot.take() {
         stats.tlog_frames = a.mav.logged_frames();
         stats.log_records_dropped += a.mav.dropped_log_frames();
         stats.mavlink_signing = a.mav.signing_stats();
+        stats.mavlink_bytes = Some(a.mav.bytes());
         a.mav.close().await;
     }
     if let Some(d) = io.decisions.take() {

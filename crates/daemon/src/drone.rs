@@ -33,7 +33,7 @@ use rendezvous_core::control::{ControlParams, DriverOptions};
 use rendezvous_core::link::PeerSession;
 use rendezvous_core::link::wire::{Key, Role};
 use rendezvous_core::mavlink::{self as mav, Autopilot, Frames};
-use rendezvous_core::mission::drone::{DroneMission, MissionOptions};
+use rendezvous_core::mission::drone::{DroneMission, MavlinkBytes, MissionOptions};
 
 pub use rendezvous_core::mission::drone::DroneReport;
 pub use rendezvous_core::mission::phase::Phase;
@@ -135,6 +135,8 @@ pub async fn run_with(
             frames: opts.frames,
             timeout_s: opts.timeout_s,
             log_decisions: decisions.is_some(),
+            line_baud: rendezvous_core::mavlink::budget::serial_baud(&opts.mavlink),
+            signed_link: opts.signing.is_some(),
         },
     );
     let io = DriverIo {
@@ -154,5 +156,8 @@ pub async fn run_with(
     report.tlog_frames = driven.tlog_frames;
     report.log_records_dropped += driven.log_records_dropped;
     report.mavlink_signing = driven.mavlink_signing;
+    report.mavlink_bytes = driven
+        .mavlink_bytes
+        .map(|(read, sent)| MavlinkBytes::over(read, sent, driven.elapsed_s));
     Ok(report)
 }

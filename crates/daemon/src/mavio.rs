@@ -116,9 +116,11 @@ pub struct MavIo {
     reader: tokio::task::JoinHandle<()>,
     tlog: Option<TlogWriter>,
     signer: Option<Arc<Mutex<Signer>>>,
-    /// Frames not sent or refused because the signer was unusable (a poisoned lock): the
-    /// link fails closed.
-    fail_closed: Arc<std::sync::atomic::AtomicU64>,
+    /// Frames not sent or refused because the signer was unusable (a poisoned lock, the
+    /// link fails closed), and the bytes of every frame read.
+    counters: Arc<Counters>,
+    /// The bytes of every frame sent.
+    bytes_out: u64,
     clock: UnixClock,
     system_id: u8,
     component_id: u8,
@@ -139,7 +141,7 @@ impl MavIo {
     ) -> Result<Self, ConnectError> {
         let conn = open(address).await?;
         let signer = signer.map(|s| Arc::new(Mutex::new(s)));
-        let fail_closed = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let counters = Arc::new(Counters::default());
         let (tx, rx) = mpsc::channel(256);
         let stop = CancellationToken::new();
         let reader = tokio::spawn(read_loop(
@@ -147,7 +149,7 @@ impl MavIo {
             tx,
             tlog.as_ref().map(|t| t.handle().clone()),
             signer.clone(),
-            fail_closed.clone(),
+            counters.clone(),
             clock,
             stop.clone(),
         ));
@@ -158,7 +160,8 @@ impl MavIo {
             reader,
             tlog,
             signer,
-            fail_closed,
+            counters,
+            bytes_out: 0,
             clock,
             system_id,
             component_id,
@@ -180,7 +183,7 @@ impl MavIo {
             tx,
             self.tlog.as_ref().map(|t| t.handle().clone()),
             self.signer.clone(),
-            self.fail_closed.clone(),
+            self.counters.clone(),
             self.clock,
             stop.clone(),
         ));
@@ -230,6 +233,7 @@ impl MavIo {
             Ok(signed) => signed,
             Err(FailClosed) => {
                 let n = self
+                    .counters
                     .fail_closed
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 if n.is_power_of_two() || n == 0 {
@@ -252,6 +256,9 @@ impl MavIo {
             Some(raw) => self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).await,
             None => self.conn.send(&header, message).await,
         };
+        if let Ok(n) = &sent {
+            self.bytes_out += *n as u64;
+        }
         if let Err(e) = sent {
             self.send_errors += 1;
             warn!(error = %e, message = message.message_name(), "MAVLink send failed");
@@ -265,6 +272,15 @@ impl MavIo {
 
     pub fn send_errors(&self) -> u64 {
         self.send_errors
+    }
+
+    /// The bytes of the frames read and sent so far (each way, whole frames).
+    pub fn bytes(&self) -> (u64, u64) {
+        let read = self
+            .counters
+            .bytes_in
+            .load(std::sync::atomic::Ordering::Relaxed);
+        (read, self.bytes_out)
     }
 
     /// Logs a frame the signing layer refused: the first, second, fourth, … (a flood of
@@ -281,7 +297,10 @@ impl MavIo {
     pub fn signing_stats(&self) -> Option<SigningStats> {
         self.signer.as_ref().map(|s| {
             let mut stats = s.lock().map(|s| s.stats()).unwrap_or_default();
-            stats.fail_closed = self.fail_closed.load(std::sync::atomic::Ordering::Relaxed);
+            stats.fail_closed = self
+                .counters
+                .fail_closed
+                .load(std::sync::atomic::Ordering::Relaxed);
             stats
         })
     }
@@ -308,6 +327,13 @@ impl MavIo {
             }
         }
     }
+}
+
+/// What the reader task and the link share.
+#[derive(Debug, Default)]
+struct Counters {
+    fail_closed: std::sync::atomic::AtomicU64,
+    bytes_in: std::sync::atomic::AtomicU64,
 }
 
 /// The signer could not be used (its lock is poisoned: a thread panicked holding it).
@@ -352,7 +378,7 @@ async fn read_loop(
     tx: mpsc::Sender<Inbound>,
     tlog: Option<TlogHandle>,
     signer: Option<Arc<Mutex<Signer>>>,
-    fail_closed: Arc<std::sync::atomic::AtomicU64>,
+    counters: Arc<Counters>,
     clock: UnixClock,
     stop: CancellationToken,
 ) {
@@ -362,9 +388,18 @@ async fn read_loop(
             _ = stop.cancelled() => break,
             r = conn.recv_raw() => match r {
                 Ok(raw) => {
+                    let len = match &raw {
+                        MAVLinkMessageRaw::V1(m) => m.raw_bytes().len(),
+                        MAVLinkMessageRaw::V2(m) => m.raw_bytes().len(),
+                    };
+                    counters
+                        .bytes_in
+                        .fetch_add(len as u64, std::sync::atomic::Ordering::Relaxed);
                     let verdict = check(signer.as_deref(), clock.now_us(), &raw);
                     if verdict == Err(Rejection::SignerUnavailable) {
-                        fail_closed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        counters
+                            .fail_closed
+                            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     }
                     if let Err(reason) = verdict {
                         if tx

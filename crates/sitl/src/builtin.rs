@@ -50,6 +50,11 @@ pub async fn run(
     scenario: Scenario,
     options: SitlOptions,
 ) -> Result<SitlSummary, SitlError> {
+    if scenario.link.mavlink == crate::scenario::MavlinkTransport::Serial {
+        return Err(SitlError::Unsupported(
+            "[link] mavlink = \"serial\" flies the real ArduCopter (sitl --ardupilot DIR); the built-in autopilot talks UDP",
+        ));
+    }
     if options.peer_flood_hz.is_some() && options.clock != Clock::Wall {
         return Err(SitlError::FloodNeedsWallClock);
     }

@@ -74,6 +74,12 @@ pub enum SitlError {
     /// The real PX4 SITL could not be started.
     #[error(transparent)]
     Px4(#[from] Px4Error),
+    /// The serial line's pty pairs or relay could not start.
+    #[error(transparent)]
+    Serial(#[from] crate::real::serial::SerialError),
+    /// The scenario asks for what this flight cannot do.
+    #[error("{0}")]
+    Unsupported(&'static str),
     /// A peer flood was asked for on the simulated clock.
     #[error("a peer flood runs in real time: it needs the wall clock")]
     FloodNeedsWallClock,

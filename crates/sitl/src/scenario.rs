@@ -58,6 +58,41 @@ pub struct LinkImpairment {
     /// Windows [from, to) [s after the start] in which every datagram is lost; a `to` of
     /// 1e9 is a permanent loss.
     pub outages_s: Vec<[f64; 2]>,
+    /// Not the boat link's: how the drone daemon reaches its autopilot. `udp` (the default)
+    /// or `serial`: a line at `mavlink_baud` through pty pairs and a relay that paces it
+    /// (`real::serial`; the real ArduCopter on its SERIAL2).
+    pub mavlink: MavlinkTransport,
+    /// With `mavlink = "serial"`: the line's baud rate [default 921600].
+    pub mavlink_baud: Option<u32>,
+}
+
+/// How the drone daemon reaches its autopilot in a SITL flight.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MavlinkTransport {
+    #[default]
+    Udp,
+    Serial,
+}
+
+/// ArduPilot's SERIALn_BAUD codes for the rates it takes (a code is the rate in thousands,
+/// rounded down, but for the few it names otherwise).
+pub const SERIAL_BAUDS: [(u32, u32); 8] = [
+    (9_600, 9),
+    (19_200, 19),
+    (38_400, 38),
+    (57_600, 57),
+    (115_200, 115),
+    (230_400, 230),
+    (460_800, 460),
+    (921_600, 921),
+];
+
+impl LinkImpairment {
+    /// The serial line's baud rate (default 921600).
+    pub fn baud(&self) -> u32 {
+        self.mavlink_baud.unwrap_or(921_600)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -355,6 +390,22 @@ impl LinkImpairment {
                     "link.outages_s",
                     from,
                     "each window must be [from, to) with 0 <= from < to",
+                ));
+            }
+        }
+        if let Some(baud) = self.mavlink_baud {
+            if self.mavlink != MavlinkTransport::Serial {
+                return Err(bad(
+                    "link.mavlink_baud",
+                    f64::from(baud),
+                    "is for mavlink = \"serial\"",
+                ));
+            }
+            if !SERIAL_BAUDS.iter().any(|(b, _)| *b == baud) {
+                return Err(bad(
+                    "link.mavlink_baud",
+                    f64::from(baud),
+                    "must be one of 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600",
                 ));
             }
         }

@@ -6,6 +6,7 @@
 //! It builds and reads `mavlink` message values and raw frames; the connections are the
 //! daemons' (`rendezvous_daemon::mavio`).
 
+pub mod budget;
 pub mod frames;
 pub mod messages;
 pub mod params;

@@ -140,6 +140,8 @@ pub struct Launch {
     pub params: Vec<(String, f64)>,
     /// The run folder (eeprom, logs, the vehicle's console output).
     pub rundir: PathBuf,
+    /// A UART for SERIAL2 (`--serial2 uart:PATH:BAUD`, MAVLink 2 at BAUD): the path and rate.
+    pub serial2: Option<(PathBuf, u32)>,
 }
 
 /// A running vehicle; killed when dropped.
@@ -257,6 +259,9 @@ pub fn spawn(
         .arg(format!("-I{instance}"))
         .args(["--home", &home, "--wipe", "--defaults", &defaults_arg])
         .args(["--serial0", &format!("udpclient:127.0.0.1:{serial0_port}")]);
+    if let Some((path, baud)) = &launch.serial2 {
+        command.args(["--serial2", &format!("uart:{}:{baud}", path.display())]);
+    }
     let child = spawn_logged(command, &launch.rundir).map_err(spawn_err)?;
     Ok(VehicleProcess {
         child,

@@ -13,6 +13,7 @@ use super::ardupilot::{
 use super::px4::{Px4Dir, Px4Process};
 use crate::SitlError;
 use crate::link::DaemonLink;
+use crate::scenario::MavlinkTransport;
 use crate::scenario::{SITL_ORIGIN, Scenario};
 use crate::summary::{BoatVehicle, RealAutopilot, SitlSummary, VehicleText};
 use crate::tasks::SitlOptions;
@@ -282,8 +283,11 @@ struct Vehicles {
     copter: DroneProcess,
     /// The relay between the copter's MAVLink port and the drone daemon, counting setpoints.
     stream: tokio::task::JoinHandle<std::io::Result<StreamStats>>,
-    /// Where the drone daemon listens for the relay.
-    daemon_port: u16,
+    /// The drone daemon's connection to its autopilot: the UDP relay, or the serial line.
+    daemon_mavlink: String,
+    /// The serial line's pty pairs (kept open while the vehicles run).
+    #[allow(dead_code)]
+    serial: Option<SerialLine>,
     copter_truth: TruthLink,
     rover: Option<VehicleProcess>,
     rover_truth: Option<TruthLink>,
@@ -308,14 +312,30 @@ impl Vehicles {
         shutdown: &CancellationToken,
     ) -> Result<Self, SitlError> {
         let autopilot = scenario.autopilot;
+        let serial = match (&folders.drone, scenario.link.mavlink) {
+            (_, MavlinkTransport::Udp) => None,
+            (DroneDir::Ardupilot(_), MavlinkTransport::Serial) => {
+                Some(SerialLine::open(scratch, scenario.link.baud())?)
+            }
+            (DroneDir::Px4(_), MavlinkTransport::Serial) => {
+                return Err(SitlError::Unsupported(
+                    "[link] mavlink = \"serial\" flies the real ArduCopter (SERIAL2) or the built-in autopilot, not PX4",
+                ));
+            }
+        };
         let (copter, relay_socket, truth_port) = match &folders.drone {
             DroneDir::Ardupilot(dir) => {
+                let mut params = copter_params(scenario);
+                if let Some(line) = &serial {
+                    params.extend(line.serial2_params());
+                }
                 let launch = Launch {
                     vehicle: Vehicle::Copter,
                     home: frame.home,
                     heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
-                    params: copter_params(scenario),
+                    params,
                     rundir: scratch.join("copter"),
+                    serial2: serial.as_ref().map(|l| (l.autopilot.a.clone(), l.baud)),
                 };
                 let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
                 let copter = real::spawn(dir, &launch, relay_socket.local_addr()?.port())?;
@@ -336,16 +356,43 @@ impl Vehicles {
             }
         };
         let daemon_port = real::free_udp_port()?;
-        let stream = tokio::spawn(real::relay(
-            relay_socket,
-            ([127, 0, 0, 1], daemon_port).into(),
-            shutdown.clone(),
-        ));
+        let stream = match &serial {
+            // SERIAL0 still sends to the UDP relay, which nobody answers: the daemon is on
+            // the serial line, and its stream is counted there.
+            Some(line) => {
+                let serial_relay = super::serial::relay(
+                    &line.autopilot.b,
+                    &line.drone.b,
+                    Some(line.baud),
+                    shutdown.clone(),
+                )?;
+                drop(relay_socket);
+                tokio::spawn(async move {
+                    let (stream, bytes) = serial_relay.await.map_err(std::io::Error::other)?;
+                    info!(
+                        to_autopilot_bytes = bytes.to_autopilot_bytes,
+                        to_drone_bytes = bytes.to_drone_bytes,
+                        "serial line relay ended"
+                    );
+                    Ok(stream)
+                })
+            }
+            None => tokio::spawn(real::relay(
+                relay_socket,
+                ([127, 0, 0, 1], daemon_port).into(),
+                shutdown.clone(),
+            )),
+        };
         let copter_truth = TruthLink::connect(autopilot, truth_port, shutdown.clone()).await?;
+        let daemon_mavlink = match &serial {
+            Some(line) => format!("serial:{}:{}", line.drone.a.display(), line.baud),
+            None => format!("udpin:127.0.0.1:{daemon_port}"),
+        };
         let mut vehicles = Self {
             copter,
             stream,
-            daemon_port,
+            daemon_mavlink,
+            serial,
             copter_truth,
             rover: None,
             rover_truth: None,
@@ -360,6 +407,7 @@ impl Vehicles {
                 heading_deg: yaw_ned_enu(scenario.boat.heading_deg.to_radians()).to_degrees(),
                 params: Vec::new(),
                 rundir: scratch.join("rover"),
+                serial2: None,
             };
             let port = real::free_udp_port()?;
             let rover = real::spawn(dir, &launch, port)?;
@@ -481,7 +529,7 @@ impl Daemons<()> {
             shutdown.clone(),
         ));
         let drone_opts = DroneOptions {
-            mavlink: format!("udpin:127.0.0.1:{}", vehicles.daemon_port),
+            mavlink: vehicles.daemon_mavlink.clone(),
             peer: boat_addr,
             autopilot: scenario.autopilot,
             config: config.clone(),
@@ -774,5 +822,37 @@ impl Drop for TempDir {
         if self.remove {
             let _ = std::fs::remove_dir_all(&self.path);
         }
+    }
+}
+
+/// The serial line between the real ArduCopter's SERIAL2 and the drone daemon: a pty pair on
+/// each side of the relay (`super::serial`).
+struct SerialLine {
+    autopilot: super::serial::PtyPair,
+    drone: super::serial::PtyPair,
+    baud: u32,
+}
+
+impl SerialLine {
+    fn open(scratch: &Path, baud: u32) -> Result<Self, SitlError> {
+        let dir = scratch.join("serial");
+        std::fs::create_dir_all(&dir)?;
+        Ok(Self {
+            autopilot: super::serial::PtyPair::open(&dir, "autopilot")?,
+            drone: super::serial::PtyPair::open(&dir, "drone")?,
+            baud,
+        })
+    }
+
+    /// SERIAL2 as MAVLink 2 at the line's rate.
+    fn serial2_params(&self) -> Vec<(String, f64)> {
+        let code = crate::scenario::SERIAL_BAUDS
+            .iter()
+            .find(|(b, _)| *b == self.baud)
+            .map_or(921, |(_, c)| *c);
+        vec![
+            ("SERIAL2_PROTOCOL".into(), 2.0),
+            ("SERIAL2_BAUD".into(), f64::from(code)),
+        ]
     }
 }

@@ -13,6 +13,7 @@
 pub mod ardupilot;
 mod flight;
 pub mod px4;
+pub mod serial;
 
 pub use crate::summary::{BoatVehicle, VehicleText};
 pub use flight::{RealDrone, run};

@@ -88,6 +88,11 @@ pub struct MissionOptions {
     pub timeout_s: f64,
     /// Whether the driver keeps a decision log: without one no records are built.
     pub log_decisions: bool,
+    /// The baud rate of a serial line to the autopilot (`None`: UDP or TCP, no budget):
+    /// the telemetry asked for is fitted to it (`crate::mavlink::budget`).
+    pub line_baud: Option<u32>,
+    /// The autopilot link is signed (13 more bytes a frame).
+    pub signed_link: bool,
 }
 
 /// What the drone's supervisor asks of its driver.
@@ -149,6 +154,12 @@ pub struct DroneReport {
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
+    /// A serial line's budget: what the daemon's stream and the telemetry it asks for need
+    /// against what the line carries, and the rate it asked for (`null` off a serial line).
+    pub link_budget: Option<crate::mavlink::budget::LinkBudget>,
+    /// The MAVLink bytes that crossed the autopilot link each way, as measured by the
+    /// driver (whole frames, as received and as sent).
+    pub mavlink_bytes: Option<MavlinkBytes>,
     /// The autopilot parameters read at start (the profile's `params`), as used.
     pub autopilot_params: std::collections::BTreeMap<String, f32>,
     /// Errors reading the peer socket (counted; the link's staleness is the failsafe).
@@ -177,6 +188,36 @@ pub struct DroneReport {
     /// MAVLink frames written to the `.tlog` (0 without logs).
     pub tlog_frames: u64,
     pub link: crate::link::session::LinkStats,
+}
+
+/// The MAVLink bytes that crossed the autopilot link, each way, over the run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MavlinkBytes {
+    pub bytes_in: u64,
+    pub bytes_out: u64,
+    /// The run's length they were counted over [s].
+    pub seconds: f64,
+    pub in_bytes_per_s: f64,
+    pub out_bytes_per_s: f64,
+}
+
+impl MavlinkBytes {
+    pub fn over(bytes_in: u64, bytes_out: u64, seconds: f64) -> Self {
+        let per_s = |b: u64| {
+            if seconds > 0.0 {
+                b as f64 / seconds
+            } else {
+                0.0
+            }
+        };
+        Self {
+            bytes_in,
+            bytes_out,
+            seconds,
+            in_bytes_per_s: per_s(bytes_in),
+            out_bytes_per_s: per_s(bytes_out),
+        }
+    }
 }
 
 /// Failsafe episodes already told to the operator (one STATUSTEXT at each start).
@@ -211,6 +252,11 @@ pub struct DroneMission {
     last_mode_request_s: f64,
     last_arm_notice_s: f64,
     rate_requests: u32,
+    /// The telemetry rate asked for [Hz]: [`TELEMETRY_RATE_HZ`], or lower to fit a serial
+    /// line's budget.
+    telemetry_hz: f64,
+    /// The serial line cannot carry what the daemon needs: it refuses to take control.
+    budget_refusal: Option<crate::mavlink::budget::BudgetRefusal>,
     first_heard_s: Option<f64>,
     params_taken: bool,
     /// Whether the drone has been airborne under this daemon (or was when it first saw it).
@@ -248,6 +294,7 @@ impl DroneMission {
         link: PeerSession,
         opts: MissionOptions,
     ) -> Self {
+        let (line_baud, signed_link) = (opts.line_baud, opts.signed_link);
         let control = Periodic::new(config.timing.ts_s);
         let housekeeping = Periodic::new(HOUSEKEEPING_PERIOD_S);
         let mut timers = TimerTable::default();
@@ -255,7 +302,7 @@ impl DroneMission {
         timers.set(DroneTimer::Housekeeping, housekeeping.deadline_s());
         let takeoff_height_m = opts.takeoff_height_m.unwrap_or(config.safety.hs_m);
         let keep_asking = opts.allow_arm || config.failsafe.keep_requesting_external_mode;
-        Self {
+        let mut mission = Self {
             thrust: ThrustMapping::new(opts.autopilot, config.uav.g_mps2),
             ts_s: config.timing.ts_s,
             telemetry_lost_climb_mps: config.failsafe.telemetry_lost_climb_mps,
@@ -279,6 +326,8 @@ impl DroneMission {
             last_mode_request_s: f64::NEG_INFINITY,
             last_arm_notice_s: f64::NEG_INFINITY,
             rate_requests: 0,
+            telemetry_hz: TELEMETRY_RATE_HZ,
+            budget_refusal: None,
             first_heard_s: None,
             params_taken: false,
             airborne: false,
@@ -296,6 +345,56 @@ impl DroneMission {
             actions: VecDeque::new(),
             uav,
             opts,
+        };
+        if let Some(baud) = line_baud {
+            mission.fit_to_line(baud, signed_link, 1.0 / config.timing.ts_s);
+        }
+        mission
+    }
+
+    /// Fits the telemetry asked for to a serial line at `baud`, or notes why the line cannot
+    /// carry the landing (`take_control` then refuses).
+    fn fit_to_line(&mut self, baud: u32, signed: bool, control_hz: f64) {
+        use crate::mavlink::budget;
+        match budget::plan(
+            baud,
+            signed,
+            TELEMETRY_RATE_HZ,
+            LANDED_STATE_RATE_HZ,
+            control_hz,
+        ) {
+            Ok(b) => {
+                if b.lowered {
+                    warn!(
+                        baud,
+                        telemetry_hz = b.telemetry_rate_hz,
+                        need_in = b.need_in_bytes_per_s,
+                        usable = b.usable_bytes_per_s,
+                        "link budget: telemetry rate lowered to fit the serial line"
+                    );
+                    self.status.say(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!(
+                            "link {baud}: telemetry {:.0} Hz, {:.0}/{:.0} B/s",
+                            b.telemetry_rate_hz, b.need_in_bytes_per_s, b.usable_bytes_per_s
+                        ),
+                    );
+                } else {
+                    info!(
+                        baud,
+                        need_in = b.need_in_bytes_per_s,
+                        need_out = b.need_out_bytes_per_s,
+                        usable = b.usable_bytes_per_s,
+                        "link budget: the serial line carries the telemetry asked for"
+                    );
+                }
+                self.telemetry_hz = b.telemetry_rate_hz;
+                self.report.link_budget = Some(b);
+            }
+            Err(refusal) => {
+                warn!(baud, "link budget: {refusal}");
+                self.budget_refusal = Some(refusal);
+            }
         }
     }
 
@@ -433,17 +532,17 @@ impl DroneMission {
                     .tel
                     .position
                     .as_ref()
-                    .is_none_or(|(at, _)| now_s - at > 2.0 / TELEMETRY_RATE_HZ);
+                    .is_none_or(|(at, _)| now_s - at > 2.0 / self.telemetry_hz);
                 if self.rate_requests <= 3 || slow {
                     self.mavlink(mav::set_message_interval(
                         sys,
                         mav::LOCAL_POSITION_NED_ID,
-                        TELEMETRY_RATE_HZ,
+                        self.telemetry_hz,
                     ));
                     self.mavlink(mav::set_message_interval(
                         sys,
                         mav::ATTITUDE_ID,
-                        TELEMETRY_RATE_HZ,
+                        self.telemetry_hz,
                     ));
                     self.mavlink(mav::set_message_interval(
                         sys,

@@ -393,6 +393,17 @@ impl DroneMission {
     /// ask for the external mode, then arm (a disarmed vehicle can change mode; an armed one
     /// on the ground must not wait long for a climb demand).
     fn take_control(&mut self, t: f64, sys: u8) {
+        if let Some(refusal) = self.budget_refusal.take() {
+            let why = format!("link budget: {refusal}");
+            warn!("refusing to take control: {why}");
+            self.status.say(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("refused: {why}"),
+            );
+            self.report.refused = Some(why);
+            self.handle_exit(t, ExitCause::Refused);
+            return;
+        }
         if !self.params_taken {
             // Without an answer within PARAMS_WAIT_S, the profile's defaults.
             let waited = self.first_heard_s.is_some_and(|f| t - f >= PARAMS_WAIT_S);

@@ -98,6 +98,11 @@ fn config() -> Config {
 
 impl Flight {
     fn new(allow_arm: bool) -> Self {
+        Self::on_line(allow_arm, None)
+    }
+
+    /// A flight over a serial line at `baud` (`None`: UDP, no budget).
+    fn on_line(allow_arm: bool, line_baud: Option<u32>) -> Self {
         let config = config();
         let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
         let uav = UavController::new(params).expect("controller");
@@ -115,6 +120,8 @@ impl Flight {
                 },
                 timeout_s: 1e9,
                 log_decisions: true,
+                line_baud,
+                signed_link: false,
             },
         );
         Self {
@@ -748,6 +755,71 @@ fn a_refused_parameter_never_takes_control() {
             .refused
             .is_some_and(|r| r.contains("GUID_OPTIONS = 8"))
     );
+}
+
+/// A 19 200 baud line cannot carry the telemetry at the floor (1 691 of 1 536 usable bytes
+/// a second): the daemon says so with the numbers and never asks for the external mode.
+#[test]
+fn a_line_too_slow_for_the_telemetry_is_refused_with_its_numbers() {
+    let mut f = Flight::on_line(true, Some(19_200));
+    f.mode = Mode::Other(0);
+    f.fly_until("refused", 10.0, |f| f.m.exiting());
+    f.finish();
+    assert!(f.sent.iter().all(|s| is_mode_request(&s.action).is_none()));
+    let said = f.sent.iter().any(|s| {
+        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("refused: link budget"))
+    });
+    assert!(said, "the operator was not told why");
+    let report = f.m.into_report();
+    assert_eq!(report.exit.map(|e| e.cause), Some(ExitCause::Refused));
+    let why = report.refused.expect("refused");
+    assert!(
+        why.contains("19200 baud") && why.contains("1691 bytes/s"),
+        "{why}"
+    );
+}
+
+/// A 38 400 baud line carries 37 Hz of the 50 Hz wanted: the daemon asks for 37 Hz, says
+/// so, reports the budget and flies.
+#[test]
+fn a_slow_line_gets_a_lower_telemetry_rate() {
+    let mut f = Flight::on_line(true, Some(38_400));
+    f.fly_until("3 s", 4.0, |f| f.t >= 3.0);
+    let intervals: Vec<(f32, f32)> = f
+        .sent
+        .iter()
+        .filter_map(|s| match &s.action {
+            Action::Mavlink(MavMessage::COMMAND_LONG(c))
+                if c.command
+                    == mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
+            {
+                Some((c.param1, c.param2))
+            }
+            _ => None,
+        })
+        .collect();
+    let position = f32::from(mav::LOCAL_POSITION_NED_ID as u16);
+    let asked: Vec<f32> = intervals
+        .iter()
+        .filter(|(id, _)| *id == position)
+        .map(|(_, us)| *us)
+        .collect();
+    assert!(!asked.is_empty(), "{intervals:?}");
+    assert!(
+        asked.iter().all(|us| (us - 1e6 / 37.0).abs() < 1.0),
+        "{asked:?}"
+    );
+    let told = f.sent.iter().any(|s| {
+        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("telemetry 37 Hz"))
+    });
+    assert!(told, "the operator was not told of the lower rate");
+    let report = f.m.into_report();
+    let budget = report.link_budget.expect("budget");
+    assert_eq!(
+        (budget.baud, budget.telemetry_rate_hz, budget.lowered),
+        (38_400, 37.0, true)
+    );
+    assert!(report.refused.is_none());
 }
 
 /// The autopilot's LAND finishes (it disarms): done, landed, and nothing asked of it after.

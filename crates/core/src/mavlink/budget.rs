@@ -1,0 +1,236 @@
+//! The link budget of a serial line to the autopilot: what the drone daemon's own stream and
+//! the telemetry it asks for need, in bytes a second each way, against what the line carries.
+//!
+//! A UART at `baud` carries baud/10 bytes a second each way (8N1: a start bit, eight data
+//! bits, a stop bit), both ways at once. A MAVLink 2 frame is its payload (trailing zeros
+//! trimmed on the wire, so the full payload is the most) plus 12 bytes (10 of header, 2 of
+//! checksum), plus 13 when signed. The daemon counts only what it asks for and sends:
+//!
+//! | way | what | rate |
+//! |---|---|---|
+//! | in | LOCAL_POSITION_NED, ATTITUDE | the telemetry rate (50 Hz asked) |
+//! | in | EXTENDED_SYS_STATE | 5 Hz |
+//! | in | HEARTBEAT | 1 Hz |
+//! | out | SET_ATTITUDE_TARGET | the control rate 1/Ts |
+//! | out | HEARTBEAT | 1 Hz |
+//!
+//! The autopilot's other streams (its SRn_ or MAV_n_ defaults) come on top and are not the
+//! daemon's to set; it measures what arrives and reports it beside the need. When the need
+//! would take more than [`USABLE_FRACTION`] of the line, the daemon asks for a lower
+//! telemetry rate, down to [`floor_hz`] (the control rate: below it steps would run on
+//! repeated measurements); when even the floor does not fit, or its own stream does not, it
+//! refuses to take control and names the numbers.
+
+use mavlink::dialects::ardupilotmega as dialect;
+use serde::Serialize;
+
+/// The most of a line's bytes the daemon's need may take; the rest is for the autopilot's
+/// other streams, parameter replies and the odd burst.
+pub const USABLE_FRACTION: f64 = 0.8;
+
+/// MAVLink 2 bytes besides the payload: 10 of header, 2 of checksum.
+const FRAME_OVERHEAD: usize = 12;
+/// A signature's bytes.
+const SIGNATURE: usize = 13;
+
+/// Bytes a second a line at `baud` carries each way (8N1).
+pub fn line_bytes_per_s(baud: u32) -> f64 {
+    f64::from(baud) / 10.0
+}
+
+/// A frame's bytes on the wire at most, for a payload of `payload` bytes.
+fn frame(payload: usize, signed: bool) -> f64 {
+    (payload + FRAME_OVERHEAD + if signed { SIGNATURE } else { 0 }) as f64
+}
+
+/// The lowest telemetry rate the daemon flies with [Hz]: one measurement a control step.
+pub fn floor_hz(control_rate_hz: f64) -> f64 {
+    control_rate_hz
+}
+
+/// The figures of a budget, as `uav --json` reports them (`link_budget`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LinkBudget {
+    pub baud: u32,
+    /// What the line carries each way [bytes/s].
+    pub line_bytes_per_s: f64,
+    /// What the daemon may use of it each way ([`USABLE_FRACTION`]) [bytes/s].
+    pub usable_bytes_per_s: f64,
+    /// The telemetry rate the daemon asks for [Hz] (lowered from the 50 Hz it wants when
+    /// that does not fit).
+    pub telemetry_rate_hz: f64,
+    /// The lowest rate it would fly with [Hz].
+    pub telemetry_floor_hz: f64,
+    /// What the telemetry it asks for needs, in [bytes/s].
+    pub need_in_bytes_per_s: f64,
+    /// What its own stream needs, out [bytes/s].
+    pub need_out_bytes_per_s: f64,
+    /// The rate was lowered to fit.
+    pub lowered: bool,
+}
+
+/// Why the daemon will not fly over a line.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum BudgetRefusal {
+    #[error(
+        "the {baud} baud line carries {usable:.0} of its {line:.0} bytes/s for the daemon, but \
+         its telemetry at the {floor_hz:.0} Hz floor needs {need:.0} bytes/s in"
+    )]
+    TelemetryFloor {
+        baud: u32,
+        line: f64,
+        usable: f64,
+        floor_hz: f64,
+        need: f64,
+    },
+    #[error(
+        "the {baud} baud line carries {usable:.0} of its {line:.0} bytes/s for the daemon, but \
+         its setpoint stream at {control_hz:.0} Hz needs {need:.0} bytes/s out"
+    )]
+    Stream {
+        baud: u32,
+        line: f64,
+        usable: f64,
+        control_hz: f64,
+        need: f64,
+    },
+}
+
+/// What the telemetry the daemon asks for needs at `rate_hz` [bytes/s in].
+pub fn need_in(rate_hz: f64, landed_state_hz: f64, signed: bool) -> f64 {
+    let f = |p| frame(p, signed);
+    rate_hz
+        * (f(dialect::LOCAL_POSITION_NED_DATA::ENCODED_LEN)
+            + f(dialect::ATTITUDE_DATA::ENCODED_LEN))
+        + landed_state_hz * f(dialect::EXTENDED_SYS_STATE_DATA::ENCODED_LEN)
+        + f(dialect::HEARTBEAT_DATA::ENCODED_LEN)
+}
+
+/// What the daemon's own stream needs at `control_hz` [bytes/s out].
+pub fn need_out(control_hz: f64, signed: bool) -> f64 {
+    control_hz * frame(dialect::SET_ATTITUDE_TARGET_DATA::ENCODED_LEN, signed)
+        + frame(dialect::HEARTBEAT_DATA::ENCODED_LEN, signed)
+}
+
+/// The budget of a line at `baud`: the telemetry rate to ask for (`wanted_hz` if it fits,
+/// else the highest that does, in whole hertz, no lower than the floor), or why it cannot fly.
+pub fn plan(
+    baud: u32,
+    signed: bool,
+    wanted_hz: f64,
+    landed_state_hz: f64,
+    control_hz: f64,
+) -> Result<LinkBudget, BudgetRefusal> {
+    let line = line_bytes_per_s(baud);
+    let usable = USABLE_FRACTION * line;
+    let out = need_out(control_hz, signed);
+    if out > usable {
+        return Err(BudgetRefusal::Stream {
+            baud,
+            line,
+            usable,
+            control_hz,
+            need: out,
+        });
+    }
+    let floor = floor_hz(control_hz);
+    let fits = |hz: f64| need_in(hz, landed_state_hz, signed) <= usable;
+    if !fits(floor) {
+        return Err(BudgetRefusal::TelemetryFloor {
+            baud,
+            line,
+            usable,
+            floor_hz: floor,
+            need: need_in(floor, landed_state_hz, signed),
+        });
+    }
+    let rate = if fits(wanted_hz) {
+        wanted_hz
+    } else {
+        let per_hz = need_in(1.0, 0.0, signed) - need_in(0.0, 0.0, signed);
+        let spare = usable - need_in(0.0, landed_state_hz, signed);
+        (spare / per_hz).floor().clamp(floor, wanted_hz)
+    };
+    Ok(LinkBudget {
+        baud,
+        line_bytes_per_s: line,
+        usable_bytes_per_s: usable,
+        telemetry_rate_hz: rate,
+        telemetry_floor_hz: floor,
+        need_in_bytes_per_s: need_in(rate, landed_state_hz, signed),
+        need_out_bytes_per_s: out,
+        lowered: rate < wanted_hz,
+    })
+}
+
+/// The baud rate of a `serial:PATH:BAUD` connection string; `None` for any other link.
+pub fn serial_baud(address: &str) -> Option<u32> {
+    let rest = address.strip_prefix("serial:")?;
+    rest.rsplit_once(':')?.1.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const WANT: f64 = 50.0;
+    const LANDED: f64 = 5.0;
+    const CONTROL: f64 = 20.0;
+
+    #[test]
+    fn frames_are_their_payload_and_twelve_bytes() {
+        // LOCAL_POSITION_NED and ATTITUDE: 28-byte payloads, 40 bytes a frame; 50 Hz each,
+        // EXTENDED_SYS_STATE (2) at 5 Hz, HEARTBEAT (9) at 1 Hz.
+        assert_eq!(
+            need_in(WANT, LANDED, false),
+            50.0 * 80.0 + 5.0 * 14.0 + 21.0
+        );
+        // SET_ATTITUDE_TARGET with its thrust_body extension: 51 bytes, 63 a frame.
+        assert_eq!(need_out(CONTROL, false), 20.0 * 63.0 + 21.0);
+        assert_eq!(
+            need_in(WANT, LANDED, true),
+            50.0 * 106.0 + 5.0 * 27.0 + 34.0
+        );
+    }
+
+    /// What the arithmetic gives at the rates a TELEM port is set to, and the test holds it.
+    #[test]
+    fn the_budget_at_the_usual_baud_rates() {
+        let at = |baud, signed| plan(baud, signed, WANT, LANDED, CONTROL);
+        // 921 600 and 115 200: 50 Hz fits (4 091 of 73 728 and of 9 216 bytes/s).
+        for baud in [921_600, 115_200] {
+            let b = at(baud, false).unwrap();
+            assert_eq!((b.telemetry_rate_hz, b.lowered), (50.0, false), "{b:?}");
+        }
+        assert_eq!(at(115_200, false).unwrap().need_in_bytes_per_s, 4091.0);
+        // 57 600: 4 608 usable; unsigned 4 091 fits, signed (5 469) does not: lowered to 41 Hz.
+        assert!(!at(57_600, false).unwrap().lowered);
+        let signed = at(57_600, true).unwrap();
+        assert_eq!(
+            (signed.telemetry_rate_hz, signed.lowered),
+            (41.0, true),
+            "{signed:?}"
+        );
+        assert!(signed.need_in_bytes_per_s <= signed.usable_bytes_per_s);
+        // 38 400: 3 072 usable: lowered to 37 Hz unsigned; signed, 20 Hz needs 2 289: 27 Hz.
+        assert_eq!(at(38_400, false).unwrap().telemetry_rate_hz, 37.0);
+        assert_eq!(at(38_400, true).unwrap().telemetry_rate_hz, 27.0);
+        // 19 200: 1 536 usable: the floor's 1 691 does not fit, nor the stream's 1 281.
+        assert!(matches!(
+            at(19_200, false),
+            Err(BudgetRefusal::TelemetryFloor { need, .. }) if need == 1691.0
+        ));
+        // 9 600: 768 usable, the stream alone needs 1 281.
+        let e = at(9_600, false).unwrap_err();
+        assert!(matches!(e, BudgetRefusal::Stream { .. }), "{e}");
+        assert!(e.to_string().contains("1281 bytes/s out"), "{e}");
+    }
+
+    #[test]
+    fn only_serial_links_have_a_baud_rate() {
+        assert_eq!(serial_baud("serial:/dev/ttyAMA0:921600"), Some(921_600));
+        assert_eq!(serial_baud("serial:/tmp/x/drone.pty:57600"), Some(57_600));
+        assert_eq!(serial_baud("udpin:0.0.0.0:14540"), None);
+        assert_eq!(serial_baud("serial:/dev/ttyACM0"), None);
+    }
+}
