@@ -412,6 +412,28 @@ fn the_autopilots_climb_speeds_are_read_and_used() {
 fn climb_shaping_and_setpoint_timeout_are_checked_against_the_model() {
     let default = fly(Algorithm::Centralised, Scenario::thesis(), Clock::Sim);
     assert!(default.drone.autopilot_param_warnings.is_empty());
+    // ArduCopter's default GUID_TIMEOUT of 3 s: a crash below 2.25 m would touch down at up
+    // to 0.75 m/s; the largest safe timeout is 0.31 s (landed height 0.1 m on the cone).
+    let crash = default.drone.crash_bound.as_ref().expect("crash bound");
+    assert_eq!(crash.timeout_s, 3.0);
+    assert!(
+        (crash.unsafe_below_m - 2.25).abs() < 1e-9 && (crash.largest_safe_s - 0.3125).abs() < 1e-9
+    );
+    let warning = default.drone.crash_warning.as_deref().unwrap_or_default();
+    assert!(
+        warning.contains("GUID_TIMEOUT = 3.00 s") && warning.contains("below 2.25 m"),
+        "{warning}"
+    );
+    // Set as the warning says, none.
+    let mut safe = Scenario::thesis();
+    safe.autopilot_params.insert("GUID_TIMEOUT".into(), 0.3);
+    let safe = fly(Algorithm::Centralised, safe, Clock::Sim);
+    assert_good(&safe, "GUID_TIMEOUT 0.3 s");
+    assert!(
+        safe.drone.crash_warning.is_none(),
+        "{:?}",
+        safe.drone.crash_warning
+    );
     let mut scenario = Scenario::thesis();
     scenario.drone.climb_response = rendezvous_sitl::scenario::ClimbResponse::Arducopter;
     let mut fast = scenario.clone();
@@ -517,5 +539,32 @@ fn a_raw_thrust_guided_option_is_refused_before_taking_control() {
             .any(|t| t.starts_with("RDV refused: GUID_OPTIONS = 8")),
         "{:?}",
         s.autopilot_statustext
+    );
+}
+
+/// With `failsafe.refuse_unsafe_setpoint_timeout`, ArduCopter's default GUID_TIMEOUT of 3 s
+/// is refused by name: the daemon never takes control and the copter stays in its hold.
+#[test]
+fn an_unsafe_setpoint_timeout_is_refused_when_the_config_says_so() {
+    let mut config = Config::default();
+    config.mpc.algorithm = Algorithm::Centralised;
+    config.failsafe.refuse_unsafe_setpoint_timeout = true;
+    let s = sitl::fly(
+        config,
+        Scenario::thesis(),
+        sitl::SitlOptions {
+            clock: sitl::Clock::Sim,
+            log_dir: None,
+            peer_flood_hz: None,
+            notify: None,
+        },
+    )
+    .unwrap();
+    let why = s.drone.refused.as_deref().unwrap_or_default();
+    assert!(why.contains("GUID_TIMEOUT = 3.00 s") && why.contains("0.31 s"), "{why}");
+    assert!(!s.landed);
+    assert_eq!(
+        s.drone.exit.as_ref().map(|e| e.cause),
+        Some(rendezvous_core::mission::exit::ExitCause::Refused)
     );
 }

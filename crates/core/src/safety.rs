@@ -4,6 +4,7 @@
 //! simulators and log review use the same functions to score true trajectories.
 
 use crate::config::Config;
+use serde::Serialize;
 
 /// Largest entry into the unsafe region [m] that still counts as safe: the one pass/fail
 /// bound of every verdict (`sitl`, `simulate`, `review`, `bench`).
@@ -168,5 +169,109 @@ mod tests {
         assert!((g.min_climb(0.0) - g.wmin_land).abs() < 1e-12);
         assert!(g.touchdown_margin(0.0, -0.35) < 0.0);
         assert!(g.touchdown_margin(0.0, -0.25) > 0.0);
+    }
+}
+
+/// What a dead daemon's last command can do: the autopilot flies the last setpoint for its
+/// loss-of-setpoint timeout (ArduCopter's GUID_TIMEOUT, PX4's COM_OF_LOSS_T) before it
+/// levels and holds its height. The last command is a descent no faster than the touchdown
+/// cone allows at the height it was sent, `d(h) = min(|wmin|, k1·h + |wmin_land|)`, so the
+/// drone reaches the deck before the timeout — at up to d(h), faster than the touchdown
+/// limit |wmin_land| — when `d(h)·T ≥ h`. That is every height up to
+/// `h* = |wmin_land|·T / (1 − k1·T)` (on the cone's slope; at `|wmin|·T` where the descent
+/// is capped), and above it the timeout levels the drone first.
+///
+/// The largest safe timeout keeps `h*` at the landed height (`safety.landed_height_m`),
+/// below which the daemon has stopped descending by the MPC: `T = h/(k1·h + |wmin_land|)`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CrashBound {
+    /// The autopilot's timeout read [s].
+    pub timeout_s: f64,
+    /// The largest timeout that keeps a crash above the landed height from touching down too
+    /// fast [s].
+    pub largest_safe_s: f64,
+    /// Below this height above the deck [m], a crash touches down faster than the limit.
+    pub unsafe_below_m: f64,
+    /// The touchdown speed such a crash reaches at most [m/s, up positive].
+    pub touchdown_up_to_mps: f64,
+}
+
+/// The touchdown cone's numbers a [`CrashBound`] needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DescentCone {
+    pub k1_per_s: f64,
+    /// |wmin_land| [m/s].
+    pub land_mps: f64,
+    /// |wmin| [m/s].
+    pub cap_mps: f64,
+    pub landed_height_m: f64,
+}
+
+impl DescentCone {
+    pub fn new(config: &Config) -> Self {
+        Self {
+            k1_per_s: config.uav.k1_per_s,
+            land_mps: config.uav.wmin_land_mps.abs(),
+            cap_mps: config.uav.wmin_mps.abs(),
+            landed_height_m: config.safety.landed_height_m,
+        }
+    }
+}
+
+impl CrashBound {
+    pub fn new(config: &Config, timeout_s: f64) -> Self {
+        Self::of(DescentCone::new(config), timeout_s)
+    }
+
+    pub fn of(cone: DescentCone, timeout_s: f64) -> Self {
+        let (k1, land, wmin) = (cone.k1_per_s, cone.land_mps, cone.cap_mps);
+        let descent = |h: f64| (k1 * h + land).min(wmin);
+        // The cone's slope: h* solves h = (k1·h + land)·T where that descent is under the cap.
+        let on_slope = if k1 * timeout_s < 1.0 {
+            land * timeout_s / (1.0 - k1 * timeout_s)
+        } else {
+            f64::INFINITY
+        };
+        let unsafe_below_m = if descent(on_slope) < wmin {
+            on_slope
+        } else {
+            wmin * timeout_s
+        };
+        let h = cone.landed_height_m;
+        Self {
+            timeout_s,
+            largest_safe_s: h / descent(h),
+            unsafe_below_m,
+            touchdown_up_to_mps: -descent(unsafe_below_m),
+        }
+    }
+
+    /// Whether the timeout is longer than the largest safe one.
+    pub fn unsafe_timeout(&self) -> bool {
+        self.timeout_s > self.largest_safe_s
+    }
+}
+
+#[cfg(test)]
+mod crash_tests {
+    use super::*;
+
+    #[test]
+    fn the_default_guid_timeout_lets_a_crash_below_2_25_m_touch_down_at_0_75_m_s() {
+        let c = Config::default();
+        let b = CrashBound::new(&c, 3.0);
+        // k1 = 0.2, |wmin_land| = 0.3: h* = 0.9 / 0.4.
+        assert!((b.unsafe_below_m - 2.25).abs() < 1e-12, "{b:?}");
+        assert!((b.touchdown_up_to_mps + 0.75).abs() < 1e-12, "{b:?}");
+        // landed height 0.1 m: 0.1 / 0.32.
+        assert!((b.largest_safe_s - 0.3125).abs() < 1e-12, "{b:?}");
+        assert!(b.unsafe_timeout());
+        // At the largest safe value, the unsafe band is the landed height itself.
+        let safe = CrashBound::new(&c, b.largest_safe_s);
+        assert!(!safe.unsafe_timeout());
+        assert!((safe.unsafe_below_m - c.safety.landed_height_m).abs() < 1e-12);
+        // A long timeout reaches the descent cap |wmin| = 1 m/s: 5 s → 5 m.
+        let long = CrashBound::new(&c, 5.0);
+        assert_eq!((long.unsafe_below_m, long.touchdown_up_to_mps), (5.0, -1.0));
     }
 }

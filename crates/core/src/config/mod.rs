@@ -426,6 +426,11 @@ pub struct Failsafe {
     pub keep_requesting_external_mode: bool,
     /// Both daemons: peer times more than this [s] in the future are refused.
     pub peer_time_margin_s: f64,
+    /// Drone: refuse to take control when the autopilot's loss-of-setpoint timeout
+    /// (GUID_TIMEOUT, COM_OF_LOSS_T) is longer than the largest a crash can be allowed
+    /// (`safety::CrashBound`); off: warn (STATUSTEXT and `--json`) and fly.
+    #[serde(default)]
+    pub refuse_unsafe_setpoint_timeout: bool,
 }
 
 /// How the boat daemon commands a boat autopilot (`usv --mavlink`).

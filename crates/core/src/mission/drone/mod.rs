@@ -174,6 +174,12 @@ pub struct DroneReport {
     /// Parameters the daemon flew with although the controller's model was identified at
     /// other values (`AutopilotParams::model_warnings`), one line each.
     pub autopilot_param_warnings: Vec<String>,
+    /// What a crash of this daemon would do with the autopilot's loss-of-setpoint timeout
+    /// as read (`null` until read; `safety::CrashBound`).
+    pub crash_bound: Option<crate::safety::CrashBound>,
+    /// The warning when that timeout is longer than the largest safe one (also sent as a
+    /// STATUSTEXT), naming the height below which a crash would touch down too fast.
+    pub crash_warning: Option<String>,
     /// Why the daemon refused to take control (a parameter the mapping cannot work with).
     pub refused: Option<String>,
     /// Why the daemon stopped asking for the external mode: the autopilot refused it or
@@ -257,6 +263,9 @@ pub struct DroneMission {
     telemetry_hz: f64,
     /// The serial line cannot carry what the daemon needs: it refuses to take control.
     budget_refusal: Option<crate::mavlink::budget::BudgetRefusal>,
+    /// The cone a crash is bounded by, and whether an unsafe timeout is refused.
+    cone: crate::safety::DescentCone,
+    refuse_unsafe_timeout: bool,
     first_heard_s: Option<f64>,
     params_taken: bool,
     /// Whether the drone has been airborne under this daemon (or was when it first saw it).
@@ -328,6 +337,8 @@ impl DroneMission {
             rate_requests: 0,
             telemetry_hz: TELEMETRY_RATE_HZ,
             budget_refusal: None,
+            cone: crate::safety::DescentCone::new(config),
+            refuse_unsafe_timeout: config.failsafe.refuse_unsafe_setpoint_timeout,
             first_heard_s: None,
             params_taken: false,
             airborne: false,

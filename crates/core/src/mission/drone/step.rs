@@ -410,7 +410,8 @@ impl DroneMission {
             let missing = self.tel.params.missing(self.profile);
             if missing.is_empty() || waited {
                 self.take_params(&missing);
-                if let Some(why) = self.tel.params.refusal(self.profile, self.ts_s) {
+                let refusal = self.tel.params.refusal(self.profile, self.ts_s);
+                if let Some(why) = refusal.or_else(|| self.crash_refusal()) {
                     warn!("refusing to take control: {why}");
                     self.status.say(
                         MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -472,6 +473,47 @@ impl DroneMission {
             warn!("autopilot parameter: {why}");
             self.report.autopilot_param_warnings.push(why);
         }
+        self.bound_a_crash();
+    }
+
+    /// What a crash would do with the autopilot's loss-of-setpoint timeout as read: warned
+    /// (log, STATUSTEXT, report) when longer than the largest safe one.
+    fn bound_a_crash(&mut self) {
+        let Some(param) = self.profile.setpoint_timeout_param else {
+            return;
+        };
+        let Some(&timeout) = self.tel.params.values.get(param) else {
+            return;
+        };
+        let b = crate::safety::CrashBound::of(self.cone, f64::from(timeout));
+        if b.unsafe_timeout() {
+            let why = format!(
+                "{param} = {:.2} s: a crash of this daemon below {:.2} m over the deck would touch down at up to {:.2} m/s; set {param} to at most {:.2} s",
+                b.timeout_s, b.unsafe_below_m, -b.touchdown_up_to_mps, b.largest_safe_s
+            );
+            warn!("autopilot parameter: {why}");
+            self.status.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!(
+                    "{param} {:.1}s: crash <{:.1}m lands {:.2}m/s, set <={:.2}s",
+                    b.timeout_s, b.unsafe_below_m, -b.touchdown_up_to_mps, b.largest_safe_s
+                ),
+            );
+            self.report.crash_warning = Some(why);
+        }
+        self.report.crash_bound = Some(b);
+    }
+
+    /// The unsafe timeout as a refusal, when `failsafe.refuse_unsafe_setpoint_timeout` asks.
+    fn crash_refusal(&self) -> Option<String> {
+        let b = self.report.crash_bound.as_ref()?;
+        let param = self.profile.setpoint_timeout_param?;
+        (self.refuse_unsafe_timeout && b.unsafe_timeout()).then(|| {
+            format!(
+                "{param} = {:.2} s is longer than a crash allows ({:.2} s: failsafe.refuse_unsafe_setpoint_timeout)",
+                b.timeout_s, b.largest_safe_s
+            )
+        })
     }
 
     /// What the phase rules need, from the telemetry and the measurement (no boat yet).
