@@ -47,6 +47,11 @@ pub struct UavArgs {
     /// Give up after this long [s] [default: 300].
     #[arg(long, value_name = "S")]
     timeout: Option<f64>,
+    /// Where the landing record goes: a daemon started into a landing it crashed in twice
+    /// hands over instead of resuming [default: $STATE_DIRECTORY, else
+    /// $XDG_STATE_HOME/rendezvous, else ~/.local/state/rendezvous].
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
     #[command(flatten)]
     signing: DaemonSigningArgs,
     #[command(flatten)]
@@ -258,11 +263,35 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
     let key = read_key(&key_file)?;
     let listen = required(args.listen, &file.listen, "listen")?;
     let logs = args.log.plan(&file)?;
+    let timeout_s = positive(args.timeout.or(file.timeout_s), 300.0, "timeout")?;
     let rt = runtime()?;
     let shutdown = tokio_util::sync::CancellationToken::new();
+    let mavlink = required(args.mavlink, &file.mavlink, "mavlink")?;
+    let peer = required(args.peer, &file.peer, "peer")?;
+    let takeoff_height_m = args
+        .takeoff_height
+        .or(file.takeoff_height_m)
+        .map(|h| check_height(h).map_err(anyhow::Error::msg))
+        .transpose()?;
+    let deck_height_m = finite(args.deck_height.or(file.deck_height_m), 0.0, "deck-height")?;
+    let signing = args.signing.load(&file)?;
+    let notify = rendezvous_daemon::notify::Notifier::from_env()?;
+    let log_dir = match &logs {
+        Some(plan) => Some(rt.block_on(async { plan.start("drone", &shutdown) })?),
+        None => None,
+    };
+    // From here on only a crash leaves the landing record behind.
+    let state = rendezvous_daemon::state::state_dir(
+        args.state_dir.as_deref().or(file.state_dir.as_deref()),
+    );
+    let now_unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let guard = rendezvous_daemon::state::Guard::enter(&state, now_unix_s, timeout_s + 60.0)
+        .with_context(|| format!("cannot keep the landing record in {}", state.display()))?;
     let opts = drone::DroneOptions {
-        mavlink: required(args.mavlink, &file.mavlink, "mavlink")?,
-        peer: required(args.peer, &file.peer, "peer")?,
+        mavlink,
+        peer,
         autopilot: args
             .autopilot
             .or(file.autopilot)
@@ -270,32 +299,29 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
         config,
         key,
         allow_arm: args.allow_arm || file.allow_arm.unwrap_or(false),
-        takeoff_height_m: args
-            .takeoff_height
-            .or(file.takeoff_height_m)
-            .map(|h| check_height(h).map_err(anyhow::Error::msg))
-            .transpose()?,
+        takeoff_height_m,
         frames: rendezvous_core::mavlink::Frames {
             origin_enu_m: [0.0; 3],
-            deck_height_m: finite(args.deck_height.or(file.deck_height_m), 0.0, "deck-height")?,
+            deck_height_m,
         },
-        timeout_s: positive(args.timeout.or(file.timeout_s), 300.0, "timeout")?,
+        timeout_s,
         solver_time_limit: true,
         inline_solves: false,
-        log_dir: match &logs {
-            Some(plan) => Some(rt.block_on(async { plan.start("drone", &shutdown) })?),
-            None => None,
-        },
-        signing: args.signing.load(&file)?,
-        notify: rendezvous_daemon::notify::Notifier::from_env()?,
+        log_dir: log_dir.clone(),
+        signing,
+        notify,
+        crash_loop: guard.crash_loop(),
     };
-    let log_dir = opts.log_dir.clone();
-    let report = rt.block_on(async {
+    let result = rt.block_on(async {
         let socket = tokio::net::UdpSocket::bind(listen).await?;
         anyhow::Ok(
             until_signal(shutdown.clone(), drone::run(opts, socket, shutdown.clone())).await?,
         )
-    })?;
+    });
+    // The daemon ended by a way of its own, an error included (only a crash leaves the
+    // record): the landing is not under way any more.
+    guard.finish();
+    let report = result?;
     shutdown.cancel();
     if let (Some(plan), Some(dir)) = (&logs, &log_dir) {
         plan.finish(dir);

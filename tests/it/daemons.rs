@@ -107,7 +107,7 @@ pub(crate) fn simulated_autopilot(extra: &[&str]) -> (Daemon, String) {
 }
 
 /// A daemon (`uav`, `usv`) with its JSON report on stdout and its log discarded.
-fn daemon(role: &str, extra: &[&str], peer: &str, listen: &str, key: &str) -> Daemon {
+pub(crate) fn daemon(role: &str, extra: &[&str], peer: &str, listen: &str, key: &str) -> Daemon {
     Daemon(
         rendezvous()
             .args([role, "--no-log", "--json", "--timeout", "60"])

@@ -561,7 +561,10 @@ fn an_unsafe_setpoint_timeout_is_refused_when_the_config_says_so() {
     )
     .unwrap();
     let why = s.drone.refused.as_deref().unwrap_or_default();
-    assert!(why.contains("GUID_TIMEOUT = 3.00 s") && why.contains("0.31 s"), "{why}");
+    assert!(
+        why.contains("GUID_TIMEOUT = 3.00 s") && why.contains("0.31 s"),
+        "{why}"
+    );
     assert!(!s.landed);
     assert_eq!(
         s.drone.exit.as_ref().map(|e| e.cause),

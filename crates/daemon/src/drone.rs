@@ -67,6 +67,8 @@ pub struct DroneOptions {
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
     /// systemd's notification socket (`READY=1`, `WATCHDOG=1`); `None`: not a service.
     pub notify: Option<crate::notify::Notifier>,
+    /// This start is the third into one landing (`crate::state`): hand over, do not resume.
+    pub crash_loop: bool,
 }
 
 /// The controller's parameters for `opts`: its configuration with the autopilot's response
@@ -137,6 +139,7 @@ pub async fn run_with(
             log_decisions: decisions.is_some(),
             line_baud: rendezvous_core::mavlink::budget::serial_baud(&opts.mavlink),
             signed_link: opts.signing.is_some(),
+            crash_loop: opts.crash_loop,
         },
     );
     let io = DriverIo {

@@ -52,6 +52,8 @@ pub struct DaemonSection {
     /// The most the flight folders under `log_dir` may hold together [MiB]; the oldest
     /// whole flights go first, never the current one.
     pub log_limit_mib: Option<f64>,
+    /// Where the drone daemon keeps its landing record (drone only; `crate::state`).
+    pub state_dir: Option<std::path::PathBuf>,
     /// The boat on the simulated hull instead of `mavlink` (boat only; tests).
     pub simulated_hull: Option<bool>,
     /// With `simulated_hull`: its start, east and north [m] (boat only).
@@ -77,6 +79,7 @@ impl DaemonSection {
                 ("autopilot", self.autopilot.is_some()),
                 ("takeoff_height_m", self.takeoff_height_m.is_some()),
                 ("deck_height_m", self.deck_height_m.is_some()),
+                ("state_dir", self.state_dir.is_some()),
             ],
         };
         let (this, other) = match role {

@@ -19,3 +19,4 @@ pub mod logs;
 pub mod mavio;
 pub mod notify;
 pub mod peer;
+pub mod state;

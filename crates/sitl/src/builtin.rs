@@ -106,6 +106,7 @@ pub async fn run(
         log_dir: flight_dir.clone(),
         signing: vehicles.drone_signing.clone(),
         notify: options.notify.clone(),
+        crash_loop: false,
     };
     // The drone daemon's own stop (fault `daemon_stop_at_s`, as SIGTERM would), beside the
     // flight's end which stops everything.

@@ -54,6 +54,9 @@ pub enum ExitCause {
     Failure,
     /// The boat daemon: the drone said it had finished.
     PeerFinished,
+    /// The drone daemon was started again into a landing after crashing twice in it (its
+    /// state directory's record): it does not resume, and hands over.
+    CrashLoop,
 }
 
 impl ExitCause {
@@ -68,10 +71,11 @@ impl ExitCause {
             Self::MavlinkClosed => "mavlink_closed",
             Self::Failure => "failure",
             Self::PeerFinished => "peer_finished",
+            Self::CrashLoop => "crash_loop",
         }
     }
 
-    pub const ALL: [ExitCause; 9] = [
+    pub const ALL: [ExitCause; 10] = [
         Self::Landed,
         Self::PilotTookOver,
         Self::TelemetryLost,
@@ -81,6 +85,7 @@ impl ExitCause {
         Self::MavlinkClosed,
         Self::Failure,
         Self::PeerFinished,
+        Self::CrashLoop,
     ];
 }
 

@@ -546,6 +546,7 @@ impl Daemons<()> {
             log_dir: flight_dir,
             signing: None,
             notify: None,
+            crash_loop: false,
         };
         let drone = crate::tasks::spawn_drone(
             crate::tasks::Clock::Wall,

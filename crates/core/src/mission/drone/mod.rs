@@ -93,7 +93,15 @@ pub struct MissionOptions {
     pub line_baud: Option<u32>,
     /// The autopilot link is signed (13 more bytes a frame).
     pub signed_link: bool,
+    /// The daemon was started again into a landing it already crashed in twice (the
+    /// daemon's state record): it hands over instead of resuming, after
+    /// [`CRASH_LOOP_WAIT_S`] of level hold for the boat link to say where the deck is.
+    pub crash_loop: bool,
 }
+
+/// How long a daemon in a crash loop holds level before it hands over [s]: the boat link's
+/// first estimate decides between LAND (low over the deck) and the position hold.
+pub const CRASH_LOOP_WAIT_S: f64 = 1.0;
 
 /// What the drone's supervisor asks of its driver.
 pub type DroneAction = Action<UavJob, DroneDecision>;

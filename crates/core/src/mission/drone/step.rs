@@ -393,6 +393,20 @@ impl DroneMission {
     /// ask for the external mode, then arm (a disarmed vehicle can change mode; an armed one
     /// on the ground must not wait long for a climb demand).
     fn take_control(&mut self, t: f64, sys: u8) {
+        if self.opts.crash_loop {
+            if self
+                .first_heard_s
+                .is_some_and(|f| t - f >= super::CRASH_LOOP_WAIT_S)
+            {
+                warn!("not resuming: this daemon crashed twice in this landing; handing over");
+                self.status.say(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "rdv crashed twice in this landing: not resuming",
+                );
+                self.handle_exit(t, ExitCause::CrashLoop);
+            }
+            return;
+        }
         if let Some(refusal) = self.budget_refusal.take() {
             let why = format!("link budget: {refusal}");
             warn!("refusing to take control: {why}");

@@ -103,6 +103,11 @@ impl Flight {
 
     /// A flight over a serial line at `baud` (`None`: UDP, no budget).
     fn on_line(allow_arm: bool, line_baud: Option<u32>) -> Self {
+        Self::with(allow_arm, line_baud, false)
+    }
+
+    /// `crash_loop`: the daemon's state record says it crashed twice in this landing.
+    fn with(allow_arm: bool, line_baud: Option<u32>, crash_loop: bool) -> Self {
         let config = config();
         let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
         let uav = UavController::new(params).expect("controller");
@@ -122,6 +127,7 @@ impl Flight {
                 log_decisions: true,
                 line_baud,
                 signed_link: false,
+                crash_loop,
             },
         );
         Self {
@@ -755,6 +761,31 @@ fn a_refused_parameter_never_takes_control() {
             .refused
             .is_some_and(|r| r.contains("GUID_OPTIONS = 8"))
     );
+}
+
+/// Started into a landing it crashed in twice (the copter flying in the external mode, 3 m
+/// up), the daemon holds level for a second, says why, and hands over to the position hold
+/// rather than resuming.
+#[test]
+fn a_daemon_in_a_crash_loop_hands_over_instead_of_resuming() {
+    let mut f = Flight::with(false, None, true);
+    f.fly_until("exit", 10.0, |f| f.m.exiting());
+    assert!(f.t >= super::CRASH_LOOP_WAIT_S, "{}", f.t);
+    f.fly_until("no timers", 10.0, |f| f.m.poll_timeout().is_none());
+    let asked: Vec<Mode> = f
+        .sent
+        .iter()
+        .filter_map(|s| is_mode_request(&s.action))
+        .collect();
+    assert_eq!(asked.first(), Some(&Mode::Hold), "{asked:?}");
+    let said = f.sent.iter().any(|s| {
+        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("not resuming"))
+    });
+    assert!(said, "the operator was not told");
+    // Only level holds were streamed: a thrust at the hover's.
+    let report = f.m.into_report();
+    assert_eq!(report.exit.map(|e| e.cause), Some(ExitCause::CrashLoop));
+    assert!(!report.landed);
 }
 
 /// A 19 200 baud line cannot carry the telemetry at the floor (1 691 of 1 536 usable bytes
