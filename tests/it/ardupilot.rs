@@ -120,6 +120,31 @@ const CASES: &[Case] = &[
         ],
         expect: Expect::Released { mode: "LOITER" },
     },
+    // The daemon killed (SIGKILL) descending through 3 m, with GUID_TIMEOUT 0.3 s as
+    // docs/deploy.md says: ArduCopter flies the last command 0.3 s, levels and holds.
+    Case {
+        name: "killed at 3 m, not restarted: the copter holds",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/kill-3m.toml",
+        ],
+        expect: Expect::HeldAfterKill {
+            mode: "GUIDED_NOGPS",
+            min_height_m: 1.0,
+        },
+    },
+    Case {
+        name: "killed at 3 m, restarted 0.5 s later: lands",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/kill-3m-restart.toml",
+        ],
+        expect: LANDED,
+    },
 ];
 
 #[test]

@@ -32,6 +32,13 @@ pub enum Expect {
     },
     /// The pilot took over: released, the drone in this mode, still armed (flying).
     Released { mode: &'static str },
+    /// The drone daemon was killed and not started again: the autopilot's own timeout
+    /// levelled the drone, which holds its height in this mode, armed, at least this high,
+    /// without having touched down.
+    HeldAfterKill {
+        mode: &'static str,
+        min_height_m: f64,
+    },
 }
 
 /// Which real autopilot, how the tests find it.
@@ -202,8 +209,13 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
         s["final_phase"],
     );
     let mut problems = Vec::new();
+    // A killed daemon's stream stops until its restart (0.5 s) and the new daemon's first
+    // setpoint; with no restart, what flies after the kill is the autopilot's own hold, not
+    // the daemon's command, so the cone is not the daemon's to keep.
+    let killed = real["daemon_kills"].as_u64().unwrap_or(0) > 0;
+    let held = matches!(case.expect, Expect::HeldAfterKill { .. });
     let violation = f("max_safety_violation_m").unwrap_or(f64::INFINITY);
-    if violation > 0.05 {
+    if violation > 0.05 && !held {
         problems.push(format!("unsafe entry {violation:.3} m"));
     }
     let rate = f("setpoint_rate_hz").unwrap_or(0.0);
@@ -211,8 +223,9 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
         problems.push(format!("stream {rate:.2} Hz"));
     }
     let gap = f("max_setpoint_gap_ms").unwrap_or(f64::INFINITY);
-    if gap > 100.0 {
-        problems.push(format!("gap {gap:.1} ms"));
+    let gap_limit = if killed { 1500.0 } else { 100.0 };
+    if gap > gap_limit {
+        problems.push(format!("gap {gap:.1} ms (limit {gap_limit} ms)"));
     }
     if real["takeoff_s"].as_f64().is_none() {
         problems.push("no take-off seen in the truth".into());
@@ -285,6 +298,25 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
             if mode != expected || !armed {
                 problems.push(format!(
                     "drone ends in {mode}, armed={armed} (expected {expected}, armed)"
+                ));
+            }
+        }
+        Expect::HeldAfterKill {
+            mode: expected,
+            min_height_m,
+        } => {
+            if let Some(td) = f("touchdown_speed_mps") {
+                problems.push(format!("the drone came down after the kill ({td:.2} m/s)"));
+            }
+            if s["real_autopilot"]["daemon_kills"] != 1 {
+                problems.push(format!("kills: {}", s["real_autopilot"]["daemon_kills"]));
+            }
+            let height = s["real_autopilot"]["final_height_m"]
+                .as_f64()
+                .unwrap_or(0.0);
+            if mode != expected || !armed || height < min_height_m {
+                problems.push(format!(
+                    "drone ends in {mode}, armed={armed}, {height:.2} m up (expected {expected}, armed, at least {min_height_m} m)"
                 ));
             }
         }

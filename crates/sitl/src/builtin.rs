@@ -55,6 +55,11 @@ pub async fn run(
             "[link] mavlink = \"serial\" flies the real ArduCopter (sitl --ardupilot DIR); the built-in autopilot talks UDP",
         ));
     }
+    if scenario.faults.daemon_kill_at_m.is_some() {
+        return Err(SitlError::Unsupported(
+            "faults.daemon_kill_at_m kills the drone daemon over a real autopilot (sitl --ardupilot / --px4); the built-in SITL's daemons are killed as processes in tests/it/service.rs",
+        ));
+    }
     if options.peer_flood_hz.is_some() && options.clock != Clock::Wall {
         return Err(SitlError::FloodNeedsWallClock);
     }

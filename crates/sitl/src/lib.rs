@@ -108,6 +108,10 @@ pub enum SitlError {
     /// What the drone daemon depends on ended before it did.
     #[error("the {0} ended before the drone daemon finished")]
     EndedEarly(&'static str),
+    /// The drone daemon was killed as SIGKILL would (fault `daemon_kill_at_m`): it ended
+    /// without a report or a hand-over.
+    #[error("the drone daemon was killed")]
+    Killed,
     /// A task of the flight panicked or was cancelled.
     #[error("a SITL task failed: {0}")]
     Task(#[from] tokio::task::JoinError),

@@ -240,6 +240,17 @@ pub struct AutopilotFaults {
     /// controller; the simulated hull keeps its state). The drone must see a new session and
     /// count the interval as a lost link.
     pub boat_restart_at_s: Option<f64>,
+    /// Not the autopilot's (real autopilots only): the drone daemon is killed, as by
+    /// SIGKILL (no hand-over, its sockets gone), when it descends through this height above
+    /// the deck after its take-off [m].
+    pub daemon_kill_at_m: Option<f64>,
+    /// With `daemon_kill_at_m`: a new drone daemon with the same options starts this long
+    /// after each kill [s] (as systemd's `RestartSec`), its state record (`state::Guard`)
+    /// counting the starts; none: the vehicle is left to its own failsafe.
+    pub daemon_restart_after_s: Option<f64>,
+    /// With a restart: how many times the daemon is killed in the landing (default 1); each
+    /// kill after the first comes 2 s after the restart before it.
+    pub daemon_kills: Option<u32>,
     /// The daemon reaches the autopilot over TCP (a SITL/router endpoint, `vehicle::tcp`) and
     /// the endpoint hangs up at this time, taking the next connection as the first.
     pub mavlink_closed_at_s: Option<f64>,
@@ -438,12 +449,23 @@ impl AutopilotFaults {
             ("faults.daemon_stop_at_s", f.daemon_stop_at_s),
             ("faults.boat_restart_at_s", f.boat_restart_at_s),
             ("faults.mavlink_closed_at_s", f.mavlink_closed_at_s),
+            ("faults.daemon_restart_after_s", f.daemon_restart_after_s),
         ] {
             if let Some(v) = v
                 && !(v.is_finite() && v >= 0.0)
             {
                 return Err(bad(k, v, "must be a time >= 0"));
             }
+        }
+        if let Some(h) = f.daemon_kill_at_m
+            && !(h.is_finite() && h > 0.0)
+        {
+            return Err(bad("faults.daemon_kill_at_m", h, "must be a height > 0"));
+        }
+        if let Some(k) = f.daemon_kills
+            && !(1..=5).contains(&k)
+        {
+            return Err(bad("faults.daemon_kills", f64::from(k), "must be 1 to 5"));
         }
         if let Some(hz) = f.telemetry_rate_hz
             && !(hz.is_finite() && hz > 0.0)

@@ -92,6 +92,10 @@ pub struct RealAutopilot {
     /// The copter's mode and arming state at the end (ArduCopter's mode name).
     pub final_mode: Option<String>,
     pub final_armed: bool,
+    /// The copter's height above its start (the ground, the deck) at the end, by the truth [m].
+    pub final_height_m: Option<f64>,
+    /// How many times the drone daemon was killed (fault `daemon_kill_at_m`).
+    pub daemon_kills: u32,
     /// What flew as the boat.
     pub boat: BoatVehicle,
     /// From leaving the ground to the end of the daemon's take-off [s] (truth).

@@ -81,6 +81,27 @@ pub(crate) fn spawn_drone(
     socket: UdpSocket,
     shutdown: CancellationToken,
 ) -> Result<impl std::future::Future<Output = Result<DroneReport, SitlError>> + use<>, SitlError> {
+    spawn_killable_drone(
+        clock,
+        opts,
+        faults,
+        socket,
+        shutdown,
+        CancellationToken::new(),
+    )
+}
+
+/// [`spawn_drone`], killed when `kill` is cancelled as SIGKILL would kill its process: on
+/// the wall clock its runtime, tasks and sockets are dropped at once, with no hand-over and
+/// no report (`SitlError::Killed`).
+pub(crate) fn spawn_killable_drone(
+    clock: Clock,
+    opts: DroneOptions,
+    faults: Vec<([f64; 2], SolverFault)>,
+    socket: UdpSocket,
+    shutdown: CancellationToken,
+    kill: CancellationToken,
+) -> Result<impl std::future::Future<Output = Result<DroneReport, SitlError>> + use<>, SitlError> {
     let (tx, rx) = tokio::sync::oneshot::channel();
     match clock {
         Clock::Sim => {
@@ -106,7 +127,10 @@ pub(crate) fn spawn_drone(
                             rt.block_on(async {
                                 let socket = UdpSocket::from_std(socket)?;
                                 let uav = controller(&opts, faults)?;
-                                Ok(drone::run_with(opts, uav, socket, shutdown).await?)
+                                tokio::select! {
+                                    r = drone::run_with(opts, uav, socket, shutdown) => Ok(r?),
+                                    _ = kill.cancelled() => Err(SitlError::Killed),
+                                }
                             })
                         });
                     let _ = tx.send(result);

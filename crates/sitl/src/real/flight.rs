@@ -132,6 +132,7 @@ pub async fn run(
         &frame,
         &vehicles,
         flight_dir.clone(),
+        scratch.path().join("state"),
         &shutdown,
     )
     .await?;
@@ -146,6 +147,7 @@ pub async fn run(
         rover: vehicles.rover_truth.as_ref().map(|t| t.truth.clone()),
         hull: daemons.hull.clone(),
     };
+    let kills = daemons.kills.clone();
     let drone_result = tokio::select! {
         r = daemons.drone => r,
         _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s) => {
@@ -167,6 +169,10 @@ pub async fn run(
         rover_instance: ended.rover_instance,
         final_mode: final_mode.clone(),
         final_armed: final_truth.armed,
+        final_height_m: final_truth
+            .position
+            .map(|p| f64::from(p.alt_mm - frame.home.alt_mm) * 1e-3),
+        daemon_kills: kills.load(std::sync::atomic::Ordering::Relaxed),
         boat: folders.boat_vehicle,
         takeoff_s: score.takeoff_s(),
         statustext: ended.texts,
@@ -464,6 +470,8 @@ struct Daemons<D> {
     link_relay: tokio::task::JoinHandle<()>,
     /// The simulated hull's deck, as it moves (its start, with an ArduRover boat).
     hull: watch::Receiver<Surface>,
+    /// How many times the drone daemon was killed (fault `daemon_kill_at_m`).
+    kills: std::sync::Arc<std::sync::atomic::AtomicU32>,
 }
 
 impl Daemons<()> {
@@ -473,11 +481,17 @@ impl Daemons<()> {
         frame: &SharedFrame,
         vehicles: &Vehicles,
         flight_dir: Option<PathBuf>,
+        state_dir: PathBuf,
         shutdown: &CancellationToken,
     ) -> Result<
         Daemons<
-            impl std::future::Future<Output = Result<rendezvous_daemon::drone::DroneReport, SitlError>>
-            + use<>,
+            std::pin::Pin<
+                Box<
+                    dyn std::future::Future<
+                            Output = Result<rendezvous_daemon::drone::DroneReport, SitlError>,
+                        > + Send,
+                >,
+            >,
         >,
         SitlError,
     > {
@@ -548,18 +562,37 @@ impl Daemons<()> {
             notify: None,
             crash_loop: false,
         };
-        let drone = crate::tasks::spawn_drone(
-            crate::tasks::Clock::Wall,
-            drone_opts,
-            Vec::new(),
-            drone_socket,
-            shutdown.clone(),
-        )?;
+        let f = &scenario.faults;
+        let kills = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
+        let drone: std::pin::Pin<Box<dyn std::future::Future<Output = _> + Send>> =
+            match f.daemon_kill_at_m {
+                Some(at_m) => Box::pin(super::kill::supervise(
+                    drone_opts,
+                    drone_socket,
+                    (vehicles.copter_truth.truth.clone(), frame.home.alt_mm),
+                    super::kill::KillPlan {
+                        at_m,
+                        restart_after_s: f.daemon_restart_after_s,
+                        kills: f.daemon_kills.unwrap_or(1),
+                    },
+                    state_dir,
+                    kills.clone(),
+                    shutdown.clone(),
+                )),
+                None => Box::pin(crate::tasks::spawn_drone(
+                    crate::tasks::Clock::Wall,
+                    drone_opts,
+                    Vec::new(),
+                    drone_socket,
+                    shutdown.clone(),
+                )?),
+            };
         Ok(Daemons {
             drone,
             boat,
             link_relay,
             hull: hull_rx,
+            kills,
         })
     }
 }
@@ -694,6 +727,14 @@ fn summary(
 fn copter_params(scenario: &Scenario) -> Vec<(String, f64)> {
     let mut p = real::wind_params(scenario.wind.steady_mps, scenario.wind.gust_std_mps);
     p.push(("SYSID_MYGCS".into(), f64::from(real::TRUTH_SYSTEM_ID)));
+    // The scenario's parameters, for the real ArduCopter as for the built-in one (e.g.
+    // GUID_TIMEOUT in the kill scenarios).
+    p.extend(
+        scenario
+            .autopilot_params
+            .iter()
+            .map(|(k, v)| (k.clone(), f64::from(*v))),
+    );
     p
 }
 

@@ -12,6 +12,7 @@
 
 pub mod ardupilot;
 mod flight;
+mod kill;
 pub mod px4;
 pub mod serial;
 
