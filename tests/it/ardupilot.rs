@@ -133,6 +133,21 @@ const CASES: &[Case] = &[
         expect: Expect::HeldAfterKill {
             mode: "GUIDED_NOGPS",
             min_height_m: 1.0,
+            kills: 1,
+        },
+    },
+    Case {
+        name: "killed twice in one landing: the third daemon hands over to BRAKE",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/kill-twice.toml",
+        ],
+        expect: Expect::HeldAfterKill {
+            mode: "BRAKE",
+            min_height_m: 1.0,
+            kills: 2,
         },
     },
     Case {

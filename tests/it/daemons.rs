@@ -143,12 +143,12 @@ fn sigterm_mid_descent_leaves_the_autopilot_in_loiter() {
     assert!(!r["landed"].as_bool().unwrap(), "{r}");
     let exit = &r["exit"];
     assert_eq!(exit["cause"], "shutdown", "{r}");
-    assert_eq!(exit["mode_requested"], "LOITER", "{r}");
+    assert_eq!(exit["mode_requested"], "BRAKE", "{r}");
     assert_eq!(exit["outcome"], "confirmed", "{r}");
     // Seen in the autopilot's next HEARTBEAT (1 Hz) after the first request: within one
     // period and the scheduling slack of a loaded 2-core machine, not after a second request.
     let after = exit["after_s"].as_f64().unwrap();
-    assert!(after < 1.5, "LOITER seen {after:.2} s after the exit began");
+    assert!(after < 1.5, "BRAKE seen {after:.2} s after the exit began");
     assert!(
         r["active_since_s"].as_f64().is_some(),
         "it had taken control: {r}"

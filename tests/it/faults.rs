@@ -72,10 +72,11 @@ fn every_fault_ends_safely_and_as_defined() {
         // other fault makes one (a delay, a loss or an outage is not a restart).
         let restarts = u64::from(r.scenario == "boat-restart-mid-descent");
         assert_eq!(r.peer_restarts, restarts, "{r:?}");
-        // Every row ends with the autopilot flying itself: landing, holding, or the pilot's.
+        // Every row ends with the autopilot flying itself: landing, holding (the daemon's BRAKE),
+        // or the pilot's.
         let final_mode = r.final_autopilot_mode.as_deref().unwrap_or("-");
         assert!(
-            ["LAND", "LOITER", "HOLD"].contains(&final_mode),
+            ["LAND", "LOITER", "BRAKE", "HOLD"].contains(&final_mode),
             "{} / {}: autopilot left in {final_mode}",
             r.scenario,
             r.algorithm
@@ -88,7 +89,7 @@ fn every_fault_ends_safely_and_as_defined() {
         };
         if let Some(cause) = cause {
             assert_eq!(r.exit_cause.as_deref(), Some(cause), "{r:?}");
-            assert_eq!(final_mode, "LOITER", "{r:?}");
+            assert_eq!(final_mode, "BRAKE", "{r:?}");
         }
     }
     assert!(wrong.is_empty(), "outcomes other than defined: {wrong:?}");

@@ -32,12 +32,14 @@ pub enum Expect {
     },
     /// The pilot took over: released, the drone in this mode, still armed (flying).
     Released { mode: &'static str },
-    /// The drone daemon was killed and not started again: the autopilot's own timeout
-    /// levelled the drone, which holds its height in this mode, armed, at least this high,
-    /// without having touched down.
+    /// The drone daemon was killed `kills` times: with one kill and no restart, the
+    /// autopilot's own timeout levelled the drone; with two, the third daemon handed over
+    /// (exit cause `crash_loop`). Either way it holds its height in this mode, armed, at
+    /// least this high, without having touched down.
     HeldAfterKill {
         mode: &'static str,
         min_height_m: f64,
+        kills: u64,
     },
 }
 
@@ -251,7 +253,22 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
             problems.push(format!("the boat autopilot was not left in HOLD: {exit}"));
         }
     }
-    match case.expect {
+    expected(case.expect, &s, &mut problems)?;
+    if problems.is_empty() {
+        Ok(line)
+    } else {
+        Err(format!("{}; {line}", problems.join("; ")))
+    }
+}
+
+/// What the case expects of the flight's summary `s`, pushed onto `problems`; an error when
+/// the flight's review cannot be run.
+fn expected(expect: Expect, s: &Value, problems: &mut Vec<String>) -> Result<(), String> {
+    let f = |k: &str| s[k].as_f64();
+    let real = &s["real_autopilot"];
+    let mode = real["final_mode"].as_str().unwrap_or("-").to_string();
+    let armed = real["final_armed"].as_bool().unwrap_or(true);
+    match expect {
         Expect::LandedSafely { final_modes } => {
             if s["landed"] != Value::Bool(true) {
                 problems.push("did not land on the deck".into());
@@ -304,12 +321,16 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
         Expect::HeldAfterKill {
             mode: expected,
             min_height_m,
+            kills,
         } => {
             if let Some(td) = f("touchdown_speed_mps") {
                 problems.push(format!("the drone came down after the kill ({td:.2} m/s)"));
             }
-            if s["real_autopilot"]["daemon_kills"] != 1 {
+            if s["real_autopilot"]["daemon_kills"].as_u64() != Some(kills) {
                 problems.push(format!("kills: {}", s["real_autopilot"]["daemon_kills"]));
+            }
+            if kills >= 2 && s["drone"]["exit"]["cause"] != "crash_loop" {
+                problems.push(format!("the third daemon's exit: {}", s["drone"]["exit"]));
             }
             let height = s["real_autopilot"]["final_height_m"]
                 .as_f64()
@@ -321,9 +342,5 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
             }
         }
     }
-    if problems.is_empty() {
-        Ok(line)
-    } else {
-        Err(format!("{}; {line}", problems.join("; ")))
-    }
+    Ok(())
 }

@@ -271,106 +271,128 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
     assert!(summary.landed, "{summary:?}");
 }
 
-/// Killed (SIGKILL) mid-descent and started again with the same command line, the drone
-/// daemon resumes; killed again in the same landing, the third daemon finds the record in
-/// its state directory, does not resume, and hands over to LOITER with exit cause
-/// `crash_loop`. A clean end removes the record.
-#[test]
-fn a_third_start_into_one_landing_hands_over_instead_of_resuming() {
-    use crate::daemons::daemon;
-    let key = key_file("crash-loop");
-    let state = fresh_dir("crash-loop");
-    let state_arg = state.to_str().unwrap().to_string();
-    let (_autopilot, ap_addr) = simulated_autopilot(&[]);
-    let (drone_addr, boat_addr) = (
-        format!("127.0.0.1:{}", free_port()),
-        format!("127.0.0.1:{}", free_port()),
-    );
-    let boat = daemon("usv", &["--simulated-hull"], &drone_addr, &boat_addr, &key);
-    let mavlink = format!("udpout:{ap_addr}");
-    let args = [
-        "--allow-arm",
-        "--mavlink",
-        &mavlink,
-        "--state-dir",
-        &state_arg,
-    ];
-    let record = state.join("uav-landing.json");
-    let starts = || -> u64 {
-        let text = std::fs::read_to_string(&record).unwrap();
+/// A landing flown by the binaries on loopback (the built-in autopilot, the boat daemon on
+/// its simulated hull), with drone daemons started into it by [`Landing::drone`] with one
+/// state directory.
+struct Landing {
+    key: String,
+    state: PathBuf,
+    mavlink: String,
+    drone_addr: String,
+    boat_addr: String,
+    _autopilot: Daemon,
+    boat: Option<Daemon>,
+}
+
+impl Landing {
+    fn start(name: &str) -> Self {
+        use crate::daemons::daemon;
+        let key = key_file(name);
+        let state = fresh_dir(name);
+        let (autopilot, ap_addr) = simulated_autopilot(&[]);
+        let (drone_addr, boat_addr) = (
+            format!("127.0.0.1:{}", free_port()),
+            format!("127.0.0.1:{}", free_port()),
+        );
+        let boat = daemon("usv", &["--simulated-hull"], &drone_addr, &boat_addr, &key);
+        Self {
+            key,
+            state,
+            mavlink: format!("udpout:{ap_addr}"),
+            drone_addr,
+            boat_addr,
+            _autopilot: autopilot,
+            boat: Some(boat),
+        }
+    }
+
+    /// A drone daemon with the same command line every time, as systemd restarts it.
+    fn drone(&self) -> Daemon {
+        let state = self.state.to_str().unwrap();
+        let args = [
+            "--allow-arm",
+            "--mavlink",
+            &self.mavlink,
+            "--state-dir",
+            state,
+        ];
+        crate::daemons::daemon("uav", &args, &self.boat_addr, &self.drone_addr, &self.key)
+    }
+
+    /// SIGKILL to `d`, waited for.
+    fn kill(mut d: Daemon) {
+        d.0.kill().unwrap();
+        d.0.wait().unwrap();
+    }
+
+    fn record(&self) -> PathBuf {
+        self.state.join("uav-landing.json")
+    }
+
+    fn starts(&self) -> u64 {
+        let text = std::fs::read_to_string(self.record()).unwrap();
         serde_json::from_str::<serde_json::Value>(&text).unwrap()["starts"]
             .as_u64()
             .unwrap()
-    };
+    }
+}
 
+impl Drop for Landing {
+    fn drop(&mut self) {
+        if let Some(boat) = self.boat.take() {
+            sigterm(&boat.0);
+            json_report(boat, Duration::from_secs(10));
+        }
+    }
+}
+
+/// Killed (SIGKILL) mid-descent and started again with the same command line, the drone
+/// daemon resumes; killed again in the same landing, the third daemon finds the record in
+/// its state directory, does not resume, and hands over to BRAKE with exit cause
+/// `crash_loop`. A clean end removes the record.
+#[test]
+fn a_third_start_into_one_landing_hands_over_instead_of_resuming() {
+    let landing = Landing::start("crash-loop");
     // The first daemon takes control (≈ 2 s) and descends; killed at 6 s.
-    let mut first = daemon("uav", &args, &boat_addr, &drone_addr, &key);
+    let first = landing.drone();
     std::thread::sleep(Duration::from_secs(6));
-    first.0.kill().unwrap();
-    first.0.wait().unwrap();
-    assert_eq!(starts(), 1);
-
+    Landing::kill(first);
+    assert_eq!(landing.starts(), 1);
     // The second resumes: it takes control again within a few seconds; killed at 4 s.
-    let mut second = daemon("uav", &args, &boat_addr, &drone_addr, &key);
+    let second = landing.drone();
     std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(starts(), 2);
+    assert_eq!(landing.starts(), 2);
     std::thread::sleep(Duration::from_millis(3700));
-    second.0.kill().unwrap();
-    second.0.wait().unwrap();
-
+    Landing::kill(second);
     // The third hands over.
-    let third = daemon("uav", &args, &boat_addr, &drone_addr, &key);
-    let r = json_report(third, Duration::from_secs(15));
+    let r = json_report(landing.drone(), Duration::from_secs(15));
     let exit = &r["exit"];
     assert_eq!(exit["cause"], "crash_loop", "{r}");
-    assert_eq!(exit["mode_requested"], "LOITER", "{r}");
+    assert_eq!(exit["mode_requested"], "BRAKE", "{r}");
     assert_eq!(exit["outcome"], "confirmed", "{r}");
     assert!(r["active_since_s"].is_null(), "it took control: {r}");
-    assert!(!record.exists(), "a clean end leaves no record");
-    sigterm(&boat.0);
-    json_report(boat, Duration::from_secs(10));
+    assert!(!landing.record().exists(), "a clean end leaves no record");
 }
 
 /// Killed once mid-descent, the drone daemon started again (as systemd's restart would, with
 /// the same command line) resumes and lands: the restart that works.
 #[test]
 fn a_daemon_killed_mid_descent_and_started_again_resumes_and_lands() {
-    use crate::daemons::daemon;
-    let key = key_file("restart");
-    let state = fresh_dir("restart");
-    let state_arg = state.to_str().unwrap().to_string();
-    let (_autopilot, ap_addr) = simulated_autopilot(&[]);
-    let (drone_addr, boat_addr) = (
-        format!("127.0.0.1:{}", free_port()),
-        format!("127.0.0.1:{}", free_port()),
-    );
-    let boat = daemon("usv", &["--simulated-hull"], &drone_addr, &boat_addr, &key);
-    let mavlink = format!("udpout:{ap_addr}");
-    let args = [
-        "--allow-arm",
-        "--mavlink",
-        &mavlink,
-        "--state-dir",
-        &state_arg,
-    ];
-    let mut first = daemon("uav", &args, &boat_addr, &drone_addr, &key);
+    let landing = Landing::start("restart");
+    let first = landing.drone();
     std::thread::sleep(Duration::from_secs(6));
-    first.0.kill().unwrap();
-    first.0.wait().unwrap();
+    Landing::kill(first);
     std::thread::sleep(Duration::from_millis(500));
-    let second = daemon("uav", &args, &boat_addr, &drone_addr, &key);
-    let r = json_report(second, Duration::from_secs(40));
+    let r = json_report(landing.drone(), Duration::from_secs(40));
     assert_eq!(r["landed"], true, "{r}");
     assert_eq!(r["exit"]["cause"], "landed", "{r}");
     // It held level and read the parameters before it took control again.
     let active = r["active_since_s"].as_f64().expect("took control");
     assert!(active > 0.0, "{r}");
     assert!(r["autopilot_params"]["GUID_TIMEOUT"].is_number(), "{r}");
-    assert!(!state.join("uav-landing.json").exists());
+    assert!(!landing.record().exists());
     eprintln!(
         "restarted daemon active {active:.2} s after its start, landed at {}",
         r["landed_distance_m"]
     );
-    sigterm(&boat.0);
-    json_report(boat, Duration::from_secs(10));
 }

@@ -502,19 +502,19 @@ fn a_stop_mid_descent_leaves_the_autopilot_in_loiter_and_says_so() {
             !s.landed && s.max_safety_violation_m <= 0.05,
             "{algorithm:?}"
         );
-        assert_eq!(s.autopilot_final_mode.as_deref(), Some("LOITER"));
-        let after = s.safe_mode_after_stop_s.expect("reached LOITER");
+        assert_eq!(s.autopilot_final_mode.as_deref(), Some("BRAKE"));
+        let after = s.safe_mode_after_stop_s.expect("reached BRAKE");
         assert!(
             after < 1.0,
-            "{algorithm:?}: LOITER {after:.3} s after the stop"
+            "{algorithm:?}: BRAKE {after:.3} s after the stop"
         );
         let exit = s.drone.exit.as_ref().unwrap();
         assert_eq!(exit.cause.name(), "shutdown");
-        assert_eq!(exit.mode_requested.as_deref(), Some("LOITER"));
+        assert_eq!(exit.mode_requested.as_deref(), Some("BRAKE"));
         assert!(
             s.autopilot_statustext
                 .iter()
-                .any(|t| t == "RDV exit shutdown: LOITER"),
+                .any(|t| t == "RDV exit shutdown: BRAKE"),
             "{:?}",
             s.autopilot_statustext
         );

@@ -26,7 +26,8 @@ pub enum Mode {
     External,
     /// The autopilot's own landing: ArduCopter LAND, PX4 AUTO.LAND.
     Land,
-    /// Holding position by itself: ArduCopter LOITER, PX4 AUTO.LOITER (Hold), ArduRover HOLD.
+    /// Holding position and height by itself, without a pilot: ArduCopter BRAKE, PX4
+    /// AUTO.LOITER (Hold), ArduRover HOLD.
     Hold,
     /// Any other mode (the pilot's choice), by its custom_mode.
     Other(u32),
@@ -120,7 +121,12 @@ pub static ARDUCOPTER: VehicleProfile = VehicleProfile {
         row(2, "ALT_HOLD"),
         row(3, "AUTO"),
         row(4, "GUIDED"),
-        used(5, "LOITER", Mode::Hold),
+        // The daemon's hold is BRAKE, not LOITER: LOITER flies the pilot's throttle stick,
+        // and with the stick low or no RC (an unattended hand-over) it descends — the real
+        // ArduCopter SITL hit the ground at 2.32 m/s handed over to LOITER with its throttle
+        // at rest. BRAKE stops and holds position and height and takes no pilot input; the
+        // pilot leaves it by switching mode (docs/deploy.md).
+        row(5, "LOITER"),
         row(6, "RTL"),
         row(7, "CIRCLE"),
         used(9, "LAND", Mode::Land),
@@ -129,7 +135,7 @@ pub static ARDUCOPTER: VehicleProfile = VehicleProfile {
         row(14, "FLIP"),
         row(15, "AUTOTUNE"),
         row(16, "POSHOLD"),
-        row(17, "BRAKE"),
+        used(17, "BRAKE", Mode::Hold),
         row(18, "THROW"),
         row(19, "AVOID_ADSB"),
         used(20, "GUIDED_NOGPS", Mode::External),
@@ -346,7 +352,7 @@ mod tests {
     #[test]
     fn the_daemons_modes_round_trip_with_their_firmware_names() {
         for (p, names) in [
-            (&ARDUCOPTER, ["GUIDED_NOGPS", "LAND", "LOITER"]),
+            (&ARDUCOPTER, ["GUIDED_NOGPS", "LAND", "BRAKE"]),
             (&PX4_MULTICOPTER, ["OFFBOARD", "LAND", "HOLD"]),
         ] {
             for (m, name) in [Mode::External, Mode::Land, Mode::Hold]
@@ -385,7 +391,7 @@ mod tests {
         };
         assert_eq!(
             (c.command, c.target_system, c.param2, c.param3),
-            (MavCmd::MAV_CMD_DO_SET_MODE, 7, 5.0, 0.0)
+            (MavCmd::MAV_CMD_DO_SET_MODE, 7, 17.0, 0.0)
         );
         let MavMessage::COMMAND_LONG(c) = PX4_MULTICOPTER.mode_request(Mode::Land, 1).unwrap()
         else {

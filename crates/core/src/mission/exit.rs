@@ -401,7 +401,7 @@ mod tests {
         assert_eq!(e.poll_timeout(), None);
         let r = e.report(&ARDUCOPTER);
         assert_eq!(r.outcome, ExitOutcome::Confirmed);
-        assert_eq!(r.mode_requested.as_deref(), Some("LOITER"));
+        assert_eq!(r.mode_requested.as_deref(), Some("BRAKE"));
         assert_eq!(r.requests, 3);
         assert!((r.after_s.unwrap() - 0.61).abs() < 1e-9);
         assert_eq!(r.cause, ExitCause::Shutdown);
@@ -497,6 +497,6 @@ mod tests {
         assert_eq!(e.poll_action(1.0), None);
         let r = e.report(&ARDUCOPTER);
         assert_eq!(r.outcome, ExitOutcome::LinkClosed);
-        assert_eq!(r.mode_requested.as_deref(), Some("LOITER"));
+        assert_eq!(r.mode_requested.as_deref(), Some("BRAKE"));
     }
 }

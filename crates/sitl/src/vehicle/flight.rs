@@ -128,12 +128,13 @@ impl FlightMode {
         }
     }
 
-    /// Whether the vehicle holds itself where it is in this mode, as ArduCopter's LOITER and
-    /// PX4's Hold do (PX4 shows its Hold for the simulation's Guided and Brake too).
+    /// Whether the vehicle holds itself where it is in this mode, as ArduCopter's LOITER
+    /// (with a pilot's centred sticks) and BRAKE and PX4's Hold do (PX4 shows its Hold for
+    /// the simulation's Guided and Brake too).
     pub fn holds(self, a: Autopilot) -> bool {
         matches!(
             (a, self),
-            (_, Self::Hold) | (Autopilot::Px4, Self::Guided | Self::Brake)
+            (_, Self::Hold | Self::Brake) | (Autopilot::Px4, Self::Guided)
         )
     }
 

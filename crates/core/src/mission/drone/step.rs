@@ -401,22 +401,14 @@ impl DroneMission {
                 warn!("not resuming: this daemon crashed twice in this landing; handing over");
                 self.status.say(
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "rdv crashed twice in this landing: not resuming",
+                    "2 crashes in this landing: not resuming",
                 );
                 self.handle_exit(t, ExitCause::CrashLoop);
             }
             return;
         }
         if let Some(refusal) = self.budget_refusal.take() {
-            let why = format!("link budget: {refusal}");
-            warn!("refusing to take control: {why}");
-            self.status.say(
-                MavSeverity::MAV_SEVERITY_CRITICAL,
-                &format!("refused: {why}"),
-            );
-            self.report.refused = Some(why);
-            self.handle_exit(t, ExitCause::Refused);
-            return;
+            return self.refuse(t, format!("link budget: {refusal}"));
         }
         if !self.params_taken {
             // Without an answer within PARAMS_WAIT_S, the profile's defaults.
@@ -426,13 +418,7 @@ impl DroneMission {
                 self.take_params(&missing);
                 let refusal = self.tel.params.refusal(self.profile, self.ts_s);
                 if let Some(why) = refusal.or_else(|| self.crash_refusal()) {
-                    warn!("refusing to take control: {why}");
-                    self.status.say(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        &format!("refused: {why}"),
-                    );
-                    self.report.refused = Some(why);
-                    self.handle_exit(t, ExitCause::Refused);
+                    self.refuse(t, why);
                 }
             }
             return;
@@ -488,6 +474,17 @@ impl DroneMission {
             self.report.autopilot_param_warnings.push(why);
         }
         self.bound_a_crash();
+    }
+
+    /// Never takes control, and says why (log, STATUSTEXT, `refused`).
+    fn refuse(&mut self, t: f64, why: String) {
+        warn!("refusing to take control: {why}");
+        self.status.say(
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            &format!("refused: {why}"),
+        );
+        self.report.refused = Some(why);
+        self.handle_exit(t, ExitCause::Refused);
     }
 
     /// What a crash would do with the autopilot's loss-of-setpoint timeout as read: warned
