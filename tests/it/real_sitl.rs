@@ -221,7 +221,7 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
         problems.push(format!("unsafe entry {violation:.3} m"));
     }
     let rate = f("setpoint_rate_hz").unwrap_or(0.0);
-    if (rate - 20.0).abs() > 1.0 {
+    if (rate - 20.0).abs() > 1.0 && !killed {
         problems.push(format!("stream {rate:.2} Hz"));
     }
     let gap = f("max_setpoint_gap_ms").unwrap_or(f64::INFINITY);

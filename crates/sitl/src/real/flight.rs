@@ -283,6 +283,9 @@ impl SharedFrame {
     }
 }
 
+/// ArduCopter's LOITER, the pilot's position hold (custom mode 5).
+const ARDUCOPTER_LOITER: u32 = 5;
+
 /// The real simulators, running: the copter (or PX4) with the relay of its setpoint stream
 /// and its truth link, and ArduRover when the boat is one.
 struct Vehicles {
@@ -630,12 +633,17 @@ async fn score_flight(
             && !pilot_done
             && t.t_s - active >= after
         {
+            // The pilot's hold is LOITER on ArduCopter (the daemon's own is BRAKE), Hold on PX4.
+            let hold = match score.autopilot {
+                Autopilot::Ardupilot => Mode::Other(ARDUCOPTER_LOITER),
+                Autopilot::Px4 => Mode::Hold,
+            };
             info!(
-                mode = score.autopilot.copter().name_of(Mode::Hold),
+                mode = score.autopilot.copter().name_of(hold),
                 "SITL fault: the pilot switches the drone to its hold mode"
             );
             pilot_done = true;
-            let _ = copter.modes.send(Mode::Hold).await;
+            let _ = copter.modes.send(hold).await;
         }
     }
 }
