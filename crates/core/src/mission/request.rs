@@ -107,7 +107,7 @@ impl ExternalModeRequests {
 mod tests {
     use super::*;
 
-    const LOITER: Mode = Mode::Hold;
+    const HOLD: Mode = Mode::Hold;
 
     /// Every (keep asking) × (answer): a pilot's other mode or a refusal stops the requests,
     /// unless the daemon keeps asking; an accepted or temporarily rejected request does not.
@@ -120,7 +120,7 @@ mod tests {
         let cases = [
             (Answer::PilotMode(Mode::Other(2)), true),
             (Answer::PilotMode(Mode::Land), true),
-            (Answer::PilotMode(LOITER), false), // the mode it was in: no change
+            (Answer::PilotMode(HOLD), false), // the mode it was in: no change
             (Answer::Ack(MavResult::MAV_RESULT_DENIED), true),
             (Answer::Ack(MavResult::MAV_RESULT_FAILED), true),
             (Answer::Ack(MavResult::MAV_RESULT_UNSUPPORTED), true),
@@ -133,8 +133,8 @@ mod tests {
         for keep_asking in [false, true] {
             for (i, (answer, stops)) in cases.iter().enumerate() {
                 let mut r = ExternalModeRequests::new(keep_asking);
-                assert!(r.due(0.0, Some(LOITER)), "case {i}: first request");
-                let mut mode = Some(LOITER);
+                assert!(r.due(0.0, Some(HOLD)), "case {i}: first request");
+                let mut mode = Some(HOLD);
                 match answer {
                     Answer::PilotMode(m) => {
                         mode = Some(*m);
@@ -158,7 +158,7 @@ mod tests {
         let mut r = ExternalModeRequests::new(false);
         let sent: Vec<f64> = (0..60)
             .map(|i| i as f64 * 0.05)
-            .filter(|&t| r.due(t, Some(LOITER)))
+            .filter(|&t| r.due(t, Some(HOLD)))
             .collect();
         assert_eq!(sent.len(), 3, "{sent:?}");
         assert!(!r.due(5.0, Some(Mode::External)));

@@ -905,7 +905,7 @@ fn nothing_is_flown_before_the_parameters_are_read() {
 }
 
 /// The MAVLink connection closed and the driver opened it again: the same hand-over as any
-/// exit (LOITER, asked for until shown); not opened again: nothing is written.
+/// exit (BRAKE, asked for until shown); not opened again: nothing is written.
 #[test]
 fn a_link_opened_again_gets_the_hand_over() {
     for reopened in [true, false] {
