@@ -571,3 +571,33 @@ fn an_unsafe_setpoint_timeout_is_refused_when_the_config_says_so() {
         Some(rendezvous_core::mission::exit::ExitCause::Refused)
     );
 }
+
+/// On PX4, what follows COM_OF_LOSS_T decides a dead daemon's vehicle: a Land action
+/// (COM_OBL_RC_ACT = 4) is named in the crash warning; the default Position mode (0) is not.
+#[test]
+fn px4s_action_after_offboard_loss_is_checked() {
+    let mut scenario = Scenario::thesis();
+    scenario.autopilot = rendezvous_core::mavlink::Autopilot::Px4;
+    let default = fly(Algorithm::Centralised, scenario.clone(), Clock::Sim);
+    assert_eq!(
+        default.drone.autopilot_params.get("COM_OBL_RC_ACT"),
+        Some(&0.0)
+    );
+    let w = default.drone.crash_warning.as_deref().unwrap_or_default();
+    assert!(
+        w.contains("COM_OF_LOSS_T = 1.00 s") && !w.contains("COM_OBL_RC_ACT"),
+        "{w}"
+    );
+    assert_good(&default, "PX4, COM_OBL_RC_ACT 0");
+    scenario
+        .autopilot_params
+        .insert("COM_OBL_RC_ACT".into(), 4.0);
+    let land = fly(Algorithm::Centralised, scenario, Clock::Sim);
+    let w = land.drone.crash_warning.as_deref().unwrap_or_default();
+    assert!(
+        w.contains("COM_OBL_RC_ACT = 4 (Land)"),
+        "{w} {:?}",
+        land.drone.autopilot_params
+    );
+    assert!(land.landed, "a warning, not a refusal");
+}

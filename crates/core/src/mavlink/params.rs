@@ -128,6 +128,30 @@ pub const IDENTIFIED_ARDUCOPTER_SHAPING: [(&str, f64, &str); 2] = [
 /// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate.
 pub const GUID_OPTIONS_RAW_THRUST: u32 = 1 << 3;
 
+/// A PARAM_VALUE's value as a number. ArduPilot casts an integer parameter to the float
+/// field; PX4 copies its bytes in (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), so an
+/// INT32 of 4 arrives as the float whose bits are 4 (6e-45) and is read back from the bits.
+pub fn decoded(
+    autopilot: Autopilot,
+    kind: mavlink::dialects::ardupilotmega::MavParamType,
+    value: f32,
+) -> f32 {
+    use mavlink::dialects::ardupilotmega::MavParamType as T;
+    if autopilot != Autopilot::Px4 {
+        return value;
+    }
+    let bits = value.to_bits();
+    match kind {
+        T::MAV_PARAM_TYPE_INT32 => bits as i32 as f32,
+        T::MAV_PARAM_TYPE_UINT32 => bits as f32,
+        T::MAV_PARAM_TYPE_INT16 => bits as u16 as i16 as f32,
+        T::MAV_PARAM_TYPE_UINT16 => bits as u16 as f32,
+        T::MAV_PARAM_TYPE_INT8 => bits as u8 as i8 as f32,
+        T::MAV_PARAM_TYPE_UINT8 => bits as u8 as f32,
+        _ => value,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -167,6 +191,26 @@ mod tests {
                 .contains("MPC_THR_HOVER = 1.5")
         );
         assert_eq!(param_name(b"GUID_OPTIONS\0\0\0\0"), "GUID_OPTIONS");
+    }
+
+    #[test]
+    fn px4_integers_come_bytewise_and_ardupilots_cast() {
+        use mavlink::dialects::ardupilotmega::MavParamType as T;
+        let four = f32::from_bits(4);
+        assert_eq!(decoded(Autopilot::Px4, T::MAV_PARAM_TYPE_INT32, four), 4.0);
+        assert_eq!(
+            decoded(
+                Autopilot::Px4,
+                T::MAV_PARAM_TYPE_INT32,
+                f32::from_bits(-1i32 as u32)
+            ),
+            -1.0
+        );
+        assert_eq!(decoded(Autopilot::Px4, T::MAV_PARAM_TYPE_REAL32, 0.5), 0.5);
+        assert_eq!(
+            decoded(Autopilot::Ardupilot, T::MAV_PARAM_TYPE_INT32, 8.0),
+            8.0
+        );
     }
 
     #[test]

@@ -184,7 +184,7 @@ pub static PX4_MULTICOPTER: VehicleProfile = VehicleProfile {
         row(px4(9, 0), "SIMPLE"),
         row(px4(10, 0), "TERMINATION"),
     ],
-    params: &["MPC_THR_HOVER", "COM_OF_LOSS_T"],
+    params: &["MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"],
     setpoint_timeout_param: Some("COM_OF_LOSS_T"),
 };
 

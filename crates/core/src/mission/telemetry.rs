@@ -76,7 +76,12 @@ impl Telemetry {
                 // Only what the daemon asked for (autopilots also send others unasked).
                 let name = mav::param_name(&p.param_id.to_vec());
                 if profile.params.contains(&name.as_str()) {
-                    tel.params.record(name, p.param_value);
+                    let value = crate::mavlink::params::decoded(
+                        profile.autopilot,
+                        p.param_type,
+                        p.param_value,
+                    );
+                    tel.params.record(name, value);
                 }
             }
             MavMessage::EXTENDED_SYS_STATE(e) => {

@@ -513,6 +513,36 @@ impl DroneMission {
             self.report.crash_warning = Some(why);
         }
         self.report.crash_bound = Some(b);
+        if let Some(why) = self.offboard_loss_action_warning() {
+            warn!("autopilot parameter: {why}");
+            self.status.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "COM_OBL_RC_ACT: a crash won't hold; set 5",
+            );
+            self.report.crash_warning = Some(match self.report.crash_warning.take() {
+                Some(w) => format!("{w}; {why}"),
+                None => why,
+            });
+        }
+    }
+
+    /// PX4's action once COM_OF_LOSS_T has run out: a hold keeps the height (Position 0,
+    /// Altitude 1, Hold 5); Land descends at MPC_LAND_SPEED, RTL climbs away, Manual flies the
+    /// sticks, Terminate and Disarm drop the vehicle.
+    fn offboard_loss_action_warning(&self) -> Option<String> {
+        let v = *self.tel.params.values.get("COM_OBL_RC_ACT")?;
+        let name = match v as i32 {
+            0 | 1 | 5 => return None,
+            2 => "Manual",
+            3 => "Return",
+            4 => "Land",
+            6 => "Terminate",
+            7 => "Disarm",
+            _ => "unknown",
+        };
+        Some(format!(
+            "COM_OBL_RC_ACT = {v} ({name}): a dead daemon's vehicle does not hold its height; set 5 (Hold)"
+        ))
     }
 
     /// The unsafe timeout as a refusal, when `failsafe.refuse_unsafe_setpoint_timeout` asks.

@@ -36,6 +36,7 @@ fn param_table(a: Autopilot) -> &'static [(&'static str, f32, MavParamType)] {
         Autopilot::Px4 => &[
             ("MPC_THR_HOVER", 0.5, R),
             ("COM_OF_LOSS_T", 1.0, R),
+            ("COM_OBL_RC_ACT", 0.0, I32),
             ("COM_DISARM_LAND", 2.0, R),
             ("MIS_TAKEOFF_ALT", 2.5, R),
             ("MPC_TKO_SPEED", 1.5, R),
