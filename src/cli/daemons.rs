@@ -190,11 +190,7 @@ impl DaemonSigningArgs {
         };
         let accept_unsigned =
             self.mavlink_accept_unsigned || file.mavlink_accept_unsigned.unwrap_or(false);
-        Ok(Some(rendezvous_core::mavlink::signing::LinkSigning {
-            key: rendezvous_daemon::keys::signing_key(path)?,
-            link_id: 0,
-            require: !accept_unsigned,
-        }))
+        link_signing(Some(path), accept_unsigned)
     }
 }
 
@@ -284,10 +280,7 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
     let state = rendezvous_daemon::state::state_dir(
         args.state_dir.as_deref().or(file.state_dir.as_deref()),
     );
-    let now_unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let guard = rendezvous_daemon::state::Guard::enter(&state, now_unix_s, timeout_s + 60.0)
+    let guard = rendezvous_daemon::state::Guard::enter_now(&state, timeout_s)
         .with_context(|| format!("cannot keep the landing record in {}", state.display()))?;
     let opts = drone::DroneOptions {
         mavlink,

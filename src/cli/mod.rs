@@ -30,15 +30,24 @@ struct SigningArgs {
 
 impl SigningArgs {
     fn load(&self) -> Result<Option<rendezvous_core::mavlink::signing::LinkSigning>> {
-        let Some(path) = &self.mavlink_key else {
-            return Ok(None);
-        };
-        Ok(Some(rendezvous_core::mavlink::signing::LinkSigning {
-            key: rendezvous_daemon::keys::signing_key(path)?,
-            link_id: 0,
-            require: !self.mavlink_accept_unsigned,
-        }))
+        link_signing(self.mavlink_key.as_deref(), self.mavlink_accept_unsigned)
     }
+}
+
+/// The autopilot link's signing with the key in `path` (`None`: unsigned), refusing unsigned
+/// input unless `accept_unsigned`.
+fn link_signing(
+    path: Option<&std::path::Path>,
+    accept_unsigned: bool,
+) -> Result<Option<rendezvous_core::mavlink::signing::LinkSigning>> {
+    let Some(path) = path else {
+        return Ok(None);
+    };
+    Ok(Some(rendezvous_core::mavlink::signing::LinkSigning {
+        key: rendezvous_daemon::keys::signing_key(path)?,
+        link_id: 0,
+        require: !accept_unsigned,
+    }))
 }
 
 /// Where flight logs go; shared by `uav`, `usv` and `sitl`.

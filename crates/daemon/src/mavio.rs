@@ -373,6 +373,14 @@ pub fn check(
     }
 }
 
+/// A received frame's bytes as they came on the wire, MAVLink 1 or 2.
+pub fn frame_bytes(raw: &MAVLinkMessageRaw) -> &[u8] {
+    match raw {
+        MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+        MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+    }
+}
+
 async fn read_loop(
     conn: Arc<Connection>,
     tx: mpsc::Sender<Inbound>,
@@ -388,13 +396,10 @@ async fn read_loop(
             _ = stop.cancelled() => break,
             r = conn.recv_raw() => match r {
                 Ok(raw) => {
-                    let len = match &raw {
-                        MAVLinkMessageRaw::V1(m) => m.raw_bytes().len(),
-                        MAVLinkMessageRaw::V2(m) => m.raw_bytes().len(),
-                    };
-                    counters
-                        .bytes_in
-                        .fetch_add(len as u64, std::sync::atomic::Ordering::Relaxed);
+                    counters.bytes_in.fetch_add(
+                        frame_bytes(&raw).len() as u64,
+                        std::sync::atomic::Ordering::Relaxed,
+                    );
                     let verdict = check(signer.as_deref(), clock.now_us(), &raw);
                     if verdict == Err(Rejection::SignerUnavailable) {
                         counters
@@ -416,11 +421,7 @@ async fn read_loop(
                         continue;
                     }
                     if let Some(t) = &tlog {
-                        let bytes = match &raw {
-                            MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
-                            MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
-                        };
-                        t.record_frame(clock.now_us(), bytes);
+                        t.record_frame(clock.now_us(), frame_bytes(&raw));
                     }
                     match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
                         Ok(message) => Inbound::Message {

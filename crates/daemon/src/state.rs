@@ -27,6 +27,9 @@ use tracing::{info, warn};
 /// The record's file name in the state directory.
 pub const RECORD: &str = "uav-landing.json";
 
+/// A record this much older than the daemon's timeout is not counted [s].
+pub const STALE_MARGIN_S: f64 = 60.0;
+
 /// From this start on, the daemon does not resume.
 pub const CRASH_LOOP_STARTS: u32 = 3;
 
@@ -127,6 +130,16 @@ impl Guard {
             path,
             starts: record.starts,
         })
+    }
+
+    /// [`Guard::enter`] now, by the system clock, for a daemon with `timeout_s`: a record
+    /// older than that plus [`STALE_MARGIN_S`] is a landing long over.
+    pub fn enter_now(dir: &Path, timeout_s: f64) -> std::io::Result<Self> {
+        Self::enter(
+            dir,
+            crate::logs::tlog::unix_now_us() / 1_000_000,
+            timeout_s + STALE_MARGIN_S,
+        )
     }
 
     /// Whether this start is one too many: hand over, do not resume.

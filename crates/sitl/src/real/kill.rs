@@ -55,8 +55,7 @@ pub async fn supervise(
     let mut socket = Some(socket);
     let mut kills = 0;
     loop {
-        let now_s = rendezvous_daemon::logs::tlog::unix_now_us() / 1_000_000;
-        let guard = Guard::enter(&state_dir, now_s, opts.timeout_s + 60.0)?;
+        let guard = Guard::enter_now(&state_dir, opts.timeout_s)?;
         let mut o = opts.clone();
         o.crash_loop = guard.crash_loop();
         let sock = match socket.take() {

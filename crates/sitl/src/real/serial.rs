@@ -22,6 +22,7 @@ use mavlink::dialects::ardupilotmega::MavMessage;
 use tokio_util::sync::CancellationToken;
 
 use crate::vehicle::autopilot::StreamStats;
+use rendezvous_core::mavlink::budget::line_bytes_per_s;
 
 /// A socat pty pair: two linked pseudo-terminals at `a` and `b`; socat is killed on drop.
 pub struct PtyPair {
@@ -78,11 +79,6 @@ impl Drop for PtyPair {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// Bytes a second a line at `baud` carries, 8N1.
-pub fn line_bytes_per_s(baud: u32) -> f64 {
-    f64::from(baud) / 10.0
 }
 
 /// Lets bytes through at no more than `rate` a second (`None`: as they come).
@@ -236,10 +232,7 @@ fn frames_paced(
                 continue;
             }
         };
-        let bytes = match &raw {
-            mavlink::MAVLinkMessageRaw::V1(m) => m.raw_bytes().to_vec(),
-            mavlink::MAVLinkMessageRaw::V2(m) => m.raw_bytes().to_vec(),
-        };
+        let bytes = rendezvous_daemon::mavio::frame_bytes(&raw);
         if let Ok(MavMessage::SET_ATTITUDE_TARGET(sp)) =
             MavMessage::parse(raw.version(), raw.message_id(), raw.payload())
             && let Ok(mut s) = stream.lock()
@@ -247,7 +240,7 @@ fn frames_paced(
             s.record_setpoint(start.elapsed().as_secs_f64(), &sp);
         }
         pace.wait_for(bytes.len());
-        if to.write_all(&bytes).is_err() {
+        if to.write_all(bytes).is_err() {
             break;
         }
         if let Ok(mut c) = counts.lock() {

@@ -490,12 +490,28 @@ impl DroneMission {
     /// What a crash would do with the autopilot's loss-of-setpoint timeout as read: warned
     /// (log, STATUSTEXT, report) when longer than the largest safe one.
     fn bound_a_crash(&mut self) {
-        let Some(param) = self.profile.setpoint_timeout_param else {
-            return;
-        };
-        let Some(&timeout) = self.tel.params.values.get(param) else {
-            return;
-        };
+        let timeout = self
+            .profile
+            .setpoint_timeout_param
+            .and_then(|p| Some((p, *self.tel.params.values.get(p)?)));
+        if let Some((param, timeout)) = timeout {
+            self.bound_timeout(param, timeout);
+        }
+        if let Some(why) = self.offboard_loss_action_warning() {
+            warn!("autopilot parameter: {why}");
+            self.status.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "COM_OBL_RC_ACT: a crash won't hold; set 5",
+            );
+            self.report.crash_warning = Some(match self.report.crash_warning.take() {
+                Some(w) => format!("{w}; {why}"),
+                None => why,
+            });
+        }
+    }
+
+    /// The crash bound of the loss-of-setpoint timeout `param` = `timeout` [s].
+    fn bound_timeout(&mut self, param: &str, timeout: f32) {
         let b = crate::safety::CrashBound::of(self.cone, f64::from(timeout));
         if b.unsafe_timeout() {
             let why = format!(
@@ -513,17 +529,6 @@ impl DroneMission {
             self.report.crash_warning = Some(why);
         }
         self.report.crash_bound = Some(b);
-        if let Some(why) = self.offboard_loss_action_warning() {
-            warn!("autopilot parameter: {why}");
-            self.status.say(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                "COM_OBL_RC_ACT: a crash won't hold; set 5",
-            );
-            self.report.crash_warning = Some(match self.report.crash_warning.take() {
-                Some(w) => format!("{w}; {why}"),
-                None => why,
-            });
-        }
     }
 
     /// PX4's action once COM_OF_LOSS_T has run out: a hold keeps the height (Position 0,
