@@ -12,10 +12,14 @@ use super::*;
 
 #[derive(clap::Args, Debug)]
 pub struct AutopilotArgs {
-    /// UDP address to listen on. Every address that sends it a valid MAVLink frame becomes a
-    /// client with a telemetry stream of its own; replies go to the client that asked.
-    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14580")]
-    listen: std::net::SocketAddr,
+    /// Where to listen: a UDP address HOST:PORT (every address that sends it a valid
+    /// MAVLink frame becomes a client with a telemetry stream of its own; replies go to the
+    /// client that asked), or serial:PATH:BAUD, a serial device as the flight controller's
+    /// TELEM port (a pty of a socat pair, or a UART): the autopilot streams on it from the
+    /// start, at no more than BAUD/10 bytes a second, dropping what its 2 KiB transmit
+    /// buffer cannot hold, as a flight controller does.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14580", value_parser = parse_listen)]
+    listen: Listen,
     /// Also send to udp:HOST:PORT from the start, before it says anything (as
     /// `sim_vehicle.py --out` and PX4's 14550 link do): how a ground station that listens, such
     /// as QGroundControl or MAVSDK on udpin://:14550, finds the vehicle. May be repeated.
@@ -64,6 +68,38 @@ fn parse_out(s: &str) -> Result<std::net::SocketAddr, String> {
         .ok_or_else(|| format!("{s}: {addr} resolves to no address"))
 }
 
+/// Where the autopilot listens.
+#[derive(Clone, Debug)]
+enum Listen {
+    Udp(std::net::SocketAddr),
+    Serial { path: PathBuf, baud: u32 },
+}
+
+/// `HOST:PORT` (or `udp:HOST:PORT`), or `serial:PATH:BAUD`.
+fn parse_listen(s: &str) -> Result<Listen, String> {
+    if let Some(rest) = s.strip_prefix("serial:") {
+        let (path, baud) = rest
+            .rsplit_once(':')
+            .ok_or_else(|| format!("{s}: expected serial:PATH:BAUD"))?;
+        let baud: u32 = baud
+            .parse()
+            .map_err(|_| format!("{s}: the baud rate {baud:?} is not a number"))?;
+        if path.is_empty() || baud == 0 {
+            return Err(format!(
+                "{s}: expected serial:PATH:BAUD with a path and a baud rate above 0"
+            ));
+        }
+        return Ok(Listen::Serial {
+            path: PathBuf::from(path),
+            baud,
+        });
+    }
+    let addr = s.strip_prefix("udp:").unwrap_or(s);
+    addr.parse().map(Listen::Udp).map_err(|e| {
+        format!("{s}: not HOST:PORT (an IP address and a port) nor serial:PATH:BAUD ({e})")
+    })
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum SimulatedVehicle {
     Copter,
@@ -77,15 +113,29 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         scenario.autopilot = a;
     }
     let config = Config::default();
-    let options = Standalone {
+    let mut options = Standalone {
         scenario,
         signing: args.signing.load()?,
         outputs: args.out.clone(),
         on_ground: args.on_ground,
     };
     runtime()?.block_on(async {
-        let socket = tokio::net::UdpSocket::bind(args.listen).await?;
         let shutdown = tokio_util::sync::CancellationToken::new();
+        let (socket, serial) = match &args.listen {
+            Listen::Udp(addr) => (tokio::net::UdpSocket::bind(addr).await?, None),
+            Listen::Serial { path, baud } => {
+                let socket = tokio::net::UdpSocket::bind("127.0.0.1:0").await?;
+                let endpoint = rendezvous_sitl::vehicle::serial::start(
+                    path,
+                    *baud,
+                    socket.local_addr()?,
+                    shutdown.clone(),
+                )?;
+                options.outputs.push(endpoint.udp_addr);
+                eprintln!("serial endpoint on {} at {baud} baud", path.display());
+                (socket, Some(endpoint.stats))
+            }
+        };
         let stop = shutdown.clone();
         let timeout = args.timeout;
         tokio::spawn(async move {
@@ -95,7 +145,9 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         if args.vehicle == SimulatedVehicle::Boat {
             eprintln!("simulated boat autopilot listening on {}", socket.local_addr()?);
             let run = standalone::boat(socket, &config, &options, shutdown.clone());
-            let stats = until_signal(shutdown, run).await?;
+            let stats = until_signal(shutdown.clone(), run).await?;
+            shutdown.cancel();
+            report_serial(serial).await;
             eprintln!(
                 "{} velocity targets received; final mode {}",
                 stats.targets, stats.final_mode
@@ -110,7 +162,9 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
             eprintln!("sending to {out}");
         }
         let run = standalone::copter(socket, &config, &options, shutdown.clone());
-        let stats = until_signal(shutdown, run).await?;
+        let stats = until_signal(shutdown.clone(), run).await?;
+        shutdown.cancel();
+        report_serial(serial).await;
         eprintln!(
             "{} setpoints received{}",
             stats.setpoints,
@@ -125,4 +179,18 @@ pub fn autopilot(args: AutopilotArgs) -> Result<ExitCode> {
         anyhow::Ok(())
     })?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The serial endpoint's counts on stderr, once the autopilot has stopped.
+async fn report_serial(
+    serial: Option<tokio::task::JoinHandle<rendezvous_sitl::vehicle::serial::SerialEndpointStats>>,
+) {
+    if let Some(task) = serial
+        && let Ok(s) = task.await
+    {
+        eprintln!(
+            "serial line at {} baud: {} bytes to the daemon, {} from it, {} frames dropped (transmit buffer full)",
+            s.baud, s.to_daemon_bytes, s.from_daemon_bytes, s.dropped_frames
+        );
+    }
 }

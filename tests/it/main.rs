@@ -17,6 +17,7 @@ mod qp;
 mod real_sitl;
 mod review;
 mod riccati;
+mod serial;
 mod service;
 mod signing;
 mod simulate;

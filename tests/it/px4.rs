@@ -13,7 +13,7 @@ use crate::real_sitl;
 
 use real_sitl::{Autopilot, Case, Expect};
 
-/// PX4 boots in a few seconds and SIH is light: all the cases at once. (Cascading, which the
+/// PX4 boots in a few seconds and SIH is light: three cases at once. (Cascading, which the
 /// issue does not ask of PX4, is left out: its touchdowns were the widest, 0.6-1.04 m.) SIH's GPS and baro
 /// are noisy (its EKF's height was 0.4-0.8 m off near the deck, its horizontal position up to
 /// 0.8 m): the margins are thinner than on ArduPilot (contact down to -0.29 m/s, touchdown up
@@ -23,7 +23,7 @@ const PX4: Autopilot = Autopilot {
     flag: "--px4",
     env: "RENDEZVOUS_PX4",
     binary: "bin/px4",
-    parallel: 4,
+    parallel: 3,
     stagger_ms: 500,
     retries: 2,
 };
@@ -54,6 +54,47 @@ const CASES: &[Case] = &[
             "sitl/px4/pilot-hold.toml",
         ],
         expect: Expect::Released { mode: "HOLD" },
+    },
+    // The daemon killed (SIGKILL) descending through 3 m, with COM_OF_LOSS_T 0.3 s and
+    // COM_OBL_RC_ACT 5 as docs/deploy.md says: PX4 flies the last setpoint 0.3 s, declares
+    // the offboard signal lost and holds (AUTO.LOITER).
+    Case {
+        name: "killed at 3 m, not restarted: PX4 holds",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/px4/kill-3m.toml",
+        ],
+        expect: Expect::HeldAfterKill {
+            mode: "HOLD",
+            min_height_m: 1.0,
+            kills: 1,
+        },
+    },
+    Case {
+        name: "killed at 3 m, restarted 0.5 s later: lands",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/px4/kill-3m-restart.toml",
+        ],
+        expect: LANDED,
+    },
+    Case {
+        name: "killed twice in one landing: the third daemon hands over to Hold",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/px4/kill-twice.toml",
+        ],
+        expect: Expect::HeldAfterKill {
+            mode: "HOLD",
+            min_height_m: 1.0,
+            kills: 2,
+        },
     },
 ];
 

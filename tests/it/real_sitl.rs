@@ -106,7 +106,7 @@ pub fn fly_all(autopilot: &Autopilot, cases: &'static [Case]) {
             .map(|(i, case)| {
                 let (dir, logs) = (
                     dir.clone(),
-                    logs.join(case.name.replace([' ', ',', '/', '.', '%'], "_")),
+                    logs.join(case.name.replace([' ', ',', '/', '.', '%', ':'], "_")),
                 );
                 std::thread::sleep(std::time::Duration::from_millis(
                     autopilot.stagger_ms * i as u64,

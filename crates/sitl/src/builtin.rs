@@ -16,7 +16,7 @@ use crate::SitlError;
 use crate::faults::solver_faults;
 use crate::link::{DaemonLink, Flood};
 use crate::scenario::Scenario;
-use crate::summary::SitlSummary;
+use crate::summary::{SerialLineStats, SitlSummary};
 use crate::tasks::{Clock, SitlOptions, random_signing_key, runtime, spawn_drone};
 use crate::vehicle::autopilot::{self, AutopilotSetup, StreamStats, Truth};
 use crate::vehicle::flight::FlightMode;
@@ -50,10 +50,9 @@ pub async fn run(
     scenario: Scenario,
     options: SitlOptions,
 ) -> Result<SitlSummary, SitlError> {
-    if scenario.link.mavlink == crate::scenario::MavlinkTransport::Serial {
-        return Err(SitlError::Unsupported(
-            "[link] mavlink = \"serial\" flies the real ArduCopter (sitl --ardupilot DIR); the built-in autopilot talks UDP",
-        ));
+    let serial = scenario.link.mavlink == crate::scenario::MavlinkTransport::Serial;
+    if serial && options.clock != Clock::Wall {
+        return Err(SitlError::SerialNeedsWallClock);
     }
     if scenario.faults.daemon_kill_at_m.is_some() {
         return Err(SitlError::Unsupported(
@@ -92,7 +91,7 @@ pub async fn run(
         scenario.faults.boat_restart_at_s,
         shutdown.clone(),
     ));
-    let drone_mavlink = drone_mavlink(&scenario, ap_addr, &shutdown).await?;
+    let (drone_mavlink, serial_line) = drone_mavlink(&scenario, ap_addr, &shutdown).await?;
     let drone_opts = DroneOptions {
         mavlink: drone_mavlink,
         peer: link.boat_addr,
@@ -158,6 +157,10 @@ pub async fn run(
         None => None,
     };
     link.relay.await?;
+    let serial_line = match serial_line {
+        Some(line) => Some(line.finish().await?),
+        None => None,
+    };
     let ended = Ended {
         stats,
         final_truth,
@@ -165,6 +168,7 @@ pub async fn run(
         boat: boat_report,
         boat_autopilot,
         flood_datagrams_sent,
+        serial_line,
     };
     let summary = ended.summary(&config, &scenario, &options, &truth, flight_dir);
     summary.write_to_flight_dir()?;
@@ -185,22 +189,75 @@ fn flight_dir(options: &SitlOptions) -> Result<Option<PathBuf>, SitlError> {
     Ok(Some(dir))
 }
 
-/// The drone daemon's connection string: over TCP through an endpoint that hangs up (fault
-/// `mavlink_closed_at_s`), else UDP.
+/// The drone daemon's connection string: over a serial line (`[link] mavlink = "serial"`),
+/// over TCP through an endpoint that hangs up (fault `mavlink_closed_at_s`), else UDP.
 async fn drone_mavlink(
     scenario: &Scenario,
     ap_addr: std::net::SocketAddr,
     shutdown: &CancellationToken,
-) -> std::io::Result<String> {
+) -> Result<(String, Option<BuiltinSerial>), SitlError> {
+    if scenario.link.mavlink == crate::scenario::MavlinkTransport::Serial {
+        let line = BuiltinSerial::open(scenario.link.baud(), ap_addr, shutdown)?;
+        return Ok((line.line.daemon_mavlink(), Some(line)));
+    }
     Ok(match scenario.faults.mavlink_closed_at_s {
         Some(at) => {
             let endpoint = crate::vehicle::tcp::TcpEndpoint::bind(ap_addr).await?;
             let addr = endpoint.local_addr()?;
             tokio::spawn(endpoint.run(Some(at), shutdown.clone()));
-            format!("tcpout:{addr}")
+            (format!("tcpout:{addr}"), None)
         }
-        None => format!("udpout:{ap_addr}"),
+        None => (format!("udpout:{ap_addr}"), None),
     })
+}
+
+/// The built-in autopilot on a serial line: its endpoint on one pty pair, the daemon on the
+/// other, the relay between them pacing the line (`real::serial`, as for the real
+/// ArduCopter's SERIAL2).
+struct BuiltinSerial {
+    line: crate::real::serial::SerialLine,
+    endpoint: JoinHandle<crate::vehicle::serial::SerialEndpointStats>,
+    relay: JoinHandle<(StreamStats, crate::real::serial::SerialStats)>,
+    /// Holds the pty links; removed at the end.
+    _dir: crate::real::flight::TempDir,
+}
+
+impl BuiltinSerial {
+    fn open(
+        baud: u32,
+        ap_addr: std::net::SocketAddr,
+        shutdown: &CancellationToken,
+    ) -> Result<Self, SitlError> {
+        let dir = crate::real::flight::TempDir::new(None)?;
+        let line = crate::real::serial::SerialLine::open(dir.path(), baud)?;
+        let endpoint =
+            crate::vehicle::serial::start(&line.autopilot.a, baud, ap_addr, shutdown.clone())?
+                .stats;
+        let relay = crate::real::serial::relay(
+            &line.autopilot.b,
+            &line.drone.b,
+            Some(baud),
+            shutdown.clone(),
+        )?;
+        Ok(Self {
+            line,
+            endpoint,
+            relay,
+            _dir: dir,
+        })
+    }
+
+    /// What the line carried, after the flight's shutdown.
+    async fn finish(self) -> Result<SerialLineStats, SitlError> {
+        let endpoint = self.endpoint.await?;
+        let (_, relay) = self.relay.await?;
+        Ok(SerialLineStats {
+            baud: endpoint.baud,
+            to_drone_bytes: relay.to_drone_bytes,
+            to_autopilot_bytes: relay.to_autopilot_bytes,
+            autopilot_dropped_frames: endpoint.dropped_frames,
+        })
+    }
 }
 
 /// The simulated vehicles of a flight: the drone autopilot, and as the boat a simulated
@@ -346,6 +403,7 @@ struct Ended {
     boat: BoatReport,
     boat_autopilot: Option<RoverStats>,
     flood_datagrams_sent: u64,
+    serial_line: Option<SerialLineStats>,
 }
 
 impl Ended {
@@ -364,6 +422,7 @@ impl Ended {
             boat,
             boat_autopilot,
             flood_datagrams_sent,
+            serial_line,
         } = self;
         let (rate, gap) = stats.rate_and_gap();
         let touchdown = truth.score.touchdown();
@@ -404,6 +463,7 @@ impl Ended {
                 .map(|(stop, safe)| (safe - stop).max(0.0)),
             boat_autopilot,
             flight_dir,
+            serial_line,
             real_autopilot: None,
             drone,
             boat,

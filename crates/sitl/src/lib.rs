@@ -80,9 +80,17 @@ pub enum SitlError {
     /// The scenario asks for what this flight cannot do.
     #[error("{0}")]
     Unsupported(&'static str),
+    /// The built-in autopilot's serial endpoint could not start.
+    #[error(transparent)]
+    SerialEndpoint(#[from] crate::vehicle::serial::EndpointError),
     /// A peer flood was asked for on the simulated clock.
     #[error("a peer flood runs in real time: it needs the wall clock")]
     FloodNeedsWallClock,
+    /// A serial line was asked for on the simulated clock.
+    #[error(
+        "[link] mavlink = \"serial\" runs a line in real time (pty pairs and a paced relay): it needs --clock wall"
+    )]
+    SerialNeedsWallClock,
     /// The scenario flies another profile than the real autopilot chosen.
     #[error(
         "--{flag} flies the {autopilot:?} profile: the scenario (or --autopilot) says {scenario:?}"

@@ -77,10 +77,26 @@ pub struct SitlSummary {
     pub boat_autopilot: Option<RoverStats>,
     /// The flight folder with the logs, if logging.
     pub flight_dir: Option<std::path::PathBuf>,
+    /// With `[link] mavlink = "serial"` and the built-in autopilot: what the line carried.
+    pub serial_line: Option<SerialLineStats>,
     /// With `--ardupilot`: the real vehicles' side (`null` in the built-in SITL).
     pub real_autopilot: Option<RealAutopilot>,
     pub drone: DroneReport,
     pub boat: BoatReport,
+}
+
+/// What a serial line to the autopilot carried over the flight (the relay's counts, and the
+/// autopilot UART's drops: `vehicle::serial`).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct SerialLineStats {
+    pub baud: u32,
+    /// Bytes the line carried to the drone daemon (the autopilot's telemetry).
+    pub to_drone_bytes: u64,
+    /// Bytes the line carried to the autopilot (the daemon's setpoints and requests).
+    pub to_autopilot_bytes: u64,
+    /// Frames the autopilot's UART dropped for want of room in its transmit buffer: what it
+    /// was asked to send beyond what the line carries.
+    pub autopilot_dropped_frames: u64,
 }
 
 /// What a flight against the real ArduPilot SITL adds to the summary.

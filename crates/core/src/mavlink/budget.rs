@@ -163,6 +163,42 @@ pub fn plan(
     })
 }
 
+/// A UART's transmit side as a line model: bytes leave at the line's rate, from a buffer of
+/// `capacity` bytes. A frame offered when the buffer has no room for it is dropped whole, as
+/// ArduPilot's and PX4's MAVLink drop a stream message when the port's free space is short
+/// (neither blocks its loop on a full UART). Times are the caller's clock [s].
+#[derive(Clone, Copy, Debug)]
+pub struct UartTx {
+    rate_bytes_per_s: f64,
+    capacity_bytes: f64,
+    /// When the last byte queued so far leaves [s].
+    free_at_s: f64,
+}
+
+impl UartTx {
+    /// A line at `baud` with a transmit buffer of `capacity_bytes` (`usize::MAX`: a queue
+    /// that never drops, a sender that waits instead).
+    pub fn new(baud: u32, capacity_bytes: usize) -> Self {
+        Self {
+            rate_bytes_per_s: line_bytes_per_s(baud),
+            capacity_bytes: capacity_bytes as f64,
+            free_at_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// A frame of `n` bytes offered at `now_s`: when its last byte has left [s], or `None`
+    /// when the bytes already queued leave no room for it (dropped).
+    pub fn offer(&mut self, now_s: f64, n: usize) -> Option<f64> {
+        let start = self.free_at_s.max(now_s);
+        let queued = (start - now_s) * self.rate_bytes_per_s;
+        if queued + n as f64 > self.capacity_bytes {
+            return None;
+        }
+        self.free_at_s = start + n as f64 / self.rate_bytes_per_s;
+        Some(self.free_at_s)
+    }
+}
+
 /// The baud rate of a `serial:PATH:BAUD` connection string; `None` for any other link.
 pub fn serial_baud(address: &str) -> Option<u32> {
     let rest = address.strip_prefix("serial:")?;
@@ -172,6 +208,25 @@ pub fn serial_baud(address: &str) -> Option<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_uart_sends_at_its_rate_and_drops_what_its_buffer_cannot_hold() {
+        // 115 200 baud: 11 520 bytes a second; a 1 000-byte buffer.
+        let mut tx = UartTx::new(115_200, 1_000);
+        let first = tx.offer(0.0, 576).unwrap();
+        assert!((first - 0.05).abs() < 1e-12, "{first}");
+        // 576 bytes queued: 400 more fit, 500 would not.
+        assert!(tx.offer(0.0, 500).is_none());
+        let second = tx.offer(0.0, 400).unwrap();
+        assert!((second - 976.0 / 11_520.0).abs() < 1e-12);
+        // Once the line has drained, a frame leaves after its own bytes only.
+        let later = tx.offer(1.0, 115).unwrap();
+        assert!((later - (1.0 + 115.0 / 11_520.0)).abs() < 1e-12);
+        // A queue without a limit never drops: it only waits.
+        let mut queue = UartTx::new(57_600, usize::MAX);
+        let last = (0..100).map(|_| queue.offer(0.0, 576).unwrap()).last();
+        assert!((last.unwrap() - 10.0).abs() < 1e-9);
+    }
 
     const WANT: f64 = 50.0;
     const LANDED: f64 = 5.0;

@@ -11,6 +11,7 @@ use super::ardupilot::{
     self as real, ArdupilotDir, Launch, TruthLink, Vehicle, VehicleProcess, VehicleTruth,
 };
 use super::px4::{Px4Dir, Px4Process};
+use super::serial::SerialLine;
 use crate::SitlError;
 use crate::link::DaemonLink;
 use crate::scenario::MavlinkTransport;
@@ -336,7 +337,7 @@ impl Vehicles {
             DroneDir::Ardupilot(dir) => {
                 let mut params = copter_params(scenario);
                 if let Some(line) = &serial {
-                    params.extend(line.serial2_params());
+                    params.extend(serial2_params(line));
                 }
                 let launch = Launch {
                     vehicle: Vehicle::Copter,
@@ -353,7 +354,12 @@ impl Vehicles {
                 (DroneProcess::Copter(copter), relay_socket, port)
             }
             DroneDir::Px4(dir) => {
-                let (px4, onboard) = super::px4::spawn(dir, frame.home, &scratch.join("px4"))?;
+                let (px4, onboard) = super::px4::spawn(
+                    dir,
+                    frame.home,
+                    &scenario_params(scenario),
+                    &scratch.join("px4"),
+                )?;
                 info!(
                     instance = px4.instance,
                     system = px4.system_id(),
@@ -394,7 +400,7 @@ impl Vehicles {
         };
         let copter_truth = TruthLink::connect(autopilot, truth_port, shutdown.clone()).await?;
         let daemon_mavlink = match &serial {
-            Some(line) => format!("serial:{}:{}", line.drone.a.display(), line.baud),
+            Some(line) => line.daemon_mavlink(),
             None => format!("udpin:127.0.0.1:{daemon_port}"),
         };
         let mut vehicles = Self {
@@ -723,6 +729,9 @@ fn summary(
         safe_mode_after_stop_s: None,
         boat_autopilot: None,
         flight_dir,
+        // The real flights' line counts are the relay's, in the log ("serial line relay
+        // ended"), and the daemon's own in `drone.mavlink_bytes`.
+        serial_line: None,
         real_autopilot: Some(real),
         drone,
         boat,
@@ -735,15 +744,18 @@ fn summary(
 fn copter_params(scenario: &Scenario) -> Vec<(String, f64)> {
     let mut p = real::wind_params(scenario.wind.steady_mps, scenario.wind.gust_std_mps);
     p.push(("SYSID_MYGCS".into(), f64::from(real::TRUTH_SYSTEM_ID)));
-    // The scenario's parameters, for the real ArduCopter as for the built-in one (e.g.
-    // GUID_TIMEOUT in the kill scenarios).
-    p.extend(
-        scenario
-            .autopilot_params
-            .iter()
-            .map(|(k, v)| (k.clone(), f64::from(*v))),
-    );
+    p.extend(scenario_params(scenario));
     p
+}
+
+/// The scenario's `[autopilot_params]`, for the real autopilots as for the built-in one
+/// (GUID_TIMEOUT, COM_OF_LOSS_T and COM_OBL_RC_ACT in the kill scenarios).
+fn scenario_params(scenario: &Scenario) -> Vec<(String, f64)> {
+    scenario
+        .autopilot_params
+        .iter()
+        .map(|(k, v)| (k.clone(), f64::from(*v)))
+        .collect()
 }
 
 /// The rover's deck (its simulated position, ENU in the shared frame), once both origins
@@ -840,18 +852,18 @@ impl Score {
 }
 
 /// A run folder that is removed when dropped unless it lies inside a flight folder.
-struct TempDir {
+pub(crate) struct TempDir {
     path: PathBuf,
     remove: bool,
 }
 
 impl TempDir {
-    fn new(flight_dir: Option<&Path>) -> std::io::Result<Self> {
+    pub(crate) fn new(flight_dir: Option<&Path>) -> std::io::Result<Self> {
         let (path, remove) = match flight_dir {
             Some(d) => (d.join("vehicles"), false),
             None => {
                 let unique = format!(
-                    "rendezvous-ardupilot-{}-{}",
+                    "rendezvous-sitl-{}-{}",
                     std::process::id(),
                     rendezvous_daemon::logs::tlog::unix_now_us()
                 );
@@ -862,7 +874,7 @@ impl TempDir {
         Ok(Self { path, remove })
     }
 
-    fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.path
     }
 }
@@ -875,34 +887,14 @@ impl Drop for TempDir {
     }
 }
 
-/// The serial line between the real ArduCopter's SERIAL2 and the drone daemon: a pty pair on
-/// each side of the relay (`super::serial`).
-struct SerialLine {
-    autopilot: super::serial::PtyPair,
-    drone: super::serial::PtyPair,
-    baud: u32,
-}
-
-impl SerialLine {
-    fn open(scratch: &Path, baud: u32) -> Result<Self, SitlError> {
-        let dir = scratch.join("serial");
-        std::fs::create_dir_all(&dir)?;
-        Ok(Self {
-            autopilot: super::serial::PtyPair::open(&dir, "autopilot")?,
-            drone: super::serial::PtyPair::open(&dir, "drone")?,
-            baud,
-        })
-    }
-
-    /// SERIAL2 as MAVLink 2 at the line's rate.
-    fn serial2_params(&self) -> Vec<(String, f64)> {
-        let code = crate::scenario::SERIAL_BAUDS
-            .iter()
-            .find(|(b, _)| *b == self.baud)
-            .map_or(921, |(_, c)| *c);
-        vec![
-            ("SERIAL2_PROTOCOL".into(), 2.0),
-            ("SERIAL2_BAUD".into(), f64::from(code)),
-        ]
-    }
+/// SERIAL2 as MAVLink 2 at the line's rate.
+fn serial2_params(line: &SerialLine) -> Vec<(String, f64)> {
+    let code = crate::scenario::SERIAL_BAUDS
+        .iter()
+        .find(|(b, _)| *b == line.baud)
+        .map_or(921, |(_, c)| *c);
+    vec![
+        ("SERIAL2_PROTOCOL".into(), 2.0),
+        ("SERIAL2_BAUD".into(), f64::from(code)),
+    ]
 }

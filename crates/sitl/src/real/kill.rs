@@ -94,6 +94,9 @@ pub async fn supervise(
                 killed.store(kills, std::sync::atomic::Ordering::Relaxed);
                 let height = height_m(&truth.borrow(), ground_alt_mm);
                 warn!(kill = kills, ?height, "fault: the drone daemon is killed (SIGKILL)");
+                if let Some(dir) = &opts.log_dir {
+                    keep_killed_logs(dir, kills);
+                }
             }
         }
         // Killed: its record stays, as a crash leaves it.
@@ -102,6 +105,20 @@ pub async fn supervise(
             None => {
                 tokio::time::sleep(Duration::from_secs_f64(WATCH_AFTER_KILL_S)).await;
                 return Ok(DroneReport::default());
+            }
+        }
+    }
+}
+
+/// The killed daemon's logs renamed `drone-killed-N.*` in the flight folder, so that the
+/// next daemon's (which the binary would give a folder of its own) do not overwrite them.
+fn keep_killed_logs(dir: &std::path::Path, kill: u32) {
+    for name in ["drone.decisions.jsonl", "drone.tlog"] {
+        let from = dir.join(name);
+        if from.exists() {
+            let to = dir.join(name.replacen("drone", &format!("drone-killed-{kill}"), 1));
+            if let Err(e) = std::fs::rename(&from, &to) {
+                warn!(error = %e, from = %from.display(), "cannot keep the killed daemon's log");
             }
         }
     }

@@ -11,7 +11,7 @@
 //! the autopilot's companion link and the daemon.
 
 pub mod ardupilot;
-mod flight;
+pub(crate) mod flight;
 mod kill;
 pub mod px4;
 pub mod serial;

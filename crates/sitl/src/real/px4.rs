@@ -44,6 +44,10 @@ pub enum Px4Error {
         "no free PX4 SITL instance among 1..=9: their UDP ports 14540+I, 14580+I, 18570+I are taken"
     )]
     NoInstance,
+    #[error(
+        "PX4 cannot run in {0}: it puts that folder on PATH, where the ':' in its name splits it (choose a --log-dir without ':')"
+    )]
+    ColonInPath(String),
     #[error("cannot start {binary}")]
     Spawn {
         binary: String,
@@ -140,11 +144,14 @@ impl Px4Process {
 
 static NEXT_INSTANCE: AtomicU16 = AtomicU16::new(*INSTANCES.start());
 
-/// Starts PX4 with the SIH quadrotor at `home`, running in `rundir`. Returns the vehicle and
-/// the socket its onboard link sends to (bound before the start, so nobody else takes it).
+/// Starts PX4 with the SIH quadrotor at `home`, running in `rundir`, with `params` set over
+/// the airframe's (PX4's rcS sets each `PX4_PARAM_<NAME>` of its environment after the
+/// airframe, before the modules start). Returns the vehicle and the socket its onboard link
+/// sends to (bound before the start, so nobody else takes it).
 pub fn spawn(
     dir: &Px4Dir,
     home: GeoOrigin,
+    params: &[(String, f64)],
     rundir: &Path,
 ) -> Result<(Px4Process, std::net::UdpSocket), Px4Error> {
     dir.check()?;
@@ -153,6 +160,13 @@ pub fn spawn(
         source,
     };
     std::fs::create_dir_all(rundir).map_err(spawn_err)?;
+    // Absolute: PX4 runs in `rundir`, and its binary is a link in it.
+    let rundir = &std::fs::canonicalize(rundir).map_err(spawn_err)?;
+    // PX4 puts its run folder's `bin` and `etc/init.d-posix` on PATH, where a ':' would
+    // split the name: its start script then finds none of its parts.
+    if rundir.to_string_lossy().contains(':') {
+        return Err(Px4Error::ColonInPath(rundir.display().to_string()));
+    }
     let links = rundir.join("bin");
     dir.link_folder(&links).map_err(spawn_err)?;
     let mut onboard = None;
@@ -198,6 +212,9 @@ pub fn spawn(
             "PX4_HOME_ALT",
             format!("{:.3}", f64::from(home.alt_mm) * 1e-3),
         );
+    for (name, value) in params {
+        command.env(format!("PX4_PARAM_{name}"), param_value(*value));
+    }
     let child = super::ardupilot::spawn_logged(command, rundir).map_err(spawn_err)?;
     Ok((
         Px4Process {
@@ -209,9 +226,29 @@ pub fn spawn(
     ))
 }
 
+/// A parameter's value as `param set` reads it: an integer without a decimal point (for an
+/// INT32), else the shortest decimal of the float PX4 stores (0.3, not 0.30000001…).
+fn param_value(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e9 {
+        format!("{v:.0}")
+    } else {
+        #[allow(clippy::cast_possible_truncation)] // PX4's parameters are 32-bit floats
+        let single = v as f32;
+        format!("{single}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn integer_parameters_are_written_without_a_decimal_point() {
+        assert_eq!(param_value(5.0), "5");
+        assert_eq!(param_value(-1.0), "-1");
+        assert_eq!(param_value(0.3), "0.3");
+        assert_eq!(param_value(f64::from(0.3_f32)), "0.3");
+    }
 
     #[test]
     fn a_folder_without_px4_is_refused_by_name() {

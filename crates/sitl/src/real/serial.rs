@@ -22,7 +22,7 @@ use mavlink::dialects::ardupilotmega::MavMessage;
 use tokio_util::sync::CancellationToken;
 
 use crate::vehicle::autopilot::StreamStats;
-use rendezvous_core::mavlink::budget::line_bytes_per_s;
+use crate::vehicle::serial::Pace;
 
 /// A socat pty pair: two linked pseudo-terminals at `a` and `b`; socat is killed on drop.
 pub struct PtyPair {
@@ -81,36 +81,6 @@ impl Drop for PtyPair {
     }
 }
 
-/// Lets bytes through at no more than `rate` a second (`None`: as they come).
-struct Pace {
-    rate: Option<f64>,
-    start: Instant,
-    sent: f64,
-}
-
-impl Pace {
-    fn new(rate: Option<f64>) -> Self {
-        Self {
-            rate,
-            start: Instant::now(),
-            sent: 0.0,
-        }
-    }
-
-    /// Waits until `n` more bytes may go: a line that idled does not bank more than a
-    /// byte's worth ahead (a UART sends at its rate, never faster).
-    fn wait_for(&mut self, n: usize) {
-        let Some(rate) = self.rate else { return };
-        let now = self.start.elapsed().as_secs_f64();
-        self.sent = self.sent.max(now * rate - 1.0);
-        self.sent += n as f64;
-        let due = self.sent / rate;
-        if due > now {
-            std::thread::sleep(Duration::from_secs_f64(due - now));
-        }
-    }
-}
-
 /// What the relay counted, each way.
 #[derive(Clone, Debug, Default)]
 pub struct SerialStats {
@@ -148,13 +118,12 @@ pub fn relay(
             source,
         })?,
     );
-    let rate = baud.map(line_bytes_per_s);
     let counts = Arc::new(Mutex::new(SerialStats::default()));
     // To the drone: bytes as they come, paced.
     let to_drone = {
         let (counts, stop) = (counts.clone(), shutdown.clone());
         std::thread::spawn(move || {
-            copy_paced(ap_read, dr, rate, &stop, |n| {
+            copy_paced(ap_read, dr, baud, &stop, |n| {
                 if let Ok(mut c) = counts.lock() {
                     c.to_drone_bytes += n as u64;
                 }
@@ -170,7 +139,7 @@ pub fn relay(
     }));
     {
         let (counts, stream, stop) = (counts.clone(), stream.clone(), shutdown.clone());
-        std::thread::spawn(move || frames_paced(dr_read, ap, rate, &stop, &counts, &stream));
+        std::thread::spawn(move || frames_paced(dr_read, ap, baud, &stop, &counts, &stream));
     }
     // The threads end with their pty (or at the next byte after `shutdown`); what they
     // counted is read at `shutdown` without waiting for them.
@@ -190,11 +159,11 @@ pub fn relay(
 fn copy_paced(
     mut from: std::fs::File,
     mut to: std::fs::File,
-    rate: Option<f64>,
+    baud: Option<u32>,
     stop: &CancellationToken,
     mut count: impl FnMut(usize),
 ) {
-    let mut pace = Pace::new(rate);
+    let mut pace = Pace::new(baud);
     let mut buf = [0u8; 256];
     while !stop.is_cancelled() {
         match from.read(&mut buf) {
@@ -213,13 +182,13 @@ fn copy_paced(
 fn frames_paced(
     from: std::fs::File,
     mut to: std::fs::File,
-    rate: Option<f64>,
+    baud: Option<u32>,
     stop: &CancellationToken,
     counts: &Mutex<SerialStats>,
     stream: &Mutex<StreamStats>,
 ) {
     let start = Instant::now();
-    let mut pace = Pace::new(rate);
+    let mut pace = Pace::new(baud);
     let mut reader = mavlink::MavlinkReader::new(from);
     while !stop.is_cancelled() {
         let raw = match reader.read_any_raw_message::<MavMessage>() {
@@ -249,20 +218,32 @@ fn frames_paced(
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// A serial line between an autopilot's UART and the drone daemon: a pty pair on each side
+/// of the relay — the autopilot opens `autopilot.a` (the real ArduCopter's SERIAL2, or the
+/// built-in autopilot's endpoint), the daemon `drone.a`, and [`relay`] joins the `b` ends.
+pub struct SerialLine {
+    pub autopilot: PtyPair,
+    pub drone: PtyPair,
+    pub baud: u32,
+}
 
-    #[test]
-    fn the_pace_holds_a_line_to_its_rate() {
-        // 11 520 bytes a second (115 200 baud): 2 304 bytes take 0.2 s.
-        let mut pace = Pace::new(Some(line_bytes_per_s(115_200)));
-        let t = Instant::now();
-        for _ in 0..36 {
-            pace.wait_for(64);
-        }
-        let took = t.elapsed().as_secs_f64();
-        // A lower bound only: a sleep is never shorter than asked.
-        assert!(took >= 0.19, "{took}");
+impl SerialLine {
+    /// The two pairs in `scratch/serial/`.
+    pub fn open(scratch: &Path, baud: u32) -> Result<Self, SerialError> {
+        let dir = scratch.join("serial");
+        std::fs::create_dir_all(&dir).map_err(|source| SerialError::Open {
+            path: dir.clone(),
+            source,
+        })?;
+        Ok(Self {
+            autopilot: PtyPair::open(&dir, "autopilot")?,
+            drone: PtyPair::open(&dir, "drone")?,
+            baud,
+        })
+    }
+
+    /// The daemon's connection string for its end.
+    pub fn daemon_mavlink(&self) -> String {
+        format!("serial:{}:{}", self.drone.a.display(), self.baud)
     }
 }

@@ -11,5 +11,6 @@ pub mod flight;
 pub mod hull;
 pub mod plant;
 pub mod rover;
+pub mod serial;
 pub mod signing;
 pub mod tcp;
