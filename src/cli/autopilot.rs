@@ -15,7 +15,7 @@ pub struct AutopilotArgs {
     /// Where to listen: a UDP address HOST:PORT (every address that sends it a valid
     /// MAVLink frame becomes a client with a telemetry stream of its own; replies go to the
     /// client that asked), or serial:PATH:BAUD, a serial device as the flight controller's
-    /// TELEM port (a pty of a socat pair, or a UART): the autopilot streams on it from the
+    /// TELEM port (a pseudo-terminal, or a UART): the autopilot streams on it from the
     /// start, at no more than BAUD/10 bytes a second, dropping what its 2 KiB transmit
     /// buffer cannot hold, as a flight controller does.
     #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:14580", value_parser = parse_listen)]

@@ -98,7 +98,7 @@ const CASES: &[Case] = &[
         expect: Expect::Released { mode: "LOITER" },
     },
     // The companion computer on the flight controller's UART: ArduCopter's SERIAL2 at
-    // 921 600 baud through socat pty pairs and a relay pacing the line
+    // 921 600 baud through pseudo-terminals and a relay pacing the line
     // (`--mavlink serial:PTY:921600`).
     Case {
         name: "centralised over a 921 600 baud serial line",

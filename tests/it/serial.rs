@@ -1,7 +1,7 @@
 //! The drone daemon's serial path on one machine: the built-in autopilot's serial endpoint
-//! (`rendezvous_sitl::vehicle::serial`) on a socat pty pair, the daemon on another, a relay
-//! pacing the line between them (`rendezvous_sitl::real::serial`), in real time. These
-//! need socat (the Debian package; `.ci/run` installs it), and fail, naming it, without.
+//! (`rendezvous_sitl::vehicle::serial`) on one pseudo-terminal, the daemon on another, a
+//! relay pacing the line between their masters (`rendezvous_sitl::real::serial`), in real
+//! time.
 //!
 //! What they hold is the link budget flown (`core::mavlink::budget`, docs/deploy.md): at
 //! 115 200 baud the daemon asks for its full 50 Hz and lands; at 57 600 baud with signing it
@@ -149,19 +149,15 @@ fn at_19200_baud_the_daemon_refuses_naming_the_numbers() {
 fn the_built_in_autopilot_listens_on_a_serial_device() {
     let dir = std::env::temp_dir().join(format!("rendezvous-serial-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let pair = PtyPair::open(&dir, "line").expect("socat makes a pty pair");
+    let pair = PtyPair::open(&dir, "line").expect("a pseudo-terminal");
     let mut autopilot = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
         .args(["autopilot", "--timeout", "6", "--listen"])
-        .arg(format!("serial:{}:57600", pair.a.display()))
+        .arg(format!("serial:{}:57600", pair.path.display()))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut port = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .open(&pair.b)
-        .unwrap();
+    let mut port = pair.master().unwrap();
     let mut hb = Vec::new();
     mavlink::write_v2_msg(
         &mut hb,
@@ -174,15 +170,16 @@ fn the_built_in_autopilot_listens_on_a_serial_device() {
     )
     .unwrap();
     // Read for 4 s (a thread: a pty read blocks), saying hello once a second.
-    let mut reader = port.try_clone().unwrap();
+    let mut reader = pair.master().unwrap();
     let got = std::thread::spawn(move || {
         let mut bytes = Vec::new();
         let mut buf = [0u8; 1024];
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(4) {
             match reader.read(&mut buf) {
-                Ok(0) | Err(_) => break,
                 Ok(n) => bytes.extend_from_slice(&buf[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => panic!("reading the line: {e}"),
             }
         }
         (bytes, start.elapsed().as_secs_f64())

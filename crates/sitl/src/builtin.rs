@@ -231,14 +231,10 @@ impl BuiltinSerial {
         let dir = crate::real::flight::TempDir::new(None)?;
         let line = crate::real::serial::SerialLine::open(dir.path(), baud)?;
         let endpoint =
-            crate::vehicle::serial::start(&line.autopilot.a, baud, ap_addr, shutdown.clone())?
+            crate::vehicle::serial::start(&line.autopilot.path, baud, ap_addr, shutdown.clone())?
                 .stats;
-        let relay = crate::real::serial::relay(
-            &line.autopilot.b,
-            &line.drone.b,
-            Some(baud),
-            shutdown.clone(),
-        )?;
+        let relay =
+            crate::real::serial::relay(&line.autopilot, &line.drone, Some(baud), shutdown.clone())?;
         Ok(Self {
             line,
             endpoint,

@@ -345,7 +345,7 @@ impl Vehicles {
                     heading_deg: yaw_ned_enu(scenario.drone.heading_deg.to_radians()).to_degrees(),
                     params,
                     rundir: scratch.join("copter"),
-                    serial2: serial.as_ref().map(|l| (l.autopilot.a.clone(), l.baud)),
+                    serial2: serial.as_ref().map(|l| (l.autopilot.path.clone(), l.baud)),
                 };
                 let relay_socket = UdpSocket::bind("127.0.0.1:0").await?;
                 let copter = real::spawn(dir, &launch, relay_socket.local_addr()?.port())?;
@@ -376,8 +376,8 @@ impl Vehicles {
             // the serial line, and its stream is counted there.
             Some(line) => {
                 let serial_relay = super::serial::relay(
-                    &line.autopilot.b,
-                    &line.drone.b,
+                    &line.autopilot,
+                    &line.drone,
                     Some(line.baud),
                     shutdown.clone(),
                 )?;

@@ -1,43 +1,50 @@
-//! The autopilot link as a serial line (scenario `[link] mavlink = "serial"`): two pty pairs
-//! made by socat, with a relay of ours between them —
+//! The autopilot link as a serial line (scenario `[link] mavlink = "serial"`): two
+//! pseudo-terminals, with a relay of ours holding their master sides —
 //!
 //! ```text
-//! autopilot ── AP.pty ═socat═ AP-relay.pty ── relay ── DRONE-relay.pty ═socat═ DRONE.pty ── uav
+//! autopilot ── /dev/pts/M (slave) ═ master ── relay ── master ═ /dev/pts/N (slave) ── uav
 //! ```
 //!
-//! The autopilot opens one end as its UART (ArduPilot: `--serial2 uart:PATH:BAUD`), the drone
-//! daemon the other (`--mavlink serial:PATH:BAUD`). A pty carries bytes as fast as they come
-//! (socat does not throttle), so the relay is what makes it a line: with a baud rate it lets
-//! through no more than baud/10 bytes a second each way (8N1: ten bits a byte), queueing the
-//! rest as a UART's buffer would, and it records every SET_ATTITUDE_TARGET on its way to the
-//! autopilot, as the UDP relay does.
+//! The autopilot opens one slave as its UART (ArduPilot: `--serial2 uart:PATH:BAUD`; the
+//! built-in autopilot's `vehicle::serial` endpoint), the drone daemon the other (`--mavlink
+//! serial:PATH:BAUD`); each is also linked by name in the flight's scratch folder
+//! (`serial/autopilot.pty`, `serial/drone.pty`). A pty carries bytes as fast as they come, so
+//! the relay is what makes it a line: with a baud rate it lets through no more than baud/10
+//! bytes a second each way (8N1: ten bits a byte), queueing the rest as a UART's buffer
+//! would, and it records every SET_ATTITUDE_TARGET on its way to the autopilot, as the UDP
+//! relay does. The ptys are the kernel's (`posix_openpt`, through the serialport crate's
+//! `TTYPort::pair`): nothing to install.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use mavlink::Message;
 use mavlink::dialects::ardupilotmega::MavMessage;
+use serialport::{SerialPort, TTYPort};
 use tokio_util::sync::CancellationToken;
 
 use crate::vehicle::autopilot::StreamStats;
 use crate::vehicle::serial::Pace;
 
-/// A socat pty pair: two linked pseudo-terminals at `a` and `b`; socat is killed on drop.
+/// A pseudo-terminal: the slave at `path` (raw) for a program to open as its serial device,
+/// the master for the relay. The slave is held open too, so the master never reads a
+/// hang-up while the program opens, closes or reopens it.
 pub struct PtyPair {
-    child: std::process::Child,
-    pub a: PathBuf,
-    pub b: PathBuf,
+    master: TTYPort,
+    _slave: TTYPort,
+    /// The slave's device (`/dev/pts/N`).
+    pub path: PathBuf,
+    /// A link to it by name, removed on drop.
+    pub link: PathBuf,
 }
 
-/// Why a pty pair or the relay could not start.
+/// Why a pty or the relay could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum SerialError {
-    #[error("cannot start socat for a pty pair (the Debian package socat): {0}")]
-    Socat(#[source] std::io::Error),
-    #[error("socat made no pty at {0} within 5 s")]
-    NoPty(PathBuf),
+    #[error("cannot make a pseudo-terminal (posix_openpt): {0}")]
+    Pty(#[source] std::io::Error),
     #[error("cannot open the pty {path}: {source}")]
     Open {
         path: PathBuf,
@@ -47,37 +54,61 @@ pub enum SerialError {
 }
 
 impl PtyPair {
-    /// Makes the pair `DIR/NAME.pty` and `DIR/NAME-relay.pty` (raw, no echo).
+    /// A new pty, its slave linked as `DIR/NAME.pty`.
     pub fn open(dir: &Path, name: &str) -> Result<Self, SerialError> {
-        let a = dir.join(format!("{name}.pty"));
-        let b = dir.join(format!("{name}-relay.pty"));
-        for p in [&a, &b] {
-            let _ = std::fs::remove_file(p);
-        }
-        let end = |p: &Path| format!("pty,raw,echo=0,link={}", p.display());
-        let child = std::process::Command::new("socat")
-            .args([end(&a), end(&b)])
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .map_err(SerialError::Socat)?;
-        let pair = Self { child, a, b };
-        let started = Instant::now();
-        while !(pair.a.exists() && pair.b.exists()) {
-            if started.elapsed() > Duration::from_secs(5) {
-                return Err(SerialError::NoPty(pair.a.clone()));
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        Ok(pair)
+        let (master, slave) = TTYPort::pair().map_err(|e| SerialError::Pty(e.into()))?;
+        let path = PathBuf::from(
+            slave
+                .name()
+                .ok_or_else(|| SerialError::Pty(std::io::Error::other("the pty has no name")))?,
+        );
+        let link = dir.join(format!("{name}.pty"));
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(&path, &link).map_err(|source| SerialError::Open {
+            path: link.clone(),
+            source,
+        })?;
+        Ok(Self {
+            master,
+            _slave: slave,
+            path,
+            link,
+        })
+    }
+
+    /// The master side, for a relay or a test to read and write (a blocked read returns
+    /// `TimedOut` every 100 ms).
+    pub fn master(&self) -> Result<TTYPort, SerialError> {
+        self.master
+            .try_clone_native()
+            .map_err(|e| SerialError::Pty(e.into()))
     }
 }
 
 impl Drop for PtyPair {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        let _ = std::fs::remove_file(&self.link);
+    }
+}
+
+/// A reader that waits through its device's read timeouts until `stop`.
+struct Patient<R> {
+    inner: R,
+    stop: CancellationToken,
+}
+
+impl<R: Read> Read for Patient<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        loop {
+            match self.inner.read(buf) {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
+                    ) && !self.stop.is_cancelled() => {}
+                r => return r,
+            }
+        }
     }
 }
 
@@ -88,36 +119,22 @@ pub struct SerialStats {
     pub to_drone_bytes: u64,
 }
 
-/// Relays between the pty ends `autopilot` and `drone` until `shutdown`, at no more than
-/// `baud`/10 bytes a second each way when `baud` is given; the setpoint stream to the
-/// autopilot and the bytes each way when `shutdown` comes. Blocking threads (a pty is a file).
+/// Relays between the ptys `autopilot` and `drone` (their master sides) until `shutdown`, at
+/// no more than `baud`/10 bytes a second each way when `baud` is given; the setpoint stream to
+/// the autopilot and the bytes each way when `shutdown` comes. Blocking threads (a pty is a
+/// file); they end within 100 ms of the shutdown.
 pub fn relay(
-    autopilot: &Path,
-    drone: &Path,
+    autopilot: &PtyPair,
+    drone: &PtyPair,
     baud: Option<u32>,
     shutdown: CancellationToken,
 ) -> Result<tokio::task::JoinHandle<(StreamStats, SerialStats)>, SerialError> {
-    let open = |p: &Path| {
-        std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .open(p)
-            .map_err(|source| SerialError::Open {
-                path: p.to_path_buf(),
-                source,
-            })
+    let (ap, dr) = (autopilot.master()?, drone.master()?);
+    let patient = |inner| Patient {
+        inner,
+        stop: shutdown.clone(),
     };
-    let (ap, dr) = (open(autopilot)?, open(drone)?);
-    let (ap_read, dr_read) = (
-        ap.try_clone().map_err(|source| SerialError::Open {
-            path: autopilot.to_path_buf(),
-            source,
-        })?,
-        dr.try_clone().map_err(|source| SerialError::Open {
-            path: drone.to_path_buf(),
-            source,
-        })?,
-    );
+    let (ap_read, dr_read) = (patient(autopilot.master()?), patient(drone.master()?));
     let counts = Arc::new(Mutex::new(SerialStats::default()));
     // To the drone: bytes as they come, paced.
     let to_drone = {
@@ -141,8 +158,8 @@ pub fn relay(
         let (counts, stream, stop) = (counts.clone(), stream.clone(), shutdown.clone());
         std::thread::spawn(move || frames_paced(dr_read, ap, baud, &stop, &counts, &stream));
     }
-    // The threads end with their pty (or at the next byte after `shutdown`); what they
-    // counted is read at `shutdown` without waiting for them.
+    // The threads end within a read timeout of `shutdown`; what they counted is read at
+    // `shutdown` without waiting for them.
     Ok(tokio::spawn(async move {
         shutdown.cancelled().await;
         let _ = to_drone;
@@ -157,8 +174,8 @@ pub fn relay(
 }
 
 fn copy_paced(
-    mut from: std::fs::File,
-    mut to: std::fs::File,
+    mut from: impl Read,
+    mut to: impl Write,
     baud: Option<u32>,
     stop: &CancellationToken,
     mut count: impl FnMut(usize),
@@ -180,8 +197,8 @@ fn copy_paced(
 }
 
 fn frames_paced(
-    from: std::fs::File,
-    mut to: std::fs::File,
+    from: impl Read,
+    mut to: impl Write,
     baud: Option<u32>,
     stop: &CancellationToken,
     counts: &Mutex<SerialStats>,
@@ -218,9 +235,10 @@ fn frames_paced(
     }
 }
 
-/// A serial line between an autopilot's UART and the drone daemon: a pty pair on each side
-/// of the relay — the autopilot opens `autopilot.a` (the real ArduCopter's SERIAL2, or the
-/// built-in autopilot's endpoint), the daemon `drone.a`, and [`relay`] joins the `b` ends.
+/// A serial line between an autopilot's UART and the drone daemon: a pty on each side of the
+/// relay — the autopilot opens `autopilot.path` (the real ArduCopter's SERIAL2, or the
+/// built-in autopilot's endpoint), the daemon `drone.path`, and [`relay`] joins their
+/// masters.
 pub struct SerialLine {
     pub autopilot: PtyPair,
     pub drone: PtyPair,
@@ -244,6 +262,6 @@ impl SerialLine {
 
     /// The daemon's connection string for its end.
     pub fn daemon_mavlink(&self) -> String {
-        format!("serial:{}:{}", self.drone.a.display(), self.baud)
+        format!("serial:{}:{}", self.drone.path.display(), self.baud)
     }
 }

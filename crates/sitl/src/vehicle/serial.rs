@@ -2,7 +2,7 @@
 //! controller's TELEM port as a UART (`rendezvous autopilot --listen serial:PATH:BAUD`, and
 //! the built-in SITL's `[link] mavlink = "serial"`).
 //!
-//! The endpoint opens a serial device (a pty of a socat pair in the tests; a USB adapter
+//! The endpoint opens a serial device (a pseudo-terminal in the tests; a USB adapter
 //! looped to the companion's UART on a bench) and is the autopilot's one client: whole
 //! MAVLink frames cross between the line's bytes and the autopilot's datagrams, as in
 //! [`super::tcp`]. A pty carries bytes as fast as they come, so the endpoint is also what
