@@ -417,6 +417,33 @@ fn the_handshake_adds_no_round_trip_before_the_first_plan() {
     assert_eq!(plans_received(&p.drone), vec![8.0]);
 }
 
+/// What the link carried, counted each way: every byte one side queued arrives at the other
+/// on a clean network, and the largest datagram is a plan's.
+#[test]
+fn the_link_counts_its_bytes_and_its_largest_datagram_each_way() {
+    let config = Config::default();
+    let mut p = Pair::new(&config, 3);
+    p.net.delay_us = (5_000, 5_000);
+    assert!(p.run_until(1_000_000, Pair::ready));
+    for i in 0..20 {
+        let t = p.local_us(To::Drone) as f64 * 1e-6;
+        p.drone.link.send(&plan_at(t, f64::from(i)));
+        p.run_for(50_000);
+    }
+    p.run_for(100_000);
+    let (d, b) = (&p.drone.link.stats, &p.boat.link.stats);
+    assert_eq!(d.bytes_sent, b.bytes_received, "drone to boat");
+    assert_eq!(b.bytes_sent, d.bytes_received, "boat to drone");
+    assert_eq!(d.largest_sent_bytes, b.largest_received_bytes);
+    assert_eq!(b.rejected() + d.rejected(), 0);
+    // Both sides said hello and pinged alike; only the drone sent plans (twenty of five
+    // states): its largest datagram is a plan, larger than anything of the boat's, and the
+    // plans are the difference between what the two sent.
+    assert!(d.largest_sent_bytes > b.largest_sent_bytes, "{d:?} {b:?}");
+    assert!(d.bytes_sent >= b.bytes_sent + 20 * 100, "{d:?} {b:?}");
+    assert_eq!(d.sent, b.received);
+}
+
 /// A companion computer without a real-time clock (a Raspberry Pi after a power cut)
 /// reboots with its clock an hour earlier than before. Its new link must be taken — as a
 /// new session, the restart counted — not refused as a replay for good.

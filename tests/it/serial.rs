@@ -72,14 +72,18 @@ fn assert_landed_over_the_line(s: &SitlSummary, baud: u32) {
     assert!(carried.to_drone_bytes >= bytes.bytes_in);
 }
 
+/// The daemon's budget of the line, as `uav --json` reports it.
+fn budget(s: &SitlSummary) -> rendezvous_core::mavlink::budget::LinkBudget {
+    s.drone
+        .link_budget
+        .clone()
+        .expect("a budget on a serial line")
+}
+
 #[test]
 fn at_115200_baud_the_daemon_asks_its_full_rate_and_lands() {
     let s = fly(115_200, false);
-    let b = s
-        .drone
-        .link_budget
-        .clone()
-        .expect("a budget on a serial line");
+    let b = budget(&s);
     assert_eq!(
         (b.baud, b.telemetry_rate_hz, b.lowered),
         (115_200, 50.0, false)
@@ -99,11 +103,7 @@ fn at_115200_baud_the_daemon_asks_its_full_rate_and_lands() {
 #[test]
 fn at_57600_baud_signed_the_daemon_lowers_its_telemetry_says_so_and_lands() {
     let s = fly(57_600, true);
-    let b = s
-        .drone
-        .link_budget
-        .clone()
-        .expect("a budget on a serial line");
+    let b = budget(&s);
     assert_eq!(
         (b.baud, b.telemetry_rate_hz, b.lowered),
         (57_600, 41.0, true)

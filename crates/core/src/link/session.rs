@@ -33,11 +33,22 @@ use crate::link::wire::{
 };
 use crate::plan::{PlanarState, TimedPlan};
 
-/// Counters of what the link dropped, by reason, and of its sessions.
+/// Counters of what the link carried and dropped, by reason, and of its sessions.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct LinkStats {
+    /// Datagrams accepted.
     pub received: u64,
+    /// Datagrams queued for the socket.
     pub sent: u64,
+    /// Bytes of every datagram queued for the socket (UDP payload: what a radio carries,
+    /// less its own framing).
+    pub bytes_sent: u64,
+    /// Bytes of every datagram that arrived, accepted or refused.
+    pub bytes_received: u64,
+    /// The largest datagram queued and the largest that arrived [bytes]: over a path's MTU
+    /// (1 500 on Ethernet and Wi-Fi, 1 280 at least on IPv6) IP fragments it.
+    pub largest_sent_bytes: u64,
+    pub largest_received_bytes: u64,
     pub rejected_oversized: u64,
     pub rejected_malformed: u64,
     pub rejected_version: u64,
@@ -248,7 +259,10 @@ impl PeerSession {
     fn queue(&mut self, encoded: Result<Vec<u8>, WireError>) {
         match encoded {
             Ok(bytes) => {
+                let n = bytes.len() as u64;
                 self.stats.sent += 1;
+                self.stats.bytes_sent += n;
+                self.stats.largest_sent_bytes = self.stats.largest_sent_bytes.max(n);
                 self.outbox.push_back(bytes);
             }
             Err(e) => warn!(error = %e, "cannot encode a datagram; not sent"),
@@ -449,6 +463,9 @@ impl PeerSession {
     /// Takes one received datagram at local time `now_us`. Rejections are counted, logged at
     /// debug level by the caller if wanted, and never stop the session.
     pub fn handle_datagram(&mut self, now_us: i64, bytes: &[u8]) -> Result<Incoming, WireError> {
+        let n = bytes.len() as u64;
+        self.stats.bytes_received += n;
+        self.stats.largest_received_bytes = self.stats.largest_received_bytes.max(n);
         let result = self.open(now_us, bytes);
         if let Err(e) = &result {
             self.count(e);
