@@ -77,22 +77,16 @@ enum Listen {
 
 /// `HOST:PORT` (or `udp:HOST:PORT`), or `serial:PATH:BAUD`.
 fn parse_listen(s: &str) -> Result<Listen, String> {
-    if let Some(rest) = s.strip_prefix("serial:") {
-        let (path, baud) = rest
-            .rsplit_once(':')
-            .ok_or_else(|| format!("{s}: expected serial:PATH:BAUD"))?;
-        let baud: u32 = baud
-            .parse()
-            .map_err(|_| format!("{s}: the baud rate {baud:?} is not a number"))?;
-        if path.is_empty() || baud == 0 {
-            return Err(format!(
-                "{s}: expected serial:PATH:BAUD with a path and a baud rate above 0"
-            ));
-        }
-        return Ok(Listen::Serial {
-            path: PathBuf::from(path),
-            baud,
-        });
+    if s.starts_with("serial:") {
+        return match rendezvous_core::mavlink::budget::serial_device(s) {
+            Some((path, baud)) if !path.is_empty() && baud > 0 => Ok(Listen::Serial {
+                path: PathBuf::from(path),
+                baud,
+            }),
+            _ => Err(format!(
+                "{s}: expected serial:PATH:BAUD, a device path and a baud rate (a number above 0)"
+            )),
+        };
     }
     let addr = s.strip_prefix("udp:").unwrap_or(s);
     addr.parse().map(Listen::Udp).map_err(|e| {

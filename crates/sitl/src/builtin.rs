@@ -211,8 +211,8 @@ async fn drone_mavlink(
     })
 }
 
-/// The built-in autopilot on a serial line: its endpoint on one pty pair, the daemon on the
-/// other, the relay between them pacing the line (`real::serial`, as for the real
+/// The built-in autopilot on a serial line: its endpoint on one pty, the daemon on the
+/// other, the relay between their masters pacing the line (`real::serial`, as for the real
 /// ArduCopter's SERIAL2).
 struct BuiltinSerial {
     line: crate::real::serial::SerialLine,

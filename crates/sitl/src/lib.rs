@@ -74,7 +74,7 @@ pub enum SitlError {
     /// The real PX4 SITL could not be started.
     #[error(transparent)]
     Px4(#[from] Px4Error),
-    /// The serial line's pty pairs or relay could not start.
+    /// The serial line's ptys or relay could not start.
     #[error(transparent)]
     Serial(#[from] crate::real::serial::SerialError),
     /// The scenario asks for what this flight cannot do.
@@ -88,7 +88,7 @@ pub enum SitlError {
     FloodNeedsWallClock,
     /// A serial line was asked for on the simulated clock.
     #[error(
-        "[link] mavlink = \"serial\" runs a line in real time (pty pairs and a paced relay): it needs --clock wall"
+        "[link] mavlink = \"serial\" runs a line in real time (ptys and a paced relay): it needs --clock wall"
     )]
     SerialNeedsWallClock,
     /// The scenario flies another profile than the real autopilot chosen.

@@ -59,7 +59,7 @@ pub struct LinkImpairment {
     /// 1e9 is a permanent loss.
     pub outages_s: Vec<[f64; 2]>,
     /// Not the boat link's: how the drone daemon reaches its autopilot. `udp` (the default)
-    /// or `serial`: a line at `mavlink_baud` through pty pairs and a relay that paces it
+    /// or `serial`: a line at `mavlink_baud` through ptys and a relay that paces it
     /// (`real::serial`; the real ArduCopter on its SERIAL2).
     pub mavlink: MavlinkTransport,
     /// With `mavlink = "serial"`: the line's baud rate [default 921600].

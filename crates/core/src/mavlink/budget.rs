@@ -199,10 +199,16 @@ impl UartTx {
     }
 }
 
+/// The device and baud rate of a `serial:PATH:BAUD` connection string; `None` for any
+/// other link (or a rate that is not a number).
+pub fn serial_device(address: &str) -> Option<(&str, u32)> {
+    let (path, baud) = address.strip_prefix("serial:")?.rsplit_once(':')?;
+    Some((path, baud.parse().ok()?))
+}
+
 /// The baud rate of a `serial:PATH:BAUD` connection string; `None` for any other link.
 pub fn serial_baud(address: &str) -> Option<u32> {
-    let rest = address.strip_prefix("serial:")?;
-    rest.rsplit_once(':')?.1.parse().ok()
+    serial_device(address).map(|(_, baud)| baud)
 }
 
 #[cfg(test)]
@@ -287,5 +293,9 @@ mod tests {
         assert_eq!(serial_baud("serial:/tmp/x/drone.pty:57600"), Some(57_600));
         assert_eq!(serial_baud("udpin:0.0.0.0:14540"), None);
         assert_eq!(serial_baud("serial:/dev/ttyACM0"), None);
+        assert_eq!(
+            serial_device("serial:/dev/ttyAMA0:921600"),
+            Some(("/dev/ttyAMA0", 921_600))
+        );
     }
 }

@@ -295,7 +295,7 @@ struct Vehicles {
     stream: tokio::task::JoinHandle<std::io::Result<StreamStats>>,
     /// The drone daemon's connection to its autopilot: the UDP relay, or the serial line.
     daemon_mavlink: String,
-    /// The serial line's pty pairs (kept open while the vehicles run).
+    /// The serial line's ptys (kept open while the vehicles run).
     #[allow(dead_code)]
     serial: Option<SerialLine>,
     copter_truth: TruthLink,

@@ -26,7 +26,7 @@ use serialport::{SerialPort, TTYPort};
 use tokio_util::sync::CancellationToken;
 
 use crate::vehicle::autopilot::StreamStats;
-use crate::vehicle::serial::Pace;
+use crate::vehicle::serial::{Pace, is_timeout};
 
 /// A pseudo-terminal: the slave at `path` (raw) for a program to open as its serial device,
 /// the master for the relay. The slave is held open too, so the master never reads a
@@ -43,10 +43,10 @@ pub struct PtyPair {
 /// Why a pty or the relay could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum SerialError {
-    #[error("cannot make a pseudo-terminal (posix_openpt): {0}")]
+    #[error("cannot make a pseudo-terminal (posix_openpt)")]
     Pty(#[source] std::io::Error),
-    #[error("cannot open the pty {path}: {source}")]
-    Open {
+    #[error("cannot write {path}, where the ptys are linked by name")]
+    Folder {
         path: PathBuf,
         #[source]
         source: std::io::Error,
@@ -64,7 +64,7 @@ impl PtyPair {
         );
         let link = dir.join(format!("{name}.pty"));
         let _ = std::fs::remove_file(&link);
-        std::os::unix::fs::symlink(&path, &link).map_err(|source| SerialError::Open {
+        std::os::unix::fs::symlink(&path, &link).map_err(|source| SerialError::Folder {
             path: link.clone(),
             source,
         })?;
@@ -101,11 +101,7 @@ impl<R: Read> Read for Patient<R> {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
         loop {
             match self.inner.read(buf) {
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
-                    ) && !self.stop.is_cancelled() => {}
+                Err(e) if is_timeout(&e) && !self.stop.is_cancelled() => {}
                 r => return r,
             }
         }
@@ -246,10 +242,10 @@ pub struct SerialLine {
 }
 
 impl SerialLine {
-    /// The two pairs in `scratch/serial/`.
+    /// The two ptys, linked by name in `scratch/serial/`.
     pub fn open(scratch: &Path, baud: u32) -> Result<Self, SerialError> {
         let dir = scratch.join("serial");
-        std::fs::create_dir_all(&dir).map_err(|source| SerialError::Open {
+        std::fs::create_dir_all(&dir).map_err(|source| SerialError::Folder {
             path: dir.clone(),
             source,
         })?;

@@ -36,7 +36,7 @@ const POLL: Duration = Duration::from_millis(50);
 /// Why the endpoint could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum EndpointError {
-    #[error("cannot open the serial device {path} at {baud} baud: {source}")]
+    #[error("cannot open the serial device {path} at {baud} baud")]
     Open {
         path: PathBuf,
         baud: u32,
@@ -231,7 +231,8 @@ fn to_daemon(
     }
 }
 
-fn is_timeout(e: &std::io::Error) -> bool {
+/// A blocked read or receive that timed out (the poll for the shutdown), not a failure.
+pub(crate) fn is_timeout(e: &std::io::Error) -> bool {
     matches!(
         e.kind(),
         std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
