@@ -78,6 +78,10 @@ pub struct SimulateArgs {
     /// Apply the solvers' wall-time limits (off by default: the simulated clock does not wait).
     #[arg(long)]
     solver_time_limit: bool,
+    /// Hand the controllers' messages over exactly instead of through the wire's coding
+    /// (quantised tracks, docs/wire.md): for comparison.
+    #[arg(long)]
+    ideal_link: bool,
     /// Write one CSV row per step: both vehicles' states and inputs, d, b, plan age, solve times.
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
@@ -112,6 +116,7 @@ pub fn simulate(args: SimulateArgs) -> Result<ExitCode> {
 
     let mut options = SimOptions::from_config(&config);
     options.solver_time_limit = args.solver_time_limit;
+    options.wire = !args.ideal_link;
     if let Some((from, to)) = args.dropout {
         if from >= to {
             anyhow::bail!("--dropout {from},{to}: FROM must be less than TO");

@@ -438,9 +438,10 @@ fn the_link_counts_its_bytes_and_its_largest_datagram_each_way() {
     assert_eq!(b.rejected() + d.rejected(), 0);
     // Both sides said hello and pinged alike; only the drone sent plans (twenty of five
     // states): its largest datagram is a plan, larger than anything of the boat's, and the
-    // plans are the difference between what the two sent.
+    // plans are the difference between what the two sent (each over 50 bytes: header, tag,
+    // times, revisions and a track).
     assert!(d.largest_sent_bytes > b.largest_sent_bytes, "{d:?} {b:?}");
-    assert!(d.bytes_sent >= b.bytes_sent + 20 * 100, "{d:?} {b:?}");
+    assert!(d.bytes_sent >= b.bytes_sent + 20 * 50, "{d:?} {b:?}");
     assert_eq!(d.sent, b.received);
 }
 

@@ -14,6 +14,7 @@ mod model;
 mod properties;
 mod px4;
 mod qp;
+mod radio;
 mod real_sitl;
 mod review;
 mod riccati;

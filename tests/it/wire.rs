@@ -5,6 +5,7 @@
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_core::control::PeerMessage;
 use rendezvous_core::link::session::{Incoming, PeerSession};
+use rendezvous_core::link::track::{Frames, Reference, Track, TrackError, TrackId};
 use rendezvous_core::link::wire::{self, Body, Key, MAX_DATAGRAM, Role, WireError};
 use rendezvous_core::plan::{PlanarState, TimedPlan};
 
@@ -156,22 +157,73 @@ fn truncated_oversized_garbage_and_wrong_version_are_rejected() {
 }
 
 #[test]
-fn non_finite_payloads_are_rejected_even_when_signed() {
+fn a_non_finite_plan_is_not_sent_and_a_malformed_track_is_refused() {
     let (mut drone, mut boat) = pair(&Config::default());
-    let body = Body::Plan {
+    drone.send(&PeerMessage::Plan(TimedPlan::new(
+        1.0,
+        vec![PlanarState::new(f64::NAN, 0.0, 0.0, 0.0)],
+    )));
+    assert_eq!(
+        drone.drain().count(),
+        0,
+        "nothing to quantise, nothing sent"
+    );
+    let rows = [
+        [0.001, 0.0, 0.0, 0.0],
+        [0.002, 0.0, 0.0, 0.0],
+        [0.004, 0.0, 0.0, 0.0],
+    ];
+    let frames = Frames::quantise(rows.iter().map(|r| r.as_slice()), &[1000; 4]).unwrap();
+    let mut body = Body::Plan {
         t0_us: 0,
         sent_us: 0,
         committed_until_us: 0,
         revision: 1,
         answers: 0,
-        states: vec![wire::WireState([f32::NAN, 0.0, 0.0, 0.0])],
+        have: None,
+        states: Track::encode(&frames, 3, 1, None).unwrap().0,
     };
+    drone.push_body(&body);
+    let d = drone.drain().next().unwrap();
+    match boat.handle_datagram(0, &d) {
+        Ok(Incoming::Control(PeerMessage::Plan(p))) => {
+            let px: Vec<f64> = p.states.iter().map(|s| s.px).collect();
+            assert_eq!(px, [0.001, 0.002, 0.004]);
+        }
+        other => panic!("expected a plan, got {other:?}"),
+    }
+    // One knot more than the code holds: refused by name, counted as malformed.
+    if let Body::Plan { states, .. } = &mut body {
+        states.len = 4;
+        states.dense = 4;
+    }
     drone.push_body(&body);
     let d = drone.drain().next().unwrap();
     assert_eq!(
         boat.handle_datagram(0, &d),
-        Err(WireError::NonFinite("plan"))
+        Err(WireError::Track(TrackError::Truncated))
     );
+    // Coded against a plan the boat never had: refused and counted apart.
+    if let Body::Plan { states, .. } = &mut body {
+        states.code = vec![0b0100_0000]; // a run of two zero knots
+        states.len = 2;
+        states.dense = 2;
+        states.reference = Some(Reference {
+            id: TrackId {
+                revision: 9,
+                t0_us: 7,
+            },
+            shift: 1,
+        });
+    }
+    drone.push_body(&body);
+    let d = drone.drain().next().unwrap();
+    assert!(matches!(
+        boat.handle_datagram(0, &d),
+        Err(WireError::Reference(TrackId { revision: 9, .. }))
+    ));
+    assert_eq!(boat.stats.rejected_reference, 1);
+    assert_eq!(boat.stats.rejected_malformed, 1);
 }
 
 #[test]
@@ -360,4 +412,122 @@ fn peer_times_far_in_the_future_or_past_are_refused() {
         Ok(Incoming::Control(PeerMessage::Plan(_)))
     ));
     assert_eq!(boat.stats.rejected_time, 2);
+}
+
+/// Plans coded against acknowledged references cross a link that loses a fifth of its
+/// datagrams and delays the rest by four steps, a new revision every 12 steps (the token
+/// exchange's: no sooner than a round trip), clock probes every 10: every plan that
+/// arrives is the one sent,
+/// to half a quantum (0.5 mm, 0.5 mm/s) plus the interpolation tolerance of a decimated tail
+/// (2 quanta), most revisions arrive, and a plan sent again costs a fraction of its first
+/// copy.
+#[test]
+fn plans_survive_loss_and_delay_exact_to_their_quanta() {
+    use rand::Rng;
+    use std::collections::{HashMap, VecDeque};
+    let (mut drone, mut boat) = pair(&Config::default());
+    let mut net = rng(7);
+    let (mut to_boat, mut to_drone): (VecDeque<(usize, Vec<u8>)>, VecDeque<(usize, Vec<u8>)>) =
+        Default::default();
+    // By revision: the boat sees the times through its clock offset, to a microsecond.
+    let mut sent: HashMap<u32, Vec<PlanarState>> = HashMap::new();
+    let mut got: HashMap<u32, usize> = HashMap::new();
+    let (mut first_bytes, mut repeat_bytes, mut repeats) = (0usize, 0usize, 0usize);
+    let plan = |k: usize, rev: u32, t0: f64| {
+        let states: Vec<PlanarState> = (0..120)
+            .map(|i| {
+                let t = t0 + i as f64 * 0.05;
+                let wobble = 0.01 * f64::from(rev).sin();
+                PlanarState::new(30.0 * (t / 8.0).tanh() + wobble, -0.2 * t, 0.3, -0.2)
+            })
+            .collect();
+        let _ = k;
+        TimedPlan {
+            revision: rev,
+            answers: 0,
+            sent_s: t0,
+            committed_until_s: t0,
+            ..TimedPlan::new(t0, states)
+        }
+    };
+    let mut current = plan(0, 1, 1.0);
+    for k in 0..600usize {
+        let now = 1.0 + k as f64 * 0.05;
+        let now_us = (now * 1e6) as i64;
+        if k % 12 == 0 {
+            current = plan(k, 1 + (k / 12) as u32, now);
+        }
+        if k % 10 == 0 {
+            drone.handle_timer(now_us);
+            boat.handle_timer(now_us);
+        }
+        let mut copy = current.clone();
+        copy.sent_s = now;
+        let id = copy.revision;
+        let repeat = sent.contains_key(&id);
+        sent.insert(id, copy.states.clone());
+        drone.send(&PeerMessage::Plan(copy));
+        // The boat answers every step: its acknowledgements ride on its own plans.
+        boat.send(&PeerMessage::Plan(TimedPlan::new(
+            now,
+            vec![PlanarState::new(30.0, 15.0, 0.0, 0.0)],
+        )));
+        for d in drone.drain() {
+            if repeat {
+                repeat_bytes += d.len();
+                repeats += 1;
+            } else {
+                first_bytes = first_bytes.max(d.len());
+            }
+            if net.random::<f64>() >= 0.2 {
+                to_boat.push_back((k + 4, d));
+            }
+        }
+        for d in boat.drain() {
+            if net.random::<f64>() >= 0.2 {
+                to_drone.push_back((k + 4, d));
+            }
+        }
+        while to_boat.front().is_some_and(|(due, _)| *due <= k) {
+            let (_, d) = to_boat.pop_front().unwrap();
+            if let Ok(Incoming::Control(PeerMessage::Plan(p))) = boat.handle_datagram(now_us, &d) {
+                let id = p.revision;
+                // (The harness answers probes a step late: the offset is 25 ms off.)
+                assert!(
+                    (p.t0_s - 1.0 - (id - 1) as f64 * 0.6).abs() < 0.06,
+                    "t0 {}",
+                    p.t0_s
+                );
+                let want = &sent[&id];
+                assert_eq!(p.states.len(), want.len());
+                for (a, b) in p.states.iter().zip(want) {
+                    for (x, y) in [(a.px, b.px), (a.py, b.py), (a.vx, b.vx), (a.vy, b.vy)] {
+                        assert!((x - y).abs() <= 2.5e-3 + 1e-9, "{x} against {y}");
+                    }
+                }
+                *got.entry(id).or_default() += 1;
+            }
+        }
+        while to_drone.front().is_some_and(|(due, _)| *due <= k) {
+            let (_, d) = to_drone.pop_front().unwrap();
+            let _ = drone.handle_datagram(now_us, &d);
+        }
+    }
+    let revisions = sent.len();
+    eprintln!(
+        "{} of {revisions} revisions arrived; first copies up to {first_bytes} B, repeats {} B \
+         on average; boat {:?}",
+        got.len(),
+        repeat_bytes / repeats.max(1),
+        boat.stats
+    );
+    // A revision is lost only with its whole first copy and the whole one sent again
+    // after a round trip and two steps unanswered.
+    assert!(
+        got.len() * 10 >= revisions * 9,
+        "{} of {revisions}",
+        got.len()
+    );
+    assert!(repeat_bytes / repeats.max(1) * 3 < first_bytes * 2);
+    assert_eq!(boat.stats.rejected_malformed, 0);
 }

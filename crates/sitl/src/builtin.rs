@@ -156,7 +156,7 @@ pub async fn run(
         Some(task) => Some(task.await??),
         None => None,
     };
-    link.relay.await?;
+    let link_traffic = link.relay.await?;
     let serial_line = match serial_line {
         Some(line) => Some(line.finish().await?),
         None => None,
@@ -169,6 +169,7 @@ pub async fn run(
         boat_autopilot,
         flood_datagrams_sent,
         serial_line,
+        link_traffic,
     };
     let summary = ended.summary(&config, &scenario, &options, &truth, flight_dir);
     summary.write_to_flight_dir()?;
@@ -400,6 +401,7 @@ struct Ended {
     boat_autopilot: Option<RoverStats>,
     flood_datagrams_sent: u64,
     serial_line: Option<SerialLineStats>,
+    link_traffic: crate::link::LinkTraffic,
 }
 
 impl Ended {
@@ -419,6 +421,7 @@ impl Ended {
             boat_autopilot,
             flood_datagrams_sent,
             serial_line,
+            link_traffic,
         } = self;
         let (rate, gap) = stats.rate_and_gap();
         let touchdown = truth.score.touchdown();
@@ -460,6 +463,7 @@ impl Ended {
             boat_autopilot,
             flight_dir,
             serial_line,
+            link_traffic,
             real_autopilot: None,
             drone,
             boat,

@@ -57,6 +57,10 @@ pub struct SimOptions {
     /// (0: as sent): how the heave-aware design stands a wrong ω (`bench heave
     /// --omega-error`).
     pub deck_omega_error: f64,
+    /// The controllers' messages cross the link as the wire codes them (`link::session`:
+    /// quantised, decimated tracks against acknowledged references, clock probes every
+    /// 0.5 s), as between the daemons; false: handed over exactly (`simulate --ideal-link`).
+    pub wire: bool,
 }
 
 impl SimOptions {
@@ -76,6 +80,7 @@ impl SimOptions {
             heave: s.heave(),
             heave_estimate: s.heave_estimate,
             deck_omega_error: 0.0,
+            wire: true,
         }
     }
 }
@@ -265,10 +270,17 @@ pub const CONTACT_TIMEOUT_S: f64 = 3.0;
 /// How long [s] the boat's heave estimator has watched the deck when a simulation starts.
 pub const HEAVE_WARM_UP_S: f64 = 30.0;
 
+/// What crosses the simulated link: a controller's message handed over as it is, or a
+/// datagram of the wire.
+enum Payload {
+    Message(PeerMessage),
+    Datagram(Vec<u8>),
+}
+
 /// A datagram in flight.
 struct InFlight {
     due: usize,
-    msg: PeerMessage,
+    msg: Payload,
 }
 
 /// One direction of the simulated link: fixed delay, random loss.
@@ -293,7 +305,7 @@ impl Link {
         }
     }
 
-    fn send(&mut self, k: usize, msg: PeerMessage, rng: &mut ChaCha8Rng) {
+    fn send(&mut self, k: usize, msg: Payload, rng: &mut ChaCha8Rng) {
         self.sent += 1;
         let out = self.dropout.is_some_and(|(a, b)| (a..b).contains(&k));
         if out || (self.loss > 0.0 && rng.random::<f64>() < self.loss) {
@@ -307,9 +319,43 @@ impl Link {
     }
 
     /// Messages due at or before step k, in sending order (the delay is constant).
-    fn deliver(&mut self, k: usize) -> impl Iterator<Item = PeerMessage> + '_ {
+    fn deliver(&mut self, k: usize) -> Vec<Payload> {
         let n = self.queue.iter().take_while(|m| m.due <= k).count();
-        self.queue.drain(..n).map(|m| m.msg)
+        self.queue.drain(..n).map(|m| m.msg).collect()
+    }
+}
+
+/// Both ends of the wire (`SimOptions::wire`): the drone's session and the boat's, their
+/// handshake and first clock probe made at the start over an instant link.
+struct Wire {
+    drone: rendezvous_core::link::PeerSession,
+    boat: rendezvous_core::link::PeerSession,
+}
+
+/// How often [steps at 20 Hz] the ends probe the clock, as the daemons' timers do (0.5 s).
+const PROBE_EVERY_S: f64 = 0.5;
+
+impl Wire {
+    fn new(config: &Config, seed: u64) -> Option<Self> {
+        use rand::SeedableRng;
+        use rendezvous_core::link::{Key, PeerSession, Role};
+        let key = Key::new(b"the local simulation's link key.").ok()?;
+        let rng = |n: u64| rand::rngs::StdRng::seed_from_u64(seed ^ n);
+        let mut w = Self {
+            drone: PeerSession::new(key.clone(), Role::Drone, config, rng(0xd)),
+            boat: PeerSession::new(key, Role::Boat, config, rng(0xb)),
+        };
+        w.drone.handle_timer(0);
+        w.boat.handle_timer(0);
+        for _ in 0..4 {
+            for d in w.drone.drain().collect::<Vec<_>>() {
+                let _ = w.boat.handle_datagram(0, &d);
+            }
+            for d in w.boat.drain().collect::<Vec<_>>() {
+                let _ = w.drone.handle_datagram(0, &d);
+            }
+        }
+        (w.drone.ready() && w.boat.ready()).then_some(w)
     }
 }
 
@@ -338,6 +384,9 @@ pub enum SimError {
     /// A worker thread running an outer solve panicked.
     #[error("an outer solve's worker thread panicked")]
     Worker,
+    /// The two ends of the simulated wire did not complete their handshake.
+    #[error("the simulated link's handshake did not complete")]
+    Handshake,
 }
 
 /// A standard normal draw.
@@ -408,6 +457,7 @@ struct Flight<'a> {
     fallback_steps: u64,
     peer_lost_steps: u64,
     steps: usize,
+    wire: Option<Wire>,
 }
 
 impl<'a> Flight<'a> {
@@ -459,6 +509,10 @@ impl<'a> Flight<'a> {
             fallback_steps: 0,
             peer_lost_steps: 0,
             steps: 0,
+            wire: match options.wire {
+                true => Some(Wire::new(config, options.seed).ok_or(SimError::Handshake)?),
+                false => None,
+            },
         };
         if options.heave.is_some() && options.heave_estimate {
             let warm = (HEAVE_WARM_UP_S / flight.ts).round() as usize;
@@ -504,14 +558,91 @@ impl<'a> Flight<'a> {
             self.outer_max = Some(self.outer_max.unwrap_or(0.0).max(ms(done.1)));
             self.usv.handle_job_result(done.0);
         }
+        let probe = (PROBE_EVERY_S / self.ts).round().max(1.0) as usize;
+        if k > 0 && k.is_multiple_of(probe) {
+            for boat in [true, false] {
+                if let Some(w) = &mut self.wire {
+                    let end = if boat { &mut w.boat } else { &mut w.drone };
+                    end.handle_timer(us(now));
+                }
+                self.flush(boat, k);
+            }
+        }
         let (boat_step, usv_ms) = self.boat_step(k, now);
         let (drone_step, uav_ms) = self.drone_step(k, now);
         Ok(self.row(k, now, &drone_step, &boat_step, (uav_ms, usv_ms)))
     }
 
+    /// Sends the boat's (`from_boat`; else the drone's) message `msg` at step `k`: through
+    /// its end of the wire when there is one.
+    fn transmit(&mut self, from_boat: bool, k: usize, msg: PeerMessage) {
+        match &mut self.wire {
+            Some(w) => {
+                let end = if from_boat { &mut w.boat } else { &mut w.drone };
+                end.send(&msg);
+                self.flush(from_boat, k);
+            }
+            None => {
+                let link = if from_boat {
+                    &mut self.to_uav
+                } else {
+                    &mut self.to_usv
+                };
+                link.send(k, Payload::Message(msg), &mut self.rng);
+            }
+        }
+    }
+
+    /// Puts the datagrams queued at the boat's (else the drone's) end of the wire on its link.
+    fn flush(&mut self, from_boat: bool, k: usize) {
+        let Self {
+            wire,
+            to_uav,
+            to_usv,
+            rng,
+            ..
+        } = self;
+        let Some(w) = wire else { return };
+        let (end, link) = if from_boat {
+            (&mut w.boat, to_uav)
+        } else {
+            (&mut w.drone, to_usv)
+        };
+        while let Some(d) = end.poll_transmit() {
+            link.send(k, Payload::Datagram(d), rng);
+        }
+    }
+
+    /// The controller messages that reach the boat (`at_boat`; else the drone) at step `k`:
+    /// datagrams pass its end of the wire, whose answers (clock probes) go back at once.
+    fn receive(&mut self, at_boat: bool, k: usize, now: f64) -> Vec<PeerMessage> {
+        let link = if at_boat {
+            &mut self.to_usv
+        } else {
+            &mut self.to_uav
+        };
+        let mut out = Vec::new();
+        for payload in link.deliver(k) {
+            match (payload, &mut self.wire) {
+                (Payload::Message(m), _) => out.push(m),
+                (Payload::Datagram(d), Some(w)) => {
+                    let end = if at_boat { &mut w.boat } else { &mut w.drone };
+                    if let Ok(rendezvous_core::link::Incoming::Control(m)) =
+                        end.handle_datagram(us(now), &d)
+                    {
+                        out.push(m);
+                    }
+                }
+                (Payload::Datagram(_), None) => {}
+            }
+        }
+        self.flush(at_boat, k);
+        out
+    }
+
     /// The boat's step at `now`: its messages due, its deck, its step and what it sends.
     fn boat_step(&mut self, k: usize, now: f64) -> (UsvStep, f64) {
-        for msg in self.to_usv.deliver(k) {
+        for msg in self.receive(true, k, now) {
             self.usv.handle_peer(msg);
         }
         let (deck_z, deck_vz) = self.deck_at(now);
@@ -523,7 +654,7 @@ impl<'a> Flight<'a> {
         let usv_ms = ms(t.elapsed());
         self.usv_times.push(usv_ms);
         while let Some(msg) = self.usv.poll_transmit() {
-            self.to_uav.send(k, msg, &mut self.rng);
+            self.transmit(true, k, msg);
         }
         if let Some(job) = self.usv.poll_job() {
             let blocking = job.blocking;
@@ -538,7 +669,7 @@ impl<'a> Flight<'a> {
             );
             // A blocking job was delivered inline; its plan goes out now.
             while let Some(msg) = self.usv.poll_transmit() {
-                self.to_uav.send(k, msg, &mut self.rng);
+                self.transmit(true, k, msg);
             }
         }
         (step, usv_ms)
@@ -547,7 +678,7 @@ impl<'a> Flight<'a> {
     /// The drone's step at `now`: its messages due (the deck's frequency off by
     /// `deck_omega_error`), its step on the true state and what it sends.
     fn drone_step(&mut self, k: usize, now: f64) -> (UavStep, f64) {
-        for msg in self.to_uav.deliver(k) {
+        for msg in self.receive(false, k, now) {
             let msg = match msg {
                 PeerMessage::Deck(mut d) if self.options.deck_omega_error != 0.0 => {
                     d.omega_rps *= 1.0 + self.options.deck_omega_error;
@@ -574,7 +705,7 @@ impl<'a> Flight<'a> {
         }
         self.peer_lost_steps += u64::from(report.peer_lost);
         while let Some(msg) = self.uav.poll_transmit() {
-            self.to_usv.send(k, msg, &mut self.rng);
+            self.transmit(false, k, msg);
         }
         if let Some(job) = self.uav.poll_job() {
             let blocking = job.blocking;
@@ -588,7 +719,7 @@ impl<'a> Flight<'a> {
                 &mut self.outer_max,
             );
             while let Some(msg) = self.uav.poll_transmit() {
-                self.to_usv.send(k, msg, &mut self.rng);
+                self.transmit(false, k, msg);
             }
         }
         (step, uav_ms)
@@ -764,4 +895,9 @@ fn start<J: Send + 'static, T: Send + 'static>(
         return None;
     }
     Some(spawn(job, run, due))
+}
+
+/// Seconds → the wire's µs.
+fn us(t: f64) -> i64 {
+    (t * 1e6).round() as i64
 }

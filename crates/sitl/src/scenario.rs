@@ -64,6 +64,20 @@ pub struct LinkImpairment {
     pub mavlink: MavlinkTransport,
     /// With `mavlink = "serial"`: the line's baud rate [default 921600].
     pub mavlink_baud: Option<u32>,
+    /// A radio between the daemons (`sitl::link`, docs/wire.md "Over a radio"): its air
+    /// rate [kbit/s]; absent, the link is as fast as the loopback.
+    pub bandwidth_kbps: Option<f64>,
+    /// The radio's largest frame [bytes]: a longer datagram goes as several frames, each
+    /// lost with `loss`, and is lost with any of them [default: one frame per datagram].
+    pub mtu_bytes: Option<usize>,
+    /// Framing the radio adds to every frame [bytes] (preamble, header, CRC).
+    pub frame_overhead_bytes: usize,
+    /// Both directions share one channel (a SiK-class radio): a datagram waits for the
+    /// other way's too.
+    pub half_duplex: bool,
+    /// The radio's transmit buffer [bytes, each way]: a datagram that does not fit is
+    /// dropped [default 4096].
+    pub queue_bytes: Option<usize>,
 }
 
 /// How the drone daemon reaches its autopilot in a SITL flight.
@@ -384,6 +398,42 @@ impl LinkImpairment {
         }
         if !(0.0..1.0).contains(&self.loss) {
             return Err(bad("link.loss", self.loss, "must be in [0, 1)"));
+        }
+        if let Some(v) = self.bandwidth_kbps
+            && !(v.is_finite() && (1.0..=1e6).contains(&v))
+        {
+            return Err(bad("link.bandwidth_kbps", v, "must be in [1, 1000000]"));
+        }
+        if let Some(v) = self.mtu_bytes
+            && !(16..=65_535).contains(&v)
+        {
+            return Err(bad("link.mtu_bytes", v as f64, "must be in [16, 65535]"));
+        }
+        if self.frame_overhead_bytes > 1024 {
+            return Err(bad(
+                "link.frame_overhead_bytes",
+                self.frame_overhead_bytes as f64,
+                "must be at most 1024",
+            ));
+        }
+        if let Some(v) = self.queue_bytes
+            && !(64..=1 << 24).contains(&v)
+        {
+            return Err(bad(
+                "link.queue_bytes",
+                v as f64,
+                "must be in [64, 16777216]",
+            ));
+        }
+        if self.bandwidth_kbps.is_none()
+            && (self.mtu_bytes.is_some() || self.half_duplex || self.queue_bytes.is_some())
+        {
+            return Err(ConfigError::Invalid {
+                key: "link.bandwidth_kbps".into(),
+                value: "absent".into(),
+                reason: "must be set for mtu_bytes, half_duplex or queue_bytes (the radio model)"
+                    .into(),
+            });
         }
         if !(0.0..1.0).contains(&self.duplicate) {
             return Err(bad("link.duplicate", self.duplicate, "must be in [0, 1)"));

@@ -79,6 +79,9 @@ pub struct SitlSummary {
     pub flight_dir: Option<std::path::PathBuf>,
     /// With `[link] mavlink = "serial"` and the built-in autopilot: what the line carried.
     pub serial_line: Option<SerialLineStats>,
+    /// What the link between the daemons carried each way, as the relay saw it (rates,
+    /// losses, the radio's queue: `[link] bandwidth_kbps`).
+    pub link_traffic: crate::link::LinkTraffic,
     /// With `--ardupilot`: the real vehicles' side (`null` in the built-in SITL).
     pub real_autopilot: Option<RealAutopilot>,
     pub drone: DroneReport,

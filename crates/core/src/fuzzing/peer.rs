@@ -251,6 +251,7 @@ pub fn run(data: &[u8]) -> Coverage {
 /// new candidate to the boat (a drone restart). The corpus starts from these;
 /// `tests/it/fuzz_corpus.rs` writes them with `--ignored`.
 pub fn seeds() -> Vec<Vec<u8>> {
+    use crate::link::track::{Frames, Track, TrackId};
     use crate::link::wire::{Body, Hello, WireState};
     let config = config();
     let hello = Hello {
@@ -260,13 +261,24 @@ pub fn seeds() -> Vec<Vec<u8>> {
         model_hash: crate::link::model_hash(config),
     };
     let state = WireState([1.0, 2.0, 0.5, -0.5]);
+    // Invariant: these rows are finite, short and of 4 and 2 channels of valid quanta.
+    let track = |rows: &[&[f64]], quanta: &[u32]| {
+        let f = Frames::quantise(rows.iter().copied(), quanta).expect("valid rows");
+        Track::encode(&f, 2, 2, None).expect("valid track").0
+    };
+    let states = track(&[[1.0, 2.0, 0.5, -0.5].as_slice(); 8], &[1000; 4]);
+    let inputs = track(&[[0.1, 0.2].as_slice(); 8], &[1000; 2]);
     let plan = Body::Plan {
         t0_us: 500_000,
         sent_us: 500_000,
         committed_until_us: 600_000,
         revision: 1,
         answers: 0,
-        states: vec![state; 8],
+        have: Some(TrackId {
+            revision: 2,
+            t0_us: 450_000,
+        }),
+        states,
     };
     let bodies = [
         (0u8, plan.clone()),
@@ -278,13 +290,14 @@ pub fn seeds() -> Vec<Vec<u8>> {
                 state,
                 applied: [0.1, 0.2],
                 following_t0_us: None,
+                have: None,
             },
         ),
         (
             1,
             Body::BoatInputs {
                 t0_us: 500_000,
-                inputs: vec![[0.1, 0.2]; 8],
+                inputs,
             },
         ),
         (

@@ -3,6 +3,7 @@
 //! controllers' messages and the wire's bodies). The daemons move the bytes.
 
 pub mod session;
+pub mod track;
 pub mod wire;
 
 pub use session::{Incoming, LinkStats, PeerSession, model_hash};

@@ -27,8 +27,9 @@ use tracing::{info, warn};
 
 use crate::config::Config;
 use crate::control::PeerMessage;
+use crate::link::track::{Frames, MAX_TRACK_FRAMES, Track, TrackBook, TrackId};
 use crate::link::wire::{
-    self, Body, ClockOffset, HANDSHAKE_SESSION, Hello, Key, MAX_PLAN_STATES, Nonce, ReplayWindow,
+    self, Body, ClockOffset, HANDSHAKE_SESSION, Hello, Key, MAX_SENT_DATAGRAM, Nonce, ReplayWindow,
     Role, WireError,
 };
 use crate::plan::{PlanarState, TimedPlan};
@@ -61,6 +62,11 @@ pub struct LinkStats {
     /// Datagrams of a session that is not this link's (an earlier flight, a peer before its
     /// restart, a stale handshake answer).
     pub rejected_session: u64,
+    /// Tracks coded against a plan of the peer's this side no longer holds.
+    pub rejected_reference: u64,
+    /// Tracks sent decimated or cut to fit [`MAX_SENT_DATAGRAM`] beyond the interpolation
+    /// tolerance (a plan's tail then less exact than its quanta).
+    pub tracks_shrunk: u64,
     /// Sessions established, the first included.
     pub sessions: u64,
     /// Sessions that replaced an earlier one: the peer restarted (or lost its session).
@@ -79,6 +85,7 @@ impl LinkStats {
             + self.rejected_handshake
             + self.rejected_time
             + self.rejected_session
+            + self.rejected_reference
     }
 }
 
@@ -106,6 +113,10 @@ struct Session {
     seq: u64,
     replay: ReplayWindow,
     clock: ClockOffset,
+    /// Plans each way (distributed, cascading).
+    plans: TrackBook,
+    /// The boat's input plans (centralised: the drone's, to the boat).
+    inputs: TrackBook,
 }
 
 /// A session candidate: a peer nonce heard with our current offer, not yet proven.
@@ -379,18 +390,28 @@ impl PeerSession {
             seq: 0,
             replay: ReplayWindow::default(),
             clock: ClockOffset::default(),
+            plans: TrackBook::default(),
+            inputs: TrackBook::default(),
         });
         self.offer = nonce(&mut self.rng);
         self.candidates.clear();
         self.push(&Body::Ping { t1_us: now_us });
     }
 
-    /// Queues a control message from the controller (local time → our wire time).
+    /// Queues a control message from the controller (local time → our wire time). Plans
+    /// and input plans go as tracks (docs/wire.md, "Tracks"), coded against the newest the
+    /// peer has acknowledged.
     pub fn send(&mut self, msg: &PeerMessage) {
-        if self.session.is_none() {
+        let ts_us = i64::from(self.hello.ts_us);
+        let Some(s) = self.session.as_mut() else {
             return;
-        }
+        };
         let us = |t: f64| (t * 1e6).round() as i64;
+        // A copy sent again refers to the last whole one for the slowest recent round trip
+        // and two steps: by then the peer has acknowledged it, or it was lost and goes whole
+        // again. (The best round trip would resend whole plans into a radio's queue that
+        // delays every answer, and the queue would grow.)
+        let patience_us = s.clock.slowest_round_trip_us().unwrap_or(0) + 2 * ts_us;
         let body = match msg {
             PeerMessage::UsvState {
                 t_s,
@@ -402,28 +423,66 @@ impl PeerSession {
                 state: (*state).into(),
                 applied: [applied[0] as f32, applied[1] as f32],
                 following_t0_us: following_t0_s.map(us),
+                have: s.inputs.have(),
             },
-            PeerMessage::UsvInputs { t0_s, inputs } => Body::BoatInputs {
-                t0_us: us(*t0_s),
-                inputs: inputs
-                    .iter()
-                    .take(MAX_PLAN_STATES)
-                    .map(|u| [u[0] as f32, u[1] as f32])
-                    .collect(),
-            },
-            PeerMessage::Plan(p) => Body::Plan {
-                t0_us: us(p.t0_s),
-                sent_us: us(p.sent_s),
-                committed_until_us: us(p.committed_until_s),
-                revision: p.revision,
-                answers: p.answers,
-                states: p
+            PeerMessage::UsvInputs { t0_s, inputs } => {
+                let id = TrackId {
+                    revision: 0,
+                    t0_us: us(*t0_s),
+                };
+                let rows = inputs.iter().take(MAX_TRACK_FRAMES).map(|u| u.as_slice());
+                let timing = (ts_us, id.t0_us, patience_us);
+                let Some(track) = fitted(
+                    &mut s.inputs,
+                    &mut self.stats,
+                    id,
+                    rows,
+                    &INPUT_QUANTA_UM,
+                    timing,
+                    |inputs| Body::BoatInputs {
+                        t0_us: id.t0_us,
+                        inputs,
+                    },
+                ) else {
+                    return;
+                };
+                track
+            }
+            PeerMessage::Plan(p) => {
+                let id = TrackId {
+                    revision: p.revision,
+                    t0_us: us(p.t0_s),
+                };
+                let rows: Vec<[f64; 4]> = p
                     .states
                     .iter()
-                    .take(MAX_PLAN_STATES)
-                    .map(|s| (*s).into())
-                    .collect(),
-            },
+                    .take(MAX_TRACK_FRAMES)
+                    .map(|x| [x.px, x.py, x.vx, x.vy])
+                    .collect();
+                let have = s.plans.have();
+                let (sent_us, committed_until_us) = (us(p.sent_s), us(p.committed_until_s));
+                let (revision, answers) = (p.revision, p.answers);
+                let Some(body) = fitted(
+                    &mut s.plans,
+                    &mut self.stats,
+                    id,
+                    rows.iter().map(|r| r.as_slice()),
+                    &STATE_QUANTA_UM,
+                    (ts_us, sent_us, patience_us),
+                    |states| Body::Plan {
+                        t0_us: id.t0_us,
+                        sent_us,
+                        committed_until_us,
+                        revision,
+                        answers,
+                        have,
+                        states,
+                    },
+                ) else {
+                    return;
+                };
+                body
+            }
             PeerMessage::Deck(d) => Body::Deck {
                 t_us: us(d.t_s),
                 mean_m: d.mean_m as f32,
@@ -621,7 +680,10 @@ impl PeerSession {
                 if let Some(o) = offset {
                     self.check_times(&body, now_us.saturating_add(o))?;
                 }
-                let Some(msg) = control_message(body, local) else {
+                let Some(s) = self.session.as_mut() else {
+                    return Err(WireError::Handshake("no session".into()));
+                };
+                let Some(msg) = control_message(body, s, local)? else {
                     // No clock offset yet: the data's age is unknown, so it is not used.
                     return Ok(Incoming::Internal);
                 };
@@ -702,14 +764,85 @@ impl PeerSession {
             WireError::Handshake(_) => s.rejected_handshake += 1,
             WireError::Time { .. } => s.rejected_time += 1,
             WireError::Session(_) => s.rejected_session += 1,
+            WireError::Reference(_) => s.rejected_reference += 1,
             WireError::Truncated(_)
             | WireError::BadMagic(_)
             | WireError::Length { .. }
             | WireError::Body(_)
             | WireError::ShortKey(_)
+            | WireError::Track(_)
             | WireError::NonFinite(_) => s.rejected_malformed += 1,
         }
     }
+}
+
+/// Quanta of a plan's states on the wire: 1 mm and 1 mm/s (f32 before version 5: finer
+/// within 16 km, coarser beyond).
+const STATE_QUANTA_UM: [u32; 4] = [1000; 4];
+/// Quanta of an input plan: 1 mm/s².
+const INPUT_QUANTA_UM: [u32; 2] = [1000; 2];
+/// Frames at the start of a track that are always knots: its first second at 20 Hz.
+const DENSE_FRAMES: usize = 20;
+/// Largest interpolation error [quanta] a track is decimated with unasked.
+const INTERPOLATION_TOLERANCE: i64 = 2;
+
+/// The body `make` builds around our track `id` of `rows`: coded against the newest of ours
+/// the peer acknowledged in `book`, decimated as far as the interpolation stays within
+/// [`INTERPOLATION_TOLERANCE`], and further, then cut (the receiver extrapolates past a plan's
+/// end), until its datagram fits [`MAX_SENT_DATAGRAM`]. Records what the peer will hold.
+/// `None` (logged) if the rows cannot be quantised.
+fn fitted<'a>(
+    book: &mut TrackBook,
+    stats: &mut LinkStats,
+    id: TrackId,
+    rows: impl IntoIterator<Item = &'a [f64]>,
+    quanta_um: &[u32],
+    (ts_us, now_us, patience_us): (i64, i64, i64),
+    make: impl Fn(Track) -> Body,
+) -> Option<Body> {
+    let frames = match Frames::quantise(rows, quanta_um) {
+        Ok(f) => f,
+        Err(e) => {
+            warn!(error = %e, "cannot quantise a track; not sent");
+            return None;
+        }
+    };
+    let len = frames.len();
+    let easy = [8, 4, 2]
+        .into_iter()
+        .find(|&st| {
+            Track::interpolation_error(&frames, DENSE_FRAMES, st) <= INTERPOLATION_TOLERANCE
+        })
+        .unwrap_or(1);
+    let mut attempts = vec![(len, DENSE_FRAMES, easy)];
+    attempts.extend(
+        [2, 4, 8, 16, 32]
+            .into_iter()
+            .filter(|&st| st > easy)
+            .map(|st| (len, DENSE_FRAMES, st)),
+    );
+    attempts.extend(
+        std::iter::successors(Some(len / 2), |n| (*n > 1).then_some(n / 2))
+            .map(|n| (n.max(1), 1, 32)),
+    );
+    for (i, (n, dense, stride)) in attempts.into_iter().enumerate() {
+        let cut = frames.truncated(n);
+        let reference = book.reference(id, ts_us, now_us, patience_us);
+        let Ok((track, received)) = Track::encode(&cut, dense, stride, reference) else {
+            continue;
+        };
+        let referred = track.reference.map(|r| r.id);
+        let body = make(track);
+        if wire::encoded_len(&body).is_ok_and(|l| l <= MAX_SENT_DATAGRAM) {
+            if i > 0 {
+                stats.tracks_shrunk += 1;
+            }
+            book.sent(id, received, referred, now_us);
+            return Some(body);
+        }
+    }
+    warn!(frames = len, "a track does not fit a datagram; not sent");
+    None
 }
 
 /// What a handshake datagram is: a hello (its clock probe's transmit time), or an answer
@@ -726,44 +859,81 @@ fn nonce(rng: &mut StdRng) -> Nonce {
     n
 }
 
-fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<PeerMessage> {
-    Some(match body {
+/// The controller's message in a control body: its tracks decoded against what the session
+/// holds (and kept), the acknowledgements taken; `None` while the clock offset is unknown.
+fn control_message(
+    body: Body,
+    s: &mut Session,
+    local: impl Fn(i64) -> Option<f64>,
+) -> Result<Option<PeerMessage>, WireError> {
+    let value = |f: &Frames, i: usize, c: usize| f.value(i, c);
+    Ok(match body {
         Body::BoatState {
             t_us,
             state,
             applied,
             following_t0_us,
-        } => PeerMessage::UsvState {
-            t_s: local(t_us)?,
-            state: state.into(),
-            applied: [applied[0].into(), applied[1].into()],
-            following_t0_s: match following_t0_us {
-                Some(t) => Some(local(t)?),
+            have,
+        } => {
+            s.inputs.acknowledged(have);
+            let (Some(t_s), following) = (local(t_us), following_t0_us.map(&local)) else {
+                return Ok(None);
+            };
+            let following_t0_s = match following {
+                Some(None) => return Ok(None),
+                Some(Some(t)) => Some(t),
                 None => None,
-            },
-        },
-        Body::BoatInputs { t0_us, inputs } => PeerMessage::UsvInputs {
-            t0_s: local(t0_us)?,
-            inputs: inputs.iter().map(|u| [u[0].into(), u[1].into()]).collect(),
-        },
+            };
+            Some(PeerMessage::UsvState {
+                t_s,
+                state: state.into(),
+                applied: [applied[0].into(), applied[1].into()],
+                following_t0_s,
+            })
+        }
+        Body::BoatInputs { t0_us, inputs } => {
+            let f = s.inputs.receive(TrackId { revision: 0, t0_us }, &inputs)?;
+            local(t0_us).map(|t0_s| PeerMessage::UsvInputs {
+                t0_s,
+                inputs: (0..f.len())
+                    .map(|i| [value(&f, i, 0), value(&f, i, 1)])
+                    .collect(),
+            })
+        }
         Body::Plan {
             t0_us,
             sent_us,
             committed_until_us,
             revision,
             answers,
+            have,
             states,
-        } => PeerMessage::Plan(TimedPlan {
-            t0_s: local(t0_us)?,
-            sent_s: local(sent_us)?,
-            committed_until_s: local(committed_until_us)?,
-            revision,
-            answers,
-            states: states
-                .into_iter()
-                .map(PlanarState::from)
-                .collect::<Vec<_>>(),
-        }),
+        } => {
+            s.plans.acknowledged(have);
+            let f = s.plans.receive(TrackId { revision, t0_us }, &states)?;
+            match (local(t0_us), local(sent_us), local(committed_until_us)) {
+                (Some(t0_s), Some(sent_s), Some(committed_until_s)) => {
+                    Some(PeerMessage::Plan(TimedPlan {
+                        t0_s,
+                        sent_s,
+                        committed_until_s,
+                        revision,
+                        answers,
+                        states: (0..f.len())
+                            .map(|i| {
+                                PlanarState::new(
+                                    value(&f, i, 0),
+                                    value(&f, i, 1),
+                                    value(&f, i, 2),
+                                    value(&f, i, 3),
+                                )
+                            })
+                            .collect(),
+                    }))
+                }
+                _ => None,
+            }
+        }
         Body::Deck {
             t_us,
             mean_m,
@@ -771,14 +941,16 @@ fn control_message(body: Body, local: impl Fn(i64) -> Option<f64>) -> Option<Pee
             vz_mps,
             omega_rps,
             sigma_m,
-        } => PeerMessage::Deck(crate::heave::DeckMotion {
-            t_s: local(t_us)?,
-            mean_m: mean_m.into(),
-            z_m: z_m.into(),
-            vz_mps: vz_mps.into(),
-            omega_rps: omega_rps.into(),
-            sigma_m: sigma_m.into(),
+        } => local(t_us).map(|t_s| {
+            PeerMessage::Deck(crate::heave::DeckMotion {
+                t_s,
+                mean_m: mean_m.into(),
+                z_m: z_m.into(),
+                vz_mps: vz_mps.into(),
+                omega_rps: omega_rps.into(),
+                sigma_m: sigma_m.into(),
+            })
         }),
-        _ => return None,
+        _ => None,
     })
 }

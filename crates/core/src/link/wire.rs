@@ -5,7 +5,7 @@
 //! ```text
 //! offset  size  field
 //! 0       2     magic "RZ"
-//! 2       1     version (4)
+//! 2       1     version (5)
 //! 3       1     sender role (1 = drone, 2 = boat)
 //! 4       8     session id (0: a handshake datagram, under the handshake key)
 //! 12      8     sequence number: 0 for the session's first datagram, +1 per datagram
@@ -27,6 +27,7 @@ use sha2::Sha256;
 use thiserror::Error;
 
 use crate::config::Algorithm;
+use crate::link::track::{Track, TrackError, TrackId};
 use crate::plan::PlanarState;
 
 /// The two ends of the link.
@@ -37,7 +38,7 @@ pub enum Role {
 }
 
 /// Current wire version.
-pub const VERSION: u8 = 4;
+pub const VERSION: u8 = 5;
 const MAGIC: [u8; 2] = *b"RZ";
 const HEADER_LEN: usize = 22;
 /// The session id of handshake datagrams (a real session's id is never 0).
@@ -48,11 +49,12 @@ pub const NONCE_LEN: usize = 16;
 pub type Nonce = [u8; NONCE_LEN];
 /// Bytes of the truncated HMAC tag.
 pub const TAG_LEN: usize = 16;
-/// Largest datagram sent or accepted; larger ones are dropped unread.
+/// Largest datagram accepted; larger ones are dropped unread.
 pub const MAX_DATAGRAM: usize = 16 * 1024;
-/// Plans are cut to this many states on the wire (the receiver extrapolates the rest),
-/// which keeps every datagram under [`MAX_DATAGRAM`].
-pub const MAX_PLAN_STATES: usize = 400;
+/// Largest datagram sent: within IPv6's minimum MTU (1 280) less its and UDP's headers, so no
+/// IP path fragments it. A plan that would not fit is decimated, then cut (the receiver
+/// extrapolates past its end).
+pub const MAX_SENT_DATAGRAM: usize = 1200;
 /// Shortest acceptable pre-shared key.
 pub const MIN_KEY_LEN: usize = 16;
 
@@ -91,9 +93,13 @@ pub enum Body {
         applied: [f32; 2],
         /// The `t0_us` of the drone's input plan the applied input came from, if any.
         following_t0_us: Option<i64>,
+        /// The newest of the drone's input plans the boat holds: the drone codes its next
+        /// against it.
+        have: Option<TrackId>,
     },
-    /// Drone → boat, centralised: the boat's planned inputs from `t0_us`, one per step.
-    BoatInputs { t0_us: i64, inputs: Vec<[f32; 2]> },
+    /// Drone → boat, centralised: the boat's planned inputs from `t0_us`, one per step
+    /// (a track of 2 channels, east and north [m/s²]).
+    BoatInputs { t0_us: i64, inputs: Track },
     /// Either way: the sender's predicted trajectory, first state at `t0_us`, this copy sent
     /// at `sent_us`; `revision` numbers the sender's plans (0: a one-point announcement) and
     /// `answers` is the revision of the receiver's plan it was made against (0: none).
@@ -104,7 +110,11 @@ pub enum Body {
         committed_until_us: i64,
         revision: u32,
         answers: u32,
-        states: Vec<WireState>,
+        /// The newest of the receiver's plans the sender holds: the receiver codes its next
+        /// against it.
+        have: Option<TrackId>,
+        /// The states, a track of 4 channels: east, north [m], their rates [m/s].
+        states: Track,
     },
     /// The drone has landed (or aborted): the boat may stop.
     Finished { landed: bool },
@@ -206,6 +216,12 @@ pub enum WireError {
     ShortKey(usize),
     #[error("non-finite number in {0}")]
     NonFinite(&'static str),
+    #[error("track: {0}")]
+    Track(#[from] TrackError),
+    /// A track coded against one of the sender's earlier tracks that this side does not
+    /// hold (it was lost, or is older than the ones kept).
+    #[error("track against plan {0:?}, which this side does not hold")]
+    Reference(TrackId),
     /// A peer time, mapped to our clock, lies too far in the future or the past.
     #[error("peer time {field} is {offset_ms:+} ms from now, outside the accepted window")]
     Time { field: &'static str, offset_ms: i64 },
@@ -265,7 +281,7 @@ impl Key {
 }
 
 /// HKDF's salt prefix: binds every derived key to this protocol and version.
-const KDF_SALT: &[u8] = b"rendezvous wire v4";
+const KDF_SALT: &[u8] = b"rendezvous wire v5";
 
 /// Encodes and signs a datagram of `session` with `key` (the handshake key for session 0).
 pub fn encode(
@@ -281,6 +297,12 @@ pub fn encode(
         return Err(WireError::Oversized(total));
     }
     Ok(seal_raw(key, role as u8, session, seq, &payload))
+}
+
+/// The size of `body`'s datagram [bytes] (header, body and tag).
+pub fn encoded_len(body: &Body) -> Result<usize, WireError> {
+    let payload = postcard::to_stdvec(body).map_err(|e| WireError::Body(e.to_string()))?;
+    Ok(HEADER_LEN + payload.len() + TAG_LEN)
 }
 
 /// Signs arbitrary payload bytes as a datagram of `role_byte`: what [`encode`] does after
@@ -371,12 +393,6 @@ fn check_finite(body: &Body) -> Result<(), WireError> {
     match body {
         Body::BoatState { state, applied, .. } if (!ok(&state.0) || !ok(applied)) => {
             return Err(WireError::NonFinite("boat state"));
-        }
-        Body::BoatInputs { inputs, .. } if !inputs.iter().all(|u| ok(u)) => {
-            return Err(WireError::NonFinite("boat inputs"));
-        }
-        Body::Plan { states, .. } if !states.iter().all(|s| ok(&s.0)) => {
-            return Err(WireError::NonFinite("plan"));
         }
         Body::Deck {
             mean_m,
@@ -474,6 +490,12 @@ impl ClockOffset {
     pub fn one_way_delay_us(&self) -> Option<i64> {
         self.samples.iter().map(|s| s.1).min().map(|d| d / 2)
     }
+
+    /// The slowest round trip of the last few [µs]: what a reply may take when a queue
+    /// (a radio's) holds the datagrams.
+    pub fn slowest_round_trip_us(&self) -> Option<i64> {
+        self.samples.iter().map(|s| s.1).max()
+    }
 }
 
 #[cfg(test)]
@@ -492,7 +514,18 @@ mod tests {
             committed_until_us: 400,
             revision: 4,
             answers: 3,
-            states: vec![WireState([1.0, 2.0, 3.0, 4.0]); 3],
+            have: Some(TrackId {
+                revision: 2,
+                t0_us: 100,
+            }),
+            states: Track {
+                len: 1,
+                quanta_um: vec![1000; 4],
+                dense: 1,
+                stride: 1,
+                reference: None,
+                code: vec![1, 2, 4, 6, 8],
+            },
         };
         let bytes = encode(&key(), Role::Boat, 9, 77, &body).unwrap();
         let d = decode(&key(), &bytes).unwrap();

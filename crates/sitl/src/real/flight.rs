@@ -160,7 +160,7 @@ pub async fn run(
     shutdown.cancel();
     let drone_report = drone_result?;
     let boat_report = daemons.boat.await??;
-    daemons.link_relay.await?;
+    let link_traffic = daemons.link_relay.await?;
     let ended = vehicles.stop().await?;
     let final_mode = final_truth
         .custom_mode
@@ -188,6 +188,10 @@ pub async fn run(
         real,
         (drone_report, boat_report),
     );
+    let summary = SitlSummary {
+        link_traffic,
+        ..summary
+    };
     summary.write_to_flight_dir()?;
     Ok(summary)
 }
@@ -476,7 +480,7 @@ impl Vehicles {
 struct Daemons<D> {
     drone: D,
     boat: tokio::task::JoinHandle<Result<rendezvous_daemon::boat::BoatReport, DaemonError>>,
-    link_relay: tokio::task::JoinHandle<()>,
+    link_relay: tokio::task::JoinHandle<crate::link::LinkTraffic>,
     /// The simulated hull's deck, as it moves (its start, with an ArduRover boat).
     hull: watch::Receiver<Surface>,
     /// How many times the drone daemon was killed (fault `daemon_kill_at_m`).
@@ -732,6 +736,8 @@ fn summary(
         // The real flights' line counts are the relay's, in the log ("serial line relay
         // ended"), and the daemon's own in `drone.mavlink_bytes`.
         serial_line: None,
+        // Filled in by the caller from the relay.
+        link_traffic: Default::default(),
         real_autopilot: Some(real),
         drone,
         boat,
