@@ -418,7 +418,7 @@ fn the_handshake_adds_no_round_trip_before_the_first_plan() {
 }
 
 /// What the link carried, counted each way: every byte one side queued arrives at the other
-/// on a clean network, and the largest datagram is a plan's.
+/// on a clean network, and the plans are the difference between the two sides.
 #[test]
 fn the_link_counts_its_bytes_and_its_largest_datagram_each_way() {
     let config = Config::default();
@@ -440,7 +440,9 @@ fn the_link_counts_its_bytes_and_its_largest_datagram_each_way() {
     // states): its largest datagram is a plan, larger than anything of the boat's, and the
     // plans are the difference between what the two sent (each over 50 bytes: header, tag,
     // times, revisions and a track).
-    assert!(d.largest_sent_bytes > b.largest_sent_bytes, "{d:?} {b:?}");
+    // (A plan of five equal states is a track of a few bytes: the largest datagram of
+    // either side may be a handshake's.)
+    assert!(d.largest_sent_bytes >= b.largest_sent_bytes, "{d:?} {b:?}");
     assert!(d.bytes_sent >= b.bytes_sent + 20 * 50, "{d:?} {b:?}");
     assert_eq!(d.sent, b.received);
 }

@@ -96,10 +96,15 @@ fn cascading_lands_at_the_thesis_horizon_and_beats_the_thesis_inner_law() {
     let (ours, rows) = fly(&c, &o);
     assert_safe_landing(&ours, &rows, "cascading N=260 with feedforward");
     assert!(ours.max_outer_solve_ms.is_some());
-    // The committed plan goes out every step each way (a lost one costs a step, and the
-    // receiver can tell the link's age), and no more.
+    // The committed plan goes out every step each way (the receiver can tell the link's
+    // age), and no more: with the wire's clock probes and their answers (2 each way every
+    // 10 steps) and the outer plans sent as they arrive (one every c = 5 steps each way).
     assert!(
-        ours.datagrams_sent <= 2 * ours.steps as u64 + 2,
+        ours.datagrams_sent
+            <= 2 * ours.steps as u64
+                + (ours.steps as u64 / 10) * 4
+                + 2 * (ours.steps as u64 / 5)
+                + 4,
         "sent {} in {} steps",
         ours.datagrams_sent,
         ours.steps

@@ -62,7 +62,9 @@ pub struct LinkStats {
     /// Datagrams of a session that is not this link's (an earlier flight, a peer before its
     /// restart, a stale handshake answer).
     pub rejected_session: u64,
-    /// Tracks coded against a plan of the peer's this side no longer holds.
+    /// Tracks coded against one of the peer's this side does not hold: a copy sent again
+    /// after its whole copy was lost (expected on a lossy link, the next whole copy follows);
+    /// not in [`LinkStats::rejected`].
     pub rejected_reference: u64,
     /// Tracks sent decimated or cut to fit [`MAX_SENT_DATAGRAM`] beyond the interpolation
     /// tolerance (a plan's tail then less exact than its quanta).
@@ -74,7 +76,8 @@ pub struct LinkStats {
 }
 
 impl LinkStats {
-    /// All datagrams dropped for any reason.
+    /// All datagrams dropped as wrong: forged, malformed, replayed, out of place or time
+    /// (a repeat unreadable for a lost whole copy, `rejected_reference`, is not wrong).
     pub fn rejected(&self) -> u64 {
         self.rejected_oversized
             + self.rejected_malformed
@@ -85,7 +88,6 @@ impl LinkStats {
             + self.rejected_handshake
             + self.rejected_time
             + self.rejected_session
-            + self.rejected_reference
     }
 }
 
