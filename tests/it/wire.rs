@@ -427,8 +427,8 @@ fn plans_survive_loss_and_delay_exact_to_their_quanta() {
     use std::collections::{HashMap, VecDeque};
     let (mut drone, mut boat) = pair(&Config::default());
     let mut net = rng(7);
-    let (mut to_boat, mut to_drone): (VecDeque<(usize, Vec<u8>)>, VecDeque<(usize, Vec<u8>)>) =
-        Default::default();
+    type InFlight = VecDeque<(usize, Vec<u8>)>;
+    let (mut to_boat, mut to_drone): (InFlight, InFlight) = Default::default();
     // By revision: the boat sees the times through its clock offset, to a microsecond.
     let mut sent: HashMap<u32, Vec<PlanarState>> = HashMap::new();
     let mut got: HashMap<u32, usize> = HashMap::new();
