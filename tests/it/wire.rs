@@ -226,6 +226,43 @@ fn a_non_finite_plan_is_not_sent_and_a_malformed_track_is_refused() {
     assert_eq!(boat.stats.rejected_malformed, 1);
 }
 
+/// A plan whose track has other than its four channels (here two, an input plan's), or
+/// input plans of four, is refused by name: the receiver reads each frame's channels by
+/// position.
+#[test]
+fn a_track_of_the_wrong_channel_count_is_refused() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let rows = [[0.5, 0.25], [0.75, 0.5]];
+    let two = Frames::quantise(rows.iter().map(|r| r.as_slice()), &[1000; 2]).unwrap();
+    let track = Track::encode(&two, 2, 1, None).unwrap().0;
+    drone.push_body(&Body::Plan {
+        t0_us: 0,
+        sent_us: 0,
+        committed_until_us: 0,
+        revision: 1,
+        answers: 0,
+        have: None,
+        states: track,
+    });
+    let d = drone.drain().next().unwrap();
+    assert_eq!(
+        boat.handle_datagram(0, &d),
+        Err(WireError::Track(TrackError::Channels(2)))
+    );
+    let rows = [[0.5, 0.25, 0.0, 0.0]];
+    let four = Frames::quantise(rows.iter().map(|r| r.as_slice()), &[1000; 4]).unwrap();
+    drone.push_body(&Body::BoatInputs {
+        t0_us: 0,
+        inputs: Track::encode(&four, 1, 1, None).unwrap().0,
+    });
+    let d = drone.drain().next().unwrap();
+    assert_eq!(
+        boat.handle_datagram(0, &d),
+        Err(WireError::Track(TrackError::Channels(4)))
+    );
+    assert_eq!(boat.stats.rejected_malformed, 2);
+}
+
 #[test]
 fn a_peer_with_another_configuration_is_refused() {
     let a = Config::default();

@@ -861,81 +861,90 @@ fn nonce(rng: &mut StdRng) -> Nonce {
     n
 }
 
-/// The controller's message in a control body: its tracks decoded against what the session
-/// holds (and kept), the acknowledgements taken; `None` while the clock offset is unknown.
+/// The controller's message in a control body: first the acknowledgements are taken and
+/// the tracks decoded against what the session holds (and kept, whether or not the clock is
+/// known yet); `None` while the clock offset is unknown.
 fn control_message(
     body: Body,
     s: &mut Session,
     local: impl Fn(i64) -> Option<f64>,
 ) -> Result<Option<PeerMessage>, WireError> {
-    let value = |f: &Frames, i: usize, c: usize| f.value(i, c);
-    Ok(match body {
+    let frames = match &body {
+        Body::BoatState { have, .. } => {
+            s.inputs.acknowledged(*have);
+            None
+        }
+        Body::BoatInputs { t0_us, inputs } => {
+            let id = TrackId {
+                revision: 0,
+                t0_us: *t0_us,
+            };
+            Some(s.inputs.receive(id, inputs, INPUT_QUANTA_UM.len())?)
+        }
+        Body::Plan {
+            t0_us,
+            revision,
+            have,
+            states,
+            ..
+        } => {
+            s.plans.acknowledged(*have);
+            let id = TrackId {
+                revision: *revision,
+                t0_us: *t0_us,
+            };
+            Some(s.plans.receive(id, states, STATE_QUANTA_UM.len())?)
+        }
+        _ => None,
+    };
+    Ok(message(body, frames, local))
+}
+
+/// The controller's message in a control body whose track (if any) is `frames`, its times
+/// mapped by `local` (`None` if any cannot be).
+fn message(
+    body: Body,
+    frames: Option<Frames>,
+    local: impl Fn(i64) -> Option<f64>,
+) -> Option<PeerMessage> {
+    Some(match body {
         Body::BoatState {
             t_us,
             state,
             applied,
             following_t0_us,
-            have,
-        } => {
-            s.inputs.acknowledged(have);
-            let (Some(t_s), following) = (local(t_us), following_t0_us.map(&local)) else {
-                return Ok(None);
-            };
-            let following_t0_s = match following {
-                Some(None) => return Ok(None),
-                Some(Some(t)) => Some(t),
+            have: _,
+        } => PeerMessage::UsvState {
+            t_s: local(t_us)?,
+            state: state.into(),
+            applied: [applied[0].into(), applied[1].into()],
+            following_t0_s: match following_t0_us {
+                Some(t) => Some(local(t)?),
                 None => None,
-            };
-            Some(PeerMessage::UsvState {
-                t_s,
-                state: state.into(),
-                applied: [applied[0].into(), applied[1].into()],
-                following_t0_s,
-            })
-        }
-        Body::BoatInputs { t0_us, inputs } => {
-            let f = s.inputs.receive(TrackId { revision: 0, t0_us }, &inputs)?;
-            local(t0_us).map(|t0_s| PeerMessage::UsvInputs {
-                t0_s,
-                inputs: (0..f.len())
-                    .map(|i| [value(&f, i, 0), value(&f, i, 1)])
-                    .collect(),
-            })
-        }
+            },
+        },
+        Body::BoatInputs { t0_us, .. } => PeerMessage::UsvInputs {
+            t0_s: local(t0_us)?,
+            inputs: frames?.rows::<2>().collect(),
+        },
         Body::Plan {
             t0_us,
             sent_us,
             committed_until_us,
             revision,
             answers,
-            have,
-            states,
-        } => {
-            s.plans.acknowledged(have);
-            let f = s.plans.receive(TrackId { revision, t0_us }, &states)?;
-            match (local(t0_us), local(sent_us), local(committed_until_us)) {
-                (Some(t0_s), Some(sent_s), Some(committed_until_s)) => {
-                    Some(PeerMessage::Plan(TimedPlan {
-                        t0_s,
-                        sent_s,
-                        committed_until_s,
-                        revision,
-                        answers,
-                        states: (0..f.len())
-                            .map(|i| {
-                                PlanarState::new(
-                                    value(&f, i, 0),
-                                    value(&f, i, 1),
-                                    value(&f, i, 2),
-                                    value(&f, i, 3),
-                                )
-                            })
-                            .collect(),
-                    }))
-                }
-                _ => None,
-            }
-        }
+            ..
+        } => PeerMessage::Plan(TimedPlan {
+            t0_s: local(t0_us)?,
+            sent_s: local(sent_us)?,
+            committed_until_s: local(committed_until_us)?,
+            revision,
+            answers,
+            states: frames?
+                .rows::<4>()
+                .map(|[px, py, vx, vy]| PlanarState::new(px, py, vx, vy))
+                .collect(),
+        }),
         Body::Deck {
             t_us,
             mean_m,
@@ -943,16 +952,14 @@ fn control_message(
             vz_mps,
             omega_rps,
             sigma_m,
-        } => local(t_us).map(|t_s| {
-            PeerMessage::Deck(crate::heave::DeckMotion {
-                t_s,
-                mean_m: mean_m.into(),
-                z_m: z_m.into(),
-                vz_mps: vz_mps.into(),
-                omega_rps: omega_rps.into(),
-                sigma_m: sigma_m.into(),
-            })
+        } => PeerMessage::Deck(crate::heave::DeckMotion {
+            t_s: local(t_us)?,
+            mean_m: mean_m.into(),
+            z_m: z_m.into(),
+            vz_mps: vz_mps.into(),
+            omega_rps: omega_rps.into(),
+            sigma_m: sigma_m.into(),
         }),
-        _ => None,
+        _ => return None,
     })
 }

@@ -127,6 +127,19 @@ impl Frames {
         self.values[i * self.channels() + c] as f64 * f64::from(self.quanta_um[c]) * 1e-6
     }
 
+    /// The frames in their units, `N` channels each (missing channels 0: the caller has
+    /// checked the count, [`TrackBook::receive`]).
+    pub fn rows<const N: usize>(&self) -> impl Iterator<Item = [f64; N]> + '_ {
+        let n = self.channels().max(1);
+        self.values.chunks_exact(n).map(move |f| {
+            std::array::from_fn(|c| {
+                f.get(c)
+                    .zip(self.quanta_um.get(c))
+                    .map_or(0.0, |(v, q)| *v as f64 * f64::from(*q) * 1e-6)
+            })
+        })
+    }
+
     /// Rounds `frames` (each of `quanta_um.len()` values, in their units) to the quanta.
     pub fn quantise<'a>(
         frames: impl IntoIterator<Item = &'a [f64]>,
@@ -448,8 +461,17 @@ impl TrackBook {
         }
     }
 
-    /// Decodes the peer's track `id` against the reference it names and keeps it.
-    pub fn receive(&mut self, id: TrackId, track: &Track) -> Result<Frames, super::WireError> {
+    /// Decodes the peer's track `id`, which must have `channels` channels, against the
+    /// reference it names and keeps it.
+    pub fn receive(
+        &mut self,
+        id: TrackId,
+        track: &Track,
+        channels: usize,
+    ) -> Result<Frames, super::WireError> {
+        if track.quanta_um.len() != channels {
+            return Err(TrackError::Channels(track.quanta_um.len()).into());
+        }
         let reference = match track.reference {
             Some(r) => Some(
                 self.got
