@@ -3,47 +3,22 @@
 //! 64 kbit/s half-duplex radio losing 5 % of its frames every algorithm lands within the
 //! limits. Built-in SITL on the simulated clock; the relay (`sitl::link`) counts what crosses.
 
-use rendezvous_core::config::{Algorithm, Config};
+use rendezvous_core::config::Algorithm;
 use rendezvous_core::link::wire::MAX_SENT_DATAGRAM;
-use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlSummary};
+use rendezvous_sitl::{Clock, SitlSummary};
 
-fn fly(algorithm: Algorithm, file: &str) -> SitlSummary {
-    let mut config = Config::default();
-    config.mpc.algorithm = algorithm;
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
-    let options = sitl::SitlOptions {
-        clock: Clock::Sim,
-        log_dir: None,
-        peer_flood_hz: None,
-        notify: None,
-    };
-    sitl::fly(config, Scenario::load(&path).unwrap(), options).unwrap()
-}
+use crate::sitl::{assert_good, scenario};
 
-fn assert_lands(s: &SitlSummary, what: &str) {
-    assert!(s.landed, "{what}: did not land ({:?})", s.final_phase);
-    assert!(
-        s.max_safety_violation_m <= 0.05,
-        "{what}: violation {} m",
-        s.max_safety_violation_m
-    );
-    assert!(
-        s.touchdown_distance_m.is_some_and(|d| d <= 1.0),
-        "{what}: off the deck at {:?} m",
-        s.touchdown_distance_m
-    );
-    assert!(
-        s.contact_speed_mps.is_some_and(|v| v >= -0.3),
-        "{what}: contact at {:?} m/s",
-        s.contact_speed_mps
-    );
+/// The scenario `sitl/NAME` flown by `algorithm` on the simulated clock.
+fn fly(algorithm: Algorithm, name: &str) -> SitlSummary {
+    crate::sitl::fly(algorithm, scenario(name), Clock::Sim)
 }
 
 #[test]
 fn every_algorithm_fits_4_kb_per_s_each_way_and_1200_byte_datagrams() {
     for a in Algorithm::ALL {
-        let s = fly(a, "sitl/thesis.toml");
-        assert_lands(&s, &format!("{a}"));
+        let s = fly(a, "thesis.toml");
+        assert_good(&s, &format!("{a}"));
         for (way, t) in [
             ("drone to boat", &s.link_traffic.drone_to_boat),
             ("boat to drone", &s.link_traffic.boat_to_drone),
@@ -56,17 +31,23 @@ fn every_algorithm_fits_4_kb_per_s_each_way_and_1200_byte_datagrams() {
                 t.largest_bytes
             );
         }
-        // The daemons agree with the relay, and no track failed to decode.
+        // The daemons agree with the relay, and no track failed to decode (assert_good
+        // holds the other rejections at 0).
         assert_eq!(s.drone.link.bytes_sent, s.link_traffic.drone_to_boat.bytes);
-        assert_eq!(s.drone.link.rejected(), 0, "{a}: {:?}", s.drone.link);
-        assert_eq!(s.boat.link.rejected(), 0, "{a}: {:?}", s.boat.link);
+        assert_eq!(
+            s.drone.link.rejected_reference + s.boat.link.rejected_reference,
+            0,
+            "{a}: {:?} {:?}",
+            s.drone.link,
+            s.boat.link
+        );
     }
 }
 
 #[test]
 fn every_algorithm_lands_over_a_64_kbit_half_duplex_radio_losing_5_percent() {
     for a in Algorithm::ALL {
-        let s = fly(a, "sitl/radio/sik-64k.toml");
+        let s = fly(a, "radio/sik-64k.toml");
         let t = &s.link_traffic;
         eprintln!(
             "{a}: landed in {:?} s, queue delay p50/p99/max {:?} / {:?} ms, lost {} / {}, \
@@ -79,10 +60,10 @@ fn every_algorithm_lands_over_a_64_kbit_half_duplex_radio_losing_5_percent() {
             t.drone_to_boat.queue_drops,
             t.boat_to_drone.queue_drops
         );
-        assert_lands(&s, &format!("{a} over the radio"));
+        assert_good(&s, &format!("{a} over the radio"));
         assert_eq!(t.radio_kbps, Some(64.0));
         // The radio did lose frames, and it queued: the model was in the way.
         assert!(t.drone_to_boat.lost + t.boat_to_drone.lost > 0);
-        assert!(t.drone_to_boat.air_time_ms[0] > 10.0, "{t:?}");
+        assert!(t.drone_to_boat.air_time_ms.p50 > 10.0, "{t:?}");
     }
 }

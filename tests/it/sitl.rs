@@ -6,7 +6,7 @@
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_sitl::{self as sitl, Clock, Scenario, SitlSummary};
 
-fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSummary {
+pub(crate) fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSummary {
     let mut config = Config::default();
     config.mpc.algorithm = algorithm;
     sitl::fly(
@@ -22,7 +22,7 @@ fn fly(algorithm: Algorithm, scenario: Scenario, clock: sitl::Clock) -> SitlSumm
     .unwrap()
 }
 
-fn assert_good(s: &SitlSummary, what: &str) {
+pub(crate) fn assert_good(s: &SitlSummary, what: &str) {
     eprintln!(
         "{what}: landed={} in {:?} s, violation {:.3} m (vertical {:.3}), touchdown {:?} m/s at {:?} m, \
          {} setpoints at {:.2} Hz, gap {:.1} ms, failures {}",
@@ -107,7 +107,7 @@ fn assert_good(s: &SitlSummary, what: &str) {
     );
 }
 
-fn scenario(name: &str) -> Scenario {
+pub(crate) fn scenario(name: &str) -> Scenario {
     Scenario::load(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("sitl")

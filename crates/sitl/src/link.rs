@@ -9,6 +9,7 @@ use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
 
 use rendezvous_core::link::wire::Key;
+use rendezvous_core::stats::Percentiles;
 
 use crate::scenario::{LinkImpairment, Scenario};
 
@@ -138,11 +139,11 @@ pub struct TrafficStats {
     pub lost: u64,
     /// Dropped because the radio's buffer was full.
     pub queue_drops: u64,
-    /// Time from the relay's receipt to the radio's start of transmission [ms]: p50, p99,
-    /// max (0 without a radio).
-    pub queue_delay_ms: [f64; 3],
-    /// Time on the air [ms], p50 and max: the serialisation delay.
-    pub air_time_ms: [f64; 2],
+    /// Time from the relay's receipt to the radio's start of transmission [ms] (0 without
+    /// a radio).
+    pub queue_delay_ms: Percentiles,
+    /// Time on the air [ms]: the serialisation delay (0 without a radio).
+    pub air_time_ms: Percentiles,
 }
 
 /// Both directions of the link between the daemons, as the relay saw them.
@@ -188,18 +189,8 @@ impl Tally {
         if span > 0.0 {
             self.stats.bytes_per_s = self.stats.bytes as f64 / span;
         }
-        let pick = |v: &mut Vec<f64>, q: f64| {
-            v.sort_by(f64::total_cmp);
-            if v.is_empty() {
-                0.0
-            } else {
-                v[((v.len() - 1) as f64 * q).round() as usize]
-            }
-        };
-        let q = &mut self.queue_delays_ms;
-        self.stats.queue_delay_ms = [pick(q, 0.5), pick(q, 0.99), pick(q, 1.0)];
-        let a = &mut self.air_ms;
-        self.stats.air_time_ms = [pick(a, 0.5), pick(a, 1.0)];
+        self.stats.queue_delay_ms = Percentiles::of(&self.queue_delays_ms);
+        self.stats.air_time_ms = Percentiles::of(&self.air_ms);
         self.stats
     }
 }

@@ -24,6 +24,7 @@ use rendezvous_core::control::boat::{UsvController, UsvMode, UsvStep};
 use rendezvous_core::control::drone::{UavController, UavMeasurement, UavMode, UavStep};
 use rendezvous_core::control::planner::{UavJob, UavJobDone, UsvJob, UsvJobDone};
 use rendezvous_core::control::{ControlError, ControlParams, DriverOptions, PeerMessage};
+use rendezvous_core::mission::link_time_us;
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::safety::SafetyGeometry;
 use rendezvous_core::score::{LandingScore, TruthSample};
@@ -332,12 +333,11 @@ struct Wire {
     boat: rendezvous_core::link::PeerSession,
 }
 
-/// How often [steps at 20 Hz] the ends probe the clock, as the daemons' timers do (0.5 s).
+/// How often [s] the ends probe the clock, as the daemons' timers do.
 const PROBE_EVERY_S: f64 = 0.5;
 
 impl Wire {
     fn new(config: &Config, seed: u64) -> Option<Self> {
-        use rand::SeedableRng;
         use rendezvous_core::link::{Key, PeerSession, Role};
         let key = Key::new(b"the local simulation's link key.").ok()?;
         let rng = |n: u64| rand::rngs::StdRng::seed_from_u64(seed ^ n);
@@ -563,7 +563,7 @@ impl<'a> Flight<'a> {
             for boat in [true, false] {
                 if let Some(w) = &mut self.wire {
                     let end = if boat { &mut w.boat } else { &mut w.drone };
-                    end.handle_timer(us(now));
+                    end.handle_timer(link_time_us(now));
                 }
                 self.flush(boat, k);
             }
@@ -628,7 +628,7 @@ impl<'a> Flight<'a> {
                 (Payload::Datagram(d), Some(w)) => {
                     let end = if at_boat { &mut w.boat } else { &mut w.drone };
                     if let Ok(rendezvous_core::link::Incoming::Control(m)) =
-                        end.handle_datagram(us(now), &d)
+                        end.handle_datagram(link_time_us(now), &d)
                     {
                         out.push(m);
                     }
@@ -895,9 +895,4 @@ fn start<J: Send + 'static, T: Send + 'static>(
         return None;
     }
     Some(spawn(job, run, due))
-}
-
-/// Seconds → the wire's µs.
-fn us(t: f64) -> i64 {
-    (t * 1e6).round() as i64
 }

@@ -408,7 +408,7 @@ impl PeerSession {
         let Some(s) = self.session.as_mut() else {
             return;
         };
-        let us = |t: f64| (t * 1e6).round() as i64;
+        let us = crate::mission::link_time_us;
         // A copy sent again refers to the last whole one for the slowest recent round trip
         // and two steps: by then the peer has acknowledged it, or it was lost and goes whole
         // again. (The best round trip would resend whole plans into a radio's queue that

@@ -361,9 +361,10 @@ impl Track {
             _ => None,
         };
         let ks = knots(len, usize::from(self.dense), usize::from(self.stride));
-        let residuals = decode_code(&self.code, n, if len == 0 { 0 } else { ks.len() })?;
+        // Exactly `n` residuals per knot, or an error.
+        let residuals = decode_code(&self.code, n, ks.len())?;
         let mut values: Vec<i64> = Vec::with_capacity(residuals.len());
-        for (w, &i) in ks.iter().enumerate().take(residuals.len() / n.max(1)) {
+        for (w, &i) in ks.iter().enumerate() {
             let prev: Vec<(usize, &[i64])> = (w.saturating_sub(2)..w)
                 .rev()
                 .map(|p| (ks[p], &values[p * n..(p + 1) * n]))
@@ -380,11 +381,7 @@ impl Track {
         }
         Ok(Frames {
             quanta_um: self.quanta_um.clone(),
-            values: if len == 0 {
-                Vec::new()
-            } else {
-                fill(&ks, &values, len, n)
-            },
+            values: fill(&ks, &values, len, n),
         })
     }
 }

@@ -186,12 +186,8 @@ pub async fn run(
         final_mode,
         flight_dir,
         real,
-        (drone_report, boat_report),
+        (drone_report, boat_report, link_traffic),
     );
-    let summary = SitlSummary {
-        link_traffic,
-        ..summary
-    };
     summary.write_to_flight_dir()?;
     Ok(summary)
 }
@@ -679,8 +675,8 @@ async fn settle(score: &mut Score, copter: &TruthLink, deck: &Deck) {
     }
 }
 
-/// The flight's summary, from the truth's score, the setpoint stream the relay saw and the
-/// daemons' reports.
+/// The flight's summary, from the truth's score, the setpoint stream the relay saw, the
+/// daemons' reports and what their link carried.
 #[allow(clippy::too_many_arguments)]
 fn summary(
     config: &Config,
@@ -690,9 +686,10 @@ fn summary(
     final_mode: Option<String>,
     flight_dir: Option<PathBuf>,
     real: RealAutopilot,
-    (drone, boat): (
+    (drone, boat, link_traffic): (
         rendezvous_daemon::drone::DroneReport,
         rendezvous_daemon::boat::BoatReport,
+        crate::link::LinkTraffic,
     ),
 ) -> SitlSummary {
     let (rate, gap) = stats.rate_and_gap();
@@ -736,8 +733,7 @@ fn summary(
         // The real flights' line counts are the relay's, in the log ("serial line relay
         // ended"), and the daemon's own in `drone.mavlink_bytes`.
         serial_line: None,
-        // Filled in by the caller from the relay.
-        link_traffic: Default::default(),
+        link_traffic,
         real_autopilot: Some(real),
         drone,
         boat,
