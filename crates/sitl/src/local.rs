@@ -24,7 +24,7 @@ use rendezvous_core::control::boat::{UsvController, UsvMode, UsvStep};
 use rendezvous_core::control::drone::{UavController, UavMeasurement, UavMode, UavStep};
 use rendezvous_core::control::planner::{UavJob, UavJobDone, UsvJob, UsvJobDone};
 use rendezvous_core::control::{ControlError, ControlParams, DriverOptions, PeerMessage};
-use rendezvous_core::mission::link_time_us;
+use rendezvous_core::link::link_time_us;
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::safety::SafetyGeometry;
 use rendezvous_core::score::{LandingScore, TruthSample};

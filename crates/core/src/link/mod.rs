@@ -6,5 +6,5 @@ pub mod session;
 pub mod track;
 pub mod wire;
 
-pub use session::{Incoming, LinkStats, PeerSession, model_hash};
+pub use session::{Incoming, LinkStats, PeerSession, link_time_us, model_hash};
 pub use wire::{Key, Role, WireError};

@@ -155,6 +155,12 @@ pub struct PeerSession {
     max_age_us: i64,
 }
 
+/// Local time [s] as the link's microseconds (the driver's clock passes in seconds; on a
+/// simulated clock both are whole milliseconds, and rounding keeps them so).
+pub fn link_time_us(now_s: f64) -> i64 {
+    (now_s * 1e6).round() as i64
+}
+
 /// A hash of everything both vehicles' controllers must agree on (models, limits, geometry,
 /// weights): FNV-1a over their canonical JSON.
 pub fn model_hash(config: &Config) -> u64 {
@@ -408,7 +414,7 @@ impl PeerSession {
         let Some(s) = self.session.as_mut() else {
             return;
         };
-        let us = crate::mission::link_time_us;
+        let us = link_time_us;
         // A copy sent again refers to the last whole one for the slowest recent round trip
         // and two steps: by then the peer has acknowledged it, or it was lost and goes whole
         // again. (The best round trip would resend whole plans into a radio's queue that

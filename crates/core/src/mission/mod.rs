@@ -146,12 +146,6 @@ pub(crate) fn next_action<J, R>(
     }
 }
 
-/// Local time [s] as the link's microseconds (the driver's clock passes in seconds; on a
-/// simulated clock both are whole milliseconds, and rounding keeps them so).
-pub fn link_time_us(now_s: f64) -> i64 {
-    (now_s * 1e6).round() as i64
-}
-
 /// A link session for the table tests (no peer answers it: it never agrees).
 #[cfg(test)]
 fn test_link(

@@ -34,7 +34,7 @@ use crate::control::PeerMessage;
 use crate::control::boat::UsvController;
 use crate::control::planner::{UsvJob, UsvJobDone};
 use crate::link::wire::WireError;
-use crate::link::{Incoming, PeerSession};
+use crate::link::{Incoming, PeerSession, link_time_us};
 use crate::mavlink::{self as mav, ARDUROVER, GeoOrigin, Mode, ned_to_enu};
 pub use crate::mission::exit::{EXIT_DEADLINE_S, EXIT_REQUEST_EVERY_S};
 use crate::mission::exit::{
@@ -43,7 +43,7 @@ use crate::mission::exit::{
 use crate::mission::lock::{self, LockStats, VehicleLock};
 use crate::mission::record::BoatDecision;
 use crate::mission::timers::{Periodic, TimerKind, TimerTable};
-use crate::mission::{Action, Mission, Queued, link_time_us, next_action};
+use crate::mission::{Action, Mission, Queued, next_action};
 use crate::plan::PlanarState;
 use crate::qp::Stopwatch;
 

@@ -33,7 +33,7 @@ use crate::control::planner::{UavJob, UavJobDone};
 use crate::control::tasks::Task;
 use crate::heave::DeckMotion;
 use crate::link::wire::WireError;
-use crate::link::{Incoming, PeerSession};
+use crate::link::{Incoming, PeerSession, link_time_us};
 use crate::mavlink::{
     self as mav, Autopilot, Frames, GeoOrigin, Mode, ThrustMapping, VehicleProfile,
 };
@@ -50,7 +50,7 @@ use crate::mission::telemetry::{
     TelemetryGate, TelemetryWatch, dead_reckoned,
 };
 use crate::mission::timers::{Periodic, TimerKind, TimerTable};
-use crate::mission::{Action, Mission, Queued, link_time_us, next_action};
+use crate::mission::{Action, Mission, Queued, next_action};
 use crate::qp::Stopwatch;
 
 /// Setpoints streamed before the external mode is requested.
