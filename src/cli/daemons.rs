@@ -52,6 +52,11 @@ pub struct UavArgs {
     /// $XDG_STATE_HOME/rendezvous, else ~/.local/state/rendezvous].
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
+    /// The boat is a vessel that does not cooperate (as `[usv] cooperative = false`; the boat
+    /// daemon must say so too, or the handshake refuses the other's model): land on the
+    /// course the boat daemon predicts for it.
+    #[arg(long)]
+    vessel: bool,
     #[command(flatten)]
     signing: DaemonSigningArgs,
     #[command(flatten)]
@@ -95,6 +100,17 @@ pub struct UsvArgs {
     /// Give up after this long [s] [default: 300].
     #[arg(long, value_name = "S")]
     timeout: Option<f64>,
+    /// The boat is a vessel that does not cooperate (as `[usv] cooperative = false`; the
+    /// drone daemon must say so too): command nothing, track the vessel and send the drone
+    /// its estimated motion. Its reports: the simulated hull's (which then keeps its own
+    /// course), --vessel-sysid's, or else the --mavlink autopilot's own telemetry.
+    #[arg(long)]
+    vessel: bool,
+    /// With --mavlink: the vessel's MAVLink system id, whose GLOBAL_POSITION_INT are its
+    /// reports (ArduPilot's SIM_SHIP: 17); every other system on the link is ignored.
+    /// Implies --vessel [or daemon.vessel_sysid].
+    #[arg(long, value_name = "ID")]
+    vessel_sysid: Option<u8>,
     #[command(flatten)]
     signing: DaemonSigningArgs,
     #[command(flatten)]
@@ -254,7 +270,10 @@ impl LogPlan {
 
 pub fn uav(args: UavArgs) -> Result<ExitCode> {
     use rendezvous_daemon::drone;
-    let Settled { config, file } = Settled::load(&args.config, DaemonRole::Drone)?;
+    let Settled { mut config, file } = Settled::load(&args.config, DaemonRole::Drone)?;
+    if args.vessel {
+        config.usv.cooperative = false;
+    }
     let key_file = required(args.key_file, &file.key_file, "key-file")?;
     let key = read_key(&key_file)?;
     let listen = required(args.listen, &file.listen, "listen")?;
@@ -343,7 +362,16 @@ pub fn uav(args: UavArgs) -> Result<ExitCode> {
 
 pub fn usv(args: UsvArgs) -> Result<ExitCode> {
     use rendezvous_daemon::boat;
-    let Settled { config, file } = Settled::load(&args.config, DaemonRole::Boat)?;
+    let Settled { mut config, file } = Settled::load(&args.config, DaemonRole::Boat)?;
+    let vessel_system = args.vessel_sysid.or(file.vessel_sysid);
+    if args.vessel || vessel_system.is_some() {
+        config.usv.cooperative = false;
+    }
+    if vessel_system.is_some() && args.mavlink.is_none() && file.mavlink.is_none() {
+        anyhow::bail!(
+            "--vessel-sysid (daemon.vessel_sysid) names the vessel on the MAVLink link: it needs --mavlink"
+        );
+    }
     let key_file = required(args.key_file, &file.key_file, "key-file")?;
     let key = read_key(&key_file)?;
     let listen = required(args.listen, &file.listen, "listen")?;
@@ -388,6 +416,7 @@ pub fn usv(args: UsvArgs) -> Result<ExitCode> {
         mavlink,
         allow_arm: args.allow_arm || file.allow_arm.unwrap_or(false),
         notify: rendezvous_daemon::notify::Notifier::from_env()?,
+        vessel_system,
     };
     let log_dir = opts.log_dir.clone();
     // Without a boat autopilot, the simulated hull (which `--simulated-hull` asked for).

@@ -32,6 +32,7 @@ pub mod rangefinder;
 pub mod safety;
 pub mod score;
 pub mod stats;
+pub mod vessel;
 
 #[cfg(feature = "fuzzing")]
 pub mod fuzzing;

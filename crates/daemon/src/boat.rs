@@ -71,6 +71,10 @@ pub struct BoatOptions {
     pub signing: Option<rendezvous_core::mavlink::signing::LinkSigning>,
     /// systemd's notification socket (`READY=1`, `WATCHDOG=1`); `None`: not a service.
     pub notify: Option<crate::notify::Notifier>,
+    /// Beside a vessel that does not cooperate (`usv.cooperative = false`), with `mavlink`:
+    /// the vessel's MAVLink system id (`usv --vessel-sysid`), whose GLOBAL_POSITION_INT are
+    /// its reports; `None`: the boat autopilot's own telemetry.
+    pub vessel_system: Option<u8>,
 }
 
 /// The boat controller for `opts`, warmed up (its first solve's allocations done).
@@ -139,6 +143,7 @@ pub async fn run_wrapped<W: Mission<Report = BoatReport>>(
         allow_arm: opts.allow_arm,
         timeout_s: opts.timeout_s,
         log_decisions: decisions.is_some(),
+        vessel_system: opts.vessel_system,
     };
     let mission = BoatMission::new(config, usv, link(&opts)?, plant, mission_opts);
     let io = DriverIo {

@@ -58,6 +58,9 @@ pub struct DaemonSection {
     pub simulated_hull: Option<bool>,
     /// With `simulated_hull`: its start, east and north [m] (boat only).
     pub position_m: Option<[f64; 2]>,
+    /// Beside a vessel that does not cooperate (`usv.cooperative = false`), with `mavlink`:
+    /// the vessel's MAVLink system id (boat only; `usv --vessel-sysid`).
+    pub vessel_sysid: Option<u8>,
 }
 
 /// Which daemon a [`DaemonSection`] is for.
@@ -74,6 +77,7 @@ impl DaemonSection {
             DaemonRole::Drone => &[
                 ("simulated_hull", self.simulated_hull.is_some()),
                 ("position_m", self.position_m.is_some()),
+                ("vessel_sysid", self.vessel_sysid.is_some()),
             ],
             DaemonRole::Boat => &[
                 ("autopilot", self.autopilot.is_some()),

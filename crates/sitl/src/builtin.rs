@@ -46,10 +46,11 @@ pub fn fly(
 
 /// Flies one landing on the current runtime (see [`fly`] for the clock).
 pub async fn run(
-    config: Config,
-    scenario: Scenario,
+    mut config: Config,
+    mut scenario: Scenario,
     options: SitlOptions,
 ) -> Result<SitlSummary, SitlError> {
+    crate::scenario::agree_on_vessel(&mut config, &mut scenario);
     let serial = scenario.link.mavlink == crate::scenario::MavlinkTransport::Serial;
     if serial && options.clock != Clock::Wall {
         return Err(SitlError::SerialNeedsWallClock);
@@ -82,6 +83,7 @@ pub async fn run(
         allow_arm: true,
         signing: vehicles.boat_signing.clone(),
         notify: None,
+        vessel_system: None,
     };
     let hull = vehicles.hull.take();
     let boat = tokio::spawn(crate::faults::run_boat(

@@ -164,6 +164,50 @@ pub struct BoatStart {
     /// a flat deck, the thesis's design, for comparison).
     #[serde(default = "default_true")]
     pub heave_estimate: bool,
+    /// false: a vessel that does not cooperate (built-in hull only). It keeps its speed and
+    /// course (`velocity_mps`) and turns at `turn_rate_deg_s` (counter-clockwise) whatever
+    /// the boat daemon says, and reports its position and velocity at `report_hz` with the
+    /// noise given; both daemons then run with `usv.cooperative = false`.
+    #[serde(default = "default_true")]
+    pub cooperative: bool,
+    #[serde(default)]
+    pub turn_rate_deg_s: f64,
+    #[serde(default = "default_report_hz")]
+    pub report_hz: f64,
+    #[serde(default = "default_report_noise")]
+    pub report_position_noise_m: f64,
+    #[serde(default = "default_report_noise")]
+    pub report_velocity_noise_mps: f64,
+}
+
+fn default_report_hz() -> f64 {
+    5.0
+}
+
+fn default_report_noise() -> f64 {
+    0.05
+}
+
+/// A vessel's own motion and reports: it holds its speed and turns at a constant rate
+/// whatever it is told, and reports its position and velocity at its own rate with noise.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VesselMotion {
+    /// Counter-clockwise, seen from above [rad/s].
+    pub turn_rps: f64,
+    pub report_hz: f64,
+    pub position_noise_m: f64,
+    pub velocity_noise_mps: f64,
+    /// Seed of the reports' noise.
+    pub seed: u64,
+}
+
+/// A vessel in either the scenario (`boat.cooperative = false`) or the configuration
+/// (`usv.cooperative = false`) is a vessel in both: the daemons track it, the hull keeps its
+/// course.
+pub fn agree_on_vessel(config: &mut rendezvous_core::config::Config, scenario: &mut Scenario) {
+    let vessel = !(config.usv.cooperative && scenario.boat.cooperative);
+    config.usv.cooperative = !vessel;
+    scenario.boat.cooperative = !vessel;
 }
 
 fn default_true() -> bool {
@@ -181,6 +225,17 @@ impl BoatStart {
             amplitude_m: self.heave_amplitude_m,
             period_s: self.heave_period_s,
             phase_rad: self.heave_phase_rad,
+        })
+    }
+
+    /// The vessel's motion, `None` for a boat that cooperates.
+    pub fn vessel(&self, seed: u64) -> Option<VesselMotion> {
+        (!self.cooperative).then_some(VesselMotion {
+            turn_rps: self.turn_rate_deg_s.to_radians(),
+            report_hz: self.report_hz,
+            position_noise_m: self.report_position_noise_m,
+            velocity_noise_mps: self.report_velocity_noise_mps,
+            seed: seed ^ 0x7e55e1,
         })
     }
 }
@@ -386,6 +441,37 @@ impl Scenario {
             && !(v.is_finite() && v >= 0.0)
         {
             return Err(bad("boat.pilot_hold_after_s", v, "must be a time >= 0"));
+        }
+        if b.autopilot && !b.cooperative {
+            return Err(ConfigError::Invalid {
+                key: "boat.cooperative".into(),
+                value: "false".into(),
+                reason: "a vessel is the built-in hull (boat.autopilot = false) or ArduPilot's ship (sitl --ardupilot --boat ship)".into(),
+            });
+        }
+        let max_turn = rendezvous_core::vessel::MAX_TURN_RPS.to_degrees();
+        if !(b.turn_rate_deg_s.is_finite() && b.turn_rate_deg_s.abs() <= max_turn) {
+            return Err(bad(
+                "boat.turn_rate_deg_s",
+                b.turn_rate_deg_s,
+                &format!(
+                    "must be within ±{max_turn:.1} °/s, the fastest turn the vessel tracker estimates"
+                ),
+            ));
+        }
+        if !(b.report_hz.is_finite() && b.report_hz > 0.0) {
+            return Err(bad("boat.report_hz", b.report_hz, "must be greater than 0"));
+        }
+        for (key, v) in [
+            ("boat.report_position_noise_m", b.report_position_noise_m),
+            (
+                "boat.report_velocity_noise_mps",
+                b.report_velocity_noise_mps,
+            ),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, v, "must be a finite number >= 0"));
+            }
         }
         Ok(())
     }

@@ -265,6 +265,10 @@ pub struct UsvParams {
     /// weight `course_weight` [s²/m²] on the squared error at every stage (0: off, the thesis).
     pub course_mps: [f64; 2],
     pub course_weight: f64,
+    /// Whether the boat takes part in the landing (true: it runs its half of the algorithm).
+    /// False: a vessel that keeps its own course; the boat daemon commands nothing, tracks the
+    /// vessel and sends its estimate, and the drone lands on it alone (`crate::vessel`).
+    pub cooperative: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -466,6 +470,13 @@ pub struct Scenario {
     pub heave_phase_rad: f64,
     /// Whether the boat sends its deck estimate (false: the drone plans for a flat deck).
     pub heave_estimate: bool,
+    /// With `usv.cooperative = false`: the vessel's turn rate [°/s], counter-clockwise (its
+    /// speed and course are `usv_velocity_mps`'s), and its reports' rate [Hz] and noise
+    /// (standard deviations of the position [m] and velocity [m/s] reported).
+    pub vessel_turn_rate_deg_s: f64,
+    pub vessel_report_hz: f64,
+    pub vessel_position_noise_m: f64,
+    pub vessel_velocity_noise_mps: f64,
 }
 
 impl Scenario {

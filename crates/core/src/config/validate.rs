@@ -264,6 +264,26 @@ fn scenario(c: &Config) -> Result<(), ConfigError> {
     non_negative("scenario.heave_amplitude_m", sc.heave_amplitude_m)?;
     positive("scenario.heave_period_s", sc.heave_period_s)?;
     finite("scenario.heave_phase_rad", sc.heave_phase_rad)?;
+    let turn = sc.vessel_turn_rate_deg_s;
+    if !(turn.is_finite() && turn.to_radians().abs() <= crate::vessel::MAX_TURN_RPS) {
+        return invalid(
+            "scenario.vessel_turn_rate_deg_s",
+            turn,
+            format!(
+                "must be within ±{:.1} °/s, the fastest turn the vessel tracker estimates",
+                crate::vessel::MAX_TURN_RPS.to_degrees()
+            ),
+        );
+    }
+    positive("scenario.vessel_report_hz", sc.vessel_report_hz)?;
+    non_negative(
+        "scenario.vessel_position_noise_m",
+        sc.vessel_position_noise_m,
+    )?;
+    non_negative(
+        "scenario.vessel_velocity_noise_mps",
+        sc.vessel_velocity_noise_mps,
+    )?;
     Ok(())
 }
 

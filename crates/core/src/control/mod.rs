@@ -53,6 +53,9 @@ pub enum PeerMessage {
     Plan(TimedPlan),
     /// Boat → drone, every algorithm: the boat's estimate of its deck motion.
     Deck(crate::heave::DeckMotion),
+    /// Boat → drone, with a vessel that does not cooperate (`usv.cooperative = false`): its
+    /// estimated motion, from which the drone predicts its course (`crate::vessel`).
+    Vessel(crate::vessel::VesselEstimate),
 }
 
 /// Errors building a controller from a configuration.

@@ -56,6 +56,9 @@ pub struct ControlParams {
     /// Drone: how fast the boat may be taken to stray from its last known plan [m/s²]
     /// (the descent guard's `½·a·age²`).
     pub boat_stray_accel_mps2: f64,
+    /// Whether the boat takes part (`usv.cooperative`); false: a vessel the drone lands on
+    /// alone, against the course the boat daemon predicts (`crate::vessel`).
+    pub cooperative: bool,
 }
 
 /// Cascading-specific parameters and the placed inner gains.
@@ -130,6 +133,7 @@ impl ControlParams {
             climb_delay_steps: config.climb_delay_steps(),
             attitude_delay_steps: config.attitude_delay_steps(),
             boat_stray_accel_mps2: config.failsafe.boat_stray_accel_mps2,
+            cooperative: config.usv.cooperative,
             models,
         })
     }

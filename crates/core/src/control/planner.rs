@@ -49,6 +49,10 @@ pub struct UavPlanInput {
     pub boat: BoatKnowledge,
     /// The boat's newest deck-motion estimate (`None`: a flat deck at nominal height).
     pub deck: Option<DeckMotion>,
+    /// How much farther [m] than planned the boat may be at each horizontal stage (a
+    /// vessel's prediction spread; empty: none): added to the distances the descent is
+    /// planned on.
+    pub boat_margin_m: Vec<f64>,
 }
 
 /// The deck predicted at the vertical stages i = 0…N, stage 0 at `t_s`, `ts` apart.
@@ -170,8 +174,10 @@ pub struct UavPlanner {
 impl UavPlanner {
     pub fn new(p: &ControlParams) -> Result<Self, ControlError> {
         let setup = |problem| move |source| ControlError::Setup { problem, source };
+        // A vessel that does not cooperate has no inputs to plan: the drone's own problem
+        // against its predicted course, whatever the algorithm.
         let horizontal = match p.algorithm {
-            Algorithm::Centralised => UavHorizontal::Centralised(
+            Algorithm::Centralised if p.cooperative => UavHorizontal::Centralised(
                 CentralisedHorizontal::new(
                     p.horizon,
                     &p.uav,
@@ -182,10 +188,18 @@ impl UavPlanner {
                 )
                 .map_err(setup("centralised horizontal"))?,
             ),
-            Algorithm::Distributed | Algorithm::Cascading => UavHorizontal::Tracking(
-                TrackingHorizontal::new(p.horizon, &p.uav, &p.uav_weights, p.constraints, p.solver)
+            Algorithm::Centralised | Algorithm::Distributed | Algorithm::Cascading => {
+                UavHorizontal::Tracking(
+                    TrackingHorizontal::new(
+                        p.horizon,
+                        &p.uav,
+                        &p.uav_weights,
+                        p.constraints,
+                        p.solver,
+                    )
                     .map_err(setup("drone horizontal"))?,
-            ),
+                )
+            }
         };
         let vertical = VerticalQp::new(
             p.horizon,
@@ -279,7 +293,8 @@ impl UavPlanner {
             .states
             .iter()
             .zip(&boat)
-            .map(|(d, b)| d.distance(b))
+            .enumerate()
+            .map(|(i, (d, b))| d.distance(b) + input.boat_margin_m.get(i).copied().unwrap_or(0.0))
             .collect();
         let lead = input.vertical_lead_steps as isize - input.horizontal_lead_steps as isize;
         let shifted;

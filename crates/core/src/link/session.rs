@@ -499,6 +499,13 @@ impl PeerSession {
                 omega_rps: d.omega_rps as f32,
                 sigma_m: d.sigma_m as f32,
             },
+            PeerMessage::Vessel(v) => Body::Vessel {
+                t_us: us(v.t_s),
+                state: v.state.into(),
+                turn_rps: v.turn_rps as f32,
+                sigma_m: v.sigma_m as f32,
+                sigma_rate_mps: v.sigma_rate_mps as f32,
+            },
         };
         self.push(&body);
     }
@@ -737,7 +744,7 @@ impl PeerSession {
                 check("sent", *sent_us, future)?;
                 check("committed_until", *committed_until_us, age)
             }
-            Body::Deck { t_us, .. } => check("t", *t_us, future),
+            Body::Deck { t_us, .. } | Body::Vessel { t_us, .. } => check("t", *t_us, future),
             _ => Ok(()),
         }
     }
@@ -965,6 +972,19 @@ fn message(
             vz_mps: vz_mps.into(),
             omega_rps: omega_rps.into(),
             sigma_m: sigma_m.into(),
+        }),
+        Body::Vessel {
+            t_us,
+            state,
+            turn_rps,
+            sigma_m,
+            sigma_rate_mps,
+        } => PeerMessage::Vessel(crate::vessel::VesselEstimate {
+            t_s: local(t_us)?,
+            state: state.into(),
+            turn_rps: turn_rps.into(),
+            sigma_m: sigma_m.into(),
+            sigma_rate_mps: sigma_rate_mps.into(),
         }),
         _ => return None,
     })

@@ -5,7 +5,7 @@
 //! ```text
 //! offset  size  field
 //! 0       2     magic "RZ"
-//! 2       1     version (5)
+//! 2       1     version (6)
 //! 3       1     sender role (1 = drone, 2 = boat)
 //! 4       8     session id (0: a handshake datagram, under the handshake key)
 //! 12      8     sequence number: 0 for the session's first datagram, +1 per datagram
@@ -38,7 +38,7 @@ pub enum Role {
 }
 
 /// Current wire version.
-pub const VERSION: u8 = 5;
+pub const VERSION: u8 = 6;
 const MAGIC: [u8; 2] = *b"RZ";
 const HEADER_LEN: usize = 22;
 /// The session id of handshake datagrams (a real session's id is never 0).
@@ -135,6 +135,17 @@ pub enum Body {
         vz_mps: f32,
         omega_rps: f32,
         sigma_m: f32,
+    },
+    /// Boat → drone, with a vessel that does not cooperate (version 6): its estimated motion
+    /// at `t_us` (see `vessel::VesselEstimate`): position and velocity, turn rate [rad/s,
+    /// counter-clockwise], the position's standard error [m] and its growth [m/s ahead].
+    /// Sent every step once the boat's tracker has an estimate.
+    Vessel {
+        t_us: i64,
+        state: WireState,
+        turn_rps: f32,
+        sigma_m: f32,
+        sigma_rate_mps: f32,
     },
 }
 
@@ -281,7 +292,7 @@ impl Key {
 }
 
 /// HKDF's salt prefix: binds every derived key to this protocol and version.
-const KDF_SALT: &[u8] = b"rendezvous wire v5";
+const KDF_SALT: &[u8] = b"rendezvous wire v6";
 
 /// Encodes and signs a datagram of `session` with `key` (the handshake key for session 0).
 pub fn encode(
@@ -408,6 +419,26 @@ fn check_finite(body: &Body) -> Result<(), WireError> {
             if *omega_rps < 0.0 || *sigma_m < 0.0 {
                 return Err(WireError::Body(format!(
                     "deck: omega {omega_rps} and sigma {sigma_m} must not be negative"
+                )));
+            }
+        }
+        Body::Vessel {
+            state,
+            turn_rps,
+            sigma_m,
+            sigma_rate_mps,
+            ..
+        } => {
+            if !ok(&state.0) || !ok(&[*turn_rps, *sigma_m, *sigma_rate_mps]) {
+                return Err(WireError::NonFinite("vessel"));
+            }
+            if f64::from(turn_rps.abs()) > crate::vessel::MAX_TURN_RPS
+                || *sigma_m < 0.0
+                || *sigma_rate_mps < 0.0
+            {
+                return Err(WireError::Body(format!(
+                    "vessel: turn {turn_rps} rad/s beyond ±{} or a negative sigma ({sigma_m}, {sigma_rate_mps})",
+                    crate::vessel::MAX_TURN_RPS
                 )));
             }
         }

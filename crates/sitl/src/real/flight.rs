@@ -529,6 +529,7 @@ impl Daemons<()> {
                 deck_radius_m: scenario.deck_radius_m,
                 heave: None,
                 heave_measured: true,
+                vessel: None,
             };
             Box::new(Hull::new(config, start, Some(hull_tx)))
                 as Box<dyn rendezvous_daemon::boat::SimulatedHull>
@@ -546,6 +547,7 @@ impl Daemons<()> {
                 allow_arm: true,
                 signing: None,
                 notify: None,
+                vessel_system: None,
             },
             boat_socket,
             hull,

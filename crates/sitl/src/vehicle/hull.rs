@@ -3,12 +3,15 @@
 //! between control steps, its deck published for the simulated drone autopilot, and its heave
 //! reported as the boat's own telemetry would.
 
-use crate::scenario::Scenario;
+use crate::scenario::{Scenario, VesselMotion};
 use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use rendezvous_core::config::Config;
 use rendezvous_core::heave::Heave;
 use rendezvous_core::mavlink::{enu_to_ned, ned_to_enu, yaw_ned_enu};
 use rendezvous_core::plan::PlanarState;
+use rendezvous_core::vessel::VesselReport;
 use rendezvous_daemon::boat::{HullReading, SimulatedHull};
 use tokio::sync::watch;
 
@@ -28,6 +31,8 @@ pub struct HullStart {
     /// Whether the boat measures its heave and feeds it to its estimator (false: the drone
     /// plans for a flat deck, for comparison).
     pub heave_measured: bool,
+    /// A vessel that keeps its own course (`None`: the hull follows the daemon's commands).
+    pub vessel: Option<VesselMotion>,
 }
 
 impl HullStart {
@@ -42,6 +47,7 @@ impl HullStart {
             deck_radius_m: 1.0,
             heave: None,
             heave_measured: true,
+            vessel: None,
         }
     }
 
@@ -55,6 +61,7 @@ impl HullStart {
             deck_radius_m: scenario.deck_radius_m,
             heave: scenario.boat.heave(),
             heave_measured: scenario.boat.heave_estimate,
+            vessel: scenario.boat.vessel(scenario.seed),
         }
     }
 }
@@ -67,6 +74,9 @@ pub struct Hull {
     /// The deck as the simulated drone autopilot sees it (`None`: nobody watches).
     deck: Option<watch::Sender<Surface>>,
     last_t: f64,
+    /// A vessel's: when it next reports, and its noise.
+    next_report_s: f64,
+    rng: ChaCha8Rng,
 }
 
 impl Hull {
@@ -81,10 +91,50 @@ impl Hull {
                 heading_rate: 0.0,
             },
             params: HullParams::new(config),
+            rng: ChaCha8Rng::seed_from_u64(start.vessel.map_or(0, |v| v.seed)),
             start,
             deck,
             last_t: 0.0,
+            next_report_s: 0.0,
         }
+    }
+
+    /// A vessel's motion over `dt`: its velocity turned at its rate, its speed held (the
+    /// hull's model is bypassed: nothing the daemon says moves it).
+    fn run_course(&mut self, v: &VesselMotion, dt: f64) {
+        // NED: a counter-clockwise turn seen from above is a negative yaw rate.
+        let (s, c) = (-v.turn_rps * dt).sin_cos();
+        let (n, e) = (self.hull.vel.x, self.hull.vel.y);
+        self.hull.vel.x = c * n - s * e;
+        self.hull.vel.y = s * n + c * e;
+        self.hull.pos.x += self.hull.vel.x * dt;
+        self.hull.pos.y += self.hull.vel.y * dt;
+        self.hull.heading_rate = -v.turn_rps;
+        if self.hull.vel.x.hypot(self.hull.vel.y) > 0.1 {
+            self.hull.heading = self.hull.vel.y.atan2(self.hull.vel.x);
+        }
+    }
+
+    /// A vessel's report at `t_s`, when one is due: its state with the report noise.
+    fn report(&mut self, t_s: f64, state: PlanarState) -> Option<VesselReport> {
+        let v = self.start.vessel?;
+        if t_s + 1e-9 < self.next_report_s {
+            return None;
+        }
+        self.next_report_s += (1.0 / v.report_hz)
+            * ((t_s - self.next_report_s) * v.report_hz + 1.0)
+                .floor()
+                .max(1.0);
+        let mut noise = |sigma: f64| sigma * crate::local::gaussian(&mut self.rng);
+        Some(VesselReport {
+            t_s,
+            state: PlanarState::new(
+                state.px + noise(v.position_noise_m),
+                state.py + noise(v.position_noise_m),
+                state.vx + noise(v.velocity_noise_mps),
+                state.vy + noise(v.velocity_noise_mps),
+            ),
+        })
     }
 
     /// Publishes the deck at time `t` [s] (heaving, if it does).
@@ -111,7 +161,10 @@ impl SimulatedHull for Hull {
         let a_ned = enu_to_ned([command[0], command[1], 0.0]);
         while left > 0.0 {
             let dt = left.min(1e-3);
-            self.hull.step(&self.params, [a_ned[0], a_ned[1]], dt);
+            match self.start.vessel {
+                Some(v) => self.run_course(&v, dt),
+                None => self.hull.step(&self.params, [a_ned[0], a_ned[1]], dt),
+            }
             left -= dt;
         }
         self.publish(t_s);
@@ -122,9 +175,11 @@ impl SimulatedHull for Hull {
             .heave
             .filter(|_| self.start.heave_measured)
             .map(|h| h.at(t_s));
+        let state = PlanarState::new(p[0], p[1], v[0], v[1]);
         HullReading {
-            state: PlanarState::new(p[0], p[1], v[0], v[1]),
+            state,
             heave,
+            vessel: self.report(t_s, state),
         }
     }
 }

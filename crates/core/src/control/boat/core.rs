@@ -27,6 +27,8 @@ pub(crate) struct BoatCore {
     pub(super) failures: u64,
     /// The plan exchange's numbers, promise and link delay.
     pub(super) book: PlanBook,
+    /// A vessel that does not cooperate: its motion, estimated from its reports.
+    pub(super) tracker: crate::vessel::VesselTracker,
 }
 
 impl BoatCore {
@@ -101,7 +103,7 @@ impl BoatCore {
                 }
             }
             PeerMessage::Plan(plan) => self.book.receive(&mut self.drone_plan, plan),
-            PeerMessage::UsvState { .. } | PeerMessage::Deck(_) => {}
+            PeerMessage::UsvState { .. } | PeerMessage::Deck(_) | PeerMessage::Vessel(_) => {}
         }
     }
 

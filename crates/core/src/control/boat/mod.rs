@@ -6,12 +6,15 @@
 //! late or lost message still finds the right input; past the plan's end it keeps the last
 //! input for `boat_input_hold_s`, then coasts (zero input). Distributed and cascading, it
 //! solves its own problem 4.8 against the drone's shifted plan; before any drone plan it
-//! keeps still and broadcasts its state as a one-point plan, so the drone can start.
+//! keeps still and broadcasts its state as a one-point plan, so the drone can start. Beside
+//! a vessel that does not cooperate (`usv.cooperative = false`), every algorithm's boat is
+//! [`vessel`]'s: it commands nothing and sends the vessel's estimated motion.
 
 mod cascading;
 mod centralised;
 mod core;
 mod distributed;
+mod vessel;
 
 use std::collections::VecDeque;
 
@@ -21,6 +24,7 @@ use self::cascading::Cascading;
 use self::centralised::Centralised;
 pub(crate) use self::core::BoatCore;
 use self::distributed::{Distributed, TokenExchange};
+use self::vessel::Vessel;
 use super::exchange::PlanBook;
 use super::planner::{UsvJob, UsvJobDone, UsvPlanner};
 use super::{ControlError, ControlParams, PeerMessage};
@@ -46,6 +50,10 @@ pub enum UsvMode {
     Fallback,
     /// No usable input: zero input (coasting to rest on drag).
     Idle,
+    /// A vessel that does not cooperate: commanding nothing, its motion estimated and sent.
+    Observing,
+    /// A vessel that does not cooperate, with too few fresh reports for an estimate.
+    WaitingForVessel,
 }
 
 impl UsvMode {
@@ -59,6 +67,8 @@ impl UsvMode {
             Self::Tracking => "tracking",
             Self::Fallback => "fallback",
             Self::Idle => "idle",
+            Self::Observing => "observing",
+            Self::WaitingForVessel => "waiting_for_vessel",
         }
     }
 }
@@ -139,6 +149,7 @@ impl UsvController {
     pub fn new(params: ControlParams) -> Result<Self, ControlError> {
         let (planner, algorithm): (_, Box<dyn BoatAlgorithm>) =
             match (params.algorithm, params.exchange) {
+                _ if !params.cooperative => (None, Box::new(Vessel)),
                 (Algorithm::Centralised, _) => (None, Box::new(Centralised)),
                 (Algorithm::Distributed, Exchange::EveryStep) => (
                     Some(Box::new(UsvPlanner::new(&params)?)),
@@ -168,6 +179,7 @@ impl UsvController {
                     hand_over_after_c: true,
                     ..PlanBook::new()
                 },
+                tracker: crate::vessel::VesselTracker::new(),
             },
             algorithm,
         })
@@ -207,6 +219,22 @@ impl UsvController {
     /// out with this step's messages.
     pub fn observe_deck(&mut self, t_s: f64, z_m: f64, vz_mps: f64) {
         self.core.observe_deck(t_s, z_m, vz_mps);
+    }
+
+    /// One report of a vessel that does not cooperate: its position and velocity in the
+    /// shared frame (ignored when the boat cooperates).
+    pub fn observe_vessel(&mut self, report: crate::vessel::VesselReport) {
+        if !self.core.p.cooperative {
+            self.core.tracker.observe(report);
+        }
+    }
+
+    /// The vessel's estimated motion at `t_s` (`None`: the boat cooperates, or too few
+    /// fresh reports).
+    pub fn vessel_estimate(&self, t_s: f64) -> Option<crate::vessel::VesselEstimate> {
+        (!self.core.p.cooperative)
+            .then(|| self.core.tracker.estimate(t_s))
+            .flatten()
     }
 
     /// The heave estimator's newest estimate, if it has converged.

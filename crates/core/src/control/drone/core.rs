@@ -15,6 +15,11 @@ use crate::control::planner::{BoatKnowledge, DronePlanning, PlanError, UavPlan, 
 use crate::control::{ControlParams, PeerMessage};
 use crate::heave::{DeckMotion, DeckPoint};
 use crate::plan::{PlanarState, TimedPlan, VerticalState, age_steps};
+use crate::vessel::VesselEstimate;
+
+/// How many standard errors of a vessel's predicted position the touchdown decision allows
+/// for (as the heave prediction's `heave::MARGIN_SIGMAS`).
+pub const VESSEL_MARGIN_SIGMAS: f64 = crate::heave::MARGIN_SIGMAS;
 
 /// The state every drone algorithm keeps, and the laws they share.
 #[derive(Debug)]
@@ -49,6 +54,10 @@ pub(crate) struct DroneCore {
     pub(super) awaiting_restarted_peer: bool,
     /// The boat's newest deck-motion estimate (`None`: a flat deck at nominal height).
     pub(super) deck: Option<DeckMotion>,
+    /// A vessel that does not cooperate: its newest estimate, and how many have come (the
+    /// revision of the course plan made from each).
+    pub(super) vessel: Option<VesselEstimate>,
+    pub(super) vessel_revision: u32,
 }
 
 impl DroneCore {
@@ -71,6 +80,8 @@ impl DroneCore {
             last_heard_s: None,
             awaiting_restarted_peer: false,
             deck: None,
+            vessel: None,
+            vessel_revision: 0,
         }
     }
 
@@ -102,9 +113,37 @@ impl DroneCore {
                     self.deck = Some(deck);
                 }
             }
+            PeerMessage::Vessel(v) => self.handle_vessel(v),
             // The drone never receives boat inputs; drop it.
             PeerMessage::UsvInputs { .. } => {}
         }
+    }
+
+    /// A vessel estimate becomes the boat's plan: the course it predicts from the estimate's
+    /// time over the horizon, the delays and the longest link age the drone accepts, so
+    /// that a plan aged by the link still covers the horizon without extrapolation.
+    fn handle_vessel(&mut self, v: VesselEstimate) {
+        if v.invalid_field().is_some() || self.vessel.is_some_and(|o| v.t_s <= o.t_s) {
+            return;
+        }
+        let ts = self.p.ts;
+        let aged = (self.p.max_link_delay_s.max(self.p.peer_lost_after_s) / ts).ceil() as usize;
+        let n = self.p.horizon + 1 + aged + self.p.attitude_delay_steps + self.p.climb_delay_steps;
+        self.vessel = Some(v);
+        self.vessel_revision += 1;
+        let mut course = TimedPlan::new(v.t_s, v.course(v.t_s, n, ts));
+        course.revision = self.vessel_revision;
+        self.book.receive(&mut self.boat_plan, course);
+    }
+
+    /// How much farther [m] than predicted the vessel may be at `t_s`: its estimate's
+    /// spread there, [`VESSEL_MARGIN_SIGMAS`] standard errors, at most ds − dl (more would
+    /// keep the drone above hs at any distance). 0 for a boat that cooperates.
+    pub(super) fn vessel_margin_m(&self, t_s: f64) -> f64 {
+        let g = &self.p.geometry;
+        self.vessel.map_or(0.0, |v| {
+            (VESSEL_MARGIN_SIGMAS * v.spread_m(t_s)).min(g.ds - g.dl)
+        })
     }
 
     /// The boat's link session was replaced: its daemon restarted, so the plan numbers it
@@ -246,6 +285,15 @@ impl DroneCore {
             vertical_lead_steps: self.p.climb_delay_steps,
             boat,
             deck: self.deck,
+            boat_margin_m: match self.vessel {
+                Some(_) => (0..=self.p.horizon)
+                    .map(|i| {
+                        let lead = (self.p.attitude_delay_steps + i) as f64 * self.p.ts;
+                        self.vessel_margin_m(t0_s + lead)
+                    })
+                    .collect(),
+                None => Vec::new(),
+            },
         }
     }
 
@@ -334,7 +382,10 @@ impl DroneCore {
         // The tighter of the bounds now and where both are heading within the horizon.
         let g = &self.p.geometry;
         let stray = (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds);
-        let margin_d = stray;
+        let spread = self
+            .vessel
+            .map_or(0.0, |v| self.vessel_margin_m(v.t_s + age_s + horizon));
+        let margin_d = stray + spread;
         let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
         let bound_ahead =
             g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);

@@ -235,6 +235,11 @@ impl UavController {
     ) -> Result<Self, ControlError> {
         let planner = wrap(UavPlanner::new(&params)?);
         let algorithm: Box<dyn DroneAlgorithm> = match (params.algorithm, params.exchange) {
+            // A vessel answers no plan and applies no input: the drone re-plans every step
+            // against the course the boat daemon predicts for it.
+            (Algorithm::Centralised | Algorithm::Distributed, _) if !params.cooperative => {
+                Box::new(Distributed)
+            }
             (Algorithm::Centralised, _) => Box::new(Centralised::default()),
             (Algorithm::Distributed, Exchange::EveryStep) => Box::new(Distributed),
             (Algorithm::Distributed, Exchange::Token) => Box::new(TokenExchange::default()),

@@ -18,6 +18,13 @@
 //! for HOLD every [`EXIT_REQUEST_EVERY_S`] with stop targets meanwhile, until a HEARTBEAT shows
 //! HOLD or [`EXIT_DEADLINE_S`] passes ([`ExitHandover`]); a closed link gets nothing.
 //!
+//! Beside a vessel that does not cooperate (`usv.cooperative = false`) the daemon commands
+//! nothing — no arming, no mode, no targets — and feeds the vessel's reports to its tracker
+//! (`crate::vessel`): a simulated hull's ([`HullReading::vessel`]); with an autopilot link,
+//! GLOBAL_POSITION_INT from the system [`BoatMissionOptions::vessel_system`] names (ArduPilot's
+//! SIM_SHIP, an AIS bridge), every other frame ignored; or, without one, the locked boat
+//! autopilot's own LOCAL_POSITION_NED.
+//!
 //! It is a [`Mission`] with the link session to the drone inside: datagrams in
 //! ([`Mission::handle_datagram`]: the drone's plans, its origin, its "finished"), datagrams
 //! out ([`Action::Datagram`]); its timers ([`BoatTimer`]) are the control period, the
@@ -25,7 +32,7 @@
 
 use std::collections::VecDeque;
 
-use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag};
+use mavlink::dialects::ardupilotmega::{GLOBAL_POSITION_INT_DATA, MavMessage, MavModeFlag};
 use serde::Serialize;
 use tracing::{debug, info, warn};
 
@@ -74,6 +81,9 @@ pub struct HullReading {
     pub state: PlanarState,
     /// The deck's displacement above nominal [m] and its rate [m/s].
     pub heave: Option<(f64, f64)>,
+    /// A vessel that keeps its own course: its newest report since the last reading (at
+    /// its own rate, with its own noise; `None`: none since, or a hull under command).
+    pub vessel: Option<crate::vessel::VesselReport>,
 }
 
 /// Where the boat's state comes from.
@@ -120,6 +130,9 @@ pub struct BoatMissionOptions {
     pub timeout_s: f64,
     /// Whether the driver keeps a decision log: without one no records are built.
     pub log_decisions: bool,
+    /// Beside a vessel that does not cooperate, over MAVLink: the vessel's system id, whose
+    /// GLOBAL_POSITION_INT are its reports (`None`: the locked boat autopilot's telemetry).
+    pub vessel_system: Option<u8>,
 }
 
 /// What the daemon did. Field names are a stable interface (`usv --json`).
@@ -150,6 +163,10 @@ pub struct BoatReport {
     pub exit: Option<ExitReport>,
     /// With `--mavlink`: the boat autopilot locked onto, and the frames dropped as not its.
     pub vehicle_lock: LockStats,
+    /// Beside a vessel that does not cooperate: its reports taken, and refused (not finite,
+    /// not newer, or before the shared frame's origin was known).
+    pub vessel_reports: u64,
+    pub vessel_reports_refused: u64,
 }
 
 /// What the boat autopilot told us.
@@ -178,6 +195,10 @@ pub struct BoatMission {
     /// Feed the autopilot's height to the heave estimator (`boat_autopilot.heave_from_telemetry`).
     heave_from_telemetry: bool,
     vmax_mps: f64,
+    /// The boat takes part (false: a vessel; the daemon commands nothing).
+    cooperative: bool,
+    /// The time of the last autopilot telemetry fed to the vessel tracker.
+    vessel_fed_s: Option<f64>,
     usv: UsvController,
     tel: BoatTelemetry,
     lock: VehicleLock,
@@ -229,6 +250,8 @@ impl BoatMission {
             velocity_tau_s: config.boat_autopilot.velocity_tau_s,
             heave_from_telemetry: config.boat_autopilot.heave_from_telemetry,
             vmax_mps: config.usv.vmax_mps,
+            cooperative: config.usv.cooperative,
+            vessel_fed_s: None,
             stopwatch: usv.params().solver.stopwatch,
             usv,
             tel: BoatTelemetry::default(),
@@ -351,7 +374,11 @@ impl BoatMission {
         let t = now_s;
         let started_s = self.stopwatch.map(Stopwatch::now_s);
         self.report.steps += 1;
-        let Some(own) = self.own_state(t).filter(|_| link_ready) else {
+        let own = match self.cooperative {
+            true => self.own_state(t),
+            false => self.vessel_state(t),
+        };
+        let Some(own) = own.filter(|_| link_ready) else {
             return;
         };
         let step = self.usv.step(t, &own);
@@ -406,9 +433,63 @@ impl BoatMission {
         }
     }
 
+    /// Beside a vessel: the locked autopilot's telemetry, when it is the vessel's report,
+    /// goes to the tracker once; then the vessel's estimated state now, if there is one.
+    fn vessel_state(&mut self, t: f64) -> Option<PlanarState> {
+        if self.plant.is_autopilot() && self.opts.vessel_system.is_none() {
+            let at = self.tel.position.map(|(at, _)| at);
+            if at.is_some() && at != self.vessel_fed_s {
+                self.vessel_fed_s = at;
+                if let Some(state) = self.own_state(t) {
+                    self.observe_vessel(crate::vessel::VesselReport {
+                        t_s: at.unwrap_or(t),
+                        state,
+                    });
+                }
+            }
+        }
+        self.usv.vessel_estimate(t).map(|e| e.state)
+    }
+
+    fn observe_vessel(&mut self, report: crate::vessel::VesselReport) {
+        if self.exit.is_some() {
+            return;
+        }
+        if report.t_s.is_finite() && report.state.is_finite() {
+            self.report.vessel_reports += 1;
+        } else {
+            self.report.vessel_reports_refused += 1;
+        }
+        self.usv.observe_vessel(report);
+    }
+
+    /// A vessel's GLOBAL_POSITION_INT: its report in the shared frame, once the drone's
+    /// origin is known (before, it is refused: nobody could say where it is).
+    fn handle_vessel_position(&mut self, now_s: f64, p: &GLOBAL_POSITION_INT_DATA) {
+        let Some(shared) = self.shared_origin else {
+            self.report.vessel_reports_refused += 1;
+            return;
+        };
+        let at = GeoOrigin {
+            lat_e7: p.lat,
+            lon_e7: p.lon,
+            alt_mm: p.alt,
+        };
+        let enu = shared.enu_of(&at);
+        // GLOBAL_POSITION_INT's velocity is NED [cm/s].
+        let (vn, ve) = (f64::from(p.vx) * 1e-2, f64::from(p.vy) * 1e-2);
+        self.observe_vessel(crate::vessel::VesselReport {
+            t_s: now_s,
+            state: PlanarState::new(enu[0], enu[1], ve, vn),
+        });
+    }
+
     /// The boat autopilot's part of a step: release, the velocity target, or the requests
-    /// that put it in GUIDED. The target sent, if one was.
+    /// that put it in GUIDED. The target sent, if one was. Nothing beside a vessel.
     fn drive(&mut self, t: f64, own: &PlanarState) -> Option<[f64; 2]> {
+        if !self.cooperative {
+            return None;
+        }
         let sys = self.tel.system_id.filter(|_| self.plant.is_autopilot())?;
         if self.commanding && !self.tel.guided() && !self.released {
             warn!("boat autopilot left GUIDED: releasing the boat to its pilot");
@@ -562,6 +643,9 @@ impl Mission for BoatMission {
                     if let Some((z, vz)) = reading.heave {
                         self.handle_deck_height(now_s, z, vz);
                     }
+                    if let Some(report) = reading.vessel.filter(|_| !self.cooperative) {
+                        self.observe_vessel(report);
+                    }
                 }
                 let ready = self.link.ready();
                 self.handle_tick(now_s, ready);
@@ -580,6 +664,16 @@ impl Mission for BoatMission {
 
     /// One frame from the boat autopilot link.
     fn handle_mavlink(&mut self, now_s: f64, system_id: u32, component_id: u8, msg: &MavMessage) {
+        // Beside a named vessel, its positions are all the daemon reads: the other systems
+        // on the link (the copter, with ArduPilot's SIM_SHIP) are nobody's to lock or drive.
+        if let (false, Some(vessel)) = (self.cooperative, self.opts.vessel_system) {
+            if let (true, MavMessage::GLOBAL_POSITION_INT(p)) =
+                (system_id == u32::from(vessel), msg)
+            {
+                self.handle_vessel_position(now_s, p);
+            }
+            return;
+        }
         match self.lock.check(system_id, component_id, msg) {
             lock::Verdict::Take => {}
             lock::Verdict::Locked(id) => {

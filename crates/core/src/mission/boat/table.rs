@@ -87,6 +87,7 @@ impl Flight {
             allow_arm,
             timeout_s: 1e9,
             log_decisions: true,
+            vessel_system: None,
         };
         let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
         m.handle_origin(ORIGIN);
