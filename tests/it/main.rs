@@ -25,4 +25,5 @@ mod simulate;
 mod sitl;
 mod sitl_flood;
 mod sitl_realtime;
+mod vessel;
 mod wire;

@@ -378,6 +378,54 @@ fn a_deck_estimate_crosses_the_link_and_a_bad_one_is_rejected() {
     ));
 }
 
+/// Version 6: a vessel's estimate crosses the link in the drone's time, and one with a
+/// non-finite value, a negative spread or a turn beyond the tracker's limit is refused.
+#[test]
+fn a_vessel_estimate_crosses_the_link_and_a_bad_one_is_rejected() {
+    let (mut drone, mut boat) = pair(&Config::default());
+    let vessel = rendezvous_core::vessel::VesselEstimate {
+        t_s: 1.0,
+        state: PlanarState::new(30.0, 15.0, 3.0, -0.5),
+        turn_rps: 0.035,
+        sigma_m: 0.02,
+        sigma_rate_mps: 0.07,
+    };
+    boat.send(&PeerMessage::Vessel(vessel));
+    let d: Vec<_> = boat.drain().collect();
+    assert_eq!(d.len(), 1);
+    match drone.handle_datagram(2_000_000, &d[0]) {
+        Ok(Incoming::Control(PeerMessage::Vessel(got))) => {
+            assert!(got.state.distance(&vessel.state) < 1e-5, "{got:?}");
+            assert!(
+                (got.turn_rps - 0.035).abs() < 1e-7 && (got.sigma_rate_mps - 0.07).abs() < 1e-7
+            );
+            assert!((got.t_s - vessel.t_s).abs() < 0.01, "{got:?}");
+        }
+        other => panic!("expected a vessel estimate, got {other:?}"),
+    }
+    let bad = |px: f32, turn_rps: f32, sigma_m: f32| Body::Vessel {
+        t_us: 5,
+        state: rendezvous_core::link::wire::WireState([px, 15.0, 3.0, 0.0]),
+        turn_rps,
+        sigma_m,
+        sigma_rate_mps: 0.1,
+    };
+    boat.push_body(&bad(f32::NAN, 0.0, 0.1));
+    let nan = boat.drain().next().unwrap();
+    assert_eq!(
+        drone.handle_datagram(0, &nan),
+        Err(WireError::NonFinite("vessel"))
+    );
+    for (turn, sigma) in [(0.0, -0.1), (0.25, 0.1)] {
+        boat.push_body(&bad(30.0, turn, sigma));
+        let d = boat.drain().next().unwrap();
+        assert!(
+            matches!(drone.handle_datagram(0, &d), Err(WireError::Body(m)) if m.contains("vessel")),
+            "turn {turn}, sigma {sigma}"
+        );
+    }
+}
+
 /// Issue 16: nothing but the handshake is acted on before it. A session-less link sends no
 /// mission message, and a `Finished` (or an origin) signed under the handshake key — by a
 /// key holder, or a bug — is refused and counted; in a session the same message is taken.

@@ -87,7 +87,10 @@ fn landing_row(
 
 /// The randomised scenario `k` around the thesis one: drone and boat start up to 5 m away
 /// from their thesis positions, the drone 6–8 m up, the boat drifting at up to 0.5 m/s,
-/// an acceleration disturbance of 0.05 m/s² on both.
+/// an acceleration disturbance of 0.05 m/s² on both. Beside a vessel that does not
+/// cooperate (`usv.cooperative = false`) the vessel is under way instead: up to
+/// [`VESSEL_MAX_SPEED_MPS`] on any course, turning at up to [`VESSEL_MAX_TURN_DEG_S`] either
+/// way (drawn after the rest, so the other draws are the cooperative scenario's).
 pub fn randomised(config: &Config, seed: u64, k: usize) -> Config {
     let mut c = config.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
@@ -103,8 +106,24 @@ pub fn randomised(config: &Config, seed: u64, k: usize) -> Config {
     s.usv_velocity_mps = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)];
     s.accel_noise_mps2 = 0.05;
     s.seed = seed.wrapping_add(k as u64);
+    if !c.usv.cooperative {
+        let speed = rng.random_range(0.0..VESSEL_MAX_SPEED_MPS);
+        let course = rng.random_range(0.0..std::f64::consts::TAU);
+        s.usv_velocity_mps = [speed * course.cos(), speed * course.sin()];
+        s.vessel_turn_rate_deg_s = rng.random_range(-VESSEL_MAX_TURN_DEG_S..VESSEL_MAX_TURN_DEG_S);
+        // A vessel running away at 5 m/s takes the drone longer to reach than 50 s allow.
+        s.max_steps = s
+            .max_steps
+            .max((VESSEL_MAX_FLIGHT_S / c.timing.ts_s).round() as usize);
+    }
     c
 }
+
+/// The randomised vessel's fastest speed [m/s] and turn rate [°/s] (`bench landing` beside a
+/// vessel that does not cooperate), and the longest flight allowed [s].
+pub const VESSEL_MAX_SPEED_MPS: f64 = 5.0;
+pub const VESSEL_MAX_TURN_DEG_S: f64 = 2.0;
+pub const VESSEL_MAX_FLIGHT_S: f64 = 100.0;
 
 /// `runs` randomised landings and the thesis one, per algorithm, over the cores.
 /// `progress` is told each finished landing.

@@ -10,8 +10,9 @@
 //! so the vessel runs a circle of radius v/ω (a straight line at ω = 0). Over a window of the
 //! newest [`WINDOW_S`] of reports:
 //! - the course χ(t) = atan2(vy, vx), unwrapped, is fitted by least squares to a line: its
-//!   slope is ω (0 below [`MIN_COURSE_SPEED_MPS`], where a course means nothing), its value at
-//!   the newest report the course now;
+//!   slope is ω (0 below [`MIN_COURSE_SPEED_MPS`], where a course means nothing, and over
+//!   less than [`MIN_TURN_SPAN_S`] of reports), its value at the newest report the course
+//!   now;
 //! - the speed is the reports' mean speed;
 //! - the position now is the mean of every report's position carried to now on the model, so
 //!   the reports' noise averages out.
@@ -37,6 +38,9 @@ pub const MIN_REPORTS: usize = 4;
 pub const MIN_COURSE_SPEED_MPS: f64 = 0.3;
 /// The largest turn rate estimated [rad/s] (≈ 11 °/s; ships turn at a few °/s).
 pub const MAX_TURN_RPS: f64 = 0.2;
+/// The turn is fitted only over at least this span of reports [s]: over less, the course's
+/// noise makes a turn of it (0.05 rad of noise over 0.6 s is ±0.1 rad/s).
+pub const MIN_TURN_SPAN_S: f64 = 2.0;
 /// How far ahead [s] each estimate's prediction is checked against a later report.
 pub const CHECK_AHEAD_S: f64 = 1.0;
 /// The spread's growth [m per s ahead] before any prediction has been checked.
@@ -231,7 +235,10 @@ impl VesselTracker {
             .sum::<f64>()
             / nf;
         let (turn_rps, velocity) = if speed >= MIN_COURSE_SPEED_MPS {
-            let (omega, course) = self.course_fit(last.t_s);
+            let (mut omega, course) = self.course_fit(last.t_s);
+            if last.t_s - first.t_s < MIN_TURN_SPAN_S {
+                omega = 0.0;
+            }
             (omega, [speed * course.cos(), speed * course.sin()])
         } else {
             let mean = |f: fn(&PlanarState) -> f64| {

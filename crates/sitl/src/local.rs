@@ -28,6 +28,7 @@ use rendezvous_core::link::link_time_us;
 use rendezvous_core::plan::{PlanarState, VerticalState};
 use rendezvous_core::safety::SafetyGeometry;
 use rendezvous_core::score::{LandingScore, TruthSample};
+use rendezvous_core::vessel::VesselReport;
 
 /// How a simulation runs, beyond the vehicles' configuration.
 #[derive(Clone, Debug, PartialEq)]
@@ -458,6 +459,63 @@ struct Flight<'a> {
     peer_lost_steps: u64,
     steps: usize,
     wire: Option<Wire>,
+    /// A vessel that does not cooperate (`usv.cooperative = false`): its own course, its
+    /// reports; its noise draws from its own generator, so the link's and the plants' draws
+    /// are those of the same seed's cooperative flight.
+    vessel: Option<LocalVessel>,
+}
+
+/// The local simulation's vessel: it holds its speed and turns at a constant rate, and
+/// reports at its own rate with noise.
+struct LocalVessel {
+    turn_rps: f64,
+    report_every_steps: usize,
+    position_noise_m: f64,
+    velocity_noise_mps: f64,
+    rng: ChaCha8Rng,
+}
+
+impl LocalVessel {
+    fn new(config: &Config, seed: u64) -> Option<Self> {
+        let s = &config.scenario;
+        let ts = config.ts();
+        (!config.usv.cooperative).then(|| Self {
+            turn_rps: s.vessel_turn_rate_deg_s.to_radians(),
+            report_every_steps: (1.0 / (s.vessel_report_hz * ts)).round().max(1.0) as usize,
+            position_noise_m: s.vessel_position_noise_m,
+            velocity_noise_mps: s.vessel_velocity_noise_mps,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x7e55e1),
+        })
+    }
+
+    /// The vessel `ts` later: the velocity turned at its rate, integrated in 10 substeps.
+    fn course(&self, s: &PlanarState, ts: f64) -> PlanarState {
+        const SUBSTEPS: usize = 10;
+        let dt = ts / SUBSTEPS as f64;
+        let (sin, cos) = (self.turn_rps * dt).sin_cos();
+        let mut out = *s;
+        for _ in 0..SUBSTEPS {
+            let (vx, vy) = (out.vx, out.vy);
+            out.vx = cos * vx - sin * vy;
+            out.vy = sin * vx + cos * vy;
+            out.px += 0.5 * (vx + out.vx) * dt;
+            out.py += 0.5 * (vy + out.vy) * dt;
+        }
+        out
+    }
+
+    /// Its report at step `k` (time `t_s`), when one is due.
+    fn report(&mut self, k: usize, t_s: f64, s: &PlanarState) -> Option<VesselReport> {
+        if !k.is_multiple_of(self.report_every_steps) {
+            return None;
+        }
+        let (p, v) = (self.position_noise_m, self.velocity_noise_mps);
+        let mut n = |sigma: f64| sigma * gaussian(&mut self.rng);
+        Some(VesselReport {
+            t_s,
+            state: PlanarState::new(s.px + n(p), s.py + n(p), s.vx + n(v), s.vy + n(v)),
+        })
+    }
 }
 
 impl<'a> Flight<'a> {
@@ -513,6 +571,7 @@ impl<'a> Flight<'a> {
                 true => Some(Wire::new(config, options.seed).ok_or(SimError::Handshake)?),
                 false => None,
             },
+            vessel: LocalVessel::new(config, options.seed),
         };
         if options.heave.is_some() && options.heave_estimate {
             let warm = (HEAVE_WARM_UP_S / flight.ts).round() as usize;
@@ -648,6 +707,13 @@ impl<'a> Flight<'a> {
         let (deck_z, deck_vz) = self.deck_at(now);
         if self.options.heave.is_some() && self.options.heave_estimate {
             self.usv.observe_deck(now, deck_z, deck_vz);
+        }
+        if let Some(report) = self
+            .vessel
+            .as_mut()
+            .and_then(|v| v.report(k, now, &self.boat))
+        {
+            self.usv.observe_vessel(report);
         }
         let t = Instant::now();
         let step = self.usv.step(now, &self.boat);
@@ -798,9 +864,14 @@ impl<'a> Flight<'a> {
         self.drone = PlanarState::from_axes(x, y);
         let v = m.uav_v.step(self.vertical.as_array(), row.w_des);
         self.vertical = VerticalState { h: v[0], w: v[1] };
-        let x = m.usv.step(self.boat.axis(0), row.axb + bx);
-        let y = m.usv.step(self.boat.axis(1), row.ayb + by);
-        self.boat = PlanarState::from_axes(x, y);
+        match &self.vessel {
+            Some(v) => self.boat = v.course(&self.boat, self.ts),
+            None => {
+                let x = m.usv.step(self.boat.axis(0), row.axb + bx);
+                let y = m.usv.step(self.boat.axis(1), row.ayb + by);
+                self.boat = PlanarState::from_axes(x, y);
+            }
+        }
     }
 
     /// After the landed height: the last centimetres at a fixed descent relative to the deck

@@ -432,7 +432,8 @@ fn check_finite(body: &Body) -> Result<(), WireError> {
             if !ok(&state.0) || !ok(&[*turn_rps, *sigma_m, *sigma_rate_mps]) {
                 return Err(WireError::NonFinite("vessel"));
             }
-            if f64::from(turn_rps.abs()) > crate::vessel::MAX_TURN_RPS
+            // Compared as sent: a turn at the tracker's limit rounds above it in f64.
+            if turn_rps.abs() > crate::vessel::MAX_TURN_RPS as f32
                 || *sigma_m < 0.0
                 || *sigma_rate_mps < 0.0
             {

@@ -458,3 +458,88 @@ fn the_boat_daemon_never_locks_onto_the_drone() {
     assert_eq!(report.vehicle_lock.system_id, Some(2));
     assert_eq!(report.vehicle_lock.refused_heartbeats, 20);
 }
+
+/// Beside a named vessel (issue 29; ArduPilot's SIM_SHIP is system 17 on the copter's own
+/// link): its GLOBAL_POSITION_INT are its reports, in the shared frame; the copter's frames
+/// lock nothing; even with `allow_arm` the daemon arms, asks and commands nothing; and the
+/// tracker finds the vessel's course from the reports.
+#[test]
+fn beside_a_named_vessel_only_its_positions_are_read_and_nothing_is_commanded() {
+    use mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA;
+    let mut config = Config::default();
+    config.usv.cooperative = false;
+    let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
+    let usv = UsvController::new(params).expect("controller");
+    let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
+    let opts = BoatMissionOptions {
+        allow_arm: true,
+        timeout_s: 1e9,
+        log_decisions: false,
+        vessel_system: Some(17),
+    };
+    let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
+    // The ship 20 m east and 10 m north of the drone's origin, 3 m/s east.
+    let ship_at = |t: f64| ORIGIN.offset_by([20.0 + 3.0 * t, 10.0, 0.0]);
+    let copter = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        ..Default::default()
+    });
+    let ship_heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+        ..Default::default()
+    });
+    let position = |t: f64| {
+        let g = ship_at(t);
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: g.lat_e7,
+            lon: g.lon_e7,
+            alt: g.alt_mm,
+            vx: 0,
+            vy: 300,
+            ..Default::default()
+        })
+    };
+    // Before the drone's origin is known the ship cannot be placed: refused, counted.
+    m.handle_mavlink(0.0, 17, 34, &position(0.0));
+    assert_eq!(m.report.vessel_reports_refused, 1);
+    m.handle_origin(ORIGIN);
+    let mut sent = Vec::new();
+    for k in 1..=100u32 {
+        let t = f64::from(k) * TS;
+        m.handle_mavlink(t, 1, 1, &copter);
+        // A position from the copter is not the ship's.
+        m.handle_mavlink(t, 1, 1, &position(t + 100.0));
+        if k % 4 == 0 {
+            m.handle_mavlink(t, 17, 34, &ship_heartbeat);
+            m.handle_mavlink(t, 17, 34, &position(t));
+        }
+        if k % 10 == 0 {
+            m.handle_housekeeping(t);
+        }
+        m.handle_tick(t, true);
+        while let Some(action) = m.poll_action() {
+            sent.push(action);
+        }
+    }
+    for action in &sent {
+        match action {
+            BoatAction::Mavlink(MavMessage::HEARTBEAT(_)) | BoatAction::FlushLogs => {}
+            other => panic!("beside a vessel the daemon did {other:?}"),
+        }
+    }
+    assert_eq!(m.report.vessel_reports, 25);
+    assert_eq!(m.report.targets_sent, 0);
+    assert_eq!(m.lock.stats().system_id, None, "{:?}", m.lock.stats());
+    let e = m.usv.vessel_estimate(5.0).expect("an estimate");
+    let truth = [20.0 + 15.0, 10.0];
+    assert!(
+        (e.state.px - truth[0]).hypot(e.state.py - truth[1]) < 0.05,
+        "{e:?}"
+    );
+    assert!(
+        (e.state.vx - 3.0).abs() < 0.01 && e.state.vy.abs() < 0.01,
+        "{e:?}"
+    );
+    assert!(e.turn_rps.abs() < 1e-3, "{e:?}");
+}
