@@ -366,7 +366,8 @@ impl DroneCore {
     /// descends faster than it can stop before the boundary. The boat is taken to be
     /// farther than its estimate by how far it can have strayed from it since the data were
     /// fresh, `½·a_max·age²` (at most ds): an estimate extrapolated over a lossy link can be
-    /// a metre off after a second. Returns whether it acted.
+    /// a metre off after a second; a vessel by its estimate's spread then
+    /// ([`Self::vessel_margin_m`]). Returns whether it acted.
     pub(super) fn guard_descent(
         &self,
         c: &mut UavCommand,
@@ -381,11 +382,12 @@ impl DroneCore {
         let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
         // The tighter of the bounds now and where both are heading within the horizon.
         let g = &self.p.geometry;
-        let stray = (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds);
-        let spread = self
-            .vessel
-            .map_or(0.0, |v| self.vessel_margin_m(v.t_s + age_s + horizon));
-        let margin_d = stray + spread;
+        // A vessel's tracker measures how far it strays from its prediction: its spread
+        // over the age and the horizon replaces the assumed stray.
+        let margin_d = match self.vessel {
+            Some(v) => self.vessel_margin_m(v.t_s + age_s + horizon),
+            None => (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds),
+        };
         let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
         let bound_ahead =
             g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
