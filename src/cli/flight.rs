@@ -82,6 +82,11 @@ pub struct SimulateArgs {
     /// (quantised tracks, docs/wire.md): for comparison.
     #[arg(long)]
     ideal_link: bool,
+    /// Each end of the wire estimates the other's clock from its probes, as two daemons on
+    /// two computers do (a delay longer one way biases the offset by half the difference);
+    /// by default they share the simulation's clock.
+    #[arg(long, conflicts_with = "ideal_link")]
+    estimated_clock: bool,
     /// Write one CSV row per step: both vehicles' states and inputs, d, b, plan age, solve times.
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
@@ -117,6 +122,7 @@ pub fn simulate(args: SimulateArgs) -> Result<ExitCode> {
     let mut options = SimOptions::from_config(&config);
     options.solver_time_limit = args.solver_time_limit;
     options.wire = !args.ideal_link;
+    options.estimated_clock = args.estimated_clock;
     if let Some((from, to)) = args.dropout {
         if from >= to {
             anyhow::bail!("--dropout {from},{to}: FROM must be less than TO");

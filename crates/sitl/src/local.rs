@@ -63,6 +63,10 @@ pub struct SimOptions {
     /// quantised, decimated tracks against acknowledged references, clock probes every
     /// 0.5 s), as between the daemons; false: handed over exactly (`simulate --ideal-link`).
     pub wire: bool,
+    /// With `wire`: the two ends estimate each other's clock from their probes, as two
+    /// daemons on two computers do (an asymmetric delay then biases the offset by half the
+    /// asymmetry); false: they share the simulation's one clock.
+    pub estimated_clock: bool,
 }
 
 impl SimOptions {
@@ -83,6 +87,7 @@ impl SimOptions {
             heave_estimate: s.heave_estimate,
             deck_omega_error: 0.0,
             wire: true,
+            estimated_clock: false,
         }
     }
 }
@@ -338,7 +343,7 @@ struct Wire {
 const PROBE_EVERY_S: f64 = 0.5;
 
 impl Wire {
-    fn new(config: &Config, seed: u64) -> Option<Self> {
+    fn new(config: &Config, seed: u64, estimated_clock: bool) -> Option<Self> {
         use rendezvous_core::link::{Key, PeerSession, Role};
         let key = Key::new(b"the local simulation's link key.").ok()?;
         let rng = |n: u64| rand::rngs::StdRng::seed_from_u64(seed ^ n);
@@ -346,6 +351,10 @@ impl Wire {
             drone: PeerSession::new(key.clone(), Role::Drone, config, rng(0xd)),
             boat: PeerSession::new(key, Role::Boat, config, rng(0xb)),
         };
+        if !estimated_clock {
+            w.drone.share_clock();
+            w.boat.share_clock();
+        }
         w.drone.handle_timer(0);
         w.boat.handle_timer(0);
         for _ in 0..4 {
@@ -568,7 +577,10 @@ impl<'a> Flight<'a> {
             peer_lost_steps: 0,
             steps: 0,
             wire: match options.wire {
-                true => Some(Wire::new(config, options.seed).ok_or(SimError::Handshake)?),
+                true => Some(
+                    Wire::new(config, options.seed, options.estimated_clock)
+                        .ok_or(SimError::Handshake)?,
+                ),
                 false => None,
             },
             vessel: LocalVessel::new(config, options.seed),

@@ -141,6 +141,8 @@ pub struct PeerSession {
     role: Role,
     hello: Hello,
     rng: StdRng,
+    /// Both ends run on one clock (the local simulation): no offset to estimate.
+    shared_clock: bool,
     /// The nonce this side offers now: fresh, never part of an established session.
     offer: Nonce,
     /// Peer nonces heard with `offer`, newest last.
@@ -196,6 +198,7 @@ impl PeerSession {
                 model_hash: model_hash(config),
             },
             rng,
+            shared_clock: false,
             offer,
             candidates: VecDeque::new(),
             session: None,
@@ -210,6 +213,13 @@ impl PeerSession {
                 * 1e6)
                 .round() as i64,
         }
+    }
+
+    /// Both ends share one clock (two sessions in one process: the local simulation): the
+    /// peer's times are taken as ours, with no offset estimated from the probes (which still
+    /// measure the round trip). For sessions established from now on.
+    pub fn share_clock(&mut self) {
+        self.shared_clock = true;
     }
 
     /// Whether a session stands and its clock offset is known.
@@ -397,7 +407,10 @@ impl PeerSession {
             id: c.id,
             seq: 0,
             replay: ReplayWindow::default(),
-            clock: ClockOffset::default(),
+            clock: match self.shared_clock {
+                true => ClockOffset::shared(),
+                false => ClockOffset::default(),
+            },
             plans: TrackBook::default(),
             inputs: TrackBook::default(),
         });

@@ -489,13 +489,25 @@ impl ReplayWindow {
 
 /// NTP-style estimate of the peer's clock offset from ping exchanges: keeps the sample with
 /// the smallest round-trip delay among the last few, whose offset error is at most half its delay.
+/// Like every two-way estimate it cannot see an asymmetric delay: a link slower one way by A
+/// puts the offset A/2 off. Two ends known to share one clock ([`ClockOffset::shared`]: the
+/// local simulation's) take the offset as 0 and keep the samples for the round trip only.
 #[derive(Clone, Debug, Default)]
 pub struct ClockOffset {
     samples: std::collections::VecDeque<(i64, i64)>,
+    shared: bool,
 }
 
 impl ClockOffset {
     const KEEP: usize = 8;
+
+    /// Ends that share one clock: the offset is 0.
+    pub fn shared() -> Self {
+        Self {
+            shared: true,
+            ..Self::default()
+        }
+    }
 
     /// Adds one exchange: t1 local send, t2 peer receive, t3 peer send, t4 local receive [µs].
     /// Returns the sample's (offset, delay). Samples with a negative delay are discarded.
@@ -515,6 +527,9 @@ impl ClockOffset {
 
     /// Peer clock minus local clock [µs], from the best sample, if any.
     pub fn offset_us(&self) -> Option<i64> {
+        if self.shared {
+            return Some(0);
+        }
         self.samples.iter().min_by_key(|s| s.1).map(|s| s.0)
     }
 
