@@ -38,10 +38,12 @@ pub struct SitlArgs {
     /// The boat is the simulated hull; SIH has no wind. Real time only.
     #[arg(long, value_name = "DIR", conflicts_with = "ardupilot")]
     px4: Option<PathBuf>,
-    /// With --ardupilot: what flies as the boat: hull (the boat daemon's simulated hull) or
-    /// ardurover (the real ArduRover SITL, commanded over MAVLink) [default: the scenario's
-    /// boat.autopilot, else hull].
-    #[arg(long, value_name = "B", requires = "ardupilot", value_parser = one_of::<rendezvous_sitl::real::BoatVehicle>(&["hull", "ardurover"]))]
+    /// With --ardupilot: what flies as the boat: hull (the boat daemon's simulated hull),
+    /// ardurover (the real ArduRover SITL, commanded over MAVLink) or ship (ArduPilot's own
+    /// SIM_SHIP, a vessel that does not cooperate: the boat daemon tracks its reports, and
+    /// ArduPilot carries the landed copter; one ship flight at a time, its TCP port 5762 is
+    /// fixed) [default: the scenario's boat.autopilot, else hull].
+    #[arg(long, value_name = "B", requires = "ardupilot", value_parser = one_of::<rendezvous_sitl::real::BoatVehicle>(&["hull", "ardurover", "ship"]))]
     boat: Option<rendezvous_sitl::real::BoatVehicle>,
     #[command(flatten)]
     log: LogArgs,

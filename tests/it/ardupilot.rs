@@ -166,3 +166,52 @@ const CASES: &[Case] = &[
 fn real_ardupilot_landings() {
     real_sitl::fly_all(&ARDUPILOT, CASES);
 }
+
+/// ArduPilot's ship reports to a fixed TCP port (127.0.0.1:5762, whatever the instance), so
+/// the ship cases fly **one at a time** (`parallel: 1`), beside the other cases (which use
+/// instances from 1 and never that port).
+const ARDUPILOT_SHIP: Autopilot = Autopilot {
+    parallel: 1,
+    ..ARDUPILOT
+};
+
+/// The default algorithm lands on SIM_SHIP under way at 1 and 3 m/s (`--boat ship`,
+/// `sitl/ardupilot/ship-*.toml`): contact within −0.3 m/s, no violation, and ArduPilot
+/// carries the disarmed copter with the ship for 10 s and more within dl.
+const SHIP_CASES: &[Case] = &[
+    Case {
+        name: "ship at 1 m/s",
+        args: &[
+            "--boat",
+            "ship",
+            "--config",
+            "config/vessel.toml",
+            "--scenario",
+            "sitl/ardupilot/ship-1ms.toml",
+        ],
+        expect: Expect::CarriedByShip {
+            final_modes: &["LAND"],
+            carried_s: 10.0,
+        },
+    },
+    Case {
+        name: "ship at 3 m/s",
+        args: &[
+            "--boat",
+            "ship",
+            "--config",
+            "config/vessel.toml",
+            "--scenario",
+            "sitl/ardupilot/ship-3ms.toml",
+        ],
+        expect: Expect::CarriedByShip {
+            final_modes: &["LAND"],
+            carried_s: 10.0,
+        },
+    },
+];
+
+#[test]
+fn real_ardupilot_ship_landings() {
+    real_sitl::fly_all(&ARDUPILOT_SHIP, SHIP_CASES);
+}

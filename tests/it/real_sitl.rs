@@ -41,6 +41,14 @@ pub enum Expect {
         min_height_m: f64,
         kills: u64,
     },
+    /// Landed safely on ArduPilot's ship (`--boat ship`), ending in one of these modes,
+    /// disarmed; then carried by ArduPilot's physics for at least `carried_s` within the
+    /// landing radius of the ship's centre (`carried_by_ship_s`, `distance_to_ship_m`), the
+    /// boat daemon having commanded nothing.
+    CarriedByShip {
+        final_modes: &'static [&'static str],
+        carried_s: f64,
+    },
 }
 
 /// Which real autopilot, how the tests find it.
@@ -91,8 +99,12 @@ pub fn fly_all(autopilot: &Autopilot, cases: &'static [Case]) {
         .iter()
         .filter(|c| only.as_deref().is_none_or(|o| c.name.contains(o)))
         .collect();
+    // One folder per call: two tests of one autopilot (the ship's cases fly apart) must not
+    // remove each other's flights.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let logs = std::env::temp_dir().join(format!(
-        "rendezvous-{}-tests-{}",
+        "rendezvous-{}-tests-{}-{call}",
         &autopilot.flag[2..],
         std::process::id()
     ));
@@ -269,6 +281,28 @@ fn expected(expect: Expect, s: &Value, problems: &mut Vec<String>) -> Result<(),
     let mode = real["final_mode"].as_str().unwrap_or("-").to_string();
     let armed = real["final_armed"].as_bool().unwrap_or(true);
     match expect {
+        Expect::CarriedByShip {
+            final_modes,
+            carried_s,
+        } => {
+            expected(Expect::LandedSafely { final_modes }, s, problems)?;
+            let carried = f("carried_by_ship_s").unwrap_or(0.0);
+            let off = f("distance_to_ship_m").unwrap_or(f64::INFINITY);
+            if carried < carried_s || off > 1.0 {
+                problems.push(format!(
+                    "carried by the ship {carried:.1} s (at least {carried_s} s), at most {off:.2} m from its centre (dl 1 m)"
+                ));
+            }
+            let boat = &s["boat"];
+            if boat["targets_sent"].as_u64() != Some(0)
+                || boat["vessel_reports"].as_u64().unwrap_or(0) < 25
+            {
+                problems.push(format!(
+                    "the boat daemon sent {} targets and took {} ship reports",
+                    boat["targets_sent"], boat["vessel_reports"]
+                ));
+            }
+        }
         Expect::LandedSafely { final_modes } => {
             if s["landed"] != Value::Bool(true) {
                 problems.push("did not land on the deck".into());

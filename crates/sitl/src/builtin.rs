@@ -466,6 +466,8 @@ impl Ended {
             flight_dir,
             serial_line,
             link_traffic,
+            carried_by_ship_s: None,
+            distance_to_ship_m: None,
             real_autopilot: None,
             drone,
             boat,

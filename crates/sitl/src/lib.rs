@@ -113,6 +113,16 @@ pub enum SitlError {
         "the ArduRover boat comes from the --ardupilot folder: with --px4 the boat is the simulated hull (--boat hull, and no boat.autopilot in the scenario)"
     )]
     RoverNeedsArdupilot,
+    /// ArduPilot's ship is in the ArduCopter SITL: not with PX4, nor with an ArduRover boat.
+    #[error(
+        "--boat ship is ArduPilot's SIM_SHIP, in the ArduCopter SITL: it needs --ardupilot and a scenario without boat.autopilot"
+    )]
+    ShipNeedsArducopter,
+    /// ArduPilot's ship connects to a fixed TCP port, which something else holds.
+    #[error(
+        "ArduPilot's ship reports to TCP 127.0.0.1:{port}, which is taken (another ship flight, or an ArduPilot SITL instance 0): ship flights run one at a time"
+    )]
+    ShipPortTaken { port: u16 },
     /// What the drone daemon depends on ended before it did.
     #[error("the {0} ended before the drone daemon finished")]
     EndedEarly(&'static str),

@@ -82,6 +82,12 @@ pub struct SitlSummary {
     /// What the link between the daemons carried each way, as the relay saw it (rates,
     /// losses, the radio's queue: `[link] bandwidth_kbps`).
     pub link_traffic: crate::link::LinkTraffic,
+    /// With `--ardupilot --boat ship`, by ArduPilot's physics: how long [s] after touchdown
+    /// the ship carried the copter (within dl of its centre, at its speed within 0.2 m/s;
+    /// watched for 15 s), and the farthest [m] it was from the centre meanwhile (`null`
+    /// otherwise).
+    pub carried_by_ship_s: Option<f64>,
+    pub distance_to_ship_m: Option<f64>,
     /// With `--ardupilot`: the real vehicles' side (`null` in the built-in SITL).
     pub real_autopilot: Option<RealAutopilot>,
     pub drone: DroneReport,
@@ -154,6 +160,9 @@ pub enum BoatVehicle {
     Hull,
     /// The real ArduRover SITL, commanded by the boat daemon over MAVLink (`usv --mavlink`).
     Ardurover,
+    /// ArduPilot's own ship (SIM_SHIP in the copter's SITL): a vessel that does not
+    /// cooperate, tracked by the boat daemon from its MAVLink reports (`usv --vessel-sysid`).
+    Ship,
 }
 
 impl std::str::FromStr for BoatVehicle {
@@ -162,8 +171,9 @@ impl std::str::FromStr for BoatVehicle {
         match s {
             "hull" => Ok(Self::Hull),
             "ardurover" => Ok(Self::Ardurover),
+            "ship" => Ok(Self::Ship),
             other => Err(format!(
-                "unknown boat `{other}` (expected hull or ardurover)"
+                "unknown boat `{other}` (expected hull, ardurover or ship)"
             )),
         }
     }

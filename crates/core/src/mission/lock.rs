@@ -182,6 +182,29 @@ mod tests {
         assert_eq!(s.foreign_frames, 4 + 15 + 1);
     }
 
+    /// ArduPilot's SIM_SHIP, on an instance-0 copter, reaches the copter's links as system
+    /// 17, component 34, a SURFACE_BOAT with MAV_AUTOPILOT_INVALID, at 5 Hz with positions:
+    /// before the copter's heartbeat and after, none of it is the copter's.
+    #[test]
+    fn ardupilots_ship_is_never_taken_for_the_copter() {
+        let mut lock = VehicleLock::new(&ARDUCOPTER);
+        let ship = heartbeat(
+            MavType::MAV_TYPE_SURFACE_BOAT,
+            MavAutopilot::MAV_AUTOPILOT_INVALID,
+        );
+        let ship_position = MavMessage::GLOBAL_POSITION_INT(Default::default());
+        assert_eq!(lock.check(17, 34, &ship), Verdict::Foreign);
+        assert_eq!(lock.check(17, 34, &ship_position), Verdict::Foreign);
+        assert_eq!(
+            lock.check(1, 1, &heartbeat(COPTER, APM)),
+            Verdict::Locked(1)
+        );
+        assert_eq!(lock.check(17, 34, &ship), Verdict::Foreign);
+        assert_eq!(lock.check(17, 34, &ship_position), Verdict::Foreign);
+        assert_eq!(lock.check(1, 1, &position()), Verdict::Take);
+        assert_eq!(lock.stats().refused_heartbeats, 0);
+    }
+
     #[test]
     fn the_profiles_autopilot_only() {
         let mut px4 = VehicleLock::new(&PX4_MULTICOPTER);

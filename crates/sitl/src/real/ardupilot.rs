@@ -379,6 +379,8 @@ pub struct VehicleTruth {
 pub struct TruthLink {
     pub truth: watch::Receiver<VehicleTruth>,
     pub modes: tokio::sync::mpsc::Sender<Mode>,
+    /// Parameters to set at run time (SIM_SHIP_ENABLE when the landing starts).
+    pub params: tokio::sync::mpsc::Sender<(&'static str, f32)>,
     task: tokio::task::JoinHandle<Vec<StatusText>>,
 }
 
@@ -421,10 +423,14 @@ impl TruthLink {
         })?;
         let (tx, rx) = watch::channel(VehicleTruth::default());
         let (modes_tx, modes_rx) = tokio::sync::mpsc::channel(4);
-        let task = tokio::spawn(truth_loop(autopilot, conn, tx, modes_rx, shutdown));
+        let (params_tx, params_rx) = tokio::sync::mpsc::channel(4);
+        let task = tokio::spawn(truth_loop(
+            autopilot, conn, tx, modes_rx, params_rx, shutdown,
+        ));
         Ok(Self {
             truth: rx,
             modes: modes_tx,
+            params: params_tx,
             task,
         })
     }
@@ -440,6 +446,7 @@ async fn truth_loop(
     mut conn: MavIo,
     tx: watch::Sender<VehicleTruth>,
     mut modes: tokio::sync::mpsc::Receiver<Mode>,
+    mut params: tokio::sync::mpsc::Receiver<(&'static str, f32)>,
     shutdown: CancellationToken,
 ) -> Vec<StatusText> {
     let start = tokio::time::Instant::now();
@@ -480,6 +487,11 @@ async fn truth_loop(
                         pilot = true;
                         conn.send(&centred_sticks(sys)).await;
                     }
+                }
+            }
+            Some((name, value)) = params.recv() => {
+                if let Some(sys) = system {
+                    conn.send(&param_set(sys, name, value)).await;
                 }
             }
             item = conn.recv() => {
@@ -534,6 +546,23 @@ async fn truth_loop(
     }
     conn.close().await;
     texts
+}
+
+/// PARAM_SET of `name` to `value` (a float parameter, as ArduPilot's SIM_* are) on the
+/// autopilot of `target_system`.
+fn param_set(target_system: u8, name: &str, value: f32) -> MavMessage {
+    use mavlink::dialects::ardupilotmega::{MavParamType, PARAM_SET_DATA};
+    let mut param_id = [0u8; 16];
+    for (d, s) in param_id.iter_mut().zip(name.bytes()) {
+        *d = s;
+    }
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system,
+        target_component: mav::AUTOPILOT_COMPONENT,
+        param_id: param_id.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
 }
 
 /// RC_CHANNELS_OVERRIDE with roll, pitch, throttle and yaw centred (1500 µs) and every

@@ -107,7 +107,7 @@ impl DroneProcess {
 /// Flies one landing against the real autopilot `drone` (the multi-threaded wall-clock
 /// runtime: the autopilots run in real time).
 pub async fn run(
-    config: Config,
+    mut config: Config,
     scenario: Scenario,
     options: SitlOptions,
     drone: RealDrone<'_>,
@@ -126,12 +126,33 @@ pub async fn run(
     // The vehicles' run folders: inside the flight folder, or a temporary one removed after.
     let scratch = TempDir::new(flight_dir.as_deref())?;
     let frame = SharedFrame::of(&scenario);
-    let vehicles = Vehicles::start(&folders, &scenario, &frame, scratch.path(), &shutdown).await?;
+    // ArduPilot's ship: a vessel, tracked by the boat daemon from the ship's own reports.
+    let ship = match folders.boat_vehicle {
+        BoatVehicle::Ship => {
+            config.usv.cooperative = false;
+            Some(super::ship::ShipLink::start(shutdown.clone())?)
+        }
+        _ => None,
+    };
+    let ship_params = ship.as_ref().map_or_else(Vec::new, |_| {
+        super::ship::params(&scenario, frame.boat_m, config.safety.dl_m)
+    });
+    let vehicles = Vehicles::start(
+        &folders,
+        &scenario,
+        &frame,
+        (scratch.path(), ship_params),
+        &shutdown,
+    )
+    .await?;
+    let carry = ship.as_ref().map(|s| {
+        super::ship::CarryRecorder::start(vehicles.copter_truth.truth.clone(), s.truth.clone())
+    });
     let daemons = Daemons::start(
         &config,
         &scenario,
         &frame,
-        &vehicles,
+        (&vehicles, ship.as_ref()),
         flight_dir.clone(),
         scratch.path().join("state"),
         &shutdown,
@@ -147,15 +168,26 @@ pub async fn run(
     let deck = Deck {
         rover: vehicles.rover_truth.as_ref().map(|t| t.truth.clone()),
         hull: daemons.hull.clone(),
+        ship: ship.as_ref().map(|s| s.truth.clone()),
     };
+    // The ship sets off when the landing starts (it would be far away after the take-off).
+    let ship_enable = ship.as_ref().map(|_| vehicles.copter_truth.params.clone());
     let kills = daemons.kills.clone();
     let drone_result = tokio::select! {
         r = daemons.drone => r,
-        _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s) => {
+        _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s, ship_enable) => {
             Err(SitlError::EndedEarly("drone's truth link"))
         }
     };
     settle(&mut score, &vehicles.copter_truth, &deck).await;
+    let carried = match carry {
+        Some(c) => {
+            let touchdown = score.score.touchdown().map(|t| t.t_s);
+            c.finish(&vehicles.copter_truth.truth, touchdown, config.safety.dl_m)
+                .await
+        }
+        None => None,
+    };
     let final_truth = *vehicles.copter_truth.truth.borrow();
     shutdown.cancel();
     let drone_report = drone_result?;
@@ -188,6 +220,9 @@ pub async fn run(
         real,
         (drone_report, boat_report, link_traffic),
     );
+    let mut summary = summary;
+    summary.carried_by_ship_s = carried.map(|c| c.carried_by_ship_s);
+    summary.distance_to_ship_m = carried.map(|c| c.distance_to_ship_m);
     summary.write_to_flight_dir()?;
     Ok(summary)
 }
@@ -215,10 +250,11 @@ impl Folders {
                 scenario: scenario.autopilot,
             });
         }
-        let boat_vehicle = if scenario.boat.autopilot {
-            BoatVehicle::Ardurover
-        } else {
-            boat_vehicle
+        let boat_vehicle = match (scenario.boat.autopilot, boat_vehicle) {
+            // Refused below, by name.
+            (true, BoatVehicle::Ship) => BoatVehicle::Ship,
+            (true, _) => BoatVehicle::Ardurover,
+            (false, b) => b,
         };
         let drone = match drone {
             RealDrone::Ardupilot(dir) => {
@@ -241,6 +277,8 @@ impl Folders {
         };
         match (boat_vehicle, &drone) {
             (BoatVehicle::Hull, _) => {}
+            (BoatVehicle::Ship, DroneDir::Ardupilot(_)) if !scenario.boat.autopilot => {}
+            (BoatVehicle::Ship, _) => return Err(SitlError::ShipNeedsArducopter),
             (BoatVehicle::Ardurover, DroneDir::Ardupilot(dir)) => {
                 dir.files(Vehicle::Rover)?;
             }
@@ -314,11 +352,12 @@ struct Ended {
 }
 
 impl Vehicles {
+    /// `extra`: the run folder, and parameters for the copter beyond the scenario's (the ship's).
     async fn start(
         folders: &Folders,
         scenario: &Scenario,
         frame: &SharedFrame,
-        scratch: &Path,
+        (scratch, extra): (&Path, Vec<(String, f64)>),
         shutdown: &CancellationToken,
     ) -> Result<Self, SitlError> {
         let autopilot = scenario.autopilot;
@@ -336,6 +375,7 @@ impl Vehicles {
         let (copter, relay_socket, truth_port) = match &folders.drone {
             DroneDir::Ardupilot(dir) => {
                 let mut params = copter_params(scenario);
+                params.extend(extra);
                 if let Some(line) = &serial {
                     params.extend(serial2_params(line));
                 }
@@ -488,7 +528,7 @@ impl Daemons<()> {
         config: &Config,
         scenario: &Scenario,
         frame: &SharedFrame,
-        vehicles: &Vehicles,
+        (vehicles, ship): (&Vehicles, Option<&super::ship::ShipLink>),
         flight_dir: Option<PathBuf>,
         state_dir: PathBuf,
         shutdown: &CancellationToken,
@@ -519,8 +559,13 @@ impl Daemons<()> {
             deck_vel: nalgebra::Vector3::zeros(),
             radius_m: scenario.deck_radius_m,
         });
+        // The boat daemon's MAVLink: ArduRover, or the ship's relayed reports.
+        let boat_mavlink = match ship {
+            Some(s) => Some(s.daemon_mavlink.clone()),
+            None => vehicles.boat_mavlink.clone(),
+        };
         // The real simulators' deck is the ground: it does not heave.
-        let hull = vehicles.boat_mavlink.is_none().then(|| {
+        let hull = boat_mavlink.is_none().then(|| {
             let start = HullStart {
                 position_m: frame.boat_m,
                 velocity_mps: scenario.boat.velocity_mps,
@@ -543,11 +588,11 @@ impl Daemons<()> {
                 solver_time_limit: true,
                 inline_solves: false,
                 log_dir: flight_dir.clone(),
-                mavlink: vehicles.boat_mavlink.clone(),
+                mavlink: boat_mavlink,
                 allow_arm: true,
                 signing: None,
                 notify: None,
-                vessel_system: None,
+                vessel_system: ship.map(|_| super::ship::SHIP_SYSTEM_ID),
             },
             boat_socket,
             hull,
@@ -612,11 +657,18 @@ impl Daemons<()> {
 struct Deck {
     rover: Option<watch::Receiver<VehicleTruth>>,
     hull: watch::Receiver<Surface>,
+    ship: Option<watch::Receiver<super::ship::ShipTruth>>,
 }
 
 impl Deck {
     /// The deck now (ENU, shared frame), given the copter's origin; `None` until known.
     fn at(&self, copter_origin: Option<GeoOrigin>) -> Option<[f64; 3]> {
+        if let Some(ship) = &self.ship {
+            let [e, n] = ship
+                .borrow()
+                .enu_at(&copter_origin?, tokio::time::Instant::now())?;
+            return Some([e, n, 0.0]);
+        }
         match &self.rover {
             Some(rx) => deck_of_rover(&rx.borrow(), copter_origin),
             None => Some(ned_to_enu(self.hull.borrow().deck_ned.into())),
@@ -631,12 +683,19 @@ async fn score_flight(
     copter: &TruthLink,
     deck: &Deck,
     pilot_hold_after_s: Option<f64>,
+    mut ship_enable: Option<tokio::sync::mpsc::Sender<(&'static str, f32)>>,
 ) {
     let mut truth_rx = copter.truth.clone();
     let mut pilot_done = false;
     while truth_rx.changed().await.is_ok() {
         let t = *truth_rx.borrow_and_update();
         score.sample(&t, deck.at(t.origin));
+        if score.active_since.is_some()
+            && let Some(tx) = ship_enable.take()
+        {
+            info!("the landing starts: ArduPilot's ship sets off (SIM_SHIP_ENABLE = 1)");
+            let _ = tx.send(super::ship::ENABLE).await;
+        }
         if let (Some(after), Some(active)) = (pilot_hold_after_s, score.active_since)
             && !pilot_done
             && t.t_s - active >= after
@@ -736,6 +795,8 @@ fn summary(
         // ended"), and the daemon's own in `drone.mavlink_bytes`.
         serial_line: None,
         link_traffic,
+        carried_by_ship_s: None,
+        distance_to_ship_m: None,
         real_autopilot: Some(real),
         drone,
         boat,

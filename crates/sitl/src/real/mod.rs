@@ -15,6 +15,7 @@ pub(crate) mod flight;
 mod kill;
 pub mod px4;
 pub mod serial;
+pub mod ship;
 
 pub use crate::summary::{BoatVehicle, VehicleText};
 pub use flight::{RealDrone, run};

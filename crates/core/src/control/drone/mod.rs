@@ -304,6 +304,27 @@ impl UavController {
         self.core.deck()
     }
 
+    /// A vessel that does not cooperate: its estimated speed over ground [m/s] (`None`: a
+    /// boat that cooperates, or no estimate yet).
+    pub fn vessel_speed_mps(&self) -> Option<f64> {
+        self.core.vessel.map(|v| v.state.vx.hypot(v.state.vy))
+    }
+
+    /// On a moving deck after contact: level, at the measured heading, with the lowest climb
+    /// command, so that the autopilot's land detector sees the landing while the deck carries
+    /// the drone (its LAND would hold the ground position and drag it across the deck).
+    pub fn deck_hold(&self, m: &UavMeasurement) -> AttitudeCommand {
+        let p = &self.core.p;
+        command_angles(
+            0.0,
+            0.0,
+            p.wmin,
+            m.vertical.w,
+            m.heading_enu_rad,
+            &p.attitude,
+        )
+    }
+
     /// A message for the boat, if one is due.
     pub fn poll_transmit(&mut self) -> Option<PeerMessage> {
         self.core.outbox.pop_front()

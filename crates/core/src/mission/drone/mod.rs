@@ -72,6 +72,11 @@ pub const HOUSEKEEPING_PERIOD_S: f64 = 0.5;
 pub const HEARTBEAT_PERIOD_S: f64 = 1.0;
 /// While streaming, the LAND request on contact and the arm request repeat this often [s].
 pub const COMMAND_REPEAT_S: f64 = 1.0;
+/// A vessel faster than this [m/s] is a moving deck: at contact the drone holds level on it,
+/// pressing down, rather than asking for LAND (which holds the ground position).
+pub const MOVING_DECK_MPS: f64 = 0.3;
+/// How long [s] that hold waits for the autopilot to see the landing before LAND.
+pub const DECK_HOLD_S: f64 = 5.0;
 /// "Waiting for the pilot to arm" is logged this often [s].
 const ARM_NOTICE_EVERY_S: f64 = 5.0;
 
@@ -264,6 +269,9 @@ pub struct DroneMission {
     report: DroneReport,
     last_heartbeat_s: f64,
     last_mode_request_s: f64,
+    /// After contact on a moving deck: until when [s] the drone holds level on it, pressing
+    /// down, for the autopilot's land detector (`None`: LAND at contact).
+    deck_hold_until_s: Option<f64>,
     last_arm_notice_s: f64,
     rate_requests: u32,
     /// The telemetry rate asked for [Hz]: [`TELEMETRY_RATE_HZ`], or lower to fit a serial
@@ -341,6 +349,7 @@ impl DroneMission {
             report: DroneReport::default(),
             last_heartbeat_s: f64::NEG_INFINITY,
             last_mode_request_s: f64::NEG_INFINITY,
+            deck_hold_until_s: None,
             last_arm_notice_s: f64::NEG_INFINITY,
             rate_requests: 0,
             telemetry_hz: TELEMETRY_RATE_HZ,

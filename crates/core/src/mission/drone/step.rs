@@ -195,15 +195,42 @@ impl DroneMission {
     /// No setpoint; the decision log still gets the step (mode `autopilot_land`), so that it
     /// runs to the end of the flight.
     fn handover_step(&mut self, t: f64, sys: u8, m: &UavMeasurement) {
+        let holding = self
+            .deck_hold_until_s
+            .is_some_and(|until| t < until && self.tel.mode == Some(Mode::External));
         self.log(|me| DroneDecision {
             k: me.report.steps,
             t_s: t,
             phase: me.phase.name().into(),
-            mode: "autopilot_land".into(),
+            mode: if holding {
+                "deck_hold"
+            } else {
+                "autopilot_land"
+            }
+            .into(),
             own: Some(drone_state(m)),
             ..DroneDecision::default()
         });
-        if self.tel.mode != Some(Mode::Land) && t - self.last_mode_request_s > COMMAND_REPEAT_S {
+        if holding {
+            let setpoint = mav::attitude_target(&self.uav.deck_hold(m), &self.thrust, sys, ms(t));
+            self.push(Action::Setpoint(setpoint));
+            self.report.setpoints_sent += 1;
+            if self.tel.armed
+                && self.opts.allow_arm
+                && t - self.last_mode_request_s > COMMAND_REPEAT_S
+            {
+                // Refused until the autopilot's land detector has seen the landing.
+                self.last_mode_request_s = t;
+                self.mavlink(mav::arm(sys, false));
+            }
+        } else if self.deck_hold_until_s.take().is_some() {
+            warn!("the moving deck's hold ended without a landing seen: LAND");
+            self.last_mode_request_s = f64::NEG_INFINITY;
+        }
+        if !holding
+            && self.tel.mode != Some(Mode::Land)
+            && t - self.last_mode_request_s > COMMAND_REPEAT_S
+        {
             self.last_mode_request_s = t;
             self.request_mode(Mode::Land, sys);
         }
@@ -382,8 +409,20 @@ impl DroneMission {
                 // The boat holds its course until now: the drone's last steps need fresh
                 // boat data.
                 self.actions.push_back(Queued::Finished { landed: true });
-                self.last_mode_request_s = t;
-                self.request_mode(Mode::Land, sys);
+                // On a vessel under way the deck carries the drone: LAND would hold the ground
+                // position against it. Level and pressing down instead, until the autopilot
+                // sees the landing (then disarm), for at most DECK_HOLD_S; then LAND.
+                let moving = self
+                    .uav
+                    .vessel_speed_mps()
+                    .is_some_and(|v| v > MOVING_DECK_MPS);
+                if on_deck && moving {
+                    info!("a moving deck: holding level on it for the land detector");
+                    self.deck_hold_until_s = Some(t + DECK_HOLD_S);
+                } else {
+                    self.last_mode_request_s = t;
+                    self.request_mode(Mode::Land, sys);
+                }
                 self.set_phase(Phase::Handover, t);
             }
         }
