@@ -222,6 +222,10 @@ fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, Strin
             .map(|v| (v * 100.0).round() / 100.0),
         s["final_phase"],
     );
+    let line = match (f("carried_by_ship_s"), f("distance_to_ship_m")) {
+        (Some(c), Some(d)) => format!("{line}, carried by the ship {c:.1} s within {d:.2} m"),
+        _ => line,
+    };
     let mut problems = Vec::new();
     // A killed daemon's stream stops until its restart (0.5 s) and the new daemon's first
     // setpoint; with no restart, what flies after the kill is the autopilot's own hold, not
