@@ -58,8 +58,8 @@ fn the_peer_datagram_corpus_is_handled_and_reaches_every_layer() {
 }
 
 /// The seed inputs (one genuine body of each kind) each get as far as they should: a
-/// signed plan, state, inputs or deck estimate to a controller, the handshake bodies into
-/// the session.
+/// signed plan, state, inputs, deck or vessel estimate to a controller, the handshake bodies
+/// into the session.
 #[test]
 fn the_peer_datagram_seeds_reach_their_layer() {
     use rendezvous_core::fuzzing::peer as peer_fuzz;
@@ -70,7 +70,7 @@ fn the_peer_datagram_seeds_reach_their_layer() {
         assert_eq!((c.authenticated, c.session), (1, 1), "seed {i}: {c:?}");
     }
     let to_controllers = reached.iter().filter(|c| c.controllers == 1).count();
-    assert_eq!(to_controllers, 5, "{reached:?}");
+    assert_eq!(to_controllers, 6, "{reached:?}");
     let restarts: u64 = reached.iter().map(|c| c.restarts).sum();
     assert_eq!(restarts, 1, "the restart seed: {reached:?}");
 }

@@ -37,7 +37,7 @@ pub const MIN_REPORTS: usize = 4;
 /// Below this mean speed [m/s] the course is not fitted: no turn, the mean velocity.
 pub const MIN_COURSE_SPEED_MPS: f64 = 0.3;
 /// The largest turn rate estimated [rad/s] (≈ 11 °/s; ships turn at a few °/s).
-pub const MAX_TURN_RPS: f64 = 0.2;
+pub const MAX_TURN_RPS: f64 = crate::config::VESSEL_MAX_TURN_RPS;
 /// The turn is fitted only over at least this span of reports [s]: over less, the course's
 /// noise makes a turn of it (0.05 rad of noise over 0.6 s is ±0.1 rad/s).
 pub const MIN_TURN_SPAN_S: f64 = 2.0;

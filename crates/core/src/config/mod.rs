@@ -53,6 +53,10 @@ pub enum ConfigError {
     },
 }
 
+/// The fastest turn [rad/s] a vessel that does not cooperate may be simulated with, and its
+/// tracker estimates (`vessel::MAX_TURN_RPS`): ≈ 11 °/s; ships turn at a few °/s.
+pub const VESSEL_MAX_TURN_RPS: f64 = 0.2;
+
 /// Which landing algorithm runs (thesis chapter 4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -265,13 +265,13 @@ fn scenario(c: &Config) -> Result<(), ConfigError> {
     positive("scenario.heave_period_s", sc.heave_period_s)?;
     finite("scenario.heave_phase_rad", sc.heave_phase_rad)?;
     let turn = sc.vessel_turn_rate_deg_s;
-    if !(turn.is_finite() && turn.to_radians().abs() <= crate::vessel::MAX_TURN_RPS) {
+    if !(turn.is_finite() && turn.to_radians().abs() <= super::VESSEL_MAX_TURN_RPS) {
         return invalid(
             "scenario.vessel_turn_rate_deg_s",
             turn,
             format!(
                 "must be within ±{:.1} °/s, the fastest turn the vessel tracker estimates",
-                crate::vessel::MAX_TURN_RPS.to_degrees()
+                super::VESSEL_MAX_TURN_RPS.to_degrees()
             ),
         );
     }

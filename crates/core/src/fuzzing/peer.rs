@@ -311,6 +311,16 @@ pub fn seeds() -> Vec<Vec<u8>> {
                 sigma_m: 0.01,
             },
         ),
+        (
+            0,
+            Body::Vessel {
+                t_us: 500_000,
+                state: WireState([30.0, 15.0, 3.0, 0.0]),
+                turn_rps: 0.03,
+                sigma_m: 0.02,
+                sigma_rate_mps: 0.07,
+            },
+        ),
         (1, Body::Finished { landed: true }),
         (
             1,

@@ -163,25 +163,6 @@ pub fn link_time_us(now_s: f64) -> i64 {
     (now_s * 1e6).round() as i64
 }
 
-/// A hash of everything both vehicles' controllers must agree on (models, limits, geometry,
-/// weights): FNV-1a over their canonical JSON.
-pub fn model_hash(config: &Config) -> u64 {
-    let text = serde_json::to_string(&(
-        &config.timing,
-        &config.uav,
-        &config.usv,
-        &config.safety,
-        &config.weights,
-        &config.mpc,
-        &config.cascading,
-        &config.distributed,
-    ))
-    .unwrap_or_default();
-    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 impl PeerSession {
     /// `rng` draws the handshake nonces: the daemons seed it from the operating system
     /// (`rendezvous_daemon::peer::os_rng`), tests from a number.
@@ -195,7 +176,7 @@ impl PeerSession {
                 algorithm: config.mpc.algorithm,
                 horizon: config.horizon() as u32,
                 ts_us: (config.ts() * 1e6).round() as u32,
-                model_hash: model_hash(config),
+                model_hash: super::model_hash(config),
             },
             rng,
             shared_clock: false,

@@ -107,7 +107,11 @@ impl DroneCore {
                     });
                 }
             }
-            PeerMessage::Plan(plan) => self.book.receive(&mut self.boat_plan, plan),
+            // Beside a vessel the boat's plan is the vessel's predicted course, nothing else.
+            PeerMessage::Plan(plan) if self.p.cooperative => {
+                self.book.receive(&mut self.boat_plan, plan)
+            }
+            PeerMessage::Plan(_) => {}
             PeerMessage::Deck(deck) => {
                 if deck.invalid_field().is_none() && self.deck.is_none_or(|d| deck.t_s > d.t_s) {
                     self.deck = Some(deck);
@@ -123,7 +127,11 @@ impl DroneCore {
     /// time over the horizon, the delays and the longest link age the drone accepts, so
     /// that a plan aged by the link still covers the horizon without extrapolation.
     fn handle_vessel(&mut self, v: VesselEstimate) {
-        if v.invalid_field().is_some() || self.vessel.is_some_and(|o| v.t_s <= o.t_s) {
+        // A boat that cooperates sends its plans, never a vessel's estimate.
+        if self.p.cooperative
+            || v.invalid_field().is_some()
+            || self.vessel.is_some_and(|o| v.t_s <= o.t_s)
+        {
             return;
         }
         let ts = self.p.ts;
