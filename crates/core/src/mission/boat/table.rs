@@ -543,3 +543,91 @@ fn beside_a_named_vessel_only_its_positions_are_read_and_nothing_is_commanded() 
     );
     assert!(e.turn_rps.abs() < 1e-3, "{e:?}");
 }
+
+/// Beside a vessel whose own autopilot is the link (`usv --vessel --mavlink`, no system
+/// named): the locked ArduRover's LOCAL_POSITION_NED are the vessel's reports, shifted into
+/// the shared frame by the two origins, each taken once; even with `allow_arm` and the rover
+/// in GUIDED, armed, the daemon arms, asks and commands nothing.
+#[test]
+fn beside_a_vessel_on_its_own_autopilot_its_telemetry_is_tracked_and_nothing_commanded() {
+    let mut config = Config::default();
+    config.usv.cooperative = false;
+    let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
+    let usv = UsvController::new(params).expect("controller");
+    let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
+    let opts = BoatMissionOptions {
+        allow_arm: true,
+        timeout_s: 1e9,
+        log_decisions: false,
+        vessel_system: None,
+    };
+    let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
+    // The rover's origin 100 m east of the drone's.
+    let rover_origin = ORIGIN.offset_by([100.0, 0.0, 0.0]);
+    m.handle_origin(ORIGIN);
+    let rover = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: ROVER_GUIDED,
+        mavtype: MavType::MAV_TYPE_SURFACE_BOAT,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    });
+    let origin = MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+        latitude: rover_origin.lat_e7,
+        longitude: rover_origin.lon_e7,
+        altitude: rover_origin.alt_mm,
+        ..Default::default()
+    });
+    let mut sent = Vec::new();
+    for k in 1..=100u32 {
+        let t = f64::from(k) * TS;
+        m.handle_mavlink(t, 2, 1, &rover);
+        if k == 1 {
+            // Its answer to the daemon's request, once the rover is locked.
+            m.handle_mavlink(t, 2, 1, &origin);
+        }
+        if k % 4 == 0 {
+            // 2 m/s north from 10 m north of its own origin (NED).
+            m.handle_mavlink(
+                t,
+                2,
+                1,
+                &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    x: (10.0 + 2.0 * t) as f32,
+                    vx: 2.0,
+                    ..Default::default()
+                }),
+            );
+        }
+        if k % 10 == 0 {
+            m.handle_housekeeping(t);
+        }
+        m.handle_tick(t, true);
+        while let Some(action) = m.poll_action() {
+            sent.push(action);
+        }
+    }
+    for action in &sent {
+        match action {
+            BoatAction::Mavlink(MavMessage::COMMAND_LONG(c))
+                if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                    || c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE => {}
+            BoatAction::Mavlink(MavMessage::HEARTBEAT(_))
+            | BoatAction::FlushLogs
+            | BoatAction::Target(_) => {}
+            other => panic!("beside a vessel the daemon did {other:?}"),
+        }
+    }
+    assert_eq!(m.report.targets_sent, 0);
+    assert_eq!(m.report.vessel_reports, 25, "each position once");
+    let e = m.usv.vessel_estimate(5.0).expect("an estimate");
+    assert!(
+        (e.state.px - 100.0).abs() < 0.05 && (e.state.py - 20.0).abs() < 0.05,
+        "{e:?}"
+    );
+    assert!(
+        e.state.vx.abs() < 0.01 && (e.state.vy - 2.0).abs() < 0.01,
+        "{e:?}"
+    );
+}
