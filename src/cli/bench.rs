@@ -124,6 +124,18 @@ enum BenchWhat {
         )]
         course_mps: Vec<f64>,
     },
+    /// The time-optimal landing from the configuration's [scenario] start: the fewest steps in
+    /// which any controller could land under the same models, boxes, safety rule and
+    /// touchdown cone (a feasibility SOCP per step count, by bisection). By default the safety
+    /// rule's disc and no plan margin.
+    Bound {
+        /// The distance rule as per-axis boxes (the square inscribed in the disc).
+        #[arg(long)]
+        boxes: bool,
+        /// With the vertical plan's margin on the safe region (`safety.plan_margin_m`).
+        #[arg(long)]
+        margin: bool,
+    },
     /// Every fault scenario (link, autopilot, environment) flown in the SITL on the
     /// simulated clock with each algorithm: landed / aborted_safely / unsafe per row.
     /// Exit status 0 when no row is unsafe, 3 otherwise.
@@ -275,6 +287,15 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             let r = bench::course(&config, &all, &weights, [vx, vy], &|| bar.inc(1))?;
             bar.finish_and_clear();
             out.print(&r)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchWhat::Bound { boxes, margin } => {
+            let rule = if boxes {
+                bench::bound::DistanceRule::Boxes
+            } else {
+                bench::bound::DistanceRule::Disc
+            };
+            out.print(&bench::bound::bound(&config, rule, margin)?)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Faults { dir } => {

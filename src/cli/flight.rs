@@ -157,10 +157,24 @@ pub fn simulate(args: SimulateArgs) -> Result<ExitCode> {
         return Err(e).context("writing the trace");
     }
 
+    // How far from the fastest landing possible (`bench bound`: the disc, no plan margin).
+    let bound =
+        rendezvous_bench::bound::bound(&config, rendezvous_bench::bound::DistanceRule::Disc, false)
+            .ok()
+            .map(|b| b.time_optimal_s);
+    let ratio = summary.landing_time_s.zip(bound).map(|(t, b)| t / b);
     if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        v["time_optimal_s"] = serde_json::json!(bound);
+        v["landing_time_ratio"] = serde_json::json!(ratio);
+        println!("{v}");
     } else {
         print_summary(&summary, config.cascading.feedforward);
+        if let (Some(b), Some(r)) = (bound, ratio) {
+            println!(
+                "the fastest landing possible from this start: {b:.2} s (bench bound); this one {r:.3}× it"
+            );
+        }
     }
     let safe = summary.passes();
     Ok(if safe {

@@ -43,6 +43,13 @@ fn json_is_exactly_one_object_with_the_documented_fields() {
     }
     assert_eq!(v["solver_failures"], 0);
     assert_eq!(v["algorithm"], "cascading");
+    // The bound of `bench bound` and how far above it this landing is.
+    assert_eq!(v["time_optimal_s"].as_f64(), Some(12.7), "{v}");
+    let ratio = v["landing_time_ratio"].as_f64().unwrap();
+    assert!(
+        (ratio - v["landing_time_s"].as_f64().unwrap() / 12.7).abs() < 1e-9 && ratio >= 1.0,
+        "{v}"
+    );
     assert_eq!(v["horizon"], 260);
 }
 
@@ -200,6 +207,7 @@ fn the_documented_flags_are_in_help() {
                 "step",
                 "landing",
                 "delay",
+                "bound",
                 "faults",
                 "soak",
                 "--json",
@@ -366,6 +374,9 @@ fn bench_landing_and_delay_rows() {
         assert_eq!(r["success_rate"], 1.0, "{r}");
         assert!(r["max_safety_violation_m"].as_f64().unwrap() <= 0.05);
         assert_eq!(r["thesis_mean_landing_time_s"], 15.41);
+        // No landing beats the fastest possible one.
+        let ratio = r["landing_time_ratio"].as_f64().unwrap();
+        assert!(ratio >= 1.0 && r["time_optimal_s"].is_number(), "{r}");
     }
     let v = json_of(&["bench", "delay", "--json"]);
     let rows = v["rows"].as_array().unwrap();

@@ -1,6 +1,7 @@
 //! The integration tests, one binary (the crates are linked once): a module per subject.
 
 mod ardupilot;
+mod bound;
 mod cli;
 mod config;
 mod control;

@@ -7,6 +7,9 @@ use rendezvous_sitl::local::SimError;
 /// Why an experiment could not be run to its end.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
+    /// No landing within the longest searched (`bench bound`).
+    #[error("no landing is possible within {0:.0} s from this start under these limits")]
+    NoBound(f64),
     /// A local simulation failed.
     #[error(transparent)]
     Sim(#[from] SimError),

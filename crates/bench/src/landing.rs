@@ -35,6 +35,10 @@ pub struct LandingRow {
     pub min_touchdown_speed_margin_mps: f64,
     /// Table 5.2's mean, for comparison.
     pub thesis_mean_landing_time_s: f64,
+    /// The time-optimal landing (`bench bound`, the disc, no margin) from the row's start, and
+    /// the landing time over it: for the randomised row, the means over its runs.
+    pub time_optimal_s: Option<f64>,
+    pub landing_time_ratio: Option<f64>,
 }
 
 /// A landing counts as a success when it lands with no violation over this (the library's
@@ -82,7 +86,31 @@ fn landing_row(
             .map(|s| s.min_touchdown_speed_margin_mps)
             .fold(f64::INFINITY, f64::min),
         thesis_mean_landing_time_s: thesis_landing_time_s(algorithm),
+        time_optimal_s: None,
+        landing_time_ratio: None,
     }
+}
+
+/// The bound for `c`'s start (`None` if no landing is possible within the search).
+fn bound_s(c: &Config) -> Option<f64> {
+    crate::bound::bound(c, crate::bound::DistanceRule::Disc, false)
+        .ok()
+        .map(|b| b.time_optimal_s)
+}
+
+/// Fills `row`'s bound and ratio from each run's landing time and bound.
+fn with_ratio(mut row: LandingRow, results: &[SimSummary], bounds: &[Option<f64>]) -> LandingRow {
+    let pairs: Vec<(f64, f64)> = results
+        .iter()
+        .zip(bounds)
+        .filter_map(|(s, b)| Some((s.landing_time_s?, (*b)?)))
+        .collect();
+    if !pairs.is_empty() {
+        let n = pairs.len() as f64;
+        row.time_optimal_s = Some(pairs.iter().map(|p| p.1).sum::<f64>() / n);
+        row.landing_time_ratio = Some(pairs.iter().map(|p| p.0 / p.1).sum::<f64>() / n);
+    }
+    row
 }
 
 /// The randomised scenario `k` around the thesis one: drone and boat start up to 5 m away
@@ -135,6 +163,12 @@ pub fn landing(
     progress: &(dyn Fn() + Sync),
 ) -> Result<LandingReport, SimError> {
     let mut rows = Vec::new();
+    // The bounds do not depend on the algorithm: one per start, shared.
+    let thesis_bound = bound_s(config);
+    let bounds: Vec<Option<f64>> = (0..runs)
+        .into_par_iter()
+        .map(|k| bound_s(&randomised(config, seed, k)))
+        .collect();
     for &a in algorithms {
         let mut base = config.clone();
         base.mpc.algorithm = a;
@@ -150,8 +184,17 @@ pub fn landing(
             .into_par_iter()
             .map(|k| fly(&randomised(&base, seed, k)))
             .collect();
-        rows.push(landing_row(a, "thesis", &[thesis], config.ts()));
-        rows.push(landing_row(a, "randomised", &random?, config.ts()));
+        let random = random?;
+        rows.push(with_ratio(
+            landing_row(a, "thesis", std::slice::from_ref(&thesis), config.ts()),
+            &[thesis],
+            &[thesis_bound],
+        ));
+        rows.push(with_ratio(
+            landing_row(a, "randomised", &random, config.ts()),
+            &random,
+            &bounds,
+        ));
     }
     Ok(LandingReport { rows })
 }
@@ -166,13 +209,13 @@ impl fmt::Display for LandingReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "algorithm    scenario    runs  success  mean     median   max      worst violation  touchdown: farthest  speeds             margin   thesis mean"
+            "algorithm    scenario    runs  success  mean     median   max      worst violation  touchdown: farthest  speeds             margin   thesis mean  bound    ratio"
         )?;
         let t = |v: Option<f64>| v.map_or("    -  ".into(), |v| format!("{v:6.2} s"));
         for r in &self.rows {
             write!(
                 f,
-                "\n{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:<19} {:<18} {:>+6.3}   {:.2} s",
+                "\n{:<12} {:<10} {:>5}  {:>6.1} %  {} {} {}  {:>8.3} m      {:<19} {:<18} {:>+6.3}   {:.2} s      {} {}",
                 r.algorithm.to_string(),
                 r.scenario,
                 r.runs,
@@ -186,7 +229,10 @@ impl fmt::Display for LandingReport {
                 r.touchdown_speed_range_mps
                     .map_or("-".into(), |[a, b]| format!("{a:+.2}…{b:+.2} m/s")),
                 r.min_touchdown_speed_margin_mps,
-                r.thesis_mean_landing_time_s
+                r.thesis_mean_landing_time_s,
+                t(r.time_optimal_s),
+                r.landing_time_ratio
+                    .map_or("-".into(), |x| format!("{x:.3}×"))
             )?;
         }
         Ok(())

@@ -24,6 +24,7 @@
 
 use serde::Serialize;
 
+pub mod bound;
 pub mod course;
 pub mod delay;
 pub mod error;
