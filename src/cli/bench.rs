@@ -135,6 +135,9 @@ enum BenchWhat {
         /// With the vertical plan's margin on the safe region (`safety.plan_margin_m`).
         #[arg(long)]
         margin: bool,
+        /// Write a landing in the bound's time, one CSV row per step (drone, boat, distance).
+        #[arg(long, value_name = "FILE.csv")]
+        trace: Option<PathBuf>,
     },
     /// Every fault scenario (link, autopilot, environment) flown in the SITL on the
     /// simulated clock with each algorithm: landed / aborted_safely / unsafe per row.
@@ -289,13 +292,29 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             out.print(&r)?;
             Ok(ExitCode::SUCCESS)
         }
-        BenchWhat::Bound { boxes, margin } => {
+        BenchWhat::Bound {
+            boxes,
+            margin,
+            trace,
+        } => {
             let rule = if boxes {
                 bench::bound::DistanceRule::Boxes
             } else {
                 bench::bound::DistanceRule::Disc
             };
-            out.print(&bench::bound::bound(&config, rule, margin)?)?;
+            let b = bench::bound::bound(&config, rule, margin)?;
+            if let Some(path) = &trace {
+                use std::io::Write;
+                let file = std::fs::File::create(path)
+                    .with_context(|| format!("cannot create trace file {}", path.display()))?;
+                let mut w = std::io::BufWriter::new(file);
+                writeln!(w, "{}", bench::bound::BoundStage::COLUMNS)?;
+                for s in &b.trajectory {
+                    writeln!(w, "{}", s.csv())?;
+                }
+                w.flush()?;
+            }
+            out.print(&b)?;
             Ok(ExitCode::SUCCESS)
         }
         BenchWhat::Faults { dir } => {

@@ -29,6 +29,28 @@ fn the_thesis_bound_is_12_70_s_with_a_disc_12_80_with_boxes_and_12_90_with_the_m
     check(&c, DistanceRule::Boxes, true, 13.00, "boxes, 0.2 m margin");
 }
 
+/// The bound's trajectory is a landing: from the start, in the bound's time, never inside
+/// the unsafe region (by the safety rule itself, not the SOCP's form of it), landed within
+/// dl at the landed height.
+#[test]
+fn the_bounds_trajectory_is_a_safe_landing() {
+    let c = Config::default();
+    let b = bound(&c, DistanceRule::Disc, false).unwrap();
+    let g = rendezvous_core::safety::SafetyGeometry::new(&c);
+    assert_eq!(b.trajectory.len(), b.steps + 1);
+    let first = b.trajectory[0];
+    assert!((first.uav_h - 7.0).abs() < 1e-6 && (first.d_m - 33.541).abs() < 1e-3);
+    for s in &b.trajectory {
+        let v = g.violation(s.d_m, s.uav_h);
+        assert!(v < 1e-4, "unsafe by {v} m at {} s: {s:?}", s.t_s);
+    }
+    let last = b.trajectory[b.steps];
+    assert!(
+        last.uav_h <= c.safety.landed_height_m + 1e-6 && last.d_m <= g.dl + 1e-6,
+        "{last:?}"
+    );
+}
+
 #[test]
 fn a_boat_under_way_at_1_mps_bounds_12_85_s_cooperating_and_18_95_s_keeping_its_course() {
     let mut c = Config::default();

@@ -51,6 +51,52 @@ pub struct BoundReport {
     pub cooperative: bool,
     /// SOCPs solved.
     pub solves: usize,
+    /// A landing in the bound's time (one point of its feasible set: the SOCP has no cost, so
+    /// this is *a* fastest trajectory, not a preferred one). Not in `--json`; `--trace`.
+    #[serde(skip)]
+    pub trajectory: Vec<BoundStage>,
+}
+
+/// One stage of the bound's trajectory (ENU, heights above the deck).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BoundStage {
+    pub t_s: f64,
+    pub uav_px: f64,
+    pub uav_py: f64,
+    pub uav_vx: f64,
+    pub uav_vy: f64,
+    pub uav_h: f64,
+    pub uav_w: f64,
+    pub usv_px: f64,
+    pub usv_py: f64,
+    pub usv_vx: f64,
+    pub usv_vy: f64,
+    pub d_m: f64,
+}
+
+impl BoundStage {
+    /// CSV columns, in field order.
+    pub const COLUMNS: &'static str =
+        "t_s,uav_px,uav_py,uav_vx,uav_vy,uav_h,uav_w,usv_px,usv_py,usv_vx,usv_vy,d_m";
+
+    pub fn csv(&self) -> String {
+        [
+            self.t_s,
+            self.uav_px,
+            self.uav_py,
+            self.uav_vx,
+            self.uav_vy,
+            self.uav_h,
+            self.uav_w,
+            self.usv_px,
+            self.usv_py,
+            self.usv_vx,
+            self.usv_vy,
+            self.d_m,
+        ]
+        .map(|v| format!("{v:.6}"))
+        .join(",")
+    }
 }
 
 /// Variables per stage: drone px, vx, py, vy, h, w; boat px, vx, py, vy.
@@ -99,6 +145,11 @@ fn x(k: usize, i: usize) -> usize {
 
 impl Problem<'_> {
     fn feasible(&mut self, ask: Ask) -> bool {
+        self.solve(ask).is_some()
+    }
+
+    /// A point of `ask`'s feasible set, if there is one: the stages' states, then the inputs.
+    fn solve(&mut self, ask: Ask) -> Option<Vec<f64>> {
         self.solves += 1;
         let n = match ask {
             Ask::Land { n, .. } | Ask::Within { n } | Ask::Descend { n } => n,
@@ -255,21 +306,18 @@ impl Problem<'_> {
         let a = csc(r.b.len(), nv, r.entries);
         let p = CscMatrix::zeros((nv, nv));
         let q = vec![0.0; nv];
-        let Ok(settings) = DefaultSettingsBuilder::default()
+        let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .max_iter(200)
             .build()
-        else {
-            return false;
-        };
-        let Ok(mut solver) = DefaultSolver::new(&p, &q, &a, &r.b, &cones, settings) else {
-            return false;
-        };
+            .ok()?;
+        let mut solver = DefaultSolver::new(&p, &q, &a, &r.b, &cones, settings).ok()?;
         solver.solve();
         matches!(
             solver.solution.status,
             SolverStatus::Solved | SolverStatus::AlmostSolved
         )
+        .then(|| solver.solution.x.clone())
     }
 
     /// The fewest steps in `1..=max` for which `ask(n)` is feasible (it is monotone in n).
@@ -351,6 +399,27 @@ pub fn bound(
         }
     }
     let shorter_infeasible = p.lands_in(hi - 1, within, descent).is_none();
+    let point = p.solve(Ask::Land { n: hi, kstar }).unwrap_or_default();
+    let trajectory = (0..=hi)
+        .filter_map(|k| {
+            let z = |i: usize| point.get(x(k, i)).copied();
+            let [px, vx, py, vy, h, w, bx, bvx, by, bvy] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9].map(z);
+            Some(BoundStage {
+                t_s: k as f64 * ts,
+                uav_px: px?,
+                uav_py: py?,
+                uav_vx: vx?,
+                uav_vy: vy?,
+                uav_h: h?,
+                uav_w: w?,
+                usv_px: bx?,
+                usv_py: by?,
+                usv_vx: bvx?,
+                usv_vy: bvy?,
+                d_m: (px? - bx?).hypot(py? - by?),
+            })
+        })
+        .collect();
     // Whole steps in seconds, to the microsecond (254 · 0.05 is 12.700000000000001).
     let secs = |steps: usize| (steps as f64 * ts * 1e6).round() / 1e6;
     Ok(BoundReport {
@@ -364,6 +433,7 @@ pub fn bound(
         plan_margin_m: p.margin,
         cooperative: config.usv.cooperative,
         solves: p.solves,
+        trajectory,
     })
 }
 
