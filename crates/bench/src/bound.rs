@@ -149,18 +149,13 @@ impl Problem<'_> {
     }
 
     /// A point of `ask`'s feasible set, if there is one: the stages' states, then the inputs.
-    fn solve(&mut self, ask: Ask) -> Option<Vec<f64>> {
-        self.solves += 1;
-        let n = match ask {
-            Ask::Land { n, .. } | Ask::Within { n } | Ask::Descend { n } => n,
-        };
+    /// The start and the dynamics (`A·z = b` rows); whether the boat is a vessel on its own
+    /// course (its states then fixed).
+    fn equalities(&self, ask: Ask, n: usize, r: &mut Rows) -> bool {
         let u = |k: usize, i: usize| (n + 1) * NX + k * NU + i;
-        let nv = (n + 1) * NX + n * NU;
         let c = self.config;
         let s = &c.scenario;
         let g = self.g;
-        let mut r = Rows::default();
-        let mut cones = Vec::new();
         // Equalities: the start and the dynamics.
         let mut start = [
             s.uav_position_m[0],
@@ -224,6 +219,21 @@ impl Problem<'_> {
                 }
             }
         }
+        vessel.is_some()
+    }
+
+    fn solve(&mut self, ask: Ask) -> Option<Vec<f64>> {
+        self.solves += 1;
+        let n = match ask {
+            Ask::Land { n, .. } | Ask::Within { n } | Ask::Descend { n } => n,
+        };
+        let u = |k: usize, i: usize| (n + 1) * NX + k * NU + i;
+        let nv = (n + 1) * NX + n * NU;
+        let c = self.config;
+        let g = self.g;
+        let mut r = Rows::default();
+        let mut cones = Vec::new();
+        let vessel = self.equalities(ask, n, &mut r);
         cones.push(SupportedConeT::ZeroConeT(r.b.len()));
         let first_ineq = r.b.len();
         let root2 = std::f64::consts::SQRT_2;
@@ -237,7 +247,7 @@ impl Problem<'_> {
         for k in 1..=n {
             if horizontal {
                 for (i, lim) in [(1, vmax), (3, vmax), (7, bvmax), (9, bvmax)] {
-                    if vessel.is_some() && i >= 7 {
+                    if vessel && i >= 7 {
                         continue;
                     }
                     r.push(&[(x(k, i), 1.0)], lim);
