@@ -172,13 +172,22 @@ fn the_documented_flags_are_in_help() {
     for (cmd, flags) in [
         (
             "sitl",
-            &["--clock", "--log-dir", "--no-log", "--scenario", "--json"][..],
+            &[
+                "--clock",
+                "--log-dir",
+                "--no-log",
+                "--scenario",
+                "--json",
+                "ship",
+            ][..],
         ),
         (
             "usv",
             &[
                 "--mavlink",
                 "--simulated-hull",
+                "--vessel",
+                "--vessel-sysid",
                 "--allow-arm",
                 "--log-dir",
                 "--peer",
@@ -194,12 +203,17 @@ fn the_documented_flags_are_in_help() {
                 "--allow-arm",
                 "--log-dir",
                 "--autopilot",
+                "--vessel",
                 "--mavlink-key",
                 "--mavlink-accept-unsigned",
             ][..],
         ),
         ("autopilot", &["--listen", "--mavlink-key", "--timeout"][..]),
         ("review", &["--plot", "--json", "--config"][..]),
+        (
+            "simulate",
+            &["--ideal-link", "--estimated-clock", "--trace"][..],
+        ),
         (
             "bench",
             &[
