@@ -313,7 +313,7 @@ impl Problem<'_> {
                 cones.push(SupportedConeT::SecondOrderConeT(3));
             }
         }
-        let a = csc(r.b.len(), nv, r.entries);
+        let a = rendezvous_core::qp::csc(r.b.len(), nv, r.entries);
         let p = CscMatrix::zeros((nv, nv));
         let q = vec![0.0; nv];
         let settings = DefaultSettingsBuilder::default()
@@ -445,22 +445,6 @@ pub fn bound(
         solves: p.solves,
         trajectory,
     })
-}
-
-fn csc(m: usize, n: usize, mut entries: Vec<(usize, usize, f64)>) -> CscMatrix<f64> {
-    entries.sort_by_key(|&(col, row, _)| (col, row));
-    let mut colptr = vec![0usize; n + 1];
-    let mut rowval = Vec::with_capacity(entries.len());
-    let mut nzval = Vec::with_capacity(entries.len());
-    for (col, row, v) in entries {
-        colptr[col + 1] += 1;
-        rowval.push(row);
-        nzval.push(v);
-    }
-    for j in 0..n {
-        colptr[j + 1] += colptr[j];
-    }
-    CscMatrix::new(m, n, colptr, rowval, nzval)
 }
 
 impl std::fmt::Display for BoundReport {

@@ -269,7 +269,7 @@ impl QpBuilder {
 
 /// Compressed columns from `(column, row, value)` triplets, repeats summed (and kept even
 /// when they sum to zero, so that the entry can be updated later).
-fn csc(m: usize, n: usize, mut entries: Vec<(usize, usize, f64)>) -> CscMatrix<f64> {
+pub fn csc(m: usize, n: usize, mut entries: Vec<(usize, usize, f64)>) -> CscMatrix<f64> {
     // Stable, so repeats are summed in the order they were added.
     entries.sort_by_key(|&(col, row, _)| (col, row));
     let mut colptr = vec![0usize; n + 1];

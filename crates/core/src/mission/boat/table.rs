@@ -466,18 +466,7 @@ fn the_boat_daemon_never_locks_onto_the_drone() {
 #[test]
 fn beside_a_named_vessel_only_its_positions_are_read_and_nothing_is_commanded() {
     use mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA;
-    let mut config = Config::default();
-    config.usv.cooperative = false;
-    let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
-    let usv = UsvController::new(params).expect("controller");
-    let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
-    let opts = BoatMissionOptions {
-        allow_arm: true,
-        timeout_s: 1e9,
-        log_decisions: false,
-        vessel_system: Some(17),
-    };
-    let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
+    let mut m = vessel_mission(Some(17));
     // The ship 20 m east and 10 m north of the drone's origin, 3 m/s east.
     let ship_at = |t: f64| ORIGIN.offset_by([20.0 + 3.0 * t, 10.0, 0.0]);
     let copter = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -550,18 +539,7 @@ fn beside_a_named_vessel_only_its_positions_are_read_and_nothing_is_commanded() 
 /// in GUIDED, armed, the daemon arms, asks and commands nothing.
 #[test]
 fn beside_a_vessel_on_its_own_autopilot_its_telemetry_is_tracked_and_nothing_commanded() {
-    let mut config = Config::default();
-    config.usv.cooperative = false;
-    let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
-    let usv = UsvController::new(params).expect("controller");
-    let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
-    let opts = BoatMissionOptions {
-        allow_arm: true,
-        timeout_s: 1e9,
-        log_decisions: false,
-        vessel_system: None,
-    };
-    let mut m = BoatMission::new(&config, usv, link, Plant::Autopilot, opts);
+    let mut m = vessel_mission(None);
     // The rover's origin 100 m east of the drone's.
     let rover_origin = ORIGIN.offset_by([100.0, 0.0, 0.0]);
     m.handle_origin(ORIGIN);
@@ -630,4 +608,21 @@ fn beside_a_vessel_on_its_own_autopilot_its_telemetry_is_tracked_and_nothing_com
         e.state.vx.abs() < 0.01 && (e.state.vy - 2.0).abs() < 0.01,
         "{e:?}"
     );
+}
+
+/// A boat supervisor beside a vessel over MAVLink (`usv --vessel --mavlink`, the vessel's
+/// system `vessel_system`), allowed to arm, so that not arming is its own choice.
+fn vessel_mission(vessel_system: Option<u8>) -> BoatMission {
+    let mut config = Config::default();
+    config.usv.cooperative = false;
+    let params = ControlParams::new(&config, DriverOptions::default()).expect("params");
+    let usv = UsvController::new(params).expect("controller");
+    let link = super::super::test_link(&config, crate::link::wire::Role::Boat);
+    let opts = BoatMissionOptions {
+        allow_arm: true,
+        timeout_s: 1e9,
+        log_decisions: false,
+        vessel_system,
+    };
+    BoatMission::new(&config, usv, link, Plant::Autopilot, opts)
 }
