@@ -477,10 +477,8 @@ struct Flight<'a> {
 /// The local simulation's vessel: it holds its speed and turns at a constant rate, and
 /// reports at its own rate with noise.
 struct LocalVessel {
-    turn_rps: f64,
+    motion: crate::scenario::VesselMotion,
     report_every_steps: usize,
-    position_noise_m: f64,
-    velocity_noise_mps: f64,
     rng: ChaCha8Rng,
 }
 
@@ -488,12 +486,17 @@ impl LocalVessel {
     fn new(config: &Config, seed: u64) -> Option<Self> {
         let s = &config.scenario;
         let ts = config.ts();
-        (!config.usv.cooperative).then(|| Self {
+        let motion = crate::scenario::VesselMotion {
             turn_rps: s.vessel_turn_rate_deg_s.to_radians(),
-            report_every_steps: (1.0 / (s.vessel_report_hz * ts)).round().max(1.0) as usize,
+            report_hz: s.vessel_report_hz,
             position_noise_m: s.vessel_position_noise_m,
             velocity_noise_mps: s.vessel_velocity_noise_mps,
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x7e55e1),
+            seed: seed ^ 0x7e55e1,
+        };
+        (!config.usv.cooperative).then(|| Self {
+            report_every_steps: (1.0 / (motion.report_hz * ts)).round().max(1.0) as usize,
+            rng: ChaCha8Rng::seed_from_u64(motion.seed),
+            motion,
         })
     }
 
@@ -501,7 +504,7 @@ impl LocalVessel {
     fn course(&self, s: &PlanarState, ts: f64) -> PlanarState {
         const SUBSTEPS: usize = 10;
         let dt = ts / SUBSTEPS as f64;
-        let (sin, cos) = (self.turn_rps * dt).sin_cos();
+        let (sin, cos) = (self.motion.turn_rps * dt).sin_cos();
         let mut out = *s;
         for _ in 0..SUBSTEPS {
             let (vx, vy) = (out.vx, out.vy);
@@ -518,12 +521,7 @@ impl LocalVessel {
         if !k.is_multiple_of(self.report_every_steps) {
             return None;
         }
-        let (p, v) = (self.position_noise_m, self.velocity_noise_mps);
-        let mut n = |sigma: f64| sigma * gaussian(&mut self.rng);
-        Some(VesselReport {
-            t_s,
-            state: PlanarState::new(s.px + n(p), s.py + n(p), s.vx + n(v), s.vy + n(v)),
-        })
+        Some(self.motion.report(&mut self.rng, t_s, s))
     }
 }
 

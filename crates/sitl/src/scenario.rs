@@ -201,6 +201,29 @@ pub struct VesselMotion {
     pub seed: u64,
 }
 
+impl VesselMotion {
+    /// What the vessel reports of its true `state` at `t_s`: the state with its noise drawn
+    /// from `rng` (position east, north, then velocity east, north).
+    pub fn report(
+        &self,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        t_s: f64,
+        state: &rendezvous_core::plan::PlanarState,
+    ) -> rendezvous_core::vessel::VesselReport {
+        let (p, v) = (self.position_noise_m, self.velocity_noise_mps);
+        let mut n = |sigma: f64| sigma * crate::local::gaussian(rng);
+        rendezvous_core::vessel::VesselReport {
+            t_s,
+            state: rendezvous_core::plan::PlanarState::new(
+                state.px + n(p),
+                state.py + n(p),
+                state.vx + n(v),
+                state.vy + n(v),
+            ),
+        }
+    }
+}
+
 /// A vessel in either the scenario (`boat.cooperative = false`) or the configuration
 /// (`usv.cooperative = false`) is a vessel in both: the daemons track it, the hull keeps its
 /// course.

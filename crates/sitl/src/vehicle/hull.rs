@@ -121,20 +121,10 @@ impl Hull {
         if t_s + 1e-9 < self.next_report_s {
             return None;
         }
-        self.next_report_s += (1.0 / v.report_hz)
-            * ((t_s - self.next_report_s) * v.report_hz + 1.0)
-                .floor()
-                .max(1.0);
-        let mut noise = |sigma: f64| sigma * crate::local::gaussian(&mut self.rng);
-        Some(VesselReport {
-            t_s,
-            state: PlanarState::new(
-                state.px + noise(v.position_noise_m),
-                state.py + noise(v.position_noise_m),
-                state.vx + noise(v.velocity_noise_mps),
-                state.vy + noise(v.velocity_noise_mps),
-            ),
-        })
+        while self.next_report_s <= t_s + 1e-9 {
+            self.next_report_s += 1.0 / v.report_hz;
+        }
+        Some(v.report(&mut self.rng, t_s, &state))
     }
 
     /// Publishes the deck at time `t` [s] (heaving, if it does).
