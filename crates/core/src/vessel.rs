@@ -169,12 +169,13 @@ impl VesselTracker {
         self.reports.back().map(|r| r.t_s)
     }
 
-    /// Takes one report: checks the predictions due at its time, then refits.
-    pub fn observe(&mut self, report: VesselReport) {
+    /// Takes one report: checks the predictions due at its time, then refits. Whether it was
+    /// taken (false: not finite, or not after the newest; counted in [`Self::refused`]).
+    pub fn observe(&mut self, report: VesselReport) -> bool {
         let newer = self.newest_s().is_none_or(|t| report.t_s > t);
         if !(report.t_s.is_finite() && report.state.is_finite() && newer) {
             self.refused += 1;
-            return;
+            return false;
         }
         self.check(&report);
         self.reports.push_back(report);
@@ -188,6 +189,7 @@ impl VesselTracker {
         if let Some(e) = self.fit() {
             self.checks.push_back(e);
         }
+        true
     }
 
     /// The estimates made [`CHECK_AHEAD_S`] or more before this report: the newest of them

@@ -222,11 +222,10 @@ impl UsvController {
     }
 
     /// One report of a vessel that does not cooperate: its position and velocity in the
-    /// shared frame (ignored when the boat cooperates).
-    pub fn observe_vessel(&mut self, report: crate::vessel::VesselReport) {
-        if !self.core.p.cooperative {
-            self.core.tracker.observe(report);
-        }
+    /// shared frame. Whether the tracker took it (false when the boat cooperates, or the
+    /// report is not finite or not newer than the last).
+    pub fn observe_vessel(&mut self, report: crate::vessel::VesselReport) -> bool {
+        !self.core.p.cooperative && self.core.tracker.observe(report)
     }
 
     /// The vessel's estimated motion at `t_s` (`None`: the boat cooperates, or too few

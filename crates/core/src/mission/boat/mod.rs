@@ -455,12 +455,12 @@ impl BoatMission {
         if self.exit.is_some() {
             return;
         }
-        if report.t_s.is_finite() && report.state.is_finite() {
+        // The tracker's verdict: not finite, or not newer than the last, is refused.
+        if self.usv.observe_vessel(report) {
             self.report.vessel_reports += 1;
         } else {
             self.report.vessel_reports_refused += 1;
         }
-        self.usv.observe_vessel(report);
     }
 
     /// A vessel's GLOBAL_POSITION_INT: its report in the shared frame, once the drone's

@@ -518,6 +518,12 @@ fn beside_a_named_vessel_only_its_positions_are_read_and_nothing_is_commanded() 
         }
     }
     assert_eq!(m.report.vessel_reports, 25);
+    // A second report at the time of the last is not newer: refused, and counted.
+    m.handle_mavlink(5.0, 17, 34, &position(5.0));
+    assert_eq!(
+        (m.report.vessel_reports, m.report.vessel_reports_refused),
+        (25, 2)
+    );
     assert_eq!(m.report.targets_sent, 0);
     assert_eq!(m.lock.stats().system_id, None, "{:?}", m.lock.stats());
     let e = m.usv.vessel_estimate(5.0).expect("an estimate");
