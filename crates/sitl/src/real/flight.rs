@@ -108,12 +108,17 @@ impl DroneProcess {
 /// runtime: the autopilots run in real time).
 pub async fn run(
     mut config: Config,
-    scenario: Scenario,
+    mut scenario: Scenario,
     options: SitlOptions,
     drone: RealDrone<'_>,
     boat_vehicle: BoatVehicle,
 ) -> Result<SitlSummary, SitlError> {
     let folders = Folders::check(drone, &scenario, boat_vehicle)?;
+    // ArduPilot's ship is a vessel; so is a vessel scenario's hull, on either side's word.
+    if folders.boat_vehicle == BoatVehicle::Ship {
+        scenario.boat.cooperative = false;
+    }
+    crate::scenario::agree_on_vessel(&mut config, &mut scenario);
     let shutdown = CancellationToken::new();
     let _stop_all = shutdown.clone().drop_guard();
     let flight_dir = match &options.log_dir {
@@ -128,10 +133,7 @@ pub async fn run(
     let frame = SharedFrame::of(&scenario);
     // ArduPilot's ship: a vessel, tracked by the boat daemon from the ship's own reports.
     let ship = match folders.boat_vehicle {
-        BoatVehicle::Ship => {
-            config.usv.cooperative = false;
-            Some(super::ship::ShipLink::start(shutdown.clone())?)
-        }
+        BoatVehicle::Ship => Some(super::ship::ShipLink::start(shutdown.clone())?),
         _ => None,
     };
     let ship_params = ship.as_ref().map_or_else(Vec::new, |_| {
@@ -574,7 +576,7 @@ impl Daemons<()> {
                 deck_radius_m: scenario.deck_radius_m,
                 heave: None,
                 heave_measured: true,
-                vessel: None,
+                vessel: scenario.boat.vessel(scenario.seed),
             };
             Box::new(Hull::new(config, start, Some(hull_tx)))
                 as Box<dyn rendezvous_daemon::boat::SimulatedHull>
