@@ -521,7 +521,8 @@ impl LocalVessel {
         if !k.is_multiple_of(self.report_every_steps) {
             return None;
         }
-        Some(self.motion.report(&mut self.rng, t_s, s))
+        let rng = &mut self.rng;
+        Some(self.motion.report(|| gaussian(rng), t_s, s))
     }
 }
 

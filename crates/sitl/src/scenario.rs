@@ -202,16 +202,17 @@ pub struct VesselMotion {
 }
 
 impl VesselMotion {
-    /// What the vessel reports of its true `state` at `t_s`: the state with its noise drawn
-    /// from `rng` (position east, north, then velocity east, north).
+    /// What the vessel reports of its true `state` at `t_s`: the state with its noise, each a
+    /// standard normal draw of `normal` scaled (position east, north, then velocity east,
+    /// north).
     pub fn report(
         &self,
-        rng: &mut rand_chacha::ChaCha8Rng,
+        mut normal: impl FnMut() -> f64,
         t_s: f64,
         state: &rendezvous_core::plan::PlanarState,
     ) -> rendezvous_core::vessel::VesselReport {
         let (p, v) = (self.position_noise_m, self.velocity_noise_mps);
-        let mut n = |sigma: f64| sigma * crate::local::gaussian(rng);
+        let mut n = |sigma: f64| sigma * normal();
         rendezvous_core::vessel::VesselReport {
             t_s,
             state: rendezvous_core::plan::PlanarState::new(

@@ -124,7 +124,8 @@ impl Hull {
         while self.next_report_s <= t_s + 1e-9 {
             self.next_report_s += 1.0 / v.report_hz;
         }
-        Some(v.report(&mut self.rng, t_s, &state))
+        let rng = &mut self.rng;
+        Some(v.report(|| crate::local::gaussian(rng), t_s, &state))
     }
 
     /// Publishes the deck at time `t` [s] (heaving, if it does).
