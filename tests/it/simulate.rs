@@ -454,3 +454,43 @@ fn the_boats_course_trades_landing_time_for_staying_on_course() {
         );
     }
 }
+
+/// Cascading's descent guard follows its plan (issue 32): on the thesis start the drone is
+/// below hs within 0.5 s of coming within ds, where the guard on the distance now (or after
+/// both coasted) held it above hs for a second (within ds at 6.40 s, below hs at 7.40 s, a
+/// 14.75 s landing). What is left over the bound is the boat's course weight
+/// (docs/performance.md, "Where cascading's 2.05 s went").
+#[test]
+fn cascadings_guard_lets_the_drone_reach_hs_as_its_plan_enters_ds() {
+    let (c, o) = thesis(Algorithm::Cascading, 260, 500);
+    let (s, rows) = fly(&c, &o);
+    assert_safe_landing(&s, &rows, "cascading N=260");
+    let g = &c.safety;
+    let within = rows
+        .iter()
+        .find(|r| r.d_m <= g.ds_m)
+        .expect("within ds")
+        .t_s;
+    let below = rows
+        .iter()
+        .find(|r| r.uav_h < g.hs_m)
+        .expect("below hs")
+        .t_s;
+    eprintln!(
+        "cascading: within ds at {within:.2} s, below hs at {below:.2} s, landed in {:.2} s",
+        s.landing_time_s.unwrap()
+    );
+    assert!(
+        below - within <= 0.5,
+        "held above hs for {:.2} s",
+        below - within
+    );
+    // The bound is 12.70 s; 1.161× before the guard's path rule, 1.102× with it.
+    assert!(
+        s.landing_time_s.unwrap() <= 1.11 * 12.70,
+        "{:?}",
+        s.landing_time_s
+    );
+    // The guard still acts: on the approach to hs outside ds.
+    assert!(rows.iter().any(|r| r.uav_guarded && r.d_m > g.ds_m));
+}

@@ -188,6 +188,8 @@ pub struct TraceRow {
     /// The deck's true height above nominal [m] and its rate [m/s] (0 on a flat deck).
     pub deck_z_m: f64,
     pub deck_vz_mps: f64,
+    /// Whether the drone's descent guard raised its climb command this step.
+    pub uav_guarded: bool,
 }
 
 impl TraceRow {
@@ -225,6 +227,7 @@ impl TraceRow {
         "usv_step_ms",
         "deck_z_m",
         "deck_vz_mps",
+        "uav_guarded",
     ];
 
     /// The row as CSV fields, in [`TraceRow::COLUMNS`] order.
@@ -265,6 +268,7 @@ impl TraceRow {
             f(self.usv_step_ms),
             f(self.deck_z_m),
             f(self.deck_vz_mps),
+            u8::from(self.uav_guarded).to_string(),
         ]
     }
 }
@@ -853,6 +857,7 @@ impl<'a> Flight<'a> {
             usv_step_ms: usv_ms,
             deck_z_m: deck_z,
             deck_vz_mps: deck_vz,
+            uav_guarded: report.guarded,
         }
     }
 

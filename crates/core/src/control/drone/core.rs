@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 use super::{
     BoatReport, DESCENT_GUARD_HORIZON_S, GUARD_ESCAPE_S, UavCommand, UavMeasurement, UavMode,
-    UavReport, command_from_plan,
+    UavReport, command_from_plan, planned_state,
 };
 use crate::control::exchange::PlanBook;
 use crate::control::laws::{brake, planned_at, track};
@@ -382,13 +382,9 @@ impl DroneCore {
         m: &UavMeasurement,
         boat: &PlanarState,
         age_s: f64,
+        path: Option<&[PlanarState]>,
     ) -> bool {
-        // The vertical response's time constant and a second to spare. (Adding the climb
-        // delay as well made cascading landings 12 % slower and kept none of the fault
-        // campaign's rows safer on the default SITL.)
-        let tau_w = self.p.attitude.tau_w;
-        let horizon = tau_w + DESCENT_GUARD_HORIZON_S;
-        // The tighter of the bounds now and where both are heading within the horizon.
+        let horizon = self.guard_horizon_s();
         let g = &self.p.geometry;
         // A vessel's tracker measures how far it strays from its prediction: its spread
         // over the age and the horizon replaces the assumed stray.
@@ -397,14 +393,22 @@ impl DroneCore {
             None => (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds),
         };
         let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
-        let bound_ahead =
-            g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
-        let margin = m.vertical.h - bound_now.max(bound_ahead);
-        // Inside the region already: out of it within GUARD_ESCAPE_S, not the horizon.
-        let floor = if margin < 0.0 {
-            -margin / GUARD_ESCAPE_S
-        } else {
-            -margin / horizon
+        let floor = match path {
+            // Inside the region already: out of it within GUARD_ESCAPE_S, not the horizon.
+            Some(_) if m.vertical.h < bound_now => (bound_now - m.vertical.h) / GUARD_ESCAPE_S,
+            Some(path) => self.path_floor(m, boat, path, margin_d),
+            None => {
+                // The tighter of the bounds now and where both are heading within the
+                // horizon; inside either, out of it within GUARD_ESCAPE_S.
+                let bound_ahead =
+                    g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
+                let margin = m.vertical.h - bound_now.max(bound_ahead);
+                if margin < 0.0 {
+                    -margin / GUARD_ESCAPE_S
+                } else {
+                    -margin / horizon
+                }
+            }
         }
         .clamp(self.p.wmin, self.p.wmax);
         if c.w_des < floor {
@@ -413,6 +417,81 @@ impl DroneCore {
         } else {
             false
         }
+    }
+
+    /// The guard's floor on the climb command while the drone follows a plan whose path
+    /// over the guard horizon is `path` ([`Self::guard_path`]), the boat coasting: the
+    /// lowest constant command `w_c` after which the drone could still stop above the
+    /// region at every step `t` of the path. With the first-order climb response (τw) and
+    /// its dead time δ, commanding `w_c` until t and 0 from then stops the drone at
+    /// `h + w0·(δ + τw) + w_c·t` (the lag's travel does not depend on when it stops), so
+    /// `w_c ≥ max_t (h_min(d(t)) − h − w0·(δ + τw)) / t`, with w0 counted only when
+    /// descending. Against a boundary that stays where it is, the last step binds and this
+    /// is the coasting rule's `−margin / horizon` with the drone's momentum added; where
+    /// the drone's plan enters ds before the drone could reach hs, it lets the drone arrive
+    /// at hs as the boundary falls away, which the rule on the distance now held back.
+    /// The boat coasts, as in the other rule: taking its plan instead (the boat decelerating
+    /// to meet the drone) let the SITL's cascading fault rows into the unsafe region once the
+    /// boat's course weight was lowered (2 of 25 at weight 5, up to 0.197 m; 12 at 3), where
+    /// its hull strays from its plans (docs/performance.md, "The guard, mended").
+    fn path_floor(
+        &self,
+        m: &UavMeasurement,
+        boat: &PlanarState,
+        path: &[PlanarState],
+        margin_d: f64,
+    ) -> f64 {
+        let ts = self.p.ts;
+        let g = &self.p.geometry;
+        let lag_s = self.p.climb_delay_steps as f64 * ts + self.p.attitude.tau_w;
+        let stop_h = m.vertical.h + m.vertical.w.min(0.0) * lag_s;
+        path.iter()
+            .enumerate()
+            .map(|(i, drone)| {
+                let t = (i + 1) as f64 * ts;
+                (g.min_height(drone.distance(&boat.coast(t)) + margin_d) - stop_h) / t
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// How far ahead [s] the descent guard looks: the vertical response's time constant and
+    /// a second to spare. (Adding the climb delay as well made cascading landings 12 %
+    /// slower and kept none of the fault campaign's rows safer on the default SITL.)
+    pub(super) fn guard_horizon_s(&self) -> f64 {
+        self.p.attitude.tau_w + DESCENT_GUARD_HORIZON_S
+    }
+
+    /// Where the drone will be at each step of the guard horizon after `now_s` while it
+    /// follows `plan`: the plan's states then, plus the drone's present error from the plan
+    /// coasted (the inner loop closes the error; coasting it leaves it all). Coasting the
+    /// drone instead took it to fly on past the boat while its plan braked over the deck,
+    /// which held cascading's approach to hs back. `None` when the plan or the state is not
+    /// finite.
+    pub(super) fn guard_path(
+        &self,
+        plan: &UavPlan,
+        now_s: f64,
+        m: &PlanarState,
+    ) -> Option<Vec<PlanarState>> {
+        let ts = self.p.ts;
+        let j = age_steps(plan.t0_s, now_s, ts);
+        let steps = (self.guard_horizon_s() / ts).round().max(1.0) as usize;
+        let now = planned_state(plan, j, &self.p)?;
+        let (ex, ey) = (m.px - now.px, m.py - now.py);
+        let (evx, evy) = (m.vx - now.vx, m.vy - now.vy);
+        let path = (1..=steps)
+            .map(|i| {
+                let then = planned_state(plan, j + i, &self.p)?;
+                let t = i as f64 * ts;
+                Some(PlanarState::new(
+                    then.px + ex + evx * t,
+                    then.py + ey + evy * t,
+                    then.vx + evx,
+                    then.vy + evy,
+                ))
+            })
+            .collect::<Option<Vec<_>>>()?;
+        path.iter().all(PlanarState::is_finite).then_some(path)
     }
 
     /// Lost link: never descend; climb to the safe height hs (above the deck's crest when it

@@ -12,6 +12,8 @@ mod cascading;
 mod centralised;
 mod core;
 mod distributed;
+#[cfg(test)]
+mod guard_tests;
 
 use serde::Serialize;
 
@@ -361,7 +363,7 @@ impl UavController {
         };
         if let Some((b, age_s)) = self.boat_estimate(now_s) {
             let blind_s = core.last_measured_at.map_or(0.0, |t| (now_s - t).max(0.0));
-            core.guard_descent(&mut c, &est, &b, age_s + blind_s);
+            core.guard_descent(&mut c, &est, &b, age_s + blind_s, None);
         }
         let c = core.sanitise(c, &est);
         let attitude = command_angles(
@@ -504,9 +506,25 @@ impl UavController {
         if (self.algorithm.always_guarded() || stale || open_loop || inside)
             && let Some(b) = boat_now
         {
+            // Cascading's inner loop tracking its plan: the drone will be where the plan
+            // goes. Braking (hover), open loop, and centralised and distributed (whose
+            // guard is the fallback for stale data): where it coasts. (The path rule for
+            // those as well let a distributed drone meet a heaving deck at −0.33 m/s through
+            // a 0.2 s link, `sitl_heaving_deck_is_met_within_the_touchdown_limit_…`.)
+            let follows = self.algorithm.always_guarded() && report.mode == UavMode::Tracking;
+            let path = core
+                .plan
+                .as_ref()
+                .filter(|_| follows)
+                .and_then(|plan| core.guard_path(plan, now_s, &relative.planar));
             command.w_des -= deck.vz_mps;
-            report.guarded =
-                core.guard_descent(&mut command, &relative, &b, self.stray_age_s(now_s));
+            report.guarded = core.guard_descent(
+                &mut command,
+                &relative,
+                &b,
+                self.stray_age_s(now_s),
+                path.as_deref(),
+            );
             command.w_des += deck.vz_mps;
         }
         if core.link_lost(now_s, self.link_age_s(now_s)) {
