@@ -615,3 +615,31 @@ fn first_move_costs_agree_with_clarabel_and_damp_the_change() {
         );
     }
 }
+
+/// The kernel the benchmark times (`OcpSolver::kernel_step`: one factorisation and one
+/// Newton solve) works on the problem's own data, leaves the iterate where it was, so that
+/// timing it over and over times the same work, and refuses data of another horizon; a
+/// solve after it is the solve without it.
+#[test]
+fn the_benchmarked_kernel_leaves_the_iterate_and_the_solve_unchanged() {
+    let p = params();
+    let n = 68;
+    let mut qp = centralised_qp(&p, n, 0, SolverKind::Riccati);
+    qp.load([0.0, 0.0], [30.0, 0.0]).unwrap();
+    let data = qp.riccati_data().expect("the Riccati backend").clone();
+    let mut solver = OcpSolver::new(n, settings(&p, SolverKind::Riccati));
+    solver.kernel_start(&data);
+    let start = solver.states().to_vec();
+    for _ in 0..3 {
+        assert!(solver.kernel_step(&data));
+        assert_eq!(solver.states(), &start[..]);
+    }
+    let mut other = OcpSolver::new(n + 1, settings(&p, SolverKind::Riccati));
+    assert!(!other.kernel_step(&data), "another horizon's solver");
+    let after = solver.solve(&data).unwrap();
+    let fresh = OcpSolver::new(n, settings(&p, SolverKind::Riccati))
+        .solve(&data)
+        .unwrap();
+    assert_eq!(after.iterations, fresh.iterations);
+    assert_eq!(after.objective, fresh.objective);
+}

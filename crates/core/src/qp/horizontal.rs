@@ -417,6 +417,13 @@ impl CentralisedAxisQp {
             CentralisedBackend::Riccati { .. } => None,
         }
     }
+    /// The Riccati backend's problem data as last loaded (for the kernel benchmark).
+    pub fn riccati_data(&self) -> Option<&OcpData<4, 2, 4>> {
+        match &self.backend {
+            CentralisedBackend::Riccati { data, .. } => Some(data),
+            CentralisedBackend::Clarabel { .. } => None,
+        }
+    }
 }
 
 /// Distributed problem 4.7 / 4.8 along one axis: one vehicle free, tracking a fixed
@@ -596,6 +603,13 @@ impl TrackingAxisQp {
         match &self.backend {
             TrackingBackend::Clarabel { qp, .. } => Some(qp),
             TrackingBackend::Riccati { .. } => None,
+        }
+    }
+    /// The Riccati backend's problem data as last loaded (for the kernel benchmark).
+    pub fn riccati_data(&self) -> Option<&OcpData<2, 1, 2>> {
+        match &self.backend {
+            TrackingBackend::Riccati { data, .. } => Some(data),
+            TrackingBackend::Clarabel { .. } => None,
         }
     }
 }

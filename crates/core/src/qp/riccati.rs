@@ -304,6 +304,35 @@ impl<const NX: usize, const NU: usize, const NC: usize> OcpSolver<NX, NU, NC> {
         self.solve_from(data, started, false)
     }
 
+    /// Puts the solver at the cold start of `data` without iterating: the point
+    /// [`Self::kernel_step`] is timed at (benchmarks; `cargo bench --bench qp`).
+    pub fn kernel_start(&mut self, data: &OcpData<NX, NU, NC>) {
+        if self.x.len() != data.n + 1 {
+            *self = Self::new(data.n, self.settings);
+        }
+        self.initialise(data);
+        self.gradient(data);
+    }
+
+    /// The solver's kernel, once, at the present iterate: the Newton system's Riccati
+    /// factorisation and one solve of it (the predictor), with the per-iteration caches
+    /// they share. An interior-point iteration is this plus a second solve (the corrector),
+    /// the residuals and the step. Leaves the iterate where it was, so it can be timed over
+    /// and over; false if the Hessian is not positive definite.
+    pub fn kernel_step(&mut self, data: &OcpData<NX, NU, NC>) -> bool {
+        if self.x.len() != data.n + 1 {
+            return false;
+        }
+        self.prepare(data);
+        if !self.factor(data) {
+            return false;
+        }
+        let mut affine = std::mem::take(&mut self.aff);
+        self.direction(data, 0.0, None, &mut affine);
+        self.aff = affine;
+        true
+    }
+
     /// Seconds since `started` on the driver's stopwatch (0 without one).
     fn elapsed_s(&self, started: Option<f64>) -> f64 {
         match (self.settings.stopwatch, started) {

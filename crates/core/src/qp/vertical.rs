@@ -406,4 +406,12 @@ impl VerticalQp {
             Backend::Riccati { .. } => None,
         }
     }
+
+    /// The Riccati backend's problem data as last loaded (for the kernel benchmark).
+    pub fn riccati_data(&self) -> Option<&OcpData<2, 1, 3>> {
+        match &self.backend {
+            Backend::Riccati { data, .. } => Some(data),
+            Backend::Clarabel { .. } => None,
+        }
+    }
 }
