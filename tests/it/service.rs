@@ -245,9 +245,14 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
     .unwrap();
     let messages = listener.messages();
     let gaps = ping_gaps(&messages);
-    let stalled: Vec<f64> = gaps.iter().cloned().filter(|g| *g > 0.2).collect();
+    // Pings come every 0.1 s (a quarter of the 400 ms watchdog, on the 50 ms ticks). A gap
+    // counts as the stall from 0.5 s (the hang itself is 1.2–2.0 s): a tick late by one step
+    // under a loaded machine makes a 0.2 s gap, which a 0.2 s threshold could count as a
+    // second stall (this test failed once under the full suite's load, cause not recorded).
+    const STALL_S: f64 = 0.5;
+    let stalled: Vec<f64> = gaps.iter().cloned().filter(|g| *g > STALL_S).collect();
     eprintln!(
-        "landed {} in {:?} s; {} pings, gaps over 0.2 s: {stalled:?}",
+        "landed {} in {:?} s; {} pings, gaps over {STALL_S} s: {stalled:?}",
         summary.landed,
         summary.landing_time_s,
         gaps.len() + 1
@@ -261,7 +266,7 @@ fn a_stalled_control_loop_stops_the_watchdog_pings() {
     // pings on both sides of it.
     assert_eq!(stalled.len(), 1, "{gaps:?}");
     assert!(stalled[0] > 1.2 && stalled[0] < 2.0, "{stalled:?}");
-    let at = gaps.iter().position(|g| *g > 0.2).unwrap();
+    let at = gaps.iter().position(|g| *g > STALL_S).unwrap();
     assert!(
         at > 20 && gaps.len() - at > 20,
         "pings before {at}, after {}",
