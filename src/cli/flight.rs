@@ -89,7 +89,8 @@ pub struct SimulateArgs {
     /// by default they share the simulation's clock.
     #[arg(long, conflicts_with = "ideal_link")]
     estimated_clock: bool,
-    /// Write one CSV row per step: both vehicles' states and inputs, d, b, plan age, solve times.
+    /// Write one CSV row per step: both vehicles' states and inputs, d, b, plan age, solve times,
+    /// and whether the descent guard acted (columns: docs/cli.md).
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
     /// Print exactly one JSON object on stdout instead of the human summary.
