@@ -393,22 +393,21 @@ impl DroneCore {
             None => (0.5 * self.p.boat_stray_accel_mps2 * age_s * age_s).min(g.ds),
         };
         let bound_now = g.min_height(m.planar.distance(boat) + margin_d);
+        // The bound the drone must not be under: the one now while it follows a plan (the
+        // path rule looks ahead itself); else the tighter of the bounds now and where both
+        // are heading within the horizon.
+        let bound = match path {
+            Some(_) => bound_now,
+            None => bound_now.max(
+                g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d),
+            ),
+        };
+        let margin = m.vertical.h - bound;
         let floor = match path {
             // Inside the region already: out of it within GUARD_ESCAPE_S, not the horizon.
-            Some(_) if m.vertical.h < bound_now => (bound_now - m.vertical.h) / GUARD_ESCAPE_S,
+            _ if margin < 0.0 => -margin / GUARD_ESCAPE_S,
             Some(path) => self.path_floor(m, boat, path, margin_d),
-            None => {
-                // The tighter of the bounds now and where both are heading within the
-                // horizon; inside either, out of it within GUARD_ESCAPE_S.
-                let bound_ahead =
-                    g.min_height(m.planar.coast(horizon).distance(&boat.coast(horizon)) + margin_d);
-                let margin = m.vertical.h - bound_now.max(bound_ahead);
-                if margin < 0.0 {
-                    -margin / GUARD_ESCAPE_S
-                } else {
-                    -margin / horizon
-                }
-            }
+            None => -margin / horizon,
         }
         .clamp(self.p.wmin, self.p.wmax);
         if c.w_des < floor {
