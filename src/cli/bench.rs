@@ -67,6 +67,37 @@ enum BenchWhat {
         /// algorithms compared on the same seeds through the same link.
         #[arg(long, value_name = "D", default_value_t = 0.0)]
         delay_s: f64,
+        /// A Monte Carlo of R real-time landings against the real ArduCopter SITL in DIR
+        /// (start, boat, wind and algorithm drawn per run from --seed): the table (--json: with
+        /// every run's line in `flown`); exit 0 when none is unsafe and all were flown.
+        #[arg(long, value_name = "DIR")]
+        ardupilot: Option<PathBuf>,
+        /// The same against the real PX4 SITL (SIH, no wind) in DIR.
+        #[arg(long, value_name = "DIR", conflicts_with = "ardupilot")]
+        px4: Option<PathBuf>,
+        /// With --ardupilot/--px4: fly only the runs k with k % N == I (a job array's index I
+        /// of N jobs).
+        #[arg(long, value_name = "I/N", value_parser = parse_shard, default_value = "0/1")]
+        shard: (usize, usize),
+        /// With --ardupilot/--px4: append each run's JSON line to FILE as it ends, and skip
+        /// the runs of this seed already in it (a campaign resumed).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        /// With --ardupilot/--px4: flights at once.
+        #[arg(long, value_name = "N", default_value_t = 5)]
+        parallel: usize,
+        /// With --ardupilot/--px4: keep each run's flight folder under DIR/run-K.
+        #[arg(long, value_name = "DIR")]
+        log_dir: Option<PathBuf>,
+    },
+    /// The table of a real-firmware Monte Carlo from the JSON lines of its shards
+    /// (`bench landing --ardupilot … --out FILE` on each machine): share landed, outcomes,
+    /// contact speed, touchdown distance and landing time percentiles, the worst run. Exit 0
+    /// when no run is unsafe and every one was flown, 3 otherwise.
+    Merge {
+        /// The shards' files of JSON lines.
+        #[arg(value_name = "FILE", required = true)]
+        files: Vec<PathBuf>,
     },
     /// Landing and safety against link delay (0–1 s), loss (0–50 %) and a dropout from
     /// step 80 to 130, for each algorithm.
@@ -141,11 +172,29 @@ enum BenchWhat {
     },
     /// Every fault scenario (link, autopilot, environment) flown in the SITL on the
     /// simulated clock with each algorithm: landed / aborted_safely / unsafe per row.
-    /// Exit status 0 when no row is unsafe, 3 otherwise.
+    /// Exit status 0 when no row is unsafe, 3 otherwise. With --ardupilot or --px4: the
+    /// fault rows flown against the real firmware in real time, each fault injected into
+    /// its simulator mid-landing ([[faults.inject]]), each row landed /
+    /// autopilot_took_over / handed_over / unsafe from the simulator's truth; exit 0 when
+    /// no row is unsafe and each ended as its scenario expects (faults.expect), 3 otherwise.
     Faults {
-        /// Folder of scenario files (every *.toml in it).
-        #[arg(long, value_name = "DIR", default_value = "sitl/faults")]
-        dir: PathBuf,
+        /// Folder of scenario files (every *.toml in it) [default: sitl/faults; with
+        /// --ardupilot sitl/ardupilot/faults, with --px4 sitl/px4/faults].
+        #[arg(long, value_name = "DIR")]
+        dir: Option<PathBuf>,
+        /// Fly the rows against the real ArduCopter SITL in DIR (as ../shared/ardupilot/).
+        #[arg(long, value_name = "DIR")]
+        ardupilot: Option<PathBuf>,
+        /// Fly the rows against the real PX4 SITL (SIH) in DIR (as ../shared/px4/).
+        #[arg(long, value_name = "DIR", conflicts_with = "ardupilot")]
+        px4: Option<PathBuf>,
+        /// With --ardupilot/--px4: flights at once (each vehicle takes ~10 % of a core).
+        #[arg(long, value_name = "N", default_value_t = 5)]
+        parallel: usize,
+        /// With --ardupilot/--px4: keep each flight's folder (the daemons' logs, the
+        /// autopilot's own .BIN / .ulg) under DIR.
+        #[arg(long, value_name = "DIR")]
+        log_dir: Option<PathBuf>,
     },
     /// Two real-time SITL landings, quiet and with junk datagrams flooding the drone
     /// daemon's peer port: the setpoint latency (tick to socket) of each and the difference.
@@ -232,18 +281,32 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             runs,
             seed,
             delay_s,
+            ardupilot,
+            px4,
+            shard,
+            out: out_file,
+            parallel,
+            log_dir,
         } => {
-            if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {
-                anyhow::bail!("--delay-s {delay_s}: must be between 0 and 5 s");
-            }
-            let mut config = config.clone();
-            config.scenario.delay_steps = (delay_s / config.ts()).round() as usize;
-            let bar = progress_bar((all.len() * (runs + 1)) as u64, "landings");
-            let r = bench::landing(&config, &all, runs, seed, &|| bar.inc(1))?;
-            bar.finish_and_clear();
-            out.print(&r)?;
-            Ok(ExitCode::SUCCESS)
+            let real = real_drone(ardupilot, px4).map(|drone| bench::real_landing::MonteCarlo {
+                drone,
+                runs,
+                seed,
+                shard,
+                parallel,
+                out: None,
+                log_dir: None,
+            });
+            landing(
+                &config,
+                (&all, args.algorithm),
+                (runs, seed, delay_s),
+                real,
+                (out_file.as_deref(), log_dir.as_deref()),
+                &out,
+            )
         }
+        BenchWhat::Merge { files } => merge(&files, &out),
         BenchWhat::Delay => {
             let variants = all.len() + usize::from(all.contains(&Algorithm::Distributed));
             let n = variants * bench::delay_conditions().len();
@@ -296,38 +359,22 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
             boxes,
             margin,
             trace,
-        } => {
-            let rule = if boxes {
-                bench::bound::DistanceRule::Boxes
-            } else {
-                bench::bound::DistanceRule::Disc
-            };
-            let b = bench::bound::bound(&config, rule, margin)?;
-            if let Some(path) = &trace {
-                use std::io::Write;
-                let file = std::fs::File::create(path)
-                    .with_context(|| format!("cannot create trace file {}", path.display()))?;
-                let mut w = std::io::BufWriter::new(file);
-                writeln!(w, "{}", bench::bound::BoundStage::COLUMNS)?;
-                for s in &b.trajectory {
-                    writeln!(w, "{}", s.csv())?;
-                }
-                w.flush()?;
-            }
-            out.print(&b)?;
-            Ok(ExitCode::SUCCESS)
-        }
-        BenchWhat::Faults { dir } => {
-            let scenarios = bench::fault_scenarios(&dir)?;
-            if scenarios.is_empty() {
-                anyhow::bail!("no scenario files (*.toml) in {}", dir.display());
-            }
-            let bar = progress_bar((scenarios.len() * all.len()) as u64, "fault scenarios");
-            let r = bench::faults(&config, &scenarios, &all, &|| bar.inc(1))?;
-            bar.finish_and_clear();
-            out.print(&r)?;
-            Ok(passed(r.unsafe_rows() == 0))
-        }
+        } => bound(&config, boxes, margin, trace.as_deref(), &out),
+        BenchWhat::Faults {
+            dir,
+            ardupilot,
+            px4,
+            parallel,
+            log_dir,
+        } => faults(
+            &config,
+            &all,
+            dir,
+            real_drone(ardupilot, px4),
+            parallel,
+            log_dir,
+            &out,
+        ),
     }
 }
 
@@ -504,4 +551,192 @@ impl HeaveArgs {
         }
         Ok(sc)
     }
+}
+
+/// `I/N`: shard I of N (0 ≤ I < N).
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("{s}: a shard is I/N, e.g. 0/4"))?;
+    let (i, n): (usize, usize) = (
+        i.trim()
+            .parse()
+            .map_err(|_| format!("{s}: I is not a number"))?,
+        n.trim()
+            .parse()
+            .map_err(|_| format!("{s}: N is not a number"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("{s}: needs 0 <= I < N"));
+    }
+    Ok((i, n))
+}
+
+/// The real autopilot a bench flies, from its folder flag (leaked: the flights borrow it for
+/// the life of the process).
+fn real_drone(
+    ardupilot: Option<PathBuf>,
+    px4: Option<PathBuf>,
+) -> Option<rendezvous_sitl::real::RealDrone<'static>> {
+    match (ardupilot, px4) {
+        (Some(d), _) => Some(rendezvous_sitl::real::RealDrone::Ardupilot(Box::leak(
+            d.into_boxed_path(),
+        ))),
+        (None, Some(d)) => Some(rendezvous_sitl::real::RealDrone::Px4(Box::leak(
+            d.into_boxed_path(),
+        ))),
+        (None, None) => None,
+    }
+}
+
+/// `bench faults --ardupilot` / `--px4`.
+fn real_faults(
+    config: &rendezvous_core::config::Config,
+    dir: &std::path::Path,
+    scenarios: &[(String, rendezvous_sitl::Scenario)],
+    algorithms: &[Algorithm],
+    campaign: &bench::real_faults::RealCampaign<'_>,
+    out: &Output,
+) -> Result<ExitCode> {
+    if scenarios.is_empty() {
+        anyhow::bail!("no scenario files (*.toml) in {}", dir.display());
+    }
+    let bar = progress_bar(
+        (scenarios.len() * algorithms.len()) as u64,
+        "real-firmware fault rows",
+    );
+    let r =
+        bench::real_faults::real_faults(config, scenarios, algorithms, campaign, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    out.print(&r)?;
+    Ok(passed(r.passed()))
+}
+
+/// `bench landing --ardupilot` / `--px4`.
+fn real_landing(
+    config: &rendezvous_core::config::Config,
+    algorithm: Option<Algorithm>,
+    mc: &bench::real_landing::MonteCarlo<'_>,
+    out: &Output,
+) -> Result<ExitCode> {
+    let mine = (0..mc.runs)
+        .filter(|k| k % mc.shard.1 == mc.shard.0)
+        .count();
+    let bar = progress_bar(mine as u64, "real landings");
+    let flown = bench::real_landing::real_landing(config, algorithm, mc, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let report = bench::real_landing::MonteCarloReport::of(&flown);
+    out.print(&report)?;
+    Ok(passed(report.passed))
+}
+
+/// `bench landing`: the local landings, or with a real autopilot its Monte Carlo.
+fn landing(
+    config: &rendezvous_core::config::Config,
+    (all, algorithm): (&[Algorithm], Option<Algorithm>),
+    (runs, seed, delay_s): (usize, u64, f64),
+    real: Option<bench::real_landing::MonteCarlo<'_>>,
+    (out_file, log_dir): (Option<&std::path::Path>, Option<&std::path::Path>),
+    out: &Output,
+) -> Result<ExitCode> {
+    if let Some(mut mc) = real {
+        if delay_s != 0.0 {
+            anyhow::bail!("--delay-s is for the local landings, not --ardupilot/--px4");
+        }
+        mc.out = out_file;
+        mc.log_dir = log_dir;
+        return real_landing(config, algorithm, &mc, out);
+    }
+    if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {
+        anyhow::bail!("--delay-s {delay_s}: must be between 0 and 5 s");
+    }
+    let mut config = config.clone();
+    config.scenario.delay_steps = (delay_s / config.ts()).round() as usize;
+    let bar = progress_bar((all.len() * (runs + 1)) as u64, "landings");
+    let r = bench::landing(&config, all, runs, seed, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    out.print(&r)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `bench merge`: the Monte Carlo's table from its shards' lines.
+fn merge(files: &[PathBuf], out: &Output) -> Result<ExitCode> {
+    let mut runs = Vec::new();
+    for f in files {
+        runs.extend(bench::real_landing::read_runs(f)?);
+    }
+    // A run flown twice (a resumed shard) counts once: its last line.
+    let mut by_run = std::collections::BTreeMap::new();
+    for r in runs {
+        by_run.insert((r.seed, r.run), r);
+    }
+    let runs: Vec<_> = by_run.into_values().collect();
+    let report = bench::real_landing::MonteCarloReport::of(&runs);
+    out.print(&report)?;
+    Ok(passed(report.passed))
+}
+
+/// `bench faults`: the built-in SITL's fault campaign, or the real firmware's rows.
+fn faults(
+    config: &rendezvous_core::config::Config,
+    all: &[Algorithm],
+    dir: Option<PathBuf>,
+    real: Option<rendezvous_sitl::real::RealDrone<'static>>,
+    parallel: usize,
+    log_dir: Option<PathBuf>,
+    out: &Output,
+) -> Result<ExitCode> {
+    let dir = dir.unwrap_or_else(|| {
+        PathBuf::from(match real {
+            Some(rendezvous_sitl::real::RealDrone::Ardupilot(_)) => "sitl/ardupilot/faults",
+            Some(rendezvous_sitl::real::RealDrone::Px4(_)) => "sitl/px4/faults",
+            None => "sitl/faults",
+        })
+    });
+    let scenarios = bench::fault_scenarios(&dir)?;
+    if let Some(drone) = real {
+        let campaign = bench::real_faults::RealCampaign {
+            drone,
+            parallel,
+            log_dir: log_dir.as_deref(),
+        };
+        return real_faults(config, &dir, &scenarios, all, &campaign, out);
+    }
+    if scenarios.is_empty() {
+        anyhow::bail!("no scenario files (*.toml) in {}", dir.display());
+    }
+    let bar = progress_bar((scenarios.len() * all.len()) as u64, "fault scenarios");
+    let r = bench::faults(config, &scenarios, all, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    out.print(&r)?;
+    Ok(passed(r.unsafe_rows() == 0))
+}
+
+/// `bench bound`: the time-optimal landing, and its trace.
+fn bound(
+    config: &rendezvous_core::config::Config,
+    boxes: bool,
+    margin: bool,
+    trace: Option<&std::path::Path>,
+    out: &Output,
+) -> Result<ExitCode> {
+    let rule = if boxes {
+        bench::bound::DistanceRule::Boxes
+    } else {
+        bench::bound::DistanceRule::Disc
+    };
+    let b = bench::bound::bound(config, rule, margin)?;
+    if let Some(path) = trace {
+        use std::io::Write;
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create trace file {}", path.display()))?;
+        let mut w = std::io::BufWriter::new(file);
+        writeln!(w, "{}", bench::bound::BoundStage::COLUMNS)?;
+        for s in &b.trajectory {
+            writeln!(w, "{}", s.csv())?;
+        }
+        w.flush()?;
+    }
+    out.print(&b)?;
+    Ok(ExitCode::SUCCESS)
 }

@@ -150,6 +150,38 @@ const CASES: &[Case] = &[
             kills: 2,
         },
     },
+    // The real-firmware fault campaign's subset (`bench faults --ardupilot`, all of it in
+    // docs/reliability.md): ArduPilot's own failsafes and a GPS glitch, injected mid-descent.
+    Case {
+        name: "fault row: GPS glitch of 2 m at 3 m",
+        args: &[
+            "--algorithm",
+            "centralised",
+            "--scenario",
+            "sitl/ardupilot/faults/gps-glitch-2m-at-3m.toml",
+        ],
+        expect: Expect::FaultRow,
+    },
+    Case {
+        name: "fault row: battery failsafe (LAND) at 3 m",
+        args: &[
+            "--algorithm",
+            "distributed",
+            "--scenario",
+            "sitl/ardupilot/faults/battery-low-land-at-3m.toml",
+        ],
+        expect: Expect::FaultRow,
+    },
+    Case {
+        name: "fault row: RC lost at 3 m, FS_OPTIONS default",
+        args: &[
+            "--algorithm",
+            "cascading",
+            "--scenario",
+            "sitl/ardupilot/faults/rc-loss-at-3m.toml",
+        ],
+        expect: Expect::FaultRow,
+    },
     Case {
         name: "killed at 3 m, restarted 0.5 s later: lands",
         args: &[

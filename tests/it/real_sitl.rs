@@ -26,6 +26,11 @@ pub struct Case {
 
 #[derive(Clone, Copy, PartialEq)]
 pub enum Expect {
+    /// A fault row of the real-firmware campaign: the case's `--scenario` flown by
+    /// `rendezvous bench faults <flag> DIR --dir <a folder with it alone>` with the case's
+    /// `--algorithm`; the row is not unsafe and ends in one of its scenario's
+    /// `faults.expect` outcomes (the bench scores it; `crates/bench/src/real_faults.rs`).
+    FaultRow,
     /// Landed within the constraints, disarmed at the end in one of these modes.
     LandedSafely {
         final_modes: &'static [&'static str],
@@ -175,6 +180,9 @@ pub fn fly_all(autopilot: &Autopilot, cases: &'static [Case]) {
 /// Flies one case; a one-line account, or why it failed.
 fn fly(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, String> {
     std::fs::create_dir_all(logs).map_err(|e| e.to_string())?;
+    if case.expect == Expect::FaultRow {
+        return fault_row(flag, dir, logs, case);
+    }
     let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .arg("sitl")
@@ -285,6 +293,7 @@ fn expected(expect: Expect, s: &Value, problems: &mut Vec<String>) -> Result<(),
     let mode = real["final_mode"].as_str().unwrap_or("-").to_string();
     let armed = real["final_armed"].as_bool().unwrap_or(true);
     match expect {
+        Expect::FaultRow => unreachable!("fault rows are flown by `fault_row`"),
         Expect::CarriedByShip {
             final_modes,
             carried_s,
@@ -381,4 +390,71 @@ fn expected(expect: Expect, s: &Value, problems: &mut Vec<String>) -> Result<(),
         }
     }
     Ok(())
+}
+
+/// Flies one fault row through `rendezvous bench faults` (see [`Expect::FaultRow`]).
+fn fault_row(flag: &str, dir: &Path, logs: &Path, case: &Case) -> Result<String, String> {
+    let arg = |name: &str| {
+        case.args
+            .iter()
+            .position(|a| *a == name)
+            .and_then(|i| case.args.get(i + 1))
+            .copied()
+            .ok_or(format!("a fault row needs {name}"))
+    };
+    let (scenario, algorithm) = (arg("--scenario")?, arg("--algorithm")?);
+    let one = logs.join("scenario");
+    std::fs::create_dir_all(&one).map_err(|e| e.to_string())?;
+    let from = Path::new(env!("CARGO_MANIFEST_DIR")).join(scenario);
+    let name = from.file_name().ok_or("no file name")?;
+    std::fs::copy(&from, one.join(name)).map_err(|e| format!("{}: {e}", from.display()))?;
+    let out = Command::new(env!("CARGO_BIN_EXE_rendezvous"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["bench", "faults", flag])
+        .arg(dir)
+        .arg("--dir")
+        .arg(&one)
+        .args(["--algorithm", algorithm, "--json", "--log-dir"])
+        .arg(logs)
+        .output()
+        .map_err(|e| format!("cannot run rendezvous: {e}"))?;
+    let report: Value = serde_json::from_slice(&out.stdout).map_err(|e| {
+        format!(
+            "no JSON report ({e}); exit {:?}; stderr: {}",
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .rev()
+                .take(6)
+                .collect::<Vec<_>>()
+                .join(" / ")
+        )
+    })?;
+    let row = &report["rows"][0];
+    let line = format!(
+        "{} ({}): {}, violation {:.3} m, contact {:?} m/s, released to {} after {:?} s (last setpoint {:?} s after), final {} armed={}, exit {}, injected {}",
+        row["scenario"],
+        row["algorithm"],
+        row["outcome"],
+        row["max_safety_violation_m"].as_f64().unwrap_or(f64::NAN),
+        row["contact_speed_mps"].as_f64(),
+        row["released_to"],
+        row["released_after_s"].as_f64(),
+        row["last_setpoint_after_release_s"].as_f64(),
+        row["final_mode"],
+        row["final_armed"],
+        row["exit_cause"],
+        row["injected"],
+    );
+    let passed = out.status.success()
+        && report["rows"].as_array().is_some_and(|r| r.len() == 1)
+        && row["as_expected"] == Value::Bool(true);
+    if passed {
+        Ok(line)
+    } else {
+        Err(format!(
+            "{line}; expected {}; unsafe because {}; not flown {}",
+            row["expected"], row["unsafe_because"], report["failed"]
+        ))
+    }
 }

@@ -5,7 +5,7 @@
 //!
 //! What they hold is the link budget flown (`core::mavlink::budget`, docs/deploy.md): at
 //! 115 200 baud the daemon asks for its full 50 Hz and lands; at 57 600 baud with signing it
-//! lowers its telemetry to 41 Hz, says so in a STATUSTEXT, and lands; at 19 200 baud it
+//! lowers its telemetry to 38 Hz, says so in a STATUSTEXT, and lands; at 19 200 baud it
 //! refuses to take control, naming the numbers. The line's measured bytes each way stay
 //! under what it carries.
 
@@ -91,7 +91,7 @@ fn at_115200_baud_the_daemon_asks_its_full_rate_and_lands() {
     assert_eq!(b.usable_bytes_per_s, 9_216.0);
     assert_eq!(
         (b.need_in_bytes_per_s, b.need_out_bytes_per_s),
-        (4_091.0, 1_281.0)
+        (4_361.0, 1_281.0)
     );
     assert_landed_over_the_line(&s, 115_200);
     eprintln!(
@@ -106,13 +106,13 @@ fn at_57600_baud_signed_the_daemon_lowers_its_telemetry_says_so_and_lands() {
     let b = budget(&s);
     assert_eq!(
         (b.baud, b.telemetry_rate_hz, b.lowered),
-        (57_600, 41.0, true)
+        (57_600, 38.0, true)
     );
     assert!(b.need_in_bytes_per_s <= b.usable_bytes_per_s);
     assert!(
         s.autopilot_statustext
             .iter()
-            .any(|t| t.contains("link 57600: telemetry 41 Hz")),
+            .any(|t| t.contains("link 57600: telemetry 38 Hz")),
         "{:?}",
         s.autopilot_statustext
     );
@@ -127,7 +127,7 @@ fn at_57600_baud_signed_the_daemon_lowers_its_telemetry_says_so_and_lands() {
 fn at_19200_baud_the_daemon_refuses_naming_the_numbers() {
     let s = fly(19_200, false);
     let why = s.drone.refused.clone().expect("refused");
-    for figure in ["19200", "1536", "1691", "20 Hz"] {
+    for figure in ["19200", "1536", "1961", "20 Hz"] {
         assert!(why.contains(figure), "{why}");
     }
     assert!(!s.landed);

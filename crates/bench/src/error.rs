@@ -32,6 +32,16 @@ pub enum BenchError {
     /// A soak was asked for without an algorithm.
     #[error("a soak needs at least one algorithm")]
     NoAlgorithm,
+    /// A Monte Carlo's run file cannot be read or written.
+    #[error("{path}: {error}")]
+    RunFile { path: String, error: std::io::Error },
+    /// A line of a Monte Carlo's run file is not a run.
+    #[error("{path}:{line}: not a run line: {message}")]
+    RunLine {
+        path: String,
+        line: usize,
+        message: String,
+    },
     /// The soak samples `/proc/self`.
     #[error("the soak samples /proc/self, which this system does not have")]
     NoProcfs,

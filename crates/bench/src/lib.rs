@@ -15,6 +15,8 @@
 //! - [`heave`]: landing on a heaving deck, heave-aware against the flat-deck design.
 //! - [`course`]: the boat's own course against the landing.
 //! - [`faults`]: every fault scenario in the SITL, each algorithm, scored safe or not.
+//! - [`real_faults`]: fault rows injected into the real ArduCopter's and PX4's simulators.
+//! - [`real_landing`]: a Monte Carlo of landings on the real firmware, shardable.
 //! - [`flood::flood`]: the setpoint stream's latency with junk flooding the peer port.
 //! - [`soak::soak`]: an hour of real-time SITL landings with memory and descriptors sampled.
 //!
@@ -33,6 +35,8 @@ pub mod flood;
 pub mod heave;
 pub mod horizon;
 pub mod landing;
+pub mod real_faults;
+pub mod real_landing;
 pub mod soak;
 pub mod step;
 

@@ -60,6 +60,11 @@ pub async fn run(
             "faults.daemon_kill_at_m kills the drone daemon over a real autopilot (sitl --ardupilot / --px4); the built-in SITL's daemons are killed as processes in tests/it/service.rs",
         ));
     }
+    if !scenario.faults.inject.is_empty() {
+        return Err(SitlError::Unsupported(
+            "faults.inject sets a real autopilot's simulator parameters (sitl --ardupilot / --px4); the built-in SITL's faults are the other keys of [faults]",
+        ));
+    }
     if options.peer_flood_hz.is_some() && options.clock != Clock::Wall {
         return Err(SitlError::FloodNeedsWallClock);
     }

@@ -19,6 +19,7 @@
 
 pub mod builtin;
 pub mod faults;
+pub mod injection;
 pub mod link;
 pub mod local;
 pub mod real;

@@ -347,6 +347,13 @@ pub struct AutopilotFaults {
     /// The daemon reaches the autopilot over TCP (a SITL/router endpoint, `vehicle::tcp`) and
     /// the endpoint hangs up at this time, taking the next connection as the first.
     pub mavlink_closed_at_s: Option<f64>,
+    /// Real autopilots only: faults injected into the simulator mid-landing
+    /// (`[[faults.inject]]`, [`crate::injection`]).
+    pub inject: Vec<crate::injection::Injection>,
+    /// Real autopilots only: the outcomes this scenario may end in as a fault row (`bench
+    /// faults --ardupilot` / `--px4`), e.g. `["autopilot_took_over"]`; a row ending in any
+    /// other is not as expected. Empty: any safe outcome.
+    pub expect: Vec<crate::injection::RealOutcome>,
 }
 
 impl Scenario {
@@ -626,6 +633,9 @@ impl AutopilotFaults {
             && !(1..=5).contains(&k)
         {
             return Err(bad("faults.daemon_kills", f64::from(k), "must be 1 to 5"));
+        }
+        for (i, injection) in f.inject.iter().enumerate() {
+            injection.check(&format!("faults.inject[{i}]"))?;
         }
         if let Some(hz) = f.telemetry_rate_hz
             && !(hz.is_finite() && hz > 0.0)

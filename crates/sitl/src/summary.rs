@@ -127,6 +127,40 @@ pub struct RealAutopilot {
     pub takeoff_s: Option<f64>,
     /// Every STATUSTEXT the vehicles sent on the truth links.
     pub statustext: Vec<VehicleText>,
+    /// The landing while the daemon commanded: from the end of its take-off until the
+    /// vehicle first left the external mode (truth).
+    pub commanded: CommandedScore,
+    /// The vehicle's first mode change out of the external mode after the take-off, by the
+    /// daemon's hand-over or the autopilot's own doing; none: it never left.
+    pub released: Option<ReleaseReport>,
+    /// The fastest descent at any contact with the ground, deck or not, whoever commanded
+    /// [m/s] (a crash is far below the touchdown limit).
+    pub hardest_contact_mps: Option<f64>,
+    /// The scenario's `[[faults.inject]]` as they fired.
+    pub injected: Vec<crate::injection::Injected>,
+}
+
+/// A real landing scored only while the daemon commanded.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CommandedScore {
+    pub landed: bool,
+    pub max_safety_violation_m: f64,
+    /// Climb rate the instant before the first contact [m/s].
+    pub contact_speed_mps: Option<f64>,
+    pub touchdown_distance_m: Option<f64>,
+}
+
+/// When and where the vehicle left the external mode, and what the daemon sent after.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReleaseReport {
+    /// From the end of the take-off [s] (truth).
+    pub after_s: f64,
+    /// The mode it went to, by the autopilot's own name.
+    pub mode: String,
+    /// SET_ATTITUDE_TARGETs the daemon sent after the truth link saw the mode change.
+    pub setpoints_after: u64,
+    /// The daemon's last setpoint, from the mode change [s] (negative: before it).
+    pub last_setpoint_after_s: Option<f64>,
 }
 
 impl SitlSummary {

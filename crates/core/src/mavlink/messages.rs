@@ -27,6 +27,10 @@ pub const LOCAL_POSITION_NED_ID: u32 =
     mavlink::dialects::ardupilotmega::LOCAL_POSITION_NED_DATA::ID;
 /// ATTITUDE's.
 pub const ATTITUDE_ID: u32 = mavlink::dialects::ardupilotmega::ATTITUDE_DATA::ID;
+/// EKF_STATUS_REPORT's (ArduPilot's estimator health: its innovation test ratios).
+pub const EKF_STATUS_REPORT_ID: u32 = mavlink::dialects::ardupilotmega::EKF_STATUS_REPORT_DATA::ID;
+/// ESTIMATOR_STATUS's (PX4's estimator health: its innovation test ratios).
+pub const ESTIMATOR_STATUS_ID: u32 = mavlink::dialects::ardupilotmega::ESTIMATOR_STATUS_DATA::ID;
 
 /// SET_ATTITUDE_TARGET for a command: body rates ignored, attitude and thrust used.
 pub fn attitude_target(

@@ -57,6 +57,11 @@ pub enum ExitCause {
     /// The drone daemon was started again into a landing after crashing twice in it (its
     /// state directory's record): it does not resume, and hands over.
     CrashLoop,
+    /// The autopilot's own estimator doubted its position while the daemon commanded (an
+    /// innovation test ratio over `telemetry::POSITION_SUSPECT_RATIO`: a GPS glitch being
+    /// taken in): the daemon held, climbing, and handed over to the position hold, never the
+    /// landing (where the deck is, is then not known).
+    PositionSuspect,
 }
 
 impl ExitCause {
@@ -72,10 +77,11 @@ impl ExitCause {
             Self::Failure => "failure",
             Self::PeerFinished => "peer_finished",
             Self::CrashLoop => "crash_loop",
+            Self::PositionSuspect => "position_suspect",
         }
     }
 
-    pub const ALL: [ExitCause; 10] = [
+    pub const ALL: [ExitCause; 11] = [
         Self::Landed,
         Self::PilotTookOver,
         Self::TelemetryLost,
@@ -86,6 +92,7 @@ impl ExitCause {
         Self::Failure,
         Self::PeerFinished,
         Self::CrashLoop,
+        Self::PositionSuspect,
     ];
 }
 

@@ -35,6 +35,50 @@ pub struct Telemetry {
     pub params: mav::AutopilotParams,
     /// The downward rangefinder's correction of the height estimate, if there is one.
     pub deck_height: crate::rangefinder::DeckHeight,
+    /// What the autopilot's estimator says of its own horizontal position.
+    pub estimator: EstimatorHealth,
+    /// When the autopilot's last HEARTBEAT came (its mode is as old as this).
+    pub heartbeat_at: Option<f64>,
+}
+
+/// An innovation test ratio of the autopilot's horizontal position at or over this doubts
+/// the position (ArduPilot's EKF_STATUS_REPORT `pos_horiz_variance`, PX4's ESTIMATOR_STATUS
+/// `pos_horiz_ratio`; 1 is the estimator's own gate). Measured on the real ArduCopter 4.6
+/// (docs/reliability.md): ≤ 0.02 hovering and landing, 0.48 half a second into a 2 m GPS
+/// glitch, which the EKF then takes in over 4 s, walking the estimate to the false
+/// position while the ratio falls back under 0.02.
+pub const POSITION_SUSPECT_RATIO: f32 = 0.2;
+
+/// The autopilot estimator's own doubt about its horizontal position.
+#[derive(Clone, Debug, Default)]
+pub struct EstimatorHealth {
+    /// The last report: when, and the position's test ratio.
+    pub last: Option<(f64, f32)>,
+    /// The highest ratio reported.
+    pub worst: f32,
+    /// When a report first doubted the position (at or over [`POSITION_SUSPECT_RATIO`], or
+    /// not finite).
+    pub doubted_at: Option<f64>,
+}
+
+impl EstimatorHealth {
+    fn on_report(&mut self, t: f64, ratio: f32) {
+        self.last = Some((t, ratio));
+        let doubt = !ratio.is_finite() || ratio >= POSITION_SUSPECT_RATIO;
+        if ratio.is_finite() {
+            self.worst = self.worst.max(ratio);
+        }
+        if doubt && self.doubted_at.is_none() {
+            info!(ratio, "the autopilot's estimator doubts its position");
+            self.doubted_at = Some(t);
+        }
+    }
+
+    /// The last report doubts the position.
+    pub fn doubts(&self) -> bool {
+        self.last
+            .is_some_and(|(_, r)| !r.is_finite() || r >= POSITION_SUSPECT_RATIO)
+    }
 }
 
 impl Telemetry {
@@ -55,6 +99,7 @@ impl Telemetry {
                     Err(_) => return,
                 }
                 tel.mode = Some(profile.mode(h.custom_mode));
+                tel.heartbeat_at = Some(t);
                 tel.armed = h
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
@@ -84,6 +129,8 @@ impl Telemetry {
                     tel.params.record(name, value);
                 }
             }
+            MavMessage::EKF_STATUS_REPORT(e) => tel.estimator.on_report(t, e.pos_horiz_variance),
+            MavMessage::ESTIMATOR_STATUS(e) => tel.estimator.on_report(t, e.pos_horiz_ratio),
             MavMessage::EXTENDED_SYS_STATE(e) => {
                 tel.on_ground = e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
             }
@@ -236,6 +283,11 @@ impl TelemetryWatch {
         } else {
             TelemetryAction::Hold
         }
+    }
+
+    /// Since when telemetry has been unusable (`None`: usable at the last step).
+    pub fn bad_since(&self) -> Option<f64> {
+        self.bad_since
     }
 
     /// How long telemetry has been unusable [s] (0 when usable).

@@ -295,12 +295,41 @@ pub fn free_udp_port() -> std::io::Result<u16> {
         .port())
 }
 
+/// A fault on the companion link (the relay below), switched at run time
+/// (`injection::Injection::companion_delay_s`, `companion_cut`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CompanionFault {
+    /// Every datagram held this long, each way.
+    pub delay: std::time::Duration,
+    /// Nothing passes either way.
+    pub cut: bool,
+}
+
+/// Datagrams held by the relay for a delayed link, in arrival order.
+#[derive(Default)]
+struct Held {
+    queue: std::collections::VecDeque<(tokio::time::Instant, bool, Vec<u8>)>,
+}
+
+impl Held {
+    /// When the oldest is due (far away when none is held).
+    fn due(&self) -> tokio::time::Instant {
+        self.queue.front().map_or_else(
+            || tokio::time::Instant::now() + std::time::Duration::from_secs(3600),
+            |(at, _, _)| *at,
+        )
+    }
+}
+
 /// Forwards datagrams between a SITL's SERIAL0 (which sends to `listen`) and a daemon
-/// listening at `daemon`, recording every SET_ATTITUDE_TARGET on its way to the autopilot
-/// as the built-in SITL's autopilot does, until `shutdown`.
+/// listening at `daemon`, recording every SET_ATTITUDE_TARGET as it is delivered to the
+/// autopilot (as the built-in SITL's autopilot does), until `shutdown`;
+/// `fault` delays or cuts the link both ways (a datagram's fate is the fault's when it
+/// arrives).
 pub async fn relay(
     listen: UdpSocket,
     daemon: SocketAddr,
+    fault: watch::Receiver<CompanionFault>,
     shutdown: CancellationToken,
 ) -> std::io::Result<StreamStats> {
     let to_daemon = UdpSocket::bind("127.0.0.1:0").await?;
@@ -313,20 +342,41 @@ pub async fn relay(
     };
     let mut autopilot: Option<SocketAddr> = None;
     let (mut a, mut b) = (vec![0u8; 65_536], vec![0u8; 65_536]);
+    let mut held = Held::default();
     loop {
+        // `true`: toward the daemon.
+        let mut arrived: Option<(bool, usize)> = None;
         tokio::select! {
             _ = shutdown.cancelled() => break,
             r = listen.recv_from(&mut a) => {
                 let Ok((n, from)) = r else { continue };
                 autopilot = Some(from);
-                let _ = to_daemon.send_to(&a[..n], daemon).await;
+                arrived = Some((true, n));
             }
             r = to_daemon.recv_from(&mut b) => {
                 let Ok((n, _)) = r else { continue };
-                record_setpoints(&b[..n], start.elapsed().as_secs_f64(), &mut stats);
-                if let Some(to) = autopilot {
-                    let _ = listen.send_to(&b[..n], to).await;
-                }
+                arrived = Some((false, n));
+            }
+            _ = tokio::time::sleep_until(held.due()), if !held.queue.is_empty() => {}
+        }
+        let now = tokio::time::Instant::now();
+        let f = *fault.borrow();
+        if let Some((to_daemon_side, n)) = arrived
+            && !f.cut
+        {
+            let bytes = if to_daemon_side { &a[..n] } else { &b[..n] };
+            held.queue
+                .push_back((now + f.delay, to_daemon_side, bytes.to_vec()));
+        }
+        while held.queue.front().is_some_and(|(at, _, _)| *at <= now) {
+            let Some((_, to_daemon_side, bytes)) = held.queue.pop_front() else {
+                break;
+            };
+            if to_daemon_side {
+                let _ = to_daemon.send_to(&bytes, daemon).await;
+            } else if let Some(to) = autopilot {
+                record_setpoints(&bytes, start.elapsed().as_secs_f64(), &mut stats);
+                let _ = listen.send_to(&bytes, to).await;
             }
         }
     }
@@ -379,8 +429,9 @@ pub struct VehicleTruth {
 pub struct TruthLink {
     pub truth: watch::Receiver<VehicleTruth>,
     pub modes: tokio::sync::mpsc::Sender<Mode>,
-    /// Parameters to set at run time (SIM_SHIP_ENABLE when the landing starts).
-    pub params: tokio::sync::mpsc::Sender<(&'static str, f32)>,
+    /// Parameters to set and commands to send at run time (SIM_SHIP_ENABLE when the
+    /// landing starts, a fault's injection).
+    pub params: tokio::sync::mpsc::Sender<TruthCommand>,
     task: tokio::task::JoinHandle<Vec<StatusText>>,
 }
 
@@ -446,7 +497,7 @@ async fn truth_loop(
     mut conn: MavIo,
     tx: watch::Sender<VehicleTruth>,
     mut modes: tokio::sync::mpsc::Receiver<Mode>,
-    mut params: tokio::sync::mpsc::Receiver<(&'static str, f32)>,
+    mut params: tokio::sync::mpsc::Receiver<TruthCommand>,
     shutdown: CancellationToken,
 ) -> Vec<StatusText> {
     let start = tokio::time::Instant::now();
@@ -489,9 +540,9 @@ async fn truth_loop(
                     }
                 }
             }
-            Some((name, value)) = params.recv() => {
+            Some(command) = params.recv() => {
                 if let Some(sys) = system {
-                    conn.send(&param_set(sys, name, value)).await;
+                    conn.send(&command.message(sys)).await;
                 }
             }
             item = conn.recv() => {
@@ -546,6 +597,38 @@ async fn truth_loop(
     }
     conn.close().await;
     texts
+}
+
+/// What the truth link can be asked to send the autopilot at run time.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TruthCommand {
+    /// PARAM_SET of a (float) parameter.
+    Param(String, f32),
+    /// MAV_CMD_INJECT_FAILURE (unit, type, instance), PX4's failure injection.
+    InjectFailure(u8, u8, u8),
+}
+
+impl TruthCommand {
+    /// The message for the autopilot of `target_system`.
+    fn message(&self, target_system: u8) -> MavMessage {
+        use mavlink::dialects::ardupilotmega::MavCmd;
+        match self {
+            Self::Param(name, value) => param_set(target_system, name, *value),
+            Self::InjectFailure(unit, kind, instance) => mav::command(
+                target_system,
+                MavCmd::MAV_CMD_INJECT_FAILURE,
+                [
+                    f32::from(*unit),
+                    f32::from(*kind),
+                    f32::from(*instance),
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+            ),
+        }
+    }
 }
 
 /// PARAM_SET of `name` to `value` (a float parameter, as ArduPilot's SIM_* are) on the

@@ -8,9 +8,12 @@ use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use super::ardupilot::{
-    self as real, ArdupilotDir, Launch, TruthLink, Vehicle, VehicleProcess, VehicleTruth,
+    self as real, ArdupilotDir, CompanionFault, Launch, TruthLink, Vehicle, VehicleProcess,
+    VehicleTruth,
 };
+use super::inject::Injector;
 use super::px4::{Px4Dir, Px4Process};
+use super::score::Score;
 use super::serial::SerialLine;
 use crate::SitlError;
 use crate::link::DaemonLink;
@@ -25,23 +28,10 @@ use rendezvous_core::config::Config;
 use rendezvous_core::mavlink::{
     Autopilot, Frames, GeoOrigin, Mode, copter_mode, enu_to_ned, ned_to_enu, yaw_ned_enu,
 };
-use rendezvous_core::score::{LandingScore, TruthSample};
 use rendezvous_daemon::DaemonError;
 use rendezvous_daemon::boat::{self, BoatOptions};
 use rendezvous_daemon::drone::DroneOptions;
 
-/// Below this height above the ground [m] (truth) the copter is on it. The scorer's, from
-/// the simulator's truth; the daemon's own `mission::phase::CONTACT_HEIGHT_M` (0.03 m) is
-/// about its estimate, which is noisier.
-const TRUTH_ON_GROUND_BELOW_M: f64 = 0.02;
-/// The copter's take-off counts as done, for scoring, this far below its target [m] ...
-const ACTIVE_BELOW_TARGET_M: f64 = 0.3;
-/// ... or, once the climb has stopped (below `CLIMB_STOPPED_MPS`), this far below [m]: the
-/// daemon climbs to its target by the autopilot's estimate, which on PX4 SIH was up to
-/// 0.8 m high (the truth then topped out at 6.2-6.4 m for a 7 m target, and the scorer never
-/// saw the take-off end).
-const ACTIVE_BELOW_TARGET_STOPPED_M: f64 = 1.0;
-const CLIMB_STOPPED_MPS: f64 = 0.2;
 /// Time given to the vehicles to start and pass their pre-arm checks, on top of the
 /// scenario's timeout [s] (ArduPilot's EKF needs about 38 s for GPS).
 const START_ALLOWANCE_S: f64 = 120.0;
@@ -175,9 +165,14 @@ pub async fn run(
     // The ship sets off when the landing starts (it would be far away after the take-off).
     let ship_enable = ship.as_ref().map(|_| vehicles.copter_truth.params.clone());
     let kills = daemons.kills.clone();
+    let mut injector = Injector::new(
+        &scenario.faults.inject,
+        vehicles.copter_truth.params.clone(),
+        vehicles.companion.clone(),
+    );
     let drone_result = tokio::select! {
         r = daemons.drone => r,
-        _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s, ship_enable) => {
+        _ = score_flight(&mut score, &vehicles.copter_truth, &deck, scenario.faults.pilot_hold_at_s, ship_enable, &mut injector) => {
             Err(SitlError::EndedEarly("drone's truth link"))
         }
     };
@@ -211,6 +206,10 @@ pub async fn run(
         boat: folders.boat_vehicle,
         takeoff_s: score.takeoff_s(),
         statustext: ended.texts,
+        commanded: score.commanded_report(),
+        released: score.release_report(&ended.stream),
+        hardest_contact_mps: score.hardest_contact_mps,
+        injected: injector.fired,
     };
     let summary = summary(
         &config,
@@ -335,6 +334,8 @@ struct Vehicles {
     stream: tokio::task::JoinHandle<std::io::Result<StreamStats>>,
     /// The drone daemon's connection to its autopilot: the UDP relay, or the serial line.
     daemon_mavlink: String,
+    /// The UDP relay's fault switch (`faults.inject`'s companion faults).
+    companion: watch::Sender<CompanionFault>,
     /// The serial line's ptys (kept open while the vehicles run).
     #[allow(dead_code)]
     serial: Option<SerialLine>,
@@ -413,6 +414,17 @@ impl Vehicles {
             }
         };
         let daemon_port = real::free_udp_port()?;
+        let (companion, companion_rx) = watch::channel(CompanionFault::default());
+        let companion_faults = scenario
+            .faults
+            .inject
+            .iter()
+            .any(|i| i.companion_cut || i.companion_delay_s.is_some());
+        if serial.is_some() && companion_faults {
+            return Err(SitlError::Unsupported(
+                "faults.inject's companion_delay_s and companion_cut act on the UDP relay, not the serial line",
+            ));
+        }
         let stream = match &serial {
             // SERIAL0 still sends to the UDP relay, which nobody answers: the daemon is on
             // the serial line, and its stream is counted there.
@@ -437,6 +449,7 @@ impl Vehicles {
             None => tokio::spawn(real::relay(
                 relay_socket,
                 ([127, 0, 0, 1], daemon_port).into(),
+                companion_rx,
                 shutdown.clone(),
             )),
         };
@@ -449,6 +462,7 @@ impl Vehicles {
             copter,
             stream,
             daemon_mavlink,
+            companion,
             serial,
             copter_truth,
             rover: None,
@@ -685,18 +699,22 @@ async fn score_flight(
     copter: &TruthLink,
     deck: &Deck,
     pilot_hold_after_s: Option<f64>,
-    mut ship_enable: Option<tokio::sync::mpsc::Sender<(&'static str, f32)>>,
+    mut ship_enable: Option<tokio::sync::mpsc::Sender<real::TruthCommand>>,
+    injector: &mut Injector,
 ) {
     let mut truth_rx = copter.truth.clone();
     let mut pilot_done = false;
     while truth_rx.changed().await.is_ok() {
         let t = *truth_rx.borrow_and_update();
         score.sample(&t, deck.at(t.origin));
+        if let (Some(active), Some(h)) = (score.active_since, score.height_m) {
+            injector.step(t.t_s, h, active).await;
+        }
         if score.active_since.is_some()
             && let Some(tx) = ship_enable.take()
         {
             info!("the landing starts: ArduPilot's ship sets off (SIM_SHIP_ENABLE = 1)");
-            let _ = tx.send(super::ship::ENABLE).await;
+            let _ = tx.send(super::ship::enable()).await;
         }
         if let (Some(after), Some(active)) = (pilot_hold_after_s, score.active_since)
             && !pilot_done
@@ -831,91 +849,6 @@ fn deck_of_rover(rover: &VehicleTruth, copter_origin: Option<GeoOrigin>) -> Opti
     let origin = copter_origin?;
     let p = rover.position?;
     Some(origin.enu_of(&p))
-}
-
-/// The landing scored from the copter's truth (`rendezvous_core::score`), from the end of
-/// the daemon's own take-off: the deck is the ground at the boat's position.
-struct Score {
-    autopilot: Autopilot,
-    score: LandingScore,
-    takeoff_target_m: f64,
-    /// Altitude [mm] of the drone on the ground before it armed (the ground's, for it).
-    ground_alt_mm: i32,
-    took_off_at: Option<f64>,
-    active_since: Option<f64>,
-}
-
-impl Score {
-    /// `home_alt_mm`: the altitude the vehicle was started at, the ground's until the truth
-    /// shows the vehicle standing disarmed (the truth can arrive only after the daemon has
-    /// armed: PX4 is ready in seconds, and its truth stream starts on request).
-    fn new(config: &Config, autopilot: Autopilot, takeoff_target_m: f64, home_alt_mm: i32) -> Self {
-        Self {
-            autopilot,
-            score: LandingScore::new(config),
-            takeoff_target_m,
-            ground_alt_mm: home_alt_mm,
-            took_off_at: None,
-            active_since: None,
-        }
-    }
-
-    fn takeoff_s(&self) -> Option<f64> {
-        self.took_off_at.zip(self.active_since).map(|(a, b)| b - a)
-    }
-
-    fn sample(&mut self, t: &VehicleTruth, deck_enu: Option<[f64; 3]>) {
-        let Some(pos) = t.position else {
-            return;
-        };
-        if !t.armed && self.took_off_at.is_none() {
-            self.ground_alt_mm = pos.alt_mm;
-            return;
-        }
-        let Some(origin) = t.origin else {
-            return;
-        };
-        let ground = self.ground_alt_mm;
-        let h = f64::from(pos.alt_mm - ground) * 1e-3;
-        let w = -t.velocity_ned_mps[2];
-        if self.took_off_at.is_none() && h > TRUTH_ON_GROUND_BELOW_M {
-            info!(
-                t_s = t.t_s,
-                ground_alt_mm = ground,
-                alt_mm = pos.alt_mm,
-                "truth: the drone left the ground"
-            );
-            self.took_off_at = Some(t.t_s);
-        }
-        let external = t.custom_mode == Some(copter_mode(self.autopilot, Mode::External));
-        if self.active_since.is_none() {
-            let done = h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_M
-                || (h >= self.takeoff_target_m - ACTIVE_BELOW_TARGET_STOPPED_M
-                    && w < CLIMB_STOPPED_MPS);
-            if external && done {
-                info!(
-                    t_s = t.t_s,
-                    h_m = h,
-                    "truth: take-off done in the external mode"
-                );
-                self.active_since = Some(t.t_s);
-            } else {
-                return;
-            }
-        }
-        let distance_m = deck_enu.map(|deck| {
-            let p = origin.enu_of(&pos);
-            (p[0] - deck[0]).hypot(p[1] - deck[1])
-        });
-        self.score.sample(&TruthSample {
-            t_s: t.t_s,
-            distance_m,
-            height_m: h,
-            climb_mps: w,
-            absolute_climb_mps: w,
-            in_contact: h <= TRUTH_ON_GROUND_BELOW_M,
-        });
-    }
 }
 
 /// A run folder that is removed when dropped unless it lies inside a flight folder.

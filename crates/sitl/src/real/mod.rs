@@ -12,8 +12,10 @@
 
 pub mod ardupilot;
 pub(crate) mod flight;
+mod inject;
 mod kill;
 pub mod px4;
+mod score;
 pub mod serial;
 pub mod ship;
 

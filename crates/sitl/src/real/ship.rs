@@ -47,7 +47,7 @@ impl ShipTruth {
 /// The copter's SIM_SHIP parameters for `scenario`, set at start with the ship disabled: its
 /// start offset (north, east from home: the scenario's boat), its speed (the scenario boat's),
 /// and the deck's radius for the carry (the landing radius dl). SIM_SHIP_ENABLE = 1 comes
-/// when the landing starts ([`ENABLE`]).
+/// when the landing starts ([`enable`]).
 pub fn params(scenario: &Scenario, boat_m: [f64; 2], dl_m: f64) -> Vec<(String, f64)> {
     let v = scenario.boat.velocity_mps;
     vec![
@@ -61,7 +61,9 @@ pub fn params(scenario: &Scenario, boat_m: [f64; 2], dl_m: f64) -> Vec<(String, 
 }
 
 /// The parameter that sets the ship off.
-pub const ENABLE: (&str, f32) = ("SIM_SHIP_ENABLE", 1.0);
+pub fn enable() -> super::ardupilot::TruthCommand {
+    super::ardupilot::TruthCommand::Param("SIM_SHIP_ENABLE".into(), 1.0)
+}
 
 /// The ship's link: its truth, and the boat daemon's MAVLink connection string.
 pub struct ShipLink {

@@ -351,11 +351,30 @@ impl UavController {
     /// on that state allowing for the drone's own stray since the last measurement as for
     /// the boat's. (Following the last plan open loop instead was tried: with the real
     /// copter's attitude and climb lags the open-loop path drifted metres from the plan.)
-    /// `None` before any measurement.
-    pub fn telemetry_hold(&mut self, now_s: f64, climb_mps: f64) -> Option<AttitudeCommand> {
+    /// `None` before any measurement. With `with_boat` (the drone's own position in doubt,
+    /// the boat's report good) it brakes to the boat's velocity instead of to rest, so that a
+    /// drone low over a deck under way stays over it while it climbs (measured on the real
+    /// ArduCopter: braked to rest at 3 m beside a boat at 2.2 m/s, a distributed drone was
+    /// 1.8 m inside the unsafe region a second later).
+    pub fn telemetry_hold(
+        &mut self,
+        now_s: f64,
+        climb_mps: f64,
+        with_boat: bool,
+    ) -> Option<AttitudeCommand> {
         let core = &self.core;
         let mut est = core.dead_reckoned.or(core.last_measured)?;
-        let [ax, ay] = brake(&est.planar, &core.p.uav);
+        let boat_velocity = match (with_boat, self.boat_estimate(now_s)) {
+            (true, Some((b, _))) => [b.vx, b.vy],
+            _ => [0.0, 0.0],
+        };
+        let relative = PlanarState::new(
+            est.planar.px,
+            est.planar.py,
+            est.planar.vx - boat_velocity[0],
+            est.planar.vy - boat_velocity[1],
+        );
+        let [ax, ay] = brake(&relative, &core.p.uav);
         let mut c = UavCommand {
             ax,
             ay,

@@ -164,6 +164,10 @@ pub struct DroneReport {
     pub hover_setpoints: u64,
     /// Telemetry samples refused as implausible (a jump no vehicle can make).
     pub implausible_telemetry: u64,
+    /// When [s since start] the autopilot's estimator doubted its position while the daemon
+    /// commanded (exit `position_suspect`), and the highest test ratio it reported.
+    pub position_suspect_at_s: Option<f64>,
+    pub estimator_worst_ratio: Option<f32>,
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
@@ -291,6 +295,14 @@ pub struct DroneMission {
     /// EKF can read a metre, climbing, in the second after boot: a CI run armed then, counted
     /// the drone airborne and let the MPC fly it from the ground).
     seen_disarmed: bool,
+    /// The autopilot's estimator doubted the drone's position while the daemon commanded:
+    /// from then on nothing is flown on it (a hold that climbs, then the hand-over).
+    position_suspect: bool,
+    /// Telemetry came back after being unusable since this time while the daemon
+    /// commanded: nothing is commanded until a HEARTBEAT newer than that says the autopilot
+    /// is still in the external mode (its own failsafe may have taken over meanwhile, and
+    /// ArduPilot says so only once a second).
+    resume_after_heartbeat: Option<f64>,
     /// Within the landing radius of the boat estimate at the last step (a downward
     /// rangefinder then sees the deck).
     over_deck: bool,
@@ -360,6 +372,8 @@ impl DroneMission {
             params_taken: false,
             airborne: false,
             seen_disarmed: false,
+            position_suspect: false,
+            resume_after_heartbeat: None,
             over_deck: false,
             last_height_m: None,
             told: Told::default(),
@@ -463,7 +477,7 @@ impl DroneMission {
                     self.request_mode(m, sys);
                 }
                 ExitAction::HoldSetpoint => {
-                    if let Some(hold) = self.uav.telemetry_hold(now_s, 0.0) {
+                    if let Some(hold) = self.uav.telemetry_hold(now_s, 0.0, false) {
                         self.mavlink(mav::attitude_target(&hold, &self.thrust, sys, ms(now_s)));
                         self.report.setpoints_sent += 1;
                         self.report.hover_setpoints += 1;
@@ -507,7 +521,8 @@ impl DroneMission {
         let vehicle = VehicleAtExit {
             mode: self.tel.mode,
             armed: self.tel.armed,
-            over_deck: self.over_deck,
+            // With its position in doubt the drone does not know it is over the deck.
+            over_deck: self.over_deck && cause != ExitCause::PositionSuspect,
             height_m: self.last_height_m,
         };
         let exit = ExitHandover::new(
@@ -575,6 +590,15 @@ impl DroneMission {
                     self.mavlink(mav::set_message_interval(
                         sys,
                         mav::EXTENDED_SYS_STATE_ID,
+                        LANDED_STATE_RATE_HZ,
+                    ));
+                    let estimator = match self.profile.autopilot {
+                        crate::mavlink::Autopilot::Ardupilot => mav::EKF_STATUS_REPORT_ID,
+                        crate::mavlink::Autopilot::Px4 => mav::ESTIMATOR_STATUS_ID,
+                    };
+                    self.mavlink(mav::set_message_interval(
+                        sys,
+                        estimator,
                         LANDED_STATE_RATE_HZ,
                     ));
                 }
@@ -793,6 +817,8 @@ impl Mission for DroneMission {
         self.report.vehicle_lock = self.lock.stats().clone();
         self.report.rangefinder = self.tel.deck_height.report();
         self.report.solver_failures = self.uav.failures();
+        self.report.estimator_worst_ratio =
+            self.tel.estimator.last.map(|_| self.tel.estimator.worst);
         self.report
     }
 }

@@ -5,6 +5,10 @@
 use mavlink::dialects::ardupilotmega::MavSeverity;
 use tracing::{debug, info, warn};
 
+/// A HEARTBEAT older than this leaves the autopilot's mode unknown [s]: ArduPilot sends one
+/// a second, so this is one missed.
+pub const HEARTBEAT_STALE_S: f64 = 1.5;
+
 use super::*;
 use crate::mission::phase::{self, Decision, Facts};
 
@@ -30,7 +34,17 @@ impl DroneMission {
             return self.handle_exit(t, ExitCause::PilotTookOver);
         }
         let (fresh, usable) = self.usable_measurement(t);
-        if self.watch_telemetry(t, sys, usable.is_some()) {
+        self.watch_estimator(t);
+        let bad_since = self.watch.bad_since();
+        if self.watch_telemetry(t, sys, usable.is_some() && !self.position_suspect) {
+            return;
+        }
+        if self.awaiting_heartbeat(t, bad_since, usable.is_some()) {
+            return;
+        }
+        if self.position_suspect {
+            // Nothing is flown on a doubted position: the watch's hold, then its hand-over.
+            self.report.stale_telemetry_steps += 1;
             return;
         }
         if !fresh {
@@ -66,6 +80,62 @@ impl DroneMission {
         self.control_step(t, sys, m);
     }
 
+    /// Whether this step waits for a HEARTBEAT before commanding again: telemetry usable now
+    /// after being unusable since `bad_since` while commanding, the last HEARTBEAT older than
+    /// [`HEARTBEAT_STALE_S`] (the mode may have changed unseen), and none since.
+    /// Measured on the real ArduCopter: the companion link cut for 2 s, ArduCopter's GCS
+    /// failsafe switched to RTL as it came back, and the daemon, knowing only the mode of the
+    /// HEARTBEAT before the cut, sent 14 setpoints into RTL over the next 0.69 s.
+    fn awaiting_heartbeat(&mut self, t: f64, bad_since: Option<f64>, usable: bool) -> bool {
+        if let Some(since) = bad_since
+            && usable
+            && self.phase.commanding()
+            && self
+                .tel
+                .heartbeat_at
+                .is_none_or(|h| t - h > HEARTBEAT_STALE_S)
+        {
+            self.resume_after_heartbeat = Some(since);
+        }
+        let Some(since) = self.resume_after_heartbeat else {
+            return false;
+        };
+        if self.tel.heartbeat_at.is_some_and(|h| h > since) {
+            info!("a HEARTBEAT after the telemetry gap: commanding again");
+            self.resume_after_heartbeat = None;
+            return false;
+        }
+        self.report.stale_telemetry_steps += 1;
+        let n = self.report.stale_telemetry_steps;
+        if n == 1 || n.is_multiple_of(20) {
+            warn!(
+                t_s = t,
+                "telemetry is back, the mode not yet: waiting for a HEARTBEAT before commanding"
+            );
+        }
+        true
+    }
+
+    /// Whether the autopilot's estimator doubts the position while the daemon commands: once
+    /// it does, the position is not flown on again in this landing (the estimate may already
+    /// have walked toward a false fix, and look healthy again once it has).
+    fn watch_estimator(&mut self, t: f64) {
+        if self.position_suspect || !self.phase.commanding() || !self.tel.estimator.doubts() {
+            return;
+        }
+        let ratio = self.tel.estimator.last.map_or(f32::NAN, |(_, r)| r);
+        warn!(
+            ratio,
+            "the autopilot's estimator doubts the drone's position: holding, climbing, then handing over"
+        );
+        self.position_suspect = true;
+        self.report.position_suspect_at_s = Some(t);
+        self.status.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "position suspect: holding, climbing",
+        );
+    }
+
     /// The telemetry watch's verdict on this step: a hold that climbs while telemetry is
     /// unusable, and after [`crate::mission::telemetry::TELEMETRY_LOST_HANDOVER_S`] the
     /// hand-over. Whether the step ends here (handed over).
@@ -81,17 +151,31 @@ impl DroneMission {
         match watched {
             TelemetryAction::Fly | TelemetryAction::Wait => {}
             TelemetryAction::HandOver => {
+                let cause = if self.position_suspect {
+                    ExitCause::PositionSuspect
+                } else {
+                    ExitCause::TelemetryLost
+                };
                 warn!(
                     stale_s = self.watch.stale_for_s(t),
-                    "telemetry lost: handing over to the autopilot's position hold"
+                    cause = cause.name(),
+                    "handing over to the autopilot's position hold"
                 );
                 self.set_phase(Phase::Released, t);
-                self.handle_exit(t, ExitCause::TelemetryLost);
+                self.handle_exit(t, cause);
                 return true;
             }
+            // With the HEARTBEAT stale too the link is down, or the mode unknown: a hold
+            // would reach the autopilot, if at all, as the link comes back, maybe in a mode
+            // its own failsafe chose. GUID_TIMEOUT (0.3 s, docs/deploy.md) levels it.
+            TelemetryAction::Hold
+                if self
+                    .tel
+                    .heartbeat_at
+                    .is_none_or(|h| t - h > HEARTBEAT_STALE_S) => {}
             TelemetryAction::Hold => {
                 let climb = self.telemetry_lost_climb_mps;
-                if let Some(hold) = self.uav.telemetry_hold(t, climb) {
+                if let Some(hold) = self.uav.telemetry_hold(t, climb, self.position_suspect) {
                     let setpoint = mav::attitude_target(&hold, &self.thrust, sys, ms(t));
                     self.push(Action::Setpoint(setpoint));
                     self.report.setpoints_sent += 1;

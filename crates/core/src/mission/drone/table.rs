@@ -86,6 +86,10 @@ struct Flight {
     px: f64,
     telem: Telem,
     peer: Peer,
+    /// The boat's velocity east [m/s] (it stays at the origin: only its report moves).
+    boat_vx: f64,
+    /// A HEARTBEAT every this many control periods (ArduPilot's 1 Hz: 20).
+    heartbeat_every: u64,
     sent: Vec<Sent>,
 }
 
@@ -147,6 +151,8 @@ impl Flight {
             px: 0.0,
             telem: Telem::Fresh,
             peer: Peer::Fresh,
+            boat_vx: 0.0,
+            heartbeat_every: 1,
             sent: Vec::new(),
         }
     }
@@ -184,8 +190,10 @@ impl Flight {
         for msg in std::mem::take(&mut self.pending) {
             self.frame(&msg);
         }
-        let hb = self.heartbeat();
-        self.frame(&hb);
+        if self.k.is_multiple_of(self.heartbeat_every) {
+            let hb = self.heartbeat();
+            self.frame(&hb);
+        }
         if let Some(pos) = self.position() {
             self.frame(&pos);
             self.frame(&MavMessage::ATTITUDE(ATTITUDE_DATA::default()));
@@ -198,7 +206,7 @@ impl Flight {
         if boat_due && !self.m.exiting() {
             self.m.handle_peer(PeerMessage::UsvState {
                 t_s: self.t,
-                state: PlanarState::new(0.0, 0.0, 0.0, 0.0),
+                state: PlanarState::new(0.0, 0.0, self.boat_vx, 0.0),
                 applied: [0.0, 0.0],
                 following_t0_s: None,
             });
@@ -788,7 +796,7 @@ fn a_daemon_in_a_crash_loop_hands_over_instead_of_resuming() {
     assert!(!report.landed);
 }
 
-/// A 19 200 baud line cannot carry the telemetry at the floor (1 691 of 1 536 usable bytes
+/// A 19 200 baud line cannot carry the telemetry at the floor (1 961 of 1 536 usable bytes
 /// a second): the daemon says so with the numbers and never asks for the external mode.
 #[test]
 fn a_line_too_slow_for_the_telemetry_is_refused_with_its_numbers() {
@@ -805,12 +813,12 @@ fn a_line_too_slow_for_the_telemetry_is_refused_with_its_numbers() {
     assert_eq!(report.exit.map(|e| e.cause), Some(ExitCause::Refused));
     let why = report.refused.expect("refused");
     assert!(
-        why.contains("19200 baud") && why.contains("1691 bytes/s"),
+        why.contains("19200 baud") && why.contains("1961 bytes/s"),
         "{why}"
     );
 }
 
-/// A 38 400 baud line carries 37 Hz of the 50 Hz wanted: the daemon asks for 37 Hz, says
+/// A 38 400 baud line carries 33 Hz of the 50 Hz wanted: the daemon asks for 33 Hz, says
 /// so, reports the budget and flies.
 #[test]
 fn a_slow_line_gets_a_lower_telemetry_rate() {
@@ -837,18 +845,18 @@ fn a_slow_line_gets_a_lower_telemetry_rate() {
         .collect();
     assert!(!asked.is_empty(), "{intervals:?}");
     assert!(
-        asked.iter().all(|us| (us - 1e6 / 37.0).abs() < 1.0),
+        asked.iter().all(|us| (us - 1e6 / 33.0).abs() < 1.0),
         "{asked:?}"
     );
     let told = f.sent.iter().any(|s| {
-        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("telemetry 37 Hz"))
+        matches!(&s.action, Action::Mavlink(MavMessage::STATUSTEXT(t)) if mav::statustext_text(t).contains("telemetry 33 Hz"))
     });
     assert!(told, "the operator was not told of the lower rate");
     let report = f.m.into_report();
     let budget = report.link_budget.expect("budget");
     assert_eq!(
         (budget.baud, budget.telemetry_rate_hz, budget.lowered),
-        (38_400, 37.0, true)
+        (38_400, 33.0, true)
     );
     assert!(report.refused.is_none());
 }
@@ -931,3 +939,5 @@ fn a_link_opened_again_gets_the_hand_over() {
         }
     }
 }
+
+mod position_suspect;
