@@ -279,33 +279,14 @@ pub fn real_faults(
             flights.spawn(async move {
                 let _slot = gate.acquire_owned().await;
                 tokio::time::sleep(std::time::Duration::from_millis(500 * (k as u64 % 8))).await;
-                let mut last = None;
-                for _attempt in 0..2 {
-                    let options = rendezvous_sitl::SitlOptions {
-                        clock: rendezvous_sitl::Clock::Wall,
-                        log_dir: log_dir.as_ref().map(|d| d.join(format!("{name}-{algorithm}"))),
-                        peer_flood_hz: None,
-                        notify: None,
-                    };
-                    match rendezvous_sitl::real::run(
-                        c.clone(),
-                        scenario.clone(),
-                        options,
-                        drone,
-                        BoatVehicle::Hull,
-                    )
-                    .await
-                    {
-                        Ok(s) => return Ok((k, name, scenario, algorithm, c, s)),
-                        Err(e) => {
-                            tracing::warn!(scenario = name, %algorithm, error = %e, "a real flight failed; trying once more");
-                            last = Some(e);
-                        }
-                    }
+                let folder = log_dir
+                    .as_ref()
+                    .map(|d| d.join(format!("{name}-{algorithm}")));
+                let what = format!("{name} ({algorithm})");
+                match fly_real(&c, &scenario, drone, folder, &what).await {
+                    Ok(s) => Ok((k, name, scenario, algorithm, c, s)),
+                    Err(e) => Err(crate::error::sitl_case(what)(e)),
                 }
-                Err(crate::error::sitl_case(format!("{name} ({algorithm})"))(
-                    last.expect("two attempts"),
-                ))
             });
         }
         let mut done = Vec::new();
@@ -333,6 +314,39 @@ pub fn real_faults(
         rows,
         failed,
     })
+}
+
+/// Flies one real landing, and once more if it could not be flown (a vehicle that did not
+/// start in time on a loaded machine): the summary, or the second error.
+pub(crate) async fn fly_real(
+    config: &Config,
+    scenario: &Scenario,
+    drone: RealDrone<'static>,
+    log_dir: Option<std::path::PathBuf>,
+    what: &str,
+) -> Result<SitlSummary, rendezvous_sitl::SitlError> {
+    let fly = || {
+        let options = rendezvous_sitl::SitlOptions {
+            clock: rendezvous_sitl::Clock::Wall,
+            log_dir: log_dir.clone(),
+            peer_flood_hz: None,
+            notify: None,
+        };
+        rendezvous_sitl::real::run(
+            config.clone(),
+            scenario.clone(),
+            options,
+            drone,
+            BoatVehicle::Hull,
+        )
+    };
+    match fly().await {
+        Ok(s) => Ok(s),
+        Err(e) => {
+            tracing::warn!(flight = what, error = %e, "a real flight could not be flown; once more");
+            fly().await
+        }
+    }
 }
 
 fn row(

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use rendezvous_core::config::{Algorithm, Config};
 use rendezvous_sitl::injection::RealOutcome;
-use rendezvous_sitl::real::{BoatVehicle, RealDrone};
+use rendezvous_sitl::real::RealDrone;
 use rendezvous_sitl::{Scenario, SitlSummary};
 
 /// One landing of the Monte Carlo: its setting and how it ended (one JSON line).
@@ -182,28 +182,12 @@ pub fn real_landing(
             flights.spawn(async move {
                 let _slot = gate.acquire_owned().await;
                 tokio::time::sleep(std::time::Duration::from_millis(500 * (i as u64 % 8))).await;
-                let mut last = None;
-                for _attempt in 0..2 {
-                    let options = rendezvous_sitl::SitlOptions {
-                        clock: rendezvous_sitl::Clock::Wall,
-                        log_dir: log_dir.as_ref().map(|d| d.join(format!("run-{k}"))),
-                        peer_flood_hz: None,
-                        notify: None,
-                    };
-                    match rendezvous_sitl::real::run(
-                        c.clone(),
-                        scenario.clone(),
-                        options,
-                        drone,
-                        BoatVehicle::Hull,
-                    )
-                    .await
-                    {
-                        Ok(s) => return run_line(&c, seed, k, &scenario, Some(&s), None),
-                        Err(e) => last = Some(e.to_string()),
-                    }
+                let folder = log_dir.as_ref().map(|d| d.join(format!("run-{k}")));
+                let what = format!("run {k}");
+                match crate::real_faults::fly_real(&c, &scenario, drone, folder, &what).await {
+                    Ok(s) => run_line(&c, seed, k, &scenario, Some(&s), None),
+                    Err(e) => run_line(&c, seed, k, &scenario, None, Some(e.to_string())),
                 }
-                run_line(&c, seed, k, &scenario, None, last)
             });
         }
         let mut new = Vec::new();
