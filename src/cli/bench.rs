@@ -294,15 +294,14 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
                 seed,
                 shard,
                 parallel,
-                out: None,
-                log_dir: None,
+                out: out_file.as_deref(),
+                log_dir: log_dir.as_deref(),
             });
             landing(
                 &config,
                 (&all, args.algorithm),
                 (runs, seed, delay_s),
                 real,
-                (out_file.as_deref(), log_dir.as_deref()),
                 &out,
             )
         }
@@ -636,15 +635,12 @@ fn landing(
     (all, algorithm): (&[Algorithm], Option<Algorithm>),
     (runs, seed, delay_s): (usize, u64, f64),
     real: Option<bench::real_landing::MonteCarlo<'_>>,
-    (out_file, log_dir): (Option<&std::path::Path>, Option<&std::path::Path>),
     out: &Output,
 ) -> Result<ExitCode> {
-    if let Some(mut mc) = real {
+    if let Some(mc) = real {
         if delay_s != 0.0 {
             anyhow::bail!("--delay-s is for the local landings, not --ardupilot/--px4");
         }
-        mc.out = out_file;
-        mc.log_dir = log_dir;
         return real_landing(config, algorithm, &mc, out);
     }
     if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {

@@ -99,13 +99,8 @@ pub struct RealFaultRow {
 /// declared (its LAND at the deck included), else until the vehicle first left the external
 /// mode.
 pub fn scored_part(s: &SitlSummary) -> rendezvous_sitl::summary::CommandedScore {
-    let daemon_landed = s
-        .drone
-        .exit
-        .as_ref()
-        .is_some_and(|e| e.cause == rendezvous_core::mission::exit::ExitCause::Landed);
     match &s.real_autopilot {
-        Some(r) if !daemon_landed => r.commanded.clone(),
+        Some(r) if !daemon_landed(s) => r.commanded.clone(),
         _ => rendezvous_sitl::summary::CommandedScore {
             landed: s.landed,
             max_safety_violation_m: s.max_safety_violation_m,
@@ -113,6 +108,14 @@ pub fn scored_part(s: &SitlSummary) -> rendezvous_sitl::summary::CommandedScore 
             touchdown_distance_m: s.touchdown_distance_m,
         },
     }
+}
+
+/// The drone daemon ended its flight by declaring the landing (exit cause `landed`).
+fn daemon_landed(s: &SitlSummary) -> bool {
+    s.drone
+        .exit
+        .as_ref()
+        .is_some_and(|e| e.cause == rendezvous_core::mission::exit::ExitCause::Landed)
 }
 
 /// Scores one real flight.
@@ -128,11 +131,6 @@ pub fn real_outcome(config: &Config, s: &SitlSummary, grace_s: f64) -> (RealOutc
     };
     // The daemon's own landing goes on through the LAND it asks for at the deck (PX4 switches
     // before the contact): a landing it declared is scored whole.
-    let daemon_landed = s
-        .drone
-        .exit
-        .as_ref()
-        .is_some_and(|e| e.cause == rendezvous_core::mission::exit::ExitCause::Landed);
     let c = &scored_part(s);
     let geometry = rendezvous_core::safety::SafetyGeometry::new(config);
     if c.max_safety_violation_m > SAFE_VIOLATION_M {
@@ -167,7 +165,7 @@ pub fn real_outcome(config: &Config, s: &SitlSummary, grace_s: f64) -> (RealOutc
                 .as_ref()
                 .is_some_and(|r| e.mode_requested.as_deref() == Some(r.mode.as_str()))
     });
-    let took_over = real.released.is_some() && !handed_over && !daemon_landed;
+    let took_over = real.released.is_some() && !handed_over && !daemon_landed(s);
     if let Some(r) = &real.released
         && took_over
         && r.last_setpoint_after_s.is_some_and(|t| t > grace_s)

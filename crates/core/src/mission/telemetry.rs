@@ -41,6 +41,10 @@ pub struct Telemetry {
     pub heartbeat_at: Option<f64>,
 }
 
+/// A HEARTBEAT older than this leaves the autopilot's mode unknown [s]: ArduPilot sends one
+/// a second, so this is one missed.
+pub const HEARTBEAT_STALE_S: f64 = 1.5;
+
 /// An innovation test ratio of the autopilot's horizontal position at or over this doubts
 /// the position (ArduPilot's EKF_STATUS_REPORT `pos_horiz_variance`, PX4's ESTIMATOR_STATUS
 /// `pos_horiz_ratio`; 1 is the estimator's own gate). Measured on the real ArduCopter 4.6
@@ -82,6 +86,11 @@ impl EstimatorHealth {
 }
 
 impl Telemetry {
+    /// No HEARTBEAT within [`HEARTBEAT_STALE_S`] of `t` (or none yet): the mode is unknown.
+    pub fn heartbeat_stale(&self, t: f64) -> bool {
+        self.heartbeat_at.is_none_or(|h| t - h > HEARTBEAT_STALE_S)
+    }
+
     /// Takes in a frame from the locked autopilot (`sys` its system id) at `t`.
     pub fn take(&mut self, sys: u32, msg: &MavMessage, t: f64, profile: &VehicleProfile) {
         let tel = self;

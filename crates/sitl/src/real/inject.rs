@@ -85,17 +85,11 @@ impl Injector {
         }
     }
 
+    /// The fault begins: `set`, `px4_failure`, the companion link's fault.
     async fn start(&self, injection: &Injection) {
-        for (name, value) in &injection.set {
-            self.send(TruthCommand::Param(name.clone(), *value as f32))
-                .await;
-        }
-        if let Some(f) = &injection.px4_failure {
-            let (unit, kind, instance) = f.codes();
-            self.send(TruthCommand::InjectFailure(unit, kind, instance))
-                .await;
-        }
-        if injection.companion_cut || injection.companion_delay_s.is_some() {
+        self.apply(&injection.set, injection.px4_failure.as_ref())
+            .await;
+        if Self::on_companion(injection) {
             self.companion.send_replace(CompanionFault {
                 delay: Duration::from_secs_f64(injection.companion_delay_s.unwrap_or(0.0)),
                 cut: injection.companion_cut,
@@ -103,18 +97,33 @@ impl Injector {
         }
     }
 
+    /// The fault ends: `then`, `px4_failure_then`, the companion link restored.
     async fn end(&self, injection: &Injection) {
-        for (name, value) in &injection.then {
+        self.apply(&injection.then, injection.px4_failure_then.as_ref())
+            .await;
+        if Self::on_companion(injection) {
+            self.companion.send_replace(CompanionFault::default());
+        }
+    }
+
+    fn on_companion(injection: &Injection) -> bool {
+        injection.companion_cut || injection.companion_delay_s.is_some()
+    }
+
+    /// Sets `params` and sends `failure` over the truth link.
+    async fn apply(
+        &self,
+        params: &std::collections::BTreeMap<String, f64>,
+        failure: Option<&crate::injection::Px4Failure>,
+    ) {
+        for (name, value) in params {
             self.send(TruthCommand::Param(name.clone(), *value as f32))
                 .await;
         }
-        if let Some(f) = &injection.px4_failure_then {
+        if let Some(f) = failure {
             let (unit, kind, instance) = f.codes();
             self.send(TruthCommand::InjectFailure(unit, kind, instance))
                 .await;
-        }
-        if injection.companion_cut || injection.companion_delay_s.is_some() {
-            self.companion.send_replace(CompanionFault::default());
         }
     }
 

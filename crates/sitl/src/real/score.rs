@@ -99,14 +99,14 @@ impl Score {
     pub(crate) fn release_report(&self, stream: &StreamStats) -> Option<ReleaseReport> {
         let r = self.released?;
         let active = self.active_since?;
+        // A setpoint's delivery from the release, signed (negative: before it).
         let after = |arrival: f64| {
             stream.started.map(|s| {
-                (s + std::time::Duration::from_secs_f64(arrival))
-                    .saturating_duration_since(r.at)
-                    .as_secs_f64()
-                    - r.at
-                        .saturating_duration_since(s + std::time::Duration::from_secs_f64(arrival))
-                        .as_secs_f64()
+                let at = s + std::time::Duration::from_secs_f64(arrival);
+                match at.checked_duration_since(r.at) {
+                    Some(d) => d.as_secs_f64(),
+                    None => -(r.at - at).as_secs_f64(),
+                }
             })
         };
         let offsets: Vec<f64> = stream.arrivals.iter().filter_map(|a| after(*a)).collect();

@@ -5,10 +5,6 @@
 use mavlink::dialects::ardupilotmega::MavSeverity;
 use tracing::{debug, info, warn};
 
-/// A HEARTBEAT older than this leaves the autopilot's mode unknown [s]: ArduPilot sends one
-/// a second, so this is one missed.
-pub const HEARTBEAT_STALE_S: f64 = 1.5;
-
 use super::*;
 use crate::mission::phase::{self, Decision, Facts};
 
@@ -82,7 +78,7 @@ impl DroneMission {
 
     /// Whether this step waits for a HEARTBEAT before commanding again: telemetry usable now
     /// after being unusable since `bad_since` while commanding, the last HEARTBEAT older than
-    /// [`HEARTBEAT_STALE_S`] (the mode may have changed unseen), and none since.
+    /// [`crate::mission::telemetry::HEARTBEAT_STALE_S`] (the mode may have changed unseen), and none since.
     /// Measured on the real ArduCopter: the companion link cut for 2 s, ArduCopter's GCS
     /// failsafe switched to RTL as it came back, and the daemon, knowing only the mode of the
     /// HEARTBEAT before the cut, sent 14 setpoints into RTL over the next 0.69 s.
@@ -90,10 +86,7 @@ impl DroneMission {
         if let Some(since) = bad_since
             && usable
             && self.phase.commanding()
-            && self
-                .tel
-                .heartbeat_at
-                .is_none_or(|h| t - h > HEARTBEAT_STALE_S)
+            && self.tel.heartbeat_stale(t)
         {
             self.resume_after_heartbeat = Some(since);
         }
@@ -168,11 +161,7 @@ impl DroneMission {
             // With the HEARTBEAT stale too the link is down, or the mode unknown: a hold
             // would reach the autopilot, if at all, as the link comes back, maybe in a mode
             // its own failsafe chose. GUID_TIMEOUT (0.3 s, docs/deploy.md) levels it.
-            TelemetryAction::Hold
-                if self
-                    .tel
-                    .heartbeat_at
-                    .is_none_or(|h| t - h > HEARTBEAT_STALE_S) => {}
+            TelemetryAction::Hold if self.tel.heartbeat_stale(t) => {}
             TelemetryAction::Hold => {
                 let climb = self.telemetry_lost_climb_mps;
                 if let Some(hold) = self.uav.telemetry_hold(t, climb, self.position_suspect) {

@@ -3,7 +3,7 @@
 //! the telemetry. The scripted flights of the table tests.
 
 use super::*;
-use crate::mission::drone::step::HEARTBEAT_STALE_S;
+use crate::mission::telemetry::HEARTBEAT_STALE_S;
 
 /// The autopilot's estimator doubting its position (EKF_STATUS_REPORT's horizontal test
 /// ratio over `POSITION_SUSPECT_RATIO`, as a GPS glitch being taken in does) while the daemon
