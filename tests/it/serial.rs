@@ -127,7 +127,7 @@ fn at_57600_baud_signed_the_daemon_lowers_its_telemetry_says_so_and_lands() {
 fn at_19200_baud_the_daemon_refuses_naming_the_numbers() {
     let s = fly(19_200, false);
     let why = s.drone.refused.clone().expect("refused");
-    for figure in ["19200", "1536", "1961", "20 Hz"] {
+    for figure in ["19200", "1536", "1991", "20 Hz"] {
         assert!(why.contains(figure), "{why}");
     }
     assert!(!s.landed);

@@ -10,9 +10,9 @@
 //! |---|---|---|
 //! | in | LOCAL_POSITION_NED, ATTITUDE | the telemetry rate (50 Hz asked) |
 //! | in | EXTENDED_SYS_STATE | 5 Hz |
-//! | in | HEARTBEAT | 1 Hz |
+//! | in | HEARTBEAT, TIMESYNC (the answer to ours) | 1 Hz |
 //! | out | SET_ATTITUDE_TARGET | the control rate 1/Ts |
-//! | out | HEARTBEAT | 1 Hz |
+//! | out | HEARTBEAT, TIMESYNC (the round trip's request, `mission::latency`) | 1 Hz |
 //!
 //! The autopilot's other streams (its SRn_ or MAV_n_ defaults) come on top and are not the
 //! daemon's to set; it measures what arrives and reports it beside the need. When the need
@@ -106,12 +106,14 @@ pub fn need_in(rate_hz: f64, landed_state_hz: f64, signed: bool) -> f64 {
             * (f(dialect::EXTENDED_SYS_STATE_DATA::ENCODED_LEN)
                 + f(dialect::ESTIMATOR_STATUS_DATA::ENCODED_LEN))
         + f(dialect::HEARTBEAT_DATA::ENCODED_LEN)
+        + f(dialect::TIMESYNC_DATA::ENCODED_LEN)
 }
 
 /// What the daemon's own stream needs at `control_hz` [bytes/s out].
 pub fn need_out(control_hz: f64, signed: bool) -> f64 {
     control_hz * frame(dialect::SET_ATTITUDE_TARGET_DATA::ENCODED_LEN, signed)
         + frame(dialect::HEARTBEAT_DATA::ENCODED_LEN, signed)
+        + frame(dialect::TIMESYNC_DATA::ENCODED_LEN, signed)
 }
 
 /// The budget of a line at `baud`: the telemetry rate to ask for (`wanted_hz` if it fits,
@@ -244,16 +246,17 @@ mod tests {
     fn frames_are_their_payload_and_twelve_bytes() {
         // LOCAL_POSITION_NED and ATTITUDE: 28-byte payloads, 40 bytes a frame; 50 Hz each,
         // EXTENDED_SYS_STATE (2) and the estimator's report (ESTIMATOR_STATUS, 42: the larger
-        // of it and ArduPilot's EKF_STATUS_REPORT) at 5 Hz, HEARTBEAT (9) at 1 Hz.
+        // of it and ArduPilot's EKF_STATUS_REPORT) at 5 Hz, HEARTBEAT (9) and TIMESYNC (18,
+        // with its target extension) at 1 Hz.
         assert_eq!(
             need_in(WANT, LANDED, false),
-            50.0 * 80.0 + 5.0 * (14.0 + 54.0) + 21.0
+            50.0 * 80.0 + 5.0 * (14.0 + 54.0) + 21.0 + 30.0
         );
         // SET_ATTITUDE_TARGET with its thrust_body extension: 51 bytes, 63 a frame.
-        assert_eq!(need_out(CONTROL, false), 20.0 * 63.0 + 21.0);
+        assert_eq!(need_out(CONTROL, false), 20.0 * 63.0 + 21.0 + 30.0);
         assert_eq!(
             need_in(WANT, LANDED, true),
-            50.0 * 106.0 + 5.0 * (27.0 + 67.0) + 34.0
+            50.0 * 106.0 + 5.0 * (27.0 + 67.0) + 34.0 + 43.0
         );
     }
 
@@ -261,13 +264,13 @@ mod tests {
     #[test]
     fn the_budget_at_the_usual_baud_rates() {
         let at = |baud, signed| plan(baud, signed, WANT, LANDED, CONTROL);
-        // 921 600 and 115 200: 50 Hz fits (4 361 of 73 728 and of 9 216 bytes/s).
+        // 921 600 and 115 200: 50 Hz fits (4 391 of 73 728 and of 9 216 bytes/s).
         for baud in [921_600, 115_200] {
             let b = at(baud, false).unwrap();
             assert_eq!((b.telemetry_rate_hz, b.lowered), (50.0, false), "{b:?}");
         }
-        assert_eq!(at(115_200, false).unwrap().need_in_bytes_per_s, 4361.0);
-        // 57 600: 4 608 usable; unsigned 4 361 fits, signed (5 804) does not: lowered to 38 Hz.
+        assert_eq!(at(115_200, false).unwrap().need_in_bytes_per_s, 4391.0);
+        // 57 600: 4 608 usable; unsigned 4 391 fits, signed (5 847) does not: lowered to 38 Hz.
         assert!(!at(57_600, false).unwrap().lowered);
         let signed = at(57_600, true).unwrap();
         assert_eq!(
@@ -276,18 +279,18 @@ mod tests {
             "{signed:?}"
         );
         assert!(signed.need_in_bytes_per_s <= signed.usable_bytes_per_s);
-        // 38 400: 3 072 usable: lowered to 33 Hz unsigned; signed, 20 Hz needs 2 624: 24 Hz.
+        // 38 400: 3 072 usable: lowered to 33 Hz unsigned; signed, 20 Hz needs 2 667: 23 Hz.
         assert_eq!(at(38_400, false).unwrap().telemetry_rate_hz, 33.0);
-        assert_eq!(at(38_400, true).unwrap().telemetry_rate_hz, 24.0);
-        // 19 200: 1 536 usable: the floor's 1 961 does not fit, nor the stream's 1 281.
+        assert_eq!(at(38_400, true).unwrap().telemetry_rate_hz, 23.0);
+        // 19 200: 1 536 usable: the floor's 1 991 does not fit (the stream's 1 311 would).
         assert!(matches!(
             at(19_200, false),
-            Err(BudgetRefusal::TelemetryFloor { need, .. }) if need == 1961.0
+            Err(BudgetRefusal::TelemetryFloor { need, .. }) if need == 1991.0
         ));
-        // 9 600: 768 usable, the stream alone needs 1 281.
+        // 9 600: 768 usable, the stream alone needs 1 311.
         let e = at(9_600, false).unwrap_err();
         assert!(matches!(e, BudgetRefusal::Stream { .. }), "{e}");
-        assert!(e.to_string().contains("1281 bytes/s out"), "{e}");
+        assert!(e.to_string().contains("1311 bytes/s out"), "{e}");
     }
 
     #[test]

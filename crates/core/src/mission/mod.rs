@@ -11,6 +11,10 @@
 //! - [`lock`]: which MAVLink frames are the vehicle's (one autopilot, locked).
 //! - [`telemetry`]: whether the autopilot's telemetry can be flown on (fresh, plausible), and
 //!   what a step does when it cannot.
+//! - [`latency`]: the companion link's round trip (TIMESYNC), added to the dead time the
+//!   controller predicts over.
+//! - [`velocity`]: the reported velocity checked against the reported position, and its bias
+//!   taken out.
 //! - [`record`]: the decision records the daemons log.
 //! - [`status`]: what the operator is told (STATUSTEXT), rate-limited.
 //! - [`request`]: asking for the external mode, and when the pilot's "no" stops it.
@@ -33,6 +37,7 @@ use crate::mission::exit::ExitCause;
 pub mod boat;
 pub mod drone;
 pub mod exit;
+pub mod latency;
 pub mod lock;
 pub mod phase;
 pub mod record;
@@ -40,6 +45,7 @@ pub mod request;
 pub mod status;
 pub mod telemetry;
 pub mod timers;
+pub mod velocity;
 
 /// What a mission asks of its driver, in the order it is to be done.
 #[derive(Debug)]

@@ -96,6 +96,10 @@ pub struct DroneDecision {
     pub deck_z_m: Option<f64>,
     #[serde(default)]
     pub deck_vz_mps: Option<f64>,
+    /// The bias [m/s, east, north] taken out of the autopilot's horizontal velocity: what it
+    /// reported less what its position did (`mission::velocity`); `own` is corrected.
+    #[serde(default)]
+    pub velocity_bias_mps: Option<[f64; 2]>,
 }
 
 impl DroneDecision {

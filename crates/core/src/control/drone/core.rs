@@ -58,11 +58,17 @@ pub(crate) struct DroneCore {
     /// revision of the course plan made from each).
     pub(super) vessel: Option<VesselEstimate>,
     pub(super) vessel_revision: u32,
+    /// The configured delays [steps] (attitude, climb), before the link's round trip is
+    /// added (`set_link_delay_steps`).
+    base_delay_steps: (usize, usize),
+    pub(super) link_delay_steps: usize,
 }
 
 impl DroneCore {
     pub(super) fn new(p: ControlParams, planner: Box<dyn DronePlanning>) -> Self {
         Self {
+            base_delay_steps: (p.attitude_delay_steps, p.climb_delay_steps),
+            link_delay_steps: 0,
             p,
             planner: Some(planner),
             plan: None,
@@ -196,6 +202,21 @@ impl DroneCore {
     pub(super) fn frozen_steps(&self, now_s: f64) -> usize {
         self.book
             .frozen_steps(now_s, self.p.ts, self.p.max_frozen_steps)
+    }
+
+    /// The companion link's round trip [steps] joins the autopilot's own delays: the Smith
+    /// predictors and the plans' leads cover both (`mission::latency`). Horizontally only
+    /// where the profile predicts the attitude lag at all: PX4's does not (its SIH flights
+    /// went unsafe with it, `docs/autopilots.md`: the horizontal model has no drag, and SIH
+    /// has 1 N per m/s of it), and over a 0.3 s round trip the accelerations in flight
+    /// predicted a velocity the drone never reached, chasing a boat it never caught.
+    pub(super) fn set_link_delay_steps(&mut self, steps: usize) {
+        self.link_delay_steps = steps;
+        let (attitude, climb) = self.base_delay_steps;
+        if attitude > 0 {
+            self.p.attitude_delay_steps = attitude + steps;
+        }
+        self.p.climb_delay_steps = climb + steps;
     }
 
     /// A command sent now (by a step, or by the driver without one: a hold while telemetry

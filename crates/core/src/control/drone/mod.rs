@@ -306,6 +306,17 @@ impl UavController {
         self.core.deck()
     }
 
+    /// Adds the companion link's round trip, in control steps, to the dead time the
+    /// controller predicts over (the configured attitude and climb delays stay under it).
+    pub fn set_link_delay_steps(&mut self, steps: usize) {
+        self.core.set_link_delay_steps(steps);
+    }
+
+    /// The round trip [steps] added by [`Self::set_link_delay_steps`].
+    pub fn link_delay_steps(&self) -> usize {
+        self.core.link_delay_steps
+    }
+
     /// A vessel that does not cooperate: its estimated speed over ground [m/s] (`None`: a
     /// boat that cooperates, or no estimate yet).
     pub fn vessel_speed_mps(&self) -> Option<f64> {

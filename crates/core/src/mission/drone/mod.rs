@@ -40,6 +40,7 @@ use crate::mavlink::{
 use crate::mission::exit::{
     ExitAction, ExitCause, ExitHandover, ExitOutcome, ExitReport, VehicleAtExit,
 };
+use crate::mission::latency::LinkLatency;
 use crate::mission::lock::{self, LockStats, VehicleLock};
 use crate::mission::phase::{Limits, Phase};
 use crate::mission::record::{self as flightlog, DroneDecision};
@@ -50,6 +51,7 @@ use crate::mission::telemetry::{
     TelemetryGate, TelemetryWatch, dead_reckoned,
 };
 use crate::mission::timers::{Periodic, TimerKind, TimerTable};
+use crate::mission::velocity::VelocityBias;
 use crate::mission::{Action, Mission, Queued, next_action};
 use crate::qp::Stopwatch;
 
@@ -168,6 +170,15 @@ pub struct DroneReport {
     /// commanded (exit `position_suspect`), and the highest test ratio it reported.
     pub position_suspect_at_s: Option<f64>,
     pub estimator_worst_ratio: Option<f32>,
+    /// The largest bias of the autopilot's horizontal velocity against its own position
+    /// that the daemon estimated and took out [m/s] (`mission::velocity`; 0 when they agree).
+    pub velocity_bias_worst_mps: f64,
+    /// The companion link's round trip to the autopilot (TIMESYNC, `mission::latency`) at the
+    /// end and its largest [s] (`null`: the autopilot never answered), and the control steps
+    /// of dead time it added to the controller's prediction at the end.
+    pub autopilot_round_trip_s: Option<f64>,
+    pub autopilot_round_trip_worst_s: Option<f64>,
+    pub link_delay_steps: usize,
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
@@ -266,6 +277,10 @@ pub struct DroneMission {
     tel: Telemetry,
     lock: VehicleLock,
     gate: TelemetryGate,
+    /// The reported velocity's bias against the reported position (`mission::velocity`).
+    velocity_bias: VelocityBias,
+    /// The companion link's round trip (`mission::latency`).
+    latency: LinkLatency,
     watch: TelemetryWatch,
     requests: ExternalModeRequests,
     status: StatusTexts,
@@ -354,6 +369,8 @@ impl DroneMission {
             lock: VehicleLock::new(opts.autopilot.copter()),
             profile: opts.autopilot.copter(),
             gate: TelemetryGate::default(),
+            velocity_bias: VelocityBias::default(),
+            latency: LinkLatency::default(),
             watch: TelemetryWatch::default(),
             requests: ExternalModeRequests::new(keep_asking),
             status: StatusTexts::default(),
@@ -567,6 +584,8 @@ impl DroneMission {
                 if self.tel.origin.is_none() {
                     self.mavlink(mav::request_message(sys, mav::GPS_GLOBAL_ORIGIN_ID));
                 }
+                let timesync = self.latency.request(now_s);
+                self.mavlink(timesync);
                 // Ask in the first seconds whatever comes (a stream at the right rate may be
                 // someone else's request), then again each second while the rates are wrong:
                 // a request can be lost, an autopilot can restart.
@@ -755,6 +774,9 @@ impl Mission for DroneMission {
         {
             self.requests.handle_ack(a.result);
         }
+        if let MavMessage::TIMESYNC(sync) = message {
+            self.latency.on_timesync(now_s, sync);
+        }
         let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
         self.tel.take(system_id, message, now_s, self.profile);
         if heartbeat {
@@ -819,6 +841,10 @@ impl Mission for DroneMission {
         self.report.solver_failures = self.uav.failures();
         self.report.estimator_worst_ratio =
             self.tel.estimator.last.map(|_| self.tel.estimator.worst);
+        self.report.velocity_bias_worst_mps = self.velocity_bias.worst_mps;
+        self.report.autopilot_round_trip_s = self.latency.round_trip_s();
+        self.report.autopilot_round_trip_worst_s = self.latency.worst_s;
+        self.report.link_delay_steps = self.uav.link_delay_steps();
         self.report
     }
 }

@@ -220,6 +220,15 @@ impl DroneMission {
         m
     }
 
+    /// `raw` with its horizontal velocity corrected for the bias against the position
+    /// (`mission::velocity`), then moved on by its age.
+    fn bias_corrected(&self, mut raw: UavMeasurement, age_s: f64) -> UavMeasurement {
+        let [vx, vy] = self.velocity_bias.corrected([raw.planar.vx, raw.planar.vy]);
+        raw.planar.vx = vx;
+        raw.planar.vy = vy;
+        dead_reckoned(raw, age_s)
+    }
+
     /// Position and attitude both fresh (an old attitude is stale telemetry too, and a
     /// missing one is no heading), and then the measurement if it is finite and plausible.
     fn usable_measurement(&mut self, t: f64) -> (bool, Option<UavMeasurement>) {
@@ -231,13 +240,21 @@ impl DroneMission {
         if !fresh_within(*pos_at) || !fresh_within(*att_at) {
             return (false, None);
         }
-        let Some(m) =
-            mav::measurement(pos, att, &self.opts.frames).map(|m| dead_reckoned(m, t - pos_at))
-        else {
+        let Some(raw) = mav::measurement(pos, att, &self.opts.frames) else {
             return (true, None);
         };
+        let age_s = t - pos_at;
+        let m = dead_reckoned(raw, age_s);
+        let sample = (
+            pos.time_boot_ms,
+            [raw.planar.px, raw.planar.py],
+            [raw.planar.vx, raw.planar.vy],
+        );
         let accepted = match self.gate.check(t, m) {
-            GateVerdict::Plausible => Some(m),
+            GateVerdict::Plausible => {
+                self.velocity_bias.on_sample(sample.0, sample.1, sample.2);
+                Some(self.bias_corrected(raw, age_s))
+            }
             GateVerdict::Reset => {
                 warn!(
                     h = m.vertical.h,
@@ -245,7 +262,9 @@ impl DroneMission {
                     py = m.planar.py,
                     "telemetry jumped and stayed there: accepting it as a position reset"
                 );
-                Some(m)
+                self.velocity_bias
+                    .reset_position(sample.0, sample.1, sample.2);
+                Some(self.bias_corrected(raw, age_s))
             }
             GateVerdict::Implausible => {
                 self.report.implausible_telemetry += 1;
@@ -325,6 +344,15 @@ impl DroneMission {
         // turn a descent into a climb.
         let telemetry_age = self.tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
         let late = telemetry_age > TELEMETRY_LATE_AFTER_S;
+        let link_steps = self.latency.delay_steps(self.ts_s);
+        if link_steps != self.uav.link_delay_steps() {
+            info!(
+                steps = link_steps,
+                round_trip_ms = self.latency.round_trip_s().map(|r| r * 1e3),
+                "the companion link's round trip added to the predicted dead time"
+            );
+            self.uav.set_link_delay_steps(link_steps);
+        }
         let step = self.uav.step_task(t, &m, self.task(), late);
         self.transmit();
         if let Some(j) = self.uav.poll_job() {
@@ -718,6 +746,7 @@ impl DroneMission {
                 }),
                 deck_z_m: deck.map(|p| p.z_m),
                 deck_vz_mps: deck.map(|p| p.vz_mps),
+                velocity_bias_mps: Some(me.velocity_bias.bias()),
                 step_ms: me.step_ms(),
                 ..DroneDecision::default()
             }

@@ -88,6 +88,8 @@ struct Flight {
     peer: Peer,
     /// The boat's velocity east [m/s] (it stays at the origin: only its report moves).
     boat_vx: f64,
+    /// Added to the velocity east the autopilot reports (its position does not move for it).
+    velocity_bias_e: f64,
     /// A HEARTBEAT every this many control periods (ArduPilot's 1 Hz: 20).
     heartbeat_every: u64,
     sent: Vec<Sent>,
@@ -152,6 +154,7 @@ impl Flight {
             telem: Telem::Fresh,
             peer: Peer::Fresh,
             boat_vx: 0.0,
+            velocity_bias_e: 0.0,
             heartbeat_every: 1,
             sent: Vec::new(),
         }
@@ -234,7 +237,7 @@ impl Flight {
             y: self.px as f32,
             z: z as f32,
             vx: 0.0,
-            vy: 0.0,
+            vy: self.velocity_bias_e as f32,
             vz: -self.w as f32,
         }))
     }
@@ -796,7 +799,7 @@ fn a_daemon_in_a_crash_loop_hands_over_instead_of_resuming() {
     assert!(!report.landed);
 }
 
-/// A 19 200 baud line cannot carry the telemetry at the floor (1 961 of 1 536 usable bytes
+/// A 19 200 baud line cannot carry the telemetry at the floor (1 991 of 1 536 usable bytes
 /// a second): the daemon says so with the numbers and never asks for the external mode.
 #[test]
 fn a_line_too_slow_for_the_telemetry_is_refused_with_its_numbers() {
@@ -813,7 +816,7 @@ fn a_line_too_slow_for_the_telemetry_is_refused_with_its_numbers() {
     assert_eq!(report.exit.map(|e| e.cause), Some(ExitCause::Refused));
     let why = report.refused.expect("refused");
     assert!(
-        why.contains("19200 baud") && why.contains("1961 bytes/s"),
+        why.contains("19200 baud") && why.contains("1991 bytes/s"),
         "{why}"
     );
 }
@@ -940,4 +943,5 @@ fn a_link_opened_again_gets_the_hand_over() {
     }
 }
 
+mod link_latency;
 mod position_suspect;

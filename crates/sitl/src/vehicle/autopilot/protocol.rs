@@ -8,6 +8,7 @@ use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
     AttitudeTargetTypemask, COMMAND_ACK_DATA, FILE_TRANSFER_PROTOCOL_DATA, MESSAGE_INTERVAL_DATA,
     MavCmd, MavMessage, MavResult, MavSeverity, PARAM_VALUE_DATA, SET_ATTITUDE_TARGET_DATA,
+    TIMESYNC_DATA,
 };
 use tracing::info;
 
@@ -37,6 +38,19 @@ impl Sim {
                         .push(rendezvous_core::mavlink::statustext_text(&st));
                 }
                 Vec::new()
+            }
+            // A time-sync request: answered with this autopilot's clock, the requester's
+            // time mirrored (ArduPilot's and PX4's answer; the requester takes the round trip).
+            MavMessage::TIMESYNC(sync) if sync.tc1 == 0 && ours(sync.target_system) => {
+                vec![(
+                    Dest::Sender,
+                    MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: ((t * 1e9) as i64).max(1),
+                        ts1: sync.ts1,
+                        target_system: u8::try_from(header.system_id).unwrap_or(0),
+                        target_component: header.component_id,
+                    }),
+                )]
             }
             MavMessage::SET_ATTITUDE_TARGET(sp) if ours(sp.target_system) => {
                 self.take_setpoint(t, &sp);
