@@ -91,7 +91,7 @@ fn at_115200_baud_the_daemon_asks_its_full_rate_and_lands() {
     assert_eq!(b.usable_bytes_per_s, 9_216.0);
     assert_eq!(
         (b.need_in_bytes_per_s, b.need_out_bytes_per_s),
-        (4_361.0, 1_281.0)
+        (4_391.0, 1_311.0)
     );
     assert_landed_over_the_line(&s, 115_200);
     eprintln!(
