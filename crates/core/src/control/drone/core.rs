@@ -61,14 +61,12 @@ pub(crate) struct DroneCore {
     /// The configured delays [steps] (attitude, climb), before the link's round trip is
     /// added (`set_link_delay_steps`).
     base_delay_steps: (usize, usize),
-    pub(super) link_delay_steps: usize,
 }
 
 impl DroneCore {
     pub(super) fn new(p: ControlParams, planner: Box<dyn DronePlanning>) -> Self {
         Self {
             base_delay_steps: (p.attitude_delay_steps, p.climb_delay_steps),
-            link_delay_steps: 0,
             p,
             planner: Some(planner),
             plan: None,
@@ -211,12 +209,17 @@ impl DroneCore {
     /// has 1 N per m/s of it), and over a 0.3 s round trip the accelerations in flight
     /// predicted a velocity the drone never reached, chasing a boat it never caught.
     pub(super) fn set_link_delay_steps(&mut self, steps: usize) {
-        self.link_delay_steps = steps;
         let (attitude, climb) = self.base_delay_steps;
         if attitude > 0 {
             self.p.attitude_delay_steps = attitude + steps;
         }
         self.p.climb_delay_steps = climb + steps;
+    }
+
+    /// The round trip [steps] the predictors cover beyond the configured delays (the climb
+    /// delay always carries it).
+    pub(super) fn link_delay_steps(&self) -> usize {
+        self.p.climb_delay_steps - self.base_delay_steps.1
     }
 
     /// A command sent now (by a step, or by the driver without one: a hold while telemetry

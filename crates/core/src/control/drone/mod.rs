@@ -314,7 +314,7 @@ impl UavController {
 
     /// The round trip [steps] added by [`Self::set_link_delay_steps`].
     pub fn link_delay_steps(&self) -> usize {
-        self.core.link_delay_steps
+        self.core.link_delay_steps()
     }
 
     /// A vessel that does not cooperate: its estimated speed over ground [m/s] (`None`: a

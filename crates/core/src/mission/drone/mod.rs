@@ -776,6 +776,15 @@ impl Mission for DroneMission {
         }
         if let MavMessage::TIMESYNC(sync) = message {
             self.latency.on_timesync(now_s, sync);
+            let link_steps = self.latency.delay_steps(self.ts_s);
+            if link_steps != self.uav.link_delay_steps() {
+                info!(
+                    steps = link_steps,
+                    round_trip_ms = self.latency.round_trip_s().map(|r| r * 1e3),
+                    "the companion link's round trip added to the predicted dead time"
+                );
+                self.uav.set_link_delay_steps(link_steps);
+            }
         }
         let heartbeat = matches!(message, MavMessage::HEARTBEAT(_));
         self.tel.take(system_id, message, now_s, self.profile);

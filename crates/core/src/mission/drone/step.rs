@@ -7,6 +7,7 @@ use tracing::{debug, info, warn};
 
 use super::*;
 use crate::mission::phase::{self, Decision, Facts};
+use crate::plan::PlanarState;
 
 impl DroneMission {
     /// The control period has come round at `now_s`: one step of the mission.
@@ -220,15 +221,6 @@ impl DroneMission {
         m
     }
 
-    /// `raw` with its horizontal velocity corrected for the bias against the position
-    /// (`mission::velocity`), then moved on by its age.
-    fn bias_corrected(&self, mut raw: UavMeasurement, age_s: f64) -> UavMeasurement {
-        let [vx, vy] = self.velocity_bias.corrected([raw.planar.vx, raw.planar.vy]);
-        raw.planar.vx = vx;
-        raw.planar.vy = vy;
-        dead_reckoned(raw, age_s)
-    }
-
     /// Position and attitude both fresh (an old attitude is stale telemetry too, and a
     /// missing one is no heading), and then the measurement if it is finite and plausible.
     fn usable_measurement(&mut self, t: f64) -> (bool, Option<UavMeasurement>) {
@@ -245,16 +237,10 @@ impl DroneMission {
         };
         let age_s = t - pos_at;
         let m = dead_reckoned(raw, age_s);
-        let sample = (
-            pos.time_boot_ms,
-            [raw.planar.px, raw.planar.py],
-            [raw.planar.vx, raw.planar.vy],
-        );
-        let accepted = match self.gate.check(t, m) {
-            GateVerdict::Plausible => {
-                self.velocity_bias.on_sample(sample.0, sample.1, sample.2);
-                Some(self.bias_corrected(raw, age_s))
-            }
+        let p = [raw.planar.px, raw.planar.py];
+        let v = [raw.planar.vx, raw.planar.vy];
+        match self.gate.check(t, m) {
+            GateVerdict::Plausible => self.velocity_bias.on_sample(pos.time_boot_ms, p, v),
             GateVerdict::Reset => {
                 warn!(
                     h = m.vertical.h,
@@ -262,9 +248,7 @@ impl DroneMission {
                     py = m.planar.py,
                     "telemetry jumped and stayed there: accepting it as a position reset"
                 );
-                self.velocity_bias
-                    .reset_position(sample.0, sample.1, sample.2);
-                Some(self.bias_corrected(raw, age_s))
+                self.velocity_bias.reset_position(pos.time_boot_ms, p, v);
             }
             GateVerdict::Implausible => {
                 self.report.implausible_telemetry += 1;
@@ -277,10 +261,20 @@ impl DroneMission {
                         "implausible telemetry (a jump no vehicle can make): holding"
                     );
                 }
-                None
+                return (true, None);
             }
+        }
+        // The velocity the position shows (`mission::velocity`), then moved on by its age.
+        let [vx, vy] = self.velocity_bias.corrected(v);
+        let corrected = UavMeasurement {
+            planar: PlanarState {
+                vx,
+                vy,
+                ..raw.planar
+            },
+            ..raw
         };
-        (true, accepted)
+        (true, Some(dead_reckoned(corrected, age_s)))
     }
 
     /// After contact: the autopilot's LAND finishes; done once it says the vehicle is down.
@@ -344,15 +338,6 @@ impl DroneMission {
         // turn a descent into a climb.
         let telemetry_age = self.tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
         let late = telemetry_age > TELEMETRY_LATE_AFTER_S;
-        let link_steps = self.latency.delay_steps(self.ts_s);
-        if link_steps != self.uav.link_delay_steps() {
-            info!(
-                steps = link_steps,
-                round_trip_ms = self.latency.round_trip_s().map(|r| r * 1e3),
-                "the companion link's round trip added to the predicted dead time"
-            );
-            self.uav.set_link_delay_steps(link_steps);
-        }
         let step = self.uav.step_task(t, &m, self.task(), late);
         self.transmit();
         if let Some(j) = self.uav.poll_job() {
