@@ -356,12 +356,25 @@ fn the_arducopter_climb_response_needs_the_identified_model() {
         },
     )
     .unwrap();
-    let fast = s.touchdown_speed_mps.expect("reaches the landed height");
-    eprintln!("thesis model on the ArduCopter response: touchdown {fast:.3} m/s");
-    assert!(
-        fast < limit,
-        "the thesis model should break the touchdown limit here ({fast:.3} m/s)"
-    );
+    // The thesis model either meets the landed height faster than the limit, or (the climb
+    // it does not explain taken for gusts, `mission::lull`) holds over the deck and never
+    // lands: either way it does not land within the limit.
+    match s.touchdown_speed_mps {
+        Some(fast) => {
+            eprintln!("thesis model on the ArduCopter response: touchdown {fast:.3} m/s");
+            assert!(
+                fast < limit,
+                "the thesis model should break the touchdown limit here ({fast:.3} m/s)"
+            );
+        }
+        None => {
+            eprintln!(
+                "thesis model on the ArduCopter response: held for a lull {:.1} s (measure {:.3} m/s)",
+                s.drone.lull_wait_s, s.drone.climb_disturbance_worst_mps
+            );
+            assert!(s.drone.lull_waits > 0, "neither a touchdown nor a wait");
+        }
+    }
     for algorithm in [
         Algorithm::Centralised,
         Algorithm::Distributed,

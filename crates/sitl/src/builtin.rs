@@ -30,6 +30,9 @@ use rendezvous_core::score::{LandingScore, TruthSample};
 use rendezvous_daemon::boat::{BoatOptions, BoatReport, SimulatedHull};
 use rendezvous_daemon::drone::{DroneOptions, DroneReport};
 
+/// How long the flight waits for the boat daemon after the drone daemon has ended [s].
+const BOAT_END_WAIT_S: f64 = 5.0;
+
 /// Builds the runtime `clock` needs and flies one landing on it.
 ///
 /// [`Clock::Sim`] uses tokio's paused clock on a single-threaded runtime: time advances
@@ -91,7 +94,7 @@ pub async fn run(
         vessel_system: None,
     };
     let hull = vehicles.hull.take();
-    let boat = tokio::spawn(crate::faults::run_boat(
+    let mut boat = tokio::spawn(crate::faults::run_boat(
         boat_opts,
         link.boat_socket,
         hull,
@@ -152,13 +155,25 @@ pub async fn run(
     };
     let flood_datagrams_sent = flood.map_or(0, Flood::stop);
     let drone_report = drone_result?;
-    // What the daemon sent last (a STATUSTEXT, a mode request) reaches the autopilot before
-    // it stops.
+    // The boat daemon ends on the drone's "finished", after its own hand-over to the
+    // rover's hold: the vehicles run until it has (at most BOAT_END_WAIT_S), so that what it
+    // sends reaches them (with a drone that learns of its disarm sooner, the rover stopped
+    // while the boat daemon still sent targets).
+    let boat_ended = tokio::time::timeout(
+        std::time::Duration::from_secs_f64(BOAT_END_WAIT_S),
+        &mut boat,
+    )
+    .await;
+    // What the daemons sent last (a STATUSTEXT, a mode request) reaches the autopilots
+    // before they stop.
     tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     let final_truth = *vehicles.truth.borrow();
     shutdown.cancel();
     let stats: StreamStats = vehicles.autopilot.await??;
-    let boat_report = boat.await??;
+    let boat_report = match boat_ended {
+        Ok(ended) => ended??,
+        Err(_) => boat.await??,
+    };
     let boat_autopilot = match vehicles.rover {
         Some(task) => Some(task.await??),
         None => None,

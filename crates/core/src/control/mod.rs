@@ -5,7 +5,8 @@
 //! machines. Inside each, one type per algorithm (centralised, distributed with the
 //! thesis's every-step exchange or the token exchange, cascading) behind a trait over a
 //! shared core; [`tasks`] holds the drone's setpoint tasks besides the landing (take-off,
-//! touchdown, the level holds), which the mission chooses between. Call order, every
+//! touchdown, the level holds, the wait for a lull), which the mission chooses between, and
+//! [`gusts`] the measure of the climb rate its model does not explain. Call order, every
 //! control period Ts:
 //!
 //! 1. [`handle_peer`](drone::UavController::handle_peer) for each message that arrived,
@@ -22,6 +23,7 @@
 pub mod boat;
 pub mod drone;
 pub(crate) mod exchange;
+pub mod gusts;
 pub(crate) mod laws;
 pub mod params;
 pub mod planner;

@@ -15,8 +15,14 @@ pub const TAKEOFF_CLIMB_MPS: f64 = 1.0;
 /// this gain [1/s] besides its constant rate.
 pub const TOUCHDOWN_GAIN_PER_S: f64 = 1.0;
 
+/// While it waits for a lull, the drone closes its height on the hold height with this gain
+/// [1/s], climbing at most [`TAKEOFF_CLIMB_MPS`] and descending at most [`LULL_DESCENT_MPS`].
+pub const LULL_HOLD_GAIN_PER_S: f64 = 1.0;
+/// The fastest descent toward the hold height while waiting for a lull [m/s].
+pub const LULL_DESCENT_MPS: f64 = 0.3;
+
 /// What the drone flies this step.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Task {
     /// The landing: the algorithm's command.
     Land,
@@ -33,6 +39,10 @@ pub enum Task {
     Level,
     /// The daemon's own take-off: a level climb at [`TAKEOFF_CLIMB_MPS`].
     TakeOff,
+    /// Gusts beyond the touchdown's margin low over the deck (`control::gusts`): the
+    /// landing's horizontal commands, and the height held at `hold_m` above the deck, until
+    /// the air calms.
+    AwaitLull { hold_m: f64 },
 }
 
 impl UavController {
@@ -76,6 +86,18 @@ impl UavController {
                 command = level(TAKEOFF_CLIMB_MPS);
                 replaced = true;
             }
+            Task::AwaitLull { hold_m } => {
+                let deck_z = self.deck_at(now_s).map_or(0.0, |d| d.z_m);
+                let above = measured.vertical.h - deck_z;
+                let floor = if telemetry_late {
+                    0.0
+                } else {
+                    -LULL_DESCENT_MPS
+                };
+                command.w_des =
+                    (LULL_HOLD_GAIN_PER_S * (hold_m - above)).clamp(floor, TAKEOFF_CLIMB_MPS);
+                replaced = true;
+            }
         }
         if replaced {
             // The attitude for the task's command at the step's heading, from the measured
@@ -91,6 +113,7 @@ impl UavController {
             step.command = command;
         }
         self.note_command(&step.command);
+        self.observe_climb(now_s, measured.vertical.w, step.command.w_des);
         step
     }
 

@@ -18,6 +18,8 @@ pub const ONBOARD_COMPUTER_COMPONENT: u8 = 191;
 /// The autopilot's component id: MAV_COMP_ID_AUTOPILOT1.
 pub const AUTOPILOT_COMPONENT: u8 = 1;
 
+/// HEARTBEAT's message id.
+pub const HEARTBEAT_ID: u32 = mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::ID;
 /// GPS_GLOBAL_ORIGIN's message id.
 pub const GPS_GLOBAL_ORIGIN_ID: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 /// EXTENDED_SYS_STATE's (the landed state).

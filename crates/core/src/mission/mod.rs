@@ -39,6 +39,7 @@ pub mod drone;
 pub mod exit;
 pub mod latency;
 pub mod lock;
+pub mod lull;
 pub mod phase;
 pub mod record;
 pub mod request;

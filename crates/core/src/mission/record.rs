@@ -100,6 +100,13 @@ pub struct DroneDecision {
     /// reported less what its position did (`mission::velocity`); `own` is corrected.
     #[serde(default)]
     pub velocity_bias_mps: Option<[f64; 2]>,
+    /// The climb rate's unexplained downward part [m/s] (`control::gusts`; `null` until its
+    /// window is full), and whether the drone is waiting over the deck for a lull
+    /// (`mission::lull`).
+    #[serde(default)]
+    pub climb_disturbance_mps: Option<f64>,
+    #[serde(default)]
+    pub awaiting_lull: bool,
 }
 
 impl DroneDecision {

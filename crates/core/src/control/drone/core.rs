@@ -10,6 +10,7 @@ use super::{
     UavReport, command_from_plan, planned_state,
 };
 use crate::control::exchange::PlanBook;
+use crate::control::gusts::ClimbDisturbance;
 use crate::control::laws::{brake, planned_at, track};
 use crate::control::planner::{BoatKnowledge, DronePlanning, PlanError, UavPlan, UavPlanInput};
 use crate::control::{ControlParams, PeerMessage};
@@ -61,6 +62,8 @@ pub(crate) struct DroneCore {
     /// The configured delays [steps] (attitude, climb), before the link's round trip is
     /// added (`set_link_delay_steps`).
     base_delay_steps: (usize, usize),
+    /// How much of the climb rate the vertical model does not explain (`control::gusts`).
+    pub(super) gusts: ClimbDisturbance,
 }
 
 impl DroneCore {
@@ -86,6 +89,7 @@ impl DroneCore {
             deck: None,
             vessel: None,
             vessel_revision: 0,
+            gusts: ClimbDisturbance::default(),
         }
     }
 

@@ -420,6 +420,25 @@ impl UavController {
         self.core.note_command(c);
     }
 
+    /// A step's measured climb rate and the climb command sent, into the measure of what the
+    /// vertical model does not explain.
+    pub(crate) fn observe_climb(&mut self, now_s: f64, w: f64, w_sent: f64) {
+        let core = &mut self.core;
+        core.gusts.on_step(
+            now_s,
+            core.p.ts,
+            w,
+            w_sent,
+            &core.p.models.uav_v,
+            core.p.climb_delay_steps,
+        );
+    }
+
+    /// The climb rate's unexplained downward part (`control::gusts`).
+    pub fn climb_disturbance(&self) -> &crate::control::gusts::ClimbDisturbance {
+        &self.core.gusts
+    }
+
     /// The boat's state at `now_s` as the drone believes it, and the age [s] of the data it
     /// comes from; `None` before any boat data.
     fn boat_estimate(&self, now_s: f64) -> Option<(PlanarState, f64)> {

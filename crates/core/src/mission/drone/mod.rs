@@ -64,6 +64,13 @@ pub const PARAMS_WAIT_S: f64 = 5.0;
 pub const TELEMETRY_RATE_HZ: f64 = 50.0;
 /// EXTENDED_SYS_STATE (the autopilot's landed state) rate asked of the autopilot [Hz].
 pub const LANDED_STATE_RATE_HZ: f64 = 5.0;
+/// HEARTBEAT rate asked of the autopilot off a serial line [Hz] (a serial line keeps the
+/// default 1 Hz, within its budget): ArduPilot takes it as an interval, PX4 refuses one and
+/// is asked for each HEARTBEAT while the daemon commands. The mode is known only from a
+/// HEARTBEAT, and each link's comes on that link's own schedule: at 1 Hz PX4's own battery
+/// Hold reached the daemon up to 0.10 s after another link saw it, and 3 setpoints went
+/// after it (`docs/reliability.md`).
+pub const HEARTBEAT_RATE_HZ: f64 = 5.0;
 /// At or above this height above the deck [m] the drone counts as airborne: no landing can
 /// be declared before it has been (a ground start would otherwise be "landed" at once).
 pub const AIRBORNE_HEIGHT_M: f64 = 0.5;
@@ -179,6 +186,13 @@ pub struct DroneReport {
     pub autopilot_round_trip_s: Option<f64>,
     pub autopilot_round_trip_worst_s: Option<f64>,
     pub link_delay_steps: usize,
+    /// Gusts low over the deck (`mission::lull`): the waits for a lull begun, the time spent
+    /// waiting [s], and the largest measure of the climb rate's unexplained downward part
+    /// while landing within 2 m of the deck [m/s] (`control::gusts`; waiting starts over
+    /// 0.12).
+    pub lull_waits: u32,
+    pub lull_wait_s: f64,
+    pub climb_disturbance_worst_mps: f64,
     pub mavlink_parse_errors: u64,
     /// What MAVLink signing signed, accepted and refused (`null` without signing).
     pub mavlink_signing: Option<crate::mavlink::signing::SigningStats>,
@@ -281,6 +295,8 @@ pub struct DroneMission {
     velocity_bias: VelocityBias,
     /// The companion link's round trip (`mission::latency`).
     latency: LinkLatency,
+    /// The wait over the deck for a lull in gusts (`mission::lull`).
+    lull: crate::mission::lull::LullWait,
     watch: TelemetryWatch,
     requests: ExternalModeRequests,
     status: StatusTexts,
@@ -371,6 +387,7 @@ impl DroneMission {
             gate: TelemetryGate::default(),
             velocity_bias: VelocityBias::default(),
             latency: LinkLatency::default(),
+            lull: crate::mission::lull::LullWait::new(config.failsafe.exit_land_below_m),
             watch: TelemetryWatch::default(),
             requests: ExternalModeRequests::new(keep_asking),
             status: StatusTexts::default(),
@@ -620,6 +637,13 @@ impl DroneMission {
                         estimator,
                         LANDED_STATE_RATE_HZ,
                     ));
+                    if self.opts.line_baud.is_none() {
+                        self.mavlink(mav::set_message_interval(
+                            sys,
+                            mav::HEARTBEAT_ID,
+                            HEARTBEAT_RATE_HZ,
+                        ));
+                    }
                 }
             }
         }
@@ -854,6 +878,9 @@ impl Mission for DroneMission {
         self.report.autopilot_round_trip_s = self.latency.round_trip_s();
         self.report.autopilot_round_trip_worst_s = self.latency.worst_s;
         self.report.link_delay_steps = self.uav.link_delay_steps();
+        self.report.lull_waits = self.lull.waits;
+        self.report.lull_wait_s = self.lull.waited_s;
+        self.report.climb_disturbance_worst_mps = self.lull.worst_mps;
         self.report
     }
 }

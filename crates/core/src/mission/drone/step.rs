@@ -6,6 +6,7 @@ use mavlink::dialects::ardupilotmega::MavSeverity;
 use tracing::{debug, info, warn};
 
 use super::*;
+use crate::mission::lull::LullChange;
 use crate::mission::phase::{self, Decision, Facts};
 use crate::plan::PlanarState;
 
@@ -201,7 +202,7 @@ impl DroneMission {
         }
     }
 
-    /// `m` with its height corrected by a downward rangefinder over the deck.
+    /// `m` with its height and climb rate corrected by a downward rangefinder over the deck.
     fn with_rangefinder(&mut self, t: f64, mut m: UavMeasurement) -> UavMeasurement {
         // Over the deck, a downward rangefinder corrects the autopilot's height.
         let (roll, pitch) = self
@@ -210,13 +211,21 @@ impl DroneMission {
             .as_ref()
             .map_or((0.0, 0.0), |(_, a)| (a.roll.into(), a.pitch.into()));
         // The rangefinder measures the height above the deck where it is now: the
-        // correction works on the height relative to the predicted deck.
-        let deck_z = self.uav.deck_at(t).map_or(0.0, |d| d.z_m);
-        m.vertical.h = deck_z
-            + self
-                .tel
-                .deck_height
-                .correct(t, m.vertical.h - deck_z, roll, pitch, self.over_deck);
+        // correction works on the height and climb rate relative to the predicted deck.
+        let (deck_z, deck_vz) = self
+            .uav
+            .deck_at(t)
+            .map_or((0.0, 0.0), |d| (d.z_m, d.vz_mps));
+        let c = self.tel.deck_height.correct(
+            t,
+            m.vertical.h - deck_z,
+            m.vertical.w - deck_vz,
+            roll,
+            pitch,
+            self.over_deck,
+        );
+        m.vertical.h = deck_z + c.height_m;
+        m.vertical.w = deck_vz + c.climb_mps;
         self.last_height_m = Some(m.vertical.h);
         m
     }
@@ -338,7 +347,9 @@ impl DroneMission {
         // turn a descent into a climb.
         let telemetry_age = self.tel.position.as_ref().map_or(0.0, |(at, _)| t - at);
         let late = telemetry_age > TELEMETRY_LATE_AFTER_S;
-        let step = self.uav.step_task(t, &m, self.task(), late);
+        let above_deck_m = m.vertical.h - self.uav.deck_at(t).map_or(0.0, |d| d.z_m);
+        self.watch_gusts(t, above_deck_m);
+        let step = self.uav.step_task(t, &m, self.task(above_deck_m), late);
         self.transmit();
         if let Some(j) = self.uav.poll_job() {
             self.push(Action::Solve(j));
@@ -383,6 +394,22 @@ impl DroneMission {
         self.report.setpoints_sent += 1;
         self.log_step(t, &m, &step);
         self.advance(t, sys, &m, &step);
+        self.ask_for_heartbeat(sys);
+    }
+
+    /// PX4 refuses a HEARTBEAT interval (MAV_RESULT_FAILED) and sends it at 1 Hz: while the
+    /// daemon commands off a serial line, it asks for one every
+    /// 1/[`HEARTBEAT_RATE_HZ`] s (MAV_CMD_REQUEST_MESSAGE), so that PX4's own mode change is
+    /// seen as soon as on ArduPilot, which takes the interval.
+    fn ask_for_heartbeat(&mut self, sys: u8) {
+        let every = (1.0 / (HEARTBEAT_RATE_HZ * self.ts_s)).round().max(1.0) as u64;
+        if self.profile.autopilot == crate::mavlink::Autopilot::Px4
+            && self.opts.line_baud.is_none()
+            && self.phase.commanding()
+            && self.report.steps.is_multiple_of(every)
+        {
+            self.mavlink(mav::request_message(sys, mav::HEARTBEAT_ID));
+        }
     }
 
     /// What the drone flies in this phase: on the ground before the take-off, level and
@@ -390,13 +417,32 @@ impl DroneMission {
     /// before the thrust mapping's parameters are read (the autopilot not yet in the
     /// external mode), level and holding height; over the deck, the touchdown; else the
     /// landing. The MPC's commands wait until the drone is up.
-    fn task(&self) -> Task {
+    fn task(&self, above_deck_m: f64) -> Task {
         match self.phase {
             Phase::Streaming if !self.airborne => Task::Grounded,
             Phase::Streaming if !self.params_taken => Task::Level,
             Phase::Takeoff => Task::TakeOff,
             Phase::Touchdown => Task::Touchdown,
+            Phase::Active => self.lull.task(above_deck_m).unwrap_or(Task::Land),
             _ => Task::Land,
+        }
+    }
+
+    /// Gusts low over the deck: the wait for a lull begins or ends (`mission::lull`), told
+    /// to the operator.
+    fn watch_gusts(&mut self, t: f64, above_deck_m: f64) {
+        let measure = self.uav.climb_disturbance().downward_rms_mps();
+        let active = self.phase == Phase::Active;
+        match self.lull.on_step(t, active, above_deck_m, measure) {
+            Some(LullChange::Waiting(m)) => self.status.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("gusts {m:.2} m/s: holding for a lull"),
+            ),
+            Some(LullChange::Resumed(s)) if active => self.status.say(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                &format!("lull after {s:.1} s: landing"),
+            ),
+            _ => {}
         }
     }
 
@@ -732,6 +778,8 @@ impl DroneMission {
                 deck_z_m: deck.map(|p| p.z_m),
                 deck_vz_mps: deck.map(|p| p.vz_mps),
                 velocity_bias_mps: Some(me.velocity_bias.bias()),
+                climb_disturbance_mps: me.uav.climb_disturbance().downward_rms_mps(),
+                awaiting_lull: me.lull.waiting(),
                 step_ms: me.step_ms(),
                 ..DroneDecision::default()
             }

@@ -943,5 +943,6 @@ fn a_link_opened_again_gets_the_hand_over() {
     }
 }
 
+mod gusts;
 mod link_latency;
 mod position_suspect;

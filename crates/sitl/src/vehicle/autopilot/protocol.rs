@@ -281,10 +281,14 @@ impl Sim {
         let result = match c.command {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = c.p[0] as u32;
-                let ok = self
-                    .clients
-                    .get_mut(from)
-                    .is_some_and(|cl| cl.streams.set(id, c.p[1], t));
+                // PX4 keeps its HEARTBEAT at 1 Hz and refuses an interval for it
+                // (MAV_RESULT_FAILED, the PX4 SITL in ../shared/px4/); ArduPilot takes one.
+                let fixed = a == Autopilot::Px4 && id == clients::HEARTBEAT;
+                let ok = !fixed
+                    && self
+                        .clients
+                        .get_mut(from)
+                        .is_some_and(|cl| cl.streams.set(id, c.p[1], t));
                 match (ok, a) {
                     (true, _) => MavResult::MAV_RESULT_ACCEPTED,
                     (false, Autopilot::Ardupilot) => MavResult::MAV_RESULT_DENIED,

@@ -88,3 +88,32 @@ fn a_velocity_that_disagrees_with_the_position_is_flown_as_the_position_shows() 
     let ((own, _), worst) = fly(0.0);
     assert!(own.vx.abs() < 1e-9 && worst < 1e-9, "{} {worst}", own.vx);
 }
+
+/// The HEARTBEAT rate asked of the autopilot: a few hertz off a serial line (the mode is
+/// known only from a HEARTBEAT), the autopilot's own 1 Hz on one (the line's budget).
+#[test]
+fn heartbeats_are_asked_for_at_a_few_hertz_off_a_serial_line() {
+    let heartbeat_intervals = |line_baud: Option<u32>| {
+        let mut f = Flight::on_line(true, line_baud);
+        f.fly_until("3 s", 4.0, |f| f.t >= 3.0);
+        let id = mav::HEARTBEAT_ID as f32;
+        f.sent
+            .iter()
+            .filter_map(|s| match &s.action {
+                Action::Mavlink(MavMessage::COMMAND_LONG(c))
+                    if c.command
+                        == mavlink::dialects::ardupilotmega::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                        && c.param1 == id =>
+                {
+                    Some(c.param2)
+                }
+                _ => None,
+            })
+            .collect::<Vec<f32>>()
+    };
+    let udp = heartbeat_intervals(None);
+    assert!(!udp.is_empty());
+    let want = (1e6 / crate::mission::drone::HEARTBEAT_RATE_HZ) as f32;
+    assert!(udp.iter().all(|us| (us - want).abs() < 1.0), "{udp:?}");
+    assert!(heartbeat_intervals(Some(115_200)).is_empty());
+}
