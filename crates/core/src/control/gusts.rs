@@ -16,8 +16,8 @@
 //! nothing) is taken as an RMS over the last [`WINDOW_S`]. The model's own mismatch enters
 //! too, and sets the floor: on calm real flights the measure stayed at or under 0.07 m/s
 //! (ArduCopter, 9 landings; PX4 SIH, 6: 0.00–0.02, its drone descends slower than its model),
-//! in the gusts 0.12–0.16 m/s for most of the last metres, peaking at 0.20–0.21
-//! (`docs/reliability.md`).
+//! in the gusts a median of 0.137 m/s over the last 2.5 m (tenth percentile 0.086), peaking
+//! at 0.23–0.32 (`docs/reliability.md`).
 
 use std::collections::VecDeque;
 

@@ -40,8 +40,8 @@ pub enum Task {
     /// The daemon's own take-off: a level climb at [`TAKEOFF_CLIMB_MPS`].
     TakeOff,
     /// Gusts beyond the touchdown's margin low over the deck (`control::gusts`): the
-    /// landing's horizontal commands, and the height held at `hold_m` above the deck, until
-    /// the air calms.
+    /// landing's horizontal commands, and the height held at `hold_m` above the deck (or
+    /// the landing's climb, where it asks for more), until the air calms.
     AwaitLull { hold_m: f64 },
 }
 
@@ -94,8 +94,11 @@ impl UavController {
                 } else {
                     -LULL_DESCENT_MPS
                 };
-                command.w_des =
+                let hold =
                     (LULL_HOLD_GAIN_PER_S * (hold_m - above)).clamp(floor, TAKEOFF_CLIMB_MPS);
+                // Never below what the landing asks: where it climbs (the drone drifting out
+                // into the cone, the descent guard), that climb is flown.
+                command.w_des = command.w_des.max(hold);
                 replaced = true;
             }
         }
