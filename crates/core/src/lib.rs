@@ -26,6 +26,7 @@ pub mod link;
 pub mod mavlink;
 pub mod mission;
 pub mod model;
+pub mod observer;
 pub mod plan;
 pub mod qp;
 pub mod rangefinder;

@@ -27,6 +27,8 @@
 //! Off the deck the rangefinder sees the water (or, in a SITL, the ground) and is not used.
 //! Without a rangefinder nothing changes.
 
+use crate::observer::BiasObserver;
+
 /// A reading older than this is not used [s].
 pub const RANGE_FRESH_S: f64 = 0.2;
 /// Time constant of the bias filter [s].
@@ -156,21 +158,25 @@ impl DeckHeight {
         }
     }
 
-    /// One reading (taken at `at` [s], `measured` [m]) into the climb-rate observer, with
-    /// the reported climb rate now: the height predicted from the rate less its bias (the
-    /// rate over the interval the mean of its ends), corrected by the innovation; error
-    /// dynamics s² + 2ωs + ω². The same reading again changes nothing.
+    /// One reading (taken at `at` [s], `measured` [m]) into the climb-rate observer
+    /// (`crate::observer`), with the reported climb rate now. The same reading again changes
+    /// nothing.
     fn observe_climb(&mut self, at: f64, measured: f64, climb_mps: f64) {
-        let w = CLIMB_OMEGA_RAD_S;
+        const OBSERVER: BiasObserver = BiasObserver {
+            omega_rad_s: CLIMB_OMEGA_RAD_S,
+            limit: CLIMB_BIAS_LIMIT_MPS,
+        };
         self.climb = match self.climb {
             Some((last, _, _)) if at == last => return,
             Some((last, predicted, climb_last)) if at > last && at - last <= CLIMB_GAP_S => {
-                let dt = at - last;
-                let mut next = predicted + (0.5 * (climb_last + climb_mps) - self.climb_bias) * dt;
-                let innovation = measured - next;
-                next += 2.0 * w * dt * innovation;
-                self.climb_bias = (self.climb_bias - w * w * dt * innovation)
-                    .clamp(-CLIMB_BIAS_LIMIT_MPS, CLIMB_BIAS_LIMIT_MPS);
+                let next;
+                (next, self.climb_bias) = OBSERVER.step(
+                    predicted,
+                    (climb_last, climb_mps),
+                    self.climb_bias,
+                    measured,
+                    at - last,
+                );
                 self.max_climb_correction_mps =
                     self.max_climb_correction_mps.max(self.climb_bias.abs());
                 Some((at, next, climb_mps))

@@ -63,12 +63,13 @@ impl ClimbDisturbance {
         let missed = self
             .last_s
             .is_some_and(|last| now_s - last > GAP_S || now_s < last);
-        if missed || !w.is_finite() || !w_sent.is_finite() {
+        let finite = w.is_finite() && w_sent.is_finite();
+        if missed || !finite {
             self.history.clear();
             self.errors.clear();
         }
         self.last_s = Some(now_s);
-        if !w.is_finite() || !w_sent.is_finite() {
+        if !finite {
             return;
         }
         let horizon = (HORIZON_S / ts).round() as usize;

@@ -24,6 +24,8 @@
 
 use tracing::info;
 
+use crate::observer::BiasObserver;
+
 /// The observer's bandwidth ω [rad/s]: the bias is followed within about 2/ω = 2 s.
 const OMEGA_RAD_S: f64 = 1.0;
 /// The largest bias removed per axis [m/s]: beyond it the velocity is suspect anyway, and
@@ -32,6 +34,11 @@ pub const BIAS_LIMIT_MPS: f64 = 1.0;
 /// Samples further apart than this [s] (by the autopilot's clock) start the observer's
 /// position afresh.
 const GAP_S: f64 = 0.5;
+/// The observer per axis (`crate::observer`).
+const OBSERVER: BiasObserver = BiasObserver {
+    omega_rad_s: OMEGA_RAD_S,
+    limit: BIAS_LIMIT_MPS,
+};
 /// A bias of this size [m/s] is told once in the log.
 const TELL_MPS: f64 = 0.2;
 
@@ -65,16 +72,10 @@ impl VelocityBias {
             self.last = Some((time_boot_ms, p, v));
             return;
         }
-        let (l1, l2) = (2.0 * OMEGA_RAD_S, OMEGA_RAD_S * OMEGA_RAD_S);
         let mut next = predicted;
         for i in 0..2 {
-            // Trapezoidal: the velocity over the interval is the mean of its ends.
-            let flown = 0.5 * (v_last[i] + v[i]) - self.bias[i];
-            next[i] += flown * dt;
-            let innovation = p[i] - next[i];
-            next[i] += l1 * dt * innovation;
-            self.bias[i] =
-                (self.bias[i] - l2 * dt * innovation).clamp(-BIAS_LIMIT_MPS, BIAS_LIMIT_MPS);
+            (next[i], self.bias[i]) =
+                OBSERVER.step(predicted[i], (v_last[i], v[i]), self.bias[i], p[i], dt);
         }
         self.last = Some((time_boot_ms, next, v));
         let size = self.bias[0].hypot(self.bias[1]);
